@@ -1,0 +1,1 @@
+"""washlab command line and stage orchestration."""
