@@ -1,0 +1,175 @@
+"""The run orchestrator: stages with hashed inputs, parameters and code, a run manifest.
+
+A stage declares its inputs (files or folders), its parameters and the washlab packages
+whose code it runs. Its key is the sha256 of all three. A stage whose key matches the
+previous manifest, and whose recorded outputs are still there unchanged, is skipped;
+`force` reruns it. The manifest records, per stage, the inputs' sha256, the parameters,
+the code hash, timings, outputs and the stage's own summary, plus the versions of Python
+and the core packages (after DVC's dvc.lock).
+"""
+from __future__ import annotations
+
+import hashlib
+import importlib.metadata
+import json
+import os
+import platform
+import tempfile
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+PACKAGES = ("numpy", "scipy", "pandas", "lmfit", "exudyn", "mcap", "nptdms", "click")
+_SOURCE_ROOT = Path(__file__).resolve().parent.parent   # the checkout holding pipeline/, rigs/, ...
+
+
+@dataclass
+class StageSpec:
+    """One stage of a run."""
+
+    name: str
+    run: Callable[[], dict[str, Any]]            # does the work, returns the stage summary
+    inputs: list[Path] = field(default_factory=list)
+    params: dict[str, Any] = field(default_factory=dict)
+    outputs: list[Path] = field(default_factory=list)   # files or folders the stage writes
+    code: tuple[str, ...] = ("pipeline", "rigs", "components", "machine")
+
+
+@dataclass
+class StageResult:
+    name: str
+    skipped: bool
+    seconds: float
+    summary: dict[str, Any]
+
+
+def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        while block := fh.read(chunk):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def hash_paths(paths: Iterable[Path]) -> dict[str, str]:
+    """sha256 of every file under `paths` (folders recursively), keyed by path."""
+    hashes: dict[str, str] = {}
+    for path in paths:
+        path = Path(path)
+        if path.is_dir():
+            for file in sorted(p for p in path.rglob("*") if p.is_file()):
+                hashes[str(file)] = sha256_file(file)
+        elif path.is_file():
+            hashes[str(path)] = sha256_file(path)
+        else:
+            hashes[str(path)] = "missing"
+    return hashes
+
+
+def code_hash(packages: Iterable[str]) -> str:
+    """sha256 over the Python source of the named washlab packages."""
+    digest = hashlib.sha256()
+    for package in sorted(packages):
+        for file in sorted((_SOURCE_ROOT / package).rglob("*.py")):
+            digest.update(str(file.relative_to(_SOURCE_ROOT)).encode())
+            digest.update(file.read_bytes())
+    return digest.hexdigest()
+
+
+def stage_key(inputs: dict[str, str], params: dict[str, Any], code: str) -> str:
+    blob = json.dumps({"inputs": inputs, "params": params, "code": code},
+                      sort_keys=True, default=str)
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
+def versions() -> dict[str, str]:
+    found = {"python": platform.python_version()}
+    for name in ("washlab",) + PACKAGES:
+        try:
+            found[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            found[name] = "not installed"
+    return found
+
+
+def load_manifest(path: Path) -> dict[str, Any]:
+    try:
+        return json.loads(Path(path).read_text())
+    except (FileNotFoundError, json.JSONDecodeError):
+        return {}
+
+
+def write_json_atomic(path: Path, data: Any) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as fh:
+            json.dump(data, fh, indent=2, sort_keys=True, default=str)
+            fh.write("\n")
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _outputs_intact(entry: dict[str, Any]) -> bool:
+    recorded = entry.get("outputs", {})
+    if not recorded:
+        return False
+    return all(Path(p).is_file() and sha256_file(Path(p)) == h for p, h in recorded.items())
+
+
+def run_stages(stages: list[StageSpec], manifest_path: Path, *, force: bool = False,
+               seeds: dict[str, int] | None = None,
+               on_stage: Callable[[str, str], None] | None = None) -> list[StageResult]:
+    """Run `stages` in order, skipping unchanged ones, and write the manifest.
+
+    The manifest is rewritten after every stage, so an interrupted run keeps what finished.
+    `on_stage(name, state)` is told "skip", "run" or "done" for progress output.
+    """
+    previous = load_manifest(manifest_path).get("stages", {})
+    manifest: dict[str, Any] = {
+        "washlab_run": 1,
+        "versions": versions(),
+        "seeds": dict(seeds or {}),
+        "started": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "stages": dict(previous),
+    }
+    results: list[StageResult] = []
+    for spec in stages:
+        inputs = hash_paths(spec.inputs)
+        code = code_hash(spec.code)
+        key = stage_key(inputs, spec.params, code)
+        old = previous.get(spec.name, {})
+        if not force and old.get("key") == key and _outputs_intact(old):
+            if on_stage:
+                on_stage(spec.name, "skip")
+            results.append(StageResult(spec.name, True, 0.0, old.get("summary", {})))
+            continue
+        if on_stage:
+            on_stage(spec.name, "run")
+        start = time.perf_counter()
+        summary = spec.run()
+        seconds = time.perf_counter() - start
+        manifest["stages"][spec.name] = {
+            "key": key,
+            "inputs": inputs,
+            "params": spec.params,
+            "code_hash": code,
+            "seconds": round(seconds, 3),
+            "finished": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+            "outputs": hash_paths(spec.outputs),
+            "summary": summary,
+        }
+        write_json_atomic(manifest_path, manifest)
+        if on_stage:
+            on_stage(spec.name, "done")
+        results.append(StageResult(spec.name, False, seconds, summary))
+    manifest["finished"] = datetime.now(timezone.utc).isoformat(timespec="seconds")
+    write_json_atomic(manifest_path, manifest)
+    return results
+
