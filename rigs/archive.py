@@ -1,0 +1,425 @@
+"""The MCAP archive of a recording: one self-describing file per experiment.
+
+Layout (docs/raw-data.md has the full contract):
+
+- one topic per canonical signal, "/<signal>", of `washlab.SampleBlock` messages holding
+  BLOCK_SAMPLES consecutive float64 samples each (log time = the block's first sample);
+  the channel metadata give unit, sample rate, t0, sample count, source channel, sensor;
+- a preview topic per signal, "/preview/<signal>", of `washlab.Preview` messages (min,
+  mean and max over windows of 1/PREVIEW_RATE s) that a viewer such as Foxglove plots;
+- "/speed" (`washlab.Speed`, rad/s and rpm, once per drum revolution) when the recording
+  has a tachometer pulse train;
+- metadata records "recording" (rig, source file, size, sha256, washlab version, ingest
+  time, ...) and "conditions" (the experiment conditions, SI);
+- attachments: the channel map, the rig configuration, optionally the raw file itself;
+- zstd-compressed chunks, every CRC written (chunks, data section, summary, attachments).
+
+Reading always checks every CRC: the mcap reader's own chunk check (validate_crcs=True)
+plus the data-section and summary CRCs, which the Python reader leaves unchecked, so a
+single corrupted byte anywhere is an error instead of silently missing data.
+"""
+from __future__ import annotations
+
+import datetime as dt
+import hashlib
+import io
+import json
+import os
+import struct
+import zlib
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from mcap.reader import make_reader
+from mcap.writer import CompressionType, Writer
+
+from . import archive_schema as schema
+from .errors import RecordingError
+from .recording import Recording, Signal
+from .signals import CONDITIONS, RIGS
+from .tacho import revolution_speed
+
+BLOCK_SAMPLES = 1024          # samples per SampleBlock message (contract: about 1024)
+PREVIEW_RATE = 20.0           # preview windows per second: enough to see a spin-up envelope
+CHUNK_SIZE = 4 * 1024 * 1024  # bytes of messages per zstd chunk
+TACHO_SIGNAL = "tacho"
+
+_MAGIC = b"\x89MCAP0\r\n"
+_FOOTER_SIZE = 1 + 8 + 8 + 8 + 4
+_DATA_END_SIZE = 1 + 8 + 4
+_OP_FOOTER, _OP_DATA_END = 0x02, 0x0F
+_REQUIRED_METADATA = ("rig", "source_file", "source_size", "source_sha256", "washlab_version",
+                      "ingest_time")
+
+
+def washlab_version() -> str:
+    try:
+        return version("washlab")
+    except PackageNotFoundError:
+        return "unknown"
+
+
+# ---------------------------------------------------------------------------- writing
+
+def write_recording(recording: Recording, path: str | Path, *, source: str | Path | None = None,
+                    channel_map_text: str | None = None, rig_config: dict | None = None,
+                    attach_raw: str | Path | bytes | None = None) -> Path:
+    """Write `recording` as a washlab MCAP archive at `path`, atomically; returns the path.
+
+    source: the raw file the recording came from (its name, size and sha256 go into the
+    metadata unless `recording.metadata` already has them); None for a simulated run.
+    channel_map_text: the channel map used (attached verbatim). rig_config: attached as
+    JSON (default: the rig's canonical signals and conditions from washlab.rigs.signals).
+    attach_raw: a raw file (path or bytes) to store as an attachment as well.
+    Raises RecordingError naming the file and signal for a recording that cannot be archived.
+    """
+    path = Path(path)
+    _check_recording(recording, path)
+    metadata = _recording_metadata(recording, source)
+    attachments = _attachments(recording, channel_map_text, rig_config, attach_raw)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with open(tmp, "wb") as stream:
+            _write(stream, recording, metadata, attachments, path)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
+
+
+def _check_recording(recording: Recording, path: Path) -> None:
+    if recording.rig not in RIGS:
+        raise RecordingError(path, f"unknown rig '{recording.rig}'; valid rigs: {', '.join(RIGS)}")
+    spec = RIGS[recording.rig]
+    if not recording.signals:
+        raise RecordingError(path, "the recording has no signals")
+    for name, sig in recording.signals.items():
+        try:
+            expected = spec.signal(name).unit
+        except KeyError as exc:
+            raise RecordingError(path, str(exc).strip("'\""), channel=name) from None
+        if sig.unit != expected:
+            raise RecordingError(path, f"unit '{sig.unit}', but {recording.rig} signal '{name}' "
+                                       f"is in '{expected}'", channel=name)
+        if not (np.isfinite(sig.rate) and sig.rate > 0):
+            raise RecordingError(path, f"sample rate {sig.rate} is not positive", channel=name)
+        if sig.values.ndim != 1 or sig.values.size == 0:
+            raise RecordingError(path, "needs a non-empty 1-D array of samples", channel=name)
+        bad = np.flatnonzero(~np.isfinite(sig.values))
+        if bad.size:
+            raise RecordingError(path, f"{bad.size} non-finite samples, the first at index "
+                                       f"{bad[0]} (t = {sig.t0 + bad[0] / sig.rate:.6g} s)", channel=name)
+    for name in recording.conditions:
+        if name not in CONDITIONS:
+            raise RecordingError(path, f"unknown condition '{name}'; known: {', '.join(CONDITIONS)}")
+
+
+def _file_facts(source: Path) -> dict[str, Any]:
+    digest = hashlib.sha256()
+    with open(source, "rb") as f:
+        for block in iter(lambda: f.read(1 << 22), b""):
+            digest.update(block)
+    return {"source_file": source.name, "source_size": source.stat().st_size,
+            "source_sha256": digest.hexdigest()}
+
+
+def _recording_metadata(recording: Recording, source: str | Path | None) -> dict[str, Any]:
+    meta: dict[str, Any] = {"source_file": "", "source_size": 0, "source_sha256": ""}
+    if source is not None and not recording.metadata.get("source_sha256"):
+        meta.update(_file_facts(Path(source)))
+    meta.update(recording.metadata)
+    meta["rig"] = recording.rig
+    meta["name"] = recording.name or meta.get("name", "")
+    meta.setdefault("washlab_version", washlab_version())
+    meta.setdefault("ingest_time", dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"))
+    meta.setdefault("time_origin_ns", 0)
+    # what a reader adds about the archive itself is not part of what is written
+    meta.pop("archive_path", None)
+    meta.pop("archive_sha256", None)
+    return meta
+
+
+def _attachments(recording: Recording, channel_map_text: str | None, rig_config: dict | None,
+                 attach_raw: str | Path | bytes | None) -> list[tuple[str, str, bytes]]:
+    if rig_config is None:
+        spec = RIGS[recording.rig]
+        rig_config = {"rig": spec.name, "description": spec.description,
+                      "signals": [vars(s) for s in spec.signals],
+                      "conditions": {c: CONDITIONS[c] for c in spec.conditions}}
+    out = [("rig.json", "application/json", json.dumps(rig_config, indent=1, default=str).encode())]
+    if channel_map_text is not None:
+        out.append(("channel_map.toml", "application/toml", channel_map_text.encode()))
+    if attach_raw is not None:
+        if isinstance(attach_raw, bytes):
+            name, data = recording.metadata.get("source_file") or "raw", attach_raw
+        else:
+            name, data = Path(attach_raw).name, Path(attach_raw).read_bytes()
+        out.append((f"raw/{name}", "application/octet-stream", data))
+    return out
+
+
+def _string_record(values: dict[str, Any]) -> dict[str, str]:
+    """An MCAP metadata record (str -> str): strings as they are, the rest as JSON."""
+    out, encoded = {}, []
+    for key, value in values.items():
+        if isinstance(value, str):
+            out[key] = value
+        else:
+            out[key] = json.dumps(value, default=_json_default)
+            encoded.append(key)
+    out["_json_keys"] = ",".join(encoded)
+    return out
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, (dt.datetime, dt.date)):
+        return obj.isoformat()
+    return str(obj)
+
+
+def _write(stream, recording: Recording, metadata: dict, attachments: list, path: Path) -> None:
+    writer = Writer(stream, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD,
+                    enable_crcs=True, enable_data_crcs=True)
+    writer.start(profile="", library=f"washlab {metadata['washlab_version']}")
+    descriptor = schema.file_descriptor_set()
+    block_schema = writer.register_schema(schema.SAMPLE_BLOCK, "protobuf", descriptor)
+    preview_schema = writer.register_schema(schema.PREVIEW, "protobuf", descriptor)
+    origin = int(metadata["time_origin_ns"])
+    spec = RIGS[recording.rig]
+    messages: list[tuple[int, int, bytes]] = []   # (log time ns, channel id, payload)
+    for name, sig in recording.signals.items():
+        sspec = spec.signal(name)
+        block_id = writer.register_channel(f"/{name}", "protobuf", block_schema, {
+            "signal": name, "unit": sig.unit, "sample_rate": repr(float(sig.rate)),
+            "t0": repr(float(sig.t0)), "samples": str(sig.values.size),
+            "block_samples": str(BLOCK_SAMPLES), "source_channel": sig.source_channel,
+            "sensor": sig.sensor, "quantity": sspec.quantity, "convention": sspec.convention})
+        messages += _block_messages(block_id, sig, origin)
+        preview_id = writer.register_channel(f"/preview/{name}", "protobuf", preview_schema, {
+            "signal": name, "unit": sig.unit, "preview_rate": repr(PREVIEW_RATE)})
+        messages += _preview_messages(preview_id, sig, origin)
+    if TACHO_SIGNAL in recording.signals:
+        messages += _speed_messages(writer, descriptor, recording, origin, path)
+    messages.sort(key=lambda m: m[0])
+    add = writer.add_message
+    for log_time, channel_id, payload in messages:
+        add(channel_id, log_time, payload, log_time)
+    writer.add_metadata("recording", _string_record(metadata))
+    writer.add_metadata("conditions", _string_record(recording.conditions))
+    created = int(dt.datetime.now(dt.timezone.utc).timestamp() * 1e9)
+    for name, media_type, data in attachments:
+        writer.add_attachment(created, origin, name, media_type, data)
+    writer.finish()
+
+
+def _block_messages(channel_id: int, sig: Signal, origin: int) -> list[tuple[int, int, bytes]]:
+    raw = np.ascontiguousarray(sig.values, dtype="<f8").tobytes()
+    unit = sig.unit.encode()
+    out = []
+    for i0 in range(0, sig.values.size, BLOCK_SAMPLES):
+        n = min(BLOCK_SAMPLES, sig.values.size - i0)
+        start = sig.t0 + i0 / sig.rate
+        header = schema.encode_block_header(start, sig.rate, unit, n)
+        out.append((origin + round(start * 1e9), channel_id, header + raw[8 * i0:8 * (i0 + n)]))
+    return out
+
+
+def preview_windows(sig: Signal) -> dict[str, np.ndarray]:
+    """Window start, duration, min, mean and max over windows of 1/PREVIEW_RATE s."""
+    width = max(1, int(round(sig.rate / PREVIEW_RATE)))
+    n_full = sig.values.size // width
+    full = sig.values[:n_full * width].reshape(n_full, width)
+    mins, means, maxs = full.min(axis=1), full.mean(axis=1), full.max(axis=1)
+    counts = np.full(n_full, width)
+    tail = sig.values[n_full * width:]
+    if tail.size:
+        mins, means, maxs = (np.append(mins, tail.min()), np.append(means, tail.mean()),
+                             np.append(maxs, tail.max()))
+        counts = np.append(counts, tail.size)
+    start = sig.t0 + np.arange(counts.size) * width / sig.rate
+    return {"start_time": start, "duration": counts / sig.rate, "min": mins, "mean": means,
+            "max": maxs}
+
+
+def _preview_messages(channel_id: int, sig: Signal, origin: int) -> list[tuple[int, int, bytes]]:
+    win = preview_windows(sig)
+    payloads = schema.encode_fixed_records([win["start_time"], win["duration"], win["min"],
+                                            win["mean"], win["max"]])
+    log_times = origin + np.round(win["start_time"] * 1e9).astype(np.int64)
+    return [(int(t), channel_id, p) for t, p in zip(log_times, payloads)]
+
+
+def _speed_messages(writer: Writer, descriptor: bytes, recording: Recording, origin: int,
+                    path: Path) -> list[tuple[int, int, bytes]]:
+    ppr = recording.conditions.get("tacho_pulses_per_rev")
+    if ppr is None:
+        raise RecordingError(path, "a tachometer signal needs the condition tacho_pulses_per_rev "
+                                   "to give the drum speed", channel=TACHO_SIGNAL)
+    if not (float(ppr) >= 1 and float(ppr) == int(float(ppr))):
+        raise RecordingError(path, f"tacho_pulses_per_rev = {ppr} is not a positive whole number",
+                             channel=TACHO_SIGNAL)
+    tacho = recording.signals[TACHO_SIGNAL]
+    t, omega = revolution_speed(tacho.values, tacho.rate, pulses_per_rev=int(float(ppr)), t0=tacho.t0)
+    speed_schema = writer.register_schema(schema.SPEED, "protobuf", descriptor)
+    channel_id = writer.register_channel("/speed", "protobuf", speed_schema, {
+        "source": f"/{TACHO_SIGNAL}", "pulses_per_rev": str(int(float(ppr))),
+        "method": "full-revolution pulse interval, once per revolution"})
+    payloads = schema.encode_fixed_records([t, omega, omega * 60.0 / (2.0 * np.pi)])
+    log_times = origin + np.round(t * 1e9).astype(np.int64)
+    return [(int(lt), channel_id, p) for lt, p in zip(log_times, payloads)]
+
+
+# ---------------------------------------------------------------------------- reading
+
+def read_recording(path: str | Path, *, start: float | None = None, stop: float | None = None,
+                   signals: list[str] | tuple[str, ...] | None = None) -> Recording:
+    """The recording in a washlab MCAP archive, whole or the samples with start <= t < stop.
+
+    start, stop: seconds on the recording's time base (the signals' t0 scale); signals:
+    the canonical signal names to read (default: all). Every CRC is checked; any
+    corruption, truncation or inconsistency raises RecordingError naming the file.
+    """
+    path = Path(path)
+    data = _read_verified(path)
+    try:
+        return _decode(path, data, start, stop, signals)
+    except RecordingError:
+        raise
+    except Exception as exc:  # the mcap library's errors on a damaged file
+        raise RecordingError(path, f"damaged archive ({type(exc).__name__}: {exc})") from None
+
+
+def _read_verified(path: Path) -> bytes:
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise RecordingError(path, f"cannot read the archive: {exc.strerror or exc}") from None
+    if len(data) < 2 * len(_MAGIC) + _FOOTER_SIZE or data[:8] != _MAGIC or data[-8:] != _MAGIC:
+        raise RecordingError(path, "not an MCAP file, or truncated (magic bytes missing)")
+    footer = len(data) - 8 - _FOOTER_SIZE
+    if data[footer] != _OP_FOOTER:
+        raise RecordingError(path, "damaged archive: no footer record")
+    _, summary_start, _, summary_crc = struct.unpack_from("<QQQI", data, footer + 1)
+    if not 8 + _DATA_END_SIZE <= summary_start <= footer:
+        raise RecordingError(path, "damaged archive: no summary section")
+    if summary_crc and zlib.crc32(data[summary_start:len(data) - 8 - 4]) != summary_crc:
+        raise RecordingError(path, "damaged archive: summary CRC mismatch")
+    data_end = summary_start - _DATA_END_SIZE
+    if data[data_end] != _OP_DATA_END:
+        raise RecordingError(path, "damaged archive: no data-end record")
+    (data_crc,) = struct.unpack_from("<I", data, data_end + 9)
+    if data_crc and zlib.crc32(data[:data_end]) != data_crc:
+        raise RecordingError(path, "damaged archive: data section CRC mismatch")
+    return data
+
+
+def _parse_record(record: dict[str, str]) -> dict[str, Any]:
+    encoded = set(filter(None, record.get("_json_keys", "").split(",")))
+    return {k: (json.loads(v) if k in encoded else v) for k, v in record.items() if k != "_json_keys"}
+
+
+def _reader(data: bytes):
+    return make_reader(io.BytesIO(data), validate_crcs=True)
+
+
+def _decode(path: Path, data: bytes, start, stop, wanted) -> Recording:
+    reader = _reader(data)
+    summary = reader.get_summary()
+    if summary is None:
+        raise RecordingError(path, "damaged archive: no summary section")
+    records = {m.name: _parse_record(m.metadata) for m in reader.iter_metadata()}
+    if "recording" not in records:
+        raise RecordingError(path, "not a washlab archive: no 'recording' metadata record")
+    metadata = records["recording"]
+    missing = [k for k in _REQUIRED_METADATA if k not in metadata]
+    if missing:
+        raise RecordingError(path, f"metadata record lacks {', '.join(missing)}")
+    conditions = records.get("conditions", {})
+    channels = {c.metadata["signal"]: c for c in summary.channels.values()
+                if "signal" in c.metadata and c.topic == f"/{c.metadata['signal']}"}
+    names = list(channels) if wanted is None else list(wanted)
+    for name in names:
+        if name not in channels:
+            raise RecordingError(path, f"no such signal; the archive has: {', '.join(channels)}",
+                                 channel=name)
+    origin = int(metadata.get("time_origin_ns", 0))
+    rates = {n: float(channels[n].metadata["sample_rate"]) for n in names}
+    lead = max((int(channels[n].metadata["block_samples"]) / rates[n] for n in names), default=0.0)
+    bounds = {}
+    if start is not None:   # a block starting before `start` may still hold samples after it
+        bounds["starting_at"] = max(0, origin + int(np.floor((start - lead) * 1e9)) - 1)
+    if stop is not None:
+        bounds["ending_before"] = max(0, origin + int(np.ceil(stop * 1e9)) + 1)
+    if "starting_at" in bounds and "ending_before" in bounds:
+        bounds["ending_before"] = max(bounds["ending_before"], bounds["starting_at"])
+    blocks: dict[str, list[tuple[int, np.ndarray]]] = {n: [] for n in names}
+    by_id = {channels[n].id: n for n in names}
+    for _, channel, message in reader.iter_messages(topics=[f"/{n}" for n in names],
+                                                    log_time_order=False, **bounds):
+        name = by_id[channel.id]
+        b_start, b_rate, b_unit, values = schema.decode_block(message.data)
+        meta = channel.metadata
+        if b_unit != meta["unit"] or b_rate != rates[name]:
+            raise RecordingError(path, "a block's unit or rate differs from the channel's",
+                                 channel=name)
+        index = int(round((b_start - float(meta["t0"])) * rates[name]))
+        blocks[name].append((index, values))
+    signals = {}
+    for name in names:
+        meta = channels[name].metadata
+        signals[name] = _assemble(path, name, meta, blocks[name], whole=not bounds).window(start, stop)
+    metadata["archive_path"] = str(path)
+    metadata["archive_sha256"] = hashlib.sha256(data).hexdigest()
+    return Recording(metadata["rig"], signals, conditions, metadata, metadata.get("name", path.stem))
+
+
+def _assemble(path: Path, name: str, meta: dict, blocks: list, whole: bool) -> Signal:
+    rate, t0 = float(meta["sample_rate"]), float(meta["t0"])
+    blocks.sort(key=lambda b: b[0])
+    expected = blocks[0][0] if blocks else 0
+    for index, values in blocks:
+        if index != expected:
+            raise RecordingError(path, f"samples {expected}..{index - 1} are missing", channel=name)
+        expected = index + values.size
+    if whole and expected != int(meta["samples"]):
+        raise RecordingError(path, f"{expected} samples found, the channel declares "
+                                   f"{meta['samples']}", channel=name)
+    values = np.concatenate([b[1] for b in blocks]) if blocks else np.empty(0)
+    first = blocks[0][0] if blocks else 0
+    return Signal(name, values, rate, meta["unit"], t0 + first / rate, meta.get("source_channel", ""),
+                  meta.get("sensor", ""))
+
+
+def read_speed(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """The archive's drum speed from the tachometer: (time s, rad/s); empty if none."""
+    rows = _fixed_topic(Path(path), "/speed", 3)
+    return rows[:, 0], rows[:, 1]
+
+
+def read_preview(path: str | Path, signal: str) -> dict[str, np.ndarray]:
+    """The preview of one signal: start_time, duration, min, mean, max per window."""
+    rows = _fixed_topic(Path(path), f"/preview/{signal}", 5)
+    return dict(zip(("start_time", "duration", "min", "mean", "max"), rows.T))
+
+
+def read_attachment(path: str | Path, name: str) -> bytes:
+    """One attachment ("channel_map.toml", "rig.json", "raw/<file>") of the archive."""
+    path = Path(path)
+    reader = _reader(_read_verified(path))
+    found = {a.name: a.data for a in reader.iter_attachments()}
+    if name not in found:
+        raise RecordingError(path, f"no attachment '{name}'; it has: {', '.join(found) or 'none'}")
+    return found[name]
+
+
+def _fixed_topic(path: Path, topic: str, n_fields: int) -> np.ndarray:
+    reader = _reader(_read_verified(path))
+    try:
+        payloads = [m.data for _, _, m in reader.iter_messages(topics=[topic])]
+        return schema.decode_fixed_records(payloads, n_fields)
+    except Exception as exc:
+        raise RecordingError(path, f"damaged archive ({type(exc).__name__}: {exc})") from None

@@ -1,0 +1,103 @@
+"""Channel maps: the shipped ones load, a foreign one converts, every mistake is named."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from washlab.rigs.channel_map import load_channel_map, parse_channel_map
+from washlab.rigs.errors import RecordingError
+from washlab.rigs.signals import RIGS
+
+MAPS = Path(__file__).resolve().parents[2] / "data" / "maps"
+
+FOREIGN = """
+rig = "strut"
+group = "Data"
+time = "Time_s"
+[signals.displacement]
+channel = "Stroke"
+unit = "in"
+[signals.force]
+channel = "Axial Load"
+unit = "kip"
+scale = -1.0           # this lab's load cell reads tension positive
+[conditions]
+excitation_amplitude = { property = "Amp", unit = "in" }
+excitation_frequency = { property = "Freq" }
+specimen = { property = "Part", default = "unknown" }
+"""
+
+
+@pytest.mark.parametrize("rig", list(RIGS))
+def test_shipped_maps_cover_every_required_signal(rig):
+    cmap = load_channel_map(MAPS / f"{rig}.toml", rig=rig)
+    assert set(RIGS[rig].required) <= set(cmap.signals)
+    assert cmap.text == (MAPS / f"{rig}.toml").read_text()
+
+
+def test_foreign_map_in_inch_and_kip():
+    cmap = parse_channel_map(FOREIGN, path="lab.toml", rig="strut")
+    disp, unit = cmap.signals["displacement"].to_si(np.array([1.0, -0.5]), None, expected_unit="m")
+    assert unit == "in" and np.array_equal(disp, np.array([0.0254, -0.0127]))
+    force, _ = cmap.signals["force"].to_si(np.array([2.0]), "kip", expected_unit="N")
+    assert force[0] == pytest.approx(-2 * 4448.2216152605, rel=1e-15)
+    cond = cmap.condition_values({"Amp": 0.5, "Freq": "12.5"})
+    assert cond == {"excitation_amplitude": pytest.approx(0.0127), "excitation_frequency": 12.5,
+                    "specimen": "unknown"}
+    assert cmap.time == "Time_s" and cmap.group == "Data"
+
+
+def test_file_unit_is_used_when_the_map_gives_none():
+    cmap = parse_channel_map(FOREIGN.replace('unit = "in"\n', "", 1))
+    values, unit = cmap.signals["displacement"].to_si(np.array([10.0]), "mm", expected_unit="m")
+    assert unit == "mm" and values[0] == pytest.approx(0.01)
+    with pytest.raises(RecordingError, match="channel 'Stroke': no unit"):
+        cmap.signals["displacement"].to_si(np.array([1.0]), "", path="f.tdms")
+    with pytest.raises(RecordingError, match="f.tdms: channel 'Stroke': unknown unit 'furlong'"):
+        cmap.signals["displacement"].to_si(np.array([1.0]), "furlong", path="f.tdms")
+    with pytest.raises(RecordingError, match="'N' is a N unit, but signal 'displacement' is in m"):
+        cmap.signals["displacement"].to_si(np.array([1.0]), "N", path="f.tdms", expected_unit="m")
+
+
+def test_map_and_file_disagreeing_on_the_unit_is_an_error():
+    cmap = parse_channel_map(FOREIGN)
+    with pytest.raises(RecordingError, match="file says unit 'mm' but the channel map says 'in'"):
+        cmap.signals["displacement"].to_si(np.array([1.0]), "mm", path="f.tdms", expected_unit="m")
+
+
+@pytest.mark.parametrize("edit, message", [
+    (('unit = "kip"', 'unit = "kips"'), "unknown unit 'kips'"),
+    (('unit = "kip"', 'unit = "mm"'), "unit 'mm' is a m unit, but 'force' is in N"),
+    (('channel = "Axial Load"', 'channel = "Stroke"'), "channel 'Stroke': mapped twice"),
+    (('[signals.force]\nchannel = "Axial Load"\nunit = "kip"\nscale = -1.0', ''),
+     "required strut signals not mapped: force"),
+    (('[signals.force]', '[signals.torque]'), "rig 'strut' has no signal 'torque'"),
+    (('scale = -1.0', 'scale = 0'), "scale must not be zero"),
+    (('scale = -1.0', 'sclae = -1.0'), "unknown key.*sclae"),
+    (('rig = "strut"', 'rig = "dryer"'), "'dryer' is not one of"),
+    (('Amp", unit = "in"', 'Amp", unit = "N"'), "unit 'N' is a N unit, but 'excitation_amplitude'"),
+    (('specimen = ', 'colour = '), "unknown condition"),
+    (('time = "Time_s"', 'time = "Stroke"'), "time channel is also mapped"),
+    (('group = "Data"', 'group = ['), "not valid TOML"),
+])
+def test_map_mistakes_name_the_file_and_entry(edit, message):
+    text = FOREIGN.replace(*edit)
+    assert text != FOREIGN
+    with pytest.raises(RecordingError, match=message) as err:
+        parse_channel_map(text, path="labmap.toml")
+    assert str(err.value).startswith("labmap.toml: ")
+
+
+def test_wrong_rig_and_missing_file(tmp_path):
+    with pytest.raises(RecordingError, match="for the strut rig, not foot"):
+        parse_channel_map(FOREIGN, rig="foot")
+    with pytest.raises(RecordingError, match="nothere.toml: cannot read"):
+        load_channel_map(tmp_path / "nothere.toml")
+
+
+def test_non_numeric_condition_is_named():
+    cmap = parse_channel_map(FOREIGN)
+    with pytest.raises(RecordingError, match="run.tdms: condition 'excitation_frequency'.*'fast'"):
+        cmap.condition_values({"Freq": "fast"}, path="run.tdms")
