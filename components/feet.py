@@ -1,0 +1,147 @@
+"""Rubber foot laws, Eq. (11)-(14).
+
+Vertical laws take the foot compression z (m, positive compressing the foot, measured from
+the unloaded foot) and its rate v (m/s) and return the vertical force (N, positive pushing
+the machine up). The lateral part, Eq. (11), is linear in both models; the foot rig loads
+only vertically, so a rig fit holds the lateral parameters.
+"""
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+
+_LATERAL = ("k_x", "k_y", "c_x", "c_y")
+
+
+def foot_lateral(x, y, vx, vy, *, k_x, k_y, c_x, c_y):
+    """Lateral foot force, Eq. (11): (F_x, F_y) = (k_x x + c_x vx, k_y y + c_y vy).
+
+    x, y: lateral deflections, m; vx, vy: m/s; k_x, k_y: N/m; c_x, c_y: N s/m. Returns N,
+    positive resisting a positive deflection.
+
+    >>> [float(f) for f in foot_lateral(0.001, 0.0, 0.0, 0.01, k_x=6.58e5, k_y=6.58e5,
+    ...                                  c_x=1680.0, c_y=1680.0)]
+    [658.0, 16.8]
+    """
+    return (k_x * np.asarray(x, dtype=float) + c_x * np.asarray(vx, dtype=float),
+            k_y * np.asarray(y, dtype=float) + c_y * np.asarray(vy, dtype=float))
+
+
+def foot_linear(z, v, *, k_z, c_z, k_x, k_y, c_x, c_y):
+    """Linear foot, vertical part of Eq. (11): F = k_z z + c_z v.
+
+    z: compression, m; v: m/s; k_z: N/m; c_z: N s/m. The lateral parameters belong to the
+    same model (see `foot_lateral`) and do not enter the vertical force. Returns N.
+
+    >>> float(foot_linear(2e-4, 0.01, k_z=9.87e5, c_z=2520.0, k_x=0, k_y=0, c_x=0, c_y=0))
+    222.6
+    """
+    return k_z * np.asarray(z, dtype=float) + c_z * np.asarray(v, dtype=float)
+
+
+def foot_stiffness(z, *, k0, k1, k2, k3):
+    """K(z) = k0 + k1 z + k2 z^2 + k3 z^3 of Eq. (14) (z in m; N/m, N/m^2, N/m^3, N/m^4)."""
+    z = np.asarray(z, dtype=float)
+    return k0 + z * (k1 + z * (k2 + z * k3))
+
+
+class MaxwellFoot:
+    """Nonlinear Maxwell foot, Eq. (12)-(14):
+
+        F = z K(z) + c0 v + c1 du/dt,   du/dt = (k4 / c1) (z - u)
+
+    K(z) the cubic of `foot_stiffness`; a Maxwell element (spring k4, N/m, in series with
+    a dashpot c1, N s/m) whose internal displacement is u; c0 (N s/m) a parallel dashpot.
+    The branch force is k4 (z - u) = c1 du/dt. At low frequency the branch relaxes and
+    F tends to the elastic curve z K(z); at high frequency it stiffens by k4.
+
+    Step interface: state (u,); `state_derivative` gives du/dt; `exact_update` advances u
+    exactly over a step in which z changes linearly (the branch is linear).
+
+    >>> law = MaxwellFoot()
+    >>> p = dict(k0=1.68e5, k1=0.0, k2=0.0, k3=0.0, k4=1.16e6, c1=2180.0, c0=0.0,
+    ...          k_x=0.0, k_y=0.0, c_x=0.0, c_y=0.0)
+    >>> float(law.force(law.initial_state(p, 1e-4), 1e-4, 0.0, p))   # branch unloaded
+    16.8
+    """
+
+    param_names = ("k0", "k1", "k2", "k3", "k4", "c1", "c0") + _LATERAL
+    state_names = ("u",)
+
+    # -- step interface
+    def initial_state(self, params: Mapping[str, float] | None = None, z: float = 0.0):
+        """u = z: the Maxwell branch carries no force."""
+        return np.array([float(z)])
+
+    def force(self, state, z, v, params: Mapping[str, float]):
+        elastic = z * foot_stiffness(z, k0=params["k0"], k1=params["k1"], k2=params["k2"],
+                                     k3=params["k3"])
+        return float(elastic + params["c0"] * v + params["k4"] * (z - state[0]))
+
+    def state_derivative(self, state, z, v, params: Mapping[str, float]):
+        return np.array([params["k4"] / params["c1"] * (z - state[0])])
+
+    def exact_update(self, state, z_old, z_new, dt, params: Mapping[str, float]):
+        """u after a step dt over which z goes linearly from z_old to z_new."""
+        tau = params["c1"] / params["k4"]
+        a = np.exp(-dt / tau)
+        w = a * (z_old - state[0]) + (z_new - z_old) / dt * tau * (1.0 - a)
+        return np.array([z_new - w])
+
+    # -- periodic steady state over one period
+    def periodic_force(self, z, v, dt, *, k0, k1, k2, k3, k4, c1, c0,
+                       k_x=0.0, k_y=0.0, c_x=0.0, c_y=0.0):
+        """Vertical force over one period of the periodic path z (..., N) sampled at the
+        uniform step dt (s, scalar or per batch row).
+
+        The branch deflection w = z - u obeys dw/dt = v - w / tau (tau = c1 / k4). With z
+        linear between samples each step is the exact affine map w -> a w + b
+        (a = exp(-dt / tau)); the periodic steady state is the fixed point of the period's
+        composed map, found exactly (no repetition needed) by a prefix composition.
+        """
+        z = np.asarray(z, dtype=float)
+        k4_, c1_ = np.broadcast_arrays(np.asarray(k4, dtype=float), np.asarray(c1, dtype=float))
+        # a branch without a spring carries no force; give it any finite relaxation time
+        tau = np.divide(c1_, k4_, out=np.ones(k4_.shape), where=(k4_ > 0) & (c1_ > 0))
+        batch = np.broadcast_shapes(z.shape[:-1], np.shape(tau), np.shape(dt))
+        z = np.broadcast_to(z, batch + z.shape[-1:])
+        tau = np.broadcast_to(tau, batch)[..., None]
+        h = np.broadcast_to(np.asarray(dt, dtype=float), batch)[..., None]
+        a = np.exp(-h / tau)
+        slope = (np.roll(z, -1, axis=-1) - z) / h
+        b = slope * tau * (1.0 - a)
+        w = maxwell_branch_periodic(np.broadcast_to(a, z.shape), b)
+        elastic = z * foot_stiffness(z, k0=_col(k0), k1=_col(k1), k2=_col(k2), k3=_col(k3))
+        return elastic + _col(c0) * np.asarray(v, dtype=float) + _col(k4) * w
+
+    __call__ = periodic_force
+
+
+def maxwell_branch_periodic(a, b):
+    """Periodic solution of w[i+1] = a[i] w[i] + b[i] (index wrapping), shape (..., N).
+
+    Affine maps compose as (a2, b2) o (a1, b1) = (a2 a1, a2 b1 + b2); inclusive prefix
+    compositions come from log2(N) vectorised doubling steps, and the period's fixed point
+    is w[0] = B / (1 - A) of the full composition.
+    """
+    A = np.array(a, dtype=float)
+    B = np.array(b, dtype=float)
+    N = A.shape[-1]
+    d = 1
+    while d < N:
+        new_A = A[..., d:] * A[..., :-d]
+        new_B = A[..., d:] * B[..., :-d] + B[..., d:]
+        A[..., d:] = new_A
+        B[..., d:] = new_B
+        d *= 2
+    w0 = B[..., -1:] / (1.0 - A[..., -1:])
+    # w[i] for i >= 1 is the prefix of steps 0..i-1 applied to w0
+    w = np.empty_like(B)
+    w[..., :1] = w0
+    w[..., 1:] = A[..., :-1] * w0 + B[..., :-1]
+    return w
+
+
+def _col(p):
+    return np.asarray(p, dtype=float)[..., None] if np.ndim(p) else float(p)
