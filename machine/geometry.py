@@ -423,7 +423,8 @@ class _Reader:
                 p, d = strut_line(s)
                 com = tuple(float(v) for v in p + fraction * d)
                 out[f"{part}_{s}"] = Body(f"{part}_{s}", template.mass, template.inertia, com,
-                                          axis_angles(d), template.source)
+                                          axis_angles(d), f"{template.source}; placed by "
+                                          "assumptions strut_parts_by_symmetry, strut_orientation")
         return out
 
     def _record(self, entry: dict, key: str, slots: bool) -> RecordEntry:
@@ -466,7 +467,7 @@ class _Reader:
         if not isinstance(errors, dict):
             self.fail(f"{where}.errors", "must be a table")
         try:
-            params = validate_component(family, model, params, units)
+            params, units = checked_component(family, model, params, units)
         except MachineInputError as exc:
             self.fail(where, str(exc))
         return RecordEntry(family, model, params, units, stderr, str(entry.get("source", "")),
@@ -478,6 +479,12 @@ def validate_component(family: str, model: str, params: Mapping[str, float],
     """The model's full SI parameter set, checked against its registry entry: the model
     must exist and every parameter be present, known, finite and (if units are given) in
     the registry's unit. MachineInputError otherwise."""
+    return checked_component(family, model, params, units)[0]
+
+
+def checked_component(family: str, model: str, params: Mapping[str, float],
+                      units: Mapping[str, str] | None = None) -> tuple[dict[str, float], dict[str, str]]:
+    """`validate_component`, also returning each parameter's SI unit from the registry."""
     from washlab.components.errors import ModelInputError
 
     try:
@@ -487,7 +494,7 @@ def validate_component(family: str, model: str, params: Mapping[str, float],
             raise
         warnings.warn("washlab.components.registry is missing: component parameters not "
                       "checked against the registry", stacklevel=2)
-        return {k: float(v) for k, v in params.items()}
+        return {k: float(v) for k, v in params.items()}, dict(units or {})
     try:
         spec = get_model(family, model)
         values = spec.check_values(params)
@@ -500,7 +507,7 @@ def validate_component(family: str, model: str, params: Mapping[str, float],
         if units is not None and p.name in units and not _unit_matches(units[p.name], p.unit):
             raise MachineInputError(f"model '{model}': parameter {p.name} is given in "
                                     f"'{units[p.name]}' but the model takes '{p.unit}'")
-    return values
+    return values, {p.name: p.unit for p in spec.params}
 
 
 def _unit_matches(given: str, expected: str) -> bool:
