@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import math
 import tomllib
-import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -486,15 +485,8 @@ def checked_component(family: str, model: str, params: Mapping[str, float],
                       units: Mapping[str, str] | None = None) -> tuple[dict[str, float], dict[str, str]]:
     """`validate_component`, also returning each parameter's SI unit from the registry."""
     from washlab.components.errors import ModelInputError
+    from washlab.components.registry import get_model
 
-    try:
-        from washlab.components.registry import get_model
-    except ModuleNotFoundError as exc:  # registry not committed yet: check what we can
-        if exc.name != "washlab.components.registry":
-            raise
-        warnings.warn("washlab.components.registry is missing: component parameters not "
-                      "checked against the registry", stacklevel=2)
-        return {k: float(v) for k, v in params.items()}, dict(units or {})
     try:
         spec = get_model(family, model)
         values = spec.check_values(params)
