@@ -1,0 +1,181 @@
+"""The three virtual test benches: foot rig, strut rig, bushing static rig.
+
+Each bench runs one experiment kinematically (the excitation imposes the displacement,
+the truth model answers with a force), applies the switched-on effects at their hooks and
+passes the result through its sensors. It returns the raw channels and file properties a
+LabVIEW rig would store (channel names and units of data/maps/<rig>.toml) and, kept
+apart, what the truth manifest needs (drawn offsets and drifts, preload compression).
+
+Sensor chains, per rig (SI). "Rather noisy" force signals (Sec. 4.1): the foot rig's piezo
+load cell has 3 N rms noise on a 10 kN range, the laser 1.5 um rms (speckle) on its 1 um
+steps.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from washlab.rigs.virtual.effects import Backlash, Crosstalk, FixtureResonance, Inertia
+from washlab.rigs.virtual.excitation import Kinematics, Periodic, Sweep
+from washlab.rigs.virtual.sensors import RATES, Sensor
+from washlab.rigs.virtual.truth import DEG, BushingTruth, FootTruth, StrutTruth
+from washlab.rigs.virtual.writers import RawChannel
+
+GROUP = "Measurement"
+
+SENSORS: dict[str, dict[str, Sensor]] = {
+    "foot": {
+        "displacement": Sensor("Laser_Displacement", "mm", full_scale=5e-3, resolution=1e-6,
+                               noise=1.5e-6, offset=3e-6, drift=0.05e-6,
+                               model="laser displacement sensor", serial="LD-1187"),
+        "force": Sensor("Load_Cell_Force", "N", full_scale=10_000.0, noise=3.0, offset=2.0,
+                        drift=0.05, model="piezo load cell PLC-10k", serial="PZ-20417"),
+    },
+    "strut": {
+        "displacement": Sensor("LVDT", "mm", full_scale=50e-3, noise=5e-6, offset=50e-6,
+                               drift=0.2e-6, model="LVDT +-50 mm", serial="LV-5532"),
+        "force": Sensor("Load_Cell", "N", full_scale=1_000.0, noise=0.4, offset=0.8,
+                        drift=0.005, model="strain-gauge load cell SG-1k", serial="SG-0981"),
+    },
+    "bushing": {
+        "angle": Sensor("Angle", "deg", full_scale=30 * DEG, resolution=0.01 * DEG,
+                        offset=0.02 * DEG, model="rotary encoder", serial="RE-3310"),
+        "torque": Sensor("Torque", "Nm", full_scale=200.0, noise=0.05, offset=0.2,
+                         drift=0.001, model="torque transducer TT-200", serial="TT-7745"),
+    },
+}
+
+
+@dataclass
+class BenchRun:
+    channels: list[RawChannel]
+    properties: dict                 # TDMS file properties (conditions, rig settings)
+    conditions: dict                 # the same conditions in SI, for the manifest
+    schedule: dict                   # excitation phase times (s)
+    realised: dict = field(default_factory=dict)   # drawn sensor errors, effect states
+
+
+def _measure(rig: str, true: dict[str, np.ndarray], rate: float,
+             rng: np.random.Generator) -> tuple[list[RawChannel], dict]:
+    channels, realised = [], {}
+    for signal, values in true.items():
+        sensor = SENSORS[rig][signal]
+        raw, drawn = sensor.measure(values, rate, rng)
+        channels.append(RawChannel(sensor.channel, raw, sensor.unit, rate))
+        realised[signal] = drawn
+    return channels, realised
+
+
+def _sensor_properties(rig: str, main: str) -> dict:
+    s = SENSORS[rig][main]
+    return {"Sensor_Model": s.model, "Sensor_Serial": s.serial}
+
+
+def _crosstalk(rig: str, hooks: dict, force: np.ndarray, disp: np.ndarray,
+               force_signal: str, disp_signal: str) -> np.ndarray:
+    ct: Crosstalk | None = hooks.get("crosstalk")
+    if ct is None:
+        return force
+    return ct.mix(force, SENSORS[rig][force_signal].full_scale, disp,
+                  SENSORS[rig][disp_signal].full_scale)
+
+
+def run_strut(*, truth: StrutTruth, frequency: float, amplitude: float, steady_periods: int,
+              ramp_periods: int, hold: float, specimen: str, hooks: dict,
+              rng: np.random.Generator) -> BenchRun:
+    """One strut experiment: a sine stroke of `amplitude` (m) at `frequency` (Hz)."""
+    rate = RATES["strut"]
+    exc = Periodic(frequency, amplitude, steady_periods, ramp_periods, ramp_periods,
+                   hold_before=hold, hold_after=hold)
+    kin = exc.sample(rate)
+    dt = kin.dt
+    link: Backlash | None = hooks.get("damper_link")
+    if link is not None:
+        y, vy, side = link.sponge(kin.x, kin.v)
+    else:
+        y, vy, side = kin.x, kin.v, None
+    mods = tuple(hooks.get("friction", ()))
+    damper = truth.damper_force(y, vy, dt, mods)
+    if side is not None:
+        damper = Backlash.transmitted(damper, side)
+    force = truth.spring_force(kin.x) + damper
+    inertia: Inertia | None = hooks.get("load_cell")
+    if inertia is not None:
+        force = inertia.load_cell(force, kin.a)
+    force = _crosstalk("strut", hooks, force, kin.x, "force", "displacement")
+    channels, realised = _measure("strut", {"displacement": kin.x, "force": force}, rate, rng)
+    for mod in mods:
+        if hasattr(mod, "temperature"):
+            realised["damper_temperature_rise_K"] = float(mod.temperature)
+    props = {
+        "Excitation_Frequency": float(frequency),
+        "Excitation_Amplitude": float(amplitude * 1e3),
+        "Installation_Length": float(truth.installation_length * 1e3),
+        "Specimen": specimen,
+        **_sensor_properties("strut", "force"),
+        **_profile(exc),
+    }
+    conditions = {"excitation_frequency": frequency, "excitation_amplitude": amplitude,
+                  "specimen": specimen}
+    return BenchRun(channels, props, conditions, kin.schedule, realised)
+
+
+def run_foot(*, truth: FootTruth, frequency: float, amplitude: float, preload: float,
+             steady_periods: int, ramp_periods: int, preload_time: float, hold: float,
+             specimen: str, hooks: dict, rng: np.random.Generator) -> BenchRun:
+    """One foot experiment: preload to `preload` (N), then a sine around it."""
+    rate = RATES["foot"]
+    z_pre = truth.compression_at(preload)
+    exc = Periodic(frequency, amplitude, steady_periods, ramp_periods, ramp_periods,
+                   offset=z_pre, preload_time=preload_time, hold_before=hold, hold_after=hold)
+    kin = exc.sample(rate)
+    fixture: FixtureResonance | None = hooks.get("fixture")
+    if fixture is not None:
+        _, force = fixture.specimen(truth, kin.x, kin.v, kin.dt)
+    else:
+        force = truth.force(kin.x, kin.v, kin.dt)
+    force = _crosstalk("foot", hooks, force, kin.x, "force", "displacement")
+    channels, realised = _measure("foot", {"displacement": kin.x, "force": force}, rate, rng)
+    realised["preload_compression_m"] = z_pre
+    props = {
+        "Excitation_Frequency": float(frequency),
+        "Excitation_Amplitude": float(amplitude * 1e3),
+        "Preload": float(preload),
+        "Specimen": specimen,
+        **_sensor_properties("foot", "force"),
+        **_profile(exc),
+        "Preload_Time": float(preload_time),
+    }
+    conditions = {"excitation_frequency": frequency, "excitation_amplitude": amplitude,
+                  "preload": preload, "specimen": specimen}
+    return BenchRun(channels, props, conditions, kin.schedule, realised)
+
+
+def run_bushing(*, truth: BushingTruth, bushing_type: str, axis: str, amplitude: float,
+                sweep_rate: float, cycles: int, hold: float, specimen: str, hooks: dict,
+                rng: np.random.Generator) -> BenchRun:
+    """One static sweep of `amplitude` (rad) at `sweep_rate` (rad/s) about one axis."""
+    rate = RATES["bushing"]
+    exc = Sweep(amplitude, sweep_rate, cycles, hold)
+    kin: Kinematics = exc.sample(rate)
+    torque = truth.torque(kin.x, kin.v, kin.dt)
+    torque = _crosstalk("bushing", hooks, torque, kin.x, "torque", "angle")
+    channels, realised = _measure("bushing", {"angle": kin.x, "torque": torque}, rate, rng)
+    props = {
+        "Bushing_Type": bushing_type,
+        "Bushing_Axis": axis,
+        "Specimen": specimen,
+        **_sensor_properties("bushing", "torque"),
+        "Sweep_Amplitude": float(amplitude / DEG),
+        "Sweep_Rate": float(sweep_rate / DEG),
+        "Sweep_Cycles": int(cycles),
+    }
+    conditions = {"bushing_type": bushing_type, "bushing_axis": axis, "specimen": specimen}
+    return BenchRun(channels, props, conditions, kin.schedule, realised)
+
+
+def _profile(exc: Periodic) -> dict:
+    """The test profile as the rig's operator program records it."""
+    return {"Ramp_In_Periods": int(exc.ramp_in_periods), "Steady_Periods": int(exc.steady_periods),
+            "Ramp_Out_Periods": int(exc.ramp_out_periods)}

@@ -1,0 +1,288 @@
+"""Campaigns: a TOML file in data/campaigns/ -> raw TDMS files + a separate truth manifest.
+
+A campaign names its seed, the start time of its first recording and, per rig, the
+specimen, the test profile and the list of experiments; optional `[<rig>.truth]` tables
+override truth-model parameters and `[[effects]]` tables switch effects on (see
+docs/virtual-lab.md for the format). `generate` runs every experiment on its bench and
+writes DIR/<rig>/<name>.tdms plus the truth manifest (JSON, outside the rig folders).
+The same campaign file gives byte-identical raw files and manifest: every random draw
+comes from a generator seeded by (seed, rig, experiment index), and all time stamps come
+from the campaign.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import tempfile
+import tomllib
+from dataclasses import dataclass
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from washlab.rigs.errors import RecordingError
+from washlab.rigs.virtual import benches
+from washlab.rigs.virtual.effects import EFFECTS, effect
+from washlab.rigs.virtual.sensors import RATES
+from washlab.rigs.virtual.truth import DEG, FootTruth, StrutTruth, bushing_truth
+from washlab.rigs.virtual.writers import write_tdms
+
+CAMPAIGN_DIR = Path(__file__).resolve().parents[2] / "data" / "campaigns"
+RIG_ORDER = ("strut", "foot", "bushing")
+TOP_KEYS = {"name", "seed", "start_time", "gap", "description", "effects", *RIG_ORDER}
+RIG_KEYS = {
+    "strut": {"specimen", "steady_periods", "ramp_periods", "hold", "experiments", "truth"},
+    "foot": {"specimen", "steady_periods", "ramp_periods", "hold", "preload", "preload_time",
+             "experiments", "truth"},
+    "bushing": {"specimen", "sweep_rate_deg_s", "cycles", "hold", "experiments", "truth"},
+}
+# what the rigs can do (Section 4.1); a campaign asking for more is refused
+LIMITS = {"strut": {"frequency_hz": (0.0, 30.0), "amplitude_mm": (0.0, 25.0)},
+          "foot": {"frequency_hz": (5.0, 200.0), "amplitude_mm": (0.0, 0.5)},
+          "bushing": {"amplitude_deg": (0.0, 25.0)}}
+
+
+@dataclass(frozen=True)
+class Campaign:
+    path: Path
+    name: str
+    seed: int
+    start_time: np.datetime64
+    gap: float
+    raw: dict[str, Any]
+    sha256: str
+
+
+def resolve(campaign: str | Path) -> Path:
+    """A campaign file path, or a name looked up in data/campaigns/."""
+    p = Path(campaign)
+    if p.suffix == ".toml" or p.exists():
+        if not p.is_file():
+            raise RecordingError(p, "campaign file not found")
+        return p
+    candidate = CAMPAIGN_DIR / f"{campaign}.toml"
+    if not candidate.is_file():
+        known = ", ".join(sorted(f.stem for f in CAMPAIGN_DIR.glob("*.toml")))
+        raise RecordingError(candidate, f"no campaign '{campaign}'; known campaigns: {known}")
+    return candidate
+
+
+def load_campaign(campaign: str | Path) -> Campaign:
+    path = resolve(campaign)
+    data = path.read_bytes()
+    try:
+        raw = tomllib.loads(data.decode("utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise RecordingError(path, f"not a valid TOML campaign: {exc}") from None
+    unknown = sorted(set(raw) - TOP_KEYS)
+    if unknown:
+        raise RecordingError(path, f"unknown campaign key(s) {', '.join(unknown)}; "
+                             f"valid: {', '.join(sorted(TOP_KEYS))}")
+    for key in ("name", "seed", "start_time"):
+        if key not in raw:
+            raise RecordingError(path, f"campaign lacks '{key}'")
+    if not isinstance(raw["seed"], int) or raw["seed"] < 0:
+        raise RecordingError(path, f"seed must be a non-negative integer, not {raw['seed']!r}")
+    try:
+        start = np.datetime64(str(raw["start_time"]).replace("Z", ""), "us")
+    except ValueError:
+        raise RecordingError(path, f"start_time '{raw['start_time']}' is not an ISO time") from None
+    if not any(r in raw for r in RIG_ORDER):
+        raise RecordingError(path, f"campaign has no rig table ({', '.join(RIG_ORDER)})")
+    for rig in RIG_ORDER:
+        if rig in raw:
+            extra = sorted(set(raw[rig]) - RIG_KEYS[rig])
+            if extra:
+                raise RecordingError(path, f"[{rig}]: unknown key(s) {', '.join(extra)}; "
+                                     f"valid: {', '.join(sorted(RIG_KEYS[rig]))}")
+            if not raw[rig].get("experiments"):
+                raise RecordingError(path, f"[{rig}] has no experiments")
+    return Campaign(path, str(raw["name"]), int(raw["seed"]), start,
+                    float(raw.get("gap", 60.0)), raw, hashlib.sha256(data).hexdigest())
+
+
+def _truth(cmp: Campaign, rig: str, cls):
+    overrides = dict(cmp.raw[rig].get("truth", {}))
+    fields = {f.name for f in dataclasses.fields(cls)}
+    bad = sorted(set(overrides) - fields)
+    if bad:
+        raise RecordingError(cmp.path, f"[{rig}.truth]: unknown parameter(s) {', '.join(bad)}; "
+                             f"valid: {', '.join(sorted(fields))}")
+    return {k: tuple(v) if isinstance(v, list) else v for k, v in overrides.items()}
+
+
+def _effects(cmp: Campaign) -> list[dict]:
+    """The switched-on effects: [{"name", "rigs", "params"}], validated."""
+    out = []
+    for i, table in enumerate(cmp.raw.get("effects", [])):
+        where = f"{cmp.path} [[effects]] #{i + 1}"
+        if "name" not in table:
+            raise RecordingError(cmp.path, f"[[effects]] #{i + 1} lacks 'name'")
+        spec = effect(table["name"], where)
+        rigs = tuple(table.get("rigs", spec.rigs))
+        wrong = sorted(set(rigs) - set(spec.rigs))
+        if wrong:
+            raise RecordingError(where, f"effect '{spec.name}' acts on {', '.join(spec.rigs)}, "
+                                 f"not on {', '.join(wrong)}")
+        given = {k: v for k, v in table.items() if k not in ("name", "rigs")}
+        out.append({"name": spec.name, "rigs": list(rigs), "params": spec.resolve(given, where),
+                    "doc": spec.doc})
+    return out
+
+
+def _hooks(active: list[dict], rig: str) -> dict:
+    hooks: dict[str, Any] = {}
+    for item in active:
+        if rig not in item["rigs"]:
+            continue
+        spec = EFFECTS[item["name"]]
+        obj = spec.build(item["params"])
+        if spec.hook == "friction":
+            hooks.setdefault("friction", []).append(obj)
+        else:
+            hooks[spec.hook] = obj
+    return hooks
+
+
+def _check(cmp: Campaign, rig: str, i: int, exp: dict, keys: tuple[str, ...]) -> None:
+    for key in keys:
+        if key not in exp:
+            raise RecordingError(cmp.path, f"[{rig}] experiment #{i + 1} lacks '{key}'")
+    for key, (lo, hi) in LIMITS[rig].items():
+        value = float(exp[key]) if key in exp else None
+        if value is not None and not (value > 0 and lo <= value <= hi):
+            raise RecordingError(cmp.path, f"[{rig}] experiment #{i + 1}: {key} = {exp[key]} "
+                                 f"outside what the rig can do (0 < value, [{lo}, {hi}])")
+
+
+def _run(cmp: Campaign, rig: str, i: int, exp: dict, hooks: dict, rng) -> tuple[str, benches.BenchRun]:
+    cfg = cmp.raw[rig]
+    specimen = str(cfg.get("specimen", f"{rig}-1"))
+    if rig == "strut":
+        _check(cmp, rig, i, exp, ("amplitude_mm", "frequency_hz"))
+        f, a = float(exp["frequency_hz"]), float(exp["amplitude_mm"]) * 1e-3
+        run = benches.run_strut(
+            truth=StrutTruth(**_truth(cmp, rig, StrutTruth)), frequency=f, amplitude=a,
+            steady_periods=int(exp.get("steady_periods", cfg.get("steady_periods", 30))),
+            ramp_periods=int(cfg.get("ramp_periods", 3)), hold=float(cfg.get("hold", 0.25)),
+            specimen=specimen, hooks=hooks, rng=rng)
+        return f"strut_{i + 1:02d}_{a * 1e3:g}mm_{f:g}Hz", run
+    if rig == "foot":
+        _check(cmp, rig, i, exp, ("amplitude_mm", "frequency_hz"))
+        f, a = float(exp["frequency_hz"]), float(exp["amplitude_mm"]) * 1e-3
+        run = benches.run_foot(
+            truth=FootTruth(**_truth(cmp, rig, FootTruth)), frequency=f, amplitude=a,
+            preload=float(exp.get("preload", cfg.get("preload", 180.0))),
+            steady_periods=int(exp.get("steady_periods", cfg.get("steady_periods", 30))),
+            ramp_periods=int(cfg.get("ramp_periods", 3)),
+            preload_time=float(cfg.get("preload_time", 0.5)), hold=float(cfg.get("hold", 0.2)),
+            specimen=specimen, hooks=hooks, rng=rng)
+        return f"foot_{i + 1:02d}_{a * 1e3:g}mm_{f:g}Hz", run
+    _check(cmp, rig, i, exp, ("type", "axis", "amplitude_deg"))
+    try:
+        truth = bushing_truth(str(exp["type"]), str(exp["axis"]),
+                              **_truth(cmp, rig, benches.BushingTruth))
+    except KeyError as exc:
+        raise RecordingError(cmp.path, f"[bushing] experiment #{i + 1}: {exc.args[0]}") from None
+    run = benches.run_bushing(
+        truth=truth, bushing_type=str(exp["type"]), axis=str(exp["axis"]),
+        amplitude=float(exp["amplitude_deg"]) * DEG,
+        sweep_rate=float(cfg.get("sweep_rate_deg_s", 2.0)) * DEG,
+        cycles=int(cfg.get("cycles", 3)), hold=float(cfg.get("hold", 1.0)),
+        specimen=f"{specimen}-{exp['type']}", hooks=hooks, rng=rng)
+    return f"bushing_{i + 1:02d}_{exp['type']}_{str(exp['axis']).rstrip(chr(39))}", run
+
+
+def generate(campaign: str | Path, out_dir: str | Path, *, truth_path: str | Path | None = None,
+             progress: bool = True) -> dict:
+    """Run a campaign: raw files in out_dir/<rig>/, the manifest at truth_path.
+
+    truth_path defaults to out_dir/<campaign name>.truth.json. Returns the summary."""
+    cmp = load_campaign(campaign)
+    out_dir = Path(out_dir)
+    truth_path = Path(truth_path) if truth_path else out_dir / f"{cmp.name}.truth.json"
+    active = _effects(cmp)
+    todo = [(rig, i, exp) for rig in RIG_ORDER if rig in cmp.raw
+            for i, exp in enumerate(cmp.raw[rig]["experiments"])]
+    for rig, i, exp in todo:       # validate everything before writing anything
+        if rig == "bushing":
+            _check(cmp, rig, i, exp, ("type", "axis", "amplitude_deg"))
+        else:
+            _check(cmp, rig, i, exp, ("amplitude_mm", "frequency_hz"))
+    recordings, clock = [], {rig: cmp.start_time for rig in RIG_ORDER}
+    truth_models: dict[str, Any] = {}
+    total_bytes = 0
+    for rig, i, exp in tqdm(todo, desc=f"lab {cmp.name}", unit="rec", disable=not progress,
+                            file=None):
+        rng = np.random.default_rng([cmp.seed, RIG_ORDER.index(rig), i])
+        name, run = _run(cmp, rig, i, exp, _hooks(active, rig), rng)
+        path = write_tdms(out_dir / rig / f"{name}.tdms", group=benches.GROUP,
+                          channels=run.channels, start_time=clock[rig],
+                          file_properties={"name": name, **run.properties})
+        digest = hashlib.sha256(path.read_bytes()).hexdigest()
+        total_bytes += path.stat().st_size
+        recordings.append({
+            "file": path.relative_to(out_dir).as_posix(), "sha256": digest, "rig": rig,
+            "wf_start_time": str(clock[rig]), "conditions": run.conditions,
+            "schedule": run.schedule, "realised": run.realised,
+            "effects": [e["name"] for e in active if rig in e["rigs"]]})
+        duration = run.channels[0].values.size / run.channels[0].rate
+        clock[rig] = clock[rig] + np.timedelta64(int(round((duration + cmp.gap) * 1e6)), "us")
+        truth_models.setdefault(rig, {})
+        key = name if rig == "bushing" else "specimen"
+        truth_models[rig][key] = _truth_manifest(cmp, rig, exp)
+    manifest = {
+        "campaign": cmp.name, "campaign_sha256": cmp.sha256, "seed": cmp.seed,
+        "washlab_version": _version(), "truth_models": truth_models, "effects": active,
+        "sensors": {rig: {sig: s.manifest() for sig, s in benches.SENSORS[rig].items()}
+                    for rig in RIG_ORDER if rig in cmp.raw},
+        "rates": {rig: RATES[rig] for rig in RIG_ORDER if rig in cmp.raw},
+        "recordings": recordings,
+    }
+    _write_json(truth_path, manifest)
+    counts = {rig: sum(r["rig"] == rig for r in recordings) for rig in RIG_ORDER}
+    return {"campaign": cmp.name, "seed": cmp.seed, "out": str(out_dir),
+            "truth": str(truth_path), "recordings": counts, "files": len(recordings),
+            "bytes": total_bytes, "effects": [e["name"] for e in active]}
+
+
+def _truth_manifest(cmp: Campaign, rig: str, exp: dict) -> dict:
+    if rig == "strut":
+        return StrutTruth(**_truth(cmp, rig, StrutTruth)).manifest()
+    if rig == "foot":
+        return FootTruth(**_truth(cmp, rig, FootTruth)).manifest()
+    return bushing_truth(str(exp["type"]), str(exp["axis"]),
+                         **_truth(cmp, rig, benches.BushingTruth)).manifest()
+
+
+def _version() -> str:
+    try:
+        return metadata.version("washlab")
+    except metadata.PackageNotFoundError:
+        return "unknown"
+
+
+def _write_json(path: Path, obj: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            json.dump(obj, fh, indent=1, sort_keys=True, default=_json_default)
+            fh.write("\n")
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _json_default(obj):
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")

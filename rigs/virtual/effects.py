@@ -1,0 +1,268 @@
+"""The registry of optional effects a campaign can switch on (`[[effects]]` tables).
+
+Each effect is physical: it changes what the rig does or what its sensors see, the way the
+named mechanism would. None is on by default; the default campaign is clean. Which effects
+were on, with their parameters, goes into the truth manifest only, never into a raw file.
+
+| name | rigs | where it acts |
+|---|---|---|
+| breakaway | strut | static friction above kinetic on each friction element after it sticks (velocity reversal): a force overshoot at reversal |
+| backlash | strut | free play between the piston and the friction sponge: a dead zone at reversal where the damper transmits no force |
+| inertia | strut | a moving mass between the actuator and the load cell's sensing side: the load cell reads F + m zddot |
+| warmup | strut | the damper heats with the power it dissipates; friction and grease viscosity fall with temperature over a test |
+| fixture_resonance | foot | a lightly damped mode of the fixture between the actuator (where the laser looks) and the foot |
+| crosstalk | foot, strut, bushing | multiplexed-ADC ghosting: the force (torque) channel picks up a fraction of the displacement (angle) channel's voltage |
+
+`EFFECTS[name].build(params)` returns an object used at its hook (see `benches.py`).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import numpy as np
+
+from washlab.rigs.errors import RecordingError
+
+
+@dataclass(frozen=True)
+class EffectParam:
+    name: str
+    unit: str
+    default: float
+    lower: float
+    upper: float
+    doc: str
+
+
+@dataclass(frozen=True)
+class EffectSpec:
+    name: str
+    rigs: tuple[str, ...]
+    hook: str                # "friction", "damper_link", "load_cell", "fixture", "crosstalk"
+    doc: str
+    params: tuple[EffectParam, ...]
+    build: Callable[[dict[str, float]], Any]
+
+    def resolve(self, given: dict[str, Any], where: str) -> dict[str, float]:
+        """Defaults overridden by `given`; unknown names or values out of range refused."""
+        names = {p.name for p in self.params}
+        unknown = sorted(set(given) - names)
+        if unknown:
+            raise RecordingError(where, f"effect '{self.name}' has no parameter(s) "
+                                 f"{', '.join(unknown)}; its parameters are: "
+                                 f"{', '.join(p.name for p in self.params)}")
+        out = {}
+        for p in self.params:
+            value = float(given.get(p.name, p.default))
+            if not p.lower <= value <= p.upper:
+                raise RecordingError(where, f"effect '{self.name}': {p.name} = {value} {p.unit} "
+                                     f"outside [{p.lower}, {p.upper}]")
+            out[p.name] = value
+        return out
+
+
+# ---------------------------------------------------------------- friction modifiers
+class Breakaway:
+    """Static friction (1 + excess) x kinetic on an element that stuck, decaying to the
+    kinetic value over `slip_distance` of slip after it breaks away."""
+
+    def __init__(self, excess: float, slip_distance: float):
+        self.excess, self.slip_distance = excess, slip_distance
+
+    def reset(self, n_elements: int) -> None:
+        self._slipped = np.zeros(n_elements)
+
+    def friction_scale(self, stuck: np.ndarray, slip: np.ndarray) -> np.ndarray:
+        self._slipped = np.where(stuck, 0.0, self._slipped + slip)
+        return 1.0 + self.excess * np.exp(-self._slipped / self.slip_distance)
+
+    def viscous_scale(self) -> float:
+        return 1.0
+
+    def dissipate(self, power: float, dt: float) -> None:
+        pass
+
+
+class WarmUp:
+    """Lumped thermal model of the damper: C dT/dt = P - T/R (T above ambient); slip
+    forces scale by 1 - alpha_f T and the grease term by 1 - alpha_v T."""
+
+    def __init__(self, heat_capacity: float, thermal_resistance: float,
+                 friction_coefficient: float, viscous_coefficient: float):
+        self.C, self.R = heat_capacity, thermal_resistance
+        self.alpha_f, self.alpha_v = friction_coefficient, viscous_coefficient
+
+    def reset(self, n_elements: int) -> None:
+        self.temperature = 0.0
+        self.history: list[float] = []
+
+    def friction_scale(self, stuck, slip) -> float:
+        return max(0.1, 1.0 - self.alpha_f * self.temperature)
+
+    def viscous_scale(self) -> float:
+        return max(0.1, 1.0 - self.alpha_v * self.temperature)
+
+    def dissipate(self, power: float, dt: float) -> None:
+        self.temperature += dt * (power - self.temperature / self.R) / self.C
+        self.history.append(self.temperature)
+
+
+# ---------------------------------------------------------------- damper link (backlash)
+class Backlash:
+    """Free play of total width `play` between the piston and the friction sponge.
+
+    The sponge follows the piston through a play operator; while the piston crosses the
+    gap the sponge stands still and, pushed by nothing, transmits no force (friction and
+    grease forces both act on the sponge). Re-engaged from the other side, the piston can
+    only push, so the transmitted force is the damper force where it has the sign of the
+    push and zero until the sponge's stuck elements have unloaded."""
+
+    def __init__(self, play: float):
+        self.half = 0.5 * play
+
+    def sponge(self, x: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(sponge position, sponge velocity, contact side: +1 pushing, -1 pulling, 0 gap)."""
+        y = np.empty_like(x)
+        side = np.zeros(x.size)
+        pos = x[0]
+        for i, xi in enumerate(x):
+            if xi - pos > self.half:
+                pos, side[i] = xi - self.half, 1.0
+            elif pos - xi > self.half:
+                pos, side[i] = xi + self.half, -1.0
+            y[i] = pos
+        return y, np.where(side != 0, v, 0.0), side
+
+    @staticmethod
+    def transmitted(force: np.ndarray, side: np.ndarray) -> np.ndarray:
+        return np.where(side > 0, np.maximum(force, 0.0),
+                        np.where(side < 0, np.minimum(force, 0.0), 0.0))
+
+
+# ---------------------------------------------------------------- load cell (inertia)
+class Inertia:
+    """Mass between the actuator and the specimen on the load cell's sensing side: the
+    load cell reads the specimen force plus m times the imposed acceleration."""
+
+    def __init__(self, mass: float):
+        self.mass = mass
+
+    def load_cell(self, force: np.ndarray, acceleration: np.ndarray) -> np.ndarray:
+        return force + self.mass * acceleration
+
+
+# ---------------------------------------------------------------- fixture resonance
+class FixtureResonance:
+    """A fixture mass m on a fixture stiffness k_f (natural frequency f_n with the
+    specimen removed, damping ratio zeta) between the actuator and the foot.
+
+    The laser looks at the actuator plate; the foot sees the fixture mass position z:
+    m z'' = k_f (x - z) + c_f (x' - z') - F_foot(z, z'), integrated with `substeps`
+    symplectic-Euler steps per sample, the actuator interpolated linearly. The load cell
+    under the foot reads F_foot."""
+
+    def __init__(self, mass: float, natural_frequency: float, damping_ratio: float,
+                 substeps: float):
+        self.m = mass
+        w = 2.0 * np.pi * natural_frequency
+        self.k = mass * w ** 2
+        self.c = 2.0 * damping_ratio * mass * w
+        self.substeps = int(substeps)
+
+    def specimen(self, law, x: np.ndarray, v: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """(foot compression z, foot force) for the actuator motion x, v."""
+        n = self.substeps
+        h = dt / n
+        stepper = law.stepper(h, float(x[0]))
+        z, zd = float(x[0]), float(v[0])
+        z_out, f_out = np.empty(x.size), np.empty(x.size)
+        force = float(law.elastic_force(z))
+        # start in static equilibrium of fixture + foot at x[0]
+        z -= force / self.k
+        for i in range(x.size):
+            x0, x1 = (x[i - 1], x[i]) if i else (x[0], x[0])
+            v0, v1 = (v[i - 1], v[i]) if i else (v[0], v[0])
+            for j in range(1, n + 1):
+                s = j / n
+                xa, va = x0 + (x1 - x0) * s, v0 + (v1 - v0) * s
+                acc = (self.k * (xa - z) + self.c * (va - zd) - force) / self.m
+                zd += h * acc
+                z += h * zd
+                force = stepper.step(z, zd)
+            z_out[i], f_out[i] = z, force
+        return z_out, f_out
+
+
+# ---------------------------------------------------------------- crosstalk
+class Crosstalk:
+    """The force channel reads V_F + fraction V_x: a fraction of the displacement channel's
+    voltage (each channel scaled to +-10 V at its full scale) leaks into it."""
+
+    def __init__(self, fraction: float):
+        self.fraction = fraction
+
+    def mix(self, force: np.ndarray, force_full_scale: float, displacement: np.ndarray,
+            displacement_full_scale: float) -> np.ndarray:
+        return force + self.fraction * force_full_scale * displacement / displacement_full_scale
+
+
+EFFECTS: dict[str, EffectSpec] = {spec.name: spec for spec in (
+    EffectSpec(
+        "breakaway", ("strut",), "friction",
+        "Damper breakaway at velocity reversal: a stuck friction element holds up to "
+        "(1 + excess) times its kinetic slip force, falling back over slip_distance of "
+        "sliding. Gives the overshoot after reversal the paper mentions (Sec. 3.1).",
+        (EffectParam("excess", "1", 0.4, 0.0, 3.0, "static over kinetic friction, minus 1"),
+         EffectParam("slip_distance", "m", 2e-4, 1e-6, 1e-2, "slip over which the excess decays")),
+        lambda p: Breakaway(p["excess"], p["slip_distance"])),
+    EffectSpec(
+        "backlash", ("strut",), "damper_link",
+        "Free play between piston and friction sponge: a dead zone of total width `play` "
+        "at each reversal where the damper transmits no force (the spring still does).",
+        (EffectParam("play", "m", 0.6e-3, 0.0, 5e-3, "total free travel"),),
+        lambda p: Backlash(p["play"])),
+    EffectSpec(
+        "inertia", ("strut",), "load_cell",
+        "Moving mass (clevis, adapter, rod end) between actuator and specimen on the load "
+        "cell's sensing side: the load cell reads F + m zddot, growing with frequency "
+        "squared.",
+        (EffectParam("mass", "kg", 0.8, 0.0, 20.0, "moving mass"),),
+        lambda p: Inertia(p["mass"])),
+    EffectSpec(
+        "warmup", ("strut",), "friction",
+        "Warm-up of the damper over a test: C dT/dt = P - T/R from the dissipated power P; "
+        "slip forces fall by friction_coefficient and the grease term by "
+        "viscous_coefficient per kelvin.",
+        (EffectParam("heat_capacity", "J/K", 40.0, 1.0, 1e4, "sponge, grease and cylinder"),
+         EffectParam("thermal_resistance", "K/W", 1.5, 0.01, 100.0, "to ambient"),
+         EffectParam("friction_coefficient", "1/K", 0.01, 0.0, 0.1, "relative slip-force loss"),
+         EffectParam("viscous_coefficient", "1/K", 0.02, 0.0, 0.1, "relative grease-term loss")),
+        lambda p: WarmUp(p["heat_capacity"], p["thermal_resistance"],
+                         p["friction_coefficient"], p["viscous_coefficient"])),
+    EffectSpec(
+        "fixture_resonance", ("foot",), "fixture",
+        "A lightly damped fixture mode between the actuator (laser target) and the foot; "
+        "near and above natural_frequency / 3 the laser no longer sees the foot's "
+        "compression.",
+        (EffectParam("mass", "kg", 1.5, 0.01, 50.0, "fixture mass"),
+         EffectParam("natural_frequency", "Hz", 700.0, 50.0, 5000.0, "fixture alone on its stiffness"),
+         EffectParam("damping_ratio", "1", 0.02, 0.0, 1.0, "of the fixture mode"),
+         EffectParam("substeps", "1", 16, 4, 64, "integration steps per sample")),
+        lambda p: FixtureResonance(p["mass"], p["natural_frequency"], p["damping_ratio"],
+                                   p["substeps"])),
+    EffectSpec(
+        "crosstalk", ("foot", "strut", "bushing"), "crosstalk",
+        "Multiplexed-ADC ghosting: the force (torque) channel carries `fraction` of the "
+        "displacement (angle) channel's voltage.",
+        (EffectParam("fraction", "1", 0.003, -0.1, 0.1, "voltage fraction"),),
+        lambda p: Crosstalk(p["fraction"])),
+)}
+
+
+def effect(name: str, where: str = "") -> EffectSpec:
+    try:
+        return EFFECTS[name]
+    except KeyError:
+        raise RecordingError(where or None, f"unknown effect '{name}'; valid effects: "
+                             f"{', '.join(EFFECTS)}") from None

@@ -1,0 +1,140 @@
+"""Figures of the virtual lab's raw data, to hold against the paper's Fig. 10, 12 and 18.
+
+Reads the raw TDMS files with npTDMS and the channel maps of data/maps (what ingest will
+do properly), cuts the steady part given by the campaign's schedule (from the generator's
+manifest) and averages over the steady periods on a phase grid (a plain bin average: the
+averaging stage does this properly). For documentation only; no stage reads these.
+"""
+from __future__ import annotations
+
+import json
+import tomllib
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from nptdms import TdmsFile  # noqa: E402
+
+from washlab.rigs import units  # noqa: E402
+
+MAPS = Path(__file__).resolve().parents[2] / "data" / "maps"
+
+
+def read_raw(path: Path, rig: str) -> dict[str, np.ndarray]:
+    """Canonical signals (SI) of one raw file via data/maps/<rig>.toml, plus 'rate'."""
+    cmap = tomllib.loads((MAPS / f"{rig}.toml").read_text())
+    f = TdmsFile.read(path)
+    group = f[cmap["group"]]
+    out = {}
+    for signal, spec in cmap["signals"].items():
+        ch = group[spec["channel"]]
+        out[signal] = units.to_si(ch[:], ch.properties.get("unit_string", spec.get("unit", "")))
+        out["rate"] = 1.0 / float(ch.properties["wf_increment"])
+    out["properties"] = dict(f.properties)
+    return out
+
+
+def phase_average(x: np.ndarray, f: np.ndarray, rate: float, frequency: float,
+                  start: float, stop: float, bins: int = 200):
+    """Steady part [start, stop) s: raw (x, f) and bin averages over the phase grid."""
+    t = np.arange(x.size) / rate
+    keep = (t >= start) & (t < stop)
+    bins = max(8, min(bins, int(rate / frequency) // 2))
+    phase = np.mod((t[keep] - start) * frequency, 1.0)
+    idx = np.minimum((phase * bins).astype(int), bins - 1)
+    count = np.bincount(idx, minlength=bins)
+    xa = np.bincount(idx, x[keep], minlength=bins) / count
+    fa = np.bincount(idx, f[keep], minlength=bins) / count
+    return x[keep], f[keep], np.append(xa, xa[0]), np.append(fa, fa[0])
+
+
+def _recordings(raw_dir: Path, manifest: dict, rig: str):
+    for rec in manifest["recordings"]:
+        if rec["rig"] == rig:
+            yield rec, read_raw(raw_dir / rec["file"], rig)
+
+
+def strut_figure(raw_dir: Path, manifest_path: Path, out: Path, *,
+                 amplitude: float = 5e-3) -> Path:
+    """Fig. 12-like: (a) one stroke amplitude (m) at several frequencies, (b) several
+    strokes at the lowest frequencies."""
+    manifest = json.loads(Path(manifest_path).read_text())
+    recs = list(_recordings(Path(raw_dir), manifest, "strut"))
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.5), sharey=True)
+    amps = [r["conditions"]["excitation_amplitude"] for r, _ in recs]
+    a_ref = amplitude if np.any(np.isclose(amps, amplitude)) else _most_common(amps)
+    f_sets = sorted({r["conditions"]["excitation_frequency"] for r, _ in recs})
+    panel_b = [r for r, _ in recs if r["conditions"]["excitation_frequency"] in f_sets[:3]]
+    for (rec, sig) in recs:
+        c = rec["conditions"]
+        in_a = np.isclose(c["excitation_amplitude"], a_ref)
+        in_b = rec in panel_b
+        if not (in_a or in_b):
+            continue
+        sch = rec["schedule"]
+        _, _, xa, fa = phase_average(sig["displacement"], sig["force"], sig["rate"],
+                                     c["excitation_frequency"], sch["steady_start"],
+                                     sch["steady_end"])
+        label = f"{c['excitation_frequency']:g} Hz, {c['excitation_amplitude'] * 1e3:g} mm"
+        for ax, on in ((axes[0], in_a), (axes[1], in_b)):
+            if on:
+                ax.plot(xa * 1e3, fa, label=label)
+    axes[0].set_title(f"a) stroke amplitude {a_ref * 1e3:g} mm, varying frequency")
+    axes[1].set_title("b) varying stroke, low frequencies")
+    for ax in axes:
+        ax.set_xlabel("strut compression from mid position [mm]")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    axes[0].set_ylabel("strut force [N] (spring + damper)")
+    fig.suptitle("Virtual strut rig, default campaign: averaged steady loops (cf. paper Fig. 12, 16, 17)")
+    fig.tight_layout()
+    return _save(fig, out)
+
+
+def foot_figure(raw_dir: Path, manifest_path: Path, out: Path, *,
+                amplitude: float = 0.1e-3) -> Path:
+    """Fig. 10-like: (a) unaveraged and averaged data, (b) averaged loops of one amplitude
+    (m) at several frequencies."""
+    manifest = json.loads(Path(manifest_path).read_text())
+    recs = list(_recordings(Path(raw_dir), manifest, "foot"))
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.5))
+    pick = min(recs, key=lambda rs: (abs(rs[0]["conditions"]["excitation_frequency"] - 50.0),
+                                     -rs[0]["conditions"]["excitation_amplitude"]))
+    for rec, sig in recs:
+        c = rec["conditions"]
+        sch = rec["schedule"]
+        xr, fr, xa, fa = phase_average(sig["displacement"], sig["force"], sig["rate"],
+                                       c["excitation_frequency"], sch["steady_start"],
+                                       sch["steady_end"])
+        label = f"{c['excitation_frequency']:g} Hz, {c['excitation_amplitude'] * 1e3:g} mm"
+        if rec is pick[0]:
+            axes[0].plot(xr * 1e3, fr, ".", ms=1, color="0.6", label="unaveraged")
+            axes[0].plot(xa * 1e3, fa, "k-", lw=1.5, label=f"averaged ({label})")
+        if np.isclose(c["excitation_amplitude"], amplitude):
+            axes[1].plot(xa * 1e3, fa, label=label)
+    axes[0].set_title("a) unaveraged and averaged data")
+    axes[1].set_title(f"b) averaged data, amplitude {amplitude * 1e3:g} mm, varying frequency")
+    for ax in axes:
+        ax.set_xlabel("foot compression [mm]")
+        ax.set_ylabel("foot force [N] (preload included)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.suptitle("Virtual foot rig, default campaign, preload 180 N (cf. paper Fig. 10, 18)")
+    fig.tight_layout()
+    return _save(fig, out)
+
+
+def _most_common(values):
+    vals, counts = np.unique(np.round(values, 9), return_counts=True)
+    return float(vals[np.argmax(counts)])
+
+
+def _save(fig, out: Path) -> Path:
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
