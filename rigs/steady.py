@@ -1,0 +1,363 @@
+"""Steady-state detection and period estimation for periodically excited rigs.
+
+The rigs drive a specimen periodically (foot and strut rigs at a declared excitation
+frequency; the bushing static rig with a slow periodic angle sweep) and record a ramp-in,
+a steady part, a ramp-out and sometimes a settling stretch. This module finds the steady
+part and the exact period, working on the displacement (the kinematic excitation):
+
+1. A coarse frequency: the strongest spectral line of the displacement within
+   `DECLARED_SEARCH` of the declared excitation frequency, or anywhere if none is declared.
+2. Block fits: in consecutive one-period blocks, least squares of displacement and force
+   on [1, t, cos wt, sin wt]. The offset and linear terms make amplitude and phase immune
+   to offset and drift; blocks hold a non-integer number of samples without harm.
+3. The steady part: the longest run of blocks in which the displacement amplitude, the
+   force amplitude and the local frequency (slope of the block phases) all stay within a
+   band. The band half-width is the named tolerance, widened to `NOISE_SIGMAS` times the
+   block-to-block noise when the data are noisier than that.
+4. The period: phases of the fundamental in blocks of the current period estimate are
+   regressed on time over the steady window; the slope corrects the frequency, repeated
+   until it no longer moves.
+"""
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.ndimage import median_filter
+
+# The declared excitation frequency may be off (a nominal value on the rig's dial); the
+# spectral line is searched within this relative band around it.
+DECLARED_SEARCH = 0.10
+# A spectral line counts as the excitation only if it stands this far above the median
+# spectral level (white noise alone gives a few times the median).
+PEAK_PROMINENCE = 20.0
+# Steady means: block amplitudes within +-AMPLITUDE_TOL (relative) of each other's band
+# and the local frequency within +-FREQUENCY_TOL. A kinematic rig holds both far tighter;
+# a ramp or a settling transient leaves the band within a period or two.
+AMPLITUDE_TOL = 0.01
+FREQUENCY_TOL = 0.005
+# With noisy data the band widens to this many standard deviations of the block-to-block
+# scatter (estimated from second differences, which a linear ramp does not inflate) ...
+NOISE_SIGMAS = 4.0
+# ... but a recording that would need a band wider than this has no measurable steady part.
+MAX_TOL = 0.10
+# The steady part must be at the working level, not the quiet tail after a ramp-out.
+PLATEAU_FRACTION = 0.5
+# The run's ends are then trimmed until each series at the end block lies within
+# EDGE_SIGMAS noise deviations (at least EDGE_TOL, relative) of the run's median: the band
+# allows slow wander inside the steady part, but the last percent of a taper is not steady.
+EDGE_SIGMAS = 3.0
+EDGE_TOL = 0.001
+# Fewer samples per period than this cannot resolve a loop shape.
+MIN_SAMPLES_PER_PERIOD = 8
+
+
+class SteadyStateError(ValueError):
+    """The data have no steady part or period that can be measured (no file known here)."""
+
+
+@dataclass
+class Blocks:
+    """Least-squares fits of the fundamental in consecutive one-period blocks."""
+
+    frequency: float          # the frequency the blocks were cut and fitted at, Hz
+    edges: np.ndarray         # (K+1,) block boundaries, s
+    amp_x: np.ndarray         # (K,) displacement fundamental amplitude
+    amp_f: np.ndarray         # (K,) force fundamental amplitude
+    phase: np.ndarray         # (K,) unwrapped phase psi of x ~ A sin(w t + psi), rad
+    local_frequency: np.ndarray   # (K,) f + d psi / dt / 2 pi, Hz
+
+    @property
+    def mid(self) -> np.ndarray:
+        return 0.5 * (self.edges[:-1] + self.edges[1:])
+
+
+@dataclass
+class SteadyWindow:
+    start: float              # s, start of the first complete steady period
+    stop: float               # s, end of the last: start + n_periods / frequency
+    n_periods: int            # complete steady periods
+    frequency: float          # refined frequency, Hz
+    frequency_stderr: float   # its standard error from the phase regression, Hz
+    coarse_frequency: float   # the spectral estimate the blocks started from, Hz
+    blocks: Blocks            # coarse blocks over the whole recording (diagnostics)
+    steady: np.ndarray        # (K,) bool: the coarse blocks of the stationary run
+    periods: Blocks           # period-aligned blocks at the refined frequency
+    steady_periods: np.ndarray    # bool, which of them are averaged
+    tolerances: dict          # the band half-widths actually used
+
+    @property
+    def t_ref(self) -> float:
+        """The displacement's fundamental crosses upward at t_ref + n / frequency."""
+        return self.start
+
+
+def coarse_frequency(t: np.ndarray, x: np.ndarray, declared: float | None) -> float:
+    """The displacement's strongest spectral line (near `declared` if given), Hz."""
+    n = x.size
+    duration = n * (t[1] - t[0])
+    rate = 1.0 / (t[1] - t[0])
+    u = (t - t[0]) / duration
+    y = x - np.polyval(np.polyfit(u, x, 2), u)
+    nfft = 1 << int(np.ceil(np.log2(4 * n)))
+    spec = np.abs(np.fft.rfft(y * np.hanning(n), nfft))
+    freqs = np.fft.rfftfreq(nfft, 1.0 / rate)
+    if declared is not None:
+        lo, hi = declared * (1 - DECLARED_SEARCH), declared * (1 + DECLARED_SEARCH)
+    else:
+        lo, hi = 2.0 / duration, 0.45 * rate
+    band = np.flatnonzero((freqs >= lo) & (freqs <= hi))
+    if band.size < 3:
+        raise SteadyStateError(f"the recording ({duration:.3g} s at {rate:.6g} Hz) cannot "
+                               f"resolve a periodic excitation between {lo:.4g} and {hi:.4g} Hz")
+    i = band[np.argmax(spec[band])]
+    floor = np.median(spec[1:])
+    if spec[i] < PEAK_PROMINENCE * floor:
+        where = (f"within {DECLARED_SEARCH:.0%} of the declared excitation frequency "
+                 f"{declared:.6g} Hz" if declared is not None else "anywhere")
+        strongest = freqs[1 + np.argmax(spec[1:])]
+        raise SteadyStateError(f"no periodic excitation found in the displacement {where} "
+                               f"(strongest component at {strongest:.4g} Hz)")
+    if 0 < i < spec.size - 1:       # parabolic interpolation of the log spectrum
+        a, b, c = np.log(spec[i - 1:i + 2] + 1e-300)
+        den = a - 2 * b + c
+        shift = 0.5 * (a - c) / den if den < 0 else 0.0
+        return float(freqs[i] + shift * (freqs[1] - freqs[0]))
+    return float(freqs[i])
+
+
+def fit_blocks(t: np.ndarray, x: np.ndarray, force: np.ndarray, frequency: float,
+               start: float, stop: float, span: float = 1.0) -> Blocks:
+    """Fit the fundamental at `frequency` in consecutive blocks of `span` periods."""
+    period = 1.0 / frequency
+    rate = 1.0 / (t[1] - t[0])
+    n_blocks = int(np.floor((stop - start) * frequency / span + 1e-9))
+    if n_blocks < 1:
+        raise SteadyStateError(f"less than one period ({period:.4g} s) of data")
+    edges = start + np.arange(n_blocks + 1) * (span * period)
+    idx = np.clip(np.ceil((edges - t[0]) * rate - 1e-9).astype(np.int64), 0, t.size)
+    if np.any(np.diff(idx) < 4):
+        raise SteadyStateError("blocks too short for a fit")
+    sl = slice(idx[0], idx[-1])
+    ts, xs, fs = t[sl], x[sl], force[sl]
+    block = np.repeat(np.arange(n_blocks), np.diff(idx))
+    starts = idx[:-1] - idx[0]
+    w = 2 * np.pi * frequency
+    mid = 0.5 * (edges[:-1] + edges[1:])
+    basis = np.stack([np.ones_like(ts), (ts - mid[block]) * (frequency / span),
+                      np.cos(w * ts), np.sin(w * ts)])
+    gram = np.empty((n_blocks, 4, 4))
+    for i in range(4):
+        for j in range(i, 4):
+            gram[:, i, j] = gram[:, j, i] = np.add.reduceat(basis[i] * basis[j], starts)
+    rhs = np.stack([np.add.reduceat(basis * y, starts, axis=1).T for y in (xs, fs)], axis=-1)
+    coef = np.linalg.solve(gram, rhs)                 # (K, 4, 2)
+    amp = np.hypot(coef[:, 2, :], coef[:, 3, :])
+    phase = np.unwrap(np.arctan2(coef[:, 2, 0], coef[:, 3, 0]))
+    if n_blocks > 1:
+        local = frequency + np.gradient(phase, mid) / (2 * np.pi)
+    else:
+        local = np.full(1, frequency)
+    return Blocks(frequency, edges, amp[:, 0], amp[:, 1], phase, local)
+
+
+def longest_run(series: list[np.ndarray], widths: list[float], valid: np.ndarray) -> tuple[int, int]:
+    """The longest run [i, j) of valid blocks in which each series spans at most its width."""
+    best = (0, 0)
+    lo = 0
+    maxq = [deque() for _ in series]
+    minq = [deque() for _ in series]
+    for hi in range(valid.size):
+        if not valid[hi]:
+            lo = hi + 1
+            for q in (*maxq, *minq):
+                q.clear()
+            continue
+        for s, qmax, qmin in zip(series, maxq, minq):
+            while qmax and s[qmax[-1]] <= s[hi]:
+                qmax.pop()
+            qmax.append(hi)
+            while qmin and s[qmin[-1]] >= s[hi]:
+                qmin.pop()
+            qmin.append(hi)
+        while any(s[qmax[0]] - s[qmin[0]] > w for s, w, qmax, qmin
+                  in zip(series, widths, maxq, minq)):
+            lo += 1
+            for qmax, qmin in zip(maxq, minq):
+                if qmax[0] < lo:
+                    qmax.popleft()
+                if qmin[0] < lo:
+                    qmin.popleft()
+        if hi + 1 - lo > best[1] - best[0]:
+            best = (lo, hi + 1)
+    return best
+
+
+def _noise(series: np.ndarray) -> float:
+    """Standard deviation of block-to-block scatter, blind to ramps.
+
+    Second differences cancel a linear trend; their lower quartile (0.3186 sigma sqrt 6
+    for white noise) ignores the curved ends of ramps even when ramps are most blocks.
+    """
+    if series.size < 5:
+        return 0.0
+    d2 = np.abs(np.diff(series, 2))
+    return float(np.quantile(d2, 0.25) / (0.3186 * np.sqrt(6.0)))
+
+
+def _trim_edges(raw: list[np.ndarray], spreads: list[float], i: int, j: int) -> tuple[int, int]:
+    """Drop end blocks of the run [i, j) that stand off the run's median level."""
+    limits = [max(EDGE_TOL, spread) for spread in spreads]
+    centres = [np.median(s[i:j]) for s in raw]
+
+    def off(k: int) -> bool:
+        return any(abs(s[k] - c) > lim for s, c, lim in zip(raw, centres, limits))
+
+    while j - i > 1 and off(i):
+        i += 1
+    while j - i > 1 and off(j - 1):
+        j -= 1
+    return i, j
+
+
+def refine_frequency(t, x, force, frequency: float, start: float, stop: float,
+                     max_iter: int = 6) -> tuple[float, float, float]:
+    """Regress block phases on time over [start, stop]; returns (f, stderr, t_ref)."""
+    stderr = 0.0
+    for _ in range(max_iter):
+        blocks = fit_blocks(t, x, force, frequency, start, stop)
+        mid, phase = blocks.mid, blocks.phase
+        tc = mid.mean()
+        if mid.size >= 2:
+            slope, icept = np.polyfit(mid - tc, phase, 1)
+        else:
+            slope, icept = 0.0, float(phase[0])
+        if mid.size >= 3:
+            resid = phase - (icept + slope * (mid - tc))
+            s2 = resid @ resid / (mid.size - 2)
+            stderr = float(np.sqrt(s2 / np.sum((mid - tc) ** 2)) / (2 * np.pi))
+        step = slope / (2 * np.pi)
+        frequency = frequency + step
+        if abs(step) < 1e-10 * frequency:
+            break
+    # x ~ A sin(w_old t + icept + slope (t - tc)) = A sin(w t + icept - slope tc) with the
+    # slope absorbed into the new w: upward zero crossings at t_ref + n / frequency
+    w = 2 * np.pi * frequency
+    t_ref = (slope * tc - icept) / w
+    return frequency, stderr, float(t_ref)
+
+
+def find_steady(t: np.ndarray, x: np.ndarray, force: np.ndarray,
+                declared: float | None, *, amplitude_tol: float = AMPLITUDE_TOL,
+                frequency_tol: float = FREQUENCY_TOL) -> SteadyWindow:
+    """The steady part of a periodically excited recording and its refined period.
+
+    `t`, `x`, `force`: one uniform time base (s), displacement and force (or angle and
+    torque). Raises SteadyStateError if no periodic excitation or steady part is found.
+    """
+    rate = 1.0 / (t[1] - t[0])
+    f0 = coarse_frequency(t, x, declared)
+    if rate / f0 < MIN_SAMPLES_PER_PERIOD:
+        raise SteadyStateError(f"only {rate / f0:.3g} samples per period at {f0:.4g} Hz "
+                               f"(at least {MIN_SAMPLES_PER_PERIOD} needed)")
+    blocks = fit_blocks(t, x, force, f0, t[0], t[-1] + 1 / rate)
+    k = blocks.amp_x.size
+    size = min(5, k if k % 2 else k - 1)
+    tiny = np.finfo(float).tiny
+    log_ax = np.log(np.maximum(blocks.amp_x, tiny))
+    log_af = np.log(np.maximum(blocks.amp_f, tiny))
+    rel_f = blocks.local_frequency / f0
+    valid = blocks.amp_x >= PLATEAU_FRACTION * np.max(median_filter(blocks.amp_x, size, mode="nearest"))
+    raw = [log_ax, log_af, rel_f]
+    tols = [amplitude_tol, amplitude_tol, frequency_tol]
+    names = ["displacement amplitude", "force amplitude", "frequency"]
+    series, widths, used, noises = [], [], {}, []
+    for name, s, tol in zip(names, raw, tols):
+        noise = NOISE_SIGMAS * _noise(s[valid]) if valid.sum() >= 5 else 0.0
+        noises.append(noise)
+        if noise > MAX_TOL:
+            raise SteadyStateError(f"the {name} scatters by {noise / NOISE_SIGMAS:.1%} from "
+                                   f"period to period: no steady part can be told apart")
+        half = max(tol, noise)
+        used[name] = half
+        series.append(median_filter(s, size, mode="nearest") if size >= 3 else s)
+        widths.append(2 * half)
+    i, j = longest_run(series, widths, valid)
+    if j - i >= 3:
+        i, j = _trim_edges(raw, [EDGE_SIGMAS * n / NOISE_SIGMAS for n in noises], i, j)
+    steady = np.zeros(k, dtype=bool)
+    steady[i:j] = True
+    if j - i < 1:
+        raise SteadyStateError("no stretch where amplitude and frequency are stationary")
+    start, stop = float(blocks.edges[i]), float(blocks.edges[j])
+    f = float(np.mean(blocks.local_frequency[i:j]))
+    f, stderr, t_ref = refine_frequency(t, x, force, f, start, stop)
+    # the same run, now in whole periods at the refined frequency, its ends settled
+    n_lo, periods, halves = _aligned_periods(t, x, force, f, t_ref)
+    i = int(np.ceil((start - t_ref) * f - 1e-6)) - n_lo
+    j = int(np.floor((stop - t_ref) * f + 1e-6)) - n_lo
+    if j - i < 1:
+        raise SteadyStateError(f"the stationary stretch ({start:.4g} to {stop:.4g} s) holds no "
+                               f"complete period")
+    i, j = _settle_edges(periods, halves, i, j)
+    first = float(periods.edges[i])
+    if j - i >= 2:
+        f, stderr, t_ref = refine_frequency(t, x, force, f, first, float(periods.edges[j]))
+        first = t_ref + np.round((first - t_ref) * f) / f
+    mask = np.zeros(periods.amp_x.size, dtype=bool)
+    mask[i:j] = True
+    return SteadyWindow(float(first), float(first + (j - i) / f), j - i, f, stderr, f0,
+                        blocks, steady, periods, mask, used)
+
+
+def _aligned_periods(t, x, force, f: float, t_ref: float) -> tuple[int, Blocks, Blocks]:
+    """Blocks of the whole recording cut at t_ref + n / f; returns (first n, blocks).
+
+    A period may reach half a sample beyond the first or last sample (a recording cut
+    right at a crossing keeps that period)."""
+    rate = 1.0 / (t[1] - t[0])
+    n_lo = int(np.ceil((t[0] - 0.5 / rate - t_ref) * f - 1e-9))
+    n_hi = int(np.floor((t[-1] + 0.5 / rate - t_ref) * f + 1e-9))
+    start, stop = t_ref + n_lo / f, t_ref + n_hi / f
+    return (n_lo, fit_blocks(t, x, force, f, start, stop),
+            fit_blocks(t, x, force, f, start, stop, span=0.5))
+
+
+def _settle_edges(periods: Blocks, halves: Blocks, i: int, j: int) -> tuple[int, int]:
+    """Shrink, then grow, the run [i, j) of periods so that each end period, and each half
+    of it, matches the steady fundamental (amplitudes and phase) within EDGE_SIGMAS of its
+    scatter over the run. The halves catch a period that is partly ramp."""
+    checks = [_matcher(periods, i, j), _matcher(halves, 2 * i, 2 * j)]
+
+    def ok(k: int) -> bool:
+        return checks[0](k) and checks[1](2 * k) and checks[1](2 * k + 1)
+
+    while j - i > 1 and not ok(i):
+        i += 1
+    while j - i > 1 and not ok(j - 1):
+        j -= 1
+    while i > 0 and ok(i - 1):
+        i -= 1
+    while j < periods.amp_x.size and ok(j):
+        j += 1
+    return i, j
+
+
+def _matcher(blocks: Blocks, i: int, j: int):
+    """A test of block k against the median fundamental of blocks [i, j)."""
+    tiny = np.finfo(float).tiny
+    series = [np.log(np.maximum(blocks.amp_x, tiny)), np.log(np.maximum(blocks.amp_f, tiny)),
+              blocks.phase]
+    floors = [EDGE_TOL, EDGE_TOL, 2 * np.pi * EDGE_TOL]
+    centres = [np.median(s[i:j]) for s in series]
+    limits = []
+    for s, c, floor in zip(series, centres, floors):
+        spread = 1.4826 * np.median(np.abs(s[i:j] - c)) if j - i >= 5 else 0.0
+        limits.append(max(floor, EDGE_SIGMAS * spread))
+
+    def ok(k: int) -> bool:
+        return 0 <= k < series[0].size and all(
+            abs(s[k] - c) <= lim for s, c, lim in zip(series, centres, limits))
+
+    return ok
