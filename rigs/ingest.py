@@ -1,0 +1,230 @@
+"""The ingest stage: raw rig recordings -> one washlab MCAP archive per recording.
+
+`build_recording` maps one raw file onto the rig's canonical signals with a channel map
+(names, units, scale and offset, timing, conditions) and checks every sample;
+`run_ingest` does that for files and folders and writes `<out_dir>/<stem>.mcap`. A file
+that fails is reported with its reason and leaves no output; the others are ingested.
+"""
+from __future__ import annotations
+
+import datetime as dt
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .archive import TACHO_SIGNAL, write_recording
+from .channel_map import ChannelMap, load_channel_map
+from .errors import RecordingError
+from .raw_formats import FORMATS, RawChannel, RawFile, read_raw, sidecar_path
+from .recording import Recording, Signal
+from .signals import RIGS
+from .units import UNITS, si_unit, to_si
+
+# Sample times of a time channel may carry rounding from text formats; a sample further
+# than this fraction of a sample interval from the uniform grid means the channel is not
+# uniformly sampled (washlab's signals are), which is refused rather than resampled.
+TIME_GRID_TOLERANCE = 0.5
+
+
+def expand_paths(paths: list[str | Path]) -> list[Path]:
+    """Files to ingest: a folder stands for its raw files (sorted), a file for itself."""
+    out: list[Path] = []
+    for p in map(Path, paths):
+        if p.is_dir():
+            out += sorted(f for f in p.iterdir() if f.is_file() and f.suffix.lower() in FORMATS)
+        else:
+            out.append(p)
+    return out
+
+
+def run_ingest(paths: list[str | Path], rig: str, map_path: str | Path, out_dir: str | Path,
+               attach_raw: bool = False, progress: bool = False) -> dict[str, Any]:
+    """Ingest raw files (and folders of them) of one rig into `out_dir`.
+
+    Returns the summary: {"rig", "map", "out_dir", "ingested": [{"source", "output",
+    "signals", "samples", "duration", "conditions"}], "failed": [{"source", "error"}]}.
+    A bad channel map or an empty input list raises RecordingError (nothing is ingested);
+    a bad raw file lands in "failed" and the others go on.
+    """
+    if rig not in RIGS:
+        raise RecordingError(None, f"unknown rig '{rig}'; valid rigs: {', '.join(RIGS)}")
+    cmap = load_channel_map(map_path, rig=rig)
+    files = expand_paths(paths)
+    missing = [str(p) for p in map(Path, paths) if not p.exists()]
+    if not files and not missing:
+        raise RecordingError(None, "no raw files (.tdms, .csv, .lvm) in "
+                                   f"{', '.join(map(str, paths)) or 'the given paths'}")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    summary: dict[str, Any] = {"rig": rig, "map": str(map_path), "out_dir": str(out),
+                               "ingested": [], "failed": []}
+    claimed: dict[Path, Path] = {}
+    iterator = files
+    if progress and len(files) > 1:
+        from tqdm import tqdm
+        iterator = tqdm(files, desc="ingest", unit="file", file=sys.stderr)
+    for source in iterator:
+        target = out / f"{source.stem}.mcap"
+        try:
+            if target in claimed:
+                raise RecordingError(source, f"its output {target.name} is already taken by "
+                                             f"{claimed[target]}; rename one of them")
+            claimed[target] = source
+            raw = read_raw(source)
+            recording = build_recording(raw, cmap)
+            write_recording(recording, target, source=source, channel_map_text=cmap.text,
+                            attach_raw=source if attach_raw else None)
+        except RecordingError as exc:
+            summary["failed"].append({"source": str(source), "error": str(exc)})
+            continue
+        summary["ingested"].append({
+            "source": str(source), "output": str(target), "signals": list(recording.signals),
+            "samples": int(sum(s.values.size for s in recording.signals.values())),
+            "duration": max(s.duration for s in recording.signals.values()),
+            "conditions": recording.conditions})
+    summary["failed"] += [{"source": m, "error": f"{m}: no such file or folder"} for m in missing]
+    return summary
+
+
+def build_recording(raw: RawFile, cmap: ChannelMap) -> Recording:
+    """The canonical recording in one raw file, per the channel map; RecordingError if bad."""
+    path, spec = raw.path, RIGS[cmap.rig]
+    chosen: dict[str, RawChannel] = {}
+    for name, m in cmap.signals.items():
+        group = (m.group or cmap.group) if raw.format == "tdms" else None
+        found = raw.find(m.channel, group)
+        if not found:
+            if not spec.signal(name).required:
+                continue
+            raise RecordingError(path, f"missing (needed for {cmap.rig} signal '{name}'"
+                                       f"{f' in group {group!r}' if group else ''}); the file has: "
+                                       f"{_listing(raw, group)}", channel=m.channel)
+        if len(found) > 1:
+            where = ", ".join(repr(c.group) for c in found if c.group) or "the header"
+            raise RecordingError(path, f"duplicated channel ({len(found)} found, in {where}); "
+                                       "name the group in the channel map", channel=m.channel)
+        chosen[name] = found[0]
+    timing = _timing(raw, cmap, chosen)
+    origin = min((c.start_time for c in chosen.values() if c.start_time is not None), default=None)
+    signals = {}
+    for name, chan in chosen.items():
+        m = cmap.signals[name]
+        values = _samples(path, chan)
+        si, _ = m.to_si(values, chan.unit, path=path, expected_unit=spec.signal(name).unit)
+        rate, t0 = timing[name]
+        if chan.start_time is not None and origin is not None:
+            t0 += (chan.start_time - origin) / np.timedelta64(1, "s")
+        signals[name] = Signal(name, si, rate, spec.signal(name).unit, t0, chan.name, m.sensor)
+    properties = dict(raw.properties)
+    group = cmap.group or (next(iter(chosen.values())).group if chosen else None)
+    properties.update(raw.group_properties.get(group, {}))
+    conditions = cmap.condition_values(properties, path=path)
+    if TACHO_SIGNAL in signals and "tacho_pulses_per_rev" not in conditions:
+        raise RecordingError(path, "no tachometer pulses per revolution: map the condition "
+                                   "tacho_pulses_per_rev to a file property (or give a default)",
+                             channel=chosen[TACHO_SIGNAL].name)
+    metadata = {
+        "source_file": path.name, "source_path": str(path.resolve()), "source_size": raw.size,
+        "source_sha256": raw.sha256, "format": raw.format,
+        "channel_map": str(cmap.path) if cmap.path else "",
+        "start_time": "" if origin is None else str(origin.astype("datetime64[us]")) + "Z",
+        "time_origin_ns": 0 if origin is None else int(origin.astype("datetime64[ns]").astype(np.int64)),
+        "ingest_time": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
+        "source_properties": properties,
+    }
+    if raw.format in ("csv", "lvm") and sidecar_path(path).exists():
+        metadata["sidecar"] = sidecar_path(path).name
+    return Recording(cmap.rig, signals, conditions, metadata, path.stem)
+
+
+def _listing(raw: RawFile, group: str | None) -> str:
+    group = group if raw.format == "tdms" else None
+    names = [c.name for c in raw.channels if group is None or c.group == group]
+    if not names and group is not None:
+        groups = sorted({c.group for c in raw.channels if c.group})
+        return f"no group {group!r} (groups: {', '.join(groups) or 'none'})"
+    return ", ".join(names) or "no channels"
+
+
+def _samples(path: Path, chan: RawChannel) -> np.ndarray:
+    values = chan.values
+    if values.dtype.kind not in "biuf":
+        raise RecordingError(path, f"holds {values.dtype} data, not numbers", channel=chan.name)
+    if values.ndim != 1 or values.size == 0:
+        raise RecordingError(path, "holds no samples", channel=chan.name)
+    if values.dtype.kind == "f":
+        finite = np.isfinite(values)
+        if not finite.all():
+            bad = np.flatnonzero(~finite)
+            kind = "NaN" if np.isnan(values[bad[0]]) else "infinite"
+            raise RecordingError(path, f"{bad.size} NaN or infinite samples; the first is "
+                                       f"{kind}, at sample {bad[0]}", channel=chan.name)
+    return values
+
+
+def _timing(raw: RawFile, cmap: ChannelMap, chosen: dict[str, RawChannel]
+            ) -> dict[str, tuple[float, float]]:
+    """(rate Hz, t0 s) of every chosen channel, from a time channel or declared intervals."""
+    path = raw.path
+    time_name = cmap.time or raw.time_channel
+    if time_name is not None:
+        group = cmap.group
+        found = raw.find(time_name, group)
+        if not found:
+            raise RecordingError(path, f"time channel missing; the file has: {_listing(raw, group)}",
+                                 channel=time_name)
+        if len(found) > 1:
+            raise RecordingError(path, "duplicated time channel", channel=time_name)
+        rate, t0 = _rate_from_time(path, found[0])
+        for name, chan in chosen.items():
+            if chan.values.size != found[0].values.size:
+                raise RecordingError(path, f"{chan.values.size} samples, but the time channel "
+                                           f"'{time_name}' has {found[0].values.size}",
+                                     channel=chan.name)
+        return {name: (rate, t0) for name in chosen}
+    out = {}
+    for name, chan in chosen.items():
+        if chan.increment is not None:
+            inc, what = chan.increment, "wf_increment" if raw.format == "tdms" else "Delta_X"
+        elif raw.increment is not None:
+            inc, what = raw.increment, "the sidecar's sample_rate"
+        elif cmap.sample_rate is not None:
+            inc, what = 1.0 / cmap.sample_rate, "the channel map's sample_rate"
+        else:
+            raise RecordingError(path, "no sample rate: the file declares none; give "
+                                       f"sample_rate in {sidecar_path(path).name}, a time channel, or "
+                                       "sample_rate in the channel map", channel=chan.name)
+        if not (np.isfinite(inc) and inc > 0):
+            raise RecordingError(path, f"zero or negative sample rate ({what} = {inc})",
+                                 channel=chan.name)
+        out[name] = (1.0 / inc, chan.start_offset)
+    return out
+
+
+def _rate_from_time(path: Path, chan: RawChannel) -> tuple[float, float]:
+    t = chan.values
+    if t.dtype.kind == "M":
+        t = (t - t[0]) / np.timedelta64(1, "s")
+    t = np.asarray(t, dtype=np.float64)
+    if chan.unit:
+        if chan.unit.strip() not in UNITS or si_unit(chan.unit) != "s":
+            raise RecordingError(path, f"unit '{chan.unit}' is not a unit of time", channel=chan.name)
+        t = to_si(t, chan.unit)
+    if t.size < 2:
+        raise RecordingError(path, "a time channel needs at least two samples", channel=chan.name)
+    if not np.isfinite(t).all():
+        raise RecordingError(path, f"non-finite time at sample {int(np.flatnonzero(~np.isfinite(t))[0])}",
+                             channel=chan.name)
+    steps = np.diff(t)
+    if not (steps > 0).all():
+        i = int(np.flatnonzero(steps <= 0)[0])
+        raise RecordingError(path, f"time does not increase: sample {i + 1} (t = {t[i + 1]:.9g}) "
+                                   f"follows t = {t[i]:.9g}", channel=chan.name)
+    interval = (t[-1] - t[0]) / (t.size - 1)
+    off_grid = np.abs(t - (t[0] + interval * np.arange(t.size))).max()
+    if off_grid > TIME_GRID_TOLERANCE * interval:
+        raise RecordingError(path, f"not uniformly sampled (a sample lies {off_grid / interval:.2f} "
+                                   "intervals off the uniform grid)", channel=chan.name)
+    return 1.0 / interval, float(t[0])

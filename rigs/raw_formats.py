@@ -1,0 +1,300 @@
+"""Readers of the raw formats rigs write: LabVIEW TDMS, CSV with a TOML sidecar, LVM.
+
+Each reader returns a `RawFile`: the file's channels as they are (names, values, the
+unit and timing the file declares) and its properties, plus its size and sha256. Mapping
+onto canonical signals is the channel map's job (washlab.rigs.ingest), so the readers
+know nothing about rigs. A file that cannot be read completely (truncated, corrupted,
+malformed) raises RecordingError naming it; a reader never returns part of a file.
+
+- TDMS (npTDMS): every group and channel; per channel wf_increment, wf_start_time,
+  wf_start_offset and unit_string; file and group properties. npTDMS reads a truncated
+  or damaged file as far as it can and only logs a warning, so warnings count as errors.
+- CSV: one header row of channel names, then one row per sample. The sidecar
+  `<file>.toml` (e.g. run3.csv.toml) gives `sample_rate` (Hz) or `time_column`, the
+  units in `[units]` and the file's properties in `[conditions]`.
+- LVM (lvm_read): channel names, Delta_X, X0 and Y_Unit_Label of the first header; a
+  sidecar `<file>.toml` may add conditions as for CSV.
+"""
+from __future__ import annotations
+
+import csv
+import datetime as dt
+import hashlib
+import io
+import logging
+import math
+import threading
+import tomllib
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import RecordingError
+
+FORMATS = {".tdms": "tdms", ".csv": "csv", ".lvm": "lvm"}
+_SIDECAR_KEYS = {"sample_rate", "time_column", "units", "conditions"}
+
+
+@dataclass
+class RawChannel:
+    name: str
+    values: np.ndarray
+    group: str | None = None
+    unit: str | None = None                  # the unit the file declares, if any
+    increment: float | None = None           # sample interval the file declares, s
+    start_time: np.datetime64 | None = None  # absolute time of the first sample
+    start_offset: float = 0.0                # s, added to start_time (TDMS wf_start_offset)
+    properties: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class RawFile:
+    path: Path
+    format: str
+    channels: list[RawChannel]
+    properties: dict[str, Any]                      # file-level properties
+    group_properties: dict[str, dict[str, Any]] = field(default_factory=dict)
+    size: int = 0
+    sha256: str = ""
+    time_channel: str | None = None                 # from a sidecar's time_column
+    increment: float | None = None                  # file-wide sample interval (sidecar)
+
+    def find(self, name: str, group: str | None) -> list[RawChannel]:
+        """The channels called `name` (in `group`; groups exist only in TDMS files)."""
+        if self.format != "tdms":
+            group = None
+        return [c for c in self.channels if c.name == name and (group is None or c.group == group)]
+
+
+def sidecar_path(path: Path) -> Path:
+    return path.with_name(path.name + ".toml")
+
+
+def read_raw(path: str | Path) -> RawFile:
+    """Read one raw file of any supported format (chosen by its suffix)."""
+    path = Path(path)
+    kind = FORMATS.get(path.suffix.lower())
+    if kind is None:
+        raise RecordingError(path, f"unknown raw format '{path.suffix}'; washlab reads "
+                                   f"{', '.join(FORMATS)}")
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise RecordingError(path, f"cannot read: {exc.strerror or exc}") from None
+    digest: dict[str, str] = {}
+    # hashing runs beside parsing: hashlib releases the GIL on large buffers
+    hasher = threading.Thread(target=lambda: digest.update(sha=hashlib.sha256(data).hexdigest()))
+    hasher.start()
+    try:
+        raw = {"tdms": _read_tdms, "csv": _read_csv, "lvm": _read_lvm}[kind](path, data)
+    finally:
+        hasher.join()
+    raw.size, raw.sha256 = len(data), digest["sha"]
+    return raw
+
+
+# ---------------------------------------------------------------------------- TDMS
+
+class _Collect(logging.Handler):
+    def __init__(self) -> None:
+        super().__init__(logging.WARNING)
+        self.messages: list[str] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        text = record.getMessage().split(", will attempt")[0].split(". Will attempt")[0]
+        self.messages.append(text.split(", retrying")[0][:200])
+
+
+@contextmanager
+def _nptdms_warnings():
+    """Collect npTDMS's warnings (and keep them off the console) while reading."""
+    from nptdms.log import log_manager
+
+    collect = _Collect()
+    loggers = [logging.getLogger("nptdms"), *log_manager.loggers.values()]
+    for log in loggers:
+        log.addHandler(collect)
+        log.removeHandler(log_manager.console_handler)
+    try:
+        yield collect.messages
+    finally:
+        for log in loggers:
+            log.removeHandler(collect)
+            if log is not loggers[0]:
+                log.addHandler(log_manager.console_handler)
+
+
+def _plain(value: Any) -> Any:
+    """A property value as a plain Python value (numbers, strings, ISO times)."""
+    if isinstance(value, np.datetime64):
+        return str(value.astype("datetime64[us]")) + "Z"
+    if isinstance(value, (dt.datetime, dt.date)):
+        return value.isoformat()
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def _short_channels(groups) -> str:
+    """Channels with fewer samples than the longest one of their group."""
+    short = []
+    for group, members in groups:
+        longest = max((v.size for _, v in members), default=0)
+        short += [f"{group.name}/{c.name}" for c, v in members if v.size < longest]
+    return ", ".join(short)
+
+
+def _read_tdms(path: Path, data: bytes) -> RawFile:
+    from nptdms import TdmsFile
+
+    with _nptdms_warnings() as problems:
+        try:
+            tdms = TdmsFile.read(io.BytesIO(data))
+            groups = [(g, [(c, c[:]) for c in g.channels()]) for g in tdms.groups()]
+        except Exception as exc:
+            raise RecordingError(path, f"damaged or not a TDMS file ({type(exc).__name__}: "
+                                       f"{str(exc)[:200]})") from None
+    if problems:
+        short = _short_channels(groups)
+        raise RecordingError(path, "truncated or damaged TDMS file"
+                                   f"{f' (cut short: {short})' if short else ''}; npTDMS: {problems[0]}")
+    channels = []
+    for group, members in groups:
+        for chan, values in members:
+            props = dict(chan.properties)
+            inc = props.get("wf_increment")
+            start = props.get("wf_start_time")
+            channels.append(RawChannel(
+                chan.name, np.asarray(values), group.name,
+                unit=props.get("unit_string"),
+                increment=None if inc is None else float(inc),
+                start_time=None if start is None else np.datetime64(start, "ns"),
+                start_offset=float(props.get("wf_start_offset", 0.0) or 0.0),
+                properties={k: _plain(v) for k, v in props.items()}))
+    return RawFile(path, "tdms", channels, {k: _plain(v) for k, v in tdms.properties.items()},
+                   {g.name: {k: _plain(v) for k, v in g.properties.items()} for g, _ in groups})
+
+
+# ---------------------------------------------------------------------------- sidecar
+
+def _sidecar(path: Path) -> dict[str, Any]:
+    side = sidecar_path(path)
+    if not side.exists():
+        return {}
+    try:
+        doc = tomllib.loads(side.read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise RecordingError(side, f"the sidecar is not valid TOML: {exc}") from None
+    unknown = sorted(set(doc) - _SIDECAR_KEYS)
+    if unknown:
+        raise RecordingError(side, f"unknown key(s) {', '.join(unknown)}; allowed: "
+                                   f"{', '.join(sorted(_SIDECAR_KEYS))}")
+    rate = doc.get("sample_rate")
+    if rate is not None and (isinstance(rate, bool) or not isinstance(rate, (int, float))
+                             or not math.isfinite(rate) or rate <= 0):
+        raise RecordingError(side, f"sample_rate = {rate!r}: a sample rate must be a positive "
+                                   "number (Hz)")
+    for key in ("units", "conditions"):
+        if not isinstance(doc.get(key, {}), dict):
+            raise RecordingError(side, f"[{key}] must be a table")
+    return doc
+
+
+# ---------------------------------------------------------------------------- CSV
+
+def _read_csv(path: Path, data: bytes) -> RawFile:
+    import pandas as pd
+
+    side = _sidecar(path)
+    try:
+        text = data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise RecordingError(path, f"not UTF-8 text (byte {exc.start})") from None
+    first = text.split("\n", 1)[0]
+    try:
+        header = next(csv.reader([first]))
+    except StopIteration:
+        header = []
+    header = [h.strip() for h in header]
+    if not header or not any(header):
+        raise RecordingError(path, "no header row of channel names")
+    seen = set()
+    for name in header:
+        if not name:
+            raise RecordingError(path, "a column without a name in the header row")
+        if name in seen:
+            raise RecordingError(path, "duplicated column in the header row", channel=name)
+        seen.add(name)
+    try:
+        frame = pd.read_csv(io.StringIO(text), header=0, names=header, skipinitialspace=True)
+    except (pd.errors.ParserError, ValueError) as exc:
+        raise RecordingError(path, f"malformed CSV: {str(exc).strip()[:200]}") from None
+    if frame.empty:
+        raise RecordingError(path, "no data rows below the header")
+    units = side.get("units", {})
+    inc = side.get("sample_rate")
+    channels = []
+    for name in header:
+        column = frame[name]
+        if not pd.api.types.is_numeric_dtype(column) or pd.api.types.is_bool_dtype(column):
+            numeric = pd.to_numeric(column, errors="coerce")
+            bad = int(np.flatnonzero(numeric.isna() & column.notna())[0])
+            raise RecordingError(path, f"row {bad + 1} (line {bad + 2}) holds {column.iloc[bad]!r}, "
+                                       "not a number", channel=name)
+        unit = units.get(name)
+        channels.append(RawChannel(name, column.to_numpy(dtype=np.float64), None,
+                                   unit=None if unit is None else str(unit)))
+    return RawFile(path, "csv", channels, {k: _plain(v) for k, v in side.get("conditions", {}).items()},
+                   time_channel=side.get("time_column"),
+                   increment=None if inc is None else 1.0 / float(inc))
+
+
+# ---------------------------------------------------------------------------- LVM
+
+def _read_lvm(path: Path, data: bytes) -> RawFile:
+    import lvm_read
+
+    side = _sidecar(path)
+    try:
+        lvm = lvm_read.read_str(data.decode("utf-8", errors="strict"))
+    except UnicodeDecodeError as exc:
+        raise RecordingError(path, f"not LVM text (byte {exc.start})") from None
+    except Exception as exc:
+        raise RecordingError(path, f"damaged or not an LVM file ({type(exc).__name__}: "
+                                   f"{str(exc)[:200]})") from None
+    segments = [lvm[i] for i in range(lvm.get("Segments", 0))]
+    if not segments or "data" not in segments[0]:
+        raise RecordingError(path, "no data segment in the LVM file")
+    seg = segments[0]
+    names = list(seg["Channel names"])
+    table = np.atleast_2d(np.concatenate([s["data"] for s in segments], axis=0)
+                          if len(segments) > 1 else seg["data"])
+    if any(list(s.get("Channel names", [])) != names for s in segments[1:]):
+        raise RecordingError(path, "the LVM segments do not share one set of channels")
+    deltas, units = seg.get("Delta_X", []), seg.get("Y_Unit_Label", [])
+    channels, k = [], 0
+    for col, name in enumerate(names):
+        if name in ("X_Value", "Comment"):
+            continue
+        if col >= table.shape[1]:
+            raise RecordingError(path, "no data column", channel=name)
+        inc = deltas[k] if k < len(deltas) else None
+        unit = units[k] if k < len(units) else None
+        if name in [c.name for c in channels]:
+            raise RecordingError(path, "duplicated channel name in the LVM header", channel=name)
+        channels.append(RawChannel(name, table[:, col].copy(), None,
+                                   unit=(unit or None),
+                                   increment=None if inc is None or (isinstance(inc, float) and math.isnan(inc))
+                                   else float(inc)))
+        k += 1
+    props = {k: v for k, v in lvm.items() if isinstance(k, str) and isinstance(v, str)}
+    props.update({k: _plain(v) for k, v in side.get("conditions", {}).items()})
+    for ch in channels:
+        if ch.name in side.get("units", {}):
+            ch.unit = str(side["units"][ch.name])
+    inc = side.get("sample_rate")
+    return RawFile(path, "lvm", channels, props, time_channel=side.get("time_column"),
+                   increment=None if inc is None else 1.0 / float(inc))

@@ -1,0 +1,192 @@
+"""Raw readers: TDMS properties, CSV with a TOML sidecar, LVM; damaged files are refused."""
+from __future__ import annotations
+
+import hashlib
+
+import numpy as np
+import pytest
+from labview import MAPS, START, rig_channels, write_rig_tdms
+
+from washlab.rigs.archive import read_recording
+from washlab.rigs.channel_map import load_channel_map, parse_channel_map
+from washlab.rigs.errors import RecordingError
+from washlab.rigs.ingest import build_recording, run_ingest
+from washlab.rigs.raw_formats import read_raw
+
+
+def test_tdms_channels_waveform_and_properties(tmp_path):
+    raw = rig_channels("foot", n=1200)
+    src = write_rig_tdms(tmp_path / "f.tdms", "foot", raw, rate=10_000.0,
+                         properties={"Specimen": "F-3", "Preload": 120.5})
+    got = read_raw(src)
+    assert got.format == "tdms" and got.properties == {"Specimen": "F-3", "Preload": 120.5}
+    assert got.sha256 == hashlib.sha256(src.read_bytes()).hexdigest()
+    chan = got.find("Laser_Displacement", "Measurement")[0]
+    assert np.array_equal(chan.values, raw["Laser_Displacement"])   # both segments, in order
+    assert chan.increment == pytest.approx(1e-4, rel=1e-15) and chan.unit == "mm"
+    assert chan.start_time == START
+    assert "Measurement" in got.group_properties
+
+
+def _csv(tmp_path, rows, header="Time_s,Stroke,Axial Load", sidecar=None, name="run.csv"):
+    src = tmp_path / name
+    src.write_text(header + "\n" + "\n".join(",".join(repr(float(v)) for v in r) for r in rows) + "\n")
+    if sidecar is not None:
+        (tmp_path / f"{name}.toml").write_text(sidecar)
+    return src
+
+
+CSV_MAP = """
+rig = "strut"
+[signals.displacement]
+channel = "Stroke"
+unit = "mm"
+[signals.force]
+channel = "Axial Load"
+unit = "lbf"
+[conditions]
+excitation_frequency = { property = "frequency", unit = "Hz" }
+specimen = { property = "specimen" }
+"""
+SIDE = 'sample_rate = 250.0\n[conditions]\nfrequency = 2.0\nspecimen = "S-1"\n'
+
+
+def _rows(n=600, seed=0):
+    rng = np.random.default_rng(seed)
+    return np.column_stack([np.arange(n) / 250.0, rng.normal(size=n), rng.normal(size=n) * 30])
+
+
+def test_csv_with_sidecar_round_trip(tmp_path):
+    rows = _rows()
+    src = _csv(tmp_path, rows, sidecar=SIDE)
+    cmap = tmp_path / "csv.toml"
+    cmap.write_text(CSV_MAP)
+    summary = run_ingest([src], "strut", cmap, tmp_path / "out")
+    assert summary["failed"] == []
+    rec = read_recording(tmp_path / "out" / "run.mcap")
+    assert np.array_equal(rec["displacement"].values, rows[:, 1] * 1e-3)
+    assert np.array_equal(rec["force"].values, rows[:, 2] * 4.4482216152605)
+    assert rec["force"].rate == 250.0
+    assert rec.conditions == {"excitation_frequency": 2.0, "specimen": "S-1"}
+    assert rec.metadata["format"] == "csv" and rec.metadata["sidecar"] == "run.csv.toml"
+
+
+def test_csv_time_column_gives_the_rate(tmp_path):
+    rows = _rows()
+    src = _csv(tmp_path, rows, sidecar='time_column = "Time_s"\n')
+    rec = build_recording(read_raw(src), parse_channel_map(CSV_MAP))
+    assert rec["force"].rate == pytest.approx(250.0, rel=1e-12) and rec["force"].t0 == 0.0
+
+
+@pytest.mark.parametrize("swap", [(10, 11), (50, 50)])
+def test_csv_time_that_does_not_increase(tmp_path, swap):
+    rows = _rows()
+    i, j = swap
+    rows[[i, j], 0] = rows[[j, i], 0]
+    if i == j:
+        rows[i + 1, 0] = rows[i, 0]                  # a repeated time stamp
+    src = _csv(tmp_path, rows, sidecar='time_column = "Time_s"\n')
+    with pytest.raises(RecordingError, match=r"run.csv: channel 'Time_s': time does not increase"):
+        build_recording(read_raw(src), parse_channel_map(CSV_MAP))
+
+
+def test_csv_non_uniform_time_is_refused(tmp_path):
+    rows = _rows()
+    rows[300:, 0] += 0.5                              # a gap of half a second
+    src = _csv(tmp_path, rows, sidecar='time_column = "Time_s"\n')
+    with pytest.raises(RecordingError, match="channel 'Time_s': not uniformly sampled"):
+        build_recording(read_raw(src), parse_channel_map(CSV_MAP))
+
+
+@pytest.mark.parametrize("rate", ["0.0", "-250"])
+def test_csv_zero_or_negative_rate(tmp_path, rate):
+    src = _csv(tmp_path, _rows(), sidecar=f"sample_rate = {rate}\n")
+    with pytest.raises(RecordingError, match=r"run.csv.toml: sample_rate = .*positive"):
+        read_raw(src)
+
+
+def test_csv_without_any_rate_names_the_sidecar(tmp_path):
+    src = _csv(tmp_path, _rows())
+    with pytest.raises(RecordingError, match=r"run.csv: channel 'Stroke': no sample rate.*run.csv.toml"):
+        build_recording(read_raw(src), parse_channel_map(CSV_MAP))
+
+
+def test_csv_duplicated_column(tmp_path):
+    src = _csv(tmp_path, _rows(), header="Time_s,Stroke,Stroke", sidecar=SIDE)
+    with pytest.raises(RecordingError, match="run.csv: channel 'Stroke': duplicated column"):
+        read_raw(src)
+
+
+def test_csv_corrupted_cell_names_column_and_line(tmp_path):
+    src = _csv(tmp_path, _rows(), sidecar=SIDE)
+    lines = src.read_text().split("\n")
+    lines[42] = lines[42].rsplit(",", 1)[0] + ",12.3.4"
+    src.write_text("\n".join(lines))
+    with pytest.raises(RecordingError, match=r"run.csv: channel 'Axial Load': row 42 \(line 43\)"):
+        read_raw(src)
+
+
+def test_csv_truncated_mid_row(tmp_path):
+    src = _csv(tmp_path, _rows(), sidecar=SIDE)
+    text = src.read_text()
+    src.write_text(text[:text.rindex(",")])          # the last row loses its last field
+    with pytest.raises(RecordingError, match=r"run.csv: channel 'Axial Load': 1 NaN or infinite.*599"):
+        build_recording(read_raw(src), parse_channel_map(CSV_MAP))
+
+
+def test_csv_extra_field_is_malformed(tmp_path):
+    src = _csv(tmp_path, _rows(), sidecar=SIDE)
+    lines = src.read_text().split("\n")
+    lines[7] += ",9.9"
+    src.write_text("\n".join(lines))
+    with pytest.raises(RecordingError, match="run.csv: malformed CSV"):
+        read_raw(src)
+
+
+def _lvm(path, columns: dict[str, np.ndarray], units: dict[str, str], dx: float):
+    names = list(columns)
+    n = len(next(iter(columns.values())))
+    tab = "\t"
+    head = ["LabVIEW Measurement\t", "Writer_Version\t2", "Reader_Version\t2", "Separator\tTab",
+            "Decimal_Separator\t.", "Multi_Headings\tNo", "X_Columns\tOne", "Time_Pref\tRelative",
+            "Operator\tlab", "Description\tstrut run", "Date\t2026/03/02", "Time\t09:30:00",
+            "***End_of_Header***\t", "\t",
+            f"Channels\t{len(names)}\t", "Samples\t" + tab.join([str(n)] * len(names)) + "\t",
+            "Y_Unit_Label\t" + tab.join(units[c] for c in names) + "\t",
+            "X_Dimension\t" + tab.join(["Time"] * len(names)) + "\t",
+            "X0\t" + tab.join(["0.0000000000000000E+0"] * len(names)) + "\t",
+            "Delta_X\t" + tab.join([repr(dx)] * len(names)) + "\t",
+            "***End_of_Header***\t", "X_Value\t" + tab.join(names) + "\tComment"]
+    body = [tab.join([repr(i * dx)] + [repr(float(columns[c][i])) for c in names]) for i in range(n)]
+    path.write_text("\n".join(head + body) + "\n")
+    return path
+
+
+def test_lvm_round_trip(tmp_path):
+    rng = np.random.default_rng(5)
+    cols = {"LVDT": rng.normal(size=400), "Load_Cell": rng.normal(size=400) * 10}
+    src = _lvm(tmp_path / "s.lvm", cols, {"LVDT": "mm", "Load_Cell": "N"}, 0.002)
+    (tmp_path / "s.lvm.toml").write_text('[conditions]\nSpecimen = "L-1"\n')
+    summary = run_ingest([src], "strut", MAPS / "strut.toml", tmp_path / "out")
+    assert summary["failed"] == []
+    rec = read_recording(tmp_path / "out" / "s.mcap")
+    assert np.array_equal(rec["displacement"].values, cols["LVDT"] * 1e-3)
+    assert np.array_equal(rec["force"].values, cols["Load_Cell"])
+    assert rec["force"].rate == pytest.approx(500.0, rel=1e-12)
+    assert rec.conditions["specimen"] == "L-1"
+
+
+def test_lvm_corrupted_value_is_named(tmp_path):
+    rng = np.random.default_rng(5)
+    cols = {"LVDT": rng.normal(size=50), "Load_Cell": rng.normal(size=50)}
+    src = _lvm(tmp_path / "s.lvm", cols, {"LVDT": "mm", "Load_Cell": "N"}, 0.002)
+    src.write_text(src.read_text().replace(repr(float(cols["Load_Cell"][20])), "1.2#Q", 1))
+    with pytest.raises(RecordingError, match="s.lvm: channel 'Load_Cell': 1 NaN.*sample 20"):
+        build_recording(read_raw(src), load_channel_map(MAPS / "strut.toml"))
+
+
+def test_unknown_suffix_and_missing_file(tmp_path):
+    with pytest.raises(RecordingError, match=r"x.dat: unknown raw format '.dat'"):
+        read_raw(tmp_path / "x.dat")
+    with pytest.raises(RecordingError, match=r"gone.tdms: cannot read"):
+        read_raw(tmp_path / "gone.tdms")
