@@ -360,6 +360,7 @@ WORKER = textwrap.dedent("""
     import sys, time, pathlib
     from washlab.machine.db_records import add_fit
     db, fit, go, n = sys.argv[1], sys.argv[2], pathlib.Path(sys.argv[3]), int(sys.argv[4])
+    pathlib.Path(fit + ".ready").touch()
     while not go.exists():
         time.sleep(0.001)
     start = time.time()
@@ -370,12 +371,14 @@ WORKER = textwrap.dedent("""
 
 
 def test_two_processes_adding_records_lose_nothing(paper_db, tmp_path):
-    n = 12
+    n = 20
     fits = [write_fit(tmp_path / f"p{i}.fit.json", fit_doc(scale=1.0 + i)) for i in range(2)]
     go = tmp_path / "go"
     procs = [subprocess.Popen([sys.executable, "-c", WORKER, str(paper_db), str(f), str(go), str(n)],
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for f in fits]
-    time.sleep(1.0)      # let both start and import washlab
+    deadline = time.time() + 60
+    while not all(Path(str(f) + ".ready").exists() for f in fits) and time.time() < deadline:
+        time.sleep(0.01)   # both have imported washlab: start them together
     go.touch()
     outs = [p.communicate(timeout=120) for p in procs]
     assert [p.returncode for p in procs] == [0, 0], [o[1] for o in outs]
