@@ -1,0 +1,291 @@
+"""A MachineSpec as an Exudyn multibody system (Sections 2-3, Fig. 3).
+
+Two formulations of the same machine:
+
+- "full": 13 bodies as in Table 4. The drum and the motor rotor are Euler-parameter
+  bodies on fully locked generic joints to the tub whose rotation about the spin axis is
+  prescribed (drum phi(t), rotor 11 phi(t), belt 1:11); the unbalance is a point mass on
+  a spherical joint to the drum.
+- "fast": the drum and the motor rotor are merged into the tub with their spin-averaged
+  inertia and the rest of their dynamics, and the unbalance, enter as exact loads
+  (`washlab.machine.spinning`). The fast rotations are then not integrated at all.
+
+Both have the housing and the tub as free bodies, and per strut a piston (Hooke joint to
+the tub at Q) and a cylinder (Hooke joint to the housing at P) on a cylindrical joint:
+12 mechanical degrees of freedom. Force elements: `washlab.machine.forces`.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from washlab.machine import forces as fe
+from washlab.machine.bodies import RigidPart, add_point_mass, add_rigid_body, axisymmetrised, combine
+from washlab.machine.errors import MachineInputError
+from washlab.machine.joints import (CYLINDRICAL, HOOKE, LOCKED, axis_frame, generic_joint,
+                                    position_marker, rigid_marker, spherical_joint, strut_frame)
+from washlab.machine.spinning import Rotor, SpinLoads, Unbalance
+
+STRUTS = ("LF", "LB", "RF", "RB")
+FORMULATIONS = ("fast", "full")
+
+
+@dataclass
+class Spin:
+    """The prescribed drum rotation: `spin(t) -> (phi, phi', phi'')` about `axis` (unit,
+    global; anticlockwise seen from the front is -y) and the unbalance it carries."""
+
+    spin: object = None
+    axis: tuple = (0.0, -1.0, 0.0)
+    unbalance_mass: float | None = None         # None: Table 4's unbalance
+    unbalance_position: tuple | None = None
+
+    def __call__(self, t: float):
+        return (0.0, 0.0, 0.0) if self.spin is None else self.spin(t)
+
+
+@dataclass
+class Machine:
+    """The assembled system and what the stages need to drive and read it."""
+
+    SC: object
+    mbs: object
+    spec: object
+    formulation: str
+    nodes: dict
+    bodies: dict
+    com: dict                     # body name -> reference centre of mass (global)
+    struts: dict
+    feet: dict
+    foot_connectors: dict
+    spin_loads: SpinLoads | None
+    spin: Spin
+    elements: list = field(default_factory=list)   # (Element, kinematics function)
+    hooks: list = field(default_factory=list)      # called as hook(t) before each step
+    static: bool = False
+
+    def set_static(self, flag: bool) -> None:
+        """Static mode: standstill spin and relaxed internal states (SolveStatic runs at t=1)."""
+        self.static = flag
+        for elem, _ in self.elements:
+            elem.static = flag
+
+    def spin_now(self, t: float):
+        return (0.0, 0.0, 0.0) if self.static else self.spin(t)
+
+    def commit(self, t: float) -> None:
+        for elem, kin in self.elements:
+            elem.commit(t, *kin())
+
+    def reset_states(self, t: float = 0.0) -> None:
+        for elem, kin in self.elements:
+            elem.reset(t, kin()[0])
+
+    @property
+    def n_internal_states(self) -> int:
+        return sum(len(e.history.state) for e, _ in self.elements
+                   if e.history is not None and e.stateful_branch)
+
+
+def assemble(spec, spin: Spin | None = None, *, formulation: str = "fast", damping: bool = True,
+             unbalance: bool = True) -> Machine:
+    """Build the Exudyn system of machine `spec` (a MachineSpec).
+
+    damping=False removes every damping term (Section 5.1's undamped linearisation: the
+    dashpots, the friction dampers and the Maxwell branch of the feet).
+    """
+    import exudyn as exu
+    from exudyn.itemInterface import (LoadForceVector, LoadTorqueVector, MarkerBodyRigid,
+                                      ObjectConnectorCartesianSpringDamper,
+                                      ObjectConnectorRigidBodySpringDamper,
+                                      ObjectConnectorSpringDamper, ObjectGround)
+
+    if formulation not in FORMULATIONS:
+        raise MachineInputError(f"unknown formulation '{formulation}'; valid: {', '.join(FORMULATIONS)}")
+    missing = spec.missing()
+    if missing:
+        raise MachineInputError(f"machine '{spec.name}' lacks {', '.join(missing)}")
+    spin = spin or Spin()
+    g = np.asarray(spec.assumption("gravity"), float)
+    belt = float(spec.assumption("belt_ratio"))
+    e = np.asarray(spin.axis, float) / np.linalg.norm(spin.axis)
+    axis_line = np.asarray(spec.assumption("drum_spin_axis"), float)
+    if abs(abs(axis_line @ e) - np.linalg.norm(axis_line)) > 1e-9:
+        raise MachineInputError("the spin direction must lie along the drum axis "
+                                f"{axis_line.tolist()} of machine '{spec.name}'")
+
+    SC = exu.SystemContainer()
+    mbs = SC.AddSystem()
+    ground = mbs.AddObject(ObjectGround())
+    parts = {name: RigidPart.from_body(b) for name, b in spec.bodies.items()}
+    if spin.unbalance_mass is not None:
+        parts["unbalance"] = RigidPart("unbalance", float(spin.unbalance_mass),
+                                       np.asarray(spin.unbalance_position, float), np.zeros((3, 3)))
+    has_unbalance = unbalance and parts["unbalance"].mass > 0.0
+    drum_axis_point = parts["drum"].com
+    nodes, bodies, com = {}, {}, {}
+
+    def add(name, part, spinning=False):
+        nodes[name], bodies[name] = add_rigid_body(mbs, part, g, spinning=spinning)
+        com[name] = part.com
+
+    machine = Machine(SC, mbs, spec, formulation, nodes, bodies, com, {}, {}, {}, None, spin)
+
+    # -- tub with the spinning parts
+    if formulation == "fast":
+        rotors = [Rotor(parts["drum"], e, 1.0), Rotor(parts["motor_rotor"], e, belt)]
+        tub = combine("tub", [parts["tub"]] + [r.merged for r in rotors])
+        add("tub", tub)
+        ub = Unbalance(parts["unbalance"].mass, parts["unbalance"].com, drum_axis_point, e) \
+            if has_unbalance else None
+        loads = SpinLoads(rotors, ub, tub.com, g, machine.spin_now)
+        machine.spin_loads = loads
+        marker = mbs.AddMarker(MarkerBodyRigid(bodyNumber=bodies["tub"], localPosition=[0.0, 0.0, 0.0]))
+        node = nodes["tub"]
+        cache = {}
+
+        def tub_loads(t):
+            out = exu.OutputVariableType
+            key = (t, tuple(mbs.GetNodeOutput(node, out.Coordinates)),
+                   tuple(mbs.GetNodeOutput(node, out.Coordinates_t)),
+                   tuple(mbs.GetNodeOutput(node, out.Coordinates_tt)))
+            if cache.get("key") != key:
+                A = np.asarray(mbs.GetNodeOutput(node, out.RotationMatrix)).reshape(3, 3)
+                cache["value"] = loads.loads(t, A, None, mbs.GetNodeOutput(node, out.Acceleration),
+                                             mbs.GetNodeOutput(node, out.AngularVelocity),
+                                             mbs.GetNodeOutput(node, out.AngularAcceleration))
+                cache["key"] = key
+            return cache["value"]
+
+        mbs.AddLoad(LoadForceVector(markerNumber=marker, bodyFixed=False,
+                                    loadVectorUserFunction=lambda m, t, v: tub_loads(t)[0]))
+        mbs.AddLoad(LoadTorqueVector(markerNumber=marker, bodyFixed=False,
+                                     loadVectorUserFunction=lambda m, t, v: tub_loads(t)[1]))
+    else:
+        add("tub", parts["tub"])
+        add("drum", parts["drum"], spinning=True)
+        add("motor_rotor", parts["motor_rotor"], spinning=True)
+        for name, ratio in (("drum", 1.0), ("motor_rotor", belt)):
+            frame = axis_frame(e)
+            m_tub = rigid_marker(mbs, bodies["tub"], com["tub"], com[name])
+            m_rot = rigid_marker(mbs, bodies[name], com[name], com[name])
+            generic_joint(mbs, m_tub, m_rot, frame, LOCKED, name=f"drive_{name}",
+                          offset=lambda t, r=ratio: r * machine.spin_now(t)[0])
+        if has_unbalance:
+            nodes["unbalance"], bodies["unbalance"] = add_point_mass(mbs, parts["unbalance"], g)
+            com["unbalance"] = parts["unbalance"].com
+            spherical_joint(mbs, position_marker(mbs, bodies["drum"], com["drum"], com["unbalance"]),
+                            position_marker(mbs, bodies["unbalance"], com["unbalance"], com["unbalance"]))
+    add("housing", parts["housing"])
+
+    # -- struts: piston (Hooke to tub at Q), cylinder (Hooke to housing at P), cylindrical
+    offset = float(spec.assumption("strut_spring_length_offset"))
+    for s in STRUTS:
+        P, Q = spec.point(f"P_{s}"), spec.point(f"Q_{s}")
+        frame = strut_frame(P, Q)
+        add(f"piston_{s}", parts[f"piston_{s}"])
+        add(f"cylinder_{s}", parts[f"cylinder_{s}"])
+        pis, cyl = f"piston_{s}", f"cylinder_{s}"
+        mQ_tub = rigid_marker(mbs, bodies["tub"], com["tub"], Q)
+        mQ_pis = rigid_marker(mbs, bodies[pis], com[pis], Q)
+        mP_hou = rigid_marker(mbs, bodies["housing"], com["housing"], P)
+        mP_cyl = rigid_marker(mbs, bodies[cyl], com[cyl], P)
+        generic_joint(mbs, mQ_tub, mQ_pis, frame, HOOKE, name=f"hooke_upper_{s}")
+        generic_joint(mbs, mP_hou, mP_cyl, frame, HOOKE, name=f"hooke_lower_{s}")
+        mid = com[pis]
+        generic_joint(mbs, rigid_marker(mbs, bodies[cyl], com[cyl], mid),
+                      rigid_marker(mbs, bodies[pis], com[pis], mid), frame, CYLINDRICAL,
+                      name=f"cylindrical_{s}")
+        for slot, m0, m1 in ((f"strut_{s}.bushing_upper", mQ_tub, mQ_pis),
+                             (f"strut_{s}.bushing_lower", mP_hou, mP_cyl)):
+            K, C = fe.bushing_constants(spec.components[slot])
+            if not damping:
+                C = [0.0, 0.0]
+            stiff = np.diag([0.0, 0.0, 0.0, K[0], K[1], 0.0]).tolist()
+            damp = np.diag([0.0, 0.0, 0.0, C[0], C[1], 0.0]).tolist()
+            R = frame.tolist()
+            mbs.AddObject(ObjectConnectorRigidBodySpringDamper(
+                name=slot, markerNumbers=[m0, m1], stiffness=stiff, damping=damp,
+                rotationMarker0=R, rotationMarker1=R))
+        length_ref = float(np.linalg.norm(Q - P))
+        strut = fe.Strut(spec.components[f"strut_{s}.spring"], spec.components[f"strut_{s}.damper"],
+                         length_ref, offset, damping)
+        mQ_pos = position_marker(mbs, bodies["tub"], com["tub"], Q)
+        mP_pos = position_marker(mbs, bodies["housing"], com["housing"], P)
+        conn = mbs.AddObject(ObjectConnectorSpringDamper(
+            name=f"strut_{s}", markerNumbers=[mP_pos, mQ_pos], referenceLength=length_ref,
+            springForceUserFunction=strut.user_function()))
+        machine.struts[s] = (strut, conn, mP_pos, mQ_pos)
+        if strut.damper.stateful:
+            machine.elements.append((strut.damper, _strut_kinematics(mbs, mP_pos, mQ_pos, length_ref)))
+
+    # -- feet: ground plane at the preload compression under the mean foot load
+    total_mass = sum(p.mass for p in parts.values()) if has_unbalance else \
+        sum(p.mass for n, p in parts.items() if n != "unbalance")
+    foot_load = total_mass * float(np.linalg.norm(g)) / 4.0
+    for s in STRUTS:
+        R = spec.point(f"R_{s}")
+        choice = spec.components[f"foot_{s}"]
+        foot = fe.Foot(choice, fe.preload_compression(choice, foot_load), damping)
+        m_g = mbs.AddMarker(MarkerBodyRigid(bodyNumber=ground, localPosition=R.tolist()))
+        m_h = position_marker(mbs, bodies["housing"], com["housing"], R)
+        conn = mbs.AddObject(ObjectConnectorCartesianSpringDamper(
+            name=f"foot_{s}", markerNumbers=[m_g, m_h], springForceUserFunction=foot.user_function(),
+))
+        machine.feet[s] = foot
+        machine.foot_connectors[s] = conn
+        if foot.vertical.stateful:
+            machine.elements.append((foot.vertical, _foot_kinematics(mbs, m_h, R, foot)))
+
+    # -- top springs (Eq. 3) between the housing (S) and the tub (T)
+    for s, slot in (("F", "top_spring_front"), ("B", "top_spring_back")):
+        S, T = spec.point(f"S_{s}"), spec.point(f"T_{s}")
+        k, x0 = fe.top_spring_constants(spec.components[slot], float(np.linalg.norm(T - S)))
+        mbs.AddObject(ObjectConnectorSpringDamper(
+            name=slot, markerNumbers=[position_marker(mbs, bodies["housing"], com["housing"], S),
+                                      position_marker(mbs, bodies["tub"], com["tub"], T)],
+            stiffness=k, referenceLength=x0, damping=0.0))
+
+    def pre_step(mbs_, t):
+        if not machine.static:
+            machine.commit(t)
+            for hook in machine.hooks:
+                hook(t)
+        return True
+    mbs.SetPreStepUserFunction(pre_step)
+    mbs.Assemble()
+    machine.reset_states(0.0)
+    return machine
+
+
+def _strut_kinematics(mbs, mP, mQ, length_ref):
+    import exudyn as exu
+
+    def kin():
+        out = exu.OutputVariableType
+        d = np.asarray(mbs.GetMarkerOutput(mQ, out.Position)) - mbs.GetMarkerOutput(mP, out.Position)
+        v = np.asarray(mbs.GetMarkerOutput(mQ, out.Velocity)) - mbs.GetMarkerOutput(mP, out.Velocity)
+        L = float(np.linalg.norm(d))
+        return length_ref - L, -float(d @ v) / L
+    return kin
+
+
+def _foot_kinematics(mbs, m_h, R, foot):
+    import exudyn as exu
+
+    def kin():
+        out = exu.OutputVariableType
+        dz = float(mbs.GetMarkerOutput(m_h, out.Position)[2] - R[2])
+        vz = float(mbs.GetMarkerOutput(m_h, out.Velocity)[2])
+        return foot.compression(dz, vz)
+    return kin
+
+
+def degrees_of_freedom(machine: Machine) -> dict:
+    """Mechanical DOF (Exudyn's rank count) and the internal states of stateful laws."""
+    info = machine.mbs.ComputeSystemDegreeOfFreedom()
+    return {"mechanical": int(info["degreeOfFreedom"]),
+            "redundant_constraints": int(info["redundantConstraints"]),
+            "internal_states": machine.n_internal_states,
+            "ode2_coordinates": int(info["nODE2"]), "constraints": int(info["nAE"])}

@@ -1,0 +1,192 @@
+"""Simulate a spin scenario and produce the machine-rig signals as a Recording.
+
+The machine starts from its static equilibrium (`washlab.machine.equilibrium`) and is
+integrated with Exudyn's generalised-alpha solver at a fixed step. The outputs are what
+the machine rig records (washlab.rigs.signals "machine"): the four vertical foot forces,
+the accelerometers at their positions (data/scenarios/machine_rig_sensors.toml), the
+P_TC displacement as the hall sensor sees it, the tachometer pulse train and the motor
+controller's drum speed. The recording goes through `washlab.rigs.archive.write_recording`
+so that it reads exactly like an ingested machine-rig recording.
+"""
+from __future__ import annotations
+
+import time
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from washlab.machine.assembly import Spin, assemble
+from washlab.machine.equilibrium import solve_equilibrium
+from washlab.machine.errors import MachineInputError
+
+SENSORS_FILE = Path(__file__).resolve().parents[1] / "data" / "scenarios" / "machine_rig_sensors.toml"
+AXES = {"x": 0, "y": 1, "z": 2}
+
+
+@dataclass
+class SolverOptions:
+    step: float = 2e-3                 # s, fixed step of the generalised-alpha solver
+    spectral_radius: float = 0.8       # numerical damping of the highest frequencies
+    newton_relative_tolerance: float = 1e-8
+    formulation: str = "fast"
+
+
+def load_sensors(path=SENSORS_FILE) -> dict:
+    path = Path(path)
+    try:
+        return tomllib.loads(path.read_text())
+    except (OSError, tomllib.TOMLDecodeError) as exc:
+        raise MachineInputError(f"sensor positions file {path}: {exc}") from None
+
+
+def dynamic_settings(end_time: float, options: SolverOptions, output_period: float):
+    import exudyn as exu
+
+    s = exu.SimulationSettings()
+    ti = s.timeIntegration
+    ti.endTime = end_time
+    ti.numberOfSteps = max(1, int(round(end_time / options.step)))
+    ti.generalizedAlpha.spectralRadius = options.spectral_radius
+    ti.generalizedAlpha.computeInitialAccelerations = True
+    ti.newton.relativeTolerance = options.newton_relative_tolerance
+    ti.newton.absoluteTolerance = 1e-8
+    ti.newton.useModifiedNewton = True
+    ti.adaptiveStep = True
+    ti.verboseMode = 0
+    s.linearSolverType = exu.LinearSolverType.EigenSparse
+    s.solutionSettings.writeSolutionToFile = False
+    s.solutionSettings.sensorsWritePeriod = output_period
+    s.displayComputationTime = False
+    s.displayStatistics = False
+    return s
+
+
+def add_rig_sensors(machine, sensors: dict) -> dict:
+    """Exudyn sensors for the machine-rig signals: name -> (sensor, how to read it)."""
+    import exudyn as exu
+    from exudyn.itemInterface import SensorBody, SensorObject
+
+    mbs, out = machine.mbs, exu.OutputVariableType
+    found = {}
+
+    def body_sensor(body, point, kind):
+        local = (np.asarray(point, float) - machine.com[body]).tolist()
+        return mbs.AddSensor(SensorBody(bodyNumber=machine.bodies[body], localPosition=local,
+                                        outputVariableType=kind, storeInternal=True))
+
+    for name, acc in sensors.get("accelerometers", {}).items():
+        if acc.get("body") not in machine.bodies:
+            raise MachineInputError(f"sensor file: accelerometer {name} on unknown body {acc.get('body')}")
+        sid = body_sensor(acc["body"], np.asarray(acc["position"], float) * 1e-3, out.Acceleration)
+        for signal, axis in acc["signals"].items():
+            found[signal] = (sid, AXES[axis], 1.0)
+    hall = sensors.get("hall_sensor", {})
+    P = machine.spec.point(hall.get("point", "P_TC"))
+    s_tub = body_sensor("tub", P, out.Position)
+    s_mount = body_sensor(hall.get("mount", "housing"), P, out.Position)
+    for axis, i in AXES.items():
+        found[f"disp_{axis}"] = ((s_tub, s_mount), i, 1.0)
+    for s, conn in machine.foot_connectors.items():
+        sid = mbs.AddSensor(SensorObject(objectNumber=conn, outputVariableType=out.Force,
+                                         storeInternal=True))
+        found[f"force_{s}"] = (sid, 2, -1.0)     # Exudyn's f_z = -(force pushing the housing up)
+    return found
+
+
+def run(spec, scenario, options: SolverOptions | None = None, *, progress: bool = False,
+        sensors_file=SENSORS_FILE, end_time: float | None = None, equilibrium: bool = True):
+    """Simulate `scenario` on machine `spec`. Returns (Recording, info)."""
+    from washlab.rigs.recording import Recording, Signal
+
+    options = options or SolverOptions()
+    sensors = load_sensors(sensors_file)
+    spin = Spin(scenario.spin, scenario.axis, scenario.unbalance_mass, scenario.unbalance_position)
+    t_build = time.perf_counter()
+    machine = assemble(spec, spin, formulation=options.formulation)
+    found = add_rig_sensors(machine, sensors)
+    machine.mbs.Assemble()
+    eq = solve_equilibrium(machine) if equilibrium else None
+    end = scenario.duration if end_time is None else float(end_time)
+    period = 1.0 / scenario.rate
+    settings = dynamic_settings(end, options, period)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=round(end, 3), unit="s sim", desc=f"simulate {scenario.name}", leave=False,
+                   bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} s [{elapsed}<{remaining}]")
+        last = [0.0]
+
+        def tick(t):
+            if t - last[0] >= 0.1 or t >= end - 1e-9:
+                bar.update(round(t - last[0], 6))
+                last[0] = t
+        machine.hooks.append(tick)
+    t0 = time.perf_counter()
+    try:
+        machine.mbs.SolveDynamic(settings)
+    except Exception as exc:
+        raise RuntimeError(f"Exudyn's dynamic solver failed ({exc}); try a smaller --step") from exc
+    finally:
+        if bar is not None:
+            bar.close()
+    wall = time.perf_counter() - t0
+    stats = {"wall_s": wall, "build_s": t0 - t_build, "simulated_s": end,
+             "real_time_factor": end / wall if wall > 0 else float("inf")}
+
+    grid = np.arange(int(np.floor(end * scenario.rate + 1e-9)) + 1) / scenario.rate
+    signals = {}
+    mbs = machine.mbs
+    from washlab.rigs.signals import rig as rig_spec
+    machine_rig = rig_spec("machine")
+    for name, (sid, i, sign) in found.items():
+        if isinstance(sid, tuple):
+            a, b = (mbs.GetSensorStoredData(x) for x in sid)
+            t, vals = a[:, 0], (a[:, 1 + i] - a[0, 1 + i]) - (b[:, 1 + i] - b[0, 1 + i])
+        else:
+            d = mbs.GetSensorStoredData(sid)
+            t, vals = d[:, 0], sign * d[:, 1 + i]
+        t, keep = np.unique(t, return_index=True)
+        values = np.interp(grid, t, vals[keep])
+        signals[name] = Signal(name, values, scenario.rate, machine_rig.signal(name).unit,
+                               source_channel=f"exudyn:{name}", sensor="simulated")
+    tacho = sensors.get("tacho", {})
+    tgrid = np.arange(int(np.floor(end * scenario.tacho_rate + 1e-9)) + 1) / scenario.tacho_rate
+    teeth = scenario.angle(tgrid) * scenario.tacho_pulses_per_rev / (2.0 * np.pi)
+    high = float(tacho.get("high", 10.0))
+    low = float(tacho.get("low", 0.0))
+    train = np.where(np.mod(teeth, 1.0) < float(tacho.get("duty", 0.5)), high, low)
+    signals["tacho"] = Signal("tacho", train, scenario.tacho_rate, "V", source_channel="exudyn:tacho",
+                              sensor="simulated")
+    signals["motor_speed"] = Signal("motor_speed", scenario.speed(grid), scenario.rate, "rad/s",
+                                    source_channel="scenario:omega", sensor="simulated")
+    info = {"machine": spec.name, "scenario": scenario.name, "formulation": options.formulation,
+            "step_s": options.step, "equilibrium": eq, "stats": stats,
+            "internal_states": machine.n_internal_states}
+    rec = Recording("machine", signals, scenario.conditions(),
+                    {"simulated": True, "machine": spec.name, "scenario_file": scenario.source,
+                     "formulation": options.formulation, "solver_step_s": options.step,
+                     "source_file": "", "source_size": 0, "source_sha256": ""},
+                    name=f"{spec.name}__{scenario.name}")
+    return rec, info
+
+
+def simulate_to_archive(spec, scenario, out_dir, options: SolverOptions | None = None, *,
+                        progress: bool = False) -> dict:
+    """Simulate and write `<out_dir>/<machine>__<scenario>.mcap`; returns a summary dict."""
+    from washlab.rigs.archive import write_recording
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    rec, info = run(spec, scenario, options, progress=progress)
+    path = write_recording(rec, out_dir / f"{rec.name}.mcap")
+    peaks = {n: float(np.max(np.abs(rec[n].values - rec[n].values[0])))
+             for n in ("force_LF", "force_LB", "force_RF", "force_RB", "disp_x", "disp_y", "disp_z")}
+    return {"path": str(path), "machine": info["machine"], "scenario": info["scenario"],
+            "formulation": info["formulation"], "step_s": info["step_s"],
+            "simulated_s": info["stats"]["simulated_s"], "wall_s": info["stats"]["wall_s"],
+            "real_time_factor": info["stats"]["real_time_factor"],
+            "equilibrium_offset_mm": info["equilibrium"]["max_translation_mm"],
+            "equilibrium_rotation_deg": info["equilibrium"]["max_rotation_deg"],
+            "peak_dynamic": peaks, "signals": sorted(rec.signals)}
