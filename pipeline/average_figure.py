@@ -15,6 +15,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib.collections import LineCollection  # noqa: E402
 import numpy as np  # noqa: E402
 
 from washlab.rigs.averaging import Averaged  # noqa: E402
@@ -42,9 +43,9 @@ def plot_averaging(averaged: Averaged, path: str | Path) -> Path:
 
     fig, axes = plt.subplots(2, 2, figsize=(11, 8))
     ax = axes[0, 0]
-    for k in drawn:
-        ax.plot(closed(averaged.periods_x[k]) * xs, closed(averaged.periods_f[k]) * fs,
-                color="0.7", lw=0.5)
+    ax.add_collection(LineCollection(
+        np.stack([closed(averaged.periods_x[drawn]) * xs, closed(averaged.periods_f[drawn]) * fs],
+                 axis=-1), colors="0.7", linewidths=0.5))
     ax.plot(closed(cycle.displacement) * xs, closed(cycle.force) * fs, color="C3", lw=2,
             label=f"averaged over {n} periods")
     ax.set(xlabel=xlabel, ylabel=flabel, title="(a) unaveraged and averaged")
@@ -54,18 +55,20 @@ def plot_averaging(averaged: Averaged, path: str | Path) -> Path:
              "(b) force over the phase, band +-2 std"),
             (axes[1, 0], cycle.displacement, cycle.displacement_std, averaged.periods_x, xs,
              xlabel, "(c) displacement over the phase, band +-2 std")):
-        for k in drawn:
-            ax.plot(phase, closed(periods[k]) * scale, color="0.75", lw=0.5)
+        lines = closed(periods[drawn]) * scale
+        ax.add_collection(LineCollection(
+            np.stack([np.broadcast_to(phase, lines.shape), lines], axis=-1),
+            colors="0.75", linewidths=0.5))
         ax.fill_between(phase, closed(mean - 2 * std) * scale, closed(mean + 2 * std) * scale,
                         color="C0", alpha=0.35, lw=0, zorder=3, label="+-2 std")
         ax.plot(phase, closed(mean) * scale, color="C3", lw=1.5, zorder=4, label="average")
         ax.legend(loc="best", fontsize=8)
         ax.set(xlabel="phase [-]", ylabel=label, title=title, xlim=(0, 1))
     ax = axes[1, 1]
-    blocks, win = averaged.window.blocks, averaged.window
-    ax.plot(blocks.mid, blocks.amp_x * xs, ".", ms=3, color="0.4", label="block amplitude")
-    ax.plot(blocks.mid[win.steady], blocks.amp_x[win.steady] * xs, ".", ms=3, color="C2",
-            label="steady blocks")
+    blocks, steady = averaged.window.periods, averaged.window.steady_periods
+    ax.plot(blocks.mid, blocks.amp_x * xs, ".", ms=3, color="0.4", label="period amplitude")
+    ax.plot(blocks.mid[steady], blocks.amp_x[steady] * xs, ".", ms=3, color="C2",
+            label="steady periods")
     prov = cycle.provenance
     ax.axvspan(prov["window_start"], prov["window_stop"], color="C2", alpha=0.15,
                label="averaged window")

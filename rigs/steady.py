@@ -277,8 +277,9 @@ def find_steady(t: np.ndarray, x: np.ndarray, force: np.ndarray,
         noise = NOISE_SIGMAS * _noise(s[valid]) if valid.sum() >= 5 else 0.0
         noises.append(noise)
         if noise > MAX_TOL:
-            raise SteadyStateError(f"the {name} scatters by {noise / NOISE_SIGMAS:.1%} from "
-                                   f"period to period: no steady part can be told apart")
+            raise SteadyStateError(f"no steady part: the {name} varies by "
+                                   f"{noise / NOISE_SIGMAS:.1%} from period to period, beyond "
+                                   f"what a steady part may scatter ({MAX_TOL / NOISE_SIGMAS:.1%})")
         half = max(tol, noise)
         used[name] = half
         series.append(median_filter(s, size, mode="nearest") if size >= 3 else s)
