@@ -228,13 +228,14 @@ def init_db(db_path) -> dict:
     existed = db_path.exists()
     before = 0
     if existed:
-        probe = sqlite3.connect(db_path, timeout=BUSY_TIMEOUT_S)
         try:
-            before = schema_version(probe)
+            probe = sqlite3.connect(db_path, timeout=BUSY_TIMEOUT_S)
+            try:
+                before = schema_version(probe)
+            finally:
+                probe.close()
         except sqlite3.DatabaseError as exc:
             raise MachineInputError(f"{db_path}: not a usable washlab parameter database: {exc}") from None
-        finally:
-            probe.close()
     with open_db(db_path, create=True) as conn:
         version = schema_version(conn)
         counts = table_counts(conn)

@@ -16,7 +16,7 @@ import pytest
 from washlab.components.registry import get_model
 from washlab.machine import db as dbm
 from washlab.machine.db_export import export_variant
-from washlab.machine.db_records import add_fit, add_record, add_run, get_record, list_records, sha256_file
+from washlab.machine.db_records import add_fit, add_record, get_record, list_records, sha256_file
 from washlab.machine.db_variants import (create_variant, diff_variants, import_machine, resolve_variant)
 from washlab.machine.errors import MachineInputError
 from washlab.machine.geometry import BODY_NAMES, SLOT_FAMILIES, load_machine_toml

@@ -115,6 +115,15 @@ def test_foot_c0_choice_damps_the_housing_bounce_plausibly(spec):
     assert 0.05 < zeta(p["c0"]) < 0.3
     assert zeta(33.8e3) > 1.0                      # as printed: overdamped
 
+    def loss_factor(c0, f):
+        """Linearised foot at the static compression: loss / storage modulus."""
+        w = 2 * math.pi * f
+        maxwell = p["k4"] * (w * tau) ** 2 / (1 + (w * tau) ** 2), p["k4"] * w * tau / (1 + (w * tau) ** 2)
+        return (maxwell[1] + w * c0) / (k_tan + maxwell[0])
+    # READING-NOTES: a loss factor of 0.1-0.2 over the foot rig's band is what rubber gives
+    assert all(0.08 < loss_factor(p["c0"], f) < 0.25 for f in (20, 50, 100, 150, 200))
+    assert loss_factor(33.8e3, 100) > 1.0
+
 
 def test_table8_points_and_open_z_rows(spec):
     # Table 8: Q_LF = (-207, -130, 247) mm, P_RB = (249, 111, -8) mm, R_LB = (-260, 206, .) mm
