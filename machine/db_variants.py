@@ -245,10 +245,11 @@ def diff_variants(db_path, a: str, b: str) -> dict[str, Any]:
         ra, rb = ta["slots"][slot], tb["slots"][slot]
         same = (ra or {}).get("id") == (rb or {}).get("id")
         changed = []
-        if not same and ra and rb:
-            names = list(dict.fromkeys(list(ra["params"]) + list(rb["params"])))
-            changed = [n for n in names if ra["params"].get(n) != rb["params"].get(n)]
-        rows.append({"slot": slot, "same": same, "a": ra, "b": rb, "changed_params": changed})
+        other_model = bool(ra and rb and ra["model"] != rb["model"])
+        if not same and ra and rb and not other_model:
+            changed = [n for n in ra["params"] if ra["params"][n] != rb["params"].get(n)]
+        rows.append({"slot": slot, "same": same, "a": ra, "b": rb, "other_model": other_model,
+                     "changed_params": changed})
     with open_db(db_path) as conn:
         ga, gb = (_variant_row(conn, v)["geometry_id"] for v in (a, b))
     return {"a": a, "b": b, "rows": rows, "differing_slots": [r["slot"] for r in rows if not r["same"]],

@@ -180,7 +180,8 @@ def diff(variant_a: str, variant_b: str, show_all: bool, db_path: Path, as_json:
             if row["same"] and not show_all:
                 continue
             mark = "  " if row["same"] else "* "
-            changed = f"  ({', '.join(row['changed_params'])})" if row["changed_params"] else ""
+            changed = (f"  ({', '.join(row['changed_params'])})" if row["changed_params"]
+                       else "  (other model)" if row["other_model"] else "")
             lines.append(f"{mark}{row['slot']:<22} {cell(row['a']):<28} {cell(row['b']):<28}{changed}")
         lines.append(f"{len(s['differing_slots'])} slot(s) differ; geometry "
                      f"{'shared' if s['same_geometry'] else 'differs'}")

@@ -322,7 +322,11 @@ def test_variant_from_paper_with_a_fitted_damper(paper_db, tmp_path):
     assert paper.components["strut_LF.damper"].model == "haversine"     # the paper stays
     assert proto.components["strut_RB.damper"] == paper.components["strut_RB.damper"]
     assert proto.points == paper.points and proto.bodies == paper.bodies
-    assert diff_variants(paper_db, "paper", "proto")["differing_slots"] == ["strut_LF.spring", "strut_LF.damper"]
+    diff = diff_variants(paper_db, "paper", "proto")
+    assert diff["differing_slots"] == ["strut_LF.spring", "strut_LF.damper"]
+    rows = {r["slot"]: r for r in diff["rows"]}
+    assert rows["strut_LF.spring"]["changed_params"] == ["k_s"]          # z0 stays 110 mm
+    assert rows["strut_LF.damper"]["other_model"] and not rows["strut_LF.spring"]["other_model"]
 
 
 @pytest.mark.parametrize("sets,message", [
