@@ -194,6 +194,9 @@ def fits(build: Path) -> Section:
         models = doc.get("models") if isinstance(doc, dict) else None
         if not isinstance(models, dict):
             raise PipelineInputError(f"{path}: not a fit result (no \"models\" object)")
+        bad = [n for n, m in models.items() if not isinstance(m, dict)]
+        if bad:
+            raise PipelineInputError(f"{path}: model(s) {', '.join(bad)} are not objects")
         comp = str(doc.get("component", path.name.split(".")[0]))
         sec.blocks.append(heading(f"Component: {comp}"))
         sec.blocks.append(para(f"{rel(path, build)}: family {doc.get('family', '?')}, created "
@@ -203,7 +206,9 @@ def fits(build: Path) -> Section:
             t = paper[key]
             if any(_model_of(m, name) in t["models"] for name, m in models.items()):
                 sec.blocks.append(_error_table(models, t, path))
-        sec.blocks.append(_cycle_error_table(models))
+        per_cycle = _cycle_error_table(models)
+        if per_cycle:
+            sec.blocks.append(per_cycle)
         for name, m in models.items():
             sec.blocks += _param_blocks(name, m, path)
     sec.blocks += png_blocks(build / "fits", build, "Fit figure")
@@ -244,11 +249,14 @@ def _error_table(models: dict, paper_table: dict, path: Path) -> str:
 
 
 def _cycle_error_table(models: dict) -> str:
+    """E_j per cycle and model; empty text when the fits give none."""
     names = list(models)
     cycles_ = sorted({c for m in models.values() if isinstance(m, dict)
                       for c in (m.get("errors", {}) or {}).get("E_j", {}) or {}})
     rows = [[c] + [_pct(((models[n].get("errors", {}) or {}).get("E_j", {}) or {}).get(c))
                    for n in names] for c in cycles_]
+    if not rows:
+        return ""
     return table(["cycle"] + [f"E_j [%] {n}" for n in names], rows,
                  "Force error per cycle (Eq. 18)")
 

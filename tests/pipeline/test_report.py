@@ -2,6 +2,7 @@
 import json
 import re
 import shutil
+import sqlite3
 import subprocess
 from html.parser import HTMLParser
 from pathlib import Path
@@ -74,6 +75,20 @@ def _fits(build: Path) -> None:
                         "errors": errors(0.09, 0.05), "nfev": 300, "success": True,
                         "message": EVIL}}}
     (folder / "strut.fit.json").write_text(json.dumps(strut))
+    foot = {"component": "foot", "family": "foot", "inputs": [], "models": {
+        "foot_linear": {"model": "foot_linear", "params": {"k_z": _param(987e3, "N/m", 5e3)},
+                        "errors": errors(0.15, 0.3)},
+        "foot_maxwell": {"model": "foot_maxwell", "params": {"k1": _param(-1.87e9, "N/m^2")},
+                         "errors": errors(0.06, 0.12)}}}
+    (folder / "foot.fit.json").write_text(json.dumps(foot))
+
+
+def _database(build: Path) -> None:
+    con = sqlite3.connect(build / "params.db")
+    con.execute("CREATE TABLE records (id INTEGER, model TEXT)")
+    con.executemany("INSERT INTO records VALUES (?, ?)", [(1, EVIL), (2, "iwan")])
+    con.commit()
+    con.close()
 
 
 def _validation(build: Path) -> None:
@@ -121,7 +136,7 @@ def _manifest(build: Path) -> None:
 @pytest.fixture(scope="module")
 def build(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("build")
-    for make in (_recording, _cycles, _fits, _validation, _machine, _manifest):
+    for make in (_recording, _cycles, _fits, _database, _validation, _machine, _manifest):
         make(root)
     return root
 
@@ -199,6 +214,12 @@ def test_sections_and_paper_tables(build, report_text):
     assert re.search(r"E_D, displacements \(Eq. 24\) \[mm\]</td><td>3</td><td>3</td><td>2.7</td>",
                      report_text)
     assert "Appendix A [Hz]" in report_text and "<td>97.71</td>" in report_text
+    # Table 3 from the foot fit; K(z)'s k1 in the paper's N/mm^2
+    assert "Table 3: foot model errors" in report_text
+    assert re.search(r"<tr><td>nonlinear Maxwell \(12-14\)</td><td>6</td><td>5.6</td>", report_text)
+    assert "<td>k1</td><td>-1870</td><td>N/mm^2</td>" in report_text
+    # the parameter database: its tables and their row counts
+    assert "<tr><td>records</td><td>2</td></tr>" in report_text
 
 
 def test_missing_sections_say_not_run(tmp_path):
