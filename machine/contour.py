@@ -106,7 +106,8 @@ def contour(t: np.ndarray, x: np.ndarray, omega: np.ndarray | Callable[[np.ndarr
 
     t: (N,) sample times, s, strictly increasing. x: (N,) the signal, any unit.
     omega: the rotation speed, rad/s: an (N,) array on `t`, an array on its own time base
-    `omega_t` (a tachometer speed signal; interpolated onto `t`), or a function of time.
+    `omega_t` (a tachometer speed signal, e.g. `washlab.rigs.archive.read_speed`;
+    interpolated onto `t` and held constant beyond its ends), or a function of time.
     lower: the lower contour (segment minima, samples below the chords).
     periods_per_segment: segment length in revolutions. tol: a sample is added only if it
     lies more than `tol` (unit of x) beyond its chord. max_passes: bound on the chord
@@ -189,10 +190,12 @@ def _checked(t, x, omega, omega_t, name):
                 or np.any(np.diff(omega_t) <= 0):
             raise MachineInputError(f"{name}: the speed signal needs increasing times and "
                                     f"one value per time, got {omega_t.shape} and {w.shape}")
-        if omega_t[0] > t[0] or omega_t[-1] < t[-1]:
+        if omega_t[0] >= t[-1] or omega_t[-1] <= t[0]:
             raise MachineInputError(
                 f"{name}: the speed signal covers {omega_t[0]:.6g}..{omega_t[-1]:.6g} s, "
-                f"the signal {t[0]:.6g}..{t[-1]:.6g} s")
+                f"the signal {t[0]:.6g}..{t[-1]:.6g} s: they do not overlap")
+        # a tachometer speed starts after the first revolution and ends with the last
+        # pulse: beyond its ends the speed is held at its first and last value
         w = np.interp(t, omega_t, w)
     else:
         w = np.asarray(omega, dtype=float)

@@ -93,7 +93,7 @@ def test_chirp_with_known_envelope_and_tachometer_speed():
     r = f / 14.0
     amp = 1e-3 / np.sqrt((1 - r ** 2) ** 2 + (2 * 0.15 * r) ** 2)
     x = amp * np.sin(phase)
-    tt = np.arange(0.0, 8.0 + 1e-9, 1.0 / 200.0)
+    tt = np.arange(0.05, 7.95, 1.0 / 200.0)      # from the first to the last pulse
     up = contour(t, x, 2 * np.pi * (2.0 + 3.0 * tt), omega_t=tt)
     lo = contour(t, x, 2 * np.pi * (2.0 + 3.0 * tt), omega_t=tt, lower=True)
     m = (t > up.t[0]) & (t < up.t[-1]) & (t > lo.t[0]) & (t < lo.t[-1])
@@ -157,7 +157,7 @@ def test_defaults_match_the_data_file():
     (dict(x=np.r_[0.0, np.nan, 1.0, 2.0]), "non-finite"),
     (dict(t=np.r_[0.0, 2.0, 1.0, 3.0]), "strictly increasing"),
     (dict(omega=np.ones(3)), "speed has shape"),
-    (dict(omega=np.ones(2), omega_t=np.r_[0.5, 1.0]), "covers"),
+    (dict(omega=np.ones(2), omega_t=np.r_[3.5, 4.0]), "do not overlap"),
 ])
 def test_bad_input_is_refused(bad, match):
     args = dict(t=np.r_[0.0, 1.0, 2.0, 3.0], x=np.r_[0.0, 1.0, 0.0, 1.0], omega=np.ones(4))
