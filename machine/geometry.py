@@ -199,9 +199,16 @@ class MachineFile:
     library: list[RecordEntry]
 
 
-def load_machine_toml(path) -> MachineSpec:
-    """Read a machine TOML file (e.g. data/machines/paper.toml) into a MachineSpec in SI."""
-    return read_machine_file(path).spec
+def load_machine_toml(path, *, complete: bool = True) -> MachineSpec:
+    """Read a machine TOML file (e.g. data/machines/paper.toml) into a MachineSpec in SI.
+    With `complete` (the default) a machine lacking any slot or body is refused, as the
+    database refuses to assemble a variant with an empty slot."""
+    spec = read_machine_file(path).spec
+    missing = spec.missing()
+    if complete and missing:
+        raise MachineInputError(f"{path}: machine '{spec.name}' cannot be assembled: no choice for "
+                                f"{', '.join(missing)}")
+    return spec
 
 
 def read_machine_file(path) -> MachineFile:

@@ -224,6 +224,19 @@ def test_bad_machine_file_is_refused_naming_file_and_key(tmp_path, old, new, mes
     assert message in str(err.value)
 
 
+def test_incomplete_machine_file_is_refused_naming_what_is_missing(tmp_path):
+    text = PAPER.read_text(encoding="utf-8")
+    start = text.index('[[component]]\nslots = ["strut_RB.damper"]')
+    end = text.index("[[component]]", start + 10)
+    partial = tmp_path / "partial.toml"
+    partial.write_text(text[:start] + text[end:], encoding="utf-8")   # no RB damper
+    with pytest.raises(MachineInputError) as err:
+        load_machine_toml(partial)
+    assert str(partial) in str(err.value) and "strut_RB.damper" in str(err.value)
+    assert "strut_LB.damper" not in str(err.value)
+    assert "strut_RB.damper" not in load_machine_toml(partial, complete=False).components
+
+
 def test_missing_file_is_refused(tmp_path):
     with pytest.raises(MachineInputError, match="no such machine file"):
         load_machine_toml(tmp_path / "nope.toml")
