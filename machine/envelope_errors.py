@@ -152,9 +152,18 @@ def _rms(errors: Sequence[ChannelError]) -> float:
 COMBINE = {"sum": _sum, "rms": _rms}
 
 
-def channel_error(sim: ChannelContours, meas: ChannelContours, *, abscissa: str = "time",
-                  grid_points: int = 4000, speed_hysteresis: float = 2.0) -> ChannelError:
-    """Compare the contours of one channel on a common abscissa ("time" or "speed")."""
+def channel_error(sim: ChannelContours, meas: ChannelContours, *, abscissa: str | None = None,
+                  grid_points: int | None = None, speed_hysteresis: float | None = None
+                  ) -> ChannelError:
+    """Compare the contours of one channel on a common abscissa ("time" or "speed").
+
+    Options left at None take their value from data/validation.toml.
+    """
+    if abscissa is None or grid_points is None or speed_hysteresis is None:
+        s = load_validation_settings()
+        abscissa = s.abscissa if abscissa is None else abscissa
+        grid_points = s.grid_points if grid_points is None else grid_points
+        speed_hysteresis = s.speed_hysteresis if speed_hysteresis is None else speed_hysteresis
     try:
         grid_fn = ABSCISSAE[abscissa]
     except KeyError:
