@@ -152,7 +152,7 @@ class BoucWenDamper:
 
     # -- periodic steady state over one period
     def periodic_force(self, z, v, dt=None, *, c, alpha, A, gamma, beta, n,
-                       tol=1e-9, max_cycles=200):
+                       tol=1e-7, max_cycles=50):
         """Force over one period of the periodic path z (..., N) with velocity v.
 
         The hysteretic variable is integrated along the displacement path (it does not
@@ -169,7 +169,7 @@ class BoucWenDamper:
 
     __call__ = periodic_force
 
-    def hysteretic_state(self, z, *, A, gamma, beta, n, tol=1e-9, max_cycles=200):
+    def hysteretic_state(self, z, *, A, gamma, beta, n, tol=1e-7, max_cycles=50):
         """x at each sample of the periodic path z (..., N), in periodic steady state."""
         z = np.asarray(z, dtype=float)
         batch = np.broadcast_shapes(z.shape[:-1], *(np.shape(p) for p in (A, gamma, beta, n)))
@@ -179,14 +179,19 @@ class BoucWenDamper:
                              for p in (A, gamma, beta, n))
         if np.any(A <= 0):
             raise ModelInputError("Bouc-Wen: A must be positive")
-        step = _bw_step_exact if np.all(n == 1.0) else _bw_step_rk4
+        if np.all(n == 1.0):
+            sweep = _bw_sweep_exact(dz, A, gamma, beta)
+        else:
+            def sweep(x, hist):
+                for i in range(dz.shape[-1]):
+                    hist[..., i] = x
+                    x = _bw_step_rk4(x, dz[..., i], A, gamma, beta, n)
+                return x
         x = np.zeros(batch)
         hist = np.empty(z.shape)
         for _ in range(max_cycles):
             x_start = x
-            for i in range(z.shape[-1]):
-                hist[..., i] = x
-                x = step(x, dz[..., i], A, gamma, beta, n)
+            x = sweep(x, hist)
             scale = np.maximum(np.ptp(hist, axis=-1), 1e-300)
             bad = ~np.isfinite(x)
             if np.all((np.abs(x - x_start) <= tol * scale) | bad):
@@ -201,27 +206,45 @@ def _bw_phi(c, d):
     return np.where(small, d, -np.expm1(-safe_c * d) / safe_c)
 
 
-def _bw_step_exact(x, dz, A, gamma, beta, n):
-    """x after a straight increment dz of z, exact for n = 1.
+def _bw_sweep_exact(dz, A, gamma, beta):
+    """One period of exact steps for n = 1: a function (x0, hist) -> x at the period's end.
 
     Along the path, dx/dz = A - beta s x - gamma |x| with s = sgn(dz): linear in x on
-    either side of x = 0, so each side has an exponential solution.
+    either side of x = 0, so each side has an exponential solution. Both sides' step maps
+    are precomputed for the whole period; the loop only picks a side per step and, where
+    x crosses zero inside a step, continues from zero on the other side.
     """
     s = np.where(dz >= 0.0, 1.0, -1.0)
-    sig = np.where(x == 0.0, s, np.sign(x))
-    c = beta * s + gamma * sig
-    x1 = x * np.exp(-c * dz) + A * _bw_phi(c, dz)
-    crossed = (np.sign(x1) != sig) & (x != 0.0)
-    if np.any(crossed):
-        # increment at which x reaches zero on the first branch, then the other branch
-        with np.errstate(divide="ignore", invalid="ignore"):
-            ratio = A / (A - c * x)
-            d0 = np.where(np.abs(c * x / A) < 1e-8, -x / A, -np.log(ratio) / c)
-        d0 = np.where(crossed, d0, 0.0)
-        c2 = (beta + gamma) * s
-        x2 = A * _bw_phi(c2, dz - d0)
-        x1 = np.where(crossed, x2, x1)
-    return x1
+    A_, g_, b_ = (np.asarray(p)[..., None] for p in (A, gamma, beta))
+    c_pos, c_neg = b_ * s + g_, b_ * s - g_          # x > 0 and x < 0
+    e_pos, e_neg = np.exp(-c_pos * dz), np.exp(-c_neg * dz)
+    p_pos, p_neg = A_ * _bw_phi(c_pos, dz), A_ * _bw_phi(c_neg, dz)
+    up = s > 0
+
+    def sweep(x, hist):
+        for i in range(dz.shape[-1]):
+            hist[..., i] = x
+            pos = (x > 0.0) | ((x == 0.0) & up[..., i])
+            x1 = np.where(pos, x * e_pos[..., i] + p_pos[..., i], x * e_neg[..., i] + p_neg[..., i])
+            crossed = ((x1 > 0.0) != pos) & (x != 0.0)
+            if crossed.any():
+                x1 = _bw_cross(x, x1, crossed, pos, i, dz, s, c_pos, c_neg, A_, g_, b_)
+            x = x1
+        return x
+
+    return sweep
+
+
+def _bw_cross(x, x1, crossed, pos, i, dz, s, c_pos, c_neg, A_, g_, b_):
+    """Steps in which x reaches zero: first side up to zero, then the other side."""
+    A = np.broadcast_to(A_[..., 0], x.shape)
+    c = np.where(pos, c_pos[..., i], c_neg[..., i])
+    d = dz[..., i]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        d0 = np.where(np.abs(c * x / A) < 1e-8, -x / A, -np.log(A / (A - c * x)) / c)
+    c2 = (np.broadcast_to(b_[..., 0], x.shape) + np.broadcast_to(g_[..., 0], x.shape)) * s[..., i]
+    x2 = A * _bw_phi(c2, d - d0)
+    return np.where(crossed, x2, x1)
 
 
 def _bw_step_rk4(x, dz, A, gamma, beta, n, substeps=4):
@@ -320,12 +343,34 @@ class IwanDamper:
         K = np.stack([np.asarray(params[f"k_{k}"], dtype=float)
                       for k in range(1, self.n + 1)], axis=-1)
         delta = np.divide(F, K, out=np.zeros(np.broadcast(F, K).shape), where=K > 0)
-        s = play_operator_periodic(z, delta)                        # (..., n, N)
-        Kb = np.broadcast_to(K, np.broadcast_shapes(K.shape, z.shape[:-1] + (self.n,)))
-        elastic = np.einsum("...k,...kn->...n", Kb, z[..., None, :] - s)
+        elastic = _iwan_elastic(z, K, delta)
         return elastic + _bcast(params["c0"], z) * np.asarray(v, dtype=float)
 
     __call__ = periodic_force
+
+
+def _iwan_elastic(z, K, delta):
+    """sum_k K_k (z - s_k) over the elements, (..., N).
+
+    When z is an (M, N) set of cycles shared by a batch of parameter sets whose delta
+    does not vary over the cycles (shape (B, 1, n) or (n,)), as in a fit's Jacobian where
+    each column changes one element, the play operator is evaluated once per distinct
+    delta and gathered.
+    """
+    if z.ndim == 2 and delta.ndim in (1, 3) and (delta.ndim == 1 or delta.shape[1] == 1):
+        flat = delta.reshape(-1)
+        uniq, inverse = np.unique(flat, return_inverse=True)
+        s_u = play_operator_periodic(z, np.broadcast_to(uniq, (z.shape[0], uniq.size)))
+        s = s_u[:, inverse, :]                                      # (M, B*n, N)
+        s = s.reshape(z.shape[0], *delta.shape[:-2 if delta.ndim == 3 else 0],
+                      delta.shape[-1], z.shape[-1]) if delta.ndim == 3 else s
+        Kf = np.broadcast_to(K, delta.shape)
+        if delta.ndim == 3:                  # s: (M, B, n, N) -> (B, M, N)
+            return np.einsum("bk,mbkn->bmn", Kf[:, 0, :], z[:, None, None, :] - s)
+        return np.einsum("k,mkn->mn", Kf, z[:, None, :] - s)
+    s = play_operator_periodic(z, delta)                            # (..., n, N)
+    Kb = np.broadcast_to(K, np.broadcast_shapes(K.shape, z.shape[:-1] + (K.shape[-1],)))
+    return np.einsum("...k,...kn->...n", Kb, z[..., None, :] - s)
 
 
 def play_operator_periodic(z, delta):
