@@ -79,6 +79,5 @@ def figures(raw_dir: Path, truth_path: Path, out_dir: Path, as_json: bool) -> No
     """Draw the strut and foot loops of a generated campaign (cf. Fig. 10, 12, 16-18)."""
     from washlab.rigs.virtual import figures as fig
 
-    written = [str(fig.strut_figure(raw_dir, truth_path, out_dir / "strut_loop.png")),
-               str(fig.foot_figure(raw_dir, truth_path, out_dir / "foot_loop.png"))]
+    written = [str(p) for p in fig.loop_figures(raw_dir, truth_path, out_dir)]
     emit({"figures": written}, as_json, lambda s: "wrote " + ", ".join(s["figures"]))

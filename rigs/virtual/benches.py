@@ -7,7 +7,7 @@ LabVIEW rig would store (channel names and units of data/maps/<rig>.toml) and, k
 apart, what the truth manifest needs (drawn offsets and drifts, preload compression).
 
 Sensor chains, per rig (SI). "Rather noisy" force signals (Sec. 4.1): the foot rig's piezo
-load cell has 3 N rms noise on a 10 kN range, the laser 1.5 um rms (speckle) on its 1 um
+load cell has 3 N rms noise on a 10 kN range, the laser 0.7 um rms (speckle) on its 1 um
 steps.
 """
 from __future__ import annotations
@@ -27,7 +27,7 @@ GROUP = "Measurement"
 SENSORS: dict[str, dict[str, Sensor]] = {
     "foot": {
         "displacement": Sensor("Laser_Displacement", "mm", full_scale=5e-3, resolution=1e-6,
-                               noise=1.5e-6, offset=3e-6, drift=0.05e-6,
+                               noise=0.7e-6, offset=3e-6, drift=0.05e-6,
                                model="laser displacement sensor", serial="LD-1187"),
         "force": Sensor("Load_Cell_Force", "N", full_scale=10_000.0, noise=3.0, offset=2.0,
                         drift=0.05, model="piezo load cell PLC-10k", serial="PZ-20417"),
@@ -107,7 +107,8 @@ def run_strut(*, truth: StrutTruth, frequency: float, amplitude: float, steady_p
     channels, realised = _measure("strut", {"displacement": kin.x, "force": force}, rate, rng)
     for mod in mods:
         if hasattr(mod, "temperature"):
-            realised["damper_temperature_rise_K"] = float(mod.temperature)
+            realised["damper_temperature_K"] = {"start": float(mod.start_temperature),
+                                                "end": float(mod.temperature)}
     props = {
         "Excitation_Frequency": float(frequency),
         "Excitation_Amplitude": float(amplitude * 1e3),

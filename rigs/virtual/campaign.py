@@ -41,6 +41,8 @@ RIG_KEYS = {
              "experiments", "truth"},
     "bushing": {"specimen", "sweep_rate_deg_s", "cycles", "hold", "experiments", "truth"},
 }
+# truth parameters a campaign cannot override: the bushing slopes come from Table 7 by type
+FIXED_TRUTH = {"bushing": {"stiffness", "damping"}}
 # what the rigs can do (Section 4.1); a campaign asking for more is refused
 LIMITS = {"strut": {"frequency_hz": (0.0, 30.0), "amplitude_mm": (0.0, 25.0)},
           "foot": {"frequency_hz": (5.0, 200.0), "amplitude_mm": (0.0, 0.5)},
@@ -108,7 +110,7 @@ def load_campaign(campaign: str | Path) -> Campaign:
 
 def _truth(cmp: Campaign, rig: str, cls):
     overrides = dict(cmp.raw[rig].get("truth", {}))
-    fields = {f.name for f in dataclasses.fields(cls)}
+    fields = {f.name for f in dataclasses.fields(cls)} - FIXED_TRUTH.get(rig, set())
     bad = sorted(set(overrides) - fields)
     if bad:
         raise RecordingError(cmp.path, f"[{rig}.truth]: unknown parameter(s) {', '.join(bad)}; "
@@ -217,10 +219,15 @@ def generate(campaign: str | Path, out_dir: str | Path, *, truth_path: str | Pat
     recordings, clock = [], {rig: cmp.start_time for rig in RIG_ORDER}
     truth_models: dict[str, Any] = {}
     total_bytes = 0
+    hooks_of: dict[str, dict] = {}     # one set per rig: a warm damper stays warm
     for rig, i, exp in tqdm(todo, desc=f"lab {cmp.name}", unit="rec", disable=not progress,
                             file=None):
         rng = np.random.default_rng([cmp.seed, RIG_ORDER.index(rig), i])
-        name, run = _run(cmp, rig, i, exp, _hooks(active, rig), rng)
+        hooks = hooks_of.setdefault(rig, _hooks(active, rig))
+        name, run = _run(cmp, rig, i, exp, hooks, rng)
+        for mod in hooks.get("friction", ()):
+            if hasattr(mod, "rest"):
+                mod.rest(cmp.gap)
         path = write_tdms(out_dir / rig / f"{name}.tdms", group=benches.GROUP,
                           channels=run.channels, start_time=clock[rig],
                           file_properties={"name": name, **run.properties})

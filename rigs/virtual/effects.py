@@ -86,16 +86,20 @@ class Breakaway:
 
 class WarmUp:
     """Lumped thermal model of the damper: C dT/dt = P - T/R (T above ambient); slip
-    forces scale by 1 - alpha_f T and the grease term by 1 - alpha_v T."""
+    forces scale by 1 - alpha_f T and the grease term by 1 - alpha_v T. The temperature
+    carries over from one recording to the next; `rest` cools it over a pause."""
 
     def __init__(self, heat_capacity: float, thermal_resistance: float,
                  friction_coefficient: float, viscous_coefficient: float):
         self.C, self.R = heat_capacity, thermal_resistance
         self.alpha_f, self.alpha_v = friction_coefficient, viscous_coefficient
+        self.temperature = 0.0
 
     def reset(self, n_elements: int) -> None:
-        self.temperature = 0.0
-        self.history: list[float] = []
+        self.start_temperature = self.temperature
+
+    def rest(self, seconds: float) -> None:
+        self.temperature *= float(np.exp(-seconds / (self.R * self.C)))
 
     def friction_scale(self, stuck, slip) -> float:
         return max(0.1, 1.0 - self.alpha_f * self.temperature)
@@ -105,7 +109,6 @@ class WarmUp:
 
     def dissipate(self, power: float, dt: float) -> None:
         self.temperature += dt * (power - self.temperature / self.R) / self.C
-        self.history.append(self.temperature)
 
 
 # ---------------------------------------------------------------- damper link (backlash)
@@ -213,8 +216,8 @@ EFFECTS: dict[str, EffectSpec] = {spec.name: spec for spec in (
         "Damper breakaway at velocity reversal: a stuck friction element holds up to "
         "(1 + excess) times its kinetic slip force, falling back over slip_distance of "
         "sliding. Gives the overshoot after reversal the paper mentions (Sec. 3.1).",
-        (EffectParam("excess", "1", 0.4, 0.0, 3.0, "static over kinetic friction, minus 1"),
-         EffectParam("slip_distance", "m", 2e-4, 1e-6, 1e-2, "slip over which the excess decays")),
+        (EffectParam("excess", "1", 1.0, 0.0, 3.0, "static over kinetic friction, minus 1"),
+         EffectParam("slip_distance", "m", 1e-4, 1e-6, 1e-2, "slip over which the excess decays")),
         lambda p: Breakaway(p["excess"], p["slip_distance"])),
     EffectSpec(
         "backlash", ("strut",), "damper_link",
@@ -227,17 +230,18 @@ EFFECTS: dict[str, EffectSpec] = {spec.name: spec for spec in (
         "Moving mass (clevis, adapter, rod end) between actuator and specimen on the load "
         "cell's sensing side: the load cell reads F + m zddot, growing with frequency "
         "squared.",
-        (EffectParam("mass", "kg", 0.8, 0.0, 20.0, "moving mass"),),
+        (EffectParam("mass", "kg", 0.5, 0.0, 20.0, "moving mass"),),
         lambda p: Inertia(p["mass"])),
     EffectSpec(
         "warmup", ("strut",), "friction",
-        "Warm-up of the damper over a test: C dT/dt = P - T/R from the dissipated power P; "
-        "slip forces fall by friction_coefficient and the grease term by "
-        "viscous_coefficient per kelvin.",
-        (EffectParam("heat_capacity", "J/K", 40.0, 1.0, 1e4, "sponge, grease and cylinder"),
-         EffectParam("thermal_resistance", "K/W", 1.5, 0.01, 100.0, "to ambient"),
-         EffectParam("friction_coefficient", "1/K", 0.01, 0.0, 0.1, "relative slip-force loss"),
-         EffectParam("viscous_coefficient", "1/K", 0.02, 0.0, 0.1, "relative grease-term loss")),
+        "Warm-up of the damper over a test series: C dT/dt = P - T/R from the dissipated "
+        "power P, carried from one recording to the next (cooling in the gaps); slip "
+        "forces fall by friction_coefficient and the grease term by viscous_coefficient "
+        "per kelvin.",
+        (EffectParam("heat_capacity", "J/K", 15.0, 1.0, 1e4, "sponge and grease"),
+         EffectParam("thermal_resistance", "K/W", 3.0, 0.01, 100.0, "to ambient"),
+         EffectParam("friction_coefficient", "1/K", 0.015, 0.0, 0.1, "relative slip-force loss"),
+         EffectParam("viscous_coefficient", "1/K", 0.025, 0.0, 0.1, "relative grease-term loss")),
         lambda p: WarmUp(p["heat_capacity"], p["thermal_resistance"],
                          p["friction_coefficient"], p["viscous_coefficient"])),
     EffectSpec(
@@ -255,7 +259,7 @@ EFFECTS: dict[str, EffectSpec] = {spec.name: spec for spec in (
         "crosstalk", ("foot", "strut", "bushing"), "crosstalk",
         "Multiplexed-ADC ghosting: the force (torque) channel carries `fraction` of the "
         "displacement (angle) channel's voltage.",
-        (EffectParam("fraction", "1", 0.003, -0.1, 0.1, "voltage fraction"),),
+        (EffectParam("fraction", "1", 0.01, -0.1, 0.1, "voltage fraction"),),
         lambda p: Crosstalk(p["fraction"])),
 )}
 

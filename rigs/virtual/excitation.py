@@ -2,7 +2,7 @@
 
 - `Periodic`: the dynamic rigs (foot, strut). An optional preload ramp and hold (the foot
   rig first compresses the foot to its preload, then holds it while the relaxation
-  settles), then a raised-cosine ramp-in of the amplitude over a few periods, a steady
+  settles), then a smooth ramp-in of the amplitude over a few periods, a steady
   part of many periods, a ramp-out, and a final hold. The phase of the sine starts at the
   beginning of the ramp-in.
 - `Sweep`: the bushing static rig, a slow triangular angle sweep at a constant rate,
@@ -33,12 +33,15 @@ class Kinematics:
 
 
 def _ramp(u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Raised-cosine ramp 0 -> 1 on u in [0, 1]: value, d/du, d2/du2 (clipped outside)."""
+    """Smooth ramp 0 -> 1 on u in [0, 1], u - sin(2 pi u) / (2 pi): value, d/du, d2/du2.
+
+    Its slope and curvature vanish at both ends, so displacement, velocity and
+    acceleration stay continuous (an inertia effect sees no acceleration step)."""
     uc = np.clip(u, 0.0, 1.0)
     inside = (u > 0.0) & (u < 1.0)
-    e = 0.5 * (1.0 - np.cos(np.pi * uc))
-    de = np.where(inside, 0.5 * np.pi * np.sin(np.pi * uc), 0.0)
-    dde = np.where(inside, 0.5 * np.pi ** 2 * np.cos(np.pi * uc), 0.0)
+    e = uc - np.sin(2.0 * np.pi * uc) / (2.0 * np.pi)
+    de = np.where(inside, 1.0 - np.cos(2.0 * np.pi * uc), 0.0)
+    dde = np.where(inside, 2.0 * np.pi * np.sin(2.0 * np.pi * uc), 0.0)
     return e, de, dde
 
 
@@ -52,7 +55,7 @@ class Periodic:
     ramp_in_periods: int = 3
     ramp_out_periods: int = 3
     offset: float = 0.0          # m, static position of the oscillation (foot preload)
-    preload_time: float = 0.0    # s, raised-cosine ramp from 0 to `offset` before the hold
+    preload_time: float = 0.0    # s, smooth ramp from 0 to `offset` before the hold
     hold_before: float = 0.0     # s, at `offset` before the ramp-in
     hold_after: float = 0.0      # s, at `offset` after the ramp-out
 

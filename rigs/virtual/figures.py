@@ -19,6 +19,7 @@ import numpy as np  # noqa: E402
 from nptdms import TdmsFile  # noqa: E402
 
 from washlab.rigs import units  # noqa: E402
+from washlab.rigs.errors import RecordingError  # noqa: E402
 
 MAPS = Path(__file__).resolve().parents[2] / "data" / "maps"
 
@@ -125,6 +126,23 @@ def foot_figure(raw_dir: Path, manifest_path: Path, out: Path, *,
     fig.suptitle("Virtual foot rig, default campaign, preload 180 N (cf. paper Fig. 10, 18)")
     fig.tight_layout()
     return _save(fig, out)
+
+
+def loop_figures(raw_dir: Path, manifest_path: Path, out_dir: Path) -> list[Path]:
+    """strut_loop.png and foot_loop.png for the rigs the campaign ran."""
+    try:
+        manifest = json.loads(Path(manifest_path).read_text())
+        rigs = {r["rig"] for r in manifest["recordings"]}
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise RecordingError(manifest_path, f"not a truth manifest of the virtual lab: {exc}") from None
+    written = []
+    if "strut" in rigs:
+        written.append(strut_figure(raw_dir, manifest_path, Path(out_dir) / "strut_loop.png"))
+    if "foot" in rigs:
+        written.append(foot_figure(raw_dir, manifest_path, Path(out_dir) / "foot_loop.png"))
+    if not written:
+        raise RecordingError(manifest_path, "the campaign has no strut or foot recordings to plot")
+    return written
 
 
 def _most_common(values):
