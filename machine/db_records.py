@@ -211,7 +211,8 @@ def _fit_params(path: Path, where: str, params: dict) -> tuple[dict, dict, dict,
 
 def add_fit(db_path, fit_path) -> dict[str, Any]:
     """Add every model of a fit file (and the models fitted with it, such as the strut
-    spring) as records, in one transaction; the summary lists the new record ids."""
+    spring) as records, in one transaction; the summary lists the new record ids. A fit
+    file already added (same sha256) adds nothing and names the records it gave."""
     from washlab.machine.db import open_db
 
     fit_path = Path(fit_path)
@@ -219,6 +220,13 @@ def add_fit(db_path, fit_path) -> dict[str, Any]:
     sha = sha256_file(fit_path)
     added = []
     with open_db(db_path) as conn, transaction(conn):
+        seen = conn.execute("SELECT id FROM runs WHERE kind = 'fit' AND source_sha256 = ? ORDER BY id",
+                            (sha,)).fetchone()
+        if seen is not None:  # the same results again: keep one copy of the history
+            records = [{"id": r.id, "label": r.label, "family": r.family, "model": r.model,
+                        "E_M": r.errors.get("E_M")} for r in _run_records(conn, seen[0])]
+            return {"db": str(db_path), "fit": str(fit_path), "sha256": sha, "run": seen[0],
+                    "component": doc["component"], "records": records, "unchanged": True}
         run_id = add_run(conn, kind="fit", source=str(fit_path), source_sha256=sha,
                          created=doc["created"], version=doc["washlab_version"], inputs=doc["inputs"])
         for name, m in doc["models"].items():
@@ -251,4 +259,9 @@ def add_fit(db_path, fit_path) -> dict[str, Any]:
                 added.append({"id": cid, "label": f"{name}/{cname}", "family": c["family"],
                               "model": c["model"], "E_M": None, "companion_of": rid})
     return {"db": str(db_path), "fit": str(fit_path), "sha256": sha, "run": run_id,
-            "component": doc["component"], "records": added}
+            "component": doc["component"], "records": added, "unchanged": False}
+
+
+def _run_records(conn: sqlite3.Connection, run_id: int) -> list[Record]:
+    return [get_record(conn, r[0]) for r in
+            conn.execute("SELECT id FROM records WHERE run_id = ? ORDER BY id", (run_id,))]

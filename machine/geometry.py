@@ -22,6 +22,9 @@ import numpy as np
 from washlab.machine import quantities
 from washlab.machine.errors import MachineInputError
 
+# the paper's machine (Tables 4-8), shipped in the checkout
+PAPER_MACHINE = Path(__file__).resolve().parents[1] / "data" / "machines" / "paper.toml"
+
 STRUTS = ("LF", "LB", "RF", "RB")
 
 # component slot -> the model family it takes

@@ -19,7 +19,6 @@ import click
 
 from washlab.pipeline.cli import emit, json_option, stage
 
-PAPER_TOML = Path(__file__).resolve().parents[1] / "data" / "machines" / "paper.toml"
 
 
 def db_option(fn):
@@ -57,9 +56,10 @@ def import_(machine_file: Path | None, variant: str | None, db_path: Path, as_js
     """Load a machine file (default: the paper's, data/machines/paper.toml) as a variant."""
     from washlab.machine.db import init_db
     from washlab.machine.db_variants import import_machine
+    from washlab.machine.geometry import PAPER_MACHINE
 
     init_db(db_path)
-    s = import_machine(db_path, machine_file or PAPER_TOML, variant=variant)
+    s = import_machine(db_path, machine_file or PAPER_MACHINE, variant=variant)
 
     def text(s):
         if s["unchanged"]:
@@ -79,12 +79,14 @@ def add_fit_cmd(fit_files: tuple[Path, ...], db_path: Path, as_json: bool) -> No
     from washlab.machine.db_records import add_fit
 
     runs = [add_fit(db_path, f) for f in fit_files]
-    s = {"db": str(db_path), "runs": runs, "records": sum(len(r["records"]) for r in runs)}
+    s = {"db": str(db_path), "runs": runs,
+         "records": sum(len(r["records"]) for r in runs if not r["unchanged"])}
 
     def text(s):
         lines = []
         for r in s["runs"]:
-            lines.append(f"{r['fit']} (run {r['run']}, {r['component']}):")
+            again = ": already in the database, nothing added" if r["unchanged"] else ""
+            lines.append(f"{r['fit']} (run {r['run']}, {r['component']}){again}:")
             for rec in r["records"]:
                 em = "" if rec.get("E_M") is None else f"  E_M = {rec['E_M']:.4g}"
                 lines.append(f"  record {rec['id']:>4}  {rec['family']}/{rec['model']}  [{rec['label']}]{em}")

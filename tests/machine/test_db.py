@@ -273,6 +273,19 @@ def test_add_fit_creates_records_with_provenance(paper_db, tmp_path):
     assert (run["washlab_version"], run["created"]) == ("0.1.0", "2026-12-14T10:00:00+00:00")
 
 
+def test_the_same_fit_file_is_added_once(paper_db, tmp_path):
+    fit = write_fit(tmp_path / "strut.fit.json", fit_doc())
+    first = add_fit(paper_db, fit)
+    before = count(paper_db, "records"), count(paper_db, "runs")
+    again = add_fit(paper_db, fit)
+    assert again["unchanged"] and again["run"] == first["run"]
+    assert [r["id"] for r in again["records"]] == [r["id"] for r in first["records"]]
+    assert (count(paper_db, "records"), count(paper_db, "runs")) == before
+    changed = write_fit(tmp_path / "strut.fit.json", fit_doc(scale=1.2))   # a new fit: new records
+    assert add_fit(paper_db, changed)["unchanged"] is False
+    assert count(paper_db, "records") == before[0] + 4
+
+
 def _drop_param(doc):
     del doc["models"]["haversine"]["params"]["v_sat"]
 
@@ -364,12 +377,17 @@ WORKER = textwrap.dedent("""
     import sys, time, pathlib
     from washlab.machine.db_records import add_fit
     db, fit, go, n = sys.argv[1], sys.argv[2], pathlib.Path(sys.argv[3]), int(sys.argv[4])
+    text = pathlib.Path(fit).read_text()
+    copies = []
+    for i in range(n):   # distinct results (an identical fit file is added once only)
+        copies.append(pathlib.Path(f"{fit}.{i}.json"))
+        copies[-1].write_text(text.replace('"nfev": 42', f'"nfev": {i}'))
     pathlib.Path(fit + ".ready").touch()
     while not go.exists():
         time.sleep(0.001)
     start = time.time()
-    for _ in range(n):
-        add_fit(db, fit)
+    for copy in copies:
+        assert not add_fit(db, copy)["unchanged"]
     print(start, time.time())
 """)
 
@@ -394,5 +412,25 @@ def test_two_processes_adding_records_lose_nothing(paper_db, tmp_path):
         ids = [row[0] for row in conn.execute("SELECT id FROM records")]
     assert len(per_run) == 2 * n
     assert all(c == 4 for _, c in per_run)                      # every run complete
-    assert sorted(src for src, _ in per_run) == sorted([str(fits[0])] * n + [str(fits[1])] * n)
+    assert sorted(src for src, _ in per_run) == sorted(f"{f}.{i}.json" for f in fits for i in range(n))
     assert len(ids) == len(set(ids)) == 30 + 2 * n * 4
+
+
+# ---------------------------------------------------------------- the db stage of the chain
+
+def test_db_stage_is_idempotent_and_writes_its_outputs(tmp_path):
+    from washlab.machine.db_stage import run_db
+
+    db, out = tmp_path / "params.db", tmp_path / "db"
+    fit = write_fit(tmp_path / "strut.fit.json", fit_doc())
+    first = run_db(db, out, fit_files=[fit])
+    assert first["imported"] and first["fits"][0]["added"] and len(first["fits"][0]["records"]) == 4
+    summary = json.loads((out / "summary.json").read_text())
+    # Table 6: the paper variant's LF damper is the haversine record from Table 6
+    assert summary["variants"]["paper"]["strut_LF.damper"]["provenance"] == "paper, Table 6"
+    assert load_machine_toml(out / "paper.toml") == load_machine_toml(PAPER)
+    records = count(db, "records")
+    second = run_db(db, out, fit_files=[fit])
+    assert not second["imported"] and not second["fits"][0]["added"]
+    assert second["fits"][0]["records"] == first["fits"][0]["records"]
+    assert count(db, "records") == records
