@@ -124,6 +124,13 @@ def _machine(build: Path) -> None:
     (folder / "eigen.json").write_text(json.dumps(doc))
 
 
+def _study(build: Path) -> None:
+    folder = build / "studies"
+    folder.mkdir(parents=True)
+    (folder / "bushing_oat.csv").write_text("parameter,value,F_D\nK_y_u,1.0,12.5\nK_y_u,2.0,"
+                                            f"13.1\n{EVIL},3.0,14.0\n")
+
+
 def _manifest(build: Path) -> None:
     (build / "manifest.json").write_text(json.dumps({
         "washlab_run": 1, "versions": {"washlab": "0.1.0", "numpy": "2"}, "seeds": {"lab": 7},
@@ -136,7 +143,8 @@ def _manifest(build: Path) -> None:
 @pytest.fixture(scope="module")
 def build(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("build")
-    for make in (_recording, _cycles, _fits, _database, _validation, _machine, _manifest):
+    for make in (_recording, _cycles, _fits, _database, _validation, _machine, _study,
+                 _manifest):
         make(root)
     return root
 
@@ -218,6 +226,8 @@ def test_sections_and_paper_tables(build, report_text):
     assert "Table 3: foot model errors" in report_text
     assert re.search(r"<tr><td>nonlinear Maxwell \(12-14\)</td><td>6</td><td>5.6</td>", report_text)
     assert "<td>k1</td><td>-1870</td><td>N/mm^2</td>" in report_text
+    # a study's table
+    assert "<tr><td>K_y_u</td><td>2.0</td><td>13.1</td></tr>" in report_text
     # the parameter database: its tables and their row counts
     assert "<tr><td>records</td><td>2</td></tr>" in report_text
 
