@@ -151,6 +151,7 @@ def _chord_pass(t: np.ndarray, y: np.ndarray, stored: np.ndarray, tol: float) ->
     i0, i1 = stored[k], stored[k + 1]
     slope = (y[i1] - y[i0]) / (t[i1] - t[i0])
     height = y[j] - (y[i0] + slope * (t[j] - t[i0]))
+    height[stored - lo] = -np.inf      # rounding can lift a chord's own end above it
     run_starts = np.concatenate(([0], np.flatnonzero(np.diff(k)) + 1))
     best = _argmax_per_run(height, run_starts)
     best = best[height[best] > tol]

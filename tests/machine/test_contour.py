@@ -164,3 +164,31 @@ def test_bad_input_is_refused(bad, match):
     args.update(bad)
     with pytest.raises(MachineInputError, match=match):
         contour(args.pop("t"), args.pop("x"), args.pop("omega"), name="disp_x", **args)
+
+
+from hypothesis import given, settings, strategies as st  # noqa: E402
+
+from washlab.machine.contour import segment_starts  # noqa: E402
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(20, 400), st.floats(0.5, 40.0), st.integers(0, 2**31 - 1))
+def test_contour_properties_on_random_signals(n, rev_per_s, seed):
+    rng = np.random.default_rng(seed)
+    t = np.cumsum(rng.uniform(0.5e-3, 1.5e-3, n))
+    x = np.cumsum(rng.standard_normal(n)) + rng.standard_normal(n)
+    w = 2 * np.pi * rev_per_s * rng.uniform(0.5, 1.5, n)
+    up = contour(t, x, w)
+    starts = segment_starts(t, w)
+    ends = np.append(starts[1:], n)
+    # step 2: every segment's maximum is a contour point
+    firsts = [s + int(np.argmax(x[s:e])) for s, e in zip(starts, ends)]
+    assert set(firsts) <= set(up.index)
+    # step 3 at its fixed point: no sample lies above the chords
+    assert up.converged
+    assert _above_chords(t, x, up) <= 1e-9 * (1 + np.max(np.abs(x)))
+    # the lower contour is the upper contour of -x, mirrored
+    lo = contour(t, x, w, lower=True)
+    mirror = contour(t, -x, w)
+    assert np.array_equal(lo.index, mirror.index)
+    assert np.array_equal(lo.values, -mirror.values)
