@@ -188,3 +188,22 @@ def test_bad_settings_file_is_named(tmp_path):
     bad.write_text(open(text).read().replace('combine = "sum"', 'combine = "median"'))
     with pytest.raises(MachineInputError, match=f"{bad}.*combine 'median'"):
         load_validation_settings(bad)
+
+
+from hypothesis import given, settings, strategies as st  # noqa: E402
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.sampled_from(["time", "speed"]))
+def test_errors_vanish_for_identical_runs_and_are_symmetric(seed, abscissa):
+    rng = np.random.default_rng(seed)
+    t = np.linspace(0.0, 20.0, 300)
+    w = np.where(t < 10, 8.0 * t, 8.0 * (20 - t)) + 5.0
+    a = ChannelContours("disp_x", _c(t, 1 + rng.random(t.size), w), _c(t, -1 - rng.random(t.size), w, True))
+    b = ChannelContours("disp_x", _c(t, 1 + rng.random(t.size), w), _c(t, -1 - rng.random(t.size), w, True))
+    same = channel_error(a, a, abscissa=abscissa)
+    assert same.rms_upper == 0 and same.rms_lower == 0 and same.peak_to_peak_error == 0
+    ab, ba = channel_error(a, b, abscissa=abscissa), channel_error(b, a, abscissa=abscissa)
+    assert ab.rms_upper == pytest.approx(ba.rms_upper) and ab.rms_lower == pytest.approx(ba.rms_lower)
+    assert ab.peak_to_peak_error == pytest.approx(-ba.peak_to_peak_error)
+    assert ab.rms_upper > 0
