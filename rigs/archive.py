@@ -33,17 +33,23 @@ from typing import Any
 
 import numpy as np
 from mcap.reader import make_reader
-from mcap.writer import CompressionType, Writer
 
 from . import archive_schema as schema
 from .errors import RecordingError
+from .mcap_writer import BlockWriter, message_table
 from .recording import Recording, Signal
 from .signals import CONDITIONS, RIGS
 from .tacho import revolution_speed
 
 BLOCK_SAMPLES = 1024          # samples per SampleBlock message (contract: about 1024)
-PREVIEW_RATE = 20.0           # preview windows per second: enough to see a spin-up envelope
-CHUNK_SIZE = 4 * 1024 * 1024  # bytes of messages per zstd chunk
+PREVIEW_RATE = 10.0           # preview windows per second: enough to see a spin-up envelope
+CHUNK_SIZE = 1024 * 1024      # bytes of messages per zstd chunk
+# zstd level of the chunks. Float64 samples with sensor noise hardly compress: on the
+# benchmark file (benchmarks/ingest_throughput.py) level 3 saved 5 % of the size for
+# about 6 times the time of copying the file, level 1 the same 5 % for 4 times, level -1
+# nothing for a fraction of it. The fast level keeps ingest near copy speed; quantised or
+# slowly varying signals, previews and metadata still compress at it.
+ZSTD_LEVEL = -1
 TACHO_SIGNAL = "tacho"
 
 _MAGIC = b"\x89MCAP0\r\n"
@@ -182,50 +188,68 @@ def _json_default(obj: Any) -> Any:
 
 
 def _write(stream, recording: Recording, metadata: dict, attachments: list, path: Path) -> None:
-    writer = Writer(stream, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD,
-                    enable_crcs=True, enable_data_crcs=True)
-    writer.start(profile="", library=f"washlab {metadata['washlab_version']}")
+    writer = BlockWriter(stream, chunk_size=CHUNK_SIZE, zstd_level=ZSTD_LEVEL,
+                         library=f"washlab {metadata['washlab_version']}")
     descriptor = schema.file_descriptor_set()
-    block_schema = writer.register_schema(schema.SAMPLE_BLOCK, "protobuf", descriptor)
-    preview_schema = writer.register_schema(schema.PREVIEW, "protobuf", descriptor)
-    origin = int(metadata["time_origin_ns"])
-    spec = RIGS[recording.rig]
-    messages: list[tuple[int, int, bytes]] = []   # (log time ns, channel id, payload)
-    for name, sig in recording.signals.items():
-        sspec = spec.signal(name)
-        block_id = writer.register_channel(f"/{name}", "protobuf", block_schema, {
-            "signal": name, "unit": sig.unit, "sample_rate": repr(float(sig.rate)),
-            "t0": repr(float(sig.t0)), "samples": str(sig.values.size),
-            "block_samples": str(BLOCK_SAMPLES), "source_channel": sig.source_channel,
-            "sensor": sig.sensor, "quantity": sspec.quantity, "convention": sspec.convention})
-        messages += _block_messages(block_id, sig, origin)
-        preview_id = writer.register_channel(f"/preview/{name}", "protobuf", preview_schema, {
-            "signal": name, "unit": sig.unit, "preview_rate": repr(PREVIEW_RATE)})
-        messages += _preview_messages(preview_id, sig, origin)
-    if TACHO_SIGNAL in recording.signals:
-        messages += _speed_messages(writer, descriptor, recording, origin, path)
-    messages.sort(key=lambda m: m[0])
-    add = writer.add_message
-    for log_time, channel_id, payload in messages:
-        add(channel_id, log_time, payload, log_time)
-    writer.add_metadata("recording", _string_record(metadata))
-    writer.add_metadata("conditions", _string_record(recording.conditions))
-    created = int(dt.datetime.now(dt.timezone.utc).timestamp() * 1e9)
-    for name, media_type, data in attachments:
-        writer.add_attachment(created, origin, name, media_type, data)
-    writer.finish()
+    block_schema = writer.add_schema(schema.SAMPLE_BLOCK, "protobuf", descriptor)
+    preview_schema = writer.add_schema(schema.PREVIEW, "protobuf", descriptor)
+    try:
+        origin = int(metadata["time_origin_ns"])
+        spec = RIGS[recording.rig]
+        tables: list[tuple[int, np.ndarray]] = []
+        for name, sig in recording.signals.items():
+            sspec = spec.signal(name)
+            block_id = writer.add_channel(f"/{name}", "protobuf", block_schema, {
+                "signal": name, "unit": sig.unit, "sample_rate": repr(float(sig.rate)),
+                "t0": repr(float(sig.t0)), "samples": str(sig.values.size),
+                "block_samples": str(BLOCK_SAMPLES), "source_channel": sig.source_channel,
+                "sensor": sig.sensor, "quantity": sspec.quantity, "convention": sspec.convention})
+            tables += [(block_id, t) for t in _block_tables(sig, origin, path)]
+            preview_id = writer.add_channel(f"/preview/{name}", "protobuf", preview_schema, {
+                "signal": name, "unit": sig.unit, "preview_rate": repr(PREVIEW_RATE)})
+            tables.append((preview_id, _preview_table(sig, origin)))
+        if TACHO_SIGNAL in recording.signals:
+            tables.append(_speed_table(writer, descriptor, recording, origin, path))
+        writer.write_tables(tables)
+        writer.add_metadata("recording", _string_record(metadata))
+        writer.add_metadata("conditions", _string_record(recording.conditions))
+        created = int(dt.datetime.now(dt.timezone.utc).timestamp() * 1e9)
+        for name, media_type, data in attachments:
+            writer.add_attachment(name, media_type, data, log_time=origin, create_time=created)
+        writer.finish()
+    finally:
+        writer.close()
 
 
-def _block_messages(channel_id: int, sig: Signal, origin: int) -> list[tuple[int, int, bytes]]:
-    raw = np.ascontiguousarray(sig.values, dtype="<f8").tobytes()
+def _log_times(times: np.ndarray, origin: int, path: Path, name: str) -> np.ndarray:
+    ns = origin + np.round(np.asarray(times) * 1e9).astype(np.int64)
+    if ns.size and ns.min() < 0:
+        raise RecordingError(path, "starts before the recording's time origin", channel=name)
+    return ns
+
+
+def _block_tables(sig: Signal, origin: int, path: Path) -> list[np.ndarray]:
+    """The SampleBlock messages of one signal: a table of the full blocks, one of the rest."""
     unit = sig.unit.encode()
+    values = np.ascontiguousarray(sig.values, dtype="<f8")
+    n_full, rest = divmod(values.size, BLOCK_SAMPLES)
     out = []
-    for i0 in range(0, sig.values.size, BLOCK_SAMPLES):
-        n = min(BLOCK_SAMPLES, sig.values.size - i0)
-        start = sig.t0 + i0 / sig.rate
-        header = schema.encode_block_header(start, sig.rate, unit, n)
-        out.append((origin + round(start * 1e9), channel_id, header + raw[8 * i0:8 * (i0 + n)]))
+    for first, count, size in ((0, n_full, BLOCK_SAMPLES), (n_full * BLOCK_SAMPLES, int(rest > 0), rest)):
+        if count == 0:
+            continue
+        table = message_table(schema.block_fields(unit, size), count)
+        schema.fill_block_tags(table, unit, size)
+        start = sig.t0 + (first + size * np.arange(count)) / sig.rate
+        table["start_time"] = start
+        table["sample_rate"] = sig.rate
+        table["values"] = values[first:first + count * size].reshape(count, size)
+        table["_log"] = _log_times(start, origin, path, sig.name)
+        out.append(table)
     return out
+
+
+PREVIEW_FIELDS = ["start_time", "duration", "min", "mean", "max"]
+SPEED_FIELDS = ["time", "rad_per_s", "rpm"]
 
 
 def preview_windows(sig: Signal) -> dict[str, np.ndarray]:
@@ -245,16 +269,23 @@ def preview_windows(sig: Signal) -> dict[str, np.ndarray]:
             "max": maxs}
 
 
-def _preview_messages(channel_id: int, sig: Signal, origin: int) -> list[tuple[int, int, bytes]]:
+def _fixed_table(columns: dict[str, np.ndarray], names: list[str], log: np.ndarray) -> np.ndarray:
+    table = message_table(schema.fixed_fields(names), log.size)
+    schema.fill_fixed_tags(table, names)
+    for name in names:
+        table[name] = columns[name]
+    table["_log"] = log
+    return table
+
+
+def _preview_table(sig: Signal, origin: int) -> np.ndarray:
     win = preview_windows(sig)
-    payloads = schema.encode_fixed_records([win["start_time"], win["duration"], win["min"],
-                                            win["mean"], win["max"]])
-    log_times = origin + np.round(win["start_time"] * 1e9).astype(np.int64)
-    return [(int(t), channel_id, p) for t, p in zip(log_times, payloads)]
+    log = origin + np.round(win["start_time"] * 1e9).astype(np.int64)
+    return _fixed_table(win, PREVIEW_FIELDS, log)
 
 
-def _speed_messages(writer: Writer, descriptor: bytes, recording: Recording, origin: int,
-                    path: Path) -> list[tuple[int, int, bytes]]:
+def _speed_table(writer: BlockWriter, descriptor: bytes, recording: Recording, origin: int,
+                 path: Path) -> tuple[int, np.ndarray]:
     ppr = recording.conditions.get("tacho_pulses_per_rev")
     if ppr is None:
         raise RecordingError(path, "a tachometer signal needs the condition tacho_pulses_per_rev "
@@ -264,13 +295,13 @@ def _speed_messages(writer: Writer, descriptor: bytes, recording: Recording, ori
                              channel=TACHO_SIGNAL)
     tacho = recording.signals[TACHO_SIGNAL]
     t, omega = revolution_speed(tacho.values, tacho.rate, pulses_per_rev=int(float(ppr)), t0=tacho.t0)
-    speed_schema = writer.register_schema(schema.SPEED, "protobuf", descriptor)
-    channel_id = writer.register_channel("/speed", "protobuf", speed_schema, {
+    speed_schema = writer.add_schema(schema.SPEED, "protobuf", descriptor)
+    channel_id = writer.add_channel("/speed", "protobuf", speed_schema, {
         "source": f"/{TACHO_SIGNAL}", "pulses_per_rev": str(int(float(ppr))),
         "method": "full-revolution pulse interval, once per revolution"})
-    payloads = schema.encode_fixed_records([t, omega, omega * 60.0 / (2.0 * np.pi)])
-    log_times = origin + np.round(t * 1e9).astype(np.int64)
-    return [(int(lt), channel_id, p) for lt, p in zip(log_times, payloads)]
+    columns = {"time": t, "rad_per_s": omega, "rpm": omega * 60.0 / (2.0 * np.pi)}
+    log = _log_times(t, origin, path, TACHO_SIGNAL)
+    return channel_id, _fixed_table(columns, SPEED_FIELDS, log)
 
 
 # ---------------------------------------------------------------------------- reading

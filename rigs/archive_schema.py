@@ -70,6 +70,43 @@ def _varint(value: int) -> bytes:
             return bytes(out)
 
 
+def block_fields(unit: bytes, n_values: int) -> list[tuple]:
+    """Packed numpy fields laying out one SampleBlock of n values, for vectorised encoding.
+
+    Rows of this layout are byte for byte what `encode_block` produces; fill the tag
+    fields with `block_tags(unit, n_values)` and start_time, sample_rate and values.
+    """
+    if len(unit) > 127:
+        raise ValueError("unit strings are limited to 127 bytes")
+    fields = [("t1", "u1"), ("start_time", "<f8"), ("t2", "u1"), ("sample_rate", "<f8"),
+              ("t3", "u1"), ("unit_len", "u1")]
+    if unit:
+        fields.append(("unit", f"S{len(unit)}"))
+    return fields + [("t4", "u1"), ("values_len", "u1", (len(_varint(8 * n_values)),)),
+                     ("values", "<f8", (n_values,))]
+
+
+def fill_block_tags(table: np.ndarray, unit: bytes, n_values: int) -> None:
+    table["t1"], table["t2"], table["t3"], table["t4"] = 0x09, 0x11, 0x1A, 0x22
+    table["unit_len"] = len(unit)
+    if unit:
+        table["unit"] = unit
+    table["values_len"] = np.frombuffer(_varint(8 * n_values), dtype="u1")
+
+
+def fixed_fields(names: list[str]) -> list[tuple]:
+    """Packed numpy fields of a message whose fields 1..n are doubles (Preview, Speed)."""
+    out = []
+    for i, name in enumerate(names):
+        out += [(f"tag_{name}", "u1"), (name, "<f8")]
+    return out
+
+
+def fill_fixed_tags(table: np.ndarray, names: list[str]) -> None:
+    for i, name in enumerate(names):
+        table[f"tag_{name}"] = ((i + 1) << 3) | 1
+
+
 def encode_block_header(start_time: float, sample_rate: float, unit: bytes, n_values: int) -> bytes:
     """Everything of a SampleBlock before its values' bytes."""
     return b"".join((b"\x09", struct.pack("<d", start_time), b"\x11", struct.pack("<d", sample_rate),

@@ -63,6 +63,9 @@ class SignalMapping:
             values = values * self.scale
         if self.offset != 0.0:
             values = values + self.offset
+        _, factor, shift = UNITS[unit.strip()]
+        if factor == 1.0 and shift == 0.0:       # already SI: no copy of a large array
+            return values, unit
         return to_si(values, unit), unit
 
     def resolve_unit(self, file_unit: str | None, *, path: Path | None = None,

@@ -24,6 +24,10 @@ HIGH_FRACTION = 0.7
 # A train whose robust range is below this many noise standard deviations carries no
 # pulses (a drum at rest): without the check the thresholds would sit inside the noise.
 MIN_SPAN_IN_NOISE = 10.0
+# Levels and noise are estimated from an evenly strided subset of this many samples: a
+# pulse train holds millions of samples, and percentiles of all of them cost more than the
+# rest of the detection without changing the levels.
+ESTIMATE_SAMPLES = 200_000
 
 
 def thresholds(values: np.ndarray) -> tuple[float, float] | None:
@@ -31,9 +35,11 @@ def thresholds(values: np.ndarray) -> tuple[float, float] | None:
     values = np.asarray(values, dtype=np.float64)
     if values.size < 3:
         return None
-    lo, hi = np.percentile(values, [0.5, 99.5])
+    # the levels and the noise from at most ESTIMATE_SAMPLES samples spread over the train
+    stride = max(1, values.size // ESTIMATE_SAMPLES)
+    lo, hi = np.percentile(values[::stride], [0.5, 99.5])
     span = hi - lo
-    steps = np.diff(values)
+    steps = (values[1:] - values[:-1])[::stride]
     noise = 1.4826 * np.median(np.abs(steps - np.median(steps))) / np.sqrt(2.0)
     if span <= 0 or span < MIN_SPAN_IN_NOISE * noise:
         return None

@@ -224,3 +224,97 @@ def test_attach_raw_and_channel_map(tmp_path):
     meta = read_recording(path).metadata
     assert meta["source_sha256"] == hashlib.sha256(raw.read_bytes()).hexdigest()
     assert meta["source_file"] == "orig.tdms" and meta["source_size"] == 110
+
+
+def _library_view(data: bytes) -> dict:
+    """Everything the mcap library's CRC-checking stream reader sees in a file."""
+    reader = NonSeekingReader(io.BytesIO(data), validate_crcs=True)
+    messages = sorted((c.topic, m.log_time, m.publish_time, m.data) for _, c, m in reader.iter_messages())
+    reader = make_reader(io.BytesIO(data), validate_crcs=True)
+    summary = reader.get_summary()
+    stats = summary.statistics
+    return {
+        "messages": messages,
+        "schemas": sorted((s.name, s.encoding, s.data) for s in summary.schemas.values()),
+        "channels": sorted((c.topic, c.message_encoding, summary.schemas[c.schema_id].name,
+                            tuple(sorted(c.metadata.items()))) for c in summary.channels.values()),
+        "metadata": sorted((m.name, tuple(sorted(m.metadata.items()))) for m in reader.iter_metadata()),
+        "attachments": sorted((a.name, a.media_type, a.data) for a in reader.iter_attachments()),
+        "counts": (stats.message_count, stats.schema_count, stats.channel_count,
+                   stats.attachment_count, stats.metadata_count,
+                   stats.message_start_time, stats.message_end_time),
+        "per_topic": sorted((summary.channels[cid].topic, n) for cid, n in
+                            stats.channel_message_counts.items()),
+    }
+
+
+def test_block_writer_matches_the_mcap_library_writer(tmp_path):
+    """Our lean writer and mcap's own Writer, given the same content, read back the same."""
+    from mcap.writer import Writer
+
+    from washlab.rigs.mcap_writer import BlockWriter, message_table
+
+    rng = np.random.default_rng(7)
+    payloads = {1: [archive_schema.encode_block(i * 0.1, 10.0, "N", rng.normal(size=16))
+                    for i in range(40)],
+                2: [archive_schema.encode_block(i * 0.25, 4.0, "m", rng.normal(size=9))
+                    for i in range(15)]}
+    ours, theirs = io.BytesIO(), io.BytesIO()
+    fast = BlockWriter(ours, chunk_size=700, zstd_level=3, library="test")
+    lib = Writer(theirs, chunk_size=700, enable_data_crcs=True)
+    lib.start(profile="", library="test")
+    descriptor = archive_schema.file_descriptor_set()
+    for w in (fast, lib):
+        add_schema = getattr(w, "add_schema", None) or w.register_schema
+        add_channel = getattr(w, "add_channel", None) or w.register_channel
+        sid = add_schema(archive_schema.SAMPLE_BLOCK, "protobuf", descriptor)
+        add_channel("/force", "protobuf", sid, {"unit": "N"})
+        add_channel("/disp", "protobuf", sid, {"unit": "m"})
+    tables = []
+    for cid, step in ((1, 100_000_000), (2, 250_000_000)):
+        table = message_table([("body", f"V{len(payloads[cid][0])}")], len(payloads[cid]))
+        table["body"] = payloads[cid]
+        table["_log"] = np.arange(len(payloads[cid])) * step
+        tables.append((cid, table))
+    fast.write_tables(tables)
+    merged = sorted((i * step, cid, p) for cid, step in ((1, 100_000_000), (2, 250_000_000))
+                    for i, p in enumerate(payloads[cid]))
+    for log_time, cid, payload in merged:
+        lib.add_message(cid, log_time, payload, log_time)
+    for w in (fast, lib):
+        w.add_metadata("recording", {"rig": "strut", "x": "1"})
+    fast.add_attachment("a.txt", "text/plain", b"hello", log_time=5, create_time=6)
+    lib.add_attachment(6, 5, "a.txt", "text/plain", b"hello")
+    fast.finish()
+    fast.close()
+    lib.finish()
+    mine, reference = _library_view(ours.getvalue()), _library_view(theirs.getvalue())
+    assert len(mine["messages"]) == 55
+    assert mine == reference
+    # more than one chunk, so the chunking and message indexes were exercised
+    assert len(make_reader(io.BytesIO(ours.getvalue())).get_summary().chunk_indexes) > 3
+
+
+def test_message_indexes_point_at_their_messages(tmp_path):
+    """Readers that seek by message index (not the Python one) land on the right records."""
+    import struct
+
+    import zstandard
+    from mcap.records import Chunk, MessageIndex
+    from mcap.stream_reader import StreamReader
+
+    path = write_recording(_machine(seconds=2.0), tmp_path / "m.mcap")
+    chunk, checked = None, 0
+    for record in StreamReader(io.BytesIO(path.read_bytes()), emit_chunks=True).records:
+        if isinstance(record, Chunk):
+            chunk = zstandard.ZstdDecompressor().decompress(record.data,
+                                                            max_output_size=record.uncompressed_size)
+        elif isinstance(record, MessageIndex):
+            times = [t for t, _ in record.records]
+            assert times == sorted(times)
+            for log_time, offset in record.records:
+                opcode, _, channel, _, stamp = struct.unpack_from("<BQHIQ", chunk, offset)
+                assert (opcode, channel, stamp) == (0x05, record.channel_id, log_time)
+                checked += 1
+    total = make_reader(io.BytesIO(path.read_bytes())).get_summary().statistics.message_count
+    assert checked == total > 50                       # every message is indexed

@@ -1,0 +1,241 @@
+"""A lean MCAP writer for archives of many equal-sized block messages.
+
+The python mcap library's `Writer` costs tens of microseconds per message (a BytesIO
+record builder, per-message index bookkeeping), which made message handling the largest
+part of an ingest. This writer produces the same MCAP records (spec:
+https://mcap.dev/spec): schemas and channels, zstd chunks with their message indexes,
+metadata, attachments, a summary (schemas, channels, statistics, chunk, attachment and
+metadata indexes, summary offsets) and every CRC: chunk, attachment, data section and
+summary. The small records are written with the mcap library's own record classes; only
+the hot paths (message records, message indexes, the chunk header) are packed here. The
+tests read its files back with the mcap library, CRC validation on.
+"""
+from __future__ import annotations
+
+import struct
+import zlib
+from concurrent.futures import ThreadPoolExecutor
+from typing import BinaryIO
+
+import numpy as np
+import zstandard
+from mcap.data_stream import RecordBuilder
+from mcap.opcode import Opcode
+from mcap.records import (Attachment, AttachmentIndex, Channel, ChunkIndex, DataEnd, Footer,
+                          Header, Metadata, MetadataIndex, Schema, Statistics, SummaryOffset)
+
+MAGIC = b"\x89MCAP0\r\n"
+_INDEX_ENTRY = np.dtype([("log_time", "<u8"), ("offset", "<u8")])
+# the fields of a Message record before its payload (packed, no alignment)
+_MESSAGE_HEADER = [("_op", "u1"), ("_len", "<u8"), ("_channel", "<u2"), ("_seq", "<u4"),
+                   ("_log", "<u8"), ("_pub", "<u8")]
+
+
+def message_table(payload: list[tuple], n: int) -> np.ndarray:
+    """An empty table of n Message records whose payload has the (packed) fields `payload`.
+
+    The caller fills "_log" (log time, ns) and the payload fields; `BlockWriter.write_tables`
+    fills the rest of the record header.
+    """
+    return np.zeros(n, dtype=np.dtype(_MESSAGE_HEADER + list(payload)))
+
+
+class BlockWriter:
+    """Write an MCAP file to `stream`: add schemas and channels, then messages, then finish."""
+
+    def __init__(self, stream: BinaryIO, *, chunk_size: int, zstd_level: int, library: str):
+        self._stream = stream
+        self._chunk_size = chunk_size
+        self._compressor = zstandard.ZstdCompressor(level=zstd_level)
+        self._pos = 0
+        self._crc = 0
+        self._schemas: list[Schema] = []
+        self._channels: list[Channel] = []
+        self._chunk_indexes: list[ChunkIndex] = []
+        self._attachment_indexes: list[AttachmentIndex] = []
+        self._metadata_indexes: list[MetadataIndex] = []
+        self._counts: dict[int, int] = {}
+        self._start: int | None = None
+        self._end = 0
+        self._pool = ThreadPoolExecutor(max_workers=1)
+        self._pending: list = []
+        self._emit(MAGIC)
+        self._record(Header(profile="", library=library))
+
+    # -- low level
+    def _emit(self, data: bytes) -> None:
+        self._stream.write(data)
+        self._crc = zlib.crc32(data, self._crc)
+        self._pos += len(data)
+
+    def _record(self, record) -> tuple[int, int]:
+        self._drain()
+        builder = RecordBuilder()
+        record.write(builder)
+        data = builder.end()
+        offset = self._pos
+        self._emit(data)
+        return offset, len(data)
+
+    # -- definitions
+    def add_schema(self, name: str, encoding: str, data: bytes) -> int:
+        schema = Schema(id=len(self._schemas) + 1, name=name, encoding=encoding, data=data)
+        self._schemas.append(schema)
+        self._record(schema)
+        return schema.id
+
+    def add_channel(self, topic: str, message_encoding: str, schema_id: int,
+                    metadata: dict[str, str]) -> int:
+        channel = Channel(id=len(self._channels) + 1, topic=topic, message_encoding=message_encoding,
+                          schema_id=schema_id, metadata=dict(metadata))
+        self._channels.append(channel)
+        self._counts[channel.id] = 0
+        self._record(channel)
+        return channel.id
+
+    # -- messages
+    def write_tables(self, tables: list[tuple[int, np.ndarray]]) -> None:
+        """Write message tables [(channel id, table from `message_table`)], chunked by time.
+
+        Each table holds one channel's messages in log-time order, one message record per
+        row, with "_log" (log time, ns) and the payload fields filled in. The messages of
+        all tables are merged by log time into chunks of about `chunk_size` bytes; inside a
+        chunk each table's run of rows is written as one contiguous block of bytes.
+        """
+        tables = [(cid, t) for cid, t in tables if t.size]
+        if not tables:
+            return
+        for cid, table in tables:
+            table["_op"] = Opcode.MESSAGE
+            table["_len"] = table.dtype.itemsize - 9
+            table["_channel"] = cid
+            table["_seq"] = 0
+            table["_pub"] = table["_log"]
+        log_times = np.concatenate([t["_log"] for _, t in tables])
+        sizes = np.concatenate([np.full(t.size, t.dtype.itemsize) for _, t in tables])
+        order = np.argsort(log_times, kind="stable")
+        chunk_of = np.empty(order.size, dtype=np.int64)
+        chunk_of[order] = (np.cumsum(sizes[order]) - 1) // self._chunk_size
+        starts = np.cumsum([0] + [t.size for _, t in tables])
+        per_table = [chunk_of[a:b] for a, b in zip(starts[:-1], starts[1:])]
+        for chunk in range(int(chunk_of.max()) + 1):
+            runs = []
+            for (cid, table), ids in zip(tables, per_table):
+                a, b = np.searchsorted(ids, [chunk, chunk + 1])
+                if b > a:
+                    runs.append((cid, table[a:b]))
+            self._chunk(runs)
+
+    def _chunk(self, runs: list[tuple[int, np.ndarray]]) -> None:
+        data = b"".join(memoryview(rows).cast("B") for _, rows in runs)
+        index: dict[int, list[np.ndarray]] = {}
+        offset = 0
+        for cid, rows in runs:
+            entries = np.empty(rows.size, dtype=_INDEX_ENTRY)
+            entries["log_time"] = rows["_log"]
+            entries["offset"] = offset + rows.dtype.itemsize * np.arange(rows.size, dtype=np.uint64)
+            index.setdefault(cid, []).append(entries)
+            offset += rows.nbytes
+        start = int(min(rows["_log"][0] for _, rows in runs))
+        end = int(max(rows["_log"][-1] for _, rows in runs))
+        records = []
+        for cid, parts in index.items():
+            entries = np.concatenate(parts) if len(parts) > 1 else parts[0]
+            records.append((cid, entries[np.argsort(entries["log_time"], kind="stable")].tobytes()))
+            self._counts[cid] += entries.size
+        # compression, the data-section CRC and the write run in one background thread (all
+        # release the GIL), in submission order, while this thread takes the chunk's own
+        # CRC and assembles the next chunk
+        future = self._pool.submit(self._compressor.compress, data)
+        crc = zlib.crc32(data)
+        self._pending.append(self._pool.submit(self._emit_chunk, future, len(data), crc, records,
+                                               start, end))
+        if len(self._pending) > 3:
+            self._pending.pop(0).result()
+
+    def _emit_chunk(self, compressing, size: int, crc: int, records: list[tuple[int, bytes]],
+                    start: int, end: int) -> None:
+        compressed = compressing.result()
+        compression = b"zstd"
+        chunk_start = self._pos
+        # Chunk record: start, end, uncompressed size, uncompressed crc, compression, records
+        body = struct.pack("<QQQII", start, end, size, crc, len(compression))
+        body += compression + struct.pack("<Q", len(compressed))
+        self._emit(struct.pack("<BQ", Opcode.CHUNK, len(body) + len(compressed)) + body)
+        self._emit(compressed)
+        chunk_length = self._pos - chunk_start
+        offsets, index_start = {}, self._pos
+        for cid, entries in records:
+            offsets[cid] = self._pos
+            self._emit(struct.pack("<BQHI", Opcode.MESSAGE_INDEX, 2 + 4 + len(entries),
+                                   cid, len(entries)) + entries)
+        self._chunk_indexes.append(ChunkIndex(
+            message_start_time=start, message_end_time=end, chunk_start_offset=chunk_start,
+            chunk_length=chunk_length, message_index_offsets=offsets,
+            message_index_length=self._pos - index_start, compression="zstd",
+            compressed_size=len(compressed), uncompressed_size=size))
+        self._start = start if self._start is None else min(self._start, start)
+        self._end = max(self._end, end)
+
+    def close(self) -> None:
+        """Stop the background thread (after `finish`, or to abandon a file half-way)."""
+        self._pool.shutdown(wait=True, cancel_futures=True)
+        self._pending.clear()
+
+    def _drain(self) -> None:
+        while self._pending:
+            self._pending.pop(0).result()
+
+    # -- metadata and attachments
+    def add_metadata(self, name: str, values: dict[str, str]) -> None:
+        offset, length = self._record(Metadata(name=name, metadata=values))
+        self._metadata_indexes.append(MetadataIndex(offset=offset, length=length, name=name))
+
+    def add_attachment(self, name: str, media_type: str, data: bytes, *, log_time: int,
+                       create_time: int) -> None:
+        offset, length = self._record(Attachment(create_time=create_time, log_time=log_time,
+                                                 name=name, media_type=media_type, data=data))
+        self._attachment_indexes.append(AttachmentIndex(
+            offset=offset, length=length, log_time=log_time, create_time=create_time,
+            data_size=len(data), name=name, media_type=media_type))
+
+    # -- the end
+    def finish(self) -> None:
+        self._drain()
+        self._record(DataEnd(data_section_crc=self._crc))
+        summary_start = self._pos
+        builder = RecordBuilder()
+        offsets = []
+        groups = [(Opcode.SCHEMA, self._schemas), (Opcode.CHANNEL, self._channels),
+                  (Opcode.STATISTICS, [self._statistics()]),
+                  (Opcode.CHUNK_INDEX, self._chunk_indexes),
+                  (Opcode.ATTACHMENT_INDEX, self._attachment_indexes),
+                  (Opcode.METADATA_INDEX, self._metadata_indexes)]
+        for opcode, records in groups:
+            if not records:
+                continue
+            group_start = builder.count
+            for record in records:
+                record.write(builder)
+            offsets.append(SummaryOffset(group_opcode=opcode, group_start=summary_start + group_start,
+                                         group_length=builder.count - group_start))
+        offset_start = summary_start + builder.count
+        for offset in offsets:
+            offset.write(builder)
+        summary = builder.end()
+        crc = zlib.crc32(summary)
+        crc = zlib.crc32(struct.pack("<BQQQ", Opcode.FOOTER, 8 + 8 + 4, summary_start, offset_start), crc)
+        self._stream.write(summary)
+        footer = RecordBuilder()
+        Footer(summary_start=summary_start, summary_offset_start=offset_start,
+               summary_crc=crc).write(footer)
+        self._stream.write(footer.end())
+        self._stream.write(MAGIC)
+
+    def _statistics(self) -> Statistics:
+        return Statistics(
+            message_count=sum(self._counts.values()), schema_count=len(self._schemas),
+            channel_count=len(self._channels), attachment_count=len(self._attachment_indexes),
+            metadata_count=len(self._metadata_indexes), chunk_count=len(self._chunk_indexes),
+            message_start_time=self._start or 0, message_end_time=self._end,
+            channel_message_counts=dict(self._counts))
