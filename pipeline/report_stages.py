@@ -142,8 +142,60 @@ def database(build: Path) -> Section:
     if db.is_file():
         if sec.not_run:
             sec.not_run, sec.blocks = "", []
+        sec.blocks += _variant_blocks(db, build)
         sec.blocks.append(_sqlite_overview(db, build))
     return sec
+
+
+MAX_VARIANTS = 3     # variants drawn slot by slot when the manifest names none
+
+
+def _variant_blocks(db: Path, build: Path) -> list[str]:
+    """The variants in the database, and slot by slot the one(s) the run used."""
+    try:
+        from washlab.machine.db_variants import list_variants, variant_table
+    except ImportError:
+        return []
+    from washlab.pipeline.report_sections import display
+
+    variants = list_variants(db)
+    blocks = [table(("variant", "parent", "note", "created", "empty slots"),
+                    [(v["name"], v["parent"], v["note"], v["created"], v["empty_slots"])
+                     for v in variants], f"Machine variants in {rel(db, build)}")]
+    names = [v["name"] for v in variants]
+    used = [n for n in _variants_in_manifest(build) if n in names]
+    for name in used or names[-MAX_VARIANTS:]:
+        vt = variant_table(db, name)
+        rows = []
+        for slot, r in vt["slots"].items():
+            if r is None:
+                rows.append((slot, None, None, "empty", None, None, None))
+                continue
+            shown = []
+            for p, (value, unit) in r["params"].items():
+                v, u = display(value, unit)
+                shown.append(f"{p} = {v:.4g} {u}".rstrip())
+            rows.append((slot, r["id"], r["family"], r["model"],
+                         None if r.get("E_M") is None else 100 * float(r["E_M"]),
+                         r["provenance"], "; ".join(shown)))
+        blocks.append(table(("slot", "record", "family", "model", "E_M [%]", "provenance",
+                             "parameters (paper's units)"), rows,
+                            f"Variant {name}" + (" (used by the run)" if name in used else "")))
+    return blocks
+
+
+def _variants_in_manifest(build: Path) -> list[str]:
+    path = build / "manifest.json"
+    if not path.is_file():
+        return []
+    doc = read_json(path)
+    stages = doc.get("stages", {}) if isinstance(doc, dict) else {}
+    found = []
+    for s in stages.values() if isinstance(stages, dict) else []:
+        v = (s.get("params") or {}).get("variant") if isinstance(s, dict) else None
+        if isinstance(v, str) and v not in found:
+            found.append(v)
+    return found
 
 
 def _sqlite_overview(path: Path, build: Path) -> str:

@@ -2,7 +2,6 @@
 import json
 import re
 import shutil
-import sqlite3
 import subprocess
 from html.parser import HTMLParser
 from pathlib import Path
@@ -21,6 +20,7 @@ from washlab.rigs.archive import write_recording
 from washlab.rigs.cycles import Cycle, save_cycle
 from washlab.rigs.recording import Recording, Signal
 
+PAPER_MACHINE = Path(__file__).resolve().parents[2] / "data" / "machines" / "paper.toml"
 EVIL = "<script>alert(1)</script>"
 EVIL_NAME = "<img src=x onerror=alert(2)>"      # no "/": it can be a file or cycle name
 
@@ -84,11 +84,11 @@ def _fits(build: Path) -> None:
 
 
 def _database(build: Path) -> None:
-    con = sqlite3.connect(build / "params.db")
-    con.execute("CREATE TABLE records (id INTEGER, model TEXT)")
-    con.executemany("INSERT INTO records VALUES (?, ?)", [(1, EVIL), (2, "iwan")])
-    con.commit()
-    con.close()
+    from washlab.machine.db import init_db
+    from washlab.machine.db_variants import import_machine
+
+    init_db(build / "params.db")
+    import_machine(build / "params.db", PAPER_MACHINE)
 
 
 def _validation(build: Path) -> None:
@@ -135,7 +135,8 @@ def _manifest(build: Path) -> None:
     (build / "manifest.json").write_text(json.dumps({
         "washlab_run": 1, "versions": {"washlab": "0.1.0", "numpy": "2"}, "seeds": {"lab": 7},
         "started": "2026-01-01T00:00:00+00:00", "finished": "2026-01-01T00:05:00+00:00",
-        "stages": {"ingest": {"key": "k" * 64, "inputs": {f"data/raw/{EVIL}.tdms": "ef" * 32},
+        "stages": {"simulate": {"params": {"variant": "paper"}, "seconds": 3.0},
+                   "ingest": {"key": "k" * 64, "inputs": {f"data/raw/{EVIL}.tdms": "ef" * 32},
                               "params": {"rig": EVIL}, "code_hash": "c" * 64, "seconds": 1.5,
                               "finished": "2026-01-01T00:01:00+00:00", "outputs": {}}}}))
 
@@ -228,8 +229,12 @@ def test_sections_and_paper_tables(build, report_text):
     assert "<td>k1</td><td>-1870</td><td>N/mm^2</td>" in report_text
     # a study's table
     assert "<tr><td>K_y_u</td><td>2.0</td><td>13.1</td></tr>" in report_text
-    # the parameter database: its tables and their row counts
-    assert "<tr><td>records</td><td>2</td></tr>" in report_text
+    # the database variant the run used (manifest: simulate ran variant "paper"), slot by
+    # slot in the paper's units: Table 5's strut spring k_s = 2.9 N/mm
+    assert "Variant paper (used by the run)" in report_text
+    assert re.search(r"<td>strut_LF.spring</td><td>\d+</td><td>strut_spring</td><td>strut_spring"
+                     r"</td><td>–</td><td>paper, Table 5</td><td>k_s = 2.9 N/mm; z0 = 110 mm</td>",
+                     report_text)
 
 
 def test_missing_sections_say_not_run(tmp_path):
