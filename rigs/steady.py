@@ -44,11 +44,13 @@ NOISE_SIGMAS = 4.0
 MAX_TOL = 0.10
 # The steady part must be at the working level, not the quiet tail after a ramp-out.
 PLATEAU_FRACTION = 0.5
-# The run's ends are then trimmed until each series at the end block lies within
-# EDGE_SIGMAS noise deviations (at least EDGE_TOL, relative) of the run's median: the band
-# allows slow wander inside the steady part, but the last percent of a taper is not steady.
-EDGE_SIGMAS = 3.0
+# The run's ends are then settled in whole periods: an end period must lie within
+# EDGE_SIGMAS noise deviations (at least EDGE_TOL, relative) of its inner neighbours: the
+# band allows slow wander inside the steady part, but the last percent of a taper is not
+# steady.
+EDGE_SIGMAS = 4.0
 EDGE_TOL = 0.001
+EDGE_NEIGHBOURS = 5           # inner periods an end period is compared with
 # Fewer samples per period than this cannot resolve a loop shape.
 MIN_SAMPLES_PER_PERIOD = 8
 
@@ -67,6 +69,7 @@ class Blocks:
     amp_f: np.ndarray         # (K,) force fundamental amplitude
     phase: np.ndarray         # (K,) unwrapped phase psi of x ~ A sin(w t + psi), rad
     local_frequency: np.ndarray   # (K,) f + d psi / dt / 2 pi, Hz
+    unit_sigma: np.ndarray    # (K,) std of a fitted cos/sin coefficient per unit sample noise
 
     @property
     def mid(self) -> np.ndarray:
@@ -153,13 +156,15 @@ def fit_blocks(t: np.ndarray, x: np.ndarray, force: np.ndarray, frequency: float
             gram[:, i, j] = gram[:, j, i] = np.add.reduceat(basis[i] * basis[j], starts)
     rhs = np.stack([np.add.reduceat(basis * y, starts, axis=1).T for y in (xs, fs)], axis=-1)
     coef = np.linalg.solve(gram, rhs)                 # (K, 4, 2)
+    inverse = np.linalg.inv(gram)                     # coefficient covariance / noise^2
+    unit_sigma = np.sqrt(0.5 * (inverse[:, 2, 2] + inverse[:, 3, 3]))
     amp = np.hypot(coef[:, 2, :], coef[:, 3, :])
     phase = np.unwrap(np.arctan2(coef[:, 2, 0], coef[:, 3, 0]))
     if n_blocks > 1:
         local = frequency + np.gradient(phase, mid) / (2 * np.pi)
     else:
         local = np.full(1, frequency)
-    return Blocks(frequency, edges, amp[:, 0], amp[:, 1], phase, local)
+    return Blocks(frequency, edges, amp[:, 0], amp[:, 1], phase, local, unit_sigma)
 
 
 def longest_run(series: list[np.ndarray], widths: list[float], valid: np.ndarray) -> tuple[int, int]:
@@ -204,21 +209,6 @@ def _noise(series: np.ndarray) -> float:
         return 0.0
     d2 = np.abs(np.diff(series, 2))
     return float(np.quantile(d2, 0.25) / (0.3186 * np.sqrt(6.0)))
-
-
-def _trim_edges(raw: list[np.ndarray], spreads: list[float], i: int, j: int) -> tuple[int, int]:
-    """Drop end blocks of the run [i, j) that stand off the run's median level."""
-    limits = [max(EDGE_TOL, spread) for spread in spreads]
-    centres = [np.median(s[i:j]) for s in raw]
-
-    def off(k: int) -> bool:
-        return any(abs(s[k] - c) > lim for s, c, lim in zip(raw, centres, limits))
-
-    while j - i > 1 and off(i):
-        i += 1
-    while j - i > 1 and off(j - 1):
-        j -= 1
-    return i, j
 
 
 def refine_frequency(t, x, force, frequency: float, start: float, stop: float,
@@ -272,10 +262,9 @@ def find_steady(t: np.ndarray, x: np.ndarray, force: np.ndarray,
     raw = [log_ax, log_af, rel_f]
     tols = [amplitude_tol, amplitude_tol, frequency_tol]
     names = ["displacement amplitude", "force amplitude", "frequency"]
-    series, widths, used, noises = [], [], {}, []
+    series, widths, used = [], [], {}
     for name, s, tol in zip(names, raw, tols):
         noise = NOISE_SIGMAS * _noise(s[valid]) if valid.sum() >= 5 else 0.0
-        noises.append(noise)
         if noise > MAX_TOL:
             raise SteadyStateError(f"no steady part: the {name} varies by "
                                    f"{noise / NOISE_SIGMAS:.1%} from period to period, beyond "
@@ -285,8 +274,6 @@ def find_steady(t: np.ndarray, x: np.ndarray, force: np.ndarray,
         series.append(median_filter(s, size, mode="nearest") if size >= 3 else s)
         widths.append(2 * half)
     i, j = longest_run(series, widths, valid)
-    if j - i >= 3:
-        i, j = _trim_edges(raw, [EDGE_SIGMAS * n / NOISE_SIGMAS for n in noises], i, j)
     steady = np.zeros(k, dtype=bool)
     steady[i:j] = True
     if j - i < 1:
@@ -301,7 +288,7 @@ def find_steady(t: np.ndarray, x: np.ndarray, force: np.ndarray,
     if j - i < 1:
         raise SteadyStateError(f"the stationary stretch ({start:.4g} to {stop:.4g} s) holds no "
                                f"complete period")
-    i, j = _settle_edges(periods, halves, i, j)
+    i, j = _settle_edges(periods, halves, i, j, (sample_noise(x), sample_noise(force)))
     first = float(periods.edges[i])
     if j - i >= 2:
         f, stderr, t_ref = refine_frequency(t, x, force, f, first, float(periods.edges[j]))
@@ -325,40 +312,69 @@ def _aligned_periods(t, x, force, f: float, t_ref: float) -> tuple[int, Blocks, 
             fit_blocks(t, x, force, f, start, stop, span=0.5))
 
 
-def _settle_edges(periods: Blocks, halves: Blocks, i: int, j: int) -> tuple[int, int]:
+def sample_noise(y: np.ndarray) -> float:
+    """Standard deviation of the sample noise of `y`, from third differences.
+
+    A third difference cancels offset, drift and the slow part of the waveform; its lower
+    quartile (0.3186 sigma sqrt 20 for white noise) comes from where the waveform's own
+    third difference is small (quiet holds, and around every extremum of the excitation).
+    """
+    d3 = np.abs(np.diff(y, 3))
+    return float(np.quantile(d3, 0.25) / (0.3186 * np.sqrt(20.0))) if d3.size >= 8 else 0.0
+
+
+def _settle_edges(periods: Blocks, halves: Blocks, i: int, j: int,
+                  noise: tuple[float, float]) -> tuple[int, int]:
     """Shrink, then grow, the run [i, j) of periods so that each end period, and each half
-    of it, matches the steady fundamental (amplitudes and phase) within EDGE_SIGMAS of its
-    scatter over the run. The halves catch a period that is partly ramp."""
-    checks = [_matcher(periods, i, j), _matcher(halves, 2 * i, 2 * j)]
+    of it, matches its inner neighbours' fundamental (amplitudes and phase) within
+    EDGE_SIGMAS of the period-to-period noise. Comparing with neighbours, not with the
+    whole run, lets a steady part wander slowly within its band; the halves catch a
+    period that is partly ramp. `noise`: sample noise of displacement and force."""
+    whole = _Matcher(periods, range(i, j), noise)
+    first = _Matcher(halves, range(2 * i, 2 * j, 2), noise)
+    second = _Matcher(halves, range(2 * i + 1, 2 * j, 2), noise)
 
-    def ok(k: int) -> bool:
-        return checks[0](k) and checks[1](2 * k) and checks[1](2 * k + 1)
+    def ok(k: int, inner: range) -> bool:
+        return (whole.ok(k, list(inner)) and first.ok(2 * k, [2 * m for m in inner])
+                and second.ok(2 * k + 1, [2 * m + 1 for m in inner]))
 
-    while j - i > 1 and not ok(i):
+    while j - i > 1 and not ok(i, range(i + 1, min(j, i + 1 + EDGE_NEIGHBOURS))):
         i += 1
-    while j - i > 1 and not ok(j - 1):
+    while j - i > 1 and not ok(j - 1, range(max(i, j - 1 - EDGE_NEIGHBOURS), j - 1)):
         j -= 1
-    while i > 0 and ok(i - 1):
+    while i > 0 and ok(i - 1, range(i, min(j, i + EDGE_NEIGHBOURS))):
         i -= 1
-    while j < periods.amp_x.size and ok(j):
+    while j < periods.amp_x.size and ok(j, range(max(i, j - EDGE_NEIGHBOURS), j)):
         j += 1
     return i, j
 
 
-def _matcher(blocks: Blocks, i: int, j: int):
-    """A test of block k against the median fundamental of blocks [i, j)."""
-    tiny = np.finfo(float).tiny
-    series = [np.log(np.maximum(blocks.amp_x, tiny)), np.log(np.maximum(blocks.amp_f, tiny)),
-              blocks.phase]
-    floors = [EDGE_TOL, EDGE_TOL, 2 * np.pi * EDGE_TOL]
-    centres = [np.median(s[i:j]) for s in series]
-    limits = []
-    for s, c, floor in zip(series, centres, floors):
-        spread = 1.4826 * np.median(np.abs(s[i:j] - c)) if j - i >= 5 else 0.0
-        limits.append(max(floor, EDGE_SIGMAS * spread))
+class _Matcher:
+    """Tests a block against the median of given blocks, per series (log amplitudes of
+    displacement and force, phase).
 
-    def ok(k: int) -> bool:
-        return 0 <= k < series[0].size and all(
-            abs(s[k] - c) <= lim for s, c, lim in zip(series, centres, limits))
+    The limit of each series is EDGE_SIGMAS times its block-to-block noise (at least
+    EDGE_TOL): the larger of what the sample noise alone gives (from the fit's covariance)
+    and the scatter over the `run` blocks, which also holds the rig's own period-to-period
+    jitter."""
 
-    return ok
+    def __init__(self, blocks: Blocks, run: range, noise: tuple[float, float]):
+        tiny = np.finfo(float).tiny
+        amp_x, amp_f = np.maximum(blocks.amp_x, tiny), np.maximum(blocks.amp_f, tiny)
+        self.series = [np.log(amp_x), np.log(amp_f), blocks.phase]
+        idx = np.asarray(run)
+        unit = np.median(blocks.unit_sigma[idx])
+        from_samples = [noise[0] * unit / np.median(amp_x[idx]),
+                        noise[1] * unit / np.median(amp_f[idx]),
+                        noise[0] * unit / np.median(amp_x[idx])]
+        floors = [EDGE_TOL, EDGE_TOL, 2 * np.pi * EDGE_TOL]
+        # the difference to the median of EDGE_NEIGHBOURS others carries their noise too
+        widen = np.sqrt(1 + 1.2533 ** 2 / EDGE_NEIGHBOURS)
+        self.limits = [max(floor, EDGE_SIGMAS * widen * max(sigma, _noise(s[idx])))
+                       for s, sigma, floor in zip(self.series, from_samples, floors)]
+
+    def ok(self, k: int, inner: list[int]) -> bool:
+        if not 0 <= k < self.series[0].size:
+            return False
+        return all(abs(s[k] - np.median(s[inner])) <= lim
+                   for s, lim in zip(self.series, self.limits)) if inner else True

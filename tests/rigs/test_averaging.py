@@ -78,11 +78,13 @@ def cycle_errors(cycle, truth):
     return ex, ef
 
 
-# tol_n: at 25.7 samples a period with 0.2 % noise, a period that is half ramp (0.5 % low
-# in that half) is within 3 sigma of the noise and may count: one period per end.
+# tol_n: the period that straddles a ramp's end counts when it differs from the steady
+# ones by less than the noise can tell: at 25.7 samples a period with 0.2 % noise a period
+# half in a cosine ramp (0.5 % low in that half); a period a third into a 55-period linear
+# ramp (0.1 % low). Then one period per end.
 @pytest.mark.parametrize("rate, f, declared, sharpness, shape, tol_f, tol_n", [
     (10_000.0, 12.3456, 12.2, 0.05, "cosine", 0.015, 1),   # 810.0 samples a period, sharp loop
-    (10_000.0, 55.55, 56.1, 0.05, "linear", 0.015, 1),      # 180.02 samples a period
+    (10_000.0, 55.55, 56.1, 0.05, "linear", 0.015, 2),      # 180.02 samples a period
     (1_000.0, 12.3456, 12.47, 0.5, "cosine", 0.015, 1),     # 81.0 samples a period
     (200.0, 7.77, 7.7, 0.5, "cosine", 0.03, 2),             # 25.7 samples a period
 ])
