@@ -101,3 +101,13 @@ def test_non_numeric_condition_is_named():
     cmap = parse_channel_map(FOREIGN)
     with pytest.raises(RecordingError, match="run.tdms: condition 'excitation_frequency'.*'fast'"):
         cmap.condition_values({"Freq": "fast"}, path="run.tdms")
+
+
+def test_raw_data_doc_lists_every_signal_and_condition_with_its_unit():
+    doc = (MAPS.parents[1] / "docs" / "raw-data.md").read_text()
+    for spec in RIGS.values():
+        for s in spec.signals:
+            assert f"| `{s.name}` | {s.unit} | {s.quantity} |" in doc, (spec.name, s.name)
+    from washlab.rigs.signals import CONDITIONS
+    for name, unit in CONDITIONS.items():
+        assert f"| `{name}` | {unit or 'text'} |" in doc, name
