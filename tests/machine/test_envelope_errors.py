@@ -158,7 +158,6 @@ def test_contours_of_signals_carry_an_amplitude_error_through():
 
 
 def test_saved_errors_are_valid_json(tmp_path):
-    t = np.linspace(0.0, 5.0, 50)
     sim, meas = _runs({"disp_x": 1e-3}, {})
     meas["disp_z"] = _chan("disp_z", np.linspace(0, 10, 40), 0.0, 0.0)   # p2p 0: relative is nan
     e = envelope_errors(sim, meas)
