@@ -177,22 +177,25 @@ class FixtureResonance:
         """(foot compression z, foot force) for the actuator motion x, v."""
         n = self.substeps
         h = dt / n
-        stepper = law.stepper(h, float(x[0]))
-        z, zd = float(x[0]), float(v[0])
+        k, c, m = self.k, self.c, self.m
+        xs, vs = x.tolist(), v.tolist()
+        stepper = law.stepper(h, xs[0])
+        z, zd = xs[0], vs[0]
         z_out, f_out = np.empty(x.size), np.empty(x.size)
         force = float(law.elastic_force(z))
         # start in static equilibrium of fixture + foot at x[0]
-        z -= force / self.k
+        z -= force / k
+        fractions = [j / n for j in range(1, n + 1)]
+        step = stepper.step
         for i in range(x.size):
-            x0, x1 = (x[i - 1], x[i]) if i else (x[0], x[0])
-            v0, v1 = (v[i - 1], v[i]) if i else (v[0], v[0])
-            for j in range(1, n + 1):
-                s = j / n
-                xa, va = x0 + (x1 - x0) * s, v0 + (v1 - v0) * s
-                acc = (self.k * (xa - z) + self.c * (va - zd) - force) / self.m
+            x0, x1 = (xs[i - 1], xs[i]) if i else (xs[0], xs[0])
+            v0, v1 = (vs[i - 1], vs[i]) if i else (vs[0], vs[0])
+            dx, dv = x1 - x0, v1 - v0
+            for s in fractions:
+                acc = (k * (x0 + dx * s - z) + c * (v0 + dv * s - zd) - force) / m
                 zd += h * acc
                 z += h * zd
-                force = stepper.step(z, zd)
+                force = step(z, zd)
             z_out[i], f_out[i] = z, force
         return z_out, f_out
 
@@ -249,8 +252,8 @@ EFFECTS: dict[str, EffectSpec] = {spec.name: spec for spec in (
         "A lightly damped fixture mode between the actuator (laser target) and the foot; "
         "near and above natural_frequency / 3 the laser no longer sees the foot's "
         "compression.",
-        (EffectParam("mass", "kg", 1.5, 0.01, 50.0, "fixture mass"),
-         EffectParam("natural_frequency", "Hz", 700.0, 50.0, 5000.0, "fixture alone on its stiffness"),
+        (EffectParam("mass", "kg", 10.0, 0.01, 100.0, "fixture and moving plate"),
+         EffectParam("natural_frequency", "Hz", 600.0, 50.0, 5000.0, "fixture alone on its stiffness"),
          EffectParam("damping_ratio", "1", 0.02, 0.0, 1.0, "of the fixture mode"),
          EffectParam("substeps", "1", 16, 4, 64, "integration steps per sample")),
         lambda p: FixtureResonance(p["mass"], p["natural_frequency"], p["damping_ratio"],

@@ -23,6 +23,7 @@ imposed displacement history onto a force history.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, field
 from typing import Protocol
 
@@ -232,19 +233,28 @@ class FootStepper:
     _fe: float = field(init=False)
 
     def __post_init__(self) -> None:
-        self._fe = float(self.law.elastic_force(self.z_start))
-        self._w = np.full(len(self.law.branch_tau), self._fe)
-        tau = np.asarray(self.law.branch_tau)
-        self._a = np.exp(-self.dt / tau)
-        self._g = tau * (1.0 - self._a) / self.dt
-        self._ratio = np.asarray(self.law.branch_ratio)
+        # plain floats: this runs once per integration substep, where numpy calls cost
+        law = self.law
+        self._fe = float(law.elastic_force(self.z_start))
+        self._w = [self._fe] * len(law.branch_tau)
+        self._a = [math.exp(-self.dt / tau) for tau in law.branch_tau]
+        self._g = [tau * (1.0 - a) / self.dt for tau, a in zip(law.branch_tau, self._a)]
+        self._ratio = list(law.branch_ratio)
+        self._k = (law.reference_force, law.liftoff_smoothing, law.reference_compression,
+                   law.exponent, law.c0)
 
     def step(self, z: float, v: float) -> float:
         """Advance to compression z (m) with velocity v (m/s); the force (N) there."""
-        fe = float(self.law.elastic_force(z))
-        self._w = self._a * self._w + (1.0 - self._g) * fe + (self._g - self._a) * self._fe
+        f_ref, w, z_ref, p, c0 = self._k
+        u = z / w
+        contact = w * (u + math.log1p(math.exp(-u)) if u > 0 else math.log1p(math.exp(u)))
+        fe = f_ref * (contact / z_ref) ** p
+        total = fe + c0 * v
+        for i, (a, g, r) in enumerate(zip(self._a, self._g, self._ratio)):
+            self._w[i] = a * self._w[i] + (1.0 - g) * fe + (g - a) * self._fe
+            total += r * (fe - self._w[i])
         self._fe = fe
-        return max(0.0, fe + self.law.c0 * v + float(self._ratio @ (fe - self._w)))
+        return total if total > 0.0 else 0.0
 
 
 @dataclass(frozen=True)
