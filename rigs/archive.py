@@ -450,6 +450,13 @@ def read_attachment(path: str | Path, name: str) -> bytes:
 def _fixed_topic(path: Path, topic: str, n_fields: int) -> np.ndarray:
     reader = _reader(_read_verified(path))
     try:
+        summary = reader.get_summary()
+        topics = {c.topic for c in summary.channels.values()} if summary else set()
+    except Exception as exc:
+        raise RecordingError(path, f"damaged archive ({type(exc).__name__}: {exc})") from None
+    if topic not in topics and topic != "/speed":
+        raise RecordingError(path, f"no topic {topic}; the archive has: {', '.join(sorted(topics))}")
+    try:
         payloads = [m.data for _, _, m in reader.iter_messages(topics=[topic])]
         return schema.decode_fixed_records(payloads, n_fields)
     except Exception as exc:

@@ -166,6 +166,9 @@ def test_unknown_signal_names_the_file(tmp_path):
     path = write_recording(_strut(), tmp_path / "run.mcap")
     with pytest.raises(RecordingError, match="run.mcap.*'angle'.*no such signal"):
         read_recording(path, signals=["angle"])
+    with pytest.raises(RecordingError, match="run.mcap: no topic /preview/angle"):
+        read_preview(path, "angle")
+    assert read_speed(path)[0].size == 0            # no tachometer, no speed: empty, not an error
 
 
 @pytest.mark.parametrize("where", [0.15, 0.4, 0.6, 0.9, 0.985])
