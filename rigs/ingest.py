@@ -28,13 +28,22 @@ from .units import UNITS, si_unit, to_si
 TIME_GRID_TOLERANCE = 0.5
 
 
+def _companion(path: Path) -> bool:
+    """A file that belongs to a raw file rather than being one: a sidecar, a TDMS index."""
+    name = path.name.lower()
+    return name.endswith(".tdms_index") or any(name.endswith(f"{s}.toml") for s in FORMATS)
+
+
 def expand_paths(paths: list[str | Path]) -> list[Path]:
-    """Files to ingest: a folder stands for its raw files (sorted), a file for itself."""
+    """Files to ingest: a folder stands for its raw files (sorted), a file for itself.
+
+    Sidecars and TDMS index files named explicitly (as a shell glob does) are skipped.
+    """
     out: list[Path] = []
     for p in map(Path, paths):
         if p.is_dir():
             out += sorted(f for f in p.iterdir() if f.is_file() and f.suffix.lower() in FORMATS)
-        else:
+        elif not _companion(p):
             out.append(p)
     return out
 
@@ -52,8 +61,7 @@ def run_ingest(paths: list[str | Path], rig: str, map_path: str | Path, out_dir:
         raise RecordingError(None, f"unknown rig '{rig}'; valid rigs: {', '.join(RIGS)}")
     cmap = load_channel_map(map_path, rig=rig)
     files = expand_paths(paths)
-    missing = [str(p) for p in map(Path, paths) if not p.exists()]
-    if not files and not missing:
+    if not files:
         raise RecordingError(None, "no raw files (.tdms, .csv, .lvm) in "
                                    f"{', '.join(map(str, paths)) or 'the given paths'}")
     out = Path(out_dir)
@@ -84,7 +92,6 @@ def run_ingest(paths: list[str | Path], rig: str, map_path: str | Path, out_dir:
             "samples": int(sum(s.values.size for s in recording.signals.values())),
             "duration": max(s.duration for s in recording.signals.values()),
             "conditions": recording.conditions})
-    summary["failed"] += [{"source": m, "error": f"{m}: no such file or folder"} for m in missing]
     return summary
 
 

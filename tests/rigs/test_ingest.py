@@ -213,3 +213,13 @@ def test_bad_map_stops_before_any_file(tmp_path):
     bad.write_text('rig = "strut"\n[signals.displacement]\nchannel = "LVDT"\nunit = "mm"\n')
     with pytest.raises(RecordingError, match="bad.toml: required strut signals not mapped: force"):
         run_ingest([src], "strut", bad, tmp_path / "out")
+
+
+def test_glob_style_paths_skip_sidecars_and_report_missing_files_once(tmp_path):
+    src = _strut_file(tmp_path)
+    (tmp_path / "s.tdms_index").write_bytes(b"index")
+    (tmp_path / "other.csv.toml").write_text("sample_rate = 10.0\n")
+    paths = [src, tmp_path / "s.tdms_index", tmp_path / "other.csv.toml", tmp_path / "gone.tdms"]
+    summary = run_ingest(paths, "strut", MAPS / "strut.toml", tmp_path / "out")
+    assert [i["source"] for i in summary["ingested"]] == [str(src)]
+    assert len(summary["failed"]) == 1 and "gone.tdms: cannot read" in summary["failed"][0]["error"]
