@@ -162,35 +162,45 @@ def _check(cmp: Campaign, rig: str, i: int, exp: dict, keys: tuple[str, ...]) ->
                                  f"outside what the rig can do (0 < value, [{lo}, {hi}])")
 
 
-def _run(cmp: Campaign, rig: str, i: int, exp: dict, hooks: dict, rng) -> tuple[str, benches.BenchRun]:
+def _truth_model(cmp: Campaign, rig: str, i: int, exp: dict):
+    """The experiment's truth model; checks the experiment's keys and ranges first."""
+    if rig == "bushing":
+        _check(cmp, rig, i, exp, ("type", "axis", "amplitude_deg"))
+        try:
+            return bushing_truth(str(exp["type"]), str(exp["axis"]),
+                                 **_truth(cmp, rig, benches.BushingTruth))
+        except KeyError as exc:
+            raise RecordingError(cmp.path, f"[bushing] experiment #{i + 1}: {exc.args[0]}") from None
+    _check(cmp, rig, i, exp, ("amplitude_mm", "frequency_hz"))
+    cls = StrutTruth if rig == "strut" else FootTruth
+    try:
+        return cls(**_truth(cmp, rig, cls))
+    except (TypeError, ValueError) as exc:
+        raise RecordingError(cmp.path, f"[{rig}.truth]: {exc}") from None
+
+
+def _run(cmp: Campaign, rig: str, i: int, exp: dict, truth, hooks: dict,
+         rng) -> tuple[str, benches.BenchRun]:
     cfg = cmp.raw[rig]
     specimen = str(cfg.get("specimen", f"{rig}-1"))
     if rig == "strut":
-        _check(cmp, rig, i, exp, ("amplitude_mm", "frequency_hz"))
         f, a = float(exp["frequency_hz"]), float(exp["amplitude_mm"]) * 1e-3
         run = benches.run_strut(
-            truth=StrutTruth(**_truth(cmp, rig, StrutTruth)), frequency=f, amplitude=a,
+            truth=truth, frequency=f, amplitude=a,
             steady_periods=int(exp.get("steady_periods", cfg.get("steady_periods", 30))),
             ramp_periods=int(cfg.get("ramp_periods", 3)), hold=float(cfg.get("hold", 0.25)),
             specimen=specimen, hooks=hooks, rng=rng)
         return f"strut_{i + 1:02d}_{a * 1e3:g}mm_{f:g}Hz", run
     if rig == "foot":
-        _check(cmp, rig, i, exp, ("amplitude_mm", "frequency_hz"))
         f, a = float(exp["frequency_hz"]), float(exp["amplitude_mm"]) * 1e-3
         run = benches.run_foot(
-            truth=FootTruth(**_truth(cmp, rig, FootTruth)), frequency=f, amplitude=a,
+            truth=truth, frequency=f, amplitude=a,
             preload=float(exp.get("preload", cfg.get("preload", 180.0))),
             steady_periods=int(exp.get("steady_periods", cfg.get("steady_periods", 30))),
             ramp_periods=int(cfg.get("ramp_periods", 3)),
             preload_time=float(cfg.get("preload_time", 0.5)), hold=float(cfg.get("hold", 0.2)),
             specimen=specimen, hooks=hooks, rng=rng)
         return f"foot_{i + 1:02d}_{a * 1e3:g}mm_{f:g}Hz", run
-    _check(cmp, rig, i, exp, ("type", "axis", "amplitude_deg"))
-    try:
-        truth = bushing_truth(str(exp["type"]), str(exp["axis"]),
-                              **_truth(cmp, rig, benches.BushingTruth))
-    except KeyError as exc:
-        raise RecordingError(cmp.path, f"[bushing] experiment #{i + 1}: {exc.args[0]}") from None
     run = benches.run_bushing(
         truth=truth, bushing_type=str(exp["type"]), axis=str(exp["axis"]),
         amplitude=float(exp["amplitude_deg"]) * DEG,
@@ -211,20 +221,17 @@ def generate(campaign: str | Path, out_dir: str | Path, *, truth_path: str | Pat
     active = _effects(cmp)
     todo = [(rig, i, exp) for rig in RIG_ORDER if rig in cmp.raw
             for i, exp in enumerate(cmp.raw[rig]["experiments"])]
-    for rig, i, exp in todo:       # validate everything before writing anything
-        if rig == "bushing":
-            _check(cmp, rig, i, exp, ("type", "axis", "amplitude_deg"))
-        else:
-            _check(cmp, rig, i, exp, ("amplitude_mm", "frequency_hz"))
+    # validate everything before writing anything
+    truths = [_truth_model(cmp, rig, i, exp) for rig, i, exp in todo]
     recordings, clock = [], {rig: cmp.start_time for rig in RIG_ORDER}
     truth_models: dict[str, Any] = {}
     total_bytes = 0
     hooks_of: dict[str, dict] = {}     # one set per rig: a warm damper stays warm
-    for rig, i, exp in tqdm(todo, desc=f"lab {cmp.name}", unit="rec", disable=not progress,
-                            file=None):
+    for (rig, i, exp), truth in tqdm(list(zip(todo, truths)), desc=f"lab {cmp.name}",
+                                     unit="rec", disable=not progress, file=None):
         rng = np.random.default_rng([cmp.seed, RIG_ORDER.index(rig), i])
         hooks = hooks_of.setdefault(rig, _hooks(active, rig))
-        name, run = _run(cmp, rig, i, exp, hooks, rng)
+        name, run = _run(cmp, rig, i, exp, truth, hooks, rng)
         for mod in hooks.get("friction", ()):
             if hasattr(mod, "rest"):
                 mod.rest(cmp.gap)
@@ -240,9 +247,7 @@ def generate(campaign: str | Path, out_dir: str | Path, *, truth_path: str | Pat
             "effects": [e["name"] for e in active if rig in e["rigs"]]})
         duration = run.channels[0].values.size / run.channels[0].rate
         clock[rig] = clock[rig] + np.timedelta64(int(round((duration + cmp.gap) * 1e6)), "us")
-        truth_models.setdefault(rig, {})
-        key = name if rig == "bushing" else "specimen"
-        truth_models[rig][key] = _truth_manifest(cmp, rig, exp)
+        truth_models.setdefault(rig, {})[name if rig == "bushing" else "specimen"] = truth.manifest()
     manifest = {
         "campaign": cmp.name, "campaign_sha256": cmp.sha256, "seed": cmp.seed,
         "washlab_version": _version(), "truth_models": truth_models, "effects": active,
@@ -256,15 +261,6 @@ def generate(campaign: str | Path, out_dir: str | Path, *, truth_path: str | Pat
     return {"campaign": cmp.name, "seed": cmp.seed, "out": str(out_dir),
             "truth": str(truth_path), "recordings": counts, "files": len(recordings),
             "bytes": total_bytes, "effects": [e["name"] for e in active]}
-
-
-def _truth_manifest(cmp: Campaign, rig: str, exp: dict) -> dict:
-    if rig == "strut":
-        return StrutTruth(**_truth(cmp, rig, StrutTruth)).manifest()
-    if rig == "foot":
-        return FootTruth(**_truth(cmp, rig, FootTruth)).manifest()
-    return bushing_truth(str(exp["type"]), str(exp["axis"]),
-                         **_truth(cmp, rig, benches.BushingTruth)).manifest()
 
 
 def _version() -> str:
