@@ -2,8 +2,10 @@
 
 Writes the file in a temporary folder (channels per data/maps/machine.toml, 10 kHz,
 written in one-second segments as LabVIEW does), then times `shutil.copyfile` of it and
-`run_ingest` of it, alternating, and keeps the median of each. Target (issue 2): ingest
-takes at most 3 times as long as the copy. The last line is one JSON object.
+`run_ingest` of it, alternating, and keeps the median of each (wall clock; the CPU time
+of the ingest and the machine's load average are printed too, since the machine is
+shared). Target (issue 2): ingest takes at most 3 times as long as the copy. The last
+line is one JSON object.
 
     python benchmarks/ingest_throughput.py [--mb 100] [--repeats 3]
 """
@@ -11,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import statistics
 import sys
@@ -71,15 +74,16 @@ def main() -> None:
         src = tmp / "machine_bench.tdms"
         samples = write_machine_tdms(src, args.mb)
         size_mb = src.stat().st_size / 1e6
-        copies, ingests, out_mb = [], [], 0.0
+        copies, ingests, ingest_cpu, out_mb = [], [], [], 0.0
         for _ in range(args.repeats):
             t0 = time.perf_counter()
             shutil.copyfile(src, tmp / "copy.tdms")
             copies.append(time.perf_counter() - t0)
             (tmp / "copy.tdms").unlink()
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             summary = run_ingest([src], "machine", MAP, tmp / "out")
             ingests.append(time.perf_counter() - t0)
+            ingest_cpu.append(time.process_time() - c0)
             if summary["failed"]:
                 sys.exit(f"ingest failed: {summary['failed']}")
             out_mb = (tmp / "out" / "machine_bench.mcap").stat().st_size / 1e6
@@ -91,6 +95,8 @@ def main() -> None:
         "file_mb": round(size_mb, 2), "archive_mb": round(out_mb, 2), "repeats": args.repeats,
         "copy_s": round(copy_s, 4), "copy_mb_s": round(size_mb / copy_s, 1),
         "ingest_s": round(ingest_s, 4), "ingest_mb_s": round(size_mb / ingest_s, 1),
+        "ingest_cpu_s": round(statistics.median(ingest_cpu), 4),
+        "load_average_1min": round(os.getloadavg()[0], 2),
         "ratio": round(ingest_s / copy_s, 2), "target_ratio": TARGET_RATIO,
         "target_met": ingest_s <= TARGET_RATIO * copy_s}))
 

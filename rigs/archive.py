@@ -47,8 +47,8 @@ CHUNK_SIZE = 1024 * 1024      # bytes of messages per zstd chunk
 # zstd level of the chunks. Float64 samples with sensor noise hardly compress: on the
 # benchmark file (benchmarks/ingest_throughput.py) level 3 saved 5 % of the size for
 # about 6 times the time of copying the file, level 1 the same 5 % for 4 times, level -1
-# nothing for a fraction of it. The fast level keeps ingest near copy speed; quantised or
-# slowly varying signals, previews and metadata still compress at it.
+# nothing for under the copy time. Signals that do compress still do at -1 (measured: a
+# pulse train to 0.7 %, a signal quantised in 1 mV steps to 32 %, 26 % at level 3).
 ZSTD_LEVEL = -1
 TACHO_SIGNAL = "tacho"
 
