@@ -196,7 +196,8 @@ def _write(stream, recording: Recording, metadata: dict, attachments: list, path
     try:
         origin = int(metadata["time_origin_ns"])
         spec = RIGS[recording.rig]
-        tables: list[tuple[int, np.ndarray]] = []
+        tables: list[tuple[int, np.ndarray]] = []      # sample blocks
+        overview: list[tuple[int, np.ndarray]] = []    # previews and speed, in chunks of their own
         for name, sig in recording.signals.items():
             sspec = spec.signal(name)
             block_id = writer.add_channel(f"/{name}", "protobuf", block_schema, {
@@ -207,10 +208,12 @@ def _write(stream, recording: Recording, metadata: dict, attachments: list, path
             tables += [(block_id, t) for t in _block_tables(sig, origin, path)]
             preview_id = writer.add_channel(f"/preview/{name}", "protobuf", preview_schema, {
                 "signal": name, "unit": sig.unit, "preview_rate": repr(PREVIEW_RATE)})
-            tables.append((preview_id, _preview_table(sig, origin)))
+            overview.append((preview_id, _preview_table(sig, origin)))
         if TACHO_SIGNAL in recording.signals:
-            tables.append(_speed_table(writer, descriptor, recording, origin, path))
+            overview.append(_speed_table(writer, descriptor, recording, origin, path))
+        # separate chunks let a reader of the samples skip the previews and vice versa
         writer.write_tables(tables)
+        writer.write_tables(overview)
         writer.add_metadata("recording", _string_record(metadata))
         writer.add_metadata("conditions", _string_record(recording.conditions))
         created = int(dt.datetime.now(dt.timezone.utc).timestamp() * 1e9)
