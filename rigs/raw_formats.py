@@ -11,7 +11,8 @@ malformed) raises RecordingError naming it; a reader never returns part of a fil
   or damaged file as far as it can and only logs a warning, so warnings count as errors.
 - CSV: one header row of channel names, then one row per sample. The sidecar
   `<file>.toml` (e.g. run3.csv.toml) gives `sample_rate` (Hz) or `time_column`, the
-  units in `[units]` and the file's properties in `[conditions]`.
+  units in `[units]`, the file's properties in `[conditions]`, and for files written
+  with European settings `delimiter = ";"` and `decimal = ","`.
 - LVM (lvm_read): channel names, Delta_X, X0 and Y_Unit_Label of the first header; a
   sidecar `<file>.toml` may add conditions as for CSV.
 """
@@ -35,7 +36,7 @@ import numpy as np
 from .errors import RecordingError
 
 FORMATS = {".tdms": "tdms", ".csv": "csv", ".lvm": "lvm"}
-_SIDECAR_KEYS = {"sample_rate", "time_column", "units", "conditions"}
+_SIDECAR_KEYS = {"sample_rate", "time_column", "units", "conditions", "delimiter", "decimal"}
 
 
 @dataclass
@@ -200,6 +201,12 @@ def _sidecar(path: Path) -> dict[str, Any]:
     for key in ("units", "conditions"):
         if not isinstance(doc.get(key, {}), dict):
             raise RecordingError(side, f"[{key}] must be a table")
+    for key, default in (("delimiter", ","), ("decimal", ".")):
+        value = doc.get(key, default)
+        if not (isinstance(value, str) and len(value) == 1):
+            raise RecordingError(side, f"{key} = {value!r} must be a single character")
+    if doc.get("delimiter", ",") == doc.get("decimal", "."):
+        raise RecordingError(side, "delimiter and decimal mark must differ")
     return doc
 
 
@@ -215,7 +222,7 @@ def _read_csv(path: Path, data: bytes) -> RawFile:
         raise RecordingError(path, f"not UTF-8 text (byte {exc.start})") from None
     first = text.split("\n", 1)[0]
     try:
-        header = next(csv.reader([first]))
+        header = next(csv.reader([first], delimiter=side.get("delimiter", ",")))
     except StopIteration:
         header = []
     header = [h.strip() for h in header]
@@ -229,7 +236,8 @@ def _read_csv(path: Path, data: bytes) -> RawFile:
             raise RecordingError(path, "duplicated column in the header row", channel=name)
         seen.add(name)
     try:
-        frame = pd.read_csv(io.StringIO(text), header=0, names=header, skipinitialspace=True)
+        frame = pd.read_csv(io.StringIO(text), header=0, names=header, skipinitialspace=True,
+                            sep=side.get("delimiter", ","), decimal=side.get("decimal", "."))
     except (pd.errors.ParserError, ValueError) as exc:
         raise RecordingError(path, f"malformed CSV: {str(exc).strip()[:200]}") from None
     if frame.empty:

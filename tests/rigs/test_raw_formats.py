@@ -71,6 +71,20 @@ def test_csv_with_sidecar_round_trip(tmp_path):
     assert rec.metadata["format"] == "csv" and rec.metadata["sidecar"] == "run.csv.toml"
 
 
+def test_csv_with_european_delimiter_and_decimal_comma(tmp_path):
+    rows = _rows(n=50)
+    src = tmp_path / "eu.csv"
+    lines = ["Time_s;Stroke;Axial Load"] + [";".join(repr(float(v)).replace(".", ",") for v in r)
+                                            for r in rows]
+    src.write_text("\n".join(lines) + "\n")
+    (tmp_path / "eu.csv.toml").write_text('sample_rate = 250.0\ndelimiter = ";"\ndecimal = ","\n')
+    rec = build_recording(read_raw(src), parse_channel_map(CSV_MAP))
+    assert np.array_equal(rec["displacement"].values, rows[:, 1] * 1e-3)
+    (tmp_path / "eu.csv.toml").write_text('sample_rate = 250.0\ndelimiter = ","\ndecimal = ","\n')
+    with pytest.raises(RecordingError, match="eu.csv.toml: delimiter and decimal mark must differ"):
+        read_raw(src)
+
+
 def test_csv_time_column_gives_the_rate(tmp_path):
     rows = _rows()
     src = _csv(tmp_path, rows, sidecar='time_column = "Time_s"\n')
