@@ -14,6 +14,7 @@ in inch and kip units):
     scale = 1.0                      # optional: si = to_si(raw * scale + offset, unit)
     offset = 0.0
     sensor = "LVDT"                  # free text, kept with the signal
+    override_file_unit = false       # true: `unit` wins over a contradicting unit_string
 
     [conditions]
     excitation_amplitude = { property = "Excitation_Amplitude", unit = "mm" }
@@ -38,7 +39,7 @@ from .signals import CONDITIONS, RIGS
 from .units import UNITS, si_unit, to_si
 
 _TOP_KEYS = {"rig", "group", "time", "sample_rate", "signals", "conditions", "description"}
-_SIGNAL_KEYS = {"channel", "unit", "scale", "offset", "sensor", "group"}
+_SIGNAL_KEYS = {"channel", "unit", "scale", "offset", "sensor", "group", "override_file_unit"}
 _CONDITION_KEYS = {"property", "unit", "default"}
 
 
@@ -53,6 +54,7 @@ class SignalMapping:
     offset: float = 0.0
     sensor: str = ""
     group: str | None = None         # overrides the map's group for this channel
+    override_file_unit: bool = False # the map's unit wins over a contradicting unit_string
 
     def to_si(self, raw: np.ndarray, file_unit: str | None, *, path: Path | None = None,
               expected_unit: str | None = None) -> tuple[np.ndarray, str]:
@@ -84,10 +86,11 @@ class SignalMapping:
             raise RecordingError(path, f"unit '{unit}' is a {si_unit(unit)} unit, but signal "
                                        f"'{self.signal}' is in {expected_unit}", channel=self.channel)
         if (self.unit is not None and file_unit is not None and file_unit in UNITS
-                and self.scale == 1.0 and self.offset == 0.0
+                and not self.override_file_unit and self.scale == 1.0 and self.offset == 0.0
                 and si_unit(file_unit) == si_unit(unit) and UNITS[file_unit] != UNITS[unit.strip()]):
             raise RecordingError(path, f"the file says unit '{file_unit}' but the channel map "
-                                       f"says '{unit}'; fix one of them", channel=self.channel)
+                                       f"says '{unit}'; fix one of them (or set "
+                                       "override_file_unit = true in the map)", channel=self.channel)
         return unit
 
 
@@ -238,8 +241,13 @@ def _signal(name: str, entry: Any, spec, path: Path | None) -> SignalMapping:
     if numbers["scale"] == 0.0:
         raise RecordingError(path, f"{where}: scale must not be zero", channel=channel)
     sensor = entry.get("sensor", "")
+    override = entry.get("override_file_unit", False)
+    if not isinstance(override, bool):
+        raise RecordingError(path, f"{where}: override_file_unit must be true or false", channel=channel)
+    if override and unit is None:
+        raise RecordingError(path, f"{where}: override_file_unit needs a unit", channel=channel)
     return SignalMapping(name, channel, unit, numbers["scale"], numbers["offset"], str(sensor),
-                         _optional_str(entry, "group", where, path))
+                         _optional_str(entry, "group", where, path), override)
 
 
 def _condition(name: str, entry: Any, path: Path | None) -> ConditionMapping:

@@ -65,6 +65,9 @@ def test_map_and_file_disagreeing_on_the_unit_is_an_error():
     cmap = parse_channel_map(FOREIGN)
     with pytest.raises(RecordingError, match="file says unit 'mm' but the channel map says 'in'"):
         cmap.signals["displacement"].to_si(np.array([1.0]), "mm", path="f.tdms", expected_unit="m")
+    forced = parse_channel_map(FOREIGN.replace('unit = "in"\n', 'unit = "in"\noverride_file_unit = true\n', 1))
+    values, unit = forced.signals["displacement"].to_si(np.array([1.0]), "mm", expected_unit="m")
+    assert unit == "in" and values[0] == 0.0254
 
 
 @pytest.mark.parametrize("edit, message", [
