@@ -288,7 +288,8 @@ def find_steady(t: np.ndarray, x: np.ndarray, force: np.ndarray,
     if j - i < 1:
         raise SteadyStateError(f"the stationary stretch ({start:.4g} to {stop:.4g} s) holds no "
                                f"complete period")
-    i, j = _settle_edges(periods, halves, i, j, (sample_noise(x), sample_noise(force)))
+    i, j = _settle_edges(periods, halves, i, j, (sample_noise(x), sample_noise(force)),
+                         (widths[0], widths[1]))
     first = float(periods.edges[i])
     if j - i >= 2:
         f, stderr, t_ref = refine_frequency(t, x, force, f, first, float(periods.edges[j]))
@@ -324,12 +325,14 @@ def sample_noise(y: np.ndarray) -> float:
 
 
 def _settle_edges(periods: Blocks, halves: Blocks, i: int, j: int,
-                  noise: tuple[float, float]) -> tuple[int, int]:
+                  noise: tuple[float, float], bands: tuple[float, float]) -> tuple[int, int]:
     """Shrink, then grow, the run [i, j) of periods so that each end period, and each half
     of it, matches its inner neighbours' fundamental (amplitudes and phase) within
     EDGE_SIGMAS of the period-to-period noise. Comparing with neighbours, not with the
     whole run, lets a steady part wander slowly within its band; the halves catch a
-    period that is partly ramp. `noise`: sample noise of displacement and force."""
+    period that is partly ramp. Growing never takes the log amplitudes of displacement
+    and force beyond the detection `bands` (their widths). `noise`: sample noise of
+    displacement and force."""
     whole = _Matcher(periods, range(i, j), noise)
     first = _Matcher(halves, range(2 * i, 2 * j, 2), noise)
     second = _Matcher(halves, range(2 * i + 1, 2 * j, 2), noise)
@@ -342,9 +345,13 @@ def _settle_edges(periods: Blocks, halves: Blocks, i: int, j: int,
         i += 1
     while j - i > 1 and not ok(j - 1, range(max(i, j - 1 - EDGE_NEIGHBOURS), j - 1)):
         j -= 1
-    while i > 0 and ok(i - 1, range(i, min(j, i + EDGE_NEIGHBOURS))):
+    def in_band(lo: int, hi: int) -> bool:
+        return all(np.ptp(s[lo:hi]) <= w for s, w in zip(whole.series[:2], bands))
+
+    while i > 0 and ok(i - 1, range(i, min(j, i + EDGE_NEIGHBOURS))) and in_band(i - 1, j):
         i -= 1
-    while j < periods.amp_x.size and ok(j, range(max(i, j - EDGE_NEIGHBOURS), j)):
+    while (j < periods.amp_x.size and ok(j, range(max(i, j - EDGE_NEIGHBOURS), j))
+           and in_band(i, j + 1)):
         j += 1
     return i, j
 
@@ -356,7 +363,8 @@ class _Matcher:
     The limit of each series is EDGE_SIGMAS times its block-to-block noise (at least
     EDGE_TOL): the larger of what the sample noise alone gives (from the fit's covariance)
     and the scatter over the `run` blocks, which also holds the rig's own period-to-period
-    jitter."""
+    jitter. A steady drift of the run (its robust Theil-Sen slope, which a ramp's tail at
+    one end does not move) is allowed for over the distance to the neighbours."""
 
     def __init__(self, blocks: Blocks, run: range, noise: tuple[float, float]):
         tiny = np.finfo(float).tiny
@@ -372,9 +380,23 @@ class _Matcher:
         widen = np.sqrt(1 + 1.2533 ** 2 / EDGE_NEIGHBOURS)
         self.limits = [max(floor, EDGE_SIGMAS * widen * max(sigma, _noise(s[idx])))
                        for s, sigma, floor in zip(self.series, from_samples, floors)]
+        self.slopes = [_theil_sen(idx, s[idx]) for s in self.series]
 
     def ok(self, k: int, inner: list[int]) -> bool:
         if not 0 <= k < self.series[0].size:
             return False
-        return all(abs(s[k] - np.median(s[inner])) <= lim
-                   for s, lim in zip(self.series, self.limits)) if inner else True
+        if not inner:
+            return True
+        distance = abs(k - float(np.median(inner)))
+        return all(abs(s[k] - np.median(s[inner])) <= lim + abs(slope) * distance
+                   for s, lim, slope in zip(self.series, self.limits, self.slopes))
+
+
+def _theil_sen(u: np.ndarray, y: np.ndarray, most: int = 200) -> float:
+    """Median of the pairwise slopes (on at most `most` evenly chosen points)."""
+    if u.size < 5:
+        return 0.0
+    pick = np.unique(np.linspace(0, u.size - 1, min(most, u.size)).round().astype(int))
+    u, y = u[pick].astype(float), y[pick]
+    a, b = np.triu_indices(u.size, 1)
+    return float(np.median((y[b] - y[a]) / (u[b] - u[a])))

@@ -13,7 +13,7 @@ import pytest
 from washlab.rigs.averaging import MIN_PERIODS, average_recording
 from washlab.rigs.errors import RecordingError
 from washlab.rigs.recording import Recording, Signal
-from washlab.rigs.steady import longest_run
+from washlab.rigs.steady import AMPLITUDE_TOL, longest_run
 
 K, C, F0 = 2900.0, 40.0, 25.0          # N/m, N s/m, N: strut-like magnitudes
 PHI = 0.7                              # phase of the excitation at t = 0, rad
@@ -138,6 +138,21 @@ def test_settling_of_the_force_after_the_ramp_is_skipped():
     assert start > settle_start + tau * np.log(0.2 / 0.005) - 0.1
     _, ef = cycle_errors(cycle, truth)
     assert ef < 0.01
+
+
+def test_a_warming_damper_is_averaged_only_within_the_amplitude_band():
+    # friction falls 0.3 % a period over the whole test (a damper warming up)
+    rec, truth = synthetic(f=10.0, declared=10.0, t_steady=3.0, noise_f=0.3)
+    t = rec["force"].time
+    scale = 1 - 0.003 * 10.0 * np.clip(t - truth["plateau"][0], 0, None)
+    rec["force"].values = (rec["force"].values - 150.0) * scale + 150.0
+    win = average_recording(rec).window
+    half = win.tolerances["force amplitude"]           # AMPLITUDE_TOL, or wider if noisy
+    assert AMPLITUDE_TOL <= half < 1.2 * AMPLITUDE_TOL
+    inside = (t >= win.start) & (t <= win.stop)
+    span = np.log(scale[inside].max() / scale[inside].min())
+    assert span <= 2 * half + 2 * 0.003                # the band, + half a period each end
+    assert win.n_periods >= 2 * half / 0.003 - 1       # and not much less than it allows
 
 
 def test_a_frequency_ramp_of_the_drive_is_skipped():
