@@ -85,7 +85,8 @@ def run_ingest(paths: list[str | Path], rig: str, map_path: str | Path, out_dir:
             write_recording(recording, target, source=source, channel_map_text=cmap.text,
                             attach_raw=source if attach_raw else None)
         except RecordingError as exc:
-            summary["failed"].append({"source": str(source), "error": str(exc)})
+            message = str(exc) if str(source) in str(exc) else f"{source}: {exc}"
+            summary["failed"].append({"source": str(source), "error": message})
             continue
         summary["ingested"].append({
             "source": str(source), "output": str(target), "signals": list(recording.signals),
