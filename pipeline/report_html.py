@@ -80,6 +80,11 @@ def figure(png: bytes, caption: str) -> str:
             f"<figcaption>{esc(caption)}</figcaption></figure>")
 
 
+def details(summary: str, blocks: list[str]) -> str:
+    """Blocks folded away under a summary line (HTML's own <details>, no script)."""
+    return f"<details><summary>{esc(summary)}</summary>\n" + "\n".join(blocks) + "\n</details>"
+
+
 def png_of(fig) -> bytes:
     """The PNG bytes of a matplotlib Figure (Agg canvas, no global backend change)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -139,6 +144,8 @@ figure { margin: 1em 0; }
 figure img { max-width: 100%; border: 1px solid #ddd; }
 figcaption { font-size: .85em; color: #555; }
 .notrun { color: #a33; font-style: italic; }
+details { margin: .6em 0 1.2em; }
+summary { cursor: pointer; color: #345; }
 .note { color: #555; font-size: .9em; }
 code { background: #f3f3f3; padding: 0 .2em; }
 """

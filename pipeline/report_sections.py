@@ -24,7 +24,7 @@ import numpy as np
 
 from washlab.pipeline.errors import PipelineInputError
 from washlab.pipeline.report_html import (
-    Section, figure, heading, kv, new_figure, para, png_of, table)
+    Section, details, figure, heading, kv, new_figure, para, png_of, table)
 
 PAPER_RESULTS = Path(__file__).resolve().parents[1] / "data" / "paper_results.toml"
 MAX_FIGURES = 40          # PNGs embedded per section; the rest are listed by name
@@ -57,9 +57,14 @@ def paper_results() -> dict[str, Any]:
     return tomllib.loads(PAPER_RESULTS.read_text(encoding="utf-8"))
 
 
-def png_blocks(folder: Path, build: Path, caption: str) -> list[str]:
-    """Every PNG under `folder` (sorted), embedded; beyond MAX_FIGURES listed by name."""
-    pngs = sorted(folder.rglob("*.png")) if folder.is_dir() else []
+def png_blocks(folder: Path, build: Path, caption: str, *, collapsed: str = "",
+               recursive: bool = True) -> list[str]:
+    """Every PNG in `folder` (sorted; below it too if `recursive`), embedded; beyond
+    MAX_FIGURES listed by name. `collapsed`: put them in a closed <details> block with
+    this summary line, for many figures a reader opens on demand."""
+    if not folder.is_dir():
+        return []
+    pngs = sorted(folder.rglob("*.png") if recursive else folder.glob("*.png"))
     blocks = []
     for p in pngs[:MAX_FIGURES]:
         data = p.read_bytes()
@@ -69,6 +74,8 @@ def png_blocks(folder: Path, build: Path, caption: str) -> list[str]:
     if len(pngs) > MAX_FIGURES:
         rest = ", ".join(rel(p, build) for p in pngs[MAX_FIGURES:])
         blocks.append(para(f"{len(pngs) - MAX_FIGURES} more figures not embedded: {rest}", "note"))
+    if collapsed and blocks:
+        return [details(f"{collapsed} ({len(pngs)})", blocks)]
     return blocks
 
 
@@ -91,18 +98,29 @@ def inventory(build: Path) -> Section:
             raise PipelineInputError(str(exc)) from None
         names, duration = _channels(path)
         meta = rec.metadata
-        rows.append((rel(path, build), rec.rig, f"{path.stat().st_size / 1e6:.2f} MB",
+        rows.append((rel(path, build), rec.rig, round(path.stat().st_size / 1e6, 3),
                      duration, len(names), ", ".join(names), meta.get("source_file", ""),
                      str(meta.get("source_sha256", ""))[:12]))
         if rec.conditions:
-            conditions.append((rel(path, build),
-                               "; ".join(f"{k} = {_cell(v)}" for k, v in sorted(rec.conditions.items()))))
+            conditions.append((rel(path, build), "; ".join(
+                _condition(k, v) for k, v in sorted(rec.conditions.items()))))
     sec.blocks.append(para(f"{len(files)} archives (signals in SI, as ingested)."))
-    sec.blocks.append(table(("archive", "rig", "size", "duration [s]", "signals", "names",
+    sec.blocks.append(table(("archive", "rig", "size [MB]", "duration [s]", "signals", "names",
                              "source file", "source sha256"), rows, "Recordings"))
     if conditions:
-        sec.blocks.append(table(("archive", "conditions (SI)"), conditions, "Experiment conditions"))
+        sec.blocks.append(table(("archive", "conditions"), conditions, "Experiment conditions"))
     return sec
+
+
+def _condition(name: str, value: Any) -> str:
+    """`name = value unit`, in the paper's units where the condition has an SI unit."""
+    from washlab.rigs.signals import CONDITIONS
+
+    unit = CONDITIONS.get(name, "")
+    if isinstance(value, (int, float)) and not isinstance(value, bool) and unit not in ("", "1"):
+        shown, unit = display(value, unit)
+        return f"{name} = {shown:.6g} {unit}"
+    return f"{name} = {_cell(value)}"
 
 
 def _channels(path: Path) -> tuple[list[str], float | None]:
@@ -156,24 +174,26 @@ def cycles(build: Path) -> Section:
         sec.blocks.append(table(("cycle", "frequency [Hz]", f"amplitude [{xu}]", "periods",
                                  f"force p-p [{fu}]", f"max force std [{fu}]", "source"),
                                 rows, f"{len(items)} averaged cycles, rig {rig}"))
-        sec.blocks.append(figure(_loops_png(items, xs, xu, fu),
-                                 f"Averaged loops, rig {rig}: force against displacement "
-                                 f"(thin band: +-1 std of the force over the periods)"))
-    sec.blocks += png_blocks(build / "cycles", build, "Averaging figure")
+        xname, fname = ("angle", "torque") if angle else ("displacement", "force")
+        sec.blocks.append(figure(_loops_png(items, xs, f"{xname} [{xu}]", f"{fname} [{fu}]"),
+                                 f"Averaged loops, rig {rig}: {fname} against {xname} "
+                                 f"(band: +-1 std of the {fname} over the periods)"))
+        sec.blocks += png_blocks(build / "cycles" / rig, build, "Averaging figure",
+                                 collapsed=f"Averaging figures, rig {rig}")
     return sec
 
 
-def _loops_png(items, xs: float, xu: str, fu: str) -> bytes:
+def _loops_png(items, xs: float, xlabel: str, flabel: str) -> bytes:
     fig = new_figure(7.0, 4.0)
     ax = fig.subplots()
     for c in items[:30]:
         x = np.append(c.displacement, c.displacement[:1]) * xs
         f = np.append(c.force, c.force[:1])
         s = np.append(c.force_std, c.force_std[:1])
-        (line,) = ax.plot(x, f, lw=0.9, label=f"{c.frequency:.3g} Hz, {c.amplitude * xs:.3g} {xu}")
+        (line,) = ax.plot(x, f, lw=0.9, label=f"{c.frequency:.3g} Hz, {c.amplitude * xs:.3g}")
         ax.fill_between(x, f - s, f + s, color=line.get_color(), alpha=0.15, lw=0)
-    ax.set_xlabel(f"displacement [{xu}]")
-    ax.set_ylabel(f"force [{fu}]")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(flabel)
     ax.grid(True, lw=0.3)
     if len(items) <= 12:
         ax.legend(fontsize=7)

@@ -15,6 +15,7 @@ from washlab.machine.envelope_errors import (
     ChannelContours, envelope_errors, plot_contours, save_envelope_errors)
 from washlab.pipeline.cli import main
 from washlab.pipeline.report import SECTIONS, build_report, run_report
+from washlab.pipeline.report_html import new_figure, png_of
 from washlab.pipeline.report_sections import paper_results
 from washlab.rigs.archive import write_recording
 from washlab.rigs.cycles import Cycle, save_cycle
@@ -48,6 +49,10 @@ def _cycles(build: Path) -> None:
         save_cycle(Cycle(EVIL_NAME if k == 0 else f"foot_{f:g}hz", "foot", f, 1e-4, phase,
                          phase / f, x, force, np.full(200, 1e-6), np.full(200, 2.0), 12,
                          {}, {"source": "recordings/foot/x.mcap"}), folder)
+    # the averaging stage's own figure of a cycle, folded away in the report
+    fig = new_figure(3, 2)
+    fig.subplots().plot([0, 1], [1, 0])
+    (folder / f"{EVIL_NAME}.average.png").write_bytes(png_of(fig))
 
 
 def _param(value, unit, stderr=None, vary=True):
@@ -199,7 +204,7 @@ def test_report_is_self_contained(report_text):
     p = _parse(report_text)
     srcs = [v for t, k, v in p.attrs if k == "src"]
     hrefs = [v for t, k, v in p.attrs if k == "href"]
-    assert len(srcs) == 3                      # loops, Fig. 22, Campbell
+    assert len(srcs) == 4                      # loops, averaging figure, Fig. 22, Campbell
     assert all(h.startswith("#sec-") for h in hrefs)
     assert "<style>" in report_text
 
@@ -227,6 +232,9 @@ def test_sections_and_paper_tables(build, report_text):
     assert "Table 3: foot model errors" in report_text
     assert re.search(r"<tr><td>nonlinear Maxwell \(12-14\)</td><td>6</td><td>5.6</td>", report_text)
     assert "<td>k1</td><td>-1870</td><td>N/mm^2</td>" in report_text
+    # the averaging figures sit in a closed <details> block
+    assert re.search(r"<details><summary>Averaging figures, rig foot \(1\)</summary>\s*<figure>",
+                     report_text)
     # a study's table
     assert "<tr><td>K_y_u</td><td>2.0</td><td>13.1</td></tr>" in report_text
     # the database variant the run used (manifest: simulate ran variant "paper"), slot by
