@@ -102,6 +102,9 @@ def foot_figure(raw_dir: Path, manifest_path: Path, out: Path, *,
     manifest = json.loads(Path(manifest_path).read_text())
     recs = list(_recordings(Path(raw_dir), manifest, "foot"))
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.5))
+    amps = [r["conditions"]["excitation_amplitude"] for r, _ in recs]
+    if not np.any(np.isclose(amps, amplitude)):
+        amplitude = _most_common(amps)
     pick = min(recs, key=lambda rs: (abs(rs[0]["conditions"]["excitation_frequency"] - 50.0),
                                      -rs[0]["conditions"]["excitation_amplitude"]))
     for rec, sig in recs:
