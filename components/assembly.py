@@ -20,7 +20,6 @@ from typing import Any
 
 import numpy as np
 
-from washlab.components.dampers import periodic_velocity
 from washlab.components.errors import ModelInputError
 from washlab.components.params import ModelSpec, Param
 from washlab.components.registry import get_model
@@ -49,7 +48,9 @@ class CycleData:
 
     @property
     def v(self) -> np.ndarray:
-        return periodic_velocity(self.z, np.asarray(self.dt))
+        """Rate of z (m/s): the periodic spectral derivative of z over the harmonics that
+        stand above the noise floor (see `denoised_velocity`)."""
+        return denoised_velocity(self.z, self.dt)
 
     @property
     def n(self) -> int:
@@ -70,6 +71,32 @@ class CycleData:
             raise ModelInputError(f"cycle '{cycle.name}': frequency must be positive")
         return cls(cycle.name, cycle.displacement, cycle.force, 1.0 / (cycle.frequency * n),
                    dict(cycle.conditions or {}))
+
+
+def denoised_velocity(z: np.ndarray, dt: float, threshold: float = 5.0) -> np.ndarray:
+    """d z / d t of one period of z sampled at step dt, without amplifying noise.
+
+    Differentiating an averaged cycle sample by sample multiplies its residual noise by
+    roughly 1 / (omega_Nyquist dt); friction laws then see a flickering sign. Here z is
+    differentiated in the Fourier domain, keeping the fundamental and every harmonic whose
+    magnitude exceeds `threshold` times the noise floor, the median magnitude of the upper
+    half of the spectrum (where a periodic displacement history carries only noise).
+    A noise-free signal keeps all of its harmonics.
+    """
+    z = np.asarray(z, dtype=float)
+    n = z.size
+    Z = np.fft.rfft(z)
+    mag = np.abs(Z)
+    floor = np.median(mag[max(2, Z.size // 2):]) if Z.size > 4 else 0.0
+    keep = mag > threshold * floor
+    keep[0] = False
+    keep[1] = True
+    k = np.arange(Z.size)
+    omega = 2.0 * np.pi * k / (n * dt)
+    dZ = np.where(keep, 1j * omega * Z, 0.0)
+    if n % 2 == 0:
+        dZ[-1] = 0.0          # the Nyquist term has no well-defined derivative
+    return np.fft.irfft(dZ, n)
 
 
 @dataclass

@@ -179,6 +179,11 @@ class BoucWenDamper:
                              for p in (A, gamma, beta, n))
         if np.any(A <= 0):
             raise ModelInputError("Bouc-Wen: A must be positive")
+        # start at the path's maximum, where a long loading has saturated x: the first
+        # period is then usually periodic already and the second only confirms it
+        start = np.argmax(z, axis=-1)
+        order = (start[..., None] + np.arange(z.shape[-1])) % z.shape[-1]
+        dz = np.take_along_axis(dz, order, axis=-1)
         if np.all(n == 1.0):
             sweep = _bw_sweep_exact(dz, A, gamma, beta)
         else:
@@ -187,7 +192,9 @@ class BoucWenDamper:
                     hist[..., i] = x
                     x = _bw_step_rk4(x, dz[..., i], A, gamma, beta, n)
                 return x
-        x = np.zeros(batch)
+        rate = beta + gamma
+        with np.errstate(divide="ignore", invalid="ignore"):
+            x = np.where(rate > 0, (A / np.where(rate > 0, rate, 1.0)) ** (1.0 / n), 0.0)
         hist = np.empty(z.shape)
         for _ in range(max_cycles):
             x_start = x
@@ -196,7 +203,9 @@ class BoucWenDamper:
             bad = ~np.isfinite(x)
             if np.all((np.abs(x - x_start) <= tol * scale) | bad):
                 break
-        return hist
+        out = np.empty(z.shape)
+        np.put_along_axis(out, order, hist, axis=-1)
+        return out
 
 
 def _bw_phi(c, d):
@@ -221,15 +230,22 @@ def _bw_sweep_exact(dz, A, gamma, beta):
     p_pos, p_neg = A_ * _bw_phi(c_pos, dz), A_ * _bw_phi(c_neg, dz)
     up = s > 0
 
+    # time-major copies: the loop then walks contiguous rows
+    tm = [np.ascontiguousarray(np.moveaxis(np.broadcast_to(a, dz.shape), -1, 0))
+          for a in (e_pos, p_pos, e_neg, p_neg, up)]
+
     def sweep(x, hist):
-        for i in range(dz.shape[-1]):
-            hist[..., i] = x
-            pos = (x > 0.0) | ((x == 0.0) & up[..., i])
-            x1 = np.where(pos, x * e_pos[..., i] + p_pos[..., i], x * e_neg[..., i] + p_neg[..., i])
-            crossed = ((x1 > 0.0) != pos) & (x != 0.0)
+        rows = np.empty((dz.shape[-1],) + x.shape)
+        for i, (ep, pp, en, pn, u) in enumerate(zip(*tm)):
+            rows[i] = x
+            pos = (x > 0.0) | ((x == 0.0) & u)
+            x1 = np.where(pos, x * ep + pp, x * en + pn)
+            crossed = (x1 > 0.0) != pos
+            crossed &= x != 0.0
             if crossed.any():
                 x1 = _bw_cross(x, x1, crossed, pos, i, dz, s, c_pos, c_neg, A_, g_, b_)
             x = x1
+        hist[...] = np.moveaxis(rows, 0, -1)
         return x
 
     return sweep
@@ -237,14 +253,20 @@ def _bw_sweep_exact(dz, A, gamma, beta):
 
 def _bw_cross(x, x1, crossed, pos, i, dz, s, c_pos, c_neg, A_, g_, b_):
     """Steps in which x reaches zero: first side up to zero, then the other side."""
-    A = np.broadcast_to(A_[..., 0], x.shape)
-    c = np.where(pos, c_pos[..., i], c_neg[..., i])
-    d = dz[..., i]
+    idx = np.nonzero(crossed)
+    shape = x.shape
+    A = np.broadcast_to(A_[..., 0], shape)[idx]
+    g = np.broadcast_to(g_[..., 0], shape)[idx]
+    b = np.broadcast_to(b_[..., 0], shape)[idx]
+    xc = x[idx]
+    c = np.where(pos[idx], np.broadcast_to(c_pos[..., i], shape)[idx],
+                 np.broadcast_to(c_neg[..., i], shape)[idx])
+    d = np.broadcast_to(dz[..., i], shape)[idx]
     with np.errstate(divide="ignore", invalid="ignore"):
-        d0 = np.where(np.abs(c * x / A) < 1e-8, -x / A, -np.log(A / (A - c * x)) / c)
-    c2 = (np.broadcast_to(b_[..., 0], x.shape) + np.broadcast_to(g_[..., 0], x.shape)) * s[..., i]
-    x2 = A * _bw_phi(c2, d - d0)
-    return np.where(crossed, x2, x1)
+        d0 = np.where(np.abs(c * xc / A) < 1e-8, -xc / A, -np.log(A / (A - c * xc)) / c)
+    x1 = x1.copy()
+    x1[idx] = A * _bw_phi((b + g) * np.broadcast_to(s[..., i], shape)[idx], d - d0)
+    return x1
 
 
 def _bw_step_rk4(x, dz, A, gamma, beta, n, substeps=4):

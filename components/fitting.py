@@ -149,8 +149,20 @@ class Problem:
         return out  # type: ignore[return-value]
 
     def errors(self, values: Mapping[str, float]) -> np.ndarray:
-        return np.array([force_error(f, c.force) if np.all(np.isfinite(f)) else np.inf
-                         for f, c in zip(self.cycle_forces(values), self.cycles)])
+        """E_j (Eq. 18) of every cycle for one parameter set."""
+        return self.errors_batch([values])[0]
+
+    def errors_batch(self, list_of_values: Sequence[Mapping[str, float]]) -> np.ndarray:
+        """E_j of every cycle for several parameter sets at once, (B, M); inf where the
+        model force is not finite."""
+        out = np.empty((len(list_of_values), len(self.cycles)))
+        for g, f in zip(self.groups, self.forces(self.batch_of(list_of_values))):
+            meas = g.force[None]
+            spread = np.sqrt(np.mean((meas - meas.mean(axis=-1, keepdims=True)) ** 2, axis=-1))
+            with np.errstate(invalid="ignore", over="ignore"):
+                e = np.sqrt(np.mean((f - meas) ** 2, axis=-1)) / spread
+            out[:, g.index] = np.where(np.isfinite(e), e, np.inf)
+        return out
 
     def scales(self) -> dict[str, float]:
         amps = np.array([0.5 * np.ptp(c.z) for c in self.cycles])
@@ -164,9 +176,32 @@ class Problem:
 
 # ---------------------------------------------------------------- global start
 
+def coarse(problem: Problem, n_max: int = 64) -> Problem:
+    """The same problem on cycles decimated to at most `n_max` samples per period: the
+    global start of a stateful model ranks its grid points on it (the laws are exact for
+    any step along a straight path, so decimation only shortens the path description)."""
+    cycles = []
+    for c in problem.cycles:
+        k = max(1, c.n // n_max)
+        cycles.append(CycleData(c.name, c.z[::k], c.force[::k], c.dt * k, c.conditions))
+    sub = Problem(problem.component, problem.spec, cycles, problem.values)
+    sub.vary = dict(problem.vary)
+    return sub
+
+
 def linear_starts(problem: Problem) -> list[tuple[float, dict[str, float]]]:
     """Grid over the nonlinear parameters, exact bounded linear solve for the rest.
-    Returns (E_M, values) sorted best first."""
+    Returns (E_M, values) sorted best first. A stateful model's grid is ranked on the
+    coarse problem, the best few points again on the full one."""
+    if problem.spec.stateful and problem.spec.extra.get("grid"):
+        ranked = _linear_starts(coarse(problem))
+        keep = [v for _, v in ranked[:max(6, len(ranked) // 8)]]
+        e_m = problem.errors_batch(keep).mean(axis=1)
+        return sorted(zip(e_m.tolist(), keep), key=lambda t: t[0])
+    return _linear_starts(problem)
+
+
+def _linear_starts(problem: Problem) -> list[tuple[float, dict[str, float]]]:
     spec = problem.spec
     grid_fn: Callable | None = spec.extra.get("grid")
     derive: Callable | None = spec.extra.get("derive")
@@ -209,10 +244,10 @@ def linear_starts(problem: Problem) -> list[tuple[float, dict[str, float]]]:
                 values = derive(values, gp)
         for _, n, p in problem.rows:                 # derived values into their bounds
             values[n] = float(np.clip(values[n], p.lower, p.upper))
-        e = problem.errors(values)
-        results.append((float(np.mean(e)), values))
-    results.sort(key=lambda t: t[0])
-    return results
+        results.append(values)
+    e_m = problem.errors_batch(results).mean(axis=1)
+    order = np.argsort(e_m, kind="stable")
+    return [(float(e_m[i]), results[i]) for i in order]
 
 
 def unidentifiable(problem: Problem) -> list[str]:
@@ -227,8 +262,8 @@ def unidentifiable(problem: Problem) -> list[str]:
             v[name] = 1.0 if k + 1 == j else 0.0
         batch.append(v)
     r = problem.residuals(problem.batch_of(batch))
-    tiny = 1e-12 * max(np.max(np.abs(r)), 1e-300)
-    return [n for k, n in enumerate(lin) if np.max(np.abs(r[k + 1] - r[0])) <= tiny]
+    # exactly no effect: parameter scales differ by many decades, so no relative threshold
+    return [n for k, n in enumerate(lin) if np.array_equal(r[k + 1], r[0])]
 
 
 # ---------------------------------------------------------------- polish
@@ -356,6 +391,7 @@ def fit_model(component: str, model: str | ModelSpec, cycles: Sequence[CycleData
 def _leave_one_out(problem: Problem, values: dict[str, float], opts: FitOptions,
                    notes: list[str]) -> tuple[dict[str, float | None], float | None]:
     cycles = problem.cycles
+    full_weights = problem.weights.copy()
     if len(cycles) < 3:
         notes.append("leave-one-out error needs at least 3 experiments")
         return {c.name: None for c in cycles}, None
@@ -369,7 +405,9 @@ def _leave_one_out(problem: Problem, values: dict[str, float], opts: FitOptions,
             # without this cycle a parameter has no support: no honest prediction
             out[held_out.name] = None
             continue
-        v, _, _ = _irls(sub, dict(values), 2, opts.loo_max_nfev)
+        # one pass with the full fit's Eq. (19) weights: the re-weighting has converged
+        sub.weights = np.delete(full_weights, j)
+        _, v = polish(sub, dict(values), opts.loo_max_nfev)
         check = Problem(problem.component, problem.spec, [held_out], v)
         out[held_out.name] = float(force_error(check.cycle_forces(v)[0], held_out.force))
     got = [e for e in out.values() if e is not None]
