@@ -175,7 +175,7 @@ def cycles(build: Path) -> Section:
                                  f"force p-p [{fu}]", f"max force std [{fu}]", "source"),
                                 rows, f"{len(items)} averaged cycles, rig {rig}"))
         xname, fname = ("angle", "torque") if angle else ("displacement", "force")
-        sec.blocks.append(figure(_loops_png(items, xs, f"{xname} [{xu}]", f"{fname} [{fu}]"),
+        sec.blocks.append(figure(_loops_png(items, xs, xu, f"{xname} [{xu}]", f"{fname} [{fu}]"),
                                  f"Averaged loops, rig {rig}: {fname} against {xname} "
                                  f"(band: +-1 std of the {fname} over the periods)"))
         sec.blocks += png_blocks(build / "cycles" / rig, build, "Averaging figure",
@@ -183,14 +183,14 @@ def cycles(build: Path) -> Section:
     return sec
 
 
-def _loops_png(items, xs: float, xlabel: str, flabel: str) -> bytes:
+def _loops_png(items, xs: float, xu: str, xlabel: str, flabel: str) -> bytes:
     fig = new_figure(7.0, 4.0)
     ax = fig.subplots()
     for c in items[:30]:
         x = np.append(c.displacement, c.displacement[:1]) * xs
         f = np.append(c.force, c.force[:1])
         s = np.append(c.force_std, c.force_std[:1])
-        (line,) = ax.plot(x, f, lw=0.9, label=f"{c.frequency:.3g} Hz, {c.amplitude * xs:.3g}")
+        (line,) = ax.plot(x, f, lw=0.9, label=f"{c.frequency:.3g} Hz, {c.amplitude * xs:.3g} {xu}")
         ax.fill_between(x, f - s, f + s, color=line.get_color(), alpha=0.15, lw=0)
     ax.set_xlabel(xlabel)
     ax.set_ylabel(flabel)
