@@ -325,3 +325,17 @@ def test_renders_in_headless_chromium(build, report_text, tmp_path):
     assert f'data-images="{n_img}"' in dom and 'data-broken="0"' in dom
     headings = [h.strip() for h in _parse(dom).h2]
     assert headings == [fn(build).title for fn in SECTIONS.values()]
+
+
+def test_paper_tables_agree_with_the_machine_file():
+    # the same Table 2 and 3 values live in data/machines/paper.toml (as fractions, with
+    # the database records): the two files must not drift apart
+    import tomllib
+
+    records = tomllib.loads(PAPER_MACHINE.read_text())["record"]
+    printed = {r["model"]: (100 * r["errors"]["E_M"], 100 * r["errors"]["E_E"])
+               for r in records if "Table" in r.get("errors", {}).get("source", "")}
+    for key in ("table_2", "table_3"):
+        t = paper_results()[key]
+        for model, em, ee in zip(t["models"], t["E_M"], t["E_E"]):
+            assert printed[model] == pytest.approx((em, ee)), model
