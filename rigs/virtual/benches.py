@@ -47,6 +47,28 @@ SENSORS: dict[str, dict[str, Sensor]] = {
 }
 
 
+# The machine rig's chains (Table 1, data/maps/machine.toml), for the virtual machine rig
+# of the validation issue; the tachometer is `sensors.Tachometer`.
+_G = 9.80665
+SENSORS["machine"] = {
+    **{f"force_{c}": Sensor(f"Fz_{c}", "N", full_scale=2_000.0, noise=0.5, offset=1.0,
+                            drift=0.01, model="load cell CTS63100KC35", serial=serial)
+       for c, serial in (("LF", "312281"), ("LB", "0205"), ("RF", "313303"), ("RB", "200063"))},
+    **{f"acc_{ch}": Sensor(ch, "g", full_scale=50 * _G, noise=0.02, offset=0.05,
+                           model=model, serial=serial)
+       for ch, model, serial in (("a1z", "B&K4507", "10881"), ("a2y", "B&K4507", "2054257"),
+                                 ("a3x", "B&K4508", "1937280"), ("a3y", "B&K4508", "1937280"),
+                                 ("a3z", "B&K4508", "1937280"))},
+    **{f"disp_{ax}": Sensor(f"PTC_{ax.upper()}", "mm", full_scale=50e-3, noise=20e-6,
+                            offset=0.1e-3, drift=0.5e-6, model="hall-effect displacement sensor")
+       for ax in "xyz"},
+    "motor_speed": Sensor("Motor_Speed", "rpm", full_scale=2_000 * np.pi / 30,
+                          resolution=np.pi / 30, model="motor controller AKO"),
+    "unbalance_estimate": Sensor("Unbalance_Est", "kg", full_scale=5.0, resolution=0.01,
+                                 model="motor controller AKO"),
+}
+
+
 @dataclass
 class BenchRun:
     channels: list[RawChannel]

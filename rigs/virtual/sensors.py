@@ -19,9 +19,9 @@ Sampling rates (`RATES`): the foot rig samples at 10 kHz (Section 4.1). The pape
 rate for the strut and bushing rigs; we choose 2 kHz for the strut rig (at 30 Hz still
 about 67 samples per period, and a friction breakaway of a millisecond spans two samples;
 the NI PCI-MIO-16E-4 allows far more) and 100 Hz for the bushing static rig (a sweep of a
-few degrees per second). The machine rig rate belongs to the machine rig; the tachometer
-needs about ten samples per pulse at the top speed (24 pulses x 1000 rpm = 400 Hz -> 5 kHz
-or more).
+few degrees per second). The machine rig (for the validation issue) gets 5 kHz: the
+tachometer needs about ten samples per pulse at the top speed (24 pulses x 1000 rpm =
+400 Hz).
 """
 from __future__ import annotations
 
@@ -31,7 +31,7 @@ import numpy as np
 
 from washlab.rigs import units
 
-RATES = {"foot": 10_000.0, "strut": 2_000.0, "bushing": 100.0}
+RATES = {"foot": 10_000.0, "strut": 2_000.0, "bushing": 100.0, "machine": 5_000.0}
 
 
 @dataclass(frozen=True)

@@ -61,3 +61,24 @@ def test_tachometer_pulses_give_the_drum_speed():
 def test_tachometer_refuses_more_than_24_pulses():
     with pytest.raises(ValueError, match="24"):
         Tachometer(pulses_per_rev=30)
+
+
+def test_every_sensor_chain_writes_what_its_channel_map_reads():
+    import tomllib
+    from pathlib import Path
+
+    from washlab.rigs.signals import RIGS
+    from washlab.rigs.virtual.benches import SENSORS
+
+    maps = Path(__file__).resolve().parents[3] / "data" / "maps"
+    tacho = Tachometer()
+    for rig, chains in SENSORS.items():
+        cmap = tomllib.loads((maps / f"{rig}.toml").read_text())
+        expected = set(cmap["signals"]) - ({"tacho"} if rig == "machine" else set())
+        assert set(chains) == expected, rig
+        for signal, sensor in chains.items():
+            assert sensor.channel == cmap["signals"][signal]["channel"]
+            assert sensor.unit == cmap["signals"][signal]["unit"]
+        assert set(RIGS[rig].required) <= set(chains) | {"tacho"}
+    tacho_map = tomllib.loads((maps / "machine.toml").read_text())["signals"]["tacho"]
+    assert (tacho.channel, tacho.unit) == (tacho_map["channel"], tacho_map["unit"])
