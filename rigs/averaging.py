@@ -17,6 +17,10 @@ them. Here:
    before averaging, so the mean level (a preload, an offset) is kept and only its drift
    goes. The removed drift is recorded in the cycle's provenance.
 4. Mean and standard deviation over the periods at each phase point, and their number.
+   A glitch (a spike in one period) would pull the mean at its phase: a value further
+   than `outlier_sigmas` robust deviations (1.4826 MAD over the periods at that phase
+   point) from the median is left out of that point's mean and spread, and counted in
+   the provenance.
 
 A recording with no steady part, or fewer complete steady periods than `min_periods`, is
 refused with a RecordingError naming the file.
@@ -53,6 +57,8 @@ N_PHASE = 256
 # A quadratic in time follows thermal and sensor drift over a steady window of seconds;
 # higher orders would start following the period-to-period scatter.
 DRIFT_ORDER = 2
+# Gaussian noise passes 6 robust deviations about once in 10^9 values; a glitch does not.
+OUTLIER_SIGMAS = 6.0
 
 
 @dataclass
@@ -68,6 +74,7 @@ class Averaged:
 def average_recording(recording: Recording, *, source: str | Path | None = None,
                       sha256: str | None = None, min_periods: int = MIN_PERIODS,
                       n_phase: int = N_PHASE, drift_order: int = DRIFT_ORDER,
+                      outlier_sigmas: float | None = OUTLIER_SIGMAS,
                       amplitude_tol: float = AMPLITUDE_TOL,
                       frequency_tol: float = FREQUENCY_TOL) -> Averaged:
     """Average the steady periods of one component-rig recording into a `Cycle`.
@@ -113,8 +120,8 @@ def average_recording(recording: Recording, *, source: str | Path | None = None,
         periods -= trend - trend.mean()
         drift[key] = {"removed_peak_to_peak": float(np.ptp(trend)) if order else 0.0}
 
-    ddof = 1 if n_periods > 1 else 0
-    mean_x, mean_f = periods_x.mean(axis=0), periods_f.mean(axis=0)
+    (mean_x, std_x, out_x), (mean_f, std_f, out_f) = (
+        _robust_average(p, outlier_sigmas, n_phase * f / rate) for p in (periods_x, periods_f))
     name = recording.name or where.name.split(".")[0]
     start, stop = win.start, win.stop
     provenance = {
@@ -136,13 +143,13 @@ def average_recording(recording: Recording, *, source: str | Path | None = None,
         "interpolation": "cubic spline of the samples onto the phase grid",
         "drift": drift,
         "min_periods": min_periods,
+        "outliers": {"sigmas": outlier_sigmas, "displacement": out_x, "force": out_f},
     }
     cycle = Cycle(
         name=name, rig=recording.rig, frequency=float(f),
         amplitude=float(0.5 * (mean_x.max() - mean_x.min())),
         phase=phase, time=phase / f, displacement=mean_x, force=mean_f,
-        displacement_std=periods_x.std(axis=0, ddof=ddof),
-        force_std=periods_f.std(axis=0, ddof=ddof), n_periods=int(n_periods),
+        displacement_std=std_x, force_std=std_f, n_periods=int(n_periods),
         conditions=dict(recording.conditions), provenance=provenance)
     return Averaged(cycle, periods_x, periods_f, win)
 
@@ -248,6 +255,28 @@ def _declared_frequency(conditions: dict[str, Any]) -> float | None:
     except (TypeError, ValueError):
         return None
     return value if np.isfinite(value) and value > 0 else None
+
+
+def _robust_average(periods: np.ndarray, sigmas: float | None, grid_per_sample: float
+                    ) -> tuple[np.ndarray, np.ndarray, int]:
+    """Mean and std over the periods at each phase point, glitches left out; and the
+    number of values left out. `grid_per_sample`: phase-grid steps per sample interval."""
+    n = periods.shape[0]
+    if sigmas is None or n < 3:
+        return periods.mean(axis=0), periods.std(axis=0, ddof=1 if n > 1 else 0), 0
+    median = np.median(periods, axis=0)
+    dev = np.abs(periods - median)
+    scale = 1.4826 * np.median(dev, axis=0)
+    # where the periods agree exactly (quantised or noise-free data) the typical scale
+    # holds; at a steep part (a friction jump) periods differ by what the curve does
+    # within one sample interval, as each period is sampled at another sub-sample phase
+    steep = np.abs(np.roll(median, -1) - np.roll(median, 1)) / 2 * grid_per_sample
+    scale = np.maximum(np.maximum(scale, np.median(scale)), steep) + np.finfo(float).tiny
+    keep = dev <= sigmas * scale
+    count = keep.sum(axis=0)
+    mean = np.where(keep, periods, 0.0).sum(axis=0) / count
+    var = np.where(keep, (periods - mean) ** 2, 0.0).sum(axis=0) / np.maximum(count - 1, 1)
+    return mean, np.sqrt(var), int(keep.size - keep.sum())
 
 
 def _drift_trend(centres: np.ndarray, means: np.ndarray, order: int,

@@ -140,6 +140,22 @@ def test_settling_of_the_force_after_the_ramp_is_skipped():
     assert ef < 0.01
 
 
+def test_glitches_are_left_out_of_the_average():
+    rec, truth = synthetic(noise_f=0.5)
+    clean = average_recording(rec).cycle
+    rng = np.random.default_rng(9)
+    spikes = rng.choice(np.arange(15_000, 40_000), 6, replace=False)   # in the steady part
+    rec["force"].values[spikes] += 400.0                              # 800 noise sigmas
+    glitched = average_recording(rec).cycle
+    assert glitched.n_periods == clean.n_periods
+    assert glitched.provenance["outliers"]["force"] >= 6
+    assert clean.provenance["outliers"]["force"] == 0
+    assert np.max(np.abs(glitched.force - clean.force)) < 0.3         # 400 N / 37 unguarded
+    assert glitched.force_std.max() < 2 * clean.force_std.max()
+    kept = average_recording(rec, outlier_sigmas=None).cycle
+    assert np.max(np.abs(kept.force - clean.force)) > 5.0
+
+
 def test_a_warming_damper_is_averaged_only_within_the_amplitude_band():
     # friction falls 0.3 % a period over the whole test (a damper warming up)
     rec, truth = synthetic(f=10.0, declared=10.0, t_steady=3.0, noise_f=0.3)
