@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from washlab.machine import forces as fe
+from washlab.machine.batch import ForceBatch
 from washlab.machine.bodies import RigidPart, add_point_mass, add_rigid_body, axisymmetrised, combine
 from washlab.machine.errors import MachineInputError
 from washlab.machine.joints import (CYLINDRICAL, HOOKE, LOCKED, axis_frame, generic_joint,
@@ -61,39 +62,40 @@ class Machine:
     foot_connectors: dict
     spin_loads: SpinLoads | None
     spin: Spin
-    elements: list = field(default_factory=list)   # (Element, kinematics function)
-    hooks: list = field(default_factory=list)      # called as hook(t) before each step
+    batch: object = None                           # washlab.machine.batch.ForceBatch
+    strut_connectors: dict = field(default_factory=dict)
+    hooks: list = field(default_factory=list)      # called as hook(t) after each accepted step
     static: bool = False
 
     def set_static(self, flag: bool) -> None:
         """Static mode: standstill spin and relaxed internal states (SolveStatic runs at t=1)."""
         self.static = flag
-        for elem, _ in self.elements:
+        for elem in self.stateful_elements():
             elem.static = flag
 
     def spin_now(self, t: float):
         return (0.0, 0.0, 0.0) if self.static else self.spin(t)
 
-    def commit(self, t: float) -> None:
-        for elem, kin in self.elements:
-            elem.commit(t, *kin())
+    def stateful_elements(self) -> list:
+        return [s.damper for s in self.struts.values()] + [f.vertical for f in self.feet.values()]
 
     def reset_states(self, t: float = 0.0) -> None:
-        for elem, kin in self.elements:
-            elem.reset(t, kin()[0])
+        self.batch.reset(t)
 
     @property
     def n_internal_states(self) -> int:
-        return sum(len(e.history.state) for e, _ in self.elements
+        return sum(len(e.history.state) for e in self.stateful_elements()
                    if e.history is not None and e.stateful_branch)
 
 
 def assemble(spec, spin: Spin | None = None, *, formulation: str = "fast", damping: bool = True,
-             unbalance: bool = True) -> Machine:
+             unbalance: str = "turning") -> Machine:
     """Build the Exudyn system of machine `spec` (a MachineSpec).
 
     damping=False removes every damping term (Section 5.1's undamped linearisation: the
     dashpots, the friction dampers and the Maxwell branch of the feet).
+    unbalance: "turning" (with the drum), "rigid" (fixed to the tub at its drum-angle-0
+    position, for the linearisation at standstill) or "none".
     """
     import exudyn as exu
     from exudyn.itemInterface import (LoadForceVector, LoadTorqueVector, MarkerBodyRigid,
@@ -122,7 +124,10 @@ def assemble(spec, spin: Spin | None = None, *, formulation: str = "fast", dampi
     if spin.unbalance_mass is not None:
         parts["unbalance"] = RigidPart("unbalance", float(spin.unbalance_mass),
                                        np.asarray(spin.unbalance_position, float), np.zeros((3, 3)))
-    has_unbalance = unbalance and parts["unbalance"].mass > 0.0
+    if unbalance not in ("turning", "rigid", "none"):
+        raise MachineInputError(f"unbalance mode '{unbalance}'; valid: turning, rigid, none")
+    has_unbalance = unbalance != "none" and parts["unbalance"].mass > 0.0
+    rigid_unbalance = has_unbalance and unbalance == "rigid"
     drum_axis_point = parts["drum"].com
     nodes, bodies, com = {}, {}, {}
 
@@ -135,34 +140,16 @@ def assemble(spec, spin: Spin | None = None, *, formulation: str = "fast", dampi
     # -- tub with the spinning parts
     if formulation == "fast":
         rotors = [Rotor(parts["drum"], e, 1.0), Rotor(parts["motor_rotor"], e, belt)]
-        tub = combine("tub", [parts["tub"]] + [r.merged for r in rotors])
+        tub = combine("tub", [parts["tub"]] + [r.merged for r in rotors]
+                      + ([parts["unbalance"]] if rigid_unbalance else []))
         add("tub", tub)
         ub = Unbalance(parts["unbalance"].mass, parts["unbalance"].com, drum_axis_point, e) \
-            if has_unbalance else None
+            if has_unbalance and not rigid_unbalance else None
         loads = SpinLoads(rotors, ub, tub.com, g, machine.spin_now)
         machine.spin_loads = loads
-        marker = mbs.AddMarker(MarkerBodyRigid(bodyNumber=bodies["tub"], localPosition=[0.0, 0.0, 0.0]))
-        node = nodes["tub"]
-        cache = {}
-
-        def tub_loads(t):
-            out = exu.OutputVariableType
-            key = (t, tuple(mbs.GetNodeOutput(node, out.Coordinates)),
-                   tuple(mbs.GetNodeOutput(node, out.Coordinates_t)),
-                   tuple(mbs.GetNodeOutput(node, out.Coordinates_tt)))
-            if cache.get("key") != key:
-                A = np.asarray(mbs.GetNodeOutput(node, out.RotationMatrix)).reshape(3, 3)
-                cache["value"] = loads.loads(t, A, None, mbs.GetNodeOutput(node, out.Acceleration),
-                                             mbs.GetNodeOutput(node, out.AngularVelocity),
-                                             mbs.GetNodeOutput(node, out.AngularAcceleration))
-                cache["key"] = key
-            return cache["value"]
-
-        mbs.AddLoad(LoadForceVector(markerNumber=marker, bodyFixed=False,
-                                    loadVectorUserFunction=lambda m, t, v: tub_loads(t)[0]))
-        mbs.AddLoad(LoadTorqueVector(markerNumber=marker, bodyFixed=False,
-                                     loadVectorUserFunction=lambda m, t, v: tub_loads(t)[1]))
     else:
+        if rigid_unbalance:
+            raise MachineInputError("the full formulation carries the unbalance on the drum")
         add("tub", parts["tub"])
         add("drum", parts["drum"], spinning=True)
         add("motor_rotor", parts["motor_rotor"], spinning=True)
@@ -211,32 +198,39 @@ def assemble(spec, spin: Spin | None = None, *, formulation: str = "fast", dampi
         length_ref = float(np.linalg.norm(Q - P))
         strut = fe.Strut(spec.components[f"strut_{s}.spring"], spec.components[f"strut_{s}.damper"],
                          length_ref, offset, damping)
-        mQ_pos = position_marker(mbs, bodies["tub"], com["tub"], Q)
-        mP_pos = position_marker(mbs, bodies["housing"], com["housing"], P)
-        conn = mbs.AddObject(ObjectConnectorSpringDamper(
-            name=f"strut_{s}", markerNumbers=[mP_pos, mQ_pos], referenceLength=length_ref,
-            springForceUserFunction=strut.user_function()))
-        machine.struts[s] = (strut, conn, mP_pos, mQ_pos)
-        if strut.damper.stateful:
-            machine.elements.append((strut.damper, _strut_kinematics(mbs, mP_pos, mQ_pos, length_ref)))
+        machine.struts[s] = strut
+        machine.strut_connectors[s] = mbs.AddObject(ObjectConnectorSpringDamper(
+            name=f"strut_{s}_tangent", markerNumbers=[position_marker(mbs, bodies["housing"], com["housing"], P),
+                                                      position_marker(mbs, bodies["tub"], com["tub"], Q)],
+            stiffness=strut.tangent(), referenceLength=length_ref, damping=0.0))
 
     # -- feet: ground plane at the preload compression under the mean foot load
     total_mass = sum(p.mass for p in parts.values()) if has_unbalance else \
         sum(p.mass for n, p in parts.items() if n != "unbalance")
     foot_load = total_mass * float(np.linalg.norm(g)) / 4.0
+    natives = []
     for s in STRUTS:
         R = spec.point(f"R_{s}")
         choice = spec.components[f"foot_{s}"]
         foot = fe.Foot(choice, fe.preload_compression(choice, foot_load), damping)
+        K, C = foot.tangent()
+        natives.append((K, C))
         m_g = mbs.AddMarker(MarkerBodyRigid(bodyNumber=ground, localPosition=R.tolist()))
         m_h = position_marker(mbs, bodies["housing"], com["housing"], R)
-        conn = mbs.AddObject(ObjectConnectorCartesianSpringDamper(
-            name=f"foot_{s}", markerNumbers=[m_g, m_h], springForceUserFunction=foot.user_function(),
-))
+        machine.foot_connectors[s] = mbs.AddObject(ObjectConnectorCartesianSpringDamper(
+            name=f"foot_{s}_tangent", markerNumbers=[m_g, m_h], stiffness=K, damping=C))
         machine.feet[s] = foot
-        machine.foot_connectors[s] = conn
-        if foot.vertical.stateful:
-            machine.elements.append((foot.vertical, _foot_kinematics(mbs, m_h, R, foot)))
+
+    # -- struts and feet evaluated together as loads (washlab.machine.batch)
+    batch = ForceBatch(machine, machine.struts, machine.feet, natives)
+    machine.batch = batch
+    for body in ("tub", "housing"):
+        marker = mbs.AddMarker(MarkerBodyRigid(bodyNumber=bodies[body], localPosition=[0.0, 0.0, 0.0]))
+        k = 0 if body == "tub" else 2
+        mbs.AddLoad(LoadForceVector(markerNumber=marker, bodyFixed=False,
+                                    loadVectorUserFunction=lambda m, t, v, k=k: batch.evaluate(t)[k]))
+        mbs.AddLoad(LoadTorqueVector(markerNumber=marker, bodyFixed=False,
+                                     loadVectorUserFunction=lambda m, t, v, k=k: batch.evaluate(t)[k + 1]))
 
     # -- top springs (Eq. 3) between the housing (S) and the tub (T)
     for s, slot in (("F", "top_spring_front"), ("B", "top_spring_back")):
@@ -247,39 +241,18 @@ def assemble(spec, spin: Spin | None = None, *, formulation: str = "fast", dampi
                                       position_marker(mbs, bodies["tub"], com["tub"], T)],
             stiffness=k, referenceLength=x0, damping=0.0))
 
-    def pre_step(mbs_, t):
+    def post_newton(mbs_, t):
+        # called once Newton has converged on a step, with t its end time: the state is
+        # the accepted one, so this is where the stateful laws commit
         if not machine.static:
-            machine.commit(t)
+            batch.commit(t)
             for hook in machine.hooks:
                 hook(t)
-        return True
-    mbs.SetPreStepUserFunction(pre_step)
+        return [0.0, -1.0]
+    mbs.SetPostNewtonUserFunction(post_newton)
     mbs.Assemble()
-    machine.reset_states(0.0)
+    batch.reset(0.0)
     return machine
-
-
-def _strut_kinematics(mbs, mP, mQ, length_ref):
-    import exudyn as exu
-
-    def kin():
-        out = exu.OutputVariableType
-        d = np.asarray(mbs.GetMarkerOutput(mQ, out.Position)) - mbs.GetMarkerOutput(mP, out.Position)
-        v = np.asarray(mbs.GetMarkerOutput(mQ, out.Velocity)) - mbs.GetMarkerOutput(mP, out.Velocity)
-        L = float(np.linalg.norm(d))
-        return length_ref - L, -float(d @ v) / L
-    return kin
-
-
-def _foot_kinematics(mbs, m_h, R, foot):
-    import exudyn as exu
-
-    def kin():
-        out = exu.OutputVariableType
-        dz = float(mbs.GetMarkerOutput(m_h, out.Position)[2] - R[2])
-        vz = float(mbs.GetMarkerOutput(m_h, out.Velocity)[2])
-        return foot.compression(dz, vz)
-    return kin
 
 
 def degrees_of_freedom(machine: Machine) -> dict:

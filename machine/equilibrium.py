@@ -77,24 +77,16 @@ def equilibrium_report(machine) -> dict:
         rot = _rotation_vector(A)
         bodies[name] = {"dx_mm": ((x - machine.com[name]) * 1e3).round(4).tolist(),
                         "rotation_deg": np.degrees(rot).round(5).tolist()}
-    feet = {s: machine.feet[s].vertical_force(0.0, *_foot_dz(machine, s)) for s in machine.feet}
-    struts = {}
-    for s, (strut, conn, mP, mQ) in machine.struts.items():
-        d = np.asarray(mbs.GetMarkerOutput(mQ, out.Position)) - mbs.GetMarkerOutput(mP, out.Position)
-        struts[s] = strut.force(0.0, float(np.linalg.norm(d)) - strut.length_ref, 0.0)
+    batch = machine.batch
+    batch.reset(0.0)
+    last = batch.last
+    feet = {s: float(f) for s, f in zip(machine.feet, last["foot_force"])}
+    struts = {s: float(f) for s, f in zip(machine.struts, last["strut_force"])}
     main = [bodies[n] for n in ("tub", "housing")]
     return {"bodies": bodies,
             "max_translation_mm": float(max(np.abs(b["dx_mm"]).max() for b in main)),
             "max_rotation_deg": float(max(np.abs(b["rotation_deg"]).max() for b in main)),
             "foot_forces_N": feet, "strut_forces_N": struts}
-
-
-def _foot_dz(machine, s):
-    import exudyn as exu
-
-    conn = machine.foot_connectors[s]
-    d = machine.mbs.GetObjectOutput(conn, exu.OutputVariableType.Displacement)
-    return float(d[2]), 0.0
 
 
 def _rotation_vector(A: np.ndarray) -> np.ndarray:

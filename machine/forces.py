@@ -16,7 +16,7 @@ Exudyn connectors:
 Stateful laws (Bouc-Wen, Iwan, Maxwell foot) keep their internal state in a `History`:
 the state committed at the start of a step is advanced to the trial kinematics inside
 every force evaluation (so the Newton iteration sees a consistent, implicit force), and
-committed once per accepted step by the pre-step hook.
+committed once per accepted step by the post-Newton hook.
 """
 from __future__ import annotations
 
@@ -123,6 +123,16 @@ class Element:
         return float(self.law(z, v, **self.params)) if self.choice.family == "foot" \
             else float(self.law(v, **self.params))
 
+    def tangent(self, t: float, z: float, v: float, h: float) -> tuple[float, float]:
+        """(dF/dz, dF/dv) of the force a step h after the committed state, at (z, v): the
+        consistent tangent a Newton matrix for the next step needs (central differences;
+        the slopes of a sign law are those over +-1 mm/s)."""
+        dz, dv = 1e-6, 1e-3
+        t1 = t + h
+        k = (self(t1, z + dz, v) - self(t1, z - dz, v)) / (2 * dz) if self.stateful else 0.0
+        c = (self(t1, z, v + dv) - self(t1, z, v - dv)) / (2 * dv)
+        return max(k, 0.0), max(c, 0.0)
+
     def _c0(self, v: float) -> float:
         return self.params.get("c0", 0.0) * v
 
@@ -148,8 +158,8 @@ def _undamped(choice) -> dict[str, float]:
 
 
 class Strut:
-    """Spring (Eq. 2) + damper of one strut as the user function of a spring-damper
-    connector from the housing point P to the tub point Q (Exudyn: positive = tension)."""
+    """Spring (Eq. 2) + damper of one strut, acting along the line from the housing point P
+    to the tub point Q (evaluated for all struts at once by washlab.machine.batch)."""
 
     def __init__(self, spring_choice, damper_choice, length_ref: float, offset: float,
                  damping: bool = True):
@@ -162,25 +172,24 @@ class Strut:
         self.length_ref = float(length_ref)
         self.offset = float(offset)
 
-    def compression(self, delta_l: float, delta_l_t: float) -> tuple[float, float]:
-        return -delta_l, -delta_l_t
+    def tangent(self) -> float:
+        """Stiffness of the spring at the reference length (N/m), for the native tangent
+        connector of washlab.machine.batch."""
+        h = 1e-6
+        z = self.length_ref - self.offset
+        return -float(self.spring_law(z + h, **self.spring_params)
+                      - self.spring_law(z - h, **self.spring_params)) / (2 * h)
 
     def force(self, t: float, delta_l: float, delta_l_t: float) -> float:
         """Compression force (N) for length change delta_l (m) and its rate."""
         length = self.length_ref + delta_l - self.offset
         f_spring = float(self.spring_law(length, **self.spring_params))
-        z, v = self.compression(delta_l, delta_l_t)
-        return f_spring + self.damper(t, z, v)
-
-    def user_function(self):
-        def uf(mbs, t, item, delta_l, delta_l_t, stiffness, damping, force):
-            return -self.force(t, delta_l, delta_l_t)
-        return uf
+        return f_spring + self.damper(t, -delta_l, -delta_l_t)
 
 
 class Foot:
-    """One foot: vertical law (Eq. 11 or 14) and lateral Eq. (11), as the user function of
-    a Cartesian connector from the ground point to the housing point R."""
+    """One foot: vertical law (Eq. 11 or 14) and lateral Eq. (11) at the housing point R,
+    the ground plane at the preload compression (evaluated by washlab.machine.batch)."""
 
     def __init__(self, choice, preload_compression: float, damping: bool = True):
         from washlab.components.feet import foot_lateral
@@ -207,10 +216,18 @@ class Foot:
         z, zd = self.compression(d_z, v_z)
         return self.vertical(t, z, zd)
 
-    def user_function(self):
-        def uf(mbs, t, item, displacement, velocity, stiffness, damping, offset):
-            return self.force_vector(t, displacement, velocity)
-        return uf
+    def tangent(self) -> tuple[list[float], list[float]]:
+        """Stiffness and damping (x, y, z) of the foot linearised at its preload: what the
+        native tangent connector gives Newton (see washlab.machine.batch)."""
+        elem, h = self.vertical, 1e-7
+        was = elem.static
+        elem.static = True
+        k_z = (elem(0.0, self.z_pre + h, 0.0) - elem(0.0, self.z_pre - h, 0.0)) / (2 * h)
+        elem.static = was
+        p = elem.params
+        c_z = p["c_z"] if "c_z" in p else p.get("c0", 0.0) + (p.get("c1", 0.0) if elem.stateful_branch else 0.0)
+        lp = self.lateral_params
+        return [lp["k_x"], lp["k_y"], k_z], [lp["c_x"], lp["c_y"], c_z]
 
 
 def preload_compression(choice, load: float) -> float:

@@ -66,7 +66,7 @@ def dynamic_settings(end_time: float, options: SolverOptions, output_period: flo
 def add_rig_sensors(machine, sensors: dict) -> dict:
     """Exudyn sensors for the machine-rig signals: name -> (sensor, how to read it)."""
     import exudyn as exu
-    from exudyn.itemInterface import SensorBody, SensorObject
+    from exudyn.itemInterface import SensorBody
 
     mbs, out = machine.mbs, exu.OutputVariableType
     found = {}
@@ -88,16 +88,15 @@ def add_rig_sensors(machine, sensors: dict) -> dict:
     s_mount = body_sensor(hall.get("mount", "housing"), P, out.Position)
     for axis, i in AXES.items():
         found[f"disp_{axis}"] = ((s_tub, s_mount), i, 1.0)
-    for s, conn in machine.foot_connectors.items():
-        sid = mbs.AddSensor(SensorObject(objectNumber=conn, outputVariableType=out.Force,
-                                         storeInternal=True))
-        found[f"force_{s}"] = (sid, 2, -1.0)     # Exudyn's f_z = -(force pushing the housing up)
     return found
 
 
-def run(spec, scenario, options: SolverOptions | None = None, *, progress: bool = False,
+def run(spec, scenario, options: SolverOptions | None = None, *, progress=None,
         sensors_file=SENSORS_FILE, end_time: float | None = None, equilibrium: bool = True):
-    """Simulate `scenario` on machine `spec`. Returns (Recording, info)."""
+    """Simulate `scenario` on machine `spec`. Returns (Recording, info).
+
+    progress: called with the simulated seconds advanced since its last call (about every
+    0.1 s of simulated time), e.g. a tqdm bar's update."""
     from washlab.rigs.recording import Recording, Signal
 
     options = options or SolverOptions()
@@ -111,29 +110,27 @@ def run(spec, scenario, options: SolverOptions | None = None, *, progress: bool 
     end = scenario.duration if end_time is None else float(end_time)
     period = 1.0 / scenario.rate
     settings = dynamic_settings(end, options, period)
-    bar = None
-    if progress:
-        from tqdm import tqdm
-        bar = tqdm(total=round(end, 3), unit="s sim", desc=f"simulate {scenario.name}", leave=False,
-                   bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} s [{elapsed}<{remaining}]")
+    if progress is not None:
         last = [0.0]
 
         def tick(t):
             if t - last[0] >= 0.1 or t >= end - 1e-9:
-                bar.update(round(t - last[0], 6))
+                progress(t - last[0])
                 last[0] = t
         machine.hooks.append(tick)
+    machine.batch.reset(0.0)
+    machine.batch.log = [(0.0, machine.batch.last["foot_force"].copy())]
+    machine.batch.step = options.step
     t0 = time.perf_counter()
+    c0 = time.process_time()
     try:
         machine.mbs.SolveDynamic(settings)
     except Exception as exc:
         raise RuntimeError(f"Exudyn's dynamic solver failed ({exc}); try a smaller --step") from exc
-    finally:
-        if bar is not None:
-            bar.close()
     wall = time.perf_counter() - t0
-    stats = {"wall_s": wall, "build_s": t0 - t_build, "simulated_s": end,
-             "real_time_factor": end / wall if wall > 0 else float("inf")}
+    cpu = time.process_time() - c0
+    stats = {"wall_s": wall, "cpu_s": cpu, "build_s": t0 - t_build, "simulated_s": end,
+             "real_time_factor": end / cpu if cpu > 0 else float("inf")}
 
     grid = np.arange(int(np.floor(end * scenario.rate + 1e-9)) + 1) / scenario.rate
     signals = {}
@@ -147,10 +144,16 @@ def run(spec, scenario, options: SolverOptions | None = None, *, progress: bool 
         else:
             d = mbs.GetSensorStoredData(sid)
             t, vals = d[:, 0], sign * d[:, 1 + i]
-        t, keep = np.unique(t, return_index=True)
-        values = np.interp(grid, t, vals[keep])
-        signals[name] = Signal(name, values, scenario.rate, machine_rig.signal(name).unit,
-                               source_channel=f"exudyn:{name}", sensor="simulated")
+        signals[name] = Signal(name, _resample(t, vals, grid), scenario.rate,
+                               machine_rig.signal(name).unit, source_channel=f"exudyn:{name}",
+                               sensor="simulated")
+    log = machine.batch.log
+    log.append((end, machine.batch.last["foot_force"].copy()))   # the final state
+    t_log = np.array([t for t, _ in log])
+    f_log = np.array([f for _, f in log])
+    for j, s in enumerate(machine.feet):
+        signals[f"force_{s}"] = Signal(f"force_{s}", _resample(t_log, f_log[:, j], grid), scenario.rate,
+                                       "N", source_channel=f"exudyn:force_{s}", sensor="simulated")
     tacho = sensors.get("tacho", {})
     tgrid = np.arange(int(np.floor(end * scenario.tacho_rate + 1e-9)) + 1) / scenario.tacho_rate
     teeth = scenario.angle(tgrid) * scenario.tacho_pulses_per_rev / (2.0 * np.pi)
@@ -173,13 +176,13 @@ def run(spec, scenario, options: SolverOptions | None = None, *, progress: bool 
 
 
 def simulate_to_archive(spec, scenario, out_dir, options: SolverOptions | None = None, *,
-                        progress: bool = False) -> dict:
+                        progress=None, end_time: float | None = None) -> dict:
     """Simulate and write `<out_dir>/<machine>__<scenario>.mcap`; returns a summary dict."""
     from washlab.rigs.archive import write_recording
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    rec, info = run(spec, scenario, options, progress=progress)
+    rec, info = run(spec, scenario, options, progress=progress, end_time=end_time)
     path = write_recording(rec, out_dir / f"{rec.name}.mcap")
     peaks = {n: float(np.max(np.abs(rec[n].values - rec[n].values[0])))
              for n in ("force_LF", "force_LB", "force_RF", "force_RB", "disp_x", "disp_y", "disp_z")}
@@ -190,3 +193,14 @@ def simulate_to_archive(spec, scenario, out_dir, options: SolverOptions | None =
             "equilibrium_offset_mm": info["equilibrium"]["max_translation_mm"],
             "equilibrium_rotation_deg": info["equilibrium"]["max_rotation_deg"],
             "peak_dynamic": peaks, "signals": sorted(rec.signals)}
+
+
+def _resample(t, values, grid):
+    """Values at the solver's steps, as a cubic spline on the output grid."""
+    from scipy.interpolate import CubicSpline
+
+    t, keep = np.unique(np.asarray(t, float), return_index=True)
+    values = np.asarray(values, float)[keep]
+    if t.size < 4:
+        return np.interp(grid, t, values)
+    return CubicSpline(t, values)(np.clip(grid, t[0], t[-1]))

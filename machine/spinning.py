@@ -90,7 +90,7 @@ class SpinLoads:
         self._dJ0 = []
         for r in rotors:
             dJ = r.part.inertia - r.merged.inertia
-            self._dJ0.append(dJ if np.abs(dJ).max() > 1e-12 * np.abs(r.part.inertia).max() else None)
+            self._dJ0.append(dJ.tolist() if np.abs(dJ).max() > 1e-12 * np.abs(r.part.inertia).max() else None)
         self._g = [float(x) for x in self.gravity]
         self._axes = [[float(x) for x in r.axis] for r in rotors]
         if unbalance is not None:
@@ -105,9 +105,8 @@ class SpinLoads:
         Written with plain floats: it runs inside every residual evaluation, where
         numpy's small-array overhead would dominate."""
         phi, dphi, ddphi = self.spin(t)
-        An = np.asarray(A, float).reshape(3, 3)
-        A = An.tolist()
-        a, w, wdot = list(a), list(w), list(wdot)
+        A = np.asarray(A, float).reshape(3, 3).tolist()
+        a, w, wdot = [float(x) for x in a], [float(x) for x in w], [float(x) for x in wdot]
         force = [0.0, 0.0, 0.0]
         torque = [0.0, 0.0, 0.0]
         for rotor, axis, Ip, dJ0 in zip(self.rotors, self._axes, self._Ip, self._dJ0):
@@ -117,12 +116,15 @@ class SpinLoads:
             # axisymmetric part: spin acceleration reaction and gyroscopic torque
             torque = [torque[k] - Ip * n * (ddphi * e[k] + dphi * wxe[k]) for k in range(3)]
             if dJ0 is not None:
-                # the spin-periodic rest of the inertia, dJ = J - J_bar, turning with the rotor
-                Q = An @ np.array(rotation_about(axis, n * phi))
-                dJ = (Q @ dJ0 @ Q.T).tolist()
+                # the spin-periodic rest of the inertia, dJ = Q dJ0 Q^T with Q = A R(n phi),
+                # turning with the rotor; applied as products, never formed
+                R = rotation_about(axis, n * phi)
+
+                def dJ(x):
+                    return _mv(A, _mv(R, _mv(dJ0, _mtv(R, _mtv(A, x)))))
                 wb = [w[k] + n * dphi * e[k] for k in range(3)]
                 wbdot = [wdot[k] + n * ddphi * e[k] + n * dphi * wxe[k] for k in range(3)]
-                T = _add(_mv(dJ, wbdot), _cross(wb, _mv(dJ, wb)))
+                T = _add(dJ(wbdot), _cross(wb, dJ(wb)))
                 torque = [torque[k] - T[k] for k in range(3)]
         u = self.unbalance
         if u is not None:
@@ -174,3 +176,10 @@ def _mv(M, x):
             M[1][0] * x[0] + M[1][1] * x[1] + M[1][2] * x[2],
             M[2][0] * x[0] + M[2][1] * x[1] + M[2][2] * x[2]]
 
+
+
+def _mtv(M, x):
+    """M^T x."""
+    return [M[0][0] * x[0] + M[1][0] * x[1] + M[2][0] * x[2],
+            M[0][1] * x[0] + M[1][1] * x[1] + M[2][1] * x[2],
+            M[0][2] * x[0] + M[1][2] * x[1] + M[2][2] * x[2]]

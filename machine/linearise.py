@@ -1,0 +1,176 @@
+"""Linearisation of the machine at its static equilibrium (Section 5.1, Appendix A).
+
+M q'' + (D + G(omega)) q' + K q = 0 in the 12 independent coordinates of the constraint
+nullspace. M, K and D come from Exudyn's numerical linearisation of the fast formulation
+(system-wide differentiation, so that the struts' and feet's loads and their lever arms
+are included), with the unbalance fixed to the tub at its Table 4 position.
+
+G is the gyroscopic matrix of the spinning parts, derived here (Exudyn's own did not come
+out right at speed): the drum, the motor rotor (belt ratio) and the unbalance carry the
+angular momentum H e = (I_p,drum + 11 I_p,rotor + m_u r_u^2) omega e about the spin axis e,
+which the tub turns with angular velocity W; the torque on the tub is -H W x e, i.e.
+G = -B^T H [e]x B with B the map from the tub's rotation-coordinate rates to W.
+
+Undamped modes (Fig. 24, 25): damping=False removes every damping term (dashpots,
+friction dampers, the feet's Maxwell branch). Damped modes: eigenvalues of the
+first-order system, with either the model's own linearised damping or the modal or
+Rayleigh damping constructions of Section 5.1.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from washlab.machine.assembly import Spin, assemble
+from washlab.machine.equilibrium import solve_equilibrium
+from washlab.machine.spinning import gyroscopic_matrix
+
+RPM = 2.0 * np.pi / 60.0
+# Appendix A fingerprint (READING-NOTES): undamped natural frequencies of the paper's model, Hz
+APPENDIX_A_HZ = (2.16, 2.25, 2.65, 3.75, 4.46, 6.35, 19.57, 24.00, 55.30, 67.65, 96.64, 97.71)
+DOF_LABELS = ("tub x", "tub y", "tub z", "tub rot x", "tub rot y", "tub rot z",
+              "housing x", "housing y", "housing z", "housing rot x", "housing rot y", "housing rot z")
+
+
+@dataclass
+class Linear:
+    M: np.ndarray               # 12 x 12, in the nullspace coordinates
+    K: np.ndarray
+    D: np.ndarray
+    G1: np.ndarray              # gyroscopic matrix per unit drum speed (N m s per rad/s)
+    N: np.ndarray               # nullspace basis: full coordinates q = N^T eta
+    T: np.ndarray               # 12 x n_eta: tub and housing displacements/rotations per eta
+    axis: np.ndarray
+
+    def G(self, omega: float) -> np.ndarray:
+        return omega * self.G1
+
+
+def linearise(spec, *, damping: bool = False, direction=(0.0, -1.0, 0.0)) -> Linear:
+    """Linearise machine `spec` at its static equilibrium."""
+    import exudyn as exu
+
+    machine = assemble(spec, Spin(None, direction), formulation="fast", damping=damping,
+                       unbalance="rigid")
+    solve_equilibrium(machine)
+    machine.batch.update_tangents(0.0, threshold=0.0)
+    s = exu.SimulationSettings()
+    s.staticSolver.newton.numericalDifferentiation.doSystemWideDifferentiation = True
+    s.timeIntegration.newton.numericalDifferentiation.doSystemWideDifferentiation = True
+    M, K, D, C, N = machine.mbs.ComputeLinearizedSystem(
+        s, projectIntoConstraintNullspace=True, returnConstraintJacobian=True,
+        returnConstraintNullspace=True)
+    N = np.asarray(N)
+    n_full = N.shape[1]
+    mbs = machine.mbs
+    i_tub = mbs.GetNodeODE2Index(machine.nodes["tub"])
+    i_hou = mbs.GetNodeODE2Index(machine.nodes["housing"])
+    B = _angular_velocity_map(machine, "tub")
+    # gyroscopic matrix per rad/s of drum speed, in the full coordinates, then projected
+    H1 = _angular_momentum_per_speed(machine, spec)
+    e = np.asarray(direction, float) / np.linalg.norm(direction)
+    Gfull = np.zeros((n_full, n_full))
+    rot = slice(i_tub + 3, i_tub + 6)
+    Gfull[rot, rot] = gyroscopic_matrix(H1, e, B)
+    G1 = N @ Gfull @ N.T
+    # tub and housing motion (displacement of the node, rotation vector) per eta
+    T = np.zeros((12, N.shape[0]))
+    for k, (i0, name) in enumerate(((i_tub, "tub"), (i_hou, "housing"))):
+        Bk = B if name == "tub" else _angular_velocity_map(machine, "housing")
+        T[6 * k:6 * k + 3] = N[:, i0:i0 + 3].T
+        T[6 * k + 3:6 * k + 6] = Bk @ N[:, i0 + 3:i0 + 6].T
+    return Linear(np.asarray(M), np.asarray(K), np.asarray(D), G1, N, T, e)
+
+
+def _angular_velocity_map(machine, body: str) -> np.ndarray:
+    """B with W = B theta' for the body's rotation coordinates, at the current state (read
+    from Exudyn by setting unit rates: robust to the node's rotation parametrisation)."""
+    import exudyn as exu
+
+    mbs, cfg = machine.mbs, exu.ConfigurationType.Current
+    node = machine.nodes[body]
+    i0 = mbs.GetNodeODE2Index(node)
+    qt = mbs.systemData.GetODE2Coordinates_t(configuration=cfg)
+    B = np.zeros((3, 3))
+    for j in range(3):
+        v = np.zeros_like(qt)
+        v[i0 + 3 + j] = 1.0
+        mbs.systemData.SetODE2Coordinates_t(v, configuration=cfg)
+        B[:, j] = mbs.GetNodeOutput(node, exu.OutputVariableType.AngularVelocity, configuration=cfg)
+    mbs.systemData.SetODE2Coordinates_t(qt, configuration=cfg)
+    return B
+
+
+def _angular_momentum_per_speed(machine, spec) -> float:
+    """H / omega of the spinning parts: drum and motor rotor polar moments (the rotor at
+    the belt ratio) and the unbalance as a ring at its radius."""
+    from washlab.machine.bodies import RigidPart
+    from washlab.machine.spinning import Rotor, SpinLoads, Unbalance
+
+    e = np.asarray(machine.spin.axis, float)
+    belt = float(spec.assumption("belt_ratio"))
+    drum = RigidPart.from_body(spec.bodies["drum"])
+    rotor = RigidPart.from_body(spec.bodies["motor_rotor"])
+    ub = spec.bodies["unbalance"]
+    loads = SpinLoads([Rotor(drum, e, 1.0), Rotor(rotor, e, belt)],
+                      Unbalance(float(ub.mass), np.asarray(ub.com, float), drum.com, e),
+                      drum.com, [0.0, 0.0, 0.0], lambda t: (0.0, 0.0, 0.0))
+    return loads.angular_momentum_rate(1.0)
+
+
+def natural_frequencies(lin: Linear, rpm: float = 0.0, damping: np.ndarray | None = None):
+    """(frequencies Hz ascending, damping ratios, mode shapes in eta) of
+    M q'' + (C + G) q' + K q = 0 at drum speed `rpm`; C defaults to zero (undamped)."""
+    n = lin.M.shape[0]
+    C = np.zeros((n, n)) if damping is None else np.asarray(damping)
+    Minv = np.linalg.inv(lin.M)
+    A = np.block([[np.zeros((n, n)), np.eye(n)],
+                  [-Minv @ lin.K, -Minv @ (C + lin.G(rpm * RPM))]])
+    lam, vec = np.linalg.eig(A)
+    keep = lam.imag > 1e-9
+    lam, vec = lam[keep], vec[:n, keep]
+    order = np.argsort(np.abs(lam))
+    lam, vec = lam[order], vec[:, order]
+    freq = np.abs(lam) / (2.0 * np.pi)
+    zeta = -lam.real / np.abs(lam)
+    return freq, zeta, vec
+
+
+def undamped_modes(lin: Linear):
+    """Frequencies (Hz) and real mass-normalised modes Phi (Phi^T M Phi = I) at standstill:
+    (K - w^2 M) phi = 0 with K symmetrised (the loads' lever-arm terms leave it slightly
+    unsymmetric)."""
+    import scipy.linalg
+
+    K = 0.5 * (lin.K + lin.K.T)
+    w2, Phi = scipy.linalg.eigh(K, lin.M)
+    return np.sqrt(np.abs(w2)) / (2.0 * np.pi), Phi
+
+
+def mode_label(lin: Linear, shape: np.ndarray) -> str:
+    """The two dominant motions of a mode: tub and housing translations and rotations
+    (rotations weighted by 0.3 m, about the tub's radius, to compare with translations)."""
+    T = np.abs(lin.T @ shape)
+    weights = T * np.array([1.0] * 3 + [0.3] * 3 + [1.0] * 3 + [0.3] * 3)
+    total = weights.sum() or 1.0
+    top = np.argsort(weights)[::-1][:2]
+    return ", ".join(f"{DOF_LABELS[i]} {weights[i] / total:.0%}" for i in top)
+
+
+def modal_damping(lin: Linear, zeta) -> np.ndarray:
+    """Section 5.1: C = Phi^-T C_m Phi^-1 with C_m = diag(2 zeta_i w_i), Phi mass-normalised."""
+    f, Phi = undamped_modes(lin)
+    w = 2.0 * np.pi * f
+    Cm = np.diag(2.0 * np.broadcast_to(np.asarray(zeta, float), w.shape) * w)
+    Pinv = np.linalg.inv(Phi)
+    return Pinv.T @ Cm @ Pinv
+
+
+def rayleigh_damping(lin: Linear, zeta: float, f1: float, f2: float) -> tuple[np.ndarray, float, float]:
+    """C = a M + b K with damping ratio `zeta` at the frequencies f1 and f2 (Hz):
+    zeta(w) = a / (2 w) + b w / 2. Returns (C, a, b)."""
+    w1, w2 = 2.0 * np.pi * f1, 2.0 * np.pi * f2
+    b = 2.0 * zeta / (w1 + w2)
+    a = b * w1 * w2
+    return a * lin.M + b * 0.5 * (lin.K + lin.K.T), a, b
