@@ -172,6 +172,9 @@ class BoucWenDamper:
     def hysteretic_state(self, z, *, A, gamma, beta, n, tol=1e-7, max_cycles=50):
         """x at each sample of the periodic path z (..., N), in periodic steady state."""
         z = np.asarray(z, dtype=float)
+        if z.ndim == 1 and all(np.ndim(p) == 0 for p in (A, gamma, beta, n)):
+            return self.hysteretic_state(z[None], A=A, gamma=gamma, beta=beta, n=n, tol=tol,
+                                         max_cycles=max_cycles)[0]
         batch = np.broadcast_shapes(z.shape[:-1], *(np.shape(p) for p in (A, gamma, beta, n)))
         z = np.broadcast_to(z, batch + z.shape[-1:])
         dz = _closing_steps(z)

@@ -66,12 +66,14 @@ def loop_area(displacement, force) -> float:
 
 def energy_errors(displacements, models, measured) -> list[float]:
     """Per experiment: |A_model - A_exp| / A_exp with A the absolute loop areas (the term
-    of Eq. 20). NaN where the measured loop encloses no area."""
+    of Eq. 20). NaN where the measured loop encloses no area (less than 1e-9 of the
+    bounding box of the loop: round-off)."""
     out = []
     for z, fm, fe in zip(displacements, models, measured):
         a_exp = loop_area(z, fe)
         a_mod = loop_area(z, fm)
-        out.append(abs(a_mod - a_exp) / a_exp if a_exp > 0 else float("nan"))
+        box = np.ptp(np.asarray(z, dtype=float)) * np.ptp(np.asarray(fe, dtype=float))
+        out.append(abs(a_mod - a_exp) / a_exp if a_exp > 1e-9 * box else float("nan"))
     return out
 
 
