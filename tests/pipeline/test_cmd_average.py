@@ -81,6 +81,15 @@ def test_good_and_bad_recordings_mixed(archives, tmp_path):
     assert sorted(p.name for p in out.iterdir()) == ["strut_f8.cycle.json"]
 
 
+def test_n_phase_option_sets_the_grid(archives, tmp_path):
+    result = CliRunner().invoke(main, ["average", str(archives / "strut_f8.mcap"), "--out",
+                                       str(tmp_path), "--n-phase", "100", "--no-figures"])
+    assert result.exit_code == 0, result.output
+    cycle = load_cycle(tmp_path / "strut_f8.cycle.json")
+    assert cycle.phase.size == 100 and cycle.phase[1] == pytest.approx(0.01)
+    assert not (tmp_path / "strut_f8.average.png").exists()
+
+
 def test_min_periods_option_refuses_a_short_steady_part(archives, tmp_path):
     result = CliRunner().invoke(main, ["average", str(archives / "strut_f15.mcap"), "--out",
                                        str(tmp_path), "--min-periods", "40", "--json",
