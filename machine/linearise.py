@@ -68,7 +68,7 @@ def linearise(spec, *, damping: bool = False, direction=(0.0, -1.0, 0.0)) -> Lin
     i_hou = mbs.GetNodeODE2Index(machine.nodes["housing"])
     B = _angular_velocity_map(machine, "tub")
     # gyroscopic matrix per rad/s of drum speed, in the full coordinates, then projected
-    H1 = _angular_momentum_per_speed(machine, spec)
+    H1 = angular_momentum_per_speed(spec, direction)
     e = np.asarray(direction, float) / np.linalg.norm(direction)
     Gfull = np.zeros((n_full, n_full))
     rot = slice(i_tub + 3, i_tub + 6)
@@ -102,13 +102,13 @@ def _angular_velocity_map(machine, body: str) -> np.ndarray:
     return B
 
 
-def _angular_momentum_per_speed(machine, spec) -> float:
-    """H / omega of the spinning parts: drum and motor rotor polar moments (the rotor at
-    the belt ratio) and the unbalance as a ring at its radius."""
+def angular_momentum_per_speed(spec, axis=(0.0, -1.0, 0.0)) -> float:
+    """H / omega of the spinning parts (N m s per rad/s): drum and motor rotor polar
+    moments (the rotor at the belt ratio) and the unbalance as a ring at its radius."""
     from washlab.machine.bodies import RigidPart
     from washlab.machine.spinning import Rotor, SpinLoads, Unbalance
 
-    e = np.asarray(machine.spin.axis, float)
+    e = np.asarray(axis, float) / np.linalg.norm(axis)
     belt = float(spec.assumption("belt_ratio"))
     drum = RigidPart.from_body(spec.bodies["drum"])
     rotor = RigidPart.from_body(spec.bodies["motor_rotor"])
@@ -120,8 +120,10 @@ def _angular_momentum_per_speed(machine, spec) -> float:
 
 
 def natural_frequencies(lin: Linear, rpm: float = 0.0, damping: np.ndarray | None = None):
-    """(frequencies Hz ascending, damping ratios, mode shapes in eta) of
-    M q'' + (C + G) q' + K q = 0 at drum speed `rpm`; C defaults to zero (undamped)."""
+    """(natural frequencies |lambda| / 2 pi in Hz ascending, damping ratios, mode shapes in
+    eta) of M q'' + (C + G) q' + K q = 0 at drum speed `rpm`; C defaults to zero
+    (undamped: the frequencies are then the imaginary parts). Overdamped modes (real
+    eigenvalues) are left out. The damped frequency is f sqrt(1 - zeta^2)."""
     n = lin.M.shape[0]
     C = np.zeros((n, n)) if damping is None else np.asarray(damping)
     Minv = np.linalg.inv(lin.M)
@@ -174,3 +176,103 @@ def rayleigh_damping(lin: Linear, zeta: float, f1: float, f2: float) -> tuple[np
     b = 2.0 * zeta / (w1 + w2)
     a = b * w1 * w2
     return a * lin.M + b * 0.5 * (lin.K + lin.K.T), a, b
+
+
+def eigen_summary(spec, rpms=(0.0, 250.0, 500.0, 750.0, 1000.0), *, zeta: float | None = None) -> dict:
+    """The `washlab eigen` summary: undamped standstill modes against Appendix A, the
+    undamped frequencies against spin speed (gyroscopic terms), damped modes of the model's
+    own linearised damping, and the modal and Rayleigh constructions of Section 5.1.
+
+    The modal construction uses the model's own damping ratios per mode (or `zeta` for all
+    modes); the Rayleigh one matches the mean of those ratios at the first and the sixth
+    (last suspension) mode."""
+    lin = linearise(spec, damping=False)
+    f0, Phi = undamped_modes(lin)
+    standstill = [{"mode": i + 1, "f_hz": float(f0[i]),
+                   "appendix_a_hz": APPENDIX_A_HZ[i] if i < len(APPENDIX_A_HZ) else None,
+                   "ratio": float(f0[i] / APPENDIX_A_HZ[i]) if i < len(APPENDIX_A_HZ) else None,
+                   "shape": mode_label(lin, Phi[:, i])} for i in range(len(f0))]
+    speeds = [{"rpm": float(r), "f_hz": natural_frequencies(lin, float(r))[0].tolist()} for r in rpms]
+    lin_d = linearise(spec, damping=True)
+    fd, zd, _ = natural_frequencies(lin_d, 0.0, damping=lin_d.D)
+    own = [{"f_hz": float(f), "zeta": float(z)} for f, z in zip(fd, zd)]
+    n = len(f0)
+    if zeta is not None:
+        target = np.full(n, float(zeta))
+    else:
+        # the model's own ratios, matched to the undamped modes by frequency
+        target = np.array([zd[np.argmin(np.abs(fd - f))] if len(fd) else 0.05 for f in f0])
+    C_modal = modal_damping(lin, target)
+    fm, zm, _ = natural_frequencies(lin, 0.0, damping=C_modal)
+    z_r = 0.5 * (target[0] + target[min(5, n - 1)])
+    C_r, a, b = rayleigh_damping(lin, z_r, f0[0], f0[min(5, n - 1)])
+    fr, zr, _ = natural_frequencies(lin, 0.0, damping=C_r)
+    return {"machine": spec.name, "standstill": standstill, "speeds": speeds,
+            "damped_model": own,
+            "modal": {"zeta_target": target.tolist(), "f_hz": fm.tolist(), "zeta": zm.tolist()},
+            "rayleigh": {"zeta_target": z_r, "f1_hz": float(f0[0]), "f2_hz": float(f0[min(5, n - 1)]),
+                         "alpha": a, "beta": b, "f_hz": fr.tolist(), "zeta": zr.tolist()},
+            "gyroscopic_H_per_rad_s": angular_momentum_per_speed(spec)}
+
+
+def _scaled(spec, slots_prefix: tuple[str, ...], params: tuple[str, ...], factor: float):
+    import copy
+
+    from washlab.machine.geometry import ComponentChoice
+
+    out = copy.deepcopy(spec)
+    for slot, c in spec.components.items():
+        if slot.startswith(slots_prefix):
+            p = {k: (v * factor if k in params else v) for k, v in c.params.items()}
+            out.components[slot] = ComponentChoice(c.family, c.model, p, c.source)
+    return out
+
+
+def _moved_feet(spec, dz: float):
+    import copy
+
+    out = copy.deepcopy(spec)
+    for name, p in spec.points.items():
+        if name.startswith("R_"):
+            out.points[name] = (p[0], p[1], p[2] + dz)
+    return out
+
+
+# candidate explanations of a mismatch with Appendix A: (name, what it changes, spec -> spec)
+CANDIDATES = (
+    ("bushing stiffness x0.5", "Table 7 bushing K (Nm/deg reading, footnotes)",
+     lambda s: _scaled(s, ("strut_",), ("K_x", "K_y"), 0.5)),
+    ("bushing stiffness x2", "Table 7 bushing K",
+     lambda s: _scaled(s, ("strut_",), ("K_x", "K_y"), 2.0)),
+    ("foot point 40 mm lower", "assumption foot_point_z (Table 8's missing z row)",
+     lambda s: _moved_feet(s, -0.04)),
+    ("foot point 40 mm higher", "assumption foot_point_z", lambda s: _moved_feet(s, 0.04)),
+    ("lateral foot stiffness x0.5", "Table 7 k_x, k_y of the feet",
+     lambda s: _scaled(s, ("foot_",), ("k_x", "k_y"), 0.5)),
+    ("vertical foot stiffness x0.5", "Table 7 K(z) of the feet",
+     lambda s: _scaled(s, ("foot_",), ("k0", "k1", "k2", "k3", "k_z"), 0.5)),
+)
+
+
+def mismatch(f) -> np.ndarray:
+    """log(f / f_AppendixA) per mode."""
+    ref = np.asarray(APPENDIX_A_HZ)
+    return np.log(np.asarray(f)[:ref.size] / ref)
+
+
+def assumption_sensitivity(spec) -> list[dict]:
+    """How each candidate change moves the standstill frequencies relative to Appendix A:
+    per candidate the frequencies, the RMS log-mismatch of the suspension modes (1-6) and
+    of the housing modes (7-12), sorted by the total mismatch."""
+    f0, _ = undamped_modes(linearise(spec))
+    base = mismatch(f0)
+    rows = [{"candidate": "as assumed", "changes": "", "f_hz": f0.tolist(),
+             "rms_suspension": float(np.sqrt(np.mean(base[:6] ** 2))),
+             "rms_housing": float(np.sqrt(np.mean(base[6:] ** 2)))}]
+    for name, what, change in CANDIDATES:
+        f, _ = undamped_modes(linearise(change(spec)))
+        m = mismatch(f)
+        rows.append({"candidate": name, "changes": what, "f_hz": f.tolist(),
+                     "rms_suspension": float(np.sqrt(np.mean(m[:6] ** 2))),
+                     "rms_housing": float(np.sqrt(np.mean(m[6:] ** 2)))})
+    return rows
