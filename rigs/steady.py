@@ -348,10 +348,12 @@ def _settle_edges(periods: Blocks, halves: Blocks, i: int, j: int,
     def in_band(lo: int, hi: int) -> bool:
         return all(np.ptp(s[lo:hi]) <= w for s, w in zip(whole.series[:2], bands))
 
-    while i > 0 and ok(i - 1, range(i, min(j, i + EDGE_NEIGHBOURS))) and in_band(i - 1, j):
+    # growing compares with the settled ends, not with periods just added: a gentle ramp
+    # must not creep in one small step at a time
+    left, right = range(i, min(j, i + EDGE_NEIGHBOURS)), range(max(i, j - EDGE_NEIGHBOURS), j)
+    while i > 0 and ok(i - 1, left) and in_band(i - 1, j):
         i -= 1
-    while (j < periods.amp_x.size and ok(j, range(max(i, j - EDGE_NEIGHBOURS), j))
-           and in_band(i, j + 1)):
+    while j < periods.amp_x.size and ok(j, right) and in_band(i, j + 1):
         j += 1
     return i, j
 
