@@ -171,7 +171,8 @@ def _problems(cycle: Cycle) -> list[str]:
     if not found:
         if n[0] < 2:
             found.append("fewer than 2 phase points")
-        elif np.any(cycle.phase < 0) or np.any(cycle.phase >= 1) or np.any(np.diff(cycle.phase) <= 0):
+        elif (np.any(cycle.phase < 0) or np.any(cycle.phase >= 1)
+              or np.any(np.diff(cycle.phase) <= 0)):
             found.append("phase is not increasing within [0, 1)")
         elif np.any(cycle.displacement_std < 0) or np.any(cycle.force_std < 0):
             found.append("a spread is negative")

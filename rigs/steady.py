@@ -167,7 +167,8 @@ def fit_blocks(t: np.ndarray, x: np.ndarray, force: np.ndarray, frequency: float
     return Blocks(frequency, edges, amp[:, 0], amp[:, 1], phase, local, unit_sigma)
 
 
-def longest_run(series: list[np.ndarray], widths: list[float], valid: np.ndarray) -> tuple[int, int]:
+def longest_run(series: list[np.ndarray], widths: list[float],
+                valid: np.ndarray) -> tuple[int, int]:
     """The longest run [i, j) of valid blocks in which each series spans at most its width."""
     best = (0, 0)
     lo = 0
@@ -258,7 +259,8 @@ def find_steady(t: np.ndarray, x: np.ndarray, force: np.ndarray,
     log_ax = np.log(np.maximum(blocks.amp_x, tiny))
     log_af = np.log(np.maximum(blocks.amp_f, tiny))
     rel_f = blocks.local_frequency / f0
-    valid = blocks.amp_x >= PLATEAU_FRACTION * np.max(median_filter(blocks.amp_x, size, mode="nearest"))
+    level = np.max(median_filter(blocks.amp_x, size, mode="nearest"))
+    valid = blocks.amp_x >= PLATEAU_FRACTION * level
     raw = [log_ax, log_af, rel_f]
     tols = [amplitude_tol, amplitude_tol, frequency_tol]
     names = ["displacement amplitude", "force amplitude", "frequency"]

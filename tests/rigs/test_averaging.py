@@ -32,7 +32,8 @@ def envelope(t, t_on, t_in, t_steady, t_out, shape):
                            - (1 - np.cos(np.pi * u)) * np.sin(np.pi * d) / t_out) / 2
     rising = (u > 0) & (u < 1)
     falling = (d > 0) & (d < 1)
-    return u * (1 - d), np.where(rising, 1 / t_in, 0) * (1 - d) - u * np.where(falling, 1 / t_out, 0)
+    return u * (1 - d), (np.where(rising, 1 / t_in, 0) * (1 - d)
+                         - u * np.where(falling, 1 / t_out, 0))
 
 
 def synthetic(rate=10_000.0, f=12.3456, declared=12.2, amp=0.01, t_on=0.3, t_in=1.0,
@@ -232,7 +233,8 @@ def test_too_few_steady_periods_is_refused_and_the_minimum_is_overridable():
 
 def test_noise_without_excitation_is_refused():
     rng = np.random.default_rng(4)
-    rec = Recording("foot", {"displacement": Signal("displacement", rng.normal(0, 1e-6, 20000), 1e4, "m"),
+    rec = Recording("foot", {"displacement": Signal("displacement", rng.normal(0, 1e-6, 20000),
+                                                    1e4, "m"),
                              "force": Signal("force", rng.normal(180, 1, 20000), 1e4, "N")},
                     {"excitation_frequency": 50.0}, {}, "idle")
     with pytest.raises(RecordingError, match=r"idle\.mcap: no periodic excitation found"):
