@@ -268,10 +268,10 @@ def unidentifiable(problem: Problem) -> list[str]:
 
 # ---------------------------------------------------------------- polish
 
-def _fd_step(x: float, problem: Problem, name: str) -> float:
-    p = next(row[2] for row in problem.rows if row[1] == name)
-    typical = max(abs(x), abs(p.default), 1e-9 * max(abs(p.lower), abs(p.upper), 1.0))
-    return 1.5e-8 * typical if typical > 0 else 1e-8
+def _fd_step(x: float, lower: float, upper: float) -> float:
+    """Forward-difference step: relative to the value, or to the bounds' scale at zero."""
+    typical = max(abs(x), 1e-9 * max(abs(lower), abs(upper), 1.0))
+    return 1.5e-8 * typical
 
 
 def polish(problem: Problem, values: Mapping[str, float], max_nfev: int):
@@ -280,6 +280,14 @@ def polish(problem: Problem, values: Mapping[str, float], max_nfev: int):
     for _, n, p in problem.rows:
         params.add(n, value=float(np.clip(values[n], p.lower, p.upper)), min=p.lower,
                    max=p.upper, vary=problem.vary[n])
+    reparam, rederive = problem.spec.extra.get("reparam") or (None, None)
+    if reparam is not None:
+        pseudo, exprs = reparam(values, problem.scales())
+        for n, (v, lo, hi) in pseudo.items():
+            params.add(n, value=v, min=lo, max=hi, vary=True)
+        for n, expr in exprs.items():
+            if problem.vary[n]:
+                params[n].set(expr=expr)
     var_names = [n for n in params if params[n].vary]
     if not var_names:
         raise ModelInputError(f"model '{problem.spec.name}': no parameter left to fit")
@@ -294,19 +302,19 @@ def polish(problem: Problem, values: Mapping[str, float], max_nfev: int):
         base = current(pars)
         batch, steps = [base], []
         for n in var_names:
-            h = _fd_step(base[n], problem, n)
+            h = _fd_step(base[n], pars[n].min, pars[n].max)
             if base[n] + h > pars[n].max:
                 h = -h
             v = dict(base)
             v[n] = base[n] + h
-            batch.append(v)
+            batch.append(rederive(v) if rederive is not None else v)
             steps.append(h)
         r = problem.residuals(problem.batch_of(batch))
         return ((r[1:] - r[0]) / np.array(steps)[:, None]).T
 
     mini = lmfit.Minimizer(fcn, params)
     res = mini.minimize(method="least_squares", jac=jac, x_scale="jac", max_nfev=max_nfev)
-    return res, {n: float(res.params[n].value) for n in res.params}
+    return res, {n: float(res.params[n].value) for n in problem.values}
 
 
 def _irls(problem: Problem, values: dict[str, float], passes: int, max_nfev: int):

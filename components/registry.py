@@ -18,27 +18,28 @@ from washlab.components.params import ModelSpec, Param
 INF = float("inf")
 
 # ---------------------------------------------------------------- strut dampers
-_F0 = Param("F0", "N", 20.0, 0.0, 2000.0, doc="dry friction force")
-_C = Param("C", "N s/m", 50.0, 0.0, 1e4, doc="viscous damping coefficient")
+_F0 = Param("F0", "N", 10.0, 0.0, 2000.0, doc="dry friction force")
+_C = Param("C", "N s/m", 10.0, 0.0, 1e4, doc="viscous damping coefficient")
 
 
 def iwan_spec(n: int = 5) -> ModelSpec:
     """The Iwan damper with n Jenkins elements (the registry holds n = 5)."""
     law = dampers.IwanDamper(n)
-    params = tuple(Param(f"F_f{k}", "N", 4.0, 0.0, 2000.0,
+    params = tuple(Param(f"F_f{k}", "N", 10.0, 0.0, 2000.0,
                          doc=f"slip force of Jenkins element {k}") for k in range(1, n + 1))
     # defaults spread over decades so that the elements are distinct
     params += tuple(Param(f"k_{k}", "N/m", float(10.0 ** (6 - 4 * (k - 1) / max(n - 1, 1))),
                           1.0, 1e10, doc=f"spring stiffness of Jenkins element {k}")
                     for k in range(1, n + 1))
-    params += (Param("c0", "N s/m", 50.0, 0.0, 1e4, doc="parallel dashpot"),)
+    params += (Param("c0", "N s/m", 10.0, 0.0, 1e4, doc="parallel dashpot"),)
     return ModelSpec(
         "iwan", "strut_damper", "Eq. (9-10)",
         f"Iwan model: {n} parallel Jenkins elements (spring + Coulomb slider) and a dashpot",
         params, law, stateful=True,
         extra={"inputs": "z,v,dt", "n_elements": n,
                "linear": tuple(f"F_f{k}" for k in range(1, n + 1)) + ("c0",),
-               "grid": starts.iwan_grid(n), "derive": starts.iwan_derive(n)})
+               "grid": starts.iwan_grid(n), "derive": starts.iwan_derive(n),
+               "reparam": starts.iwan_reparam(n)})
 
 
 DAMPERS: dict[str, ModelSpec] = {
@@ -50,7 +51,7 @@ DAMPERS: dict[str, ModelSpec] = {
         (_F0, _C), dampers.bingham_damper, extra={"inputs": "v", "linear": ("F0", "C")}),
     "arctan": ModelSpec(
         "arctan", "strut_damper", "Eq. (6)", "arctan-smoothed friction and a dashpot",
-        (Param("A", "N", 20.0, 0.0, 2000.0, doc="friction force amplitude (x pi/2)"),
+        (Param("A", "N", 10.0, 0.0, 2000.0, doc="friction force amplitude (x pi/2)"),
          Param("B", "s/m", 50.0, 1e-2, 1e6, doc="sharpness of the smoothed sign"), _C),
         dampers.arctan_damper,
         extra={"inputs": "v", "linear": ("A", "C"), "grid": starts.arctan_grid}),
@@ -62,8 +63,8 @@ DAMPERS: dict[str, ModelSpec] = {
         extra={"inputs": "v", "linear": ("F0", "C"), "grid": starts.haversine_grid}),
     "bouc_wen": ModelSpec(
         "bouc_wen", "strut_damper", "Eq. (8)", "Bouc-Wen hysteresis and a dashpot",
-        (Param("c", "N s/m", 50.0, 0.0, 1e4, doc="parallel dashpot"),
-         Param("alpha", "N/m", 1e4, 0.0, 1e9, doc="weight of the hysteretic variable"),
+        (Param("c", "N s/m", 10.0, 0.0, 1e4, doc="parallel dashpot"),
+         Param("alpha", "N/m", 1e3, 0.0, 1e9, doc="weight of the hysteretic variable"),
          Param("A", "1", 1.0, 1e-3, 1e3, vary=False,
                doc="gauge of the hysteretic variable: held (see BoucWenDamper)"),
          Param("gamma", "1/m", 0.0, -1e7, 1e7, doc="Wen's gamma (v |x|^n term), 1/m^n"),

@@ -51,12 +51,13 @@ def bouc_wen_grid(scales: Mapping[str, float], held: Mapping[str, float]) -> lis
 
 
 def iwan_grid(n: int):
-    """Slip displacements delta_k = F_fk / k_k, log-spaced over the strokes, several spans."""
+    """Slip displacements delta_k = F_fk / k_k, log-spaced below the smallest stroke
+    (see `iwan_reparam`), several spans."""
 
     def grid(scales: Mapping[str, float], held: Mapping[str, float]) -> list[dict]:
         out = []
-        for lo, hi in itertools.product((1e-3, 1e-2, 1e-1), (0.3, 1.0, 2.0)):
-            deltas = _logspace(lo * scales["amp_min"], hi * scales["amp_max"], n)
+        for lo, hi in itertools.product((1e-4, 1e-3, 1e-2), (0.1, 0.3, 1.0)):
+            deltas = _logspace(lo * scales["amp_min"], hi * scales["amp_min"], n)
             out.append({f"_delta_{k + 1}": d for k, d in enumerate(deltas)})
         return out
 
@@ -83,3 +84,30 @@ def maxwell_grid(scales: Mapping[str, float], held: Mapping[str, float]) -> list
 def maxwell_derive(values: dict, grid_point: Mapping[str, float]) -> dict:
     values["c1"] = grid_point["_tau"] * values["k4"]
     return values
+
+
+def iwan_reparam(n: int):
+    """Fit an Iwan model through its slip displacements delta_k = F_fk / k_k, bounded by
+    the smallest stroke of the campaign: every Jenkins element slips in every experiment.
+    An element that slipped rarely or never would act as a plain spring, which the data
+    cannot tell from the strut spring fitted with it (a fit trades k_s for it, and a
+    machine model would then lose the spring's static preload). k_k = F_fk / delta_k is a
+    derived (lmfit expression) parameter."""
+
+    def reparam(values, scales):
+        pseudo, exprs = {}, {}
+        for k in range(1, n + 1):
+            F, K = values[f"F_f{k}"], values[f"k_{k}"]
+            hi = scales["amp_min"]
+            lo = 1e-9 * hi
+            d = F / K if K > 0 and F > 0 else lo
+            pseudo[f"slip_{k}"] = (min(max(d, lo), hi), lo, hi)
+            exprs[f"k_{k}"] = f"F_f{k} / slip_{k}"
+        return pseudo, exprs
+
+    def derive(values):
+        for k in range(1, n + 1):
+            values[f"k_{k}"] = values[f"F_f{k}"] / values[f"slip_{k}"]
+        return values
+
+    return reparam, derive
