@@ -382,7 +382,9 @@ class _Matcher:
         floors = [EDGE_TOL, EDGE_TOL, 2 * np.pi * EDGE_TOL]
         # the difference to the median of EDGE_NEIGHBOURS others carries their noise too
         widen = np.sqrt(1 + 1.2533 ** 2 / EDGE_NEIGHBOURS)
-        self.limits = [max(floor, EDGE_SIGMAS * widen * max(sigma, _noise(s[idx])))
+        # the run's end blocks are the ones under test: leave them out of its scatter
+        core = idx[1:-1] if idx.size >= 7 else idx
+        self.limits = [max(floor, EDGE_SIGMAS * widen * max(sigma, _noise(s[core])))
                        for s, sigma, floor in zip(self.series, from_samples, floors)]
         self.slopes = [_theil_sen(idx, s[idx]) for s in self.series]
 
