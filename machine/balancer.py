@@ -38,6 +38,8 @@ class BalancerSpec:
     youngs_modulus: float  # Pa
     poisson_ratio: float
     contact_damping: float = 0.0  # s/m, Hunt-Crossley factor (0: Eq. 28 as printed)
+    impact_steps: float = 10.0  # integrator steps per Hertz contact time at an impact
+    impact_speed: float = 0.02  # m/s: slower approaches are left to the integrator
     assumptions: dict = field(default_factory=dict, compare=False)
 
     def with_drive_damping(self, c_b: float) -> "BalancerSpec":
@@ -73,6 +75,8 @@ def load_balancer_toml(path: str | Path) -> BalancerSpec:
             youngs_modulus=float(a["youngs_modulus"]["value"]),
             poisson_ratio=float(a["poisson_ratio"]["value"]),
             contact_damping=float(a.get("contact_damping", {}).get("value", 0.0)),
+            impact_steps=float(doc.get("step_control", {}).get("impact_steps", 10.0)),
+            impact_speed=float(doc.get("step_control", {}).get("impact_speed", 0.02)),
             assumptions={k: dict(v) for k, v in a.items()},
         )
     except (KeyError, TypeError, ValueError) as exc:
@@ -153,6 +157,49 @@ class AttachedBalancer:
     initial_angles: list[list[float]]  # rad, on the track from its lowest point
     drum_speed: Callable[[float], float]
     step_size: float
+    contact_pairs: list[tuple[int, int]] = field(default_factory=list)  # ball node numbers
+    _index: np.ndarray | None = None
+    _reference: np.ndarray | None = None
+
+    def recommend_step(self, mbs, t: float) -> float:
+        """Step size for a Hertz impact under way, or -1 (no recommendation).
+
+        Implicit steps of ~1 ms pass through a steel-on-steel impact (contact time
+        ~50-150 us) in one step and can inject energy. When a neighbour pair overlaps while
+        moving faster than spec.impact_speed, or closes so fast that a step of this size would
+        reach contact, the step is redone with the contact time / spec.impact_steps (or half the time to
+        contact, if longer).
+        """
+        import exudyn as exu
+
+        if not self.contact_pairs:
+            return -1.0
+        if self._index is None:
+            nodes = sorted({n for pair in self.contact_pairs for n in pair})
+            where = {n: k for k, n in enumerate(nodes)}
+            self._index = np.array([mbs.GetNodeODE2Index(n) for n in nodes])[:, None] + np.arange(3)
+            self._reference = np.array([mbs.GetNodeParameter(n, "referenceCoordinates")[:3] for n in nodes])
+            self._pairs = np.array([[where[a], where[b]] for a, b in self.contact_pairs])
+        cfg = exu.ConfigurationType.Current
+        q = np.asarray(mbs.systemData.GetODE2Coordinates(cfg))[self._index] + self._reference
+        v = np.asarray(mbs.systemData.GetODE2Coordinates_t(cfg))[self._index]
+        d = q[self._pairs[:, 1]] - q[self._pairs[:, 0]]
+        dist = np.linalg.norm(d, axis=1)
+        approach = -np.einsum("ij,ij->i", v[self._pairs[:, 1]] - v[self._pairs[:, 0]], d) / dist
+        gap = dist - 2.0 * self.spec.ball_radius
+        h_now = t - mbs.systemData.GetTime(exu.ConfigurationType.StartOfStep)
+        speed = np.abs(approach)
+        # overlapping at speed (an impact under way or just passed through in one step), or
+        # closing so fast that the next step of this size would reach contact
+        risky = ((gap < 0) & (speed > self.spec.impact_speed)) | (
+            (approach > self.spec.impact_speed) & (gap < approach * h_now))
+        if not risky.any():
+            return -1.0
+        wanted = np.array([contact_time(v, self.spec) for v in speed[risky]]) / self.spec.impact_steps
+        ahead = gap[risky] > 0
+        wanted[ahead] = np.maximum(wanted[ahead], 0.5 * gap[risky][ahead] / speed[risky][ahead])
+        h_rec = float(wanted.min())
+        return h_rec if h_now > 1.5 * h_rec else -1.0
 
     def set_drive_speed(self, mbs, t: float) -> None:
         """Velocity offset of every drive = drum speed at the end of the coming step."""
@@ -170,7 +217,8 @@ class AttachedBalancer:
 def attach_balancer(mbs, spec: BalancerSpec, *, carrier_body: int, carrier_position,
                     carrier_rotation, drum_centre, drum_axis, drum_speed: Callable[[float], float],
                     step_size: float, gravity=(0.0, 0.0, -9.81),
-                    initial_angles=None, install_prestep: bool = True) -> AttachedBalancer:
+                    initial_angles=None, install_prestep: bool = True,
+                    install_step_control: bool = True) -> AttachedBalancer:
     """Add the balancer of `spec` to `mbs` on `carrier_body`.
 
     carrier_position, carrier_rotation: reference pose of the carrier body (global, m and
@@ -182,6 +230,9 @@ def attach_balancer(mbs, spec: BalancerSpec, *, carrier_body: int, carrier_posit
     track from the lowest point; default: touching, centred on the lowest point.
     install_prestep: chain the drive-speed update into the system's pre-step function
     (pass False and call `set_drive_speed` yourself if you own the pre-step function).
+    install_step_control: chain `recommend_step` into the post-Newton function (impacts
+    between balls redo the step with a step size that resolves the contact; the solver's
+    adaptiveStep must be on).
     """
     import exudyn as exu
     import exudyn.itemInterface as ei
@@ -210,7 +261,7 @@ def attach_balancer(mbs, spec: BalancerSpec, *, carrier_body: int, carrier_posit
     for offset, angles in zip(spec.plane_offsets, attached.initial_angles):
         c_local = centre + offset * axis
         m_carrier = mbs.AddMarker(ei.MarkerBodyRigid(bodyNumber=carrier_body, localPosition=c_local.tolist()))
-        bodies, markers = [], []
+        bodies, markers, nodes = [], [], []
         for theta in angles:
             a_ball = a0 @ frame @ _rot_z(theta)  # ball frame: x' radially outwards
             pos = r0 + a0 @ c_local + a_ball @ np.array([spec.track_radius, 0.0, 0.0])
@@ -235,6 +286,7 @@ def attach_balancer(mbs, spec: BalancerSpec, *, carrier_body: int, carrier_posit
                     ei.MarkerBodyMass(bodyNumber=body)), loadVector=g.tolist()))
             bodies.append(body)
             markers.append(m_centre)
+            nodes.append(node)
         attached.frames.append(frame)
         attached.centres.append(c_local)
         attached.ball_bodies.append(bodies)
@@ -242,9 +294,25 @@ def attach_balancer(mbs, spec: BalancerSpec, *, carrier_body: int, carrier_posit
         pairs = [(k, (k + 1) % n) for k in range(n)] if n > 2 else [(0, 1)] if n == 2 else []
         for i, j in pairs:
             attached.contacts.append(_add_hertz_contact(mbs, ei, exu, spec, markers[i], markers[j]))
+            attached.contact_pairs.append((int(nodes[i]), int(nodes[j])))
     if install_prestep:
         _chain_prestep(mbs, attached.set_drive_speed)
+    if install_step_control:
+        _chain_postnewton(mbs, attached.recommend_step)
     return attached
+
+
+def contact_time(speed: float, spec: BalancerSpec) -> float:
+    """Duration of a Hertz impact of two balls on their tracks at approach `speed` [s].
+
+    t_c = 2.87 (m*^2 / (R* E*^2 v))^(1/5) (Hertz), with m* half the ball's effective mass
+    along its track ((I_BB + m R_BB^2) / R_BB^2).
+    """
+    m_track = (spec.ball_inertia + spec.ball_mass * spec.track_radius**2) / spec.track_radius**2
+    m_eff = 0.5 * m_track
+    e_star = spec.youngs_modulus / (2.0 * (1.0 - spec.poisson_ratio**2))
+    r_star = spec.ball_radius / 2.0
+    return 2.87 * (m_eff**2 / (r_star * e_star**2 * max(speed, 1e-9))) ** 0.2
 
 
 def _any_normal(axis: np.ndarray) -> np.ndarray:
@@ -292,6 +360,26 @@ def _python_hertz(k_h: float, a_hc: float):
     return contact_force
 
 
+# Exudyn redoes a step with the recommended size only if the post-Newton error exceeds
+# timeIntegration.discontinuous.iterationTolerance (1 by default)
+_REJECT = 1e3
+
+
+def _chain_postnewton(mbs, recommend: Callable) -> None:
+    """Put the step control in front of an existing post-Newton function: a step it rejects
+    is redone, so the earlier function (which may commit internal states of stateful laws)
+    only sees accepted steps."""
+    previous = mbs.GetPostNewtonUserFunction()
+
+    def postnewton(mbs, t):
+        step = recommend(mbs, t)
+        if step > 0:
+            return [_REJECT, step]
+        return list(previous(mbs, t)) if callable(previous) else [0.0, -1.0]
+
+    mbs.SetPostNewtonUserFunction(postnewton)
+
+
 def _chain_prestep(mbs, update: Callable) -> None:
     previous = mbs.GetPreStepUserFunction()
 
@@ -306,3 +394,22 @@ def _chain_prestep(mbs, update: Callable) -> None:
             return True
 
     mbs.SetPreStepUserFunction(prestep)
+
+
+def attach_to_machine(machine, spec: BalancerSpec, *, step_size: float) -> AttachedBalancer:
+    """Attach the balancer to an assembled washlab machine (machine/assembly.py `Machine`).
+
+    Uses only the machine's public handles: the tub body and its reference centre of mass
+    (its frame is the global frame at reference), the drum's centre of mass as the drum
+    centre, the spin axis and the prescribed drum speed `machine.spin_now(t)[1]`. Call
+    before the simulation; the system is re-assembled here.
+    """
+    tub_com = np.asarray(machine.com["tub"], dtype=float)
+    gravity = np.asarray(machine.spec.assumption("gravity"), dtype=float)
+    attached = attach_balancer(
+        machine.mbs, spec, carrier_body=machine.bodies["tub"], carrier_position=tub_com,
+        carrier_rotation=np.eye(3), drum_centre=np.asarray(machine.com["drum"], float) - tub_com,
+        drum_axis=machine.spin.axis, drum_speed=lambda t: float(machine.spin_now(t)[1]),
+        step_size=step_size, gravity=gravity)
+    machine.mbs.Assemble()
+    return attached

@@ -49,7 +49,7 @@ class BalancerScenario:
     step_size: float
     spectral_radius: float
     output_rate: float
-    newton_tolerance: float = 1e-6
+    newton_tolerance: float = 1e-5
     sweep: dict = field(default_factory=dict)
 
     @property
@@ -103,7 +103,7 @@ def load_scenario_toml(path: str | Path) -> BalancerScenario:
             unbalance_mass=float(ub["mass"]), unbalance_radius=float(ub["radius"]),
             unbalance_offset=float(ub["axial_offset"]), step_size=float(so["step_size"]),
             spectral_radius=float(so["spectral_radius"]), output_rate=float(so["output_rate"]),
-            newton_tolerance=float(so.get("newton_relative_tolerance", 1e-6)),
+            newton_tolerance=float(so.get("newton_relative_tolerance", 1e-5)),
             sweep=dict(doc.get("sweep", {})))
     except (KeyError, TypeError, ValueError) as exc:
         raise MachineInputError(f"{path}: missing or bad scenario entry: {exc!r}") from exc
@@ -239,10 +239,10 @@ def run_balancer_case(carrier: CarrierSpec, scenario: BalancerScenario,
     ti.newton.relativeTolerance = scenario.newton_tolerance
     ti.adaptiveStep = True
     settings.linearSolverType = exu.LinearSolverType.EigenSparse
-    settings.solutionSettings.writeSolutionToFile = False
-    settings.solutionSettings.sensorsWritePeriod = 1.0 / scenario.output_rate
-    settings.displayComputationTime = False
-    settings.displayStatistics = bool(__import__("os").environ.get("WASHLAB_EXU_STATS"))
+    settings.solution.file.write = False
+    settings.solution.sensors.writePeriod = 1.0 / scenario.output_rate
+    settings.show.computationTime = False
+    settings.show.statistics = False
     start = _time.perf_counter()
     ok = mbs.SolveDynamic(settings, exu.DynamicSolverType.GeneralizedAlpha)
     wall = _time.perf_counter() - start

@@ -22,6 +22,7 @@ import os
 import sys
 import tempfile
 import time
+import uuid
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -152,7 +153,10 @@ def resumable_map(fn: Callable[[dict], Any], points: Sequence[dict[str, Any]],
 def _map_dask(client: Any, fn: Callable, todo: list[tuple[str, dict]], store: Callable) -> None:
     from distributed import as_completed
 
-    futures = {client.submit(_timed, fn, point, pure=False, key=f"point-{key}"): (key, point)
+    # a fresh task key per submission: a key of an earlier, failed attempt would hand back
+    # that attempt's error
+    run = uuid.uuid4().hex[:8]
+    futures = {client.submit(_timed, fn, point, pure=False, key=f"point-{key}-{run}"): (key, point)
                for key, point in todo}
     try:
         for future in as_completed(futures):
