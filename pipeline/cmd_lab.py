@@ -73,11 +73,16 @@ def _effects_text(s: dict) -> str:
               help="The campaign's truth manifest (for the steady-state schedule).")
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False, path_type=Path),
               help="Folder for strut_loop.png and foot_loop.png.")
+@click.option("--effects", "with_effects", is_flag=True,
+              help="Also draw effects.png: every optional effect against the clean rig.")
 @json_option
 @stage
-def figures(raw_dir: Path, truth_path: Path, out_dir: Path, as_json: bool) -> None:
+def figures(raw_dir: Path, truth_path: Path, out_dir: Path, with_effects: bool,
+            as_json: bool) -> None:
     """Draw the strut and foot loops of a generated campaign (cf. Fig. 10, 12, 16-18)."""
     from washlab.rigs.virtual import figures as fig
 
     written = [str(p) for p in fig.loop_figures(raw_dir, truth_path, out_dir)]
+    if with_effects:
+        written.append(str(fig.effects_figure(out_dir / "effects.png")))
     emit({"figures": written}, as_json, lambda s: "wrote " + ", ".join(s["figures"]))

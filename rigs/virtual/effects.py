@@ -6,7 +6,7 @@ were on, with their parameters, goes into the truth manifest only, never into a 
 
 | name | rigs | where it acts |
 |---|---|---|
-| breakaway | strut | static friction above kinetic on each friction element after it sticks (velocity reversal): a force overshoot at reversal |
+| breakaway | strut | a stiff stiction contact re-established at each velocity reversal, fading with slip: a force overshoot after reversal |
 | backlash | strut | free play between the piston and the friction sponge: a dead zone at reversal where the damper transmits no force |
 | inertia | strut | a moving mass between the actuator and the load cell's sensing side: the load cell reads F + m zddot |
 | warmup | strut | the damper heats with the power it dissipates; friction and grease viscosity fall with temperature over a test |
@@ -64,18 +64,37 @@ class EffectSpec:
 
 # ---------------------------------------------------------------- friction modifiers
 class Breakaway:
-    """Static friction (1 + excess) x kinetic on an element that stuck, decaying to the
-    kinetic value over `slip_distance` of slip after it breaks away."""
+    """Static friction at velocity reversal: a stiction contact in parallel with the
+    distributed friction, a stiff Jenkins element of slip force `peak_force` while the
+    contact rests. Once it slips, its slip force fades as exp(-s / slip_distance) with its
+    own slip s (the state of a rate-and-state law), leaving the kinetic friction to the
+    other elements; a reversal of the imposed motion, where the contact comes to rest,
+    re-establishes it. The force peaks just after each reversal, then falls back.
 
-    def __init__(self, excess: float, slip_distance: float):
-        self.excess, self.slip_distance = excess, slip_distance
+    It adds one element to the damper's (`elements`); the friction integration puts it
+    last, after the distributed-friction elements."""
+
+    def __init__(self, peak_force: float, stiffness: float, slip_distance: float):
+        self.peak_force, self.stiffness = peak_force, stiffness
+        self.slip_distance = slip_distance
+
+    def elements(self) -> tuple[np.ndarray, np.ndarray]:
+        return np.array([self.stiffness]), np.array([self.peak_force])
 
     def reset(self, n_elements: int) -> None:
-        self._slipped = np.zeros(n_elements)
+        self._scale = np.ones(n_elements)
+        self._slipped = 0.0
+        self._direction = 0.0
 
-    def friction_scale(self, stuck: np.ndarray, slip: np.ndarray) -> np.ndarray:
-        self._slipped = np.where(stuck, 0.0, self._slipped + slip)
-        return 1.0 + self.excess * np.exp(-self._slipped / self.slip_distance)
+    def friction_scale(self, stuck, slip, dx: float) -> np.ndarray:
+        if dx != 0.0:
+            direction = 1.0 if dx > 0 else -1.0
+            if direction != self._direction:     # a reversal or the start from rest
+                self._slipped = 0.0
+                self._direction = direction
+        self._slipped += float(slip[-1])
+        self._scale[-1] = np.exp(-self._slipped / self.slip_distance)
+        return self._scale
 
     def viscous_scale(self) -> float:
         return 1.0
@@ -101,7 +120,7 @@ class WarmUp:
     def rest(self, seconds: float) -> None:
         self.temperature *= float(np.exp(-seconds / (self.R * self.C)))
 
-    def friction_scale(self, stuck, slip) -> float:
+    def friction_scale(self, stuck, slip, dx) -> float:
         return max(0.1, 1.0 - self.alpha_f * self.temperature)
 
     def viscous_scale(self) -> float:
@@ -216,12 +235,13 @@ class Crosstalk:
 EFFECTS: dict[str, EffectSpec] = {spec.name: spec for spec in (
     EffectSpec(
         "breakaway", ("strut",), "friction",
-        "Damper breakaway at velocity reversal: a stuck friction element holds up to "
-        "(1 + excess) times its kinetic slip force, falling back over slip_distance of "
-        "sliding. Gives the overshoot after reversal the paper mentions (Sec. 3.1).",
-        (EffectParam("excess", "1", 1.0, 0.0, 3.0, "static over kinetic friction, minus 1"),
-         EffectParam("slip_distance", "m", 1e-4, 1e-6, 1e-2, "slip over which the excess decays")),
-        lambda p: Breakaway(p["excess"], p["slip_distance"])),
+        "Damper breakaway at velocity reversal: a stiff stiction contact of slip force "
+        "peak_force, re-established at each reversal, fading with its own slip over "
+        "slip_distance. Gives the overshoot after reversal the paper mentions (Sec. 3.1).",
+        (EffectParam("peak_force", "N", 10.0, 0.0, 200.0, "static excess over kinetic friction"),
+         EffectParam("stiffness", "N/m", 4e5, 1e3, 1e8, "of the resting contact"),
+         EffectParam("slip_distance", "m", 1e-3, 1e-6, 1e-2, "slip over which it fades")),
+        lambda p: Breakaway(p["peak_force"], p["stiffness"], p["slip_distance"])),
     EffectSpec(
         "backlash", ("strut",), "damper_link",
         "Free play between piston and friction sponge: a dead zone of total width `play` "

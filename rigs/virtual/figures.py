@@ -148,6 +148,62 @@ def loop_figures(raw_dir: Path, manifest_path: Path, out_dir: Path) -> list[Path
     return written
 
 
+# (effect, rig, frequency Hz, amplitude m, parameters) for the effects figure
+EFFECT_CASES = (
+    ("breakaway", "strut", 3.0, 5e-3, {}),
+    ("backlash", "strut", 7.5, 5e-3, {}),
+    ("inertia", "strut", 30.0, 2e-3, {}),
+    ("warmup", "strut", 2.0, 10e-3, {"heat_capacity": 3.0}),
+    ("fixture_resonance", "foot", 200.0, 0.05e-3, {}),
+    ("crosstalk", "strut", 1.0, 20e-3, {"fraction": 0.03}),
+)
+
+
+def effects_figure(out: Path) -> Path:
+    """Each optional effect against the clean rig, same experiment and same random draws."""
+    from washlab.rigs.virtual import benches
+    from washlab.rigs.virtual.effects import EFFECTS
+    from washlab.rigs.virtual.truth import FootTruth, StrutTruth
+
+    fig, axes = plt.subplots(2, 3, figsize=(13, 7.5))
+    for ax, (name, rig, freq, amp, params) in zip(axes.ravel(), EFFECT_CASES):
+        spec = EFFECTS[name]
+        obj = spec.build(spec.resolve(params, "figure"))
+        with_fx = {"friction": [obj]} if spec.hook == "friction" else {spec.hook: obj}
+        for hooks, style, label in (({}, "k-", "clean"), (with_fx, "r-", name)):
+            rng = np.random.default_rng(1)
+            if rig == "strut":
+                run = benches.run_strut(truth=StrutTruth(), frequency=freq, amplitude=amp,
+                                        steady_periods=12, ramp_periods=1, hold=0.05,
+                                        specimen="s", hooks=hooks, rng=rng)
+            else:
+                run = benches.run_foot(truth=FootTruth(), frequency=freq, amplitude=amp,
+                                       preload=180.0, steady_periods=12, ramp_periods=1,
+                                       preload_time=0.05, hold=0.02, specimen="f",
+                                       hooks=hooks, rng=rng)
+            x = units.to_si(run.channels[0].values, run.channels[0].unit)
+            f = run.channels[1].values
+            rate = run.channels[0].rate
+            sch = run.schedule
+            if name == "warmup":     # the drift itself: first and last steady periods
+                t = np.arange(x.size) / rate
+                for k, alpha in ((0, 1.0), (11, 0.5)):
+                    w = (t >= sch["steady_start"] + k / freq) & (t < sch["steady_start"] + (k + 1) / freq)
+                    ax.plot(x[w] * 1e3, f[w], style, lw=1, alpha=alpha,
+                            label=f"{label}, period {k + 1}")
+                continue
+            _, _, xa, fa = phase_average(x, f, rate, freq, sch["steady_start"], sch["steady_end"])
+            ax.plot(xa * 1e3, fa, style, lw=1.2, label=label)
+        ax.set_title(f"{name}: {rig}, {freq:g} Hz, {amp * 1e3:g} mm", fontsize=9)
+        ax.set_xlabel("displacement [mm]")
+        ax.set_ylabel("force [N]")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.suptitle("Optional effects of the virtual lab (red) against the clean rig (black)")
+    fig.tight_layout()
+    return _save(fig, out)
+
+
 def _most_common(values):
     vals, counts = np.unique(np.round(values, 9), return_counts=True)
     return float(vals[np.argmax(counts)])

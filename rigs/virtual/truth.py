@@ -38,11 +38,12 @@ class FrictionModifier(Protocol):
 
     def reset(self, n_elements: int) -> None: ...
 
-    def friction_scale(self, stuck: np.ndarray, slip: np.ndarray) -> np.ndarray | float:
+    def friction_scale(self, stuck: np.ndarray, slip: np.ndarray, dx: float) -> np.ndarray | float:
         """Factor on each element's slip force for the coming sample.
 
         stuck: elements that did not slip in the last sample; slip: |slider motion| (m)
-        of each element in the last sample."""
+        of each element in the last sample; dx: the imposed displacement's step (m) into
+        the coming sample."""
         ...
 
     def viscous_scale(self) -> float: ...
@@ -84,10 +85,12 @@ def masing(x: np.ndarray, *, stiffness: np.ndarray, slip_force: np.ndarray,
     stuck = np.ones(k.size, dtype=bool)
     slip = np.zeros(k.size)
     out = np.empty(x.size)
+    previous = x[0]
     for i, xi in enumerate(x):
         limit = f_slip
         for mod in modifiers:
-            limit = limit * mod.friction_scale(stuck, slip)
+            limit = limit * mod.friction_scale(stuck, slip, xi - previous)
+        previous = xi
         trial = k * (xi - slider)
         over = np.abs(trial) > limit
         new_slider = np.where(over, xi - np.sign(trial) * limit / k, slider)
@@ -142,6 +145,11 @@ class StrutTruth:
         viscous = self.viscous_force(v)
         if not modifiers:
             return masing(z, stiffness=k, slip_force=f_slip) + viscous
+        for mod in modifiers:       # effects that bring friction elements of their own
+            extra = getattr(mod, "elements", None)
+            if extra is not None:
+                k_x, f_x = extra()
+                k, f_slip = np.concatenate([k, k_x]), np.concatenate([f_slip, f_x])
         return masing(z, stiffness=k, slip_force=f_slip, modifiers=modifiers, velocity=v,
                       viscous=viscous, dt=dt)
 

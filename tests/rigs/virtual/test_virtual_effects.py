@@ -103,11 +103,15 @@ def test_breakaway_overshoots_after_reversal_only():
     exc = Periodic(3.0, 5e-3, 4, 1, 1)
     k = exc.sample(RATES["strut"])
     clean = s.damper_force(k.x, k.v, k.dt)
-    h = hooks("breakaway", breakaway={"excess": 1.0, "slip_distance": 1e-4})
+    h = hooks("breakaway", breakaway={"peak_force": 10.0, "slip_distance": 1e-3})
     sticky = s.damper_force(k.x, k.v, k.dt, tuple(h["friction"]))
     d = sticky - clean
     steady = slice(len(d) // 3, 2 * len(d) // 3)
-    assert np.max(np.abs(d[steady])) > 0.15 * s.friction_force
+    assert np.max(np.abs(d[steady])) > 0.9 * 10.0
+    # the excess acts in the direction of the new motion, just after each reversal
+    moving = np.abs(k.v[steady]) > 0
+    assert np.all(np.sign(d[steady][moving & (np.abs(d[steady]) > 1.0)])
+                  == np.sign(k.v[steady][moving & (np.abs(d[steady]) > 1.0)]))
     # far from the reversals (mid-stroke, full speed) the excess has decayed
     mid = np.abs(k.x) < 0.5e-3
     assert np.max(np.abs(d[steady][mid[steady]])) < 0.02 * s.friction_force
