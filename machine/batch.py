@@ -32,17 +32,33 @@ def _mv(M, x):
 
 
 class LawGroup:
-    """Elements that share one stateless law, evaluated in one vectorised call."""
+    """Elements that share one stateless law, evaluated in one vectorised call.
+
+    A law with a jump at zero velocity (Coulomb, Bingham: sgn(v)) has no Newton solution
+    while the damper sticks, so such a group is evaluated at the velocity of the last
+    accepted step (`explicit`): first order in the step, but it always converges."""
 
     def __init__(self, law, index, params: list[dict], takes_z: bool):
         self.law = law
         self.index = np.asarray(index)
         self.params = {k: np.array([p[k] for p in params]) for k in params[0]}
         self.takes_z = takes_z
+        self.explicit = (not takes_z) and _jumps_at_zero(law, self.params)
 
-    def __call__(self, z, v):
+    def __call__(self, z, v, v_committed=None):
         zi, vi = z[self.index], v[self.index]
+        if self.explicit and v_committed is not None:
+            vi = v_committed[self.index]
         return self.law(zi, vi, **self.params) if self.takes_z else self.law(vi, **self.params)
+
+
+def _jumps_at_zero(law, params) -> bool:
+    eps = 1e-9
+    n = len(next(iter(params.values())))
+    up = np.asarray(law(np.full(n, eps), **params), float)
+    down = np.asarray(law(np.full(n, -eps), **params), float)
+    scale = np.abs(np.asarray(law(np.full(n, 0.1), **params), float)) + 1e-12
+    return bool(np.any(np.abs(up - down) > 1e-3 * scale))
 
 
 def group_elements(elements) -> tuple[list[LawGroup], list[tuple[int, object]]]:
@@ -111,6 +127,7 @@ class ForceBatch:
         self._value = None
         self.last = {}
         self.log = None        # a list: commit() appends (t, foot forces) for the outputs
+        self.v_committed = np.zeros(len(self.struts))
 
     # -- kinematics
     def _node(self, node, accelerations=False):
@@ -209,8 +226,9 @@ class ForceBatch:
 
     def damper_forces(self, t, z, v):
         F = np.zeros(len(z))
+        v_c = None if self.machine.static else self.v_committed
         for g in self.damper_groups:
-            F[g.index] = g(z, v)
+            F[g.index] = g(z, v, v_c)
         for i, e in self.damper_stateful:
             F[i] = e(t, z[i], v[i])
         return F
@@ -233,6 +251,7 @@ class ForceBatch:
             e.commit(t, last["strut_z"][i], last["strut_v"][i])
         for i, e in self.foot_stateful:
             e.commit(t, last["foot_z"][i], last["foot_v"][i])
+        self.v_committed = np.array(last["strut_v"], float)
         self.update_tangents(t)
         self._key = None
 
@@ -244,8 +263,11 @@ class ForceBatch:
         if not last:
             self.evaluate(t)
             last = self.last
+        explicit = {int(i) for g in self.damper_groups if g.explicit for i in g.index}
         for i, s in enumerate(self.struts):
             k, c = s.damper.tangent(t, last["strut_z"][i], last["strut_v"][i], h)
+            if i in explicit:
+                c = 0.0              # evaluated at the last step's velocity: no slope in the step
             k += self.k_spring[i]
             if abs(k - self.K_strut[i]) > threshold * self.K_strut[i] \
                     or abs(c - self.D_strut[i]) > threshold * self.D_strut[i]:
@@ -271,4 +293,5 @@ class ForceBatch:
             e.reset(t, self.last["strut_z"][i])
         for i, e in self.foot_stateful:
             e.reset(t, self.last["foot_z"][i])
+        self.v_committed = np.array(self.last["strut_v"], float)
         self._key = None

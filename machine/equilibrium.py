@@ -24,8 +24,6 @@ def static_settings():
     s.staticSolver.verboseMode = 0
     s.staticSolver.adaptiveStep = True
     s.linearSolverType = exu.LinearSolverType.EigenSparse
-    s.displayComputationTime = False
-    s.displayStatistics = False
     return s
 
 

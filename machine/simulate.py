@@ -58,8 +58,6 @@ def dynamic_settings(end_time: float, options: SolverOptions, output_period: flo
     s.linearSolverType = exu.LinearSolverType.EigenSparse
     s.solutionSettings.writeSolutionToFile = False
     s.solutionSettings.sensorsWritePeriod = output_period
-    s.displayComputationTime = False
-    s.displayStatistics = False
     return s
 
 

@@ -1,0 +1,58 @@
+"""Assembly of the paper's machine: degrees of freedom and static equilibrium."""
+import numpy as np
+import pytest
+
+from washlab.machine.assembly import assemble, degrees_of_freedom
+from washlab.machine.equilibrium import solve_equilibrium
+from washlab.machine.errors import MachineInputError
+
+from machine_helpers import paper_spec, with_dampers
+
+
+@pytest.fixture(scope="module")
+def spec():
+    return paper_spec()
+
+
+@pytest.mark.parametrize("formulation", ["fast", "full"])
+def test_twelve_mechanical_degrees_of_freedom(spec, formulation):
+    # Section 3.2: 13 rigid bodies, constraints removing 66 DOF -> 12; plus the Maxwell
+    # state of each foot (Eq. 14)
+    dof = degrees_of_freedom(assemble(spec, formulation=formulation))
+    assert dof["mechanical"] == 12
+    assert dof["redundant_constraints"] == 0
+    assert dof["internal_states"] == 4
+
+
+@pytest.mark.parametrize("model, extra", [("bouc_wen", 4), ("iwan", 20), ("haversine", 0)])
+def test_internal_states_of_stateful_dampers_are_counted(spec, model, extra):
+    dof = degrees_of_freedom(assemble(with_dampers(spec, model)))
+    assert dof["mechanical"] == 12
+    assert dof["internal_states"] == 4 + extra
+
+
+def test_equilibrium_close_to_table4_and_feet_carry_the_weight(spec):
+    machine = assemble(spec)
+    report = solve_equilibrium(machine)
+    # the preloads (strut spring offset, foot compression) put the equilibrium at Table 4
+    assert report["max_translation_mm"] < 1.0
+    assert report["max_rotation_deg"] < 0.5
+    total = sum(b.mass for b in spec.bodies.values())
+    g = float(np.linalg.norm(spec.assumption("gravity")))
+    assert sum(report["foot_forces_N"].values()) == pytest.approx(total * g, rel=1e-6)
+    # the front feet carry more: the centre of mass is in front of the feet's centre
+    f = report["foot_forces_N"]
+    assert f["LF"] > f["LB"] and f["RF"] > f["RB"]
+
+
+def test_fast_and_full_formulations_share_the_equilibrium(spec):
+    a = solve_equilibrium(assemble(spec, formulation="fast"))
+    b = solve_equilibrium(assemble(spec, formulation="full"))
+    for s in a["foot_forces_N"]:
+        assert a["foot_forces_N"][s] == pytest.approx(b["foot_forces_N"][s], rel=1e-6)
+    assert a["bodies"]["housing"]["dx_mm"] == pytest.approx(b["bodies"]["housing"]["dx_mm"], abs=1e-4)
+
+
+def test_unknown_formulation_is_refused(spec):
+    with pytest.raises(MachineInputError, match="formulation"):
+        assemble(spec, formulation="adams")
