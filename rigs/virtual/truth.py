@@ -82,9 +82,16 @@ def masing(x: np.ndarray, *, stiffness: np.ndarray, slip_force: np.ndarray,
     for mod in modifiers:
         mod.reset(k.size)
     slider = np.full(k.size, x[0])
+    out = np.empty(x.size)
+    if not modifiers and viscous is None:
+        # the plain law: a slipping element's slider sits where its force is the limit
+        for i, xi in enumerate(x.tolist()):
+            f = np.clip(k * (xi - slider), -f_slip, f_slip)
+            slider = xi - f / k
+            out[i] = f.sum()
+        return out
     stuck = np.ones(k.size, dtype=bool)
     slip = np.zeros(k.size)
-    out = np.empty(x.size)
     previous = x[0]
     for i, xi in enumerate(x):
         limit = f_slip

@@ -7,6 +7,7 @@ periods. A control shows the fitter is not the reason: the fitted library model'
 output, fitted again from the default start, comes back to (almost) zero error.
 """
 import numpy as np
+import pytest
 
 from washlab.components.assembly import CycleData
 from washlab.components.fitting import FitOptions, fit_model
@@ -15,6 +16,8 @@ from washlab.rigs.virtual.benches import SENSORS
 from washlab.rigs.virtual.truth import DEG, FootTruth, StrutTruth, bushing_truth
 
 PERIODS = 30                     # steady periods of the default campaign
+# lmfit's covariance of an exact (zero-residual) control fit can be singular
+pytestmark = pytest.mark.filterwarnings("ignore:invalid value encountered in sqrt")
 OPTIONS = FitOptions(loo=False)
 
 
