@@ -23,6 +23,7 @@ The raw lmfit results are kept on the returned `ModelFit`.
 from __future__ import annotations
 
 import tomllib
+import warnings
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -313,7 +314,11 @@ def polish(problem: Problem, values: Mapping[str, float], max_nfev: int):
         return ((r[1:] - r[0]) / np.array(steps)[:, None]).T
 
     mini = lmfit.Minimizer(fcn, params)
-    res = mini.minimize(method="least_squares", jac=jac, x_scale="jac", max_nfev=max_nfev)
+    # a nearly singular curvature (e.g. traded Iwan elements) makes lmfit take the square
+    # root of a negative variance; those standard errors come out NaN and are reported null
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.filterwarnings("ignore", "invalid value encountered in sqrt", RuntimeWarning)
+        res = mini.minimize(method="least_squares", jac=jac, x_scale="jac", max_nfev=max_nfev)
     return res, {n: float(res.params[n].value) for n in problem.values}
 
 

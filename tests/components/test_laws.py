@@ -160,3 +160,22 @@ def test_maxwell_exact_update_matches_the_state_derivative():
                     np.array([2.7e-4]), rtol=1e-12, atol=1e-15)
     u_exact = law.exact_update(np.array([2.7e-4]), z0, z1, dt, p)
     assert u_exact[0] == pytest.approx(sol.y[0, -1], rel=1e-9)
+
+
+def test_maxwell_periodic_state_repeats_through_the_step_interface():
+    """The closed-form periodic state: one more period of exact steps returns to it."""
+    p = _maxwell_params()
+    law = MaxwellFoot()
+    f_hz = 80.0
+    dt = 1 / (f_hz * N)
+    z = 2.8e-4 + 1e-4 * np.sin(2 * np.pi * PHASE) + 2e-5 * np.sin(6 * np.pi * PHASE)
+    v = np.gradient(z, dt)
+    F = law.periodic_force(z, v, dt, **p)
+    # recover u at the first sample from the periodic force, then step one period
+    elastic0 = z[0] * foot_stiffness(z[0], k0=p["k0"], k1=p["k1"], k2=p["k2"], k3=p["k3"])
+    u = np.array([z[0] - (F[0] - elastic0 - p["c0"] * v[0]) / p["k4"]])
+    forces = []
+    for i in range(N):
+        forces.append(law.force(u, z[i], v[i], p))
+        u = law.exact_update(u, z[i], z[(i + 1) % N], dt, p)
+    assert np.allclose(forces, F, rtol=0, atol=1e-9 * np.ptp(F))
