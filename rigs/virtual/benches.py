@@ -1,4 +1,5 @@
-"""The three virtual test benches: foot rig, strut rig, bushing static rig.
+"""The virtual test benches: foot rig, strut rig, bushing static rig, and the machine
+rig's sensor side (`run_machine`, for the truth machine of the validation issue).
 
 Each bench runs one experiment kinematically (the excitation imposes the displacement,
 the truth model answers with a force), applies the switched-on effects at their hooks and
@@ -18,7 +19,7 @@ import numpy as np
 
 from washlab.rigs.virtual.effects import Backlash, Crosstalk, FixtureResonance, Inertia
 from washlab.rigs.virtual.excitation import Kinematics, Periodic, Sweep
-from washlab.rigs.virtual.sensors import RATES, Sensor
+from washlab.rigs.virtual.sensors import RATES, Sensor, Tachometer
 from washlab.rigs.virtual.truth import DEG, BushingTruth, FootTruth, StrutTruth
 from washlab.rigs.virtual.writers import RawChannel
 
@@ -196,6 +197,39 @@ def run_bushing(*, truth: BushingTruth, bushing_type: str, axis: str, amplitude:
     }
     conditions = {"bushing_type": bushing_type, "bushing_axis": axis, "specimen": specimen}
     return BenchRun(channels, props, conditions, kin.schedule, realised)
+
+
+def run_machine(*, signals: dict[str, np.ndarray], drum_angle: np.ndarray, rate: float,
+                scenario: str, unbalance_mass: float, unbalance_position: tuple[float, float, float],
+                specimen: str, rng: np.random.Generator,
+                tachometer: Tachometer | None = None) -> BenchRun:
+    """The machine rig's raw channels for true SI signals of one spin run.
+
+    signals: canonical machine signals (rigs/signals.py, e.g. from the truth machine's
+    simulation), each sampled at `rate`; drum_angle (rad) drives the tachometer;
+    unbalance_position (m, global axes at rest). Optional signals may be left out."""
+    tacho = tachometer or Tachometer()
+    unknown = sorted(set(signals) - set(SENSORS["machine"]))
+    if unknown:
+        raise KeyError(f"no machine-rig sensor for {', '.join(unknown)}; the rig measures "
+                       f"{', '.join(SENSORS['machine'])}")
+    ordered = {name: signals[name] for name in SENSORS["machine"] if name in signals}
+    channels, realised = _measure("machine", ordered, rate, rng)
+    pulses, drawn = tacho.measure(drum_angle, rate, rng)
+    channels.append(RawChannel(tacho.channel, pulses, tacho.unit, rate))
+    realised["tacho"] = drawn
+    ux, uy, uz = unbalance_position
+    props = {
+        "Scenario": scenario, "Specimen": specimen,
+        "Unbalance_Mass": float(unbalance_mass),
+        "Unbalance_X": float(ux * 1e3), "Unbalance_Y": float(uy * 1e3),
+        "Unbalance_Z": float(uz * 1e3),
+        "Tacho_Pulses_Per_Rev": int(tacho.pulses_per_rev),
+    }
+    conditions = {"scenario": scenario, "specimen": specimen, "unbalance_mass": unbalance_mass,
+                  "unbalance_x": ux, "unbalance_y": uy, "unbalance_z": uz,
+                  "tacho_pulses_per_rev": tacho.pulses_per_rev}
+    return BenchRun(channels, props, conditions, {}, realised)
 
 
 def _profile(exc: Periodic) -> dict:

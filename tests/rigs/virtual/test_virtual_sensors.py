@@ -1,4 +1,6 @@
 """Sensor chains and the tachometer pulse train."""
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -82,3 +84,35 @@ def test_every_sensor_chain_writes_what_its_channel_map_reads():
         assert set(RIGS[rig].required) <= set(chains) | {"tacho"}
     tacho_map = tomllib.loads((maps / "machine.toml").read_text())["signals"]["tacho"]
     assert (tacho.channel, tacho.unit) == (tacho_map["channel"], tacho_map["unit"])
+
+
+def test_machine_rig_raw_file_ingests_with_its_map(tmp_path):
+    # the sensor and writer side of the virtual machine rig: a steady spin at 600 rpm
+    from washlab.rigs.archive import read_recording
+    from washlab.rigs.ingest import run_ingest
+    from washlab.rigs.virtual.benches import GROUP, run_machine
+    from washlab.rigs.virtual.writers import write_tdms
+
+    maps = Path(__file__).resolve().parents[3] / "data" / "maps"
+    rate = RATES["machine"]
+    t = np.arange(int(2.0 * rate)) / rate
+    omega = 2 * np.pi * 10.0
+    true = {f"force_{c}": 180.0 + 20.0 * np.sin(omega * t + k) for k, c in enumerate(("LF", "LB", "RF", "RB"))}
+    true.update({f"acc_{ch}": 0.5 * np.sin(omega * t) for ch in ("a1z", "a2y", "a3x", "a3y", "a3z")})
+    true.update({f"disp_{ax}": 2e-3 * np.cos(omega * t) for ax in "xyz"})
+    true["motor_speed"] = np.full(t.size, omega)
+    run = run_machine(signals=true, drum_angle=omega * t, rate=rate, scenario="steady 600 rpm",
+                      unbalance_mass=0.3, unbalance_position=(0.0, -0.167, 0.215),
+                      specimen="machine M-1", rng=np.random.default_rng(2))
+    path = write_tdms(tmp_path / "raw" / "spin.tdms", group=GROUP, channels=run.channels,
+                      file_properties=run.properties, start_time=np.datetime64("2026-06-01T10:00"))
+    out = run_ingest([path], "machine", maps / "machine.toml", tmp_path / "mcap")
+    assert not out["failed"], out["failed"]
+    got = out["ingested"][0]["conditions"]
+    assert got["unbalance_y"] == pytest.approx(-0.167) and got["tacho_pulses_per_rev"] == 24
+    rec = read_recording(out["ingested"][0]["output"])
+    assert rec["force_RF"].values.mean() == pytest.approx(180.0, abs=1.5)
+    assert np.ptp(rec["disp_z"].values) == pytest.approx(4e-3, rel=0.05)
+    times = pulse_times(rec["tacho"].values, rate)
+    _, w = speed_from_pulses(times, pulses_per_rev=24)
+    assert np.median(w) == pytest.approx(omega, rel=1e-3)
