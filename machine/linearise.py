@@ -69,7 +69,9 @@ def linearise(spec, *, damping: bool = False, direction=(0.0, -1.0, 0.0)) -> Lin
     B = _angular_velocity_map(machine, "tub")
     # gyroscopic matrix per rad/s of drum speed, in the full coordinates, then projected
     H1 = angular_momentum_per_speed(spec, direction)
-    e = np.asarray(direction, float) / np.linalg.norm(direction)
+    # the spin axis is fixed in the tub: at the equilibrium it is turned with the tub
+    A_tub = np.asarray(mbs.GetNodeOutput(machine.nodes["tub"], exu.OutputVariableType.RotationMatrix)).reshape(3, 3)
+    e = A_tub @ (np.asarray(direction, float) / np.linalg.norm(direction))
     Gfull = np.zeros((n_full, n_full))
     rot = slice(i_tub + 3, i_tub + 6)
     Gfull[rot, rot] = gyroscopic_matrix(H1, e, B)
