@@ -235,9 +235,13 @@ def generate(campaign: str | Path, out_dir: str | Path, *, truth_path: str | Pat
         for mod in hooks.get("friction", ()):
             if hasattr(mod, "rest"):
                 mod.rest(cmp.gap)
-        path = write_tdms(out_dir / rig / f"{name}.tdms", group=benches.GROUP,
-                          channels=run.channels, start_time=clock[rig],
-                          file_properties={"name": name, **run.properties})
+        target = out_dir / rig / f"{name}.tdms"
+        try:
+            path = write_tdms(target, group=benches.GROUP, channels=run.channels,
+                              start_time=clock[rig],
+                              file_properties={"name": name, **run.properties})
+        except OSError as exc:
+            raise RecordingError(target, f"cannot write the raw file: {exc.strerror or exc}") from None
         digest = hashlib.sha256(path.read_bytes()).hexdigest()
         total_bytes += path.stat().st_size
         recordings.append({
@@ -256,7 +260,10 @@ def generate(campaign: str | Path, out_dir: str | Path, *, truth_path: str | Pat
         "rates": {rig: RATES[rig] for rig in RIG_ORDER if rig in cmp.raw},
         "recordings": recordings,
     }
-    _write_json(truth_path, manifest)
+    try:
+        _write_json(truth_path, manifest)
+    except OSError as exc:
+        raise RecordingError(truth_path, f"cannot write the truth manifest: {exc.strerror or exc}") from None
     counts = {rig: sum(r["rig"] == rig for r in recordings) for rig in RIG_ORDER}
     return {"campaign": cmp.name, "seed": cmp.seed, "out": str(out_dir),
             "truth": str(truth_path), "recordings": counts, "files": len(recordings),

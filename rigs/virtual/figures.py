@@ -138,6 +138,9 @@ def loop_figures(raw_dir: Path, manifest_path: Path, out_dir: Path) -> list[Path
         rigs = {r["rig"] for r in manifest["recordings"]}
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise RecordingError(manifest_path, f"not a truth manifest of the virtual lab: {exc}") from None
+    missing = [r["file"] for r in manifest["recordings"] if not (Path(raw_dir) / r["file"]).is_file()]
+    if missing:
+        raise RecordingError(raw_dir, f"raw file(s) of the manifest not found: {', '.join(missing[:3])}")
     written = []
     if "strut" in rigs:
         written.append(strut_figure(raw_dir, manifest_path, Path(out_dir) / "strut_loop.png"))

@@ -91,3 +91,14 @@ def test_lab_figures_draws_the_loops(tmp_path):
     res = runner.invoke(main, ["lab", "figures", "--raw", str(tmp_path / "raw"), "--truth",
                                str(tmp_path / "junk.json"), "--out", str(tmp_path / "fig")])
     assert res.exit_code == 2 and "junk.json" in res.output
+
+
+def test_lab_generate_into_an_unwritable_place_exits_2(tmp_path):
+    camp = tmp_path / "cli.toml"
+    camp.write_text(CAMPAIGN)
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    res = CliRunner().invoke(main, ["lab", "generate", str(camp), "--out", str(blocker / "x"),
+                                    "--quiet"])
+    assert res.exit_code == 2, res.output
+    assert "cannot write" in res.output
