@@ -28,6 +28,7 @@ from tqdm import tqdm
 from washlab.rigs.errors import RecordingError
 from washlab.rigs.virtual import benches
 from washlab.rigs.virtual.effects import EFFECTS, effect
+from washlab.rigs.virtual.excitation import Periodic, Sweep
 from washlab.rigs.virtual.sensors import RATES
 from washlab.rigs.virtual.truth import DEG, FootTruth, StrutTruth, bushing_truth
 from washlab.rigs.virtual.writers import write_tdms
@@ -179,35 +180,40 @@ def _truth_model(cmp: Campaign, rig: str, i: int, exp: dict):
         raise RecordingError(cmp.path, f"[{rig}.truth]: {exc}") from None
 
 
-def _run(cmp: Campaign, rig: str, i: int, exp: dict, truth, hooks: dict,
-         rng) -> tuple[str, benches.BenchRun]:
+def _plan(cmp: Campaign, rig: str, i: int, exp: dict) -> tuple[str, Any, dict]:
+    """(file name, bench function, its arguments) of one experiment, all checked: the
+    truth model and the excitation are built here, so a bad value fails before any write."""
+    truth = _truth_model(cmp, rig, i, exp)
     cfg = cmp.raw[rig]
     specimen = str(cfg.get("specimen", f"{rig}-1"))
-    if rig == "strut":
+    where = f"[{rig}] experiment #{i + 1}"
+    try:
+        if rig == "bushing":
+            args = dict(truth=truth, bushing_type=str(exp["type"]), axis=str(exp["axis"]),
+                        amplitude=float(exp["amplitude_deg"]) * DEG,
+                        sweep_rate=float(cfg.get("sweep_rate_deg_s", 2.0)) * DEG,
+                        cycles=int(cfg.get("cycles", 3)), hold=float(cfg.get("hold", 1.0)),
+                        specimen=f"{specimen}-{exp['type']}")
+            Sweep(args["amplitude"], args["sweep_rate"], args["cycles"], args["hold"])
+            name = f"bushing_{i + 1:02d}_{exp['type']}_{str(exp['axis']).rstrip(chr(39))}"
+            return name, benches.run_bushing, args
         f, a = float(exp["frequency_hz"]), float(exp["amplitude_mm"]) * 1e-3
-        run = benches.run_strut(
-            truth=truth, frequency=f, amplitude=a,
-            steady_periods=int(exp.get("steady_periods", cfg.get("steady_periods", 30))),
-            ramp_periods=int(cfg.get("ramp_periods", 3)), hold=float(cfg.get("hold", 0.25)),
-            specimen=specimen, hooks=hooks, rng=rng)
-        return f"strut_{i + 1:02d}_{a * 1e3:g}mm_{f:g}Hz", run
-    if rig == "foot":
-        f, a = float(exp["frequency_hz"]), float(exp["amplitude_mm"]) * 1e-3
-        run = benches.run_foot(
-            truth=truth, frequency=f, amplitude=a,
-            preload=float(exp.get("preload", cfg.get("preload", 180.0))),
-            steady_periods=int(exp.get("steady_periods", cfg.get("steady_periods", 30))),
-            ramp_periods=int(cfg.get("ramp_periods", 3)),
-            preload_time=float(cfg.get("preload_time", 0.5)), hold=float(cfg.get("hold", 0.2)),
-            specimen=specimen, hooks=hooks, rng=rng)
-        return f"foot_{i + 1:02d}_{a * 1e3:g}mm_{f:g}Hz", run
-    run = benches.run_bushing(
-        truth=truth, bushing_type=str(exp["type"]), axis=str(exp["axis"]),
-        amplitude=float(exp["amplitude_deg"]) * DEG,
-        sweep_rate=float(cfg.get("sweep_rate_deg_s", 2.0)) * DEG,
-        cycles=int(cfg.get("cycles", 3)), hold=float(cfg.get("hold", 1.0)),
-        specimen=f"{specimen}-{exp['type']}", hooks=hooks, rng=rng)
-    return f"bushing_{i + 1:02d}_{exp['type']}_{str(exp['axis']).rstrip(chr(39))}", run
+        args = dict(truth=truth, frequency=f, amplitude=a, specimen=specimen,
+                    steady_periods=int(exp.get("steady_periods", cfg.get("steady_periods", 30))),
+                    ramp_periods=int(cfg.get("ramp_periods", 3)),
+                    hold=float(cfg.get("hold", 0.25 if rig == "strut" else 0.2)))
+        if rig == "foot":
+            args.update(preload=float(exp.get("preload", cfg.get("preload", 180.0))),
+                        preload_time=float(cfg.get("preload_time", 0.5)))
+            if not args["preload"] > 0 or args["preload_time"] < 0:
+                raise ValueError("the preload must be positive and preload_time >= 0")
+        if args["ramp_periods"] < 0 or args["hold"] < 0:
+            raise ValueError("ramp_periods and hold must not be negative")
+        Periodic(f, a, args["steady_periods"], args["ramp_periods"], args["ramp_periods"])
+    except (TypeError, ValueError) as exc:
+        raise RecordingError(cmp.path, f"{where}: {exc}") from None
+    bench = benches.run_strut if rig == "strut" else benches.run_foot
+    return f"{rig}_{i + 1:02d}_{a * 1e3:g}mm_{f:g}Hz", bench, args
 
 
 def generate(campaign: str | Path, out_dir: str | Path, *, truth_path: str | Path | None = None,
@@ -221,17 +227,16 @@ def generate(campaign: str | Path, out_dir: str | Path, *, truth_path: str | Pat
     active = _effects(cmp)
     todo = [(rig, i, exp) for rig in RIG_ORDER if rig in cmp.raw
             for i, exp in enumerate(cmp.raw[rig]["experiments"])]
-    # validate everything before writing anything
-    truths = [_truth_model(cmp, rig, i, exp) for rig, i, exp in todo]
+    plans = [_plan(cmp, rig, i, exp) for rig, i, exp in todo]   # all checked before any write
     recordings, clock = [], {rig: cmp.start_time for rig in RIG_ORDER}
     truth_models: dict[str, Any] = {}
     total_bytes = 0
     hooks_of: dict[str, dict] = {}     # one set per rig: a warm damper stays warm
-    for (rig, i, exp), truth in tqdm(list(zip(todo, truths)), desc=f"lab {cmp.name}",
-                                     unit="rec", disable=not progress, file=None):
+    for (rig, i, exp), (name, bench, args) in tqdm(list(zip(todo, plans)), desc=f"lab {cmp.name}",
+                                                   unit="rec", disable=not progress, file=None):
         rng = np.random.default_rng([cmp.seed, RIG_ORDER.index(rig), i])
         hooks = hooks_of.setdefault(rig, _hooks(active, rig))
-        name, run = _run(cmp, rig, i, exp, truth, hooks, rng)
+        run = bench(**args, hooks=hooks, rng=rng)
         for mod in hooks.get("friction", ()):
             if hasattr(mod, "rest"):
                 mod.rest(cmp.gap)
@@ -251,7 +256,7 @@ def generate(campaign: str | Path, out_dir: str | Path, *, truth_path: str | Pat
             "effects": [e["name"] for e in active if rig in e["rigs"]]})
         duration = run.channels[0].values.size / run.channels[0].rate
         clock[rig] = clock[rig] + np.timedelta64(int(round((duration + cmp.gap) * 1e6)), "us")
-        truth_models.setdefault(rig, {})[name if rig == "bushing" else "specimen"] = truth.manifest()
+        truth_models.setdefault(rig, {})[name if rig == "bushing" else "specimen"] = args["truth"].manifest()
     manifest = {
         "campaign": cmp.name, "campaign_sha256": cmp.sha256, "seed": cmp.seed,
         "washlab_version": _version(), "truth_models": truth_models, "effects": active,

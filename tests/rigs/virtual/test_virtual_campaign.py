@@ -102,6 +102,10 @@ def test_raw_files_do_not_reveal_effects_or_truth(tmp_path):
     (lambda t: t.replace("hold = 0.05\n", "hold = 0.05\ntruth = { friction = 3.0 }\n", 1),
      "unknown parameter"),
     (lambda t: t.replace("[strut]", "[strut"), "not a valid TOML"),
+    (lambda t: t.replace("steady_periods = 5\nramp_periods = 1\nhold = 0.05",
+                         "steady_periods = 0\nramp_periods = 1\nhold = 0.05"), "steady period"),
+    (lambda t: t.replace("preload = 180.0", "preload = -5.0"), "preload must be positive"),
+    (lambda t: t.replace("cycles = 2", "cycles = 0"), "at least one cycle"),
 ])
 def test_bad_campaigns_are_refused_and_write_nothing(tmp_path, edit, message):
     camp = tiny_campaign(tmp_path)
