@@ -73,6 +73,7 @@ def test_every_damper_model_assembles_and_runs(spec, model):
     assert 1e-6 < disp < 0.02
 
 
+@pytest.mark.slow
 def test_fast_formulation_agrees_with_full(spec):
     # the same short spin-up with the drum and motor rotor as spinning bodies (full) and as
     # exact loads (fast); small step so that the full formulation's rotor (11x) is resolved
