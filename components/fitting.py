@@ -93,6 +93,13 @@ class Problem:
         if not cycles:
             raise ModelInputError(f"component '{component.name}': no cycles to fit")
         self.component, self.spec, self.cycles = component, spec, list(cycles)
+        if spec.extra.get("inputs") == "axis":
+            for c in self.cycles:
+                axis = str(c.conditions.get("bushing_axis", "")).strip().lower().rstrip("'")
+                if axis not in ("x", "y"):
+                    raise ModelInputError(f"cycle '{c.name}': condition bushing_axis must be "
+                                          f"x' or y' for a bushing fit, got "
+                                          f"{c.conditions.get('bushing_axis')!r}")
         self.groups = make_groups(self.cycles)
         rows: list[tuple[str, str, Param]] = [("model", p.name, p) for p in spec.params]
         for cspec in component.companion_specs():

@@ -70,6 +70,15 @@ def test_a_parameter_without_support_is_held_with_a_note():
     assert fit.stderr["K_y"] is None
 
 
+def test_bushing_cycles_must_say_their_axis():
+    truth = dict(published("table_7", "bushing_lower").params)
+    cycles = synthetic_cycles("bushing", "bushing", truth, BUSHING_CAMPAIGN[:1], seed=1,
+                              conditions=[{"bushing_axis": "x'"}])
+    del cycles[0].conditions["bushing_axis"]
+    with pytest.raises(ModelInputError, match="exp01.*bushing_axis"):
+        fit_model("bushing", "bushing", cycles)
+
+
 def test_bad_input_is_refused_with_a_clear_message():
     _, cycles = _strut()
     with pytest.raises(ModelInputError, match="valid models"):
