@@ -80,13 +80,21 @@ class BenchRun:
 
 
 def _measure(rig: str, true: dict[str, np.ndarray], rate: float,
-             rng: np.random.Generator) -> tuple[list[RawChannel], dict]:
+             rng: np.random.Generator, hooks: dict | None = None) -> tuple[list[RawChannel], dict]:
     channels, realised = [], {}
+    glitches = (hooks or {}).get("sensor")
     for signal, values in true.items():
         sensor = SENSORS[rig][signal]
         raw, drawn = sensor.measure(values, rate, rng)
         channels.append(RawChannel(sensor.channel, raw, sensor.unit, rate))
         realised[signal] = drawn
+    if glitches is not None:        # drawn after the sensors: the clean draws stay the same
+        signal = "torque" if rig == "bushing" else "force"
+        k = list(true).index(signal)
+        sensor = SENSORS[rig][signal]
+        raw, where = glitches.apply(channels[k].values, sensor, rate, rng)
+        channels[k] = RawChannel(sensor.channel, raw, sensor.unit, rate)
+        realised[signal]["glitch_samples"] = where
     return channels, realised
 
 
@@ -127,7 +135,7 @@ def run_strut(*, truth: StrutTruth, frequency: float, amplitude: float, steady_p
     if inertia is not None:
         force = inertia.load_cell(force, kin.a)
     force = _crosstalk("strut", hooks, force, kin.x, "force", "displacement")
-    channels, realised = _measure("strut", {"displacement": kin.x, "force": force}, rate, rng)
+    channels, realised = _measure("strut", {"displacement": kin.x, "force": force}, rate, rng, hooks)
     for mod in mods:
         if hasattr(mod, "temperature"):
             realised["damper_temperature_K"] = {"start": float(mod.start_temperature),
@@ -160,7 +168,7 @@ def run_foot(*, truth: FootTruth, frequency: float, amplitude: float, preload: f
     else:
         force = truth.force(kin.x, kin.v, kin.dt)
     force = _crosstalk("foot", hooks, force, kin.x, "force", "displacement")
-    channels, realised = _measure("foot", {"displacement": kin.x, "force": force}, rate, rng)
+    channels, realised = _measure("foot", {"displacement": kin.x, "force": force}, rate, rng, hooks)
     realised["preload_compression_m"] = z_pre
     props = {
         "Excitation_Frequency": float(frequency),
@@ -185,7 +193,7 @@ def run_bushing(*, truth: BushingTruth, bushing_type: str, axis: str, amplitude:
     kin: Kinematics = exc.sample(rate)
     torque = truth.torque(kin.x, kin.v, kin.dt)
     torque = _crosstalk("bushing", hooks, torque, kin.x, "torque", "angle")
-    channels, realised = _measure("bushing", {"angle": kin.x, "torque": torque}, rate, rng)
+    channels, realised = _measure("bushing", {"angle": kin.x, "torque": torque}, rate, rng, hooks)
     props = {
         "Bushing_Type": bushing_type,
         "Bushing_Axis": axis,

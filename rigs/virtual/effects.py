@@ -12,6 +12,7 @@ were on, with their parameters, goes into the truth manifest only, never into a 
 | warmup | strut | the damper heats with the power it dissipates; friction and grease viscosity fall with temperature over a test |
 | fixture_resonance | foot | a lightly damped mode of the fixture between the actuator (where the laser looks) and the foot |
 | crosstalk | foot, strut, bushing | multiplexed-ADC ghosting: the force (torque) channel picks up a fraction of the displacement (angle) channel's voltage |
+| glitches | foot, strut, bushing | interference spikes: isolated samples of the force (torque) channel jump by a fraction of full scale |
 
 `EFFECTS[name].build(params)` returns an object used at its hook (see `benches.py`).
 """
@@ -22,6 +23,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from washlab.rigs import units
 from washlab.rigs.errors import RecordingError
 
 
@@ -39,7 +41,7 @@ class EffectParam:
 class EffectSpec:
     name: str
     rigs: tuple[str, ...]
-    hook: str                # "friction", "damper_link", "load_cell", "fixture", "crosstalk"
+    hook: str      # "friction", "damper_link", "load_cell", "fixture", "crosstalk", "sensor"
     doc: str
     params: tuple[EffectParam, ...]
     build: Callable[[dict[str, float]], Any]
@@ -232,6 +234,28 @@ class Crosstalk:
         return force + self.fraction * force_full_scale * displacement / displacement_full_scale
 
 
+# ---------------------------------------------------------------- glitches
+class Glitches:
+    """Electromagnetic interference on the load-cell cable: isolated samples of the force
+    (torque) channel jump by +-size x full scale, at `rate` per second on average (a
+    Poisson process); the ADC still clips and quantises them."""
+
+    def __init__(self, rate: float, size: float):
+        self.rate, self.size = rate, size
+
+    def apply(self, raw: np.ndarray, sensor, sample_rate: float,
+              rng: np.random.Generator) -> tuple[np.ndarray, list[int]]:
+        n = int(rng.poisson(self.rate * raw.size / sample_rate))
+        where = np.sort(rng.choice(raw.size, size=min(n, raw.size), replace=False))
+        fs = float(units.from_si(np.array(sensor.full_scale), sensor.unit))
+        out = raw.copy()
+        out[where] = np.clip(out[where] + rng.choice([-1.0, 1.0], where.size) * self.size * fs,
+                             -fs, fs)
+        lsb = 2.0 * fs / 2 ** sensor.adc_bits
+        out[where] = np.round(out[where] / lsb) * lsb
+        return out, where.tolist()
+
+
 EFFECTS: dict[str, EffectSpec] = {spec.name: spec for spec in (
     EffectSpec(
         "breakaway", ("strut",), "friction",
@@ -284,6 +308,13 @@ EFFECTS: dict[str, EffectSpec] = {spec.name: spec for spec in (
         "displacement (angle) channel's voltage.",
         (EffectParam("fraction", "1", 0.01, -0.1, 0.1, "voltage fraction"),),
         lambda p: Crosstalk(p["fraction"])),
+    EffectSpec(
+        "glitches", ("foot", "strut", "bushing"), "sensor",
+        "Interference spikes: isolated samples of the force (torque) channel jump by "
+        "+-size of the full scale, `rate` times per second on average.",
+        (EffectParam("rate", "1/s", 0.5, 0.0, 1000.0, "mean spikes per second"),
+         EffectParam("size", "1", 0.05, 0.0, 1.0, "spike height / full scale")),
+        lambda p: Glitches(p["rate"], p["size"])),
 )}
 
 

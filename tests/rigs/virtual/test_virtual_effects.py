@@ -172,3 +172,16 @@ def test_fixture_static_compliance():
     z, f = fix.specimen(foot, k.x, k.v, k.dt)
     hold = (k.t > 0.07) & (k.t < 0.1)
     np.testing.assert_allclose(k.x[hold] - z[hold], f[hold] / fix.k, rtol=0.02)
+
+
+def test_glitches_are_isolated_spikes_on_the_force_channel():
+    x0, clean, _ = strut(3.0, 5e-3, periods=10)
+    x1, spiky, run = strut(3.0, 5e-3, hooks("glitches", glitches={"rate": 5.0, "size": 0.05}),
+                           periods=10)
+    np.testing.assert_array_equal(x0, x1)                  # the displacement is untouched
+    where = run.realised["force"]["glitch_samples"]
+    duration = clean.size / RATES["strut"]
+    assert 0.3 * 5.0 * duration < len(where) < 2.0 * 5.0 * duration
+    changed = np.flatnonzero(spiky != clean)
+    assert set(changed) == set(where)
+    np.testing.assert_allclose(np.abs(spiky[where] - clean[where]), 0.05 * 1000.0, atol=0.05)
