@@ -172,3 +172,19 @@ def test_default_campaign_regenerates_the_shipped_files(tmp_path):
     for rel, data in files(SHIPPED).items():
         assert (tmp_path / rel).read_bytes() == data, rel
     assert (tmp_path / "default.json").read_bytes() == MANIFEST.read_bytes()
+
+
+@pytest.mark.parametrize("name", sorted(EFFECTS))
+def test_each_effect_has_a_valid_example_campaign(name):
+    from washlab.rigs.virtual.campaign import RIG_ORDER, _effects, _plan
+
+    cmp = load_campaign(f"effect_{name}")
+    active = _effects(cmp)
+    assert [e["name"] for e in active] == [name]
+    rigs = [r for r in RIG_ORDER if r in cmp.raw]
+    assert set(rigs) <= set(EFFECTS[name].rigs)
+    n = sum(len(cmp.raw[r]["experiments"]) for r in rigs)
+    assert 1 <= n <= 6                      # small
+    for rig in rigs:
+        for i, exp in enumerate(cmp.raw[rig]["experiments"]):
+            _plan(cmp, rig, i, exp)
