@@ -128,7 +128,7 @@ class StrutTruth:
     friction_force: float = 18.0     # N, sum of all slip forces (the friction plateau)
     yield_median: float = 6.0e-5     # m, median yield displacement of the elements
     yield_spread: float = 1.1        # 1, log-standard deviation of the yield displacements
-    viscous_coefficient: float = 60.0    # N (s/m)^-q, power-law grease term C |v|^q
+    viscous_coefficient: float = 60.0    # N (s/m)^q, power-law grease term C |v|^q
     viscous_exponent: float = 0.65   # 1, q < 1: shear-thinning grease (not a linear dashpot)
 
     def elements(self) -> tuple[np.ndarray, np.ndarray]:
