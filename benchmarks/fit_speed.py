@@ -35,8 +35,6 @@ import tempfile  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
-import numpy as np  # noqa: E402
-
 from washlab.components.assembly import CycleData, make_groups  # noqa: E402
 from washlab.components.fitting import FitOptions, fit_model  # noqa: E402
 from washlab.components.published import published  # noqa: E402

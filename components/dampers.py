@@ -377,23 +377,19 @@ class IwanDamper:
 def _iwan_elastic(z, K, delta):
     """sum_k K_k (z - s_k) over the elements, (..., N).
 
-    When z is an (M, N) set of cycles shared by a batch of parameter sets whose delta
-    does not vary over the cycles (shape (B, 1, n) or (n,)), as in a fit's Jacobian where
-    each column changes one element, the play operator is evaluated once per distinct
-    delta and gathered.
+    When z is an (M, N) set of cycles shared by a batch of parameter sets whose delta does
+    not vary over the cycles (shape (B, 1, n)), as in a fit's Jacobian where each column
+    changes one element, the play operator is evaluated once per distinct delta and
+    gathered.
     """
-    if z.ndim == 2 and delta.ndim in (1, 3) and (delta.ndim == 1 or delta.shape[1] == 1):
-        flat = delta.reshape(-1)
-        uniq, inverse = np.unique(flat, return_inverse=True)
+    if z.ndim == 2 and delta.ndim == 3 and delta.shape[1] == 1:
+        B, n = delta.shape[0], delta.shape[2]
+        uniq, inverse = np.unique(delta.reshape(-1), return_inverse=True)
         s_u = play_operator_periodic(z, np.broadcast_to(uniq, (z.shape[0], uniq.size)))
-        s = s_u[:, inverse, :]                                      # (M, B*n, N)
-        s = s.reshape(z.shape[0], *delta.shape[:-2 if delta.ndim == 3 else 0],
-                      delta.shape[-1], z.shape[-1]) if delta.ndim == 3 else s
-        Kf = np.broadcast_to(K, delta.shape)
-        if delta.ndim == 3:                  # s: (M, B, n, N) -> (B, M, N)
-            return np.einsum("bk,mbkn->bmn", Kf[:, 0, :], z[:, None, None, :] - s)
-        return np.einsum("k,mkn->mn", Kf, z[:, None, :] - s)
-    s = play_operator_periodic(z, delta)                            # (..., n, N)
+        s = s_u[:, inverse, :].reshape(z.shape[0], B, n, z.shape[1])     # (M, B, n, N)
+        Kb = np.broadcast_to(K, delta.shape)[:, 0, :]                     # (B, n)
+        return np.einsum("bk,mbkn->bmn", Kb, z[:, None, None, :] - s)
+    s = play_operator_periodic(z, delta)                                  # (..., n, N)
     Kb = np.broadcast_to(K, np.broadcast_shapes(K.shape, z.shape[:-1] + (K.shape[-1],)))
     return np.einsum("...k,...kn->...n", Kb, z[..., None, :] - s)
 

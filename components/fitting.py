@@ -33,8 +33,8 @@ import lmfit
 import numpy as np
 from scipy.optimize import lsq_linear
 
-from washlab.components.assembly import (COMPONENTS, Component, CycleData, Group,
-                                         evaluate_law, get_component, make_groups)
+from washlab.components.assembly import (COMPONENTS, Component, CycleData, evaluate_law,
+                                         get_component, make_groups)
 from washlab.components.error_measures import (energy_errors, force_error,
                                                mean_force_error)
 from washlab.components.errors import ModelInputError
