@@ -29,7 +29,11 @@ AXES = {"x": 0, "y": 1, "z": 2}
 class SolverOptions:
     step: float = 2e-3                 # s, fixed step of the generalised-alpha solver
     spectral_radius: float = 0.8       # numerical damping of the highest frequencies
-    newton_relative_tolerance: float = 1e-8
+    # Newton tolerances: 1e-3 relative / 0.1 N absolute change the ramp's foot forces and
+    # P_TC displacement by about 0.2 % of their range against 1e-8 / 1e-8 and halve the
+    # cost (benchmarks/machine_speed.py measures the envelope error against a tight run)
+    newton_relative_tolerance: float = 1e-3
+    newton_absolute_tolerance: float = 1e-1
     formulation: str = "fast"
 
 
@@ -51,7 +55,7 @@ def dynamic_settings(end_time: float, options: SolverOptions, output_period: flo
     ti.generalizedAlpha.spectralRadius = options.spectral_radius
     ti.generalizedAlpha.computeInitialAccelerations = True
     ti.newton.relativeTolerance = options.newton_relative_tolerance
-    ti.newton.absoluteTolerance = 1e-8
+    ti.newton.absoluteTolerance = options.newton_absolute_tolerance
     ti.newton.useModifiedNewton = True
     ti.adaptiveStep = True
     ti.verboseMode = 0

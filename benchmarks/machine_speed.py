@@ -1,0 +1,95 @@
+"""Speed of the machine simulation: simulated seconds per CPU second for Section 5.1's
+20 s ramp to 1000 rpm, and the accuracy that buys.
+
+    python benchmarks/machine_speed.py [--quick]
+
+Runs, on one core:
+- reference: fast formulation, 0.5 ms step, Newton tolerances 1e-8 (the "much smaller step");
+- candidates: fast formulation at 1, 2 and 5 ms with the default tolerances;
+- baseline: the straightforward ("full") formulation, drum and motor rotor as spinning
+  bodies, 1 ms step, over the first 4 s (its speed only: it is ~5x slower).
+For each candidate: CPU time, real-time factor, and the largest difference between its
+upper/lower contours (Fig. 20) of the four foot forces and the three P_TC displacements and
+the reference's, relative to the reference's dynamic range (its largest contour excursion
+from the static value). The target is >= 2x real time with every envelope within 1 %.
+The last line printed is one JSON object. --quick runs the first 6 s only.
+"""
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+ROOT = Path(__file__).resolve().parents[1]
+SIGNALS = ("force_LF", "force_LB", "force_RF", "force_RB", "disp_x", "disp_y", "disp_z")
+
+
+def envelope_error(test, ref, scenario, t_from=1.0):
+    from washlab.machine.contour import contour
+
+    t = np.arange(ref["force_LF"].values.size) / scenario.rate
+    w = scenario.speed(t)
+    grid = np.arange(t_from, t[-1] - 0.5, 0.02)
+    out = {}
+    for name in SIGNALS:
+        a, b = test[name].values, ref[name].values
+        errs = []
+        for lower in (False, True):
+            ca = contour(t, a, w, lower=lower).at(grid)
+            cb = contour(t, b, w, lower=lower).at(grid)
+            span = np.nanmax(np.abs(cb - b[0]))
+            errs.append(float(np.nanmax(np.abs(ca - cb)) / span))
+        out[name] = max(errs)
+    return out
+
+
+def main(argv):
+    warnings.simplefilter("ignore")
+    from washlab.machine.geometry import PAPER_MACHINE, load_machine_toml
+    from washlab.machine.scenarios import load_scenario
+    from washlab.machine.simulate import SolverOptions, run
+
+    quick = "--quick" in argv
+    spec = load_machine_toml(PAPER_MACHINE)
+    scenario = load_scenario(ROOT / "data" / "scenarios" / "ramp_1000rpm.toml")
+    end = 6.0 if quick else scenario.duration
+
+    def timed(options, end_time):
+        c0 = time.process_time()
+        rec, info = run(spec, scenario, options, end_time=end_time)
+        cpu = time.process_time() - c0
+        return rec, {"cpu_s": info["stats"]["cpu_s"], "cpu_total_s": cpu,
+                     "real_time_factor": end_time / info["stats"]["cpu_s"]}
+
+    ref, ref_stats = timed(SolverOptions(step=5e-4, newton_relative_tolerance=1e-8,
+                                         newton_absolute_tolerance=1e-8), end)
+    print(f"reference 0.5 ms: {ref_stats}", file=sys.stderr, flush=True)
+    candidates = []
+    for h in (5e-3, 2e-3, 1e-3):
+        rec, st = timed(SolverOptions(step=h), end)
+        err = envelope_error(rec, ref, scenario)
+        c = {"step_s": h, **st, "envelope_error": err, "max_envelope_error": max(err.values())}
+        candidates.append(c)
+        print(f"candidate {h * 1e3:g} ms: {c}", file=sys.stderr, flush=True)
+    _, base = timed(SolverOptions(step=1e-3, formulation="full"), min(4.0, end))
+    print(f"baseline full 1 ms: {base}", file=sys.stderr, flush=True)
+    ok = [c for c in candidates if c["max_envelope_error"] <= 0.01]
+    best = max(ok, key=lambda c: c["real_time_factor"]) if ok else None
+    summary = {"benchmark": "machine_speed", "scenario": scenario.name, "simulated_s": end,
+               "reference": {"step_s": 5e-4, **ref_stats},
+               "candidates": candidates,
+               "baseline_full_formulation_1ms": {"simulated_s": min(4.0, end), **base},
+               "best_within_1pct": best and {"step_s": best["step_s"],
+                                             "real_time_factor": best["real_time_factor"]},
+               "target_met": bool(best and best["real_time_factor"] >= 2.0)}
+    print(json.dumps(summary))
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
