@@ -400,16 +400,37 @@ def attach_to_machine(machine, spec: BalancerSpec, *, step_size: float) -> Attac
     """Attach the balancer to an assembled washlab machine (machine/assembly.py `Machine`).
 
     Uses only the machine's public handles: the tub body and its reference centre of mass
-    (its frame is the global frame at reference), the drum's centre of mass as the drum
-    centre, the spin axis and the prescribed drum speed `machine.spin_now(t)[1]`. Call
-    before the simulation; the system is re-assembled here.
+    (its frame is the global frame at reference), the drum's centre of mass (Table 4) as
+    the drum centre, the spin axis and the prescribed drum speed `machine.spin_now(t)[1]`.
+    Call it after the static equilibrium (machine/equilibrium.py): the balls are placed on
+    the tub in its equilibrium pose, the system is re-assembled and the equilibrium
+    coordinates are put back (their weight, 1 kg, then settles in a small transient).
     """
+    import exudyn as exu
+
+    mbs = machine.mbs
+    initial = exu.ConfigurationType.Initial
+    sd = mbs.systemData
+    q0, ae0 = np.asarray(sd.GetODE2Coordinates(initial)), np.asarray(sd.GetAECoordinates(initial))
+    tub_node = machine.nodes["tub"]
+    position = np.asarray(mbs.GetNodeOutput(tub_node, exu.OutputVariableType.Position, initial))
+    rotation = np.asarray(mbs.GetNodeOutput(tub_node, exu.OutputVariableType.RotationMatrix,
+                                            initial)).reshape(3, 3)
     tub_com = np.asarray(machine.com["tub"], dtype=float)
+    drum = machine.com.get("drum")  # the full formulation has a drum body; the fast one not
+    drum = np.asarray(drum if drum is not None else machine.spec.bodies["drum"].com, dtype=float)
     gravity = np.asarray(machine.spec.assumption("gravity"), dtype=float)
     attached = attach_balancer(
-        machine.mbs, spec, carrier_body=machine.bodies["tub"], carrier_position=tub_com,
-        carrier_rotation=np.eye(3), drum_centre=np.asarray(machine.com["drum"], float) - tub_com,
-        drum_axis=machine.spin.axis, drum_speed=lambda t: float(machine.spin_now(t)[1]),
-        step_size=step_size, gravity=gravity)
-    machine.mbs.Assemble()
+        mbs, spec, carrier_body=machine.bodies["tub"], carrier_position=position,
+        carrier_rotation=rotation, drum_centre=drum - tub_com, drum_axis=machine.spin.axis,
+        drum_speed=lambda t: float(machine.spin_now(t)[1]), step_size=step_size, gravity=gravity)
+    mbs.Assemble()
+    # the machine's coordinates come first (nodes and constraints are numbered in order)
+    q = np.asarray(sd.GetODE2Coordinates(initial)).copy()
+    q[:len(q0)] = q0
+    sd.SetODE2Coordinates(q, configuration=initial)
+    if len(ae0):
+        ae = np.asarray(sd.GetAECoordinates(initial)).copy()
+        ae[:len(ae0)] = ae0
+        sd.SetAECoordinates(ae, configuration=initial)
     return attached

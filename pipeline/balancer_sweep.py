@@ -63,8 +63,9 @@ def balancer_point(point: dict[str, Any], *, files: dict[str, str] | None = None
 
 def run_balancer_sweep(out_dir: str | Path, *, c_b_values=None, workers: int = 2,
                        scheduler: str | None = None, client=None, progress: bool = True,
-                       files: dict[str, str] | None = None) -> dict[str, Any]:
-    """Sweep C_B; writes out_dir/points/*.json, out_dir/balancer_sweep.csv and the Fig. 32d
+                       files: dict[str, str] | None = None, robust_from: float = 80.0) -> dict[str, Any]:
+    """Sweep C_B; robust_from: the C_B [N m s/rad] splitting the sensitivity summary (the
+    paper's "C_B > 80"). Writes out_dir/points/*.json, out_dir/balancer_sweep.csv and the Fig. 32d
     plot out_dir/balancer_sweep.png. Returns a summary."""
     import pandas as pd
 
@@ -81,11 +82,12 @@ def run_balancer_sweep(out_dir: str | Path, *, c_b_values=None, workers: int = 2
     _write_csv(table, out_dir / "balancer_sweep.csv")
     plot_sweep(table, out_dir / "balancer_sweep.png")
     return {"points": len(points), "table": str(out_dir / "balancer_sweep.csv"),
-            "figure": str(out_dir / "balancer_sweep.png"), **sweep_findings(table)}
+            "figure": str(out_dir / "balancer_sweep.png"), **sweep_findings(table, robust_from)}
 
 
-def sweep_findings(table) -> dict[str, Any]:
-    """Local maxima of pp per direction, and sensitivity |d pp / d C_B| below / above 80."""
+def sweep_findings(table, robust_from: float = 80.0) -> dict[str, Any]:
+    """Local maxima of pp per direction, and the mean sensitivity |d pp / d C_B| [m per
+    N m s/rad] below and above `robust_from`."""
     out: dict[str, Any] = {}
     c = table["c_b"].to_numpy()
     for axis in "xyz":
@@ -94,8 +96,9 @@ def sweep_findings(table) -> dict[str, Any]:
         slope = np.abs(np.gradient(pp, c)) if len(c) > 2 else np.zeros_like(pp)
         out[f"local_maxima_{axis}"] = [float(c[i]) for i in interior]
         out[f"pp_{axis}_range_m"] = [float(pp.min()), float(pp.max())]
-        for name, sel in (("below_80", c < 80), ("above_80", c >= 80)):
+        for name, sel in (("below", c < robust_from), ("above", c >= robust_from)):
             out[f"mean_abs_slope_{axis}_{name}"] = float(slope[sel].mean()) if sel.any() else None
+    out["robust_from"] = robust_from
     return out
 
 
