@@ -282,8 +282,11 @@ def _fd_step(x: float, lower: float, upper: float) -> float:
     return 1.5e-8 * typical
 
 
-def polish(problem: Problem, values: Mapping[str, float], max_nfev: int):
-    """One lmfit least_squares pass from `values`; returns (MinimizerResult, values)."""
+def polish(problem: Problem, values: Mapping[str, float], max_nfev: int,
+           tr_solver: str = "exact"):
+    """One lmfit least_squares pass from `values`; returns (MinimizerResult, values).
+    tr_solver "exact" (SVD per iteration, robust) or "lsmr" (iterative, for short
+    polishes from a good start: much cheaper where threaded BLAS is oversubscribed)."""
     params = lmfit.Parameters()
     for _, n, p in problem.rows:
         params.add(n, value=float(np.clip(values[n], p.lower, p.upper)), min=p.lower,
@@ -325,7 +328,8 @@ def polish(problem: Problem, values: Mapping[str, float], max_nfev: int):
     # root of a negative variance; those standard errors come out NaN and are reported null
     with np.errstate(invalid="ignore"), warnings.catch_warnings():
         warnings.filterwarnings("ignore", "invalid value encountered in sqrt", RuntimeWarning)
-        res = mini.minimize(method="least_squares", jac=jac, x_scale="jac", max_nfev=max_nfev)
+        res = mini.minimize(method="least_squares", jac=jac, x_scale="jac", max_nfev=max_nfev,
+                            tr_solver=tr_solver)
     return res, {n: float(res.params[n].value) for n in problem.values}
 
 
@@ -427,7 +431,7 @@ def _leave_one_out(problem: Problem, values: dict[str, float], opts: FitOptions,
             continue
         # one pass with the full fit's Eq. (19) weights: the re-weighting has converged
         sub.weights = np.delete(full_weights, j)
-        _, v = polish(sub, dict(values), opts.loo_max_nfev)
+        _, v = polish(sub, dict(values), opts.loo_max_nfev, tr_solver="lsmr")
         check = Problem(problem.component, problem.spec, [held_out], v)
         out[held_out.name] = float(force_error(check.cycle_forces(v)[0], held_out.force))
     got = [e for e in out.values() if e is not None]
