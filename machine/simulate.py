@@ -27,7 +27,7 @@ AXES = {"x": 0, "y": 1, "z": 2}
 
 @dataclass
 class SolverOptions:
-    step: float = 2e-3                 # s, fixed step of the generalised-alpha solver
+    step: float = 1e-3                 # s: the step whose ramp envelopes are within ~1 % (benchmark)
     spectral_radius: float = 0.8       # numerical damping of the highest frequencies
     # Newton tolerances: 1e-3 relative / 0.1 N absolute change the ramp's foot forces and
     # P_TC displacement by about 0.2 % of their range against 1e-8 / 1e-8 and halve the
@@ -81,9 +81,11 @@ def add_rig_sensors(machine, sensors: dict) -> dict:
     for name, acc in sensors.get("accelerometers", {}).items():
         if acc.get("body") not in machine.bodies:
             raise MachineInputError(f"sensor file: accelerometer {name} on unknown body {acc.get('body')}")
-        sid = body_sensor(acc["body"], np.asarray(acc["position"], float) * 1e-3, out.Acceleration)
+        # positions, differentiated twice on the output grid: the accelerations Newton solves
+        # for carry its tolerance, the positions hardly
+        sid = body_sensor(acc["body"], np.asarray(acc["position"], float) * 1e-3, out.Position)
         for signal, axis in acc["signals"].items():
-            found[signal] = (sid, AXES[axis], 1.0)
+            found[signal] = (sid, AXES[axis], "acceleration")
     hall = sensors.get("hall_sensor", {})
     P = machine.spec.point(hall.get("point", "P_TC"))
     s_tub = body_sensor("tub", P, out.Position)
@@ -143,6 +145,13 @@ def run(spec, scenario, options: SolverOptions | None = None, *, progress=None,
         if isinstance(sid, tuple):
             a, b = (mbs.GetSensorStoredData(x) for x in sid)
             t, vals = a[:, 0], (a[:, 1 + i] - a[0, 1 + i]) - (b[:, 1 + i] - b[0, 1 + i])
+        elif sign == "acceleration":
+            d = mbs.GetSensorStoredData(sid)
+            t, vals = d[:, 0], d[:, 1 + i]
+            signals[name] = Signal(name, _resample(t, vals, grid, derivative=2), scenario.rate,
+                                   machine_rig.signal(name).unit, source_channel=f"exudyn:{name}",
+                                   sensor="simulated")
+            continue
         else:
             d = mbs.GetSensorStoredData(sid)
             t, vals = d[:, 0], sign * d[:, 1 + i]
@@ -197,12 +206,13 @@ def simulate_to_archive(spec, scenario, out_dir, options: SolverOptions | None =
             "peak_dynamic": peaks, "signals": sorted(rec.signals)}
 
 
-def _resample(t, values, grid):
-    """Values at the solver's steps, as a cubic spline on the output grid."""
+def _resample(t, values, grid, derivative: int = 0):
+    """Values at the solver's steps as a cubic spline on the output grid (or its
+    `derivative`-th derivative)."""
     from scipy.interpolate import CubicSpline
 
     t, keep = np.unique(np.asarray(t, float), return_index=True)
     values = np.asarray(values, float)[keep]
     if t.size < 4:
-        return np.interp(grid, t, values)
-    return CubicSpline(t, values)(np.clip(grid, t[0], t[-1]))
+        return np.interp(grid, t, values) if derivative == 0 else np.zeros(len(grid))
+    return CubicSpline(t, values)(np.clip(grid, t[0], t[-1]), derivative)

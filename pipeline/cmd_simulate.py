@@ -19,8 +19,8 @@ from washlab.pipeline.machine_options import load_spec, machine_options
               help="Scenario TOML (data/scenarios/*.toml).")
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False, path_type=Path),
               help="Output folder for <machine>__<scenario>.mcap.")
-@click.option("--step", default=2e-3, show_default=True, type=click.FloatRange(min=1e-5, max=0.02),
-              help="Solver time step, s.")
+@click.option("--step", default=1e-3, show_default=True, type=click.FloatRange(min=1e-5, max=0.02),
+              help="Solver time step, s (1 ms: ramp envelopes within about 1 %; 5 ms: 1.8x faster, about 20 %).")
 @click.option("--formulation", type=click.Choice(["fast", "full"]), default="fast", show_default=True,
               help="fast: spinning parts as exact loads; full: drum and motor rotor as spinning bodies.")
 @click.option("--end", "end_time", default=None, type=click.FloatRange(min=0.0, min_open=True),
