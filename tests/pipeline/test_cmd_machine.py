@@ -78,3 +78,20 @@ def test_verify_writes_the_convergence_figure(tmp_path):
     assert s["runs"][-1]["max_abs_diff"] == 0.0
     assert (tmp_path / "convergence.png").stat().st_size > 1000
     assert json.loads((tmp_path / "convergence.json").read_text())["signal"] == "force_LF"
+
+
+def test_eigen_of_a_database_variant_equals_the_machine_file(tmp_path):
+    from washlab.machine.db import init_db
+    from washlab.machine.db_variants import import_machine
+
+    db = tmp_path / "params.db"
+    init_db(db)
+    import_machine(db, PAPER)
+    a = CliRunner().invoke(main, ["eigen", "--variant", "paper", "--db", str(db), "--rpm", "0", "--json"])
+    b = CliRunner().invoke(main, ["eigen", "--machine", str(PAPER), "--rpm", "0", "--json"])
+    assert a.exit_code == 0, a.output
+    fa = [m["f_hz"] for m in json.loads(a.output.strip().splitlines()[-1])["standstill"]]
+    fb = [m["f_hz"] for m in json.loads(b.output.strip().splitlines()[-1])["standstill"]]
+    assert np.allclose(fa, fb, rtol=1e-6)
+    missing = CliRunner().invoke(main, ["eigen", "--variant", "nosuch", "--db", str(db)])
+    assert missing.exit_code == 2
