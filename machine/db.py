@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import sqlite3
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
@@ -32,6 +32,27 @@ class Migration:
     version: int
     description: str
     statements: tuple[str, ...]
+    apply: Callable[[sqlite3.Connection], None] | None = None   # after the statements
+
+
+def _allow_merge_runs(conn: sqlite3.Connection) -> None:
+    """Widen the CHECK on runs.kind to admit 'merge' runs (records completed from a base
+    variant, machine/db_merge.py). SQLite cannot ALTER a CHECK constraint, and rebuilding
+    `runs` would break the foreign keys of every record; this is the in-place schema edit
+    the SQLite documentation gives for changes that leave the stored data valid (section
+    "Making Other Kinds Of Table Schema Changes" of its ALTER TABLE page)."""
+    old = "CHECK (kind IN ('machine_file', 'fit'))"
+    new = "CHECK (kind IN ('machine_file', 'fit', 'merge'))"
+    version = conn.execute("PRAGMA schema_version").fetchone()[0]
+    conn.execute("PRAGMA writable_schema = ON")
+    try:
+        conn.execute("UPDATE sqlite_master SET sql = replace(sql, ?, ?) "
+                     "WHERE type = 'table' AND name = 'runs'", (old, new))
+        conn.execute(f"PRAGMA schema_version = {int(version) + 1}")
+    finally:
+        conn.execute("PRAGMA writable_schema = OFF")
+    if conn.execute("PRAGMA integrity_check").fetchone()[0] != "ok":
+        raise MachineInputError("schema migration 4 left the database inconsistent")
 
 
 def _append_only(table: str) -> tuple[str, str]:
@@ -126,6 +147,8 @@ MIGRATIONS: tuple[Migration, ...] = (
     ) + _BODY_SLOTS),
     Migration(3, "append-only: triggers refuse UPDATE and DELETE of history",
               tuple(s for table in APPEND_ONLY_TABLES for s in _append_only(table))),
+    Migration(4, "runs of kind 'merge': fitted records completed from a base variant", (),
+              apply=_allow_merge_runs),
 )
 SCHEMA_VERSION = MIGRATIONS[-1].version
 
@@ -209,6 +232,8 @@ def migrate(conn: sqlite3.Connection, upto: int | None = None) -> list[int]:
             if current < m.version <= target:
                 for statement in m.statements:
                     conn.execute(statement)
+                if m.apply is not None:
+                    m.apply(conn)
                 conn.execute("INSERT INTO schema_version (version, description, applied) VALUES (?, ?, ?)",
                              (m.version, m.description, now_utc()))
                 applied.append(m.version)
