@@ -12,7 +12,9 @@ Two formulations of the same machine:
 
 Both have the housing and the tub as free bodies, and per strut a piston (Hooke joint to
 the tub at Q) and a cylinder (Hooke joint to the housing at P) on a cylindrical joint:
-12 mechanical degrees of freedom. Force elements: `washlab.machine.forces`.
+12 mechanical degrees of freedom. Force elements: `washlab.machine.forces` (laws),
+`washlab.machine.batch` (struts and feet as loads with native tangent connectors); the
+top springs and bushings are native linear connectors built from their laws.
 """
 from __future__ import annotations
 

@@ -1,14 +1,14 @@
 """Force elements of the machine from the variant's component choices.
 
 Every force law comes from `washlab.components` (the registry's `ModelSpec.law`); this
-module only maps the machine's kinematics onto the laws' arguments and their results onto
-Exudyn connectors:
+module only maps the machine's kinematics onto the laws' arguments (the struts and feet
+are then evaluated together, as loads, by `washlab.machine.batch`):
 
-- strut (spring Eq. 2 + damper, any of the six models): one spring-damper connector
-  between the tub point Q and the housing point P; spring length = |Q - P| - offset, the
-  damper sees the strut's compression velocity;
-- foot (Eq. 11 + Eq. 11/14 vertical): a Cartesian connector between the ground and the
-  housing point R; compression = preload compression - vertical displacement;
+- strut (spring Eq. 2 + damper, any of the six models): acting along the line from the
+  housing point P to the tub point Q; spring length = |Q - P| - offset, the damper sees the
+  strut's compression velocity;
+- foot (Eq. 11 + Eq. 11/14 vertical) at the housing point R, the ground plane at the
+  preload compression; compression = preload compression - vertical displacement;
 - top spring (Eq. 3) and bushing (Eq. 15): these laws are linear, so they run as Exudyn's
   native linear connectors, with stiffness and reference taken from evaluations of the
   law itself (checked to be linear at assembly; a non-linear law is refused).
@@ -199,22 +199,6 @@ class Foot:
         p = self.vertical.params
         self.lateral_params = {k: p[k] for k in ("k_x", "k_y", "c_x", "c_y")}
         self.z_pre = float(preload_compression)
-
-    def compression(self, d_z: float, v_z: float) -> tuple[float, float]:
-        return self.z_pre - d_z, -v_z
-
-    def force_vector(self, t: float, d, v) -> list[float]:
-        """Exudyn's Cartesian force f (the housing receives -f) for displacement d and
-        velocity v of R from its reference (global)."""
-        z, zd = self.compression(d[2], v[2])
-        f_z = self.vertical(t, z, zd)
-        vx, vy = (0.0, 0.0) if self.vertical.static else (v[0], v[1])
-        f_x, f_y = self.lateral(d[0], d[1], vx, vy, **self.lateral_params)
-        return [float(f_x), float(f_y), -f_z]
-
-    def vertical_force(self, t: float, d_z: float, v_z: float) -> float:
-        z, zd = self.compression(d_z, v_z)
-        return self.vertical(t, z, zd)
 
     def tangent(self) -> tuple[list[float], list[float]]:
         """Stiffness and damping (x, y, z) of the foot linearised at its preload: what the
