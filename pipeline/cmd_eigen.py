@@ -4,7 +4,7 @@ integrator convergence study of Fig. 19).
     washlab eigen --variant paper [--rpm 0,250,500,750,1000]
     washlab eigen --machine data/machines/paper.toml --json
     washlab verify --machine data/machines/paper.toml --scenario data/scenarios/ramp_1000rpm.toml \
-        --end 4 --out build/verify
+        --out build/verify
 """
 from __future__ import annotations
 
@@ -82,8 +82,8 @@ def _eigen_text(s) -> str:
 @click.option("--scenario", "scenario_file", required=True, type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--steps", "steps_text", default="8,4,2,1,0.5", show_default=True,
               help="Solver steps to compare, ms (the finest is the reference).")
-@click.option("--end", "end_time", default=4.0, show_default=True, type=click.FloatRange(min=0.0, min_open=True),
-              help="Simulated time, s.")
+@click.option("--end", "end_time", default=None, type=click.FloatRange(min=0.0, min_open=True),
+              help="Simulated time, s (default: the whole scenario; the 20 s ramp takes minutes).")
 @click.option("--signal", default="force_LF", show_default=True, help="Machine-rig signal to compare.")
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False, path_type=Path),
               help="Folder for convergence.json and convergence.png.")
@@ -111,6 +111,7 @@ def verify(variant, db_path, machine_file, scenario_file, steps_text, end_time, 
         raise PipelineInputError(str(exc).strip("'\"")) from None
     spec = load_spec(variant, db_path, machine_file)
     scenario = load_scenario(scenario_file)
+    end_time = scenario.duration if end_time is None else end_time
     with tqdm(total=len(steps), desc="convergence study", unit="run", leave=False) as bar:
         study = convergence_study(spec, scenario, steps, end_time=end_time, signal=signal,
                                   progress=lambda h: bar.update(1))
