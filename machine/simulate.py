@@ -200,6 +200,7 @@ def simulate_to_archive(spec, scenario, out_dir, options: SolverOptions | None =
     return {"path": str(path), "machine": info["machine"], "scenario": info["scenario"],
             "formulation": info["formulation"], "step_s": info["step_s"],
             "simulated_s": info["stats"]["simulated_s"], "wall_s": info["stats"]["wall_s"],
+            "cpu_s": info["stats"]["cpu_s"],
             "real_time_factor": info["stats"]["real_time_factor"],
             "equilibrium_offset_mm": info["equilibrium"]["max_translation_mm"],
             "equilibrium_rotation_deg": info["equilibrium"]["max_rotation_deg"],

@@ -40,11 +40,14 @@ def simulate(variant, db_path, machine_file, scenario_file, out_dir, step, formu
     total = scenario.duration if end_time is None else end_time
     with tqdm(total=round(total, 3), unit="s", desc=f"simulate {scenario.name}", leave=False,
               bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} s simulated [{elapsed}<{remaining}]") as bar:
+        def advance(dt):
+            bar.update(max(0.0, min(round(dt, 6), bar.total - bar.n)))
         s = simulate_to_archive(spec, scenario, out_dir, SolverOptions(step=step, formulation=formulation),
-                                progress=lambda dt: bar.update(round(dt, 6)), end_time=end_time)
+                                progress=advance, end_time=end_time)
     emit(s, as_json, lambda s: (
         f"simulated {s['scenario']} on {s['machine']} ({s['formulation']}, step {s['step_s'] * 1e3:g} ms): "
-        f"{s['simulated_s']:.1f} s in {s['wall_s']:.1f} s ({s['real_time_factor']:.2f}x real time per CPU s); "
+        f"{s['simulated_s']:.1f} s simulated in {s['wall_s']:.1f} s wall, {s['cpu_s']:.1f} s CPU "
+        f"({s['real_time_factor']:.2f}x real time); "
         f"equilibrium within {s['equilibrium_offset_mm']:.2f} mm / {s['equilibrium_rotation_deg']:.2f} deg "
         f"of Table 4; peak foot force change {max(v for k, v in s['peak_dynamic'].items() if k.startswith('force')):.0f} N; "
         f"wrote {s['path']}"))
