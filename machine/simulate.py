@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from washlab.machine.assembly import Spin, assemble
+from washlab.machine.assembly import Spin, assemble, degrees_of_freedom
 from washlab.machine.equilibrium import solve_equilibrium
 from washlab.machine.errors import MachineInputError
 
@@ -110,6 +110,10 @@ def run(spec, scenario, options: SolverOptions | None = None, *, progress=None,
     machine = assemble(spec, spin, formulation=options.formulation)
     found = add_rig_sensors(machine, sensors)
     machine.mbs.Assemble()
+    dof = degrees_of_freedom(machine)
+    if dof["mechanical"] != 12 or dof["redundant_constraints"]:
+        raise MachineInputError(f"machine '{spec.name}' assembles with {dof['mechanical']} degrees of "
+                                f"freedom and {dof['redundant_constraints']} redundant constraints, not 12 and 0")
     eq = solve_equilibrium(machine) if equilibrium else None
     end = scenario.duration if end_time is None else float(end_time)
     period = 1.0 / scenario.rate
@@ -177,7 +181,7 @@ def run(spec, scenario, options: SolverOptions | None = None, *, progress=None,
                                     source_channel="scenario:omega", sensor="simulated")
     info = {"machine": spec.name, "scenario": scenario.name, "formulation": options.formulation,
             "step_s": options.step, "equilibrium": eq, "stats": stats,
-            "internal_states": machine.n_internal_states}
+            "internal_states": machine.n_internal_states, "dof": dof}
     rec = Recording("machine", signals, scenario.conditions(),
                     {"simulated": True, "machine": spec.name, "scenario_file": scenario.source,
                      "formulation": options.formulation, "solver_step_s": options.step,
@@ -202,6 +206,7 @@ def simulate_to_archive(spec, scenario, out_dir, options: SolverOptions | None =
             "simulated_s": info["stats"]["simulated_s"], "wall_s": info["stats"]["wall_s"],
             "cpu_s": info["stats"]["cpu_s"],
             "real_time_factor": info["stats"]["real_time_factor"],
+            "dof": info["dof"],
             "equilibrium_offset_mm": info["equilibrium"]["max_translation_mm"],
             "equilibrium_rotation_deg": info["equilibrium"]["max_rotation_deg"],
             "peak_dynamic": peaks, "signals": sorted(rec.signals)}

@@ -47,7 +47,8 @@ def simulate(variant, db_path, machine_file, scenario_file, out_dir, step, formu
     emit(s, as_json, lambda s: (
         f"simulated {s['scenario']} on {s['machine']} ({s['formulation']}, step {s['step_s'] * 1e3:g} ms): "
         f"{s['simulated_s']:.1f} s simulated in {s['wall_s']:.1f} s wall, {s['cpu_s']:.1f} s CPU "
-        f"({s['real_time_factor']:.2f}x real time); "
+        f"({s['real_time_factor']:.2f}x real time); {s['dof']['mechanical']} DOF + "
+        f"{s['dof']['internal_states']} internal states; "
         f"equilibrium within {s['equilibrium_offset_mm']:.2f} mm / {s['equilibrium_rotation_deg']:.2f} deg "
         f"of Table 4; peak foot force change {max(v for k, v in s['peak_dynamic'].items() if k.startswith('force')):.0f} N; "
         f"wrote {s['path']}"))
