@@ -91,7 +91,7 @@ def _eigen_text(s) -> str:
 @stage
 def verify(variant, db_path, machine_file, scenario_file, steps_text, end_time, signal, out_dir,
            as_json) -> None:
-    """Integrator convergence study (Fig. 19): a foot force at decreasing step size."""
+    """Integrator convergence study as in Fig 19: a foot force at decreasing step size."""
     from tqdm import tqdm
 
     from washlab.machine.scenarios import load_scenario
