@@ -108,3 +108,37 @@ def test_balls_settle_opposite_an_in_plane_unbalance_and_cut_the_motion(spec):
     relative = math.degrees(np.angle(balls * np.exp(-1j * balanced.unbalance_angle[-1]))) % 360
     assert relative == pytest.approx(180.0, abs=10.0)
     assert abs(balls) == pytest.approx(0.3 * 0.252, rel=0.15)
+
+
+def test_attach_to_the_assembled_machine_keeps_its_equilibrium(spec):
+    """The hook onto machine/assembly.py: after the machine's static equilibrium, the balls
+    sit on the tub at their lowest points and the tub starts from its equilibrium (not from
+    the reference pose); at standstill the extra 1 kg settles by 2 mm at most."""
+    import exudyn as exu
+
+    from washlab.machine.assembly import assemble
+    from washlab.machine.balancer import attach_to_machine
+    from washlab.machine.equilibrium import solve_equilibrium
+    from washlab.machine.geometry import load_machine_toml
+    from washlab.machine.simulate import SolverOptions, dynamic_settings
+
+    machine = assemble(load_machine_toml(DATA / "machines" / "paper.toml"), formulation="fast")
+    solve_equilibrium(machine)
+    initial = exu.ConfigurationType.Initial
+    tub = machine.nodes["tub"]
+    before = np.asarray(machine.mbs.GetNodeOutput(tub, exu.OutputVariableType.Position, initial))
+    assert np.linalg.norm(before - machine.com["tub"]) > 1e-4  # equilibrium is not the reference
+    attached = attach_to_machine(machine, spec, step_size=1e-3)
+    after = np.asarray(machine.mbs.GetNodeOutput(tub, exu.OutputVariableType.Position, initial))
+    assert after == pytest.approx(before, abs=1e-12)
+    sensors = attached.ball_positions_sensors(machine.mbs, exu)
+    machine.mbs.Assemble()
+    options = SolverOptions(step=1e-3, newton_relative_tolerance=1e-5)
+    machine.batch.reset(0.0)
+    machine.batch.step = options.step
+    machine.mbs.SolveDynamic(dynamic_settings(0.3, options, 1e-3))
+    moved = np.asarray(machine.mbs.GetNodeOutput(tub, exu.OutputVariableType.Position)) - before
+    assert np.linalg.norm(moved) < 2e-3
+    lowest = min(machine.mbs.GetSensorStoredData(s)[-1, 3] for plane in sensors for s in plane)
+    drum_z = machine.spec.bodies["drum"].com[2]
+    assert lowest == pytest.approx(drum_z - spec.track_radius + before[2] - machine.com["tub"][2], abs=3e-3)
