@@ -1,73 +1,97 @@
-"""`washlab run` (minimal for now): run the stages that exist on the shipped data.
+"""`washlab run [PIPELINE.toml]`: the whole chain on the shipped data (or --data).
 
-Today that is the ingest of every data/raw/<rig>/ folder with its shipped channel map
-into <out>/recordings/<rig>/; the summary names the stages that do not exist yet. The
-full orchestrator (caching, manifests, every stage) replaces this module.
+Stages whose inputs, parameters and code are unchanged since the last run are skipped
+(`--force` reruns them); `<out>/manifest.json` records what ran, on what, with which
+versions, for how long. See washlab.pipeline.chain for the stages.
 """
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 from typing import Any
 
 import click
 
 from washlab.pipeline.cli import available_stages, emit, json_option, stage
-from washlab.pipeline.cmd_ingest import PROJECT_ROOT, default_map
+from washlab.pipeline.cmd_ingest import PROJECT_ROOT
 from washlab.pipeline.errors import PipelineInputError
-from washlab.rigs.errors import RecordingError
-from washlab.rigs.ingest import expand_paths, run_ingest
-from washlab.rigs.signals import RIGS
-
-RUNS = ("ingest",)     # the stages this minimal run carries out
 
 
-def run_available(out_dir: Path, data_dir: Path) -> dict[str, Any]:
-    """Ingest data/raw/<rig>/ for every rig that has raw files; report the missing stages."""
+def run_pipeline(pipeline_file: Path | None, out_dir: Path, data_dir: Path, *, force: bool = False,
+                 progress: bool = True) -> dict[str, Any]:
+    from washlab.pipeline.chain import load_settings, plan_run
+    from washlab.pipeline.orchestrator import run_stages
+
     if not (data_dir / "raw").is_dir():
         raise PipelineInputError(f"{data_dir}: no raw/ folder of recordings in this data folder")
-    rigs: dict[str, Any] = {}
-    for rig in RIGS:
-        folder = data_dir / "raw" / rig
-        if not (folder.is_dir() and expand_paths([folder])):
-            rigs[rig] = {"status": "no raw files", "folder": str(folder)}
-            continue
-        result = run_ingest([folder], rig, default_map(rig, data_dir), out_dir / "recordings" / rig)
-        rigs[rig] = {"status": "ingested", "folder": str(folder), "out_dir": result["out_dir"],
-                     "ingested": len(result["ingested"]), "failed": result["failed"]}
-    present = available_stages()
-    return {"data": str(data_dir), "out": str(out_dir), "ingest": rigs,
-            "missing_stages": [s for s, ok in present.items() if not ok and s != "run"],
-            "not_yet_run": [s for s, ok in present.items() if ok and s not in RUNS and s != "run"]}
+    pipeline_file = pipeline_file or data_dir / "pipeline.toml"
+    settings = load_settings(pipeline_file)
+    stages, left_out = plan_run(settings, data_dir, out_dir, progress=progress)
+
+    def say(name: str, state: str) -> None:
+        if progress and state != "done":
+            click.echo(f"{'skip' if state == 'skip' else 'run '} {name}", err=True)
+
+    results = run_stages(stages, out_dir / "manifest.json", force=force, on_stage=say,
+                         extra={"pipeline_file": str(pipeline_file), "pipeline": settings,
+                                "data": str(data_dir), "left_out": left_out})
+    missing = [s for s, ok in available_stages().items() if not ok]
+    return {"data": str(data_dir), "out": str(out_dir), "pipeline": str(pipeline_file),
+            "stages": [{"stage": r.name, "skipped": r.skipped, "seconds": round(r.seconds, 2),
+                        "summary": r.summary} for r in results],
+            "left_out": left_out, "missing_stages": missing,
+            "report": str(out_dir / "report.html"),
+            "failed_inputs": [f for r in results for f in r.summary.get("failed", [])]}
 
 
 def summary_text(summary: dict[str, Any]) -> str:
-    lines = [f"run: data {summary['data']} -> {summary['out']}"]
-    for rig, r in summary["ingest"].items():
-        if r["status"] != "ingested":
-            lines.append(f"  ingest {rig:8s} {r['status']} in {r['folder']}")
-            continue
-        lines.append(f"  ingest {rig:8s} {r['ingested']} ingested, {len(r['failed'])} failed "
-                     f"-> {r['out_dir']}")
-        lines += [f"    FAIL {f['error']}" for f in r["failed"]]
+    lines = [f"run: {summary['data']} -> {summary['out']} ({summary['pipeline']})"]
+    for s in summary["stages"]:
+        state = "skipped (unchanged)" if s["skipped"] else f"{s['seconds']:.1f} s"
+        lines.append(f"  {s['stage']:22s} {state}{_brief(s['summary'])}")
+    for f in summary["failed_inputs"]:
+        lines.append(f"  FAIL {f.get('error', f)}")
+    for item in summary["left_out"]:
+        lines.append(f"  left out: {item}")
     if summary["missing_stages"]:
-        lines.append(f"  stages still missing: {', '.join(summary['missing_stages'])}")
-    if summary["not_yet_run"]:
-        lines.append(f"  stages present but not yet run by `washlab run`: "
-                     f"{', '.join(summary['not_yet_run'])}")
+        lines.append(f"  stages not built yet: {', '.join(summary['missing_stages'])}")
+    lines.append(f"  report: {summary['report']}")
     return "\n".join(lines)
 
 
+def _brief(s: dict[str, Any]) -> str:
+    if "ingested" in s:
+        return f"  {s['ingested']} recordings"
+    if "averaged" in s:
+        return f"  {len(s['averaged'])} cycles"
+    if "best_model" in s:
+        return f"  best {s['best_model']}"
+    if "variant" in s:
+        return f"  variant {s['variant']}"
+    if "standstill_hz" in s:
+        return "  f = " + ", ".join(f"{f:.2f}" for f in s["standstill_hz"][:6]) + " ... Hz"
+    if "real_time_factor" in s:
+        return f"  {s['simulated_s']:.1f} s simulated at {s['real_time_factor']:.2f}x real time"
+    if "sections_run" in s:
+        return f"  {s['sections_run']}/{s['sections_total']} sections"
+    return ""
+
+
 @click.command()
+@click.argument("pipeline_file", required=False, type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--out", "out_dir", type=click.Path(path_type=Path, file_okay=False),
               default=Path("build"), show_default=True, help="Folder for every stage's outputs.")
 @click.option("--data", "data_dir", type=click.Path(path_type=Path, file_okay=False), default=None,
               help="Project data folder (default: the checkout's data/).")
+@click.option("--force", is_flag=True, help="Rerun every stage, changed or not.")
+@click.option("--quiet", is_flag=True, help="No progress output on stderr.")
 @json_option
 @stage
-def run(out_dir: Path, data_dir: Path | None, as_json: bool) -> None:
-    """Run the whole chain on the shipped data (today: ingest; lists the missing stages)."""
-    summary = run_available(out_dir, data_dir or PROJECT_ROOT / "data")
+def run(pipeline_file: Path | None, out_dir: Path, data_dir: Path | None, force: bool, quiet: bool,
+        as_json: bool) -> None:
+    """Run the whole chain: ingest, average, fit, db, eigen, simulate, report."""
+    summary = run_pipeline(pipeline_file, out_dir, data_dir or PROJECT_ROOT / "data", force=force,
+                           progress=not quiet)
     emit(summary, as_json, summary_text)
-    failed = [f for r in summary["ingest"].values() for f in r.get("failed", [])]
-    if failed:
-        raise RecordingError(None, f"{len(failed)} raw files could not be ingested")
+    if summary["failed_inputs"]:
+        sys.exit(2)

@@ -34,7 +34,8 @@ class StageSpec:
     run: Callable[[], dict[str, Any]]            # does the work, returns the stage summary
     inputs: list[Path] = field(default_factory=list)
     params: dict[str, Any] = field(default_factory=dict)
-    outputs: list[Path] = field(default_factory=list)   # files or folders the stage writes
+    # files or folders the stage writes, or a function naming them once it has run
+    outputs: list[Path] | Callable[[], list[Path]] = field(default_factory=list)
     code: tuple[str, ...] = ("pipeline", "rigs", "components", "machine")
 
 
@@ -124,18 +125,20 @@ def _outputs_intact(entry: dict[str, Any]) -> bool:
 
 
 def run_stages(stages: list[StageSpec], manifest_path: Path, *, force: bool = False,
-               seeds: dict[str, int] | None = None,
+               seeds: dict[str, int] | None = None, extra: dict[str, Any] | None = None,
                on_stage: Callable[[str, str], None] | None = None) -> list[StageResult]:
     """Run `stages` in order, skipping unchanged ones, and write the manifest.
 
     The manifest is rewritten after every stage, so an interrupted run keeps what finished.
-    `on_stage(name, state)` is told "skip", "run" or "done" for progress output.
+    `on_stage(name, state)` is told "skip", "run" or "done" for progress output; `extra`
+    goes into the manifest as it is (the pipeline settings, what the run left out).
     """
     previous = load_manifest(manifest_path).get("stages", {})
     manifest: dict[str, Any] = {
         "washlab_run": 1,
         "versions": versions(),
         "seeds": dict(seeds or {}),
+        **dict(extra or {}),
         "started": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "stages": dict(previous),
     }
@@ -162,7 +165,7 @@ def run_stages(stages: list[StageSpec], manifest_path: Path, *, force: bool = Fa
             "code_hash": code,
             "seconds": round(seconds, 3),
             "finished": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-            "outputs": hash_paths(spec.outputs),
+            "outputs": hash_paths(spec.outputs() if callable(spec.outputs) else spec.outputs),
             "summary": summary,
         }
         write_json_atomic(manifest_path, manifest)

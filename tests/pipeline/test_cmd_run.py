@@ -1,59 +1,137 @@
-"""`washlab run` (minimal: ingest of data/raw/<rig>/) through click's CliRunner."""
+"""`washlab run`: the chain on a tiny virtual-lab campaign, caching, manifest, bad input."""
 from __future__ import annotations
 
+import hashlib
 import json
 import shutil
 import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 from click.testing import CliRunner
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "rigs" / "virtual"))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "rigs"))
-from labview import MAPS, rig_channels, write_rig_tdms  # noqa: E402
+from labview import rig_channels, write_rig_tdms  # noqa: E402
+from virtual_lab_fixtures import tiny_campaign  # noqa: E402
 
-from washlab.pipeline.cli import available_stages, main  # noqa: E402
-from washlab.rigs.archive import read_recording  # noqa: E402
+from washlab.pipeline.cli import main  # noqa: E402
+from washlab.rigs.virtual.campaign import generate  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[2]
+
+PIPELINE = """
+[ingest]
+rigs = ["strut", "foot", "machine"]
+[average]
+min_periods = 3
+[fit]
+strut = ["coulomb", "haversine"]
+foot = ["foot_linear"]
+leave_one_out = false
+[db]
+machine = "machines/paper.toml"
+strut_damper = "haversine"
+foot = "best"
+[machine]
+eigen_rpm = [0, 500]
+[simulate]
+scenarios = []
+"""
 
 
-def _fake_data(tmp_path, rigs=("foot", "strut")):
-    data = tmp_path / "data"
-    shutil.copytree(MAPS, data / "maps")
-    for rig in rigs:
-        (data / "raw" / rig).mkdir(parents=True)
-        write_rig_tdms(data / "raw" / rig / f"{rig}_1.tdms", rig, rig_channels(rig, n=1200))
+@pytest.fixture(scope="module")
+def tiny_data(tmp_path_factory):
+    root = tmp_path_factory.mktemp("tiny")
+    data = root / "data"
+    shutil.copytree(ROOT / "data" / "maps", data / "maps")
+    shutil.copytree(ROOT / "data" / "machines", data / "machines")
+    campaign = tiny_campaign(root)   # with enough steady periods to average
+    campaign.write_text(campaign.read_text().replace("steady_periods = 5", "steady_periods = 12"))
+    generate(campaign, data / "raw", truth_path=root / "truth.json")
+    shutil.rmtree(data / "raw" / "bushing")
+    (data / "pipeline.toml").write_text(PIPELINE)
     return data
 
 
-def test_run_ingests_every_rig_folder(tmp_path):
-    data = _fake_data(tmp_path)
+def _digests(folder: Path) -> dict[str, str]:
+    return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(folder.rglob("*")) if p.is_file() and p.suffix != ".db"
+            and p.name not in ("manifest.json",) and not p.name.startswith("params.db")}
+
+
+def cycle_arrays(out: Path) -> dict[str, list]:
+    found = {}
+    for path in sorted((out / "cycles").rglob("*.cycle.json")):
+        doc = json.loads(path.read_text())
+        found[path.name] = [doc[k] for k in ("displacement", "force", "frequency", "n_periods")]
+    return found
+
+
+@pytest.mark.slow
+def test_run_chains_the_stages_then_skips_them_when_nothing_changed(tiny_data, tmp_path):
     out = tmp_path / "build"
-    result = CliRunner().invoke(main, ["run", "--data", str(data), "--out", str(out), "--json"])
-    assert result.exit_code == 0, result.output
-    summary = json.loads(result.stdout)
-    assert summary["ingest"]["foot"]["ingested"] == 1 and summary["ingest"]["strut"]["ingested"] == 1
-    assert summary["ingest"]["machine"]["status"] == "no raw files"
-    assert read_recording(out / "recordings" / "foot" / "foot_1.mcap").rig == "foot"
-    missing = {s for s, ok in available_stages().items() if not ok and s != "run"}
-    assert set(summary["missing_stages"]) == missing
-    text = CliRunner().invoke(main, ["run", "--data", str(data), "--out", str(out)])
-    assert text.exit_code == 0 and "ingest foot" in text.stdout
-    if missing:
-        assert "stages still missing" in text.stdout
+    first = CliRunner().invoke(main, ["run", "--data", str(tiny_data), "--out", str(out), "--json", "--quiet"])
+    assert first.exit_code == 0, first.output
+    s = json.loads(first.stdout)
+    ran = [st["stage"] for st in s["stages"]]
+    assert ran == ["ingest:strut", "average:strut", "fit:strut", "ingest:foot", "average:foot",
+                   "fit:foot", "db", "eigen", "report"]
+    assert not any(st["skipped"] for st in s["stages"])
+    assert any("ingest machine" in item for item in s["left_out"])
+    db = next(st for st in s["stages"] if st["stage"] == "db")["summary"]
+    assert db["variant"].startswith("fitted-") and "strut_LF.damper" in db["fitted_slots"]
+    assert (out / "report.html").is_file() and (out / "fits" / "strut.fit.json").is_file()
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["left_out"] == s["left_out"] and "exudyn" in manifest["versions"]
+    assert set(manifest["stages"]) == set(ran)
+    before = _digests(out)
+    fit_before = json.loads((out / "fits" / "strut.fit.json").read_text())
+    fit_values = {m: {p: v["value"] for p, v in d["params"].items()} for m, d in fit_before["models"].items()}
+    arrays = cycle_arrays(out)
+
+    second = CliRunner().invoke(main, ["run", "--data", str(tiny_data), "--out", str(out), "--json", "--quiet"])
+    assert second.exit_code == 0, second.output
+    assert all(st["skipped"] for st in json.loads(second.stdout)["stages"])
+    assert _digests(out) == before
+
+    forced = CliRunner().invoke(main, ["run", "--data", str(tiny_data), "--out", str(out), "--json",
+                                       "--quiet", "--force"])
+    assert forced.exit_code == 0, forced.output
+    assert not any(st["skipped"] for st in json.loads(forced.stdout)["stages"])
+    # a forced rerun on unchanged data gives the same cycles and parameters (only the
+    # provenance's timestamps and the archives' sha256 differ)
+    fit_after = json.loads((out / "fits" / "strut.fit.json").read_text())
+    values = {m: {p: v["value"] for p, v in d["params"].items()} for m, d in fit_after["models"].items()}
+    assert values == fit_values
+    assert cycle_arrays(out) == arrays
 
 
-def test_run_reports_bad_raw_files_with_exit_2(tmp_path):
-    data = _fake_data(tmp_path, rigs=("strut",))
+def test_run_reports_bad_raw_files_with_exit_2(tiny_data, tmp_path):
+    data = tmp_path / "data"
+    shutil.copytree(tiny_data, data)
     channels = rig_channels("strut", n=1200)
     channels["LVDT"][3] = np.nan
     write_rig_tdms(data / "raw" / "strut" / "broken.tdms", "strut", channels)
-    result = CliRunner().invoke(main, ["run", "--data", str(data), "--out", str(tmp_path / "b")])
-    assert result.exit_code == 2
+    (data / "pipeline.toml").write_text(PIPELINE.replace('rigs = ["strut", "foot", "machine"]',
+                                                         'rigs = ["strut"]'))
+    out = tmp_path / "b"
+    result = CliRunner().invoke(main, ["run", "--data", str(data), "--out", str(out), "--quiet"])
+    assert result.exit_code == 2, result.output
     assert "broken.tdms: channel 'LVDT'" in result.stdout
-    assert (tmp_path / "b" / "recordings" / "strut" / "strut_1.mcap").exists()
-    assert not (tmp_path / "b" / "recordings" / "strut" / "broken.mcap").exists()
+    assert len(list((out / "recordings" / "strut").glob("*.mcap"))) == 2
+    assert not (out / "recordings" / "strut" / "broken.mcap").exists()
+    assert (out / "fits" / "strut.fit.json").is_file()   # the good recordings went on
 
 
 def test_run_without_raw_folder_is_bad_input(tmp_path):
     result = CliRunner().invoke(main, ["run", "--data", str(tmp_path), "--out", str(tmp_path / "b")])
     assert result.exit_code == 2 and "raw/" in result.stderr
+
+
+def test_bad_pipeline_file_is_bad_input(tiny_data, tmp_path):
+    bad = tmp_path / "p.toml"
+    bad.write_text("[db\nstrut_damper = ")
+    result = CliRunner().invoke(main, ["run", str(bad), "--data", str(tiny_data), "--out", str(tmp_path / "b")])
+    assert result.exit_code == 2 and "p.toml" in result.stderr

@@ -1,0 +1,273 @@
+"""The chain of `washlab run`: ingest -> average -> fit -> db -> eigen -> simulate -> report.
+
+`plan_run(settings, data_dir, out_dir)` turns a pipeline file (data/pipeline.toml) into the
+orchestrator's stages, each reading only what an earlier stage wrote under `out_dir`:
+
+    recordings/<rig>/     ingest of <data>/raw/<rig>/ with <data>/maps/<rig>.toml
+    cycles/<rig>/         averaged cycles
+    fits/                 <component>.fit.json and loop figures
+    params.db, db/        the database: the machine file as its variant, the fits as records,
+                          and the variant `fitted-<hash>` (the base variant with the fitted
+                          records) exported as db/machine.toml
+    machine/              eigen.json and the Campbell diagram of that variant
+    simulations/          one machine-rig recording per scenario
+    report.html
+
+A stage whose inputs are absent (no raw files of a rig, no machine-rig recording to
+validate against) is left out, and the manifest and summary say so.
+"""
+from __future__ import annotations
+
+import json
+import shutil
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from washlab.pipeline.errors import PipelineInputError
+from washlab.pipeline.orchestrator import StageSpec, write_json_atomic
+
+RIG_COMPONENT = {"strut": "strut", "foot": "foot", "bushing": "bushing"}   # rig -> fitted component
+STRUTS = ("LF", "LB", "RF", "RB")
+
+
+def load_settings(path: Path) -> dict[str, Any]:
+    try:
+        return tomllib.loads(Path(path).read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise PipelineInputError(f"{path}: pipeline file not found") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise PipelineInputError(f"{path}: not a valid pipeline file: {exc}") from None
+
+
+def _section(settings: dict, name: str) -> dict[str, Any]:
+    value = settings.get(name, {})
+    if not isinstance(value, dict):
+        raise PipelineInputError(f"pipeline file: [{name}] must be a table")
+    return value
+
+
+def _fresh(folder: Path) -> Path:
+    """An empty output folder: a stage owns its folder and rewrites it whole."""
+    if folder.exists():
+        shutil.rmtree(folder)
+    folder.mkdir(parents=True)
+    return folder
+
+
+def plan_run(settings: dict[str, Any], data_dir: Path, out_dir: Path, *,
+             progress: bool = True) -> tuple[list[StageSpec], list[str]]:
+    """The stages of a run, and what it leaves out (with the reason)."""
+    from washlab.rigs.ingest import expand_paths
+
+    stages: list[StageSpec] = []
+    left_out: list[str] = []
+    ingest, average, fit = (_section(settings, n) for n in ("ingest", "average", "fit"))
+    rigs = [r for r in ingest.get("rigs", ["foot", "strut", "bushing", "machine"])]
+    present = []
+    for rig in rigs:
+        raw = data_dir / "raw" / rig
+        if not (raw.is_dir() and expand_paths([raw])):
+            left_out.append(f"ingest {rig}: no raw files in {raw}")
+            continue
+        present.append(rig)
+        stages.append(_ingest_stage(rig, raw, data_dir / "maps" / f"{rig}.toml", out_dir,
+                                    bool(ingest.get("attach_raw", False))))
+        if rig in RIG_COMPONENT:
+            stages.append(_average_stage(rig, out_dir, average, progress))
+            stages.append(_fit_stage(RIG_COMPONENT[rig], rig, out_dir, fit, progress))
+    fitted = [RIG_COMPONENT[r] for r in present if r in RIG_COMPONENT]
+    db = _section(settings, "db")
+    stages.append(_db_stage(fitted, data_dir / db.get("machine", "machines/paper.toml"), out_dir, db))
+    machine_toml = out_dir / "db" / "machine.toml"
+    stages.append(_eigen_stage(machine_toml, out_dir, _section(settings, "machine")))
+    sim = _section(settings, "simulate")
+    for scenario in sim.get("scenarios", []):
+        stages.append(_simulate_stage(machine_toml, data_dir / scenario, out_dir, sim, progress))
+    if "machine" not in present:
+        left_out.append("validate: no machine-rig recording in raw/machine to validate against")
+    else:
+        left_out.append("validate: the validation stage is not built yet")
+    stages.append(_report_stage(out_dir))
+    return stages, left_out
+
+
+def _ingest_stage(rig: str, raw: Path, map_path: Path, out_dir: Path, attach_raw: bool) -> StageSpec:
+    target = out_dir / "recordings" / rig
+
+    def run():
+        from washlab.rigs.ingest import run_ingest
+        result = run_ingest([raw], rig, map_path, _fresh(target), attach_raw=attach_raw)
+        return {"ingested": len(result["ingested"]), "failed": result["failed"]}
+
+    return StageSpec(f"ingest:{rig}", run, inputs=[raw, map_path],
+                     params={"rig": rig, "attach_raw": attach_raw}, outputs=[target],
+                     code=("rigs", "pipeline"))
+
+
+def _average_stage(rig: str, out_dir: Path, settings: dict, progress: bool) -> StageSpec:
+    source, target = out_dir / "recordings" / rig, out_dir / "cycles" / rig
+    params = {"min_periods": int(settings.get("min_periods", 5)),
+              "n_phase": int(settings.get("n_phase", 256))}
+
+    def run():
+        from washlab.pipeline.average_figure import plot_averaging
+        from washlab.rigs.averaging import run_average
+        result = run_average([source], _fresh(target), figure=plot_averaging, progress=progress,
+                             **params)
+        return {k: v for k, v in result.items() if k in ("averaged", "failed", "out_dir")}
+
+    return StageSpec(f"average:{rig}", run, inputs=[source], params=params, outputs=[target],
+                     code=("rigs", "pipeline"))
+
+
+def _fit_stage(component: str, rig: str, out_dir: Path, settings: dict, progress: bool) -> StageSpec:
+    source, target = out_dir / "cycles" / rig, out_dir / "fits"
+    models = settings.get(component, "all")
+    params = {"models": models, "iwan_elements": int(settings.get("iwan_elements", 5)),
+              "loo": bool(settings.get("leave_one_out", True))}
+
+    def outputs():
+        return sorted(target.glob(f"{component}.*"))
+
+    def run():
+        from washlab.pipeline.stage_fit import run_fit
+        for old in outputs():
+            old.unlink()
+        result = run_fit(sorted(source.glob("*.cycle.json")), component, models, target,
+                         iwan_elements=params["iwan_elements"], loo=params["loo"], progress=progress)
+        return {k: result[k] for k in ("fit_file", "table", "best_model", "n_cycles")}
+
+    return StageSpec(f"fit:{component}", run, inputs=[source], params=params, outputs=outputs,
+                     code=("components", "rigs", "pipeline"))
+
+
+def _db_stage(components: list[str], machine_file: Path, out_dir: Path, settings: dict) -> StageSpec:
+    fits = [out_dir / "fits" / f"{c}.fit.json" for c in components]
+    target, db_path = out_dir / "db", out_dir / "params.db"
+    params = {"base_variant": settings.get("base_variant", "paper"),
+              "strut_damper": settings.get("strut_damper", "haversine"),
+              "foot": settings.get("foot", "best")}
+
+    def run():
+        from washlab.machine.db_export import export_variant
+        from washlab.machine.db_merge import fitted_variant
+        from washlab.machine.db_stage import run_db
+        summary = run_db(db_path, _fresh(target), machine_file=machine_file, fit_files=fits)
+        slots = _fitted_slots(summary["fits"], db_path, params)
+        chosen = params["base_variant"]
+        made = None
+        if slots:
+            made = fitted_variant(db_path, base=params["base_variant"], fitted=slots)
+            chosen = made["variant"]
+        export_variant(db_path, chosen, target / "machine.toml")
+        info = {"variant": chosen, "base_variant": params["base_variant"],
+                "fitted_slots": sorted(slots), "created": bool(made and made["created"])}
+        write_json_atomic(target / "chain.json", info)
+        return info
+
+    return StageSpec("db", run, inputs=fits + [machine_file], params=params,
+                     outputs=[target / "machine.toml", target / "chain.json", target / "summary.json"],
+                     code=("machine", "components", "pipeline"))
+
+
+def _fitted_slots(fit_summaries: list[dict], db_path: Path, params: dict) -> dict[str, int]:
+    """slot -> record id: the chosen strut damper and its spring, the chosen foot, bushings."""
+    from washlab.machine.db import open_db
+    from washlab.machine.db_records import get_record
+
+    slots: dict[str, int] = {}
+    for entry in fit_summaries:
+        with open_db(db_path) as conn:
+            records = [get_record(conn, rid) for rid in entry["records"]]
+        main = [r for r in records if "companion_of" not in r.extra]
+        if not main:
+            continue
+        family = main[0].family
+        if family == "strut_damper":
+            damper = _choose(main, params["strut_damper"], "strut damper")
+            spring = next(r for r in records if r.extra.get("companion_of") == damper.id)
+            for s in STRUTS:
+                slots[f"strut_{s}.damper"], slots[f"strut_{s}.spring"] = damper.id, spring.id
+        elif family == "foot":
+            foot = _choose(main, params["foot"], "foot")
+            slots.update({f"foot_{s}": foot.id for s in STRUTS})
+        elif family == "bushing":
+            for r in main:
+                where = r.label.removeprefix("bushing_")     # bushing_upper / bushing_lower
+                if where in ("upper", "lower"):
+                    slots.update({f"strut_{s}.bushing_{where}": r.id for s in STRUTS})
+    return slots
+
+
+def _choose(records, wanted: str, what: str):
+    if wanted == "best":
+        return min(records, key=lambda r: r.errors.get("E_M", float("inf")))
+    for r in records:
+        if r.label == wanted or r.model == wanted:
+            return r
+    raise PipelineInputError(f"pipeline file: [db] {what} model '{wanted}' was not fitted; "
+                             f"fitted: {', '.join(r.label for r in records)}")
+
+
+def _eigen_stage(machine_toml: Path, out_dir: Path, settings: dict) -> StageSpec:
+    target = out_dir / "machine"
+    rpms = [float(r) for r in settings.get("eigen_rpm", [0, 250, 500, 750, 1000])]
+
+    def run():
+        from washlab.machine.geometry import load_machine_toml
+        from washlab.machine.linearise import eigen_summary
+        from washlab.pipeline.machine_figures import eigen_vs_speed_figure
+        summary = eigen_summary(load_machine_toml(machine_toml), rpms)
+        write_json_atomic(_fresh(target) / "eigen.json", summary)
+        eigen_vs_speed_figure(summary, target / "eigen_vs_speed.png")
+        return {"standstill_hz": [round(m["f_hz"], 3) for m in summary["standstill"]]}
+
+    return StageSpec("eigen", run, inputs=[machine_toml], params={"rpm": rpms},
+                     outputs=[target], code=("machine", "components", "pipeline"))
+
+
+def _simulate_stage(machine_toml: Path, scenario: Path, out_dir: Path, settings: dict,
+                    progress: bool) -> StageSpec:
+    target = out_dir / "simulations" / scenario.stem
+    params = {"step": float(settings.get("step", 1e-3)),
+              "formulation": settings.get("formulation", "fast")}
+
+    def run():
+        from washlab.machine.geometry import load_machine_toml
+        from washlab.machine.scenarios import load_scenario
+        from washlab.machine.simulate import SolverOptions, simulate_to_archive
+        spec, sc = load_machine_toml(machine_toml), load_scenario(scenario)
+        options = SolverOptions(step=params["step"], formulation=params["formulation"])
+        bar = _time_bar(sc.duration, f"simulate {scenario.stem}") if progress else None
+        try:
+            result = simulate_to_archive(spec, sc, _fresh(target), options,
+                                         progress=None if bar is None else bar.update)
+        finally:
+            if bar is not None:
+                bar.close()
+        return {k: result[k] for k in ("path", "simulated_s", "wall_s", "real_time_factor",
+                                       "equilibrium_offset_mm")}
+
+    return StageSpec(f"simulate:{scenario.stem}", run, inputs=[machine_toml, scenario],
+                     params=params, outputs=[target], code=("machine", "components", "rigs"))
+
+
+def _report_stage(out_dir: Path) -> StageSpec:
+    report = out_dir / "report.html"
+    inputs = [out_dir / d for d in ("recordings", "cycles", "fits", "db", "machine",
+                                    "simulations", "validation")]
+
+    def run():
+        from washlab.pipeline.report import run_report
+        return run_report(out_dir, report)
+
+    return StageSpec("report", run, inputs=inputs, outputs=[report], code=("pipeline",))
+
+
+def _time_bar(total: float, label: str):
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=label, unit="s", leave=False,
+                bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} s simulated "
+                           "[{elapsed}<{remaining}]")
