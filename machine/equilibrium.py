@@ -22,6 +22,7 @@ def static_settings():
     s.staticSolver.newton.absoluteTolerance = 1e-8
     s.staticSolver.newton.maxIterations = 50
     s.staticSolver.verboseMode = 0
+    s.solutionSettings.writeSolutionToFile = False   # never a solution/ folder in the user's cwd
     s.staticSolver.adaptiveStep = True
     s.linearSolverType = exu.LinearSolverType.EigenSparse
     return s
