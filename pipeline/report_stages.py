@@ -215,9 +215,25 @@ def _sqlite_overview(path: Path, build: Path) -> str:
 
 # ----------------------------------------------------------------------------- machine
 
+def _eigen_summary_keys(rest: dict) -> None:
+    """Read the eigen stage's own summary (machine.linearise.eigen_summary: "standstill"
+    modes and "speeds" rows) as the section's "frequencies_hz" and "campbell"."""
+    standstill, speeds = rest.get("standstill"), rest.get("speeds")
+    if isinstance(standstill, list) and "frequencies_hz" not in rest:
+        rest["frequencies_hz"] = [m["f_hz"] for m in standstill if isinstance(m, dict) and "f_hz" in m]
+        rest["mode_shapes"] = [m.get("shape", "") for m in standstill if isinstance(m, dict)]
+        del rest["standstill"]
+    if isinstance(speeds, list) and "campbell" not in rest and speeds:
+        rest["campbell"] = {"speed_rpm": [r["rpm"] for r in speeds],
+                            "frequencies_hz": [r["f_hz"] for r in speeds]}
+        del rest["speeds"]
+
+
 def _machine_special(doc: dict, path: Path, build: Path) -> list[str]:
     blocks = []
     rest = dict(doc)
+    _eigen_summary_keys(rest)
+    shapes = rest.pop("mode_shapes", None)
     freqs = rest.pop("frequencies_hz", None)
     if freqs is not None:
         if not _is_numbers(freqs):
@@ -229,10 +245,11 @@ def _machine_special(doc: dict, path: Path, build: Path) -> list[str]:
         for i in range(n):
             a = ours[i] if i < len(ours) else None
             b = ref[i] if i < len(ref) else None
+            shape = shapes[i] if shapes and i < len(shapes) else ""
             rows.append((i + 1, a, None if a is None else a * 60, b,
-                         None if a is None or b is None else 100 * (a - b) / b))
+                         None if a is None or b is None else 100 * (a - b) / b, shape))
         blocks.append(table(("mode", "washlab [Hz]", "washlab [rpm]", "Appendix A [Hz]",
-                             "difference [%]"), rows,
+                             "difference [%]", "mode shape"), rows,
                             "Natural frequencies at standstill against Appendix A"))
     campbell = rest.pop("campbell", None)
     if isinstance(campbell, dict):
