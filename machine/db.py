@@ -157,13 +157,6 @@ def now_utc() -> str:
     return datetime.now(timezone.utc).isoformat(timespec="seconds")
 
 
-def washlab_version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
-    try:
-        return version("washlab")
-    except PackageNotFoundError:  # running from a checkout that is not installed
-        return "unknown"
-
 
 def connect(db_path, *, create: bool = False, upto: int | None = None) -> sqlite3.Connection:
     """Open the database (creating it if `create`), migrated to the current schema (or to

@@ -4,12 +4,9 @@ Both are written atomically (temporary file in the same folder, then `os.replace
 """
 from __future__ import annotations
 
-import contextlib
 import json
 import math
-import os
 import re
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +15,7 @@ from washlab.machine.db_records import get_record, get_run
 from washlab.machine.db_variants import assignments, resolve
 from washlab.machine.errors import MachineInputError
 from washlab.machine.geometry import SLOT_FAMILIES, MachineSpec
+from washlab.rigs.fileio import write_text_atomic
 
 FORMATS = ("toml", "json")
 _BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")
@@ -42,24 +40,10 @@ def export_variant(db_path, name: str, out_path, fmt: str | None = None) -> dict
                            "records": {str(k): r.summary() for k, r in records.items()},
                            "runs": {str(k): v for k, v in runs.items()}},
                           indent=1, sort_keys=False, allow_nan=False) + "\n"
-    write_atomic(out_path, text)
+    write_text_atomic(out_path, text)
     return {"db": str(db_path), "variant": name, "out": str(out_path), "format": fmt,
             "records": len(records), "bytes": len(text.encode("utf-8"))}
 
-
-def write_atomic(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
 
 
 def spec_dict(spec: MachineSpec) -> dict[str, Any]:

@@ -19,7 +19,8 @@ import json
 from collections.abc import Mapping
 from typing import Any
 
-from washlab.machine.db import now_utc, open_db, transaction, washlab_version
+from washlab.machine.db import now_utc, open_db, transaction
+from washlab.rigs.fileio import washlab_version
 from washlab.machine.db_records import add_record, add_run, get_record
 from washlab.machine.db_variants import assignments, create_variant, list_variants
 from washlab.machine.errors import MachineInputError

@@ -8,7 +8,6 @@ inputs with their sha256, the washlab version and time), or "paper, Table N".
 """
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import sqlite3
@@ -17,9 +16,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from washlab.machine.db import now_utc, transaction, washlab_version
+from washlab.machine.db import now_utc, transaction
 from washlab.machine.errors import MachineInputError
 from washlab.machine.geometry import BODY_PARAMS, check_body_params, checked_component
+from washlab.rigs.fileio import sha256_file, washlab_version
 
 
 @dataclass(frozen=True)
@@ -54,13 +54,6 @@ class Record:
                            for n, p in self.params.items()},
                 "errors": self.errors, "extra": self.extra}
 
-
-def sha256_file(path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def add_run(conn: sqlite3.Connection, *, kind: str, source: str, source_sha256: str,

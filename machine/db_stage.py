@@ -13,7 +13,8 @@ from pathlib import Path
 from typing import Any
 
 from washlab.machine.db import init_db
-from washlab.machine.db_export import export_variant, write_atomic
+from washlab.machine.db_export import export_variant
+from washlab.rigs.fileio import write_text_atomic
 from washlab.machine.db_records import add_fit
 from washlab.machine.db_variants import import_machine, list_variants, variant_table
 from washlab.machine.geometry import PAPER_MACHINE
@@ -41,5 +42,5 @@ def run_db(db_path, out_dir, *, machine_file=PAPER_MACHINE, fit_files=(), varian
                "fits": [{"fit": f["fit"], "run": f["run"], "added": not f["unchanged"],
                          "records": [r["id"] for r in f["records"]]} for f in fits],
                "variants": tables, "exported": exported}
-    write_atomic(out_dir / "summary.json", json.dumps(summary, indent=1) + "\n")
+    write_text_atomic(out_dir / "summary.json", json.dumps(summary, indent=1) + "\n")
     return summary

@@ -13,7 +13,8 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from washlab.machine.db import now_utc, open_db, transaction, washlab_version
+from washlab.machine.db import now_utc, open_db, transaction
+from washlab.rigs.fileio import washlab_version
 from washlab.machine.db_records import Record, add_record, add_run, get_record, sha256_file
 from washlab.machine.errors import MachineInputError
 from washlab.machine.geometry import (BODY_NAMES, SLOT_FAMILIES, Assumption, Body, ComponentChoice,

@@ -18,14 +18,14 @@ validate against) is left out, and the manifest and summary say so.
 """
 from __future__ import annotations
 
-import json
 import shutil
 import tomllib
 from pathlib import Path
 from typing import Any
 
 from washlab.pipeline.errors import PipelineInputError
-from washlab.pipeline.orchestrator import StageSpec, write_json_atomic
+from washlab.pipeline.orchestrator import StageSpec
+from washlab.rigs.fileio import write_json_atomic
 
 RIG_COMPONENT = {"strut": "strut", "foot": "foot", "bushing": "bushing"}   # rig -> fitted component
 STRUTS = ("LF", "LB", "RF", "RB")

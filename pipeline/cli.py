@@ -20,6 +20,7 @@ from collections.abc import Callable
 from typing import Any
 
 import click
+from washlab.rigs.fileio import json_default
 
 # stage name -> "module:attribute" of its click command, in the order of the data flow
 STAGES: dict[str, str] = {
@@ -104,7 +105,7 @@ def json_option(fn: Callable) -> Callable:
 def emit(summary: dict[str, Any], as_json: bool, text: Callable[[dict[str, Any]], str]) -> None:
     """Print a stage summary: `text(summary)` for people, or the dict as JSON."""
     if as_json:
-        click.echo(json.dumps(summary, default=_json_default, sort_keys=True))
+        click.echo(json.dumps(summary, default=json_default, sort_keys=True))
     else:
         click.echo(text(summary))
 
@@ -131,18 +132,6 @@ def stage(fn: Callable) -> Callable:
 
     return wrapper
 
-
-def _json_default(obj: Any) -> Any:
-    import numpy as np
-    from pathlib import Path
-
-    if isinstance(obj, Path):
-        return str(obj)
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
 
 
 if __name__ == "__main__":

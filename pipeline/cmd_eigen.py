@@ -45,7 +45,8 @@ def eigen(variant, db_path, machine_file, rpm_text, zeta, out_dir, as_json) -> N
     s = eigen_summary(spec, _rpm_list(rpm_text), zeta=zeta)
     s["sensitivity"] = assumption_sensitivity(spec)
     if out_dir is not None:
-        from washlab.pipeline.machine_figures import eigen_vs_speed_figure, write_json_atomic
+        from washlab.pipeline.machine_figures import eigen_vs_speed_figure
+        from washlab.rigs.fileio import write_json_atomic
         out_dir.mkdir(parents=True, exist_ok=True)
         write_json_atomic(out_dir / "eigen.json", s)
         s["figure"] = str(eigen_vs_speed_figure(s, out_dir / "eigen_vs_speed.png"))
@@ -96,7 +97,8 @@ def verify(variant, db_path, machine_file, scenario_file, steps_text, end_time, 
 
     from washlab.machine.scenarios import load_scenario
     from washlab.machine.verification import convergence_study
-    from washlab.pipeline.machine_figures import convergence_figure, write_json_atomic
+    from washlab.pipeline.machine_figures import convergence_figure
+    from washlab.rigs.fileio import write_json_atomic
     from washlab.rigs.signals import rig
 
     try:

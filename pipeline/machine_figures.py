@@ -1,21 +1,11 @@
 """Figures and files of the machine-model commands (eigen, verify)."""
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 
 import numpy as np
 
-
-def write_json_atomic(path: Path, obj) -> Path:
-    from washlab.pipeline.cli import _json_default
-
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(obj, default=_json_default, indent=1, sort_keys=True))
-    os.replace(tmp, path)
-    return path
 
 
 def _save(fig, path: Path) -> Path:

@@ -22,8 +22,6 @@ own: the same build folder gives the same file.
 """
 from __future__ import annotations
 
-import os
-import tempfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -32,6 +30,7 @@ from washlab.pipeline import report_sections as rs
 from washlab.pipeline import report_stages as st
 from washlab.pipeline.errors import PipelineInputError
 from washlab.pipeline.report_html import Section, page
+from washlab.rigs.fileio import write_text_atomic
 
 TITLE = "washlab report"
 
@@ -61,23 +60,6 @@ def build_report(build_dir: str | Path) -> tuple[str, list[Section]]:
                 f"results. Values in the paper's units (mm, N, Ns/mm, deg); computed in SI.")
     return page(TITLE, subtitle, sections), sections
 
-
-def write_text_atomic(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        # mkstemp makes the file private (0600); a report is for sending round
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def run_report(build_dir: str | Path, out_path: str | Path | None = None) -> dict[str, Any]:

@@ -10,12 +10,8 @@ lower); each type gives one entry `bushing_<type>` of model `bushing`.
 """
 from __future__ import annotations
 
-import hashlib
-import importlib.metadata
 import json
 import math
-import os
-import tempfile
 from collections.abc import Sequence
 from datetime import datetime, timezone
 from pathlib import Path
@@ -25,6 +21,7 @@ from washlab.components.assembly import CycleData, get_component
 from washlab.components.fitting import FitOptions, ModelFit, fit_model
 from washlab.components.registry import FAMILIES, get_model, iwan_spec
 from washlab.pipeline.errors import PipelineInputError
+from washlab.rigs.fileio import sha256_file, washlab_version, write_text_atomic
 
 
 def run_fit(cycle_paths: Sequence[str | Path], component: str, models: str | Sequence[str],
@@ -42,7 +39,7 @@ def run_fit(cycle_paths: Sequence[str | Path], component: str, models: str | Seq
             raise PipelineInputError(f"{path}: a {cycle.rig} rig cycle, but --component is "
                                      f"{component}")
         cycles.append(cycle)
-        inputs.append({"path": str(path), "sha256": _sha256(path)})
+        inputs.append({"path": str(path), "sha256": sha256_file(path)})
     names = [c.name for c in cycles]
     dupes = sorted({n for n in names if names.count(n) > 1})
     if dupes:
@@ -65,7 +62,7 @@ def run_fit(cycle_paths: Sequence[str | Path], component: str, models: str | Seq
     out_dir.mkdir(parents=True, exist_ok=True)
     doc = fit_document(component, comp.family, inputs, fits)
     fit_path = out_dir / f"{component}.fit.json"
-    _write_atomic(fit_path, json.dumps(doc, indent=1, allow_nan=False))
+    write_text_atomic(fit_path, json.dumps(doc, indent=1, allow_nan=False))
     figures = []
     if plots:
         from washlab.pipeline.fit_plots import plot_fits
@@ -129,7 +126,7 @@ def fit_document(component: str, family: str, inputs: list[dict], fits: dict[str
             models[key]["n_elements"] = f.spec.extra["n_elements"]
     return {"component": component, "family": family,
             "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-            "washlab_version": _version(), "inputs": inputs, "models": models}
+            "washlab_version": washlab_version(), "inputs": inputs, "models": models}
 
 
 def _solver_record(f: ModelFit) -> dict[str, Any]:
@@ -170,30 +167,6 @@ def _expand(paths: Sequence[str | Path]) -> list[Path]:
         raise PipelineInputError("no cycle files given")
     return out
 
-
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
-
-
-def _version() -> str:
-    try:
-        return importlib.metadata.version("washlab")
-    except importlib.metadata.PackageNotFoundError:
-        return "unknown"
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def _progress(total: int, enabled: bool):

@@ -27,8 +27,6 @@ refused with a RecordingError naming the file.
 """
 from __future__ import annotations
 
-import hashlib
-import importlib.metadata
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -40,6 +38,7 @@ from scipy.interpolate import make_interp_spline
 from washlab.rigs.cycles import Cycle, cycle_path, save_cycle
 from washlab.rigs.errors import RecordingError
 from washlab.rigs.recording import Recording
+from washlab.rigs.fileio import sha256_file, washlab_version
 from washlab.rigs.steady import (AMPLITUDE_TOL, FREQUENCY_TOL, SteadyStateError, SteadyWindow,
                                  find_steady)
 
@@ -131,7 +130,7 @@ def average_recording(recording: Recording, *, source: str | Path | None = None,
         "raw_sha256": recording.metadata.get("source_sha256"),
         "window_start": start,
         "window_stop": stop,
-        "washlab_version": _version(),
+        "washlab_version": washlab_version(),
         "signals": list(RIG_SIGNALS[recording.rig]),
         "declared_frequency": declared,
         "coarse_frequency": win.coarse_frequency,
@@ -178,7 +177,7 @@ def run_average(recording_paths: Iterable[str | Path], out_dir: str | Path, *,
     for path in iterator:
         try:
             recording = read_recording(path)
-            sha256 = recording.metadata.get("archive_sha256") or _sha256(path)
+            sha256 = recording.metadata.get("archive_sha256") or sha256_file(path)
             averaged = average_recording(recording, source=path, sha256=sha256,
                                          min_periods=min_periods, n_phase=n_phase)
             cycle = averaged.cycle
@@ -287,18 +286,3 @@ def _drift_trend(centres: np.ndarray, means: np.ndarray, order: int,
     origin, scale = centres.mean(), max(np.ptp(centres) / 2, 1e-12)
     coef = np.polyfit((centres - origin) / scale, means, order)
     return np.polyval(coef, (grid_t - origin) / scale)
-
-
-def _sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as fh:
-        while block := fh.read(1 << 20):
-            digest.update(block)
-    return digest.hexdigest()
-
-
-def _version() -> str:
-    try:
-        return importlib.metadata.version("washlab")
-    except importlib.metadata.PackageNotFoundError:
-        return "unknown"

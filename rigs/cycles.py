@@ -15,8 +15,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -24,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from washlab.rigs.errors import RecordingError
+from washlab.rigs.fileio import write_json_atomic
 
 SUFFIX = ".cycle.json"
 FORMAT = "washlab.cycle"
@@ -97,19 +96,7 @@ def save_cycle(cycle: Cycle, path: str | Path) -> Path:
     }
     for key in _ARRAYS:
         doc[key] = [float(v) for v in getattr(cycle, key)]
-    text = json.dumps(doc, indent=1, allow_nan=False, default=_json_default)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+    return write_json_atomic(path, doc)
 
 
 def load_cycle(path: str | Path) -> Cycle:
@@ -179,13 +166,3 @@ def _problems(cycle: Cycle) -> list[str]:
         elif not np.allclose(cycle.time, cycle.phase / cycle.frequency, rtol=1e-9, atol=0):
             found.append("time is not phase / frequency")
     return found
-
-
-def _json_default(obj: Any) -> Any:
-    if isinstance(obj, Path):
-        return str(obj)
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")

@@ -9,6 +9,7 @@ import pytest
 from click.testing import CliRunner
 
 from washlab.components.registry import get_model
+from washlab.machine.db import SCHEMA_VERSION
 from washlab.machine.geometry import load_machine_toml
 from washlab.pipeline.cli import main
 
@@ -56,9 +57,9 @@ def test_db_is_a_stage_of_washlab():
 
 def test_init_reports_schema_and_json(tmp_path):
     path = tmp_path / "p.db"
-    assert "schema version 3" in run("init", "--db", path).stdout
+    assert f"schema version {SCHEMA_VERSION}" in run("init", "--db", path).stdout
     s = run_json("init", "--db", path)
-    assert (s["created"], s["schema_version"], s["counts"]["records"]) == (False, 3, 0)
+    assert (s["created"], s["schema_version"], s["counts"]["records"]) == (False, SCHEMA_VERSION, 0)
 
 
 def test_import_defaults_to_the_paper(tmp_path):
