@@ -34,7 +34,15 @@ def _registry():
 
 
 def make_law(choice):
-    """(law, is_stateful) for a ComponentChoice; stateful laws are instantiated."""
+    """(law, is_stateful) for a ComponentChoice; stateful laws are instantiated.
+
+    A choice that carries a `law` of its own (an object with the step interface of the
+    registry's stateful laws: initial_state, update or exact_update or state_derivative,
+    force) uses that law instead of the registry's: the hook through which the virtual
+    lab's truth machine (washlab.rigs.virtual.machine_truth) plugs in its truth laws."""
+    own = getattr(choice, "law", None)
+    if own is not None:
+        return own, True
     spec = _registry().get_model(choice.family, choice.model)
     law = spec.law
     if spec.stateful:

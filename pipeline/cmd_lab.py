@@ -86,3 +86,33 @@ def figures(raw_dir: Path, truth_path: Path, out_dir: Path, with_effects: bool,
     if with_effects:
         written.append(str(fig.effects_figure(out_dir / "effects.png")))
     emit({"figures": written}, as_json, lambda s: "wrote " + ", ".join(s["figures"]))
+
+
+@lab.command()
+@click.argument("campaign", default="machine_validation")
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False, path_type=Path),
+              help="Folder for the raw file (written into OUT/machine/).")
+@click.option("--truth", "truth_path", type=click.Path(dir_okay=False, path_type=Path),
+              default=None, help="Truth manifest (JSON); default OUT/<campaign>.truth.json. "
+              "Keep it outside the raw data folders.")
+@click.option("--end", "end_time", default=None, type=click.FloatRange(min=0.0, min_open=True),
+              help="Stop the run at this time (s) instead of the scenario's end.")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+@json_option
+@stage
+def machine(campaign: str, out_dir: Path, truth_path: Path | None, end_time: float | None,
+            quiet: bool, as_json: bool) -> None:
+    """The virtual machine rig: the truth machine's spin run (CAMPAIGN, default
+    machine_validation) as raw machine-rig TDMS, seen through the sensors of Table 1."""
+    from tqdm import tqdm
+
+    from washlab.rigs.virtual.machine_rig import generate as run
+
+    with tqdm(unit="s", desc="truth machine", disable=quiet, leave=False,
+              bar_format="{l_bar}{n:.1f} s simulated [{elapsed}]") as bar:
+        summary = run(campaign, out_dir, truth_path=truth_path, end_time=end_time,
+                      progress=lambda dt: bar.update(round(dt, 6)))
+    emit(summary, as_json, lambda s: (
+        f"machine campaign {s['campaign']} (seed {s['seed']}): {s['simulated_s']:.1f} s of "
+        f"{s['scenario']} on the truth machine in {s['wall_s']:.0f} s; wrote {s['file']} "
+        f"({s['bytes'] / 1e6:.1f} MB, {len(s['channels'])} channels)\ntruth manifest: {s['truth']}"))

@@ -1,0 +1,130 @@
+"""The virtual machine rig: the truth machine's spin run as raw machine-rig TDMS.
+
+`generate(campaign, out_dir, truth_path=...)` reads a machine campaign
+(data/campaigns/machine_validation.toml: seed, start time, scenario, specimen and the
+truth factors of the six xi parameters of Eq. 23), simulates the truth machine
+(`machine_truth.truth_spec`) under the scenario with the Exudyn assembly, passes the true
+signals through the machine rig's sensor chains of Table 1 (`benches.run_machine`,
+tachometer pulse train included) and writes `out_dir/machine/machine_01_<scenario>.tdms`
+per data/maps/machine.toml. The truth manifest (truth xi, truth laws, sensor draws) goes
+to `truth_path`, never into the raw file.
+
+Channels written: every channel of data/maps/machine.toml (Table 1): the four foot forces,
+the five accelerometers, the three P_TC displacements, the motor controller's speed and
+unbalance estimate (the run's unbalance mass: the controller weighs it on the distribution
+plateau) and the tachometer.
+
+Deterministic: the simulation is deterministic, every random draw comes from a generator
+seeded by the campaign's seed, the time stamp from the campaign.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+from washlab.rigs.errors import RecordingError
+from washlab.rigs.virtual import benches
+from washlab.rigs.virtual.campaign import CAMPAIGN_DIR, _version, _write_json
+from washlab.rigs.virtual.machine_truth import XI_NAMES, paper_xi, truth_spec, truth_xi
+from washlab.rigs.virtual.sensors import RATES, Tachometer
+from washlab.rigs.virtual.writers import write_tdms
+
+DATA = Path(__file__).resolve().parents[2] / "data"
+SIGNALS = ("force_LF", "force_LB", "force_RF", "force_RB", "acc_a1z", "acc_a2y", "acc_a3x",
+           "acc_a3y", "acc_a3z", "disp_x", "disp_y", "disp_z")
+KEYS = {"name", "seed", "start_time", "scenario", "specimen", "machine", "step", "xi_factors"}
+
+
+def load_machine_campaign(campaign: str | Path) -> tuple[Path, dict]:
+    path = Path(campaign)
+    if not path.suffix and not path.exists():
+        path = CAMPAIGN_DIR / f"{campaign}.toml"
+    try:
+        raw = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise RecordingError(path, "no such machine campaign") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise RecordingError(path, f"not valid TOML ({exc})") from None
+    unknown = sorted(set(raw) - KEYS)
+    missing = sorted({"name", "seed", "start_time", "scenario"} - set(raw))
+    if unknown or missing:
+        raise RecordingError(path, f"machine campaign: unknown keys {unknown}, missing {missing}")
+    bad = sorted(set(raw.get("xi_factors", {})) - set(XI_NAMES))
+    if bad:
+        raise RecordingError(path, f"[xi_factors]: unknown {', '.join(bad)}; valid: {', '.join(XI_NAMES)}")
+    if any(not (isinstance(v, (int, float)) and v > 0) for v in raw.get("xi_factors", {}).values()):
+        raise RecordingError(path, "[xi_factors]: every factor must be a positive number")
+    return path, raw
+
+
+def generate(campaign: str | Path, out_dir: str | Path, *, truth_path: str | Path | None = None,
+             end_time: float | None = None, progress=None) -> dict:
+    """Simulate the truth machine and write its raw run; returns the summary."""
+    from washlab.machine.geometry import load_machine_toml
+    from washlab.machine.scenarios import load_scenario
+    from washlab.machine.simulate import SolverOptions, run
+
+    path, cmp = load_machine_campaign(campaign)
+    out_dir = Path(out_dir)
+    truth_path = Path(truth_path) if truth_path else out_dir / f"{cmp['name']}.truth.json"
+    try:
+        start = np.datetime64(str(cmp["start_time"]).replace("Z", ""), "us")
+    except ValueError:
+        raise RecordingError(path, f"start_time '{cmp['start_time']}' is not an ISO time") from None
+    base = load_machine_toml(DATA / "machines" / f"{cmp.get('machine', 'paper')}.toml")
+    rate = RATES["machine"]
+    scenario = load_scenario(DATA / "scenarios" / f"{cmp['scenario']}.toml")
+    scenario = dataclasses.replace(scenario, rate=rate, tacho_rate=rate)
+    xi = truth_xi(base, dict(cmp.get("xi_factors", {})))
+    truth = truth_spec(base, xi)
+    rec, info = run(truth.spec, scenario, SolverOptions(step=float(cmp.get("step", 1e-3))),
+                    progress=progress, end_time=end_time)
+    n = rec["force_LF"].values.size
+    t = np.arange(n) / rate
+    signals = {s: rec[s].values for s in SIGNALS}
+    signals["motor_speed"] = scenario.speed(t)
+    signals["unbalance_estimate"] = np.full(n, scenario.unbalance_mass)
+    rng = np.random.default_rng([int(cmp["seed"]), 3])
+    tacho = Tachometer(pulses_per_rev=scenario.tacho_pulses_per_rev)
+    bench = benches.run_machine(signals=signals, drum_angle=scenario.angle(t), rate=rate,
+                                scenario=scenario.name, unbalance_mass=scenario.unbalance_mass,
+                                unbalance_position=tuple(scenario.unbalance_position),
+                                specimen=str(cmp.get("specimen", "")), rng=rng, tachometer=tacho)
+    name = f"machine_01_{scenario.name}"
+    target = out_dir / "machine" / f"{name}.tdms"
+    try:
+        written = write_tdms(target, group=benches.GROUP, channels=bench.channels, start_time=start,
+                             file_properties={"name": name, **bench.properties})
+    except OSError as exc:
+        raise RecordingError(target, f"cannot write the raw file: {exc.strerror or exc}") from None
+    digest = hashlib.sha256(written.read_bytes()).hexdigest()
+    manifest = {
+        "campaign": cmp["name"], "campaign_sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
+        "seed": int(cmp["seed"]), "washlab_version": _version(),
+        "xi_truth": xi, "xi_paper": paper_xi(base), "xi_factors": dict(cmp.get("xi_factors", {})),
+        "xi_units": {n: ("N m s/rad" if n.startswith("C") else "N m/rad") for n in XI_NAMES},
+        "truth_models": {"strut": truth.strut.manifest(), "foot": truth.foot.manifest(),
+                         "bushing": "Eq. (15) linear with xi_truth; lower K from Table 7 "
+                                    "(sinh progression and hysteresis of BushingTruth left out)"},
+        "sensors": {sig: s.manifest() for sig, s in benches.SENSORS["machine"].items()
+                    if sig in bench.realised},
+        "tachometer": tacho.manifest(), "rate": rate,
+        "simulation": {"scenario_file": scenario.source, "step_s": info["step_s"],
+                       "simulated_s": info["stats"]["simulated_s"], "dof": info["dof"],
+                       "formulation": info["formulation"]},
+        "recordings": [{"file": written.relative_to(out_dir).as_posix(), "sha256": digest,
+                        "rig": "machine", "wf_start_time": str(start),
+                        "conditions": bench.conditions, "realised": bench.realised}],
+    }
+    try:
+        _write_json(truth_path, manifest)
+    except OSError as exc:
+        raise RecordingError(truth_path, f"cannot write the truth manifest: {exc.strerror or exc}") from None
+    return {"campaign": cmp["name"], "seed": int(cmp["seed"]), "out": str(out_dir),
+            "file": str(written), "bytes": written.stat().st_size, "truth": str(truth_path),
+            "scenario": scenario.name, "simulated_s": info["stats"]["simulated_s"],
+            "wall_s": info["stats"]["wall_s"], "channels": [c.name for c in bench.channels]}
