@@ -1,0 +1,237 @@
+"""Candidate effects of the loop (issue 9): what a component model may lack.
+
+Each `Effect` states how it augments a base law (`apply`), its parameters (a `Param`
+table with bounds; names unique against every registry model), which of them the force is
+affine in (`linear`, used for the first estimate), and a small grid over the others
+(`grid`). The signature an effect leaves in a residual is scored in `loop_search.py` as the
+fraction of the residual the effect's first-order force change explains (the base
+parameters held at their fit, the effect's linear parameters solved, the grid searched):
+one rule for every candidate, so their scores compare.
+
+`apply(damper, values, g, aux)` returns the augmented law's force over a group of cycles,
+(B, M, N), for batched values (arrays of shape (B,)): `damper(group)` evaluates the base
+law over a (possibly transformed) group; `aux` holds per-group arrays prepared once
+(`prepare`): acceleration, travel since the last reversal and its direction, the position
+of each cycle in the recording sequence.
+
+Component level only. Machine-level candidates (a flexible housing mode, an extra or
+misplaced unbalance, a sensor gain/crosstalk/delay error) need the validation stage's
+residual of envelopes against spin speed; they are listed in `MACHINE_CANDIDATES` as not
+built and would enter a registry of the same shape, keyed by name.
+"""
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from washlab.components.assembly import Group, denoised_velocity
+from washlab.components.errors import ModelInputError
+from washlab.components.params import Param
+
+# contact stiffness of the breakaway: an averaged cycle of 256 phase points cannot resolve
+# an elastic rise of a few micrometres, so it is held (sub-sample at any rig stroke)
+BREAKAWAY_STIFFNESS = 1e6      # N/m
+
+
+@dataclass(frozen=True)
+class Effect:
+    name: str
+    description: str
+    signature: str                  # what it leaves in a residual, in words
+    params: tuple[Param, ...]
+    apply: Callable[..., np.ndarray]
+    linear: tuple[str, ...] = ()    # parameters the augmented force is affine in
+    grid: Callable[[Mapping[str, float]], list[dict[str, float]]] = lambda scales: [{}]
+    families: tuple[str, ...] = ("strut_damper", "foot", "bushing")
+    notes: tuple[str, ...] = field(default_factory=tuple)
+    neutral: Mapping[str, float] = field(default_factory=dict)   # values that switch it off
+
+    @property
+    def param_names(self) -> tuple[str, ...]:
+        return tuple(p.name for p in self.params)
+
+
+def _p(values: Mapping[str, np.ndarray], name: str) -> np.ndarray:
+    return np.asarray(values[name], dtype=float)[:, None, None]
+
+
+# ---------------------------------------------------------------- per-group inputs
+
+def prepare(g: Group, order: np.ndarray) -> dict[str, np.ndarray]:
+    """Per-group arrays the effects need: acceleration (spectral derivative of the
+    denoised rate), travel since the last reversal and the stroke direction (reversals at
+    the displacement's extremes), the cycles' positions in the recording sequence."""
+    acc = np.stack([denoised_velocity(v, dt) for v, dt in zip(g.v, g.dt)])
+    travel = np.empty_like(g.z)
+    direction = np.empty_like(g.z)
+    for k, z in enumerate(g.z):
+        lo, hi = int(np.argmin(z)), int(np.argmax(z))
+        n = z.size
+        idx = np.arange(n)
+        up = ((idx - lo) % n) < ((hi - lo) % n)          # from the minimum to the maximum
+        start = np.where(up, z[lo], z[hi])
+        direction[k] = np.where(up, 1.0, -1.0)
+        travel[k] = np.abs(z - start)
+    return {"acc": acc, "travel": travel, "direction": direction,
+            "order": np.asarray(order, dtype=float)}
+
+
+# ---------------------------------------------------------------- the laws
+
+def _breakaway(damper, values, g, aux):
+    peak, dist = _p(values, "breakaway_force"), _p(values, "breakaway_distance")
+    s, d = aux["travel"][None], aux["direction"][None]
+    s_el = peak / BREAKAWAY_STIFFNESS
+    with np.errstate(divide="ignore", invalid="ignore"):
+        f = np.where(s < s_el, BREAKAWAY_STIFFNESS * s,
+                     peak * np.exp(-(s - s_el) / np.maximum(dist, 1e-12)))
+    return damper(g) + d * f
+
+
+def play_operator(z: np.ndarray, half: float) -> tuple[np.ndarray, np.ndarray]:
+    """Periodic play operator of half-width `half` over rows of z (M, N): (sponge
+    position, side: +1 pushed up, -1 pulled down, 0 in the gap). Two periods are run and
+    the second kept, so the result is the periodic steady state."""
+    m, n = z.shape
+    pos = z[:, 0].copy()
+    y, side = np.empty_like(z), np.zeros_like(z)
+    for rep in range(2):
+        for i in range(n):
+            zi = z[:, i]
+            up, down = zi - pos > half, pos - zi > half
+            pos = np.where(up, zi - half, np.where(down, zi + half, pos))
+            if rep:
+                y[:, i] = pos
+                side[:, i] = np.where(up, 1.0, np.where(down, -1.0, 0.0))
+    return y, side
+
+
+def _backlash(damper, values, g, aux):
+    play = np.asarray(values["backlash_play"], dtype=float)
+    out = None
+    for u in np.unique(play):
+        idx = np.flatnonzero(play == u)
+        y, side = play_operator(g.z, 0.5 * u)
+        vs = np.where(side != 0, g.v, 0.0)
+        sub = {k: np.asarray(v)[idx] for k, v in values.items()}
+        f = damper(dataclasses.replace(g, z=y, v=vs), sub)
+        f = np.where(side > 0, np.maximum(f, 0.0), np.where(side < 0, np.minimum(f, 0.0), 0.0))
+        if out is None:
+            out = np.empty((play.size,) + f.shape[1:])
+        out[idx] = f
+    return out
+
+
+def _inertia(damper, values, g, aux):
+    return damper(g) + _p(values, "moving_mass") * aux["acc"][None]
+
+
+def _stiffness_viscous(damper, values, g, aux):
+    zc = g.z - g.z.mean(axis=1, keepdims=True)
+    return damper(g) + _p(values, "k_extra") * zc[None] + _p(values, "c_extra") * g.v[None]
+
+
+def _rate(damper, values, g, aux):
+    c, q = _p(values, "c_rate"), _p(values, "q_rate")
+    v = g.v[None]
+    return damper(g) + c * np.sign(v) * np.abs(v) ** q
+
+
+def _warmup(damper, values, g, aux):
+    drift = _p(values, "drift_per_experiment")
+    return damper(g) * (1.0 - drift * aux["order"][None, :, None])
+
+
+def _grid(name: str, points: Callable[[Mapping[str, float]], list[float]]):
+    return lambda scales: [{name: float(x)} for x in points(scales)]
+
+
+EFFECTS: dict[str, Effect] = {e.name: e for e in (
+    Effect("breakaway",
+           "stick-slip / breakaway at reversal: a stiction contact re-established at each "
+           "reversal whose slip force fades exponentially with the travel since",
+           "a force overshoot just after each reversal, in the stroke direction, decaying "
+           "over a travel independent of frequency and stroke",
+           (Param("breakaway_force", "N", 1.0, 0.0, 500.0, doc="static excess at reversal"),
+            Param("breakaway_distance", "m", 1e-3, 1e-5, 2e-2,
+                  doc="travel over which the excess fades")),
+           _breakaway, linear=("breakaway_force",),
+           grid=_grid("breakaway_distance",
+                      lambda s: np.geomspace(0.02 * s["amp_min"], 0.8 * s["amp_max"], 10)),
+           families=("strut_damper",), neutral={"breakaway_force": 0.0},
+           notes=(f"contact stiffness held at {BREAKAWAY_STIFFNESS:g} N/m (sub-sample)",)),
+    Effect("backlash",
+           "backlash: free play between the rig's motion and the damper, a dead zone at "
+           "reversal where the damper transmits no force",
+           "after each reversal the damper force stays away for a fixed travel: the "
+           "residual is minus the hysteretic force over the first part of each stroke",
+           (Param("backlash_play", "m", 1e-4, 0.0, 5e-3, doc="total free travel"),),
+           _backlash,
+           grid=_grid("backlash_play", lambda s: np.geomspace(0.01, 0.5, 12) * s["amp_min"]),
+           families=("strut_damper",), neutral={"backlash_play": 0.0}),
+    Effect("inertia",
+           "moving-mass inertia: a mass on the load cell's sensing side, F + m zddot",
+           "a residual in phase with the acceleration (minus the displacement at a "
+           "sinusoid), growing with frequency squared",
+           (Param("moving_mass", "kg", 0.0, -50.0, 50.0, doc="moving mass"),),
+           _inertia, linear=("moving_mass",)),
+    Effect("stiffness_viscous",
+           "a missing linear stiffness and viscous term, k (z - mean z) + c zdot",
+           "a residual in phase with the displacement (elastic) and with the rate "
+           "(dissipative), with one coefficient for every experiment",
+           (Param("k_extra", "N/m", 0.0, -1e7, 1e7, doc="missing stiffness"),
+            Param("c_extra", "N s/m", 0.0, -1e5, 1e5, doc="missing viscous coefficient")),
+           _stiffness_viscous, linear=("k_extra", "c_extra")),
+    Effect("rate_dependence",
+           "rate dependence: a force c sign(zdot) |zdot|^q, q < 1 (shear-thinning grease, "
+           "friction rising with sliding speed)",
+           "a residual odd in the rate, rising steeply at low speed and flattening at high "
+           "speed, larger in the faster experiments",
+           (Param("c_rate", "N (s/m)^q", 0.0, -1e5, 1e5, doc="rate coefficient"),
+            Param("q_rate", "1", 0.5, 0.05, 0.95, doc="rate exponent")),
+           _rate, linear=("c_rate",),
+           grid=_grid("q_rate", lambda s: [0.15, 0.3, 0.45, 0.6, 0.75, 0.9]),
+           families=("strut_damper", "foot")),
+    Effect("warmup",
+           "warm-up drift: the component's force falls (or rises) steadily over the "
+           "recording sequence, a factor 1 - d j on the law for the j-th recording",
+           "the fitted force level of each experiment trends with its position in the "
+           "recording sequence, whatever its frequency and amplitude",
+           (Param("drift_per_experiment", "1", 0.0, -0.5, 0.5,
+                  doc="relative force change per recording in the sequence"),),
+           _warmup, linear=("drift_per_experiment",)),
+)}
+
+# machine level (issue 9): need the validation stage's envelope residuals; not built
+MACHINE_CANDIDATES: dict[str, str] = {
+    "housing_mode": "a flexible housing mode (the paper's suspected cause of the foot-force "
+                    "resonance near 800 rpm): needs the validation residual against spin speed",
+    "unbalance": "an extra or misplaced unbalance: needs the validation residual's orders",
+    "sensor_error": "a sensor gain, crosstalk or delay error: needs the raw machine residual "
+                    "and its spectra",
+}
+
+
+def get_effect(name: str) -> Effect:
+    try:
+        return EFFECTS[name]
+    except KeyError:
+        raise ModelInputError(f"unknown candidate effect '{name}'; valid effects: "
+                              f"{', '.join(EFFECTS)}") from None
+
+
+def effects_for(family: str) -> list[Effect]:
+    """The candidates that apply to a component family, registry order."""
+    return [e for e in EFFECTS.values() if family in e.families]
+
+
+def describe(effect: Effect) -> dict[str, Any]:
+    return {"name": effect.name, "description": effect.description,
+            "signature": effect.signature,
+            "params": {p.name: {"unit": p.unit, "lower": p.lower, "upper": p.upper,
+                                "doc": p.doc} for p in effect.params},
+            "notes": list(effect.notes)}

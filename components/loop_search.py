@@ -1,0 +1,316 @@
+"""Tracing a fit's residual to a missing effect (issue 9, component level).
+
+`run_loop(component, spec, values, vary, cycles, order)` takes a fitted base model (its
+parameter values, including companions and rig terms, as the fit stage wrote them) and
+its cycles, and
+
+1. scores every candidate of `loop_effects.EFFECTS` for the family against the residual:
+   the fraction of the (Eq. 18-normalised) residual the effect's force change explains
+   with the base parameters held, its linear parameters solved by bounded least squares
+   and its grid searched; the best grid point is the effect's first estimate;
+2. fits the `max_joint` best-scoring candidates jointly with the base model's parameters
+   (`AugmentedProblem`, the fitter's `polish` and Eq. 19 re-weighting);
+3. predicts every experiment from a fit to the others (leave-one-experiment-out, polished
+   from the full fit as the fit stage does), for the base model and for each augmented one;
+4. ranks them by the relative reduction of the held-out E_M less a penalty per added
+   parameter, and accepts the best only when that score is positive and the held-out
+   error falls in most experiments (it generalises). Otherwise the residual stays
+   unexplained and its signature (`loop_residual.signature`) is what the loop shows.
+"""
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy.optimize import lsq_linear
+
+from washlab.components.assembly import CycleData, evaluate_law, get_component
+from washlab.components.error_measures import energy_errors, force_error
+from washlab.components.fitting import Problem, _irls, polish
+from washlab.components.loop_effects import Effect, effects_for, prepare
+from washlab.components.params import ModelSpec
+
+
+@dataclass
+class LoopOptions:
+    min_gain_per_param: float = 0.05   # relative held-out E_M reduction each parameter must buy
+    min_score: float = 0.02            # signature score below which a candidate is not fitted
+    max_joint: int = 2                 # candidates fitted jointly (best signature scores)
+    max_nfev: int = 300
+    irls_passes: int = 2
+    loo_max_nfev: int = 60
+    noise_factor: float = 1.5          # residual within this factor of the noise: nothing to explain
+
+
+def augmented_spec(base: ModelSpec, effect: Effect) -> ModelSpec:
+    """The base model's spec with the effect's parameters appended (its law stays the
+    base law; `AugmentedProblem` composes the forces)."""
+    extra = dict(base.extra)
+    extra["linear"] = tuple(base.extra.get("linear", ())) + effect.linear
+    extra["effect"] = effect.name
+    extra["base_model"] = base.name
+    return ModelSpec(f"{base.name}+{effect.name}", base.family,
+                     f"{base.equation} + {effect.name}", f"{base.description}; {effect.description}",
+                     base.params + effect.params, base.law, base.stateful, extra)
+
+
+class AugmentedProblem(Problem):
+    """The fitter's problem with the effect composed onto the base law."""
+
+    def __init__(self, component, base: ModelSpec, effect: Effect, cycles, start, order):
+        self.base_spec, self.effect = base, effect
+        super().__init__(component, augmented_spec(base, effect), cycles, start)
+        order = np.asarray(order, dtype=float)
+        self.aux = [prepare(g, order[g.index]) for g in self.groups]
+
+    def forces(self, batch):
+        out = []
+        for g, aux in zip(self.groups, self.aux):
+            def damper(gg, vals=None):
+                return evaluate_law(self.base_spec, batch if vals is None else vals, gg)
+            with np.errstate(over="ignore", invalid="ignore"):
+                f = self.effect.apply(damper, batch, g, aux) + self.component.extra_force(batch, g)
+            out.append(f)
+        return out
+
+
+@dataclass
+class Candidate:
+    effect: Effect
+    score: float                       # signature score (share of the residual explained)
+    estimate: dict[str, float]         # first estimate from the residual
+    fitted: bool = False
+    values: dict[str, float] = field(default_factory=dict)
+    stderr: dict[str, float | None] = field(default_factory=dict)
+    E_j: dict[str, float] = field(default_factory=dict)
+    E_E_j: dict[str, float] = field(default_factory=dict)
+    loo_E_j: dict[str, float] = field(default_factory=dict)
+    gain: float | None = None          # relative reduction of the held-out E_M
+    rank_score: float | None = None    # gain less the parameter penalty
+    improved_share: float | None = None
+    accepted: bool = False
+    reason: str = ""
+    model_force: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+def residual_weights(problem: Problem) -> np.ndarray:
+    """Eq. (18) normalisation per cycle, as the fitter's residual vector uses it."""
+    return np.concatenate([np.repeat(1.0 / problem.norm[i], problem.cycles[i].n)
+                           for i in range(len(problem.cycles))])
+
+
+def _flat(forces: Sequence[np.ndarray]) -> np.ndarray:
+    return np.concatenate([np.ravel(f) for f in forces])
+
+
+def score_effect(component: str, base: ModelSpec, effect: Effect, values: Mapping[str, float],
+                 vary: Mapping[str, bool], cycles: Sequence[CycleData],
+                 order: Sequence[float]) -> tuple[float, dict]:
+    """Share of the normalised residual the effect explains to first order, and the
+    effect parameters that explain it best (the first estimate).
+
+    The base model has absorbed what it can of the effect, so the base model's linear
+    parameters (and the rig's) are re-solved together with the effect's: the score is
+    the share explained with the effect less the share the base's linear parameters
+    explain alone (near zero at the base's optimum)."""
+    comp = get_component(component)
+    prob = AugmentedProblem(comp, base, effect, cycles, values, order)
+    w = residual_weights(prob)
+    measured = _flat([c.force for c in prob.cycles])
+    start = dict(prob.values)
+    start.update({p.name: p.default for p in effect.params})
+    base_prob = Problem(comp, base, cycles, values)
+    base_force = _flat(base_prob.cycle_forces(values))
+    r = (measured - base_force) * w
+    total = float(r @ r)
+    if total <= 0:
+        return 0.0, {p.name: p.default for p in effect.params}
+    bounds = {n: (p.lower, p.upper) for _, n, p in prob.rows}
+    base_lin = [n for n in prob.linear if n not in effect.linear and vary.get(n, prob.vary[n])]
+    lin = base_lin + list(effect.linear)
+    best = (0.0, {p.name: p.default for p in effect.params})
+    floor = None
+    for gp in effect.grid(prob.scales()) + [None]:
+        v0 = dict(start)
+        if gp is None:                       # the base's linear parameters alone
+            names = base_lin
+            v0 = dict(values)
+        else:
+            v0.update(gp)
+            names = lin
+        for n in effect.linear:
+            v0[n] = 0.0
+        steps = [max(abs(v0[n]), 1e-3) for n in names]
+        batch = [v0]
+        for n, h in zip(names, steps):
+            v = dict(v0)
+            v[n] = v0[n] + h
+            batch.append(v)
+        src = base_prob if gp is None else prob
+        cols = np.stack([_flat(f) for f in _campaign_order(src, src.forces(src.batch_of(batch)))])
+        delta0 = (cols[0] - base_force) * w
+        A = ((cols[1:] - cols[0]) * w).T / np.array(steps)
+        lo = np.array([bounds[n][0] - v0[n] for n in names])
+        hi = np.array([bounds[n][1] - v0[n] for n in names])
+        theta = _bounded_lsq(A, r - delta0, lo, hi)
+        pred = delta0 + A @ theta
+        if not np.all(np.isfinite(pred)):
+            continue
+        explained = 1.0 - float((r - pred) @ (r - pred)) / total
+        if gp is None:
+            floor = explained
+        elif explained > best[0]:
+            est = {p.name: p.default for p in effect.params}
+            est.update(gp)
+            est.update({n: float(v0[n] + t) for n, t in zip(names, theta) if n in effect.linear})
+            best = (explained, est)
+    return float(np.clip(best[0] - (floor or 0.0), 0.0, 1.0)), best[1]
+
+
+def _bounded_lsq(A: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    if A.shape[1] == 0:
+        return np.zeros(0)
+    norm = np.linalg.norm(A, axis=0)
+    live = norm > 0
+    theta = np.zeros(A.shape[1])
+    if np.any(live):
+        sol = lsq_linear(A[:, live] / norm[live], b, bounds=(lo[live] * norm[live],
+                                                               hi[live] * norm[live]))
+        theta[live] = sol.x / norm[live]
+    return theta
+
+
+def _campaign_order(prob: Problem, forces: list[np.ndarray]) -> list[np.ndarray]:
+    """Per batch entry, the forces of every cycle in campaign order, from group forces."""
+    B = forces[0].shape[0]
+    out = []
+    for b in range(B):
+        per = [None] * len(prob.cycles)
+        for g, f in zip(prob.groups, forces):
+            for k, i in enumerate(g.index):
+                per[i] = f[b, k]
+        out.append(per)
+    return out
+
+
+def held_out(problem: Problem, values: Mapping[str, float], make, max_nfev: int) -> dict[str, float]:
+    """E_j of each experiment predicted by a fit to the others, polished from `values`
+    with the full fit's Eq. (19) weights (as the fit stage's leave-one-out)."""
+    e = problem.errors(values)
+    weights = np.mean(e) / np.maximum(e, 1e-9 * np.mean(e) + 1e-300)
+    out = {}
+    for j, cyc in enumerate(problem.cycles):
+        rest = [i for i in range(len(problem.cycles)) if i != j]
+        sub = make([problem.cycles[i] for i in rest], rest, values)
+        sub.vary = dict(problem.vary)
+        sub.weights = weights[rest]
+        _, v = polish(sub, dict(values), max_nfev, tr_solver="lsmr")
+        check = make([cyc], [j], v)
+        out[cyc.name] = float(force_error(check.cycle_forces(v)[0], cyc.force))
+    return out
+
+
+def fit_candidate(component: str, base: ModelSpec, cand: Candidate, values, vary, cycles,
+                  order, opts: LoopOptions) -> None:
+    comp = get_component(component)
+    start = dict(values)
+    start.update(cand.estimate)
+    prob = AugmentedProblem(comp, base, cand.effect, cycles, start, order)
+    prob.vary.update({n: bool(vary.get(n, prob.vary[n])) for n in values})
+    res, v = polish(prob, start, opts.max_nfev)
+    v, raws, _ = _irls(prob, v, opts.irls_passes, opts.max_nfev)
+    final = raws[-1] if raws else res
+    cand.values = v
+    cand.stderr = {n: (float(final.params[n].stderr) if final.params[n].stderr is not None
+                       and np.isfinite(final.params[n].stderr) else None)
+                   for n in cand.effect.param_names}
+    forces = prob.cycle_forces(v)
+    cand.model_force = {c.name: f for c, f in zip(prob.cycles, forces)}
+    cand.E_j = {c.name: float(e) for c, e in zip(prob.cycles, prob.errors(v))}
+    cand.E_E_j = {c.name: float(e) for c, e in zip(prob.cycles, energy_errors(
+        [c.z for c in prob.cycles], forces, [c.force for c in prob.cycles]))}
+
+    def make(cs, idx, start_values):
+        p = AugmentedProblem(comp, base, cand.effect, cs, start_values,
+                             np.asarray(order, dtype=float)[idx])
+        return p
+    cand.loo_E_j = held_out(prob, v, make, opts.loo_max_nfev)
+    cand.fitted = True
+
+
+def run_loop(component: str, base: ModelSpec, values: Mapping[str, float],
+             vary: Mapping[str, bool], cycles: Sequence[CycleData], order: Sequence[float],
+             noise_E_j: Mapping[str, float] | None = None,
+             options: LoopOptions | None = None, progress=None) -> dict[str, Any]:
+    """See the module docstring. Returns the base errors, every candidate (scored, and
+    fitted where it was among the best), the accepted one (or None) and a status."""
+    opts = options or LoopOptions()
+    comp = get_component(component)
+    values = {k: float(v) for k, v in values.items()}
+    base_prob = Problem(comp, base, cycles, values)
+    base_prob.vary.update({n: bool(vary.get(n, base_prob.vary[n])) for n in values
+                           if n in base_prob.vary})
+    base_forces = base_prob.cycle_forces(values)
+    base_E_j = base_prob.errors(values)
+    base_E_E_j = energy_errors([c.z for c in cycles], base_forces, [c.force for c in cycles])
+    before = {"E_j": {c.name: float(e) for c, e in zip(cycles, base_E_j)},
+            "E_E_j": {c.name: float(e) for c, e in zip(cycles, base_E_E_j)},
+            "model_force": {c.name: f for c, f in zip(cycles, base_forces)}}
+    noise = float(np.mean(list(noise_E_j.values()))) if noise_E_j else None
+    at_noise = noise is not None and np.mean(base_E_j) <= opts.noise_factor * noise
+
+    def make_base(cs, idx, start_values):
+        return Problem(comp, base_prob.spec, cs, start_values)
+    cands = []
+    for eff in effects_for(comp.family):
+        if progress:
+            progress(f"score {eff.name}")
+        s, est = score_effect(component, base, eff, values, vary, cycles, order)
+        cands.append(Candidate(eff, s, est))
+    cands.sort(key=lambda c: -c.score)
+    if len(cycles) < 3:
+        raise_msg = "the loop needs at least 3 experiments to hold one out"
+        from washlab.components.errors import ModelInputError
+        raise ModelInputError(raise_msg)
+    before["loo_E_j"] = held_out(base_prob, values, make_base, opts.loo_max_nfev)
+    loo_base = float(np.mean(list(before["loo_E_j"].values())))
+    for c in cands:
+        if at_noise:
+            c.reason = "not fitted: the residual is at the noise floor"
+            continue
+        if c.score < opts.min_score or cands.index(c) >= opts.max_joint:
+            c.reason = (f"not fitted: signature score {c.score:.3f} below {opts.min_score}"
+                        if c.score < opts.min_score else
+                        f"not fitted: {opts.max_joint} candidates with higher signature scores")
+            continue
+        if progress:
+            progress(f"fit {base.name}+{c.effect.name}")
+        fit_candidate(component, base, c, values, vary, cycles, order, opts)
+        loo = float(np.mean(list(c.loo_E_j.values())))
+        k = sum(1 for p in c.effect.params if p.vary)
+        c.gain = (loo_base - loo) / loo_base
+        c.rank_score = c.gain - opts.min_gain_per_param * k
+        better = [c.loo_E_j[n] < before["loo_E_j"][n] for n in c.loo_E_j]
+        c.improved_share = float(np.mean(better))
+        if c.rank_score <= 0:
+            c.reason = (f"held-out E_M {100 * loo_base:.2f} -> {100 * loo:.2f} %: a gain of "
+                        f"{100 * c.gain:.1f} %, below {100 * opts.min_gain_per_param * k:.0f} % "
+                        f"for {k} parameter(s)")
+        elif c.improved_share <= 0.5:
+            c.reason = (f"held-out error falls in only {100 * c.improved_share:.0f} % of the "
+                        f"experiments: does not generalise")
+        else:
+            c.reason = "candidate"
+    ok = [c for c in cands if c.reason == "candidate"]
+    best = max(ok, key=lambda c: c.rank_score) if ok else None
+    for c in ok:
+        if c is best:
+            c.accepted, c.reason = True, "accepted: best held-out gain after the penalty"
+        else:
+            c.reason = (f"generalises, but ranks below {best.effect.name} "
+                        f"(score {c.rank_score:.3f} < {best.rank_score:.3f})")
+    status = ("accepted" if best else "noise floor" if at_noise else "unexplained")
+    return {"base": before, "loo_base_E_M": loo_base, "candidates": cands, "accepted": best,
+            "status": status, "noise_E_M": noise}

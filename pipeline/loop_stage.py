@@ -1,0 +1,253 @@
+"""The loop stage, component level (issue 9): a fit and its cycles -> the residual's
+signature, the candidate effects ranked on held-out experiments, the accepted one.
+
+`run_loop_component(fit_path, out_dir, cycle_paths=None, model=None)` reads
+`fits/<component>.fit.json` (contracts.md), the model's cycles (by default the fit's own
+inputs) and runs `washlab.components.loop_search.run_loop`. It writes, atomically,
+
+- `<out>/loop/component_<component>.json`: the summary (what the report's loop section
+  shows): base errors (Eq. 18-20, training and held out), the signature, every candidate
+  with its signature score, first estimate, fitted parameters and uncertainties, held-out
+  errors and the reason it was accepted or rejected, and the status;
+- `<out>/loop/<component>.<model>+<effect>.model.json` for an accepted effect: the
+  augmented model as a fit-document entry. The model registry holds only the paper's
+  laws, so the augmented model is a record of its own (base model, effect, parameters),
+  not a registry entry or database variant;
+- `<out>/loop/<component>.residual.png` (before and after) and `...signature.png`.
+
+The recording sequence (for warm-up drift) is the order of the cycles' raw source files
+(`provenance.raw_source`, the rig's running number), else of their names.
+"""
+from __future__ import annotations
+
+import importlib.metadata
+import json
+import os
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from washlab.components.assembly import CycleData, get_component
+from washlab.components.loop_effects import MACHINE_CANDIDATES, describe as describe_effect
+from washlab.components.loop_residual import describe, signature
+from washlab.components.loop_search import LoopOptions, run_loop
+from washlab.components.registry import get_model, iwan_spec
+from washlab.pipeline.errors import PipelineInputError
+
+
+def _expand(paths: Sequence[str | Path]) -> list[Path]:
+    out = []
+    for p in map(Path, paths):
+        if p.is_dir():
+            found = sorted(p.glob("*.cycle.json"))
+            if not found:
+                raise PipelineInputError(f"{p}: no *.cycle.json files in this folder")
+            out += found
+        elif p.exists():
+            out.append(p)
+        else:
+            raise PipelineInputError(f"{p}: no such cycle file")
+    if not out:
+        raise PipelineInputError("no cycle files given")
+    return out
+
+
+def _version() -> str:
+    try:
+        return importlib.metadata.version("washlab")
+    except importlib.metadata.PackageNotFoundError:
+        return "unknown"
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _load_fit(path: Path) -> dict:
+    try:
+        doc = json.loads(Path(path).read_text(encoding="utf-8"))
+        doc["models"], doc["component"]
+    except FileNotFoundError:
+        raise PipelineInputError(f"{path}: no such fit file") from None
+    except (json.JSONDecodeError, KeyError, TypeError) as exc:
+        raise PipelineInputError(f"{path}: not a fit document ({exc})") from None
+    return doc
+
+
+def _spec_of(entry: dict, path: Path):
+    name = entry.get("model")
+    if name == "iwan" and entry.get("n_elements", 5) != 5:
+        return iwan_spec(int(entry["n_elements"]))
+    return get_model(entry.get("family"), name)
+
+
+def _values_of(entry: dict) -> tuple[dict[str, float], dict[str, bool]]:
+    values, vary = {}, {}
+    groups = [entry.get("params", {}), entry.get("rig_params", {})]
+    groups += [c.get("params", {}) for c in entry.get("companions", {}).values()]
+    for g in groups:
+        for n, p in g.items():
+            values[n] = float(p["value"])
+            vary[n] = bool(p.get("vary", True))
+    return values, vary
+
+
+def noise_errors(cycles) -> dict[str, float]:
+    """E_j that the averaged noise alone would leave: rms of force_std / sqrt(n_periods)
+    over the cycle, normalised like Eq. (18)."""
+    out = {}
+    for c in cycles:
+        sd = np.asarray(c.force_std, dtype=float) / np.sqrt(max(int(c.n_periods), 1))
+        out[c.name] = float(np.sqrt(np.mean(sd ** 2)) / np.std(c.force))
+    return out
+
+
+def run_loop_component(fit_path: str | Path, out_dir: str | Path, *,
+                       cycle_paths: Sequence[str | Path] | None = None, model: str | None = None,
+                       options: LoopOptions | None = None, plots: bool = True,
+                       progress: bool = True) -> dict[str, Any]:
+    from washlab.rigs.cycles import load_cycle
+
+    fit_path = Path(fit_path)
+    doc = _load_fit(fit_path)
+    component = doc["component"]
+    comp = get_component(component)
+    models = doc["models"]
+    if not models:
+        raise PipelineInputError(f"{fit_path}: no fitted models")
+    key = model or min(models, key=lambda k: models[k]["errors"]["E_M"])
+    if key not in models:
+        raise PipelineInputError(f"{fit_path}: no model '{key}'; fitted: {', '.join(models)}")
+    entry = models[key]
+    spec = _spec_of(entry, fit_path)
+    values, vary = _values_of(entry)
+    paths = _expand(cycle_paths or [i["path"] for i in doc.get("inputs", [])])
+    raw = [load_cycle(p) for p in paths]
+    if component == "bushing" and key.startswith("bushing_"):
+        kind = key[len("bushing_"):]
+        raw = [c for c in raw if str(c.conditions.get("bushing_type", "")).strip() == kind]
+    wrong = [c.name for c in raw if c.rig != component]
+    if wrong:
+        raise PipelineInputError(f"cycle(s) {', '.join(wrong)} are not {component} cycles")
+    if len(raw) < 3:
+        raise PipelineInputError(f"{fit_path}: the loop holds one experiment out at a time "
+                                 f"and needs at least 3 cycles of '{key}', got {len(raw)}")
+    raw.sort(key=lambda c: (str(c.provenance.get("raw_source", "")), c.name))
+    cycles = [CycleData.from_cycle(c) for c in raw]
+    order = list(range(len(cycles)))
+    bar = _bar(progress)
+    res = run_loop(component, spec, values, vary, cycles, order, noise_errors(raw),
+                   options=options, progress=(lambda s: bar.set_description(s)) if bar else None)
+    if bar:
+        bar.close()
+    best = res["accepted"]
+    after_forces = best.model_force if best else res["base"]["model_force"]
+    sig_before = signature(cycles, res["base"]["model_force"], order)
+    sig_after = signature(cycles, after_forces, order) if best else None
+    loop_dir = Path(out_dir) / "loop"
+    loop_dir.mkdir(parents=True, exist_ok=True)
+    summary = _summary(component, key, fit_path, res, sig_before, sig_after)
+    if best:
+        record = _augmented_record(component, key, entry, spec, best, fit_path)
+        rec_path = loop_dir / f"{component}.{key}+{best.effect.name}.model.json"
+        _write_atomic(rec_path, json.dumps(record, indent=1, allow_nan=False))
+        summary["augmented_model"] = str(rec_path)
+    figures = []
+    if plots:
+        from washlab.pipeline.loop_plots import plot_residuals, plot_signature
+        figures.append(str(plot_residuals(component, key, cycles, res, loop_dir)))
+        figures.append(str(plot_signature(component, sig_before, sig_after, loop_dir)))
+    summary["figures"] = figures
+    out_path = loop_dir / f"component_{component}.json"
+    _write_atomic(out_path, json.dumps(summary, indent=1, allow_nan=False))
+    summary["summary_file"] = str(out_path)
+    return summary
+
+
+def _mean(d: dict) -> float:
+    return float(np.mean(list(d.values())))
+
+
+def _finite(x):
+    return None if x is None or not np.isfinite(x) else float(x)
+
+
+def _summary(component, key, fit_path, res, sig_before, sig_after) -> dict[str, Any]:
+    base, best = res["base"], res["accepted"]
+    before = {"E_M": _mean(base["E_j"]), "E_E": _finite(np.nanmean(list(base["E_E_j"].values()))),
+              "held_out_E_M": res["loo_base_E_M"], "E_j": base["E_j"],
+              "held_out_E_j": base["loo_E_j"]}
+    cands = []
+    for c in res["candidates"]:
+        row = {"effect": c.effect.name, "signature_score": c.score, "estimate": c.estimate,
+               "fitted": c.fitted, "accepted": c.accepted, "reason": c.reason,
+               "description": c.effect.description}
+        if c.fitted:
+            row.update({"params": {n: {"value": c.values[n], "stderr": c.stderr.get(n),
+                                       "unit": c.effect.params[i].unit}
+                                   for i, n in enumerate(c.effect.param_names)},
+                        "E_M": _mean(c.E_j), "held_out_E_M": _mean(c.loo_E_j),
+                        "held_out_gain": c.gain, "rank_score": c.rank_score,
+                        "improved_share": c.improved_share, "held_out_E_j": c.loo_E_j})
+        cands.append(row)
+    after = None
+    if best:
+        after = {"E_M": _mean(best.E_j), "E_E": _finite(np.nanmean(list(best.E_E_j.values()))),
+                 "held_out_E_M": _mean(best.loo_E_j), "E_j": best.E_j,
+                 "held_out_E_j": best.loo_E_j}
+    words = describe(sig_before)
+    return {"level": "component", "component": component, "model": key,
+            "fit_file": str(fit_path), "washlab_version": _version(), "status": res["status"],
+            "accepted": [best.effect.name] if best else [],
+            "message": (f"{best.effect.name} explains the residual: held-out E_M "
+                        f"{100 * before['held_out_E_M']:.2f} -> {100 * after['held_out_E_M']:.2f} %"
+                        if best else
+                        "residual at the noise floor: nothing to explain"
+                        if res["status"] == "noise floor" else
+                        "unexplained: no candidate explains the residual on held-out "
+                        "experiments; signature: " + "; ".join(words)),
+            "noise_E_M": res["noise_E_M"], "before": before, "after": after,
+            "candidates": cands, "signature": {"before": sig_before, "after": sig_after,
+                                                "features": words},
+            "machine_level_missing": MACHINE_CANDIDATES}
+
+
+def _augmented_record(component, key, entry, spec, best, fit_path) -> dict[str, Any]:
+    eff = best.effect
+    params = {n: {"value": best.values[n], "unit": p.unit, "stderr": best.stderr.get(n),
+                  "vary": p.vary} for p, n in zip(eff.params, eff.param_names)}
+    base_params = {}
+    for group in ("params", "rig_params"):
+        base_params[group] = {n: {**p, "value": best.values.get(n, p["value"])}
+                              for n, p in entry.get(group, {}).items()}
+    companions = {o: {**c, "params": {n: {**p, "value": best.values.get(n, p["value"])}
+                                      for n, p in c.get("params", {}).items()}}
+                  for o, c in entry.get("companions", {}).items()}
+    return {"component": component, "base_fit": str(fit_path), "base_model": key,
+            "model": spec.name, "family": spec.family, "equation": spec.equation,
+            "effect": describe_effect(eff), "effect_params": params,
+            "params": base_params["params"], "rig_params": base_params["rig_params"],
+            "companions": companions,
+            "errors": {"E_M": _mean(best.E_j), "E_j": best.E_j, "loo_E_M": _mean(best.loo_E_j),
+                       "loo_E_j": best.loo_E_j},
+            "note": "augmented model: not a registry entry (the registry holds the paper's "
+                    "laws); the effect law is washlab.components.loop_effects.EFFECTS"
+                    f"['{eff.name}'] composed onto the base law"}
+
+
+def _bar(enabled: bool):
+    if not enabled:
+        return None
+    from tqdm import tqdm
+    return tqdm(total=0, bar_format="{desc}", leave=False)
