@@ -1,0 +1,129 @@
+"""Candidate-effect registry and residual search of the loop (issue 9), on synthetic
+cycles of library models (fast): every registry entry, the play operator, a known effect
+added to library-model cycles is named and recovered, a clean library campaign accepts
+nothing."""
+import numpy as np
+import pytest
+
+from washlab.components.assembly import CycleData, evaluate_law, get_component, make_groups
+from washlab.components.fitting import FitOptions, fit_model
+from washlab.components.loop_effects import (EFFECTS, MACHINE_CANDIDATES, effects_for,
+                                             get_effect, play_operator, prepare)
+from washlab.components.errors import ModelInputError
+from washlab.components.loop_residual import describe, signature
+from washlab.components.loop_search import run_loop
+from washlab.components.registry import FAMILIES, get_model
+from washlab.components.synthetic import STRUT_CAMPAIGN, synthetic_cycles
+
+CAMPAIGN = [STRUT_CAMPAIGN[i] for i in (1, 3, 6, 8)]     # 3-12 mm, 2-13 Hz
+TRUTH = {"F0": 20.0, "C": 300.0, "k_s": 2900.0, "force_offset": 5.0}
+NOISE = 0.005
+
+
+def _cycles(extra=None, seed=1):
+    cycles = synthetic_cycles("strut", "bingham", TRUTH, CAMPAIGN, n_phase=128,
+                              force_noise=NOISE, seed=seed)
+    if extra is None:
+        return cycles
+    return [CycleData(c.name, c.z, c.force + extra(c), c.dt, c.conditions) for c in cycles]
+
+
+def _loop(cycles, model="bingham"):
+    fit = fit_model("strut", model, cycles, options=FitOptions(loo=False))
+    noise = {c.name: NOISE for c in cycles}
+    return run_loop("strut", fit.spec, fit.values, fit.vary, cycles, list(range(len(cycles))),
+                    noise_E_j=noise)
+
+
+@pytest.mark.parametrize("name", list(EFFECTS))
+def test_every_effect_entry_is_complete_and_switches_off(name):
+    eff = EFFECTS[name]
+    assert eff.description and eff.signature
+    model_params = {p.name for fam in FAMILIES.values() for m in fam.values() for p in m.params}
+    assert not set(eff.param_names) & model_params, "effect parameter names must be unique"
+    assert set(eff.linear) <= set(eff.param_names)
+    for gp in eff.grid({"amp_min": 2e-3, "amp_max": 2e-2, "v_min": 0.1, "v_max": 1.0,
+                        "f_min": 1.0, "f_max": 30.0}):
+        for k, v in gp.items():
+            p = next(q for q in eff.params if q.name == k)
+            assert p.lower <= v <= p.upper
+    # at its neutral values (0 for the linear ones) the augmented law is the base law
+    spec = get_model("strut_damper", "bingham")
+    cycles = _cycles()
+    g = make_groups(cycles)[0]
+    values = {"F0": np.array([20.0]), "C": np.array([300.0])}
+    off = {p.name: np.array([0.0 if p.name in eff.linear else p.default]) for p in eff.params}
+    off.update({k: np.array([v]) for k, v in eff.neutral.items()})
+    values.update(off)
+    aux = prepare(g, np.arange(len(g.index)))
+    base = evaluate_law(spec, values, g)
+    got = eff.apply(lambda gg, vals=None: evaluate_law(spec, values if vals is None else vals, gg),
+                    values, g, aux)
+    if name == "backlash":       # play 0: the sponge follows, and can only push
+        assert np.all(np.abs(got) <= np.abs(base) + 1e-9)
+    else:
+        np.testing.assert_allclose(got, base, atol=1e-9)
+
+
+def test_registry_lookup_and_machine_candidates_listed():
+    with pytest.raises(ModelInputError, match="valid effects"):
+        get_effect("gremlins")
+    assert {e.name for e in effects_for("bushing")} >= {"inertia", "stiffness_viscous", "warmup"}
+    assert "breakaway" not in {e.name for e in effects_for("foot")}
+    assert set(MACHINE_CANDIDATES) == {"housing_mode", "unbalance", "sensor_error"}
+
+
+def test_play_operator_follows_within_half_the_play():
+    z = np.sin(2 * np.pi * np.arange(200) / 200)[None] * 1e-3
+    y, side = play_operator(z, 0.2e-3)
+    assert np.all(np.abs(y - z) <= 0.2e-3 + 1e-15)
+    assert np.ptp(y) == pytest.approx(np.ptp(z) - 0.4e-3, rel=1e-2)
+    # in the gap after each reversal the sponge stands still
+    assert np.sum(side == 0) > 0 and np.all(np.diff(y[0])[side[0, 1:] == 0] == 0)
+    y0, _ = play_operator(z, 0.0)
+    np.testing.assert_allclose(y0, z)
+
+
+def test_inertia_added_to_library_cycles_is_named_and_its_mass_recovered():
+    def mass(c):
+        a = -(2 * np.pi / (c.n * c.dt)) ** 2 * (c.z - c.z.mean())
+        return 0.8 * a
+    res = _loop(_cycles(mass))
+    assert res["status"] == "accepted"
+    assert res["accepted"].effect.name == "inertia"
+    assert res["accepted"].values["moving_mass"] == pytest.approx(0.8, rel=0.05)
+    loo_after = np.mean(list(res["accepted"].loo_E_j.values()))
+    assert loo_after < 0.5 * res["loo_base_E_M"]
+
+
+def test_missing_viscous_term_found_when_the_base_lacks_it():
+    res = _loop(_cycles(), model="coulomb")           # truth: Bingham, base: Coulomb
+    assert res["status"] == "accepted"
+    best = res["accepted"]
+    assert best.effect.name in ("stiffness_viscous", "rate_dependence")
+    if best.effect.name == "stiffness_viscous":
+        assert best.values["c_extra"] == pytest.approx(TRUTH["C"], rel=0.1)
+
+
+def test_clean_library_campaign_accepts_nothing():
+    res = _loop(_cycles())
+    assert res["accepted"] is None
+    assert res["status"] == "noise floor"
+    assert all(not c.accepted for c in res["candidates"])
+
+
+def test_signature_sees_reversal_and_acceleration():
+    cycles = _cycles()
+    # a residual of a few samples just after each upper reversal
+    bump = {}
+    for c in cycles:
+        lo = int(np.argmax(c.z))
+        r = np.zeros(c.n)
+        r[(lo + np.arange(4)) % c.n] = -5.0
+        bump[c.name] = -r
+    sig = signature(cycles, {k: cycles[i].force - bump[k] for i, k in enumerate(bump)},
+                    list(range(len(cycles))))
+    assert sig["reversal_concentration"] > 3
+    assert any("after reversals" in f for f in describe(sig))
+    flat = signature(cycles, {c.name: c.force for c in cycles}, list(range(len(cycles))))
+    assert describe(flat) == ["no dominant feature: the residual is spread over the cycle"]
