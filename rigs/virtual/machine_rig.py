@@ -28,7 +28,8 @@ import numpy as np
 
 from washlab.rigs.errors import RecordingError
 from washlab.rigs.virtual import benches
-from washlab.rigs.virtual.campaign import CAMPAIGN_DIR, _version, _write_json
+from washlab.rigs.fileio import sha256_file, washlab_version, write_json_atomic
+from washlab.rigs.virtual.campaign import CAMPAIGN_DIR
 from washlab.rigs.virtual.machine_truth import XI_NAMES, paper_xi, truth_spec, truth_xi
 from washlab.rigs.virtual.sensors import RATES, Tachometer
 from washlab.rigs.virtual.writers import write_tdms
@@ -101,10 +102,10 @@ def generate(campaign: str | Path, out_dir: str | Path, *, truth_path: str | Pat
                              file_properties={"name": name, **bench.properties})
     except OSError as exc:
         raise RecordingError(target, f"cannot write the raw file: {exc.strerror or exc}") from None
-    digest = hashlib.sha256(written.read_bytes()).hexdigest()
+    digest = sha256_file(written)
     manifest = {
         "campaign": cmp["name"], "campaign_sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
-        "seed": int(cmp["seed"]), "washlab_version": _version(),
+        "seed": int(cmp["seed"]), "washlab_version": washlab_version(),
         "xi_truth": xi, "xi_paper": paper_xi(base), "xi_factors": dict(cmp.get("xi_factors", {})),
         "xi_units": {n: ("N m s/rad" if n.startswith("C") else "N m/rad") for n in XI_NAMES},
         "truth_models": {"strut": truth.strut.manifest(), "foot": truth.foot.manifest(),
@@ -121,7 +122,7 @@ def generate(campaign: str | Path, out_dir: str | Path, *, truth_path: str | Pat
                         "conditions": bench.conditions, "realised": bench.realised}],
     }
     try:
-        _write_json(truth_path, manifest)
+        write_json_atomic(truth_path, manifest, sort_keys=True)
     except OSError as exc:
         raise RecordingError(truth_path, f"cannot write the truth manifest: {exc.strerror or exc}") from None
     return {"campaign": cmp["name"], "seed": int(cmp["seed"]), "out": str(out_dir),

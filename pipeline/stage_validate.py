@@ -1,0 +1,267 @@
+"""The validate stage: contour-envelope validation of a variant, and identification of xi.
+
+`validate(variant=..., recording=..., out_dir=...)` simulates the variant under the
+recording's scenario, writes <out>/validation/errors.json (E_D, E_F, E_M, per-channel
+peak-to-peak, envelope_errors.save_envelope_errors) and the contour plots against spin speed
+(displacements.png, Fig. 22; forces.png, Fig. 23).
+
+With identify=True it then finds xi (Eq. 23) by repeated simulation (`identify_xi`) and
+writes errors.json with "before" and "after" entries, the plots of the identified variant
+(*_after.png) and identification.json (every simulation's xi, E_M and time). xi* is
+stored in the database as new bushing records and a new variant
+`<variant>-xi-<hash>` (washlab.machine.db_merge.fitted_variant).
+
+The optimiser (derivative-free, in log-parameters within bounds): a parallel poll of the
+2n points x +- h e_i around the current point x, evaluated at once on the Dask cluster,
+plus the point of the diagonal quadratic model through f(x - h e_i), f(x), f(x + h e_i)
+(each coordinate's parabola minimum, clipped to +-h), evaluated after the poll. The best
+point found becomes the new centre; h halves when the centre stays best. It stops at the
+simulation budget or when h < h_min. Every simulation is stored at once
+(pipeline.cluster.resumable_map), so an interrupted identification resumes where it was.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from washlab.pipeline.errors import PipelineInputError
+
+# log-parameter bounds: xi may move by at most this factor from the variant's value (both
+# ways): the bushings are rubber parts of known type, not free parameters
+BOUND_FACTOR = 4.0
+START_STEP = math.log(1.6)      # first poll step in log-parameters: +-60 %
+MIN_STEP = math.log(1.05)       # stop when the step is below +-5 %
+
+
+def _plots(contours: dict, settings, folder: Path, suffix: str, title: str) -> list[str]:
+    from washlab.machine.envelope_errors import plot_contours
+
+    sim, meas = contours["sim"], contours["meas"]
+    disp = {c: (sim[c], meas[c]) for c in settings.displacement_channels}
+    force = {c: (sim[c], meas[c]) for c in settings.force_channels}
+    return [str(plot_contours(disp, folder / f"displacements{suffix}.png", title=f"{title}: P_TC (Fig. 22)",
+                              scale=1e3, unit="mm")),
+            str(plot_contours(force, folder / f"forces{suffix}.png", title=f"{title}: foot forces (Fig. 23)",
+                              unit="N"))]
+
+
+def _spec(db_path, variant, machine_file):
+    from washlab.machine.validation import _base_spec
+    return _base_spec(None if db_path is None else str(db_path), variant,
+                      None if machine_file is None else str(machine_file))
+
+
+def _archive(recording: Path, out_dir: Path) -> Path:
+    """The recording as an archive: an .mcap as it is, a raw machine-rig file ingested
+    (data/maps/machine.toml) into <out>/validation/recording/."""
+    if not recording.exists():
+        raise PipelineInputError(f"recording {recording} does not exist")
+    if recording.suffix.lower() == ".mcap":
+        return recording
+    from washlab.rigs.errors import RecordingError
+    from washlab.rigs.ingest import run_ingest
+
+    maps = Path(__file__).resolve().parents[1] / "data" / "maps" / "machine.toml"
+    s = run_ingest([recording], "machine", maps, out_dir / "validation" / "recording")
+    if s["failed"]:
+        raise RecordingError(recording, s["failed"][0]["error"])
+    return Path(s["ingested"][0]["output"])
+
+
+def validate(*, variant: str | None, recording: Path, out_dir: Path, db_path: Path | None = None,
+             machine_file: Path | None = None, scenario_file: Path | None = None,
+             step: float = 1e-3, end: float | None = None, identify: bool = False,
+             max_sims: int = 60, workers: int = 2, scheduler: str | None = None,
+             progress: bool = True) -> dict[str, Any]:
+    """Run the validate stage; returns its summary (JSON-ready)."""
+    from washlab.machine.envelope_errors import load_validation_settings, save_envelope_errors
+    from washlab.machine.validation import compare, xi_of
+
+    out_dir = Path(out_dir)
+    folder = out_dir / "validation"
+    folder.mkdir(parents=True, exist_ok=True)
+    archive = _archive(Path(recording), out_dir)
+    spec = _spec(db_path, variant, machine_file)
+    settings = load_validation_settings()
+    t0 = time.perf_counter()
+    before = compare(spec, archive, scenario_file=scenario_file, step=step, end=end)
+    sim_before = time.perf_counter() - t0
+    summary: dict[str, Any] = {
+        "variant": spec.name, "recording": str(archive), "scenario": before["scenario"].name,
+        "step_s": step, "end_s": end, "out": str(folder),
+        "before": _brief(before["errors"]), "xi_before": xi_of(spec), "simulation_s": sim_before,
+        "figures": _plots(before, settings, folder, "", f"{spec.name} vs measurement")}
+    entries = {"variant": spec.name, "recording": str(archive), "scenario": before["scenario"].name}
+    if not identify:
+        save_envelope_errors(before["errors"], folder / "errors.json", extra=entries)
+        summary["errors_file"] = str(folder / "errors.json")
+        return summary
+    ident = identify_xi(spec, archive, db_path=db_path, variant=variant, machine_file=machine_file,
+                        scenario_file=scenario_file, step=step, end=end, max_sims=max_sims,
+                        workers=workers, scheduler=scheduler, out_dir=folder / "identify",
+                        progress=progress)
+    from washlab.machine.validation import with_xi
+    after = compare(with_xi(spec, ident["xi"], name=f"{spec.name} + xi*"), archive,
+                    scenario_file=scenario_file, step=step, end=end)
+    summary["figures"] += _plots(after, settings, folder, "_after", f"{spec.name} + xi* vs measurement")
+    summary["after"] = _brief(after["errors"])
+    summary["xi_after"] = ident["xi"]
+    summary["identification"] = {k: ident[k] for k in ("simulations", "wall_s", "sim_wall_s_mean",
+                                                      "sim_wall_s_total", "iterations", "workers",
+                                                      "scheduler", "converged")}
+    if db_path is not None and variant is not None:
+        summary["stored"] = store_xi(db_path, variant, ident["xi"], archive, summary)
+    doc = {"before": before["errors"].to_dict(), "after": after["errors"].to_dict(), **entries,
+           "xi_before": summary["xi_before"], "xi_after": ident["xi"],
+           "identification": summary["identification"]}
+    _write(folder / "errors.json", doc)
+    _write(folder / "identification.json", {**ident, "xi_units": _units()})
+    summary["errors_file"] = str(folder / "errors.json")
+    return summary
+
+
+def _units():
+    from washlab.machine.validation import XI_UNITS
+    return XI_UNITS
+
+
+def _write(path: Path, doc: dict) -> None:
+    from washlab.machine.envelope_errors import _finite_or_none
+    from washlab.rigs.fileio import write_json_atomic
+    write_json_atomic(path, _finite_or_none(doc), sort_keys=True)
+
+
+def _brief(e) -> dict[str, Any]:
+    return {"E_D": e.E_D, "E_F": e.E_F, "E_M": e.E_M, "E_D_mm": e.E_D * 1e3, "E_M_mm": e.E_M * 1e3,
+            "peak_to_peak_error": {c: ce.peak_to_peak_error for c, ce in e.channels.items()},
+            "peak_to_peak_relative": {c: ce.peak_to_peak_relative for c, ce in e.channels.items()}}
+
+
+def identify_xi(spec, archive: Path, *, db_path, variant, machine_file, scenario_file, step, end,
+                max_sims: int, workers: int, scheduler: str | None, out_dir: Path,
+                progress: bool = True, client=None) -> dict[str, Any]:
+    """Find xi minimising E_M by repeated simulation (the optimiser of the module docstring)."""
+    from washlab.machine.validation import XI_NAMES, evaluate_point, xi_of
+    from washlab.pipeline.cluster import dask_client, resumable_map
+
+    if max_sims < 1:
+        raise PipelineInputError(f"--max-sims must be at least 1, got {max_sims}")
+    x0 = {n: math.log(v) for n, v in xi_of(spec).items()}
+    if any(not math.isfinite(v) for v in x0.values()):
+        raise PipelineInputError(f"variant '{spec.name}': xi must be positive to be identified")
+    lo = {n: v - math.log(BOUND_FACTOR) for n, v in x0.items()}
+    hi = {n: v + math.log(BOUND_FACTOR) for n, v in x0.items()}
+    context = {"db": None if db_path is None else str(db_path), "variant": variant,
+               "machine_file": None if machine_file is None else str(machine_file),
+               "recording": str(archive), "scenario_file": None if scenario_file is None else str(scenario_file),
+               "step": float(step), "end": end}
+    history: list[dict] = []
+    t_start = time.perf_counter()
+
+    def run(xs: list[dict], cl) -> list[float]:
+        xs = xs[:max(0, max_sims - len(history))]
+        points = [{**context, "xi": {n: float(f"{math.exp(x[n]):.10g}") for n in XI_NAMES}} for x in xs]
+        records = resumable_map(evaluate_point, points, out_dir, client=cl, workers=workers,
+                                progress=progress, description="identify xi") if points else []
+        for x, r in zip(xs, records):
+            history.append({"xi": r["point"]["xi"], "E_M": r["result"]["E_M"], "E_D": r["result"]["E_D"],
+                            "E_F": r["result"]["E_F"], "seconds": r["seconds"], "log": dict(x)})
+        return [r["result"]["E_M"] for r in records]
+
+    def clip(x):
+        return {n: min(hi[n], max(lo[n], v)) for n, v in x.items()}
+
+    iterations, converged = 0, False
+    with _maybe_client(client, workers, scheduler, dask_client) as cl:
+        x, fx = dict(x0), run([dict(x0)], cl)[0]
+        h = START_STEP
+        while len(history) < max_sims:
+            iterations += 1
+            poll = []
+            for n in XI_NAMES:
+                for sgn in (1.0, -1.0):
+                    poll.append(clip({**x, n: x[n] + sgn * h}))
+            f_poll = run(poll, cl)
+            if len(f_poll) < len(poll):
+                cand = list(zip(poll, f_poll))
+            else:
+                model = dict(x)
+                for i, n in enumerate(XI_NAMES):
+                    fp, fm = f_poll[2 * i], f_poll[2 * i + 1]
+                    curv = fp - 2.0 * fx + fm
+                    d = 0.5 * h * (fm - fp) / curv if curv > 0 else (h if fp < fm else -h)
+                    model[n] = x[n] + float(np.clip(d, -h, h))
+                f_model = run([clip(model)], cl)
+                cand = list(zip(poll, f_poll)) + list(zip([clip(model)], f_model))
+            best_x, best_f = min(cand, key=lambda c: c[1]) if cand else (x, fx)
+            if best_f < fx:
+                x, fx = best_x, best_f
+            else:
+                h *= 0.5
+                if h < MIN_STEP:
+                    converged = True
+                    break
+    wall = time.perf_counter() - t_start
+    secs = [r["seconds"] for r in history]
+    return {"xi": {n: math.exp(x[n]) for n in XI_NAMES}, "E_M": fx, "simulations": len(history),
+            "iterations": iterations, "converged": converged, "final_step_log": h, "wall_s": wall,
+            "sim_wall_s_mean": float(np.mean(secs)) if secs else 0.0,
+            "sim_wall_s_total": float(np.sum(secs)), "workers": workers if not scheduler else None,
+            "scheduler": scheduler, "bounds_factor": BOUND_FACTOR, "history": history}
+
+
+class _maybe_client:
+    """The given Dask client, or one made for the identification (closed afterwards)."""
+
+    def __init__(self, client, workers, scheduler, factory):
+        self.client, self.cm = client, None
+        if client is None and (workers > 0 or scheduler):
+            self.cm = factory(workers, scheduler)
+
+    def __enter__(self):
+        return self.cm.__enter__() if self.cm is not None else self.client
+
+    def __exit__(self, *exc):
+        return self.cm.__exit__(*exc) if self.cm is not None else False
+
+
+def store_xi(db_path: Path, variant: str, xi: dict[str, float], archive: Path, summary: dict) -> dict:
+    """xi* as two bushing records (lower, upper; held parameters from the variant) in one
+    run, and the variant `<variant>-xi-<hash>` with them in all eight bushing slots."""
+    from washlab.machine.db import now_utc, open_db, transaction
+    from washlab.machine.db_records import add_record, add_run
+    from washlab.rigs.fileio import sha256_file, washlab_version
+    from washlab.machine.db_variants import create_variant, list_variants
+    from washlab.machine.validation import STRUTS, with_xi
+
+    spec = with_xi(_spec(db_path, variant, None), xi)
+    digest = hashlib.sha256(json.dumps({"variant": variant, "xi": xi}, sort_keys=True).encode()).hexdigest()[:10]
+    name = f"{variant}-xi-{digest}"
+    if any(v["name"] == name for v in list_variants(db_path)):
+        return {"variant": name, "created": False}
+    before, after = summary["before"]["E_M"], summary["after"]["E_M"]
+    with open_db(db_path) as conn, transaction(conn):
+        run_id = add_run(conn, kind="fit", source=f"washlab validate --identify on {archive}",
+                         source_sha256=sha256_file(archive), created=now_utc(),
+                         version=washlab_version(), inputs=[{"variant": variant, "recording": str(archive)}])
+        ids = {}
+        for kind in ("lower", "upper"):
+            c = spec.components[f"strut_LF.bushing_{kind}"]
+            varied = {p for p in ("C_x", "C_y", "K_x", "K_y") if f"{p}_{kind}" in xi}
+            ids[kind] = add_record(
+                conn, run_id=run_id, family="bushing", model="bushing", params=c.params,
+                vary={p: p in varied for p in c.params}, label=f"{kind} bushing, xi* (Eq. 23)",
+                provenance=(f"identified by validation (Eq. 23) against {archive.name}: "
+                            f"{', '.join(sorted(varied))}; the rest from variant {variant}"),
+                errors={"E_M_before": before, "E_M_after": after})
+    sets = {f"strut_{s}.bushing_{kind}": ids[kind] for s in STRUTS for kind in ("lower", "upper")}
+    create_variant(db_path, name, from_variant=variant, sets=sets,
+                   note=f"{variant} with xi* identified against {archive.name} "
+                        f"(E_M {before * 1e3:.3g} -> {after * 1e3:.3g} mm)")
+    return {"variant": name, "created": True, "records": ids}
