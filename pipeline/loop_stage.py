@@ -33,7 +33,7 @@ import numpy as np
 from washlab.components.assembly import CycleData, get_component
 from washlab.components.loop_effects import MACHINE_CANDIDATES, describe as describe_effect
 from washlab.components.loop_residual import describe, signature
-from washlab.components.loop_search import LoopOptions, run_loop
+from washlab.components.loop_search import LoopOptions, augmented_spec, run_loop
 from washlab.components.registry import get_model, iwan_spec
 from washlab.pipeline.errors import PipelineInputError
 
@@ -225,6 +225,7 @@ def _summary(component, key, fit_path, res, sig_before, sig_after) -> dict[str, 
 
 def _augmented_record(component, key, entry, spec, best, fit_path) -> dict[str, Any]:
     eff = best.effect
+    aug = augmented_spec(spec, eff)
     params = {n: {"value": best.values[n], "unit": p.unit, "stderr": best.stderr.get(n),
                   "vary": p.vary} for p, n in zip(eff.params, eff.param_names)}
     base_params = {}
@@ -235,7 +236,7 @@ def _augmented_record(component, key, entry, spec, best, fit_path) -> dict[str, 
                                       for n, p in c.get("params", {}).items()}}
                   for o, c in entry.get("companions", {}).items()}
     return {"component": component, "base_fit": str(fit_path), "base_model": key,
-            "model": spec.name, "family": spec.family, "equation": spec.equation,
+            "model": aug.name, "family": aug.family, "equation": aug.equation,
             "effect": describe_effect(eff), "effect_params": params,
             "params": base_params["params"], "rig_params": base_params["rig_params"],
             "companions": companions,
