@@ -4,8 +4,13 @@
     python benchmarks/machine_speed.py [--quick]
 
 Runs, on one core:
-- reference: fast formulation, 0.5 ms step, Newton tolerances 1e-8 (the "much smaller step");
-- candidates: fast formulation at 1, 2 and 5 ms with the default tolerances;
+- reference: fast formulation, implicit force loads, 0.5 ms step, Newton tolerances 1e-8
+  (the "much smaller step");
+- candidates: fast formulation at 2 and 1 ms with the default tolerances, with the old
+  force treatment (forces="implicit": struts, feet and spin loads as Python loads in every
+  Newton residual) and the new default (forces="linearly_implicit": struts and feet as
+  per-step affine models in native connectors, washlab.machine.linearly_implicit; spin
+  loads implicit, or once per step);
 - baseline: the straightforward ("full") formulation, drum and motor rotor as spinning
   bodies, 1 ms step, over the first 4 s (its speed only: it is ~5x slower).
 For each candidate: CPU time, real-time factor, and the largest difference between its
@@ -64,29 +69,35 @@ def main(argv):
         c0 = time.process_time()
         rec, info = run(spec, scenario, options, end_time=end_time)
         cpu = time.process_time() - c0
-        return rec, {"cpu_s": info["stats"]["cpu_s"], "cpu_total_s": cpu,
-                     "real_time_factor": end_time / info["stats"]["cpu_s"]}
+        st = info["stats"]
+        return rec, {"cpu_s": st["cpu_s"], "cpu_total_s": cpu, "wall_s": st["wall_s"],
+                     "real_time_factor": end_time / st["cpu_s"],
+                     **{k: st[k] for k in ("newton_iterations_per_step", "jacobian_updates") if k in st}}
 
-    ref, ref_stats = timed(SolverOptions(step=5e-4, newton_relative_tolerance=1e-8,
+    ref, ref_stats = timed(SolverOptions(step=5e-4, forces="implicit", newton_relative_tolerance=1e-8,
                                          newton_absolute_tolerance=1e-8), end)
     print(f"reference 0.5 ms: {ref_stats}", file=sys.stderr, flush=True)
     candidates = []
-    for h in (5e-3, 2e-3, 1e-3):
-        rec, st = timed(SolverOptions(step=h), end)
+    for forces, spin, h in (("implicit", "implicit", 2e-3), ("implicit", "implicit", 1e-3),
+                            ("linearly_implicit", "implicit", 2e-3),
+                            ("linearly_implicit", "implicit", 1e-3),
+                            ("linearly_implicit", "per_step", 1e-3)):
+        rec, st = timed(SolverOptions(step=h, forces=forces, spin_loads=spin), end)
         err = envelope_error(rec, ref, scenario)
-        c = {"step_s": h, **st, "envelope_error": err, "max_envelope_error": max(err.values())}
+        c = {"forces": forces, "spin_loads": spin, "step_s": h, **st, "envelope_error": err,
+             "max_envelope_error": max(err.values())}
         candidates.append(c)
-        print(f"candidate {h * 1e3:g} ms: {c}", file=sys.stderr, flush=True)
-    _, base = timed(SolverOptions(step=1e-3, formulation="full"), min(4.0, end))
+        print(f"candidate {forces}/{spin} {h * 1e3:g} ms: {c}", file=sys.stderr, flush=True)
+    _, base = timed(SolverOptions(step=1e-3, formulation="full", forces="implicit"), min(4.0, end))
     print(f"baseline full 1 ms: {base}", file=sys.stderr, flush=True)
     ok = [c for c in candidates if c["max_envelope_error"] <= 0.01]
     best = max(ok, key=lambda c: c["real_time_factor"]) if ok else None
     summary = {"benchmark": "machine_speed", "scenario": scenario.name, "simulated_s": end,
-               "reference": {"step_s": 5e-4, **ref_stats},
+               "reference": {"step_s": 5e-4, "forces": "implicit", **ref_stats},
                "candidates": candidates,
                "baseline_full_formulation_1ms": {"simulated_s": min(4.0, end), **base},
-               "best_within_1pct": best and {"step_s": best["step_s"],
-                                             "real_time_factor": best["real_time_factor"]},
+               "best_within_1pct": best and {k: best[k] for k in ("forces", "spin_loads", "step_s",
+                                                                  "real_time_factor")},
                "target_met": bool(best and best["real_time_factor"] >= 2.0)}
     print(json.dumps(summary))
 

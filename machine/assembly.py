@@ -67,6 +67,7 @@ class Machine:
     batch: object = None                           # washlab.machine.batch.ForceBatch
     strut_connectors: dict = field(default_factory=dict)
     hooks: list = field(default_factory=list)      # called as hook(t) after each accepted step
+    batch_loads: list = field(default_factory=list)  # the batch's loads: tub F, T, housing F, T
     static: bool = False
 
     def set_static(self, flag: bool) -> None:
@@ -229,10 +230,12 @@ def assemble(spec, spin: Spin | None = None, *, formulation: str = "fast", dampi
     for body in ("tub", "housing"):
         marker = mbs.AddMarker(MarkerBodyRigid(bodyNumber=bodies[body], localPosition=[0.0, 0.0, 0.0]))
         k = 0 if body == "tub" else 2
-        mbs.AddLoad(LoadForceVector(markerNumber=marker, bodyFixed=False,
-                                    loadVectorUserFunction=lambda m, t, v, k=k: batch.evaluate(t)[k]))
-        mbs.AddLoad(LoadTorqueVector(markerNumber=marker, bodyFixed=False,
-                                     loadVectorUserFunction=lambda m, t, v, k=k: batch.evaluate(t)[k + 1]))
+        machine.batch_loads.append(mbs.AddLoad(LoadForceVector(
+            markerNumber=marker, bodyFixed=False,
+            loadVectorUserFunction=lambda m, t, v, k=k: batch.evaluate(t)[k])))
+        machine.batch_loads.append(mbs.AddLoad(LoadTorqueVector(
+            markerNumber=marker, bodyFixed=False,
+            loadVectorUserFunction=lambda m, t, v, k=k: batch.evaluate(t)[k + 1])))
 
     # -- top springs (Eq. 3) between the housing (S) and the tub (T)
     for s, slot in (("F", "top_spring_front"), ("B", "top_spring_back")):

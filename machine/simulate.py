@@ -20,6 +20,7 @@ import numpy as np
 from washlab.machine.assembly import Spin, assemble, degrees_of_freedom
 from washlab.machine.equilibrium import solve_equilibrium
 from washlab.machine.errors import MachineInputError
+from washlab.machine.linearly_implicit import LinearlyImplicitForces
 
 SENSORS_FILE = Path(__file__).resolve().parents[1] / "data" / "scenarios" / "machine_rig_sensors.toml"
 AXES = {"x": 0, "y": 1, "z": 2}
@@ -35,6 +36,17 @@ class SolverOptions:
     newton_relative_tolerance: float = 1e-3
     newton_absolute_tolerance: float = 1e-1
     formulation: str = "fast"
+    # "linearly_implicit": every non-linear law evaluated once per step, the native
+    # connectors carrying its affine model over the step (washlab.machine.linearly_implicit);
+    # "implicit": the laws as Python loads inside every Newton iteration (washlab.machine.batch)
+    forces: str = "linearly_implicit"
+    # a fresh Newton matrix at every step: the linearly implicit models' slopes change from
+    # step to step, and with the matrix they define Newton converges in one iteration
+    jacobian_every_step: bool = False
+    # spinning parts' loads with the linearly implicit forces: "implicit" (evaluated at
+    # every Newton residual, exact at convergence) or "per_step" (once per step, for the
+    # predicted tub state: cheaper, but ~2 % off in the P_TC envelopes at 1 ms)
+    spin_loads: str = "implicit"
 
 
 def load_sensors(path=SENSORS_FILE) -> dict:
@@ -57,12 +69,25 @@ def dynamic_settings(end_time: float, options: SolverOptions, output_period: flo
     ti.newton.relativeTolerance = options.newton_relative_tolerance
     ti.newton.absoluteTolerance = options.newton_absolute_tolerance
     ti.newton.useModifiedNewton = True
+    ti.newton.modifiedNewtonJacUpdatePerStep = bool(options.jacobian_every_step)
     ti.adaptiveStep = True
     ti.verboseMode = 0
     s.linearSolverType = exu.LinearSolverType.EigenSparse
     s.solutionSettings.writeSolutionToFile = False
     s.solutionSettings.sensorsWritePeriod = output_period
     return s
+
+
+def solver_statistics(mbs) -> dict:
+    """Steps, Newton iterations and Jacobian updates of the last dynamic solve."""
+    solver = mbs.sys.get("dynamicSolver") if hasattr(mbs, "sys") else None
+    if solver is None:
+        return {}
+    it = solver.it
+    steps = max(1, int(it.currentStepIndex))
+    return {"steps": steps, "newton_iterations": int(it.newtonStepsCount),
+            "newton_iterations_per_step": int(it.newtonStepsCount) / steps,
+            "jacobian_updates": int(it.newtonJacobiCount)}
 
 
 def add_rig_sensors(machine, sensors: dict) -> dict:
@@ -127,8 +152,16 @@ def run(spec, scenario, options: SolverOptions | None = None, *, progress=None,
                 last[0] = t
         machine.hooks.append(tick)
     machine.batch.reset(0.0)
-    machine.batch.log = [(0.0, machine.batch.last["foot_force"].copy())]
     machine.batch.step = options.step
+    if options.forces == "linearly_implicit":
+        forces = LinearlyImplicitForces(machine, options.step, options.spin_loads)
+        forces.install(0.0)
+    elif options.forces == "implicit":
+        forces = machine.batch
+    else:
+        raise MachineInputError(f"unknown force treatment '{options.forces}'; "
+                                "valid: linearly_implicit, implicit")
+    forces.log = [(0.0, forces.last["foot_force"].copy())]
     t0 = time.perf_counter()
     c0 = time.process_time()
     try:
@@ -138,7 +171,8 @@ def run(spec, scenario, options: SolverOptions | None = None, *, progress=None,
     wall = time.perf_counter() - t0
     cpu = time.process_time() - c0
     stats = {"wall_s": wall, "cpu_s": cpu, "build_s": t0 - t_build, "simulated_s": end,
-             "real_time_factor": end / cpu if cpu > 0 else float("inf")}
+             "real_time_factor": end / cpu if cpu > 0 else float("inf"),
+             "forces": options.forces, **solver_statistics(machine.mbs)}
 
     grid = np.arange(int(np.floor(end * scenario.rate + 1e-9)) + 1) / scenario.rate
     signals = {}
@@ -162,8 +196,9 @@ def run(spec, scenario, options: SolverOptions | None = None, *, progress=None,
         signals[name] = Signal(name, _resample(t, vals, grid), scenario.rate,
                                machine_rig.signal(name).unit, source_channel=f"exudyn:{name}",
                                sensor="simulated")
-    log = machine.batch.log
-    log.append((end, machine.batch.last["foot_force"].copy()))   # the final state
+    log = forces.log
+    if log[-1][0] < end - 1e-9:
+        log.append((end, forces.last["foot_force"].copy()))   # the final state
     t_log = np.array([t for t, _ in log])
     f_log = np.array([f for _, f in log])
     for j, s in enumerate(machine.feet):
