@@ -130,9 +130,13 @@ def _inertia(damper, values, g, aux):
     return damper(g) + _p(values, "moving_mass") * aux["acc"][None]
 
 
-def _stiffness_viscous(damper, values, g, aux):
+def _stiffness(damper, values, g, aux):
     zc = g.z - g.z.mean(axis=1, keepdims=True)
-    return damper(g) + _p(values, "k_extra") * zc[None] + _p(values, "c_extra") * g.v[None]
+    return damper(g) + _p(values, "k_extra") * zc[None]
+
+
+def _viscous(damper, values, g, aux):
+    return damper(g) + _p(values, "c_extra") * g.v[None]
 
 
 def _rate(damper, values, g, aux):
@@ -179,13 +183,18 @@ EFFECTS: dict[str, Effect] = {e.name: e for e in (
            "sinusoid), growing with frequency squared",
            (Param("moving_mass", "kg", 0.0, -50.0, 50.0, doc="moving mass"),),
            _inertia, linear=("moving_mass",)),
-    Effect("stiffness_viscous",
-           "a missing linear stiffness and viscous term, k (z - mean z) + c zdot",
-           "a residual in phase with the displacement (elastic) and with the rate "
-           "(dissipative), with one coefficient for every experiment",
-           (Param("k_extra", "N/m", 0.0, -1e7, 1e7, doc="missing stiffness"),
-            Param("c_extra", "N s/m", 0.0, -1e5, 1e5, doc="missing viscous coefficient")),
-           _stiffness_viscous, linear=("k_extra", "c_extra")),
+    Effect("missing_stiffness",
+           "a missing linear stiffness, k (z - mean z)",
+           "a residual in phase with the displacement, even in the rate, with one "
+           "coefficient for every experiment",
+           (Param("k_extra", "N/m", 0.0, -1e7, 1e7, doc="missing stiffness"),),
+           _stiffness, linear=("k_extra",)),
+    Effect("missing_viscous",
+           "a missing linear viscous term, c zdot",
+           "a residual in phase with the rate, growing with frequency times stroke, with one "
+           "coefficient for every experiment",
+           (Param("c_extra", "N s/m", 0.0, -1e5, 1e5, doc="missing viscous coefficient"),),
+           _viscous, linear=("c_extra",)),
     Effect("rate_dependence",
            "rate dependence: a force c sign(zdot) |zdot|^q, q < 1 (shear-thinning grease, "
            "friction rising with sliding speed)",

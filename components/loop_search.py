@@ -36,6 +36,7 @@ from washlab.components.params import ModelSpec
 @dataclass
 class LoopOptions:
     min_gain_per_param: float = 0.05   # relative held-out E_M reduction each parameter must buy
+    max_correlation: float = 0.98     # an effect parameter this correlated with another: not identifiable
     min_score: float = 0.02            # signature score below which a candidate is not fitted
     max_joint: int = 2                 # candidates fitted jointly (best signature scores)
     max_nfev: int = 300
@@ -90,6 +91,7 @@ class Candidate:
     gain: float | None = None          # relative reduction of the held-out E_M
     rank_score: float | None = None    # gain less the parameter penalty
     improved_share: float | None = None
+    correlation: tuple[str, str, float] | None = None   # strongest with another parameter
     accepted: bool = False
     reason: str = ""
     model_force: dict[str, np.ndarray] = field(default_factory=dict)
@@ -226,6 +228,13 @@ def fit_candidate(component: str, base: ModelSpec, cand: Candidate, values, vary
     cand.stderr = {n: (float(final.params[n].stderr) if final.params[n].stderr is not None
                        and np.isfinite(final.params[n].stderr) else None)
                    for n in cand.effect.param_names}
+    own = set(cand.effect.param_names)
+    worst = None
+    for a in own:
+        for b, c in (final.params[a].correl or {}).items():
+            if b != a and np.isfinite(c) and (worst is None or abs(c) > abs(worst[2])):
+                worst = (a, b, float(c))
+    cand.correlation = worst
     forces = prob.cycle_forces(v)
     cand.model_force = {c.name: f for c, f in zip(prob.cycles, forces)}
     cand.E_j = {c.name: float(e) for c, e in zip(prob.cycles, prob.errors(v))}
@@ -294,7 +303,11 @@ def run_loop(component: str, base: ModelSpec, values: Mapping[str, float],
         c.rank_score = c.gain - opts.min_gain_per_param * k
         better = [c.loo_E_j[n] < before["loo_E_j"][n] for n in c.loo_E_j]
         c.improved_share = float(np.mean(better))
-        if c.rank_score <= 0:
+        if c.correlation and abs(c.correlation[2]) > opts.max_correlation:
+            a, b, r = c.correlation
+            c.reason = (f"not identifiable: {a} is {r:+.3f} correlated with {b} (the base "
+                        f"model or rig already has this term)")
+        elif c.rank_score <= 0:
             c.reason = (f"held-out E_M {100 * loo_base:.2f} -> {100 * loo:.2f} %: a gain of "
                         f"{100 * c.gain:.1f} %, below {100 * opts.min_gain_per_param * k:.0f} % "
                         f"for {k} parameter(s)")

@@ -11,7 +11,7 @@ from washlab.components.loop_effects import (EFFECTS, MACHINE_CANDIDATES, effect
                                              get_effect, play_operator, prepare)
 from washlab.components.errors import ModelInputError
 from washlab.components.loop_residual import describe, signature
-from washlab.components.loop_search import run_loop
+from washlab.components.loop_search import Candidate, LoopOptions, fit_candidate, run_loop
 from washlab.components.registry import FAMILIES, get_model
 from washlab.components.synthetic import STRUT_CAMPAIGN, synthetic_cycles
 
@@ -68,7 +68,7 @@ def test_every_effect_entry_is_complete_and_switches_off(name):
 def test_registry_lookup_and_machine_candidates_listed():
     with pytest.raises(ModelInputError, match="valid effects"):
         get_effect("gremlins")
-    assert {e.name for e in effects_for("bushing")} >= {"inertia", "stiffness_viscous", "warmup"}
+    assert {e.name for e in effects_for("bushing")} >= {"inertia", "missing_stiffness", "missing_viscous", "warmup"}
     assert "breakaway" not in {e.name for e in effects_for("foot")}
     assert set(MACHINE_CANDIDATES) == {"housing_mode", "unbalance", "sensor_error"}
 
@@ -100,9 +100,18 @@ def test_missing_viscous_term_found_when_the_base_lacks_it():
     res = _loop(_cycles(), model="coulomb")           # truth: Bingham, base: Coulomb
     assert res["status"] == "accepted"
     best = res["accepted"]
-    assert best.effect.name in ("stiffness_viscous", "rate_dependence")
-    if best.effect.name == "stiffness_viscous":
-        assert best.values["c_extra"] == pytest.approx(TRUTH["C"], rel=0.1)
+    assert best.effect.name == "missing_viscous"
+    assert best.values["c_extra"] == pytest.approx(TRUTH["C"], rel=0.1)
+
+
+def test_a_stiffness_the_rig_spring_already_has_is_not_identifiable():
+    cycles = _cycles()
+    fit = fit_model("strut", "bingham", cycles, options=FitOptions(loo=False))
+    cand = Candidate(get_effect("missing_stiffness"), 0.1, {"k_extra": 100.0})
+    fit_candidate("strut", fit.spec, cand, fit.values, fit.vary, cycles,
+                  list(range(len(cycles))), LoopOptions())
+    a, b, r = cand.correlation
+    assert {a, b} == {"k_extra", "k_s"} and abs(r) > 0.98
 
 
 def test_clean_library_campaign_accepts_nothing():
