@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from washlab.components.assembly import Group, denoised_velocity
+from washlab.components.assembly import Group
 from washlab.components.errors import ModelInputError
 from washlab.components.params import Param
 
@@ -61,11 +61,35 @@ def _p(values: Mapping[str, np.ndarray], name: str) -> np.ndarray:
 
 # ---------------------------------------------------------------- per-group inputs
 
+# harmonics of z below this share of the fundamental are left out of the acceleration:
+# differentiating twice multiplies the residual noise of harmonic k by k^2, and an
+# actuator's own distortion (the harmonics that matter) stays well above it
+ACCELERATION_HARMONIC_FLOOR = 1e-3
+
+
+def acceleration(z: np.ndarray, dt: float, threshold: float = 5.0) -> np.ndarray:
+    """d2z/dt2 of one period of z: the periodic spectral second derivative over the
+    harmonics above both the noise floor (as `denoised_velocity`) and
+    ACCELERATION_HARMONIC_FLOOR times the fundamental."""
+    n = z.size
+    Z = np.fft.rfft(np.asarray(z, dtype=float))
+    mag = np.abs(Z)
+    floor = np.median(mag[max(2, Z.size // 2):]) if Z.size > 4 else 0.0
+    keep = mag > max(threshold * floor, ACCELERATION_HARMONIC_FLOOR * mag[1])
+    keep[0] = False
+    keep[1] = True
+    omega = 2.0 * np.pi * np.arange(Z.size) / (n * dt)
+    dZ = np.where(keep, -(omega ** 2) * Z, 0.0)
+    if n % 2 == 0:
+        dZ[-1] = 0.0
+    return np.fft.irfft(dZ, n)
+
+
 def prepare(g: Group, order: np.ndarray) -> dict[str, np.ndarray]:
     """Per-group arrays the effects need: acceleration (spectral derivative of the
     denoised rate), travel since the last reversal and the stroke direction (reversals at
     the displacement's extremes), the cycles' positions in the recording sequence."""
-    acc = np.stack([denoised_velocity(v, dt) for v, dt in zip(g.v, g.dt)])
+    acc = np.stack([acceleration(z, dt) for z, dt in zip(g.z, g.dt)])
     travel = np.empty_like(g.z)
     direction = np.empty_like(g.z)
     for k, z in enumerate(g.z):

@@ -8,7 +8,7 @@ import pytest
 from washlab.components.assembly import CycleData, evaluate_law, get_component, make_groups
 from washlab.components.fitting import FitOptions, fit_model
 from washlab.components.loop_effects import (EFFECTS, MACHINE_CANDIDATES, effects_for,
-                                             get_effect, play_operator, prepare)
+                                             get_effect, play_operator, prepare, acceleration)
 from washlab.components.errors import ModelInputError
 from washlab.components.loop_residual import describe, signature
 from washlab.components.loop_search import Candidate, LoopOptions, fit_candidate, run_loop
@@ -71,6 +71,17 @@ def test_registry_lookup_and_machine_candidates_listed():
     assert {e.name for e in effects_for("bushing")} >= {"inertia", "missing_stiffness", "missing_viscous", "warmup"}
     assert "breakaway" not in {e.name for e in effects_for("foot")}
     assert set(MACHINE_CANDIDATES) == {"housing_mode", "unbalance", "sensor_error"}
+
+
+def test_acceleration_of_a_noisy_cycle_keeps_no_amplified_noise():
+    n, f = 128, 30.0
+    t = np.arange(n) / (n * f)
+    w = 2 * np.pi * f
+    z = 2e-3 * np.sin(w * t) + 4e-5 * np.sin(2 * w * t)           # 2 % second harmonic
+    noisy = z + 3e-7 * np.random.default_rng(0).standard_normal(n)
+    exact = -w ** 2 * (2e-3 * np.sin(w * t) + 4 * 4e-5 * np.sin(2 * w * t))
+    got = acceleration(noisy, 1.0 / (n * f))
+    assert np.max(np.abs(got - exact)) < 0.01 * np.max(np.abs(exact))
 
 
 def test_play_operator_follows_within_half_the_play():

@@ -93,7 +93,7 @@ def test_inertia_named_and_mass_recovered(inertia):
     summary, truth = inertia
     _check_accepted(summary, "inertia")
     mass = truth["effects"][0]["params"]["mass"]
-    assert _param(summary, "inertia", "moving_mass") == pytest.approx(mass, rel=0.25)
+    assert _param(summary, "inertia", "moving_mass") == pytest.approx(mass, rel=0.05)
 
 
 @pytest.fixture(scope="module")
@@ -168,7 +168,7 @@ def grease(tmp_path_factory):
 def test_default_truth_shear_thinning_grease_found_as_rate_dependence(grease):
     summary, truth = grease
     _check_accepted(summary, "rate_dependence")
-    t = truth["truth_models"]["strut"]
+    t = truth["truth_models"]["strut"]["specimen"]
     assert _param(summary, "rate_dependence", "q_rate") == pytest.approx(t["viscous_exponent"],
                                                                         abs=0.05)
     assert _param(summary, "rate_dependence", "c_rate") == pytest.approx(
