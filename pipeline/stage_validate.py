@@ -17,7 +17,8 @@ plus the point of the diagonal quadratic model through f(x - h e_i), f(x), f(x +
 (each coordinate's parabola minimum, clipped to +-h), evaluated after the poll. The best
 point found becomes the new centre; h halves when the centre stays best. It stops at the
 simulation budget or when h < h_min. Every simulation is stored at once
-(pipeline.cluster.resumable_map), so an interrupted identification resumes where it was.
+(pipeline.cluster.resumable_map, in <out>/validate_work/identify/), so an interrupted
+identification resumes where it was.
 """
 from __future__ import annotations
 
@@ -37,6 +38,8 @@ from washlab.pipeline.errors import PipelineInputError
 BOUND_FACTOR = 4.0
 START_STEP = math.log(1.6)      # first poll step in log-parameters: +-60 %
 MIN_STEP = math.log(1.05)       # stop when the step is below +-5 %
+WORK = "validate_work"          # <out>/validate_work/: the ingested recording, the stored simulations
+                                # (outside validation/, which the report reads whole)
 
 
 def _plots(contours: dict, settings, folder: Path, suffix: str, title: str) -> list[str]:
@@ -59,7 +62,7 @@ def _spec(db_path, variant, machine_file):
 
 def _archive(recording: Path, out_dir: Path) -> Path:
     """The recording as an archive: an .mcap as it is, a raw machine-rig file ingested
-    (data/maps/machine.toml) into <out>/validation/recording/."""
+    (data/maps/machine.toml) into <out>/validate_work/recording/."""
     if not recording.exists():
         raise PipelineInputError(f"recording {recording} does not exist")
     if recording.suffix.lower() == ".mcap":
@@ -68,7 +71,7 @@ def _archive(recording: Path, out_dir: Path) -> Path:
     from washlab.rigs.ingest import run_ingest
 
     maps = Path(__file__).resolve().parents[1] / "data" / "maps" / "machine.toml"
-    s = run_ingest([recording], "machine", maps, out_dir / "validation" / "recording")
+    s = run_ingest([recording], "machine", maps, out_dir / WORK / "recording")
     if s["failed"]:
         raise RecordingError(recording, s["failed"][0]["error"])
     return Path(s["ingested"][0]["output"])
@@ -104,7 +107,7 @@ def validate(*, variant: str | None, recording: Path, out_dir: Path, db_path: Pa
         return summary
     ident = identify_xi(spec, archive, db_path=db_path, variant=variant, machine_file=machine_file,
                         scenario_file=scenario_file, step=step, end=end, max_sims=max_sims,
-                        workers=workers, scheduler=scheduler, out_dir=folder / "identify",
+                        workers=workers, scheduler=scheduler, out_dir=out_dir / WORK / "identify",
                         progress=progress)
     from washlab.machine.validation import with_xi
     after = compare(with_xi(spec, ident["xi"], name=f"{spec.name} + xi*"), archive,

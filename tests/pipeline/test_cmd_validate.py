@@ -31,7 +31,7 @@ def test_validate_shipped_run_writes_errors_and_figures(tmp_path):
     for name in ("displacements.png", "forces.png"):
         assert (tmp_path / "validation" / name).stat().st_size > 10_000
     text = CliRunner().invoke(main, ["validate", "--machine", str(PAPER), "--recording",
-                                     str(tmp_path / "validation" / "recording" / "machine_01_validation_short.mcap"),
+                                     str(tmp_path / "validate_work" / "recording" / "machine_01_validation_short.mcap"),
                                      "--out", str(tmp_path / "again"), "--end", "2.5", "--quiet"])
     assert text.exit_code == 0 and "E_M" in text.output
 
