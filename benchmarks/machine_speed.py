@@ -74,7 +74,8 @@ def main(argv):
                      "real_time_factor": end_time / st["cpu_s"],
                      **{k: st[k] for k in ("newton_iterations_per_step", "jacobian_updates") if k in st}}
 
-    ref, ref_stats = timed(SolverOptions(step=5e-4, forces="implicit", newton_relative_tolerance=1e-8,
+    ref, ref_stats = timed(SolverOptions(step=5e-4, forces="implicit", newton_contractivity=0.5,
+                                         newton_relative_tolerance=1e-8,
                                          newton_absolute_tolerance=1e-8), end)
     print(f"reference 0.5 ms: {ref_stats}", file=sys.stderr, flush=True)
     candidates = []
@@ -82,13 +83,16 @@ def main(argv):
                             ("linearly_implicit", "implicit", 2e-3),
                             ("linearly_implicit", "implicit", 1e-3),
                             ("linearly_implicit", "per_step", 1e-3)):
-        rec, st = timed(SolverOptions(step=h, forces=forces, spin_loads=spin), end)
+        # the implicit loads with the Newton settings they were tuned with
+        newton = {"newton_contractivity": 0.5} if forces == "implicit" else {}
+        rec, st = timed(SolverOptions(step=h, forces=forces, spin_loads=spin, **newton), end)
         err = envelope_error(rec, ref, scenario)
         c = {"forces": forces, "spin_loads": spin, "step_s": h, **st, "envelope_error": err,
              "max_envelope_error": max(err.values())}
         candidates.append(c)
         print(f"candidate {forces}/{spin} {h * 1e3:g} ms: {c}", file=sys.stderr, flush=True)
-    _, base = timed(SolverOptions(step=1e-3, formulation="full", forces="implicit"), min(4.0, end))
+    _, base = timed(SolverOptions(step=1e-3, formulation="full", forces="implicit",
+                                  newton_contractivity=0.5), min(4.0, end))
     print(f"baseline full 1 ms: {base}", file=sys.stderr, flush=True)
     ok = [c for c in candidates if c["max_envelope_error"] <= 0.01]
     best = max(ok, key=lambda c: c["real_time_factor"]) if ok else None

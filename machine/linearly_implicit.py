@@ -69,13 +69,14 @@ class LinearlyImplicitForces:
                 self.explicit[g.index] = True
         self.k_lat = b.K_native[:2].copy()
         self.c_lat = b.C_native[:2].copy()
-        self.prev = None
+        self.prev = self.prev2 = None          # the last two converged kinematics
         # the connectors' slopes: reset when the law's has moved by more than
         # slope_tolerance (the model stays exact at the predicted point whatever the slope;
         # the slope only shapes its O(h^3) neighbourhood and Newton's matrix); the stateful
         # laws' slopes are re-evaluated every slope_interval steps
         self.slope_tolerance = 0.05
         self.slope_interval = 10
+        self.strut_k_tol = self.strut_c_tol = None
         self.K_s = np.full(self.n_s, np.nan)
         self.C_s = np.full(self.n_s, np.nan)
         self.K_f = np.full(self.n_f, np.nan)
@@ -142,7 +143,7 @@ class LinearlyImplicitForces:
             self.log.append((t, self.last["foot_force"].copy()))
         b.v_committed = np.array(kin["vc"], float)
         self.prepare(t, kin, self.prev)
-        self.prev = kin
+        self.prev2, self.prev = self.prev, kin
         self.steps += 1
 
     # -- kinematics of the converged state
@@ -237,22 +238,27 @@ class LinearlyImplicitForces:
         t1 = t + h
         slopes = self.steps % self.slope_interval == 0
 
-        def predict(x, xd, xd_prev):
-            acc = (xd - xd_prev) / h
-            return x + h * xd + 0.5 * h * h * acc, xd + h * acc
+        prev2 = self.prev2 if self.prev2 is not None else prev
+
+        def predict(name_x, name_v):
+            # rate: quadratic extrapolation of the last three (O(h^3)); position: the
+            # Adams-Moulton rule with it (O(h^4))
+            v, v1, v2 = kin[name_v], prev[name_v], prev2[name_v]
+            v_p = 3.0 * v - 3.0 * v1 + v2
+            return kin[name_x] + h / 12.0 * (5.0 * v_p + 8.0 * v - v1), v_p
 
         # struts: reference length fixed at L_ref, the model's constant in `force`
-        zc_p, vc_p = predict(kin["zc"], kin["vc"], prev["vc"])
+        zc_p, vc_p = predict("zc", "vc")
         vcom = kin["vc"]
         F, K, C = self._affine(t1, zc_p, vc_p,
                                lambda t_, Z, V: self.strut_forces(t_, Z, V, vcom),
                                b.damper_stateful, slopes)
         C = np.where(self.explicit, 0.0, C)
         allowed = True if slopes else ~self.stateful_strut
-        for i in np.flatnonzero(self._changed(self.K_s, K) & allowed):
+        for i in np.flatnonzero(self._changed(self.K_s, K, self.strut_k_tol) & allowed):
             self.K_s[i] = K[i]
             mbs.SetObjectParameter(b.strut_connectors[i], "stiffness", float(K[i]))
-        for i in np.flatnonzero(self._changed(self.C_s, C) & allowed):
+        for i in np.flatnonzero(self._changed(self.C_s, C, self.strut_c_tol) & allowed):
             self.C_s[i] = C[i]
             mbs.SetObjectParameter(b.strut_connectors[i], "damping", float(C[i]))
         L_p, Ld_p = b.L_ref - zc_p, -vc_p
@@ -260,7 +266,7 @@ class LinearlyImplicitForces:
         for i, conn in enumerate(b.strut_connectors):
             mbs.SetObjectParameter(conn, "force", float(force[i]))
         # feet (vertical); the lateral part is linear and the connector's own
-        zf_p, vf_p = predict(kin["zf"], kin["vf"], prev["vf"])
+        zf_p, vf_p = predict("zf", "vf")
         F, K, C = self._affine(t1, zf_p, vf_p, self.foot_forces, b.foot_stateful, slopes)
         K = np.maximum(K, 1e-3 * np.abs(b.K_native[2]))
         allowed = True if slopes else ~self.stateful_foot
@@ -291,9 +297,10 @@ class LinearlyImplicitForces:
             mbs.SetLoadParameter(tubF, "loadVector", fF)
             mbs.SetLoadParameter(tubT, "loadVector", fT)
 
-    def _changed(self, old: np.ndarray, new: np.ndarray) -> np.ndarray:
+    def _changed(self, old: np.ndarray, new: np.ndarray, tol: float | None = None) -> np.ndarray:
         """Where a connector's slope `old` is unset or differs from the law's `new` by more
-        than slope_tolerance (relative)."""
+        than `tol` (relative; default slope_tolerance)."""
+        tol = self.slope_tolerance if tol is None else tol
         with np.errstate(invalid="ignore"):
-            return ~np.isfinite(old) | (np.abs(new - old) > self.slope_tolerance
+            return ~np.isfinite(old) | (np.abs(new - old) > tol
                                         * np.maximum(np.maximum(np.abs(old), np.abs(new)), 1e-300))

@@ -43,6 +43,11 @@ class SolverOptions:
     # a fresh Newton matrix at every step: the linearly implicit models' slopes change from
     # step to step, and with the matrix they define Newton converges in one iteration
     jacobian_every_step: bool = False
+    # modified Newton keeps its matrix while each iteration reduces the residual by this
+    # factor; 0.1 (Exudyn's default is 0.5) renews it when the struts' damper slopes have
+    # moved far from it: a few renewals per run, 2.7 instead of 4 iterations per step at
+    # 1000 rpm (benchmarks/machine_speed.py)
+    newton_contractivity: float = 0.1
     # spinning parts' loads with the linearly implicit forces: "implicit" (evaluated at
     # every Newton residual, exact at convergence) or "per_step" (once per step, for the
     # predicted tub state: cheaper, but ~2 % off in the P_TC envelopes at 1 ms)
@@ -70,6 +75,7 @@ def dynamic_settings(end_time: float, options: SolverOptions, output_period: flo
     ti.newton.absoluteTolerance = options.newton_absolute_tolerance
     ti.newton.useModifiedNewton = True
     ti.newton.modifiedNewtonJacUpdatePerStep = bool(options.jacobian_every_step)
+    ti.newton.modifiedNewtonContractivity = float(options.newton_contractivity)
     ti.adaptiveStep = True
     ti.verboseMode = 0
     s.linearSolverType = exu.LinearSolverType.EigenSparse
