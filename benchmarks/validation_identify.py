@@ -23,10 +23,12 @@ RAW = ROOT / "data" / "raw" / "machine" / "machine_01_validation_short.tdms"
 
 
 def one(workers: int, end: float, max_sims: int, folder: Path) -> dict:
+    from washlab.machine.db import init_db
     from washlab.machine.db_variants import import_machine
     from washlab.pipeline.stage_validate import identify_xi, _archive, _spec
 
     db = folder / "params.db"
+    init_db(db)
     import_machine(db, ROOT / "data" / "machines" / "paper.toml")
     archive = _archive(RAW, folder)
     spec = _spec(db, "paper", None)
