@@ -155,8 +155,9 @@ def _inertia(damper, values, g, aux):
 
 
 def _stiffness(damper, values, g, aux):
-    zc = g.z - g.z.mean(axis=1, keepdims=True)
-    return damper(g) + _p(values, "k_extra") * zc[None]
+    # about the rig's zero, not each cycle's mean: a per-cycle mean would let the term
+    # fit each recording's own offset, which no stiffness does
+    return damper(g) + _p(values, "k_extra") * g.z[None]
 
 
 def _viscous(damper, values, g, aux):
@@ -205,10 +206,10 @@ EFFECTS: dict[str, Effect] = {e.name: e for e in (
            "moving-mass inertia: a mass on the load cell's sensing side, F + m zddot",
            "a residual in phase with the acceleration (minus the displacement at a "
            "sinusoid), growing with frequency squared",
-           (Param("moving_mass", "kg", 0.0, -50.0, 50.0, doc="moving mass"),),
+           (Param("moving_mass", "kg", 0.0, 0.0, 50.0, doc="moving mass (a mass is positive)"),),
            _inertia, linear=("moving_mass",)),
     Effect("missing_stiffness",
-           "a missing linear stiffness, k (z - mean z)",
+           "a missing linear stiffness, k z",
            "a residual in phase with the displacement, even in the rate, with one "
            "coefficient for every experiment",
            (Param("k_extra", "N/m", 0.0, -1e7, 1e7, doc="missing stiffness"),),
@@ -217,14 +218,16 @@ EFFECTS: dict[str, Effect] = {e.name: e for e in (
            "a missing linear viscous term, c zdot",
            "a residual in phase with the rate, growing with frequency times stroke, with one "
            "coefficient for every experiment",
-           (Param("c_extra", "N s/m", 0.0, -1e5, 1e5, doc="missing viscous coefficient"),),
+           (Param("c_extra", "N s/m", 0.0, 0.0, 1e5,
+                  doc="missing viscous coefficient (dissipative: >= 0)"),),
            _viscous, linear=("c_extra",)),
     Effect("rate_dependence",
            "rate dependence: a force c sign(zdot) |zdot|^q, q < 1 (shear-thinning grease, "
            "friction rising with sliding speed)",
            "a residual odd in the rate, rising steeply at low speed and flattening at high "
            "speed, larger in the faster experiments",
-           (Param("c_rate", "N (s/m)^q", 0.0, -1e5, 1e5, doc="rate coefficient"),
+           (Param("c_rate", "N (s/m)^q", 0.0, 0.0, 1e5,
+                  doc="rate coefficient (a force rising with the rate: >= 0)"),
             Param("q_rate", "1", 0.5, 0.05, 0.95, doc="rate exponent")),
            _rate, linear=("c_rate",),
            grid=_grid("q_rate", lambda s: [0.15, 0.3, 0.45, 0.6, 0.75, 0.9]),
@@ -247,6 +250,26 @@ MACHINE_CANDIDATES: dict[str, str] = {
     "sensor_error": "a sensor gain, crosstalk or delay error: needs the raw machine residual "
                     "and its spectra",
 }
+
+
+def compose(first: Effect | None, then: Effect) -> Effect:
+    """`then` applied on top of the law already augmented by `first` (None: the base law):
+    how a second effect joins an accepted one."""
+    if first is None:
+        return then
+
+    def apply(damper, values, g, aux):
+        def inner(gg, vals=None):
+            v = values if vals is None else vals
+            return first.apply(lambda g2, v2=None: damper(g2, v if v2 is None else v2),
+                               v, gg, aux)
+        return then.apply(inner, values, g, aux)
+
+    return Effect(f"{first.name}+{then.name}", f"{first.description}; {then.description}",
+                  then.signature, first.params + then.params, apply,
+                  linear=first.linear + then.linear, grid=then.grid,
+                  families=tuple(f for f in then.families if f in first.families),
+                  notes=first.notes + then.notes, neutral={**first.neutral, **then.neutral})
 
 
 def get_effect(name: str) -> Effect:

@@ -13,9 +13,13 @@ its cycles, and
 3. predicts every experiment from a fit to the others (leave-one-experiment-out, polished
    from the full fit as the fit stage does), for the base model and for each augmented one;
 4. ranks them by the relative reduction of the held-out E_M less a penalty per added
-   parameter, and accepts the best only when that score is positive and the held-out
-   error falls in most experiments (it generalises). Otherwise the residual stays
-   unexplained and its signature (`loop_residual.signature`) is what the loop shows.
+   parameter, and accepts the best only when that score is positive, the held-out error
+   falls in most experiments (it generalises) and no effect parameter is collinear with
+   another (identifiable). Otherwise the residual stays unexplained and its signature
+   (`loop_residual.signature`) is what the loop shows.
+5. Forward selection: after an acceptance the same round runs again on the augmented
+   model (the accepted effects composed with `loop_effects.compose`), against its
+   held-out errors, up to `max_effects` effects.
 """
 from __future__ import annotations
 
@@ -29,15 +33,15 @@ from scipy.optimize import lsq_linear
 from washlab.components.assembly import CycleData, evaluate_law, get_component
 from washlab.components.error_measures import energy_errors, force_error
 from washlab.components.fitting import Problem, _irls, polish
-from washlab.components.loop_effects import Effect, effects_for, prepare
+from washlab.components.loop_effects import Effect, compose, effects_for, prepare
 from washlab.components.params import ModelSpec
 
 
 @dataclass
 class LoopOptions:
     min_gain_per_param: float = 0.05   # relative held-out E_M reduction each parameter must buy
-    max_correlation: float = 0.98     # an effect parameter this correlated with another: not identifiable
     min_score: float = 0.02            # signature score below which a candidate is not fitted
+    max_effects: int = 2               # selection rounds (effects accepted at most)
     max_joint: int = 2                 # candidates fitted jointly (best signature scores)
     max_nfev: int = 300
     irls_passes: int = 2
@@ -92,9 +96,19 @@ class Candidate:
     rank_score: float | None = None    # gain less the parameter penalty
     improved_share: float | None = None
     correlation: tuple[str, str, float] | None = None   # strongest with another parameter
+    duplicate: tuple[str, float] | None = None   # an effect parameter the base's linear terms span
     accepted: bool = False
     reason: str = ""
     model_force: dict[str, np.ndarray] = field(default_factory=dict)
+    round: int = 1                     # selection round (1: on the base model)
+    composite: Effect | None = None    # the accepted effects so far plus this one
+
+
+def current_problem(comp, base: ModelSpec, current: Effect | None, cycles, values, order):
+    """The model so far: the base law, or the base law with the accepted effects."""
+    if current is None:
+        return Problem(comp, base, cycles, values)
+    return AugmentedProblem(comp, base, current, cycles, values, order)
 
 
 def residual_weights(problem: Problem) -> np.ndarray:
@@ -109,7 +123,7 @@ def _flat(forces: Sequence[np.ndarray]) -> np.ndarray:
 
 def score_effect(component: str, base: ModelSpec, effect: Effect, values: Mapping[str, float],
                  vary: Mapping[str, bool], cycles: Sequence[CycleData],
-                 order: Sequence[float]) -> tuple[float, dict]:
+                 order: Sequence[float], current: Effect | None = None) -> tuple[float, dict]:
     """Share of the normalised residual the effect explains to first order, and the
     effect parameters that explain it best (the first estimate).
 
@@ -118,12 +132,13 @@ def score_effect(component: str, base: ModelSpec, effect: Effect, values: Mappin
     the share explained with the effect less the share the base's linear parameters
     explain alone (near zero at the base's optimum)."""
     comp = get_component(component)
-    prob = AugmentedProblem(comp, base, effect, cycles, values, order)
+    prob = AugmentedProblem(comp, base, compose(current, effect), cycles, values, order)
     w = residual_weights(prob)
     measured = _flat([c.force for c in prob.cycles])
     start = dict(prob.values)
     start.update({p.name: p.default for p in effect.params})
-    base_prob = Problem(comp, base, cycles, values)
+    start.update(values)
+    base_prob = current_problem(comp, base, current, cycles, values, order)
     base_force = _flat(base_prob.cycle_forces(values))
     r = (measured - base_force) * w
     total = float(r @ r)
@@ -143,7 +158,8 @@ def score_effect(component: str, base: ModelSpec, effect: Effect, values: Mappin
             v0.update(gp)
             names = lin
         for n in effect.linear:
-            v0[n] = 0.0
+            if n in v0:
+                v0[n] = 0.0
         steps = [max(abs(v0[n]), 1e-3) for n in names]
         batch = [v0]
         for n, h in zip(names, steps):
@@ -151,6 +167,8 @@ def score_effect(component: str, base: ModelSpec, effect: Effect, values: Mappin
             v[n] = v0[n] + h
             batch.append(v)
         src = base_prob if gp is None else prob
+        if gp is None:
+            v0 = {n: x for n, x in v0.items() if n in base_prob.values}
         cols = np.stack([_flat(f) for f in _campaign_order(src, src.forces(src.batch_of(batch)))])
         delta0 = (cols[0] - base_force) * w
         A = ((cols[1:] - cols[0]) * w).T / np.array(steps)
@@ -215,11 +233,13 @@ def held_out(problem: Problem, values: Mapping[str, float], make, max_nfev: int)
 
 
 def fit_candidate(component: str, base: ModelSpec, cand: Candidate, values, vary, cycles,
-                  order, opts: LoopOptions) -> None:
+                  order, opts: LoopOptions, current: Effect | None = None) -> None:
     comp = get_component(component)
-    start = dict(values)
-    start.update(cand.estimate)
-    prob = AugmentedProblem(comp, base, cand.effect, cycles, start, order)
+    start = dict(cand.estimate)
+    start.update(values)
+    effect = compose(current, cand.effect)
+    cand.composite = effect
+    prob = AugmentedProblem(comp, base, effect, cycles, start, order)
     prob.vary.update({n: bool(vary.get(n, prob.vary[n])) for n in values})
     res, v = polish(prob, start, opts.max_nfev)
     v, raws, _ = _irls(prob, v, opts.irls_passes, opts.max_nfev)
@@ -227,7 +247,7 @@ def fit_candidate(component: str, base: ModelSpec, cand: Candidate, values, vary
     cand.values = v
     cand.stderr = {n: (float(final.params[n].stderr) if final.params[n].stderr is not None
                        and np.isfinite(final.params[n].stderr) else None)
-                   for n in cand.effect.param_names}
+                   for n in effect.param_names}
     own = set(cand.effect.param_names)
     worst = None
     for a in own:
@@ -235,6 +255,7 @@ def fit_candidate(component: str, base: ModelSpec, cand: Candidate, values, vary
             if b != a and np.isfinite(c) and (worst is None or abs(c) > abs(worst[2])):
                 worst = (a, b, float(c))
     cand.correlation = worst
+    cand.duplicate = _duplicate(prob, v, cand.effect, vary)
     forces = prob.cycle_forces(v)
     cand.model_force = {c.name: f for c, f in zip(prob.cycles, forces)}
     cand.E_j = {c.name: float(e) for c, e in zip(prob.cycles, prob.errors(v))}
@@ -242,7 +263,7 @@ def fit_candidate(component: str, base: ModelSpec, cand: Candidate, values, vary
         [c.z for c in prob.cycles], forces, [c.force for c in prob.cycles]))}
 
     def make(cs, idx, start_values):
-        p = AugmentedProblem(comp, base, cand.effect, cs, start_values,
+        p = AugmentedProblem(comp, base, effect, cs, start_values,
                              np.asarray(order, dtype=float)[idx])
         return p
     cand.loo_E_j = held_out(prob, v, make, opts.loo_max_nfev)
@@ -270,45 +291,114 @@ def run_loop(component: str, base: ModelSpec, values: Mapping[str, float],
     noise = float(np.mean(list(noise_E_j.values()))) if noise_E_j else None
     at_noise = noise is not None and np.mean(base_E_j) <= opts.noise_factor * noise
 
+    if len(cycles) < 3:
+        from washlab.components.errors import ModelInputError
+        raise ModelInputError("the loop needs at least 3 experiments to hold one out")
+
     def make_base(cs, idx, start_values):
         return Problem(comp, base_prob.spec, cs, start_values)
-    cands = []
-    for eff in effects_for(comp.family):
-        if progress:
-            progress(f"score {eff.name}")
-        s, est = score_effect(component, base, eff, values, vary, cycles, order)
-        cands.append(Candidate(eff, s, est))
-    cands.sort(key=lambda c: -c.score)
-    if len(cycles) < 3:
-        raise_msg = "the loop needs at least 3 experiments to hold one out"
-        from washlab.components.errors import ModelInputError
-        raise ModelInputError(raise_msg)
     before["loo_E_j"] = held_out(base_prob, values, make_base, opts.loo_max_nfev)
     loo_base = float(np.mean(list(before["loo_E_j"].values())))
-    for c in cands:
+    accepted: list[Candidate] = []
+    cands: list[Candidate] = []
+    current, cur_values, cur_loo = None, values, before["loo_E_j"]
+    for rnd in range(1, opts.max_effects + 1):
+        taken = {a.effect.name for a in accepted}
+        cur_E = (np.mean(list(accepted[-1].E_j.values())) if accepted else np.mean(base_E_j))
+        floor = noise is not None and cur_E <= opts.noise_factor * noise
+        best = _round(component, base, current, cur_values, vary, cycles, order, opts,
+                      [e for e in effects_for(comp.family) if e.name not in taken], rnd,
+                      cur_loo, floor, cands, progress)
+        if best is None:
+            break
+        accepted.append(best)
+        current, cur_values, cur_loo = best.composite, best.values, best.loo_E_j
+    dropped = []
+    if len(accepted) > 1:
+        # an effect accepted earlier that the final joint fit no longer supports
+        final = accepted[-1]
+        for a in accepted[:-1]:
+            if not any(_significant(final, n) for n in a.effect.param_names
+                       if n in a.effect.linear or not a.effect.linear):
+                a.accepted = False
+                a.reason += (f"; dropped: its parameters are within 2 standard errors of zero "
+                             f"in the final joint fit (round {final.round})")
+                dropped.append(a)
+        accepted = [a for a in accepted if a not in dropped]
+    status = ("accepted" if accepted else "noise floor" if at_noise else "unexplained")
+    return {"base": before, "loo_base_E_M": loo_base, "candidates": cands, "accepted": accepted,
+            "dropped": dropped, "status": status, "noise_E_M": noise}
+
+
+def _duplicate(prob: Problem, values, effect: Effect, vary, tol: float = 1e-6):
+    """An effect parameter (of the linear ones) whose force column lies in the span of the
+    base model's and rig's linear columns (R^2 > 1 - tol): the base already has the term."""
+    own = set(effect.param_names)
+    base_lin = [n for n in prob.linear if n not in own and vary.get(n, prob.vary[n])]
+    names = base_lin + [n for n in effect.linear]
+    if not effect.linear:
+        return None
+    steps = [max(abs(values[n]), 1e-3) for n in names]
+    batch = [dict(values)]
+    for n, h in zip(names, steps):
+        v = dict(values)
+        v[n] = values[n] + h
+        batch.append(v)
+    cols = np.stack([_flat(f) for f in _campaign_order(prob, prob.forces(prob.batch_of(batch)))])
+    A = ((cols[1:] - cols[0]) * residual_weights(prob)).T / np.array(steps)
+    B = A[:, :len(base_lin)]
+    for k, n in enumerate(effect.linear):
+        y = A[:, len(base_lin) + k]
+        if not np.any(y):
+            continue
+        coef, *_ = np.linalg.lstsq(B, y, rcond=None) if B.shape[1] else (np.zeros(0),)
+        res = y - B @ coef
+        r2 = 1.0 - float(res @ res) / float(y @ y)
+        if r2 > 1.0 - tol:
+            return n, r2
+    return None
+
+
+def _significant(c: Candidate, name: str) -> bool:
+    err = c.stderr.get(name)
+    return err is not None and abs(c.values[name]) > 2.0 * err
+
+
+def _round(component, base, current, values, vary, cycles, order, opts, effects, rnd,
+           ref_loo, at_noise, out, progress) -> Candidate | None:
+    """One selection round on the current model: score, fit the best, rank on held-out
+    experiments against the current model's held-out errors; the accepted one or None."""
+    loo_ref = float(np.mean(list(ref_loo.values())))
+    cands = []
+    for eff in effects:
+        if progress:
+            progress(f"round {rnd}: score {eff.name}")
+        s, est = score_effect(component, base, eff, values, vary, cycles, order, current)
+        cands.append(Candidate(eff, s, est, round=rnd))
+    cands.sort(key=lambda c: -c.score)
+    out += cands
+    for i, c in enumerate(cands):
         if at_noise:
             c.reason = "not fitted: the residual is at the noise floor"
             continue
-        if c.score < opts.min_score or cands.index(c) >= opts.max_joint:
+        if c.score < opts.min_score or i >= opts.max_joint:
             c.reason = (f"not fitted: signature score {c.score:.3f} below {opts.min_score}"
                         if c.score < opts.min_score else
                         f"not fitted: {opts.max_joint} candidates with higher signature scores")
             continue
         if progress:
-            progress(f"fit {base.name}+{c.effect.name}")
-        fit_candidate(component, base, c, values, vary, cycles, order, opts)
+            progress(f"round {rnd}: fit {base.name}+{c.effect.name}")
+        fit_candidate(component, base, c, values, vary, cycles, order, opts, current)
         loo = float(np.mean(list(c.loo_E_j.values())))
         k = sum(1 for p in c.effect.params if p.vary)
-        c.gain = (loo_base - loo) / loo_base
+        c.gain = (loo_ref - loo) / loo_ref
         c.rank_score = c.gain - opts.min_gain_per_param * k
-        better = [c.loo_E_j[n] < before["loo_E_j"][n] for n in c.loo_E_j]
-        c.improved_share = float(np.mean(better))
-        if c.correlation and abs(c.correlation[2]) > opts.max_correlation:
-            a, b, r = c.correlation
-            c.reason = (f"not identifiable: {a} is {r:+.3f} correlated with {b} (the base "
-                        f"model or rig already has this term)")
+        c.improved_share = float(np.mean([c.loo_E_j[n] < ref_loo[n] for n in c.loo_E_j]))
+        if c.duplicate:
+            c.reason = (f"not identifiable: the model's own linear terms already span "
+                        f"{c.duplicate[0]} (R^2 = {c.duplicate[1]:.6f})")
         elif c.rank_score <= 0:
-            c.reason = (f"held-out E_M {100 * loo_base:.2f} -> {100 * loo:.2f} %: a gain of "
+            c.reason = (f"held-out E_M {100 * loo_ref:.2f} -> {100 * loo:.2f} %: a gain of "
                         f"{100 * c.gain:.1f} %, below {100 * opts.min_gain_per_param * k:.0f} % "
                         f"for {k} parameter(s)")
         elif c.improved_share <= 0.5:
@@ -320,10 +410,9 @@ def run_loop(component: str, base: ModelSpec, values: Mapping[str, float],
     best = max(ok, key=lambda c: c.rank_score) if ok else None
     for c in ok:
         if c is best:
-            c.accepted, c.reason = True, "accepted: best held-out gain after the penalty"
+            c.accepted = True
+            c.reason = f"accepted (round {rnd}): best held-out gain after the penalty"
         else:
             c.reason = (f"generalises, but ranks below {best.effect.name} "
                         f"(score {c.rank_score:.3f} < {best.rank_score:.3f})")
-    status = ("accepted" if best else "noise floor" if at_noise else "unexplained")
-    return {"base": before, "loo_base_E_M": loo_base, "candidates": cands, "accepted": best,
-            "status": status, "noise_E_M": noise}
+    return best

@@ -47,12 +47,12 @@ def _text(s: dict[str, Any]) -> str:
              "candidates (signature score, held-out gain): "]
     for c in s["candidates"]:
         gain = "-" if c.get("held_out_gain") is None else f"{100 * c['held_out_gain']:+.1f} %"
-        lines.append(f"  {c['effect']:<18} {c['signature_score']:.3f}  {gain:>9}  {c['reason']}")
-    for c in s["candidates"]:
-        if c["accepted"]:
-            for n, p in c["params"].items():
-                err = "" if p["stderr"] is None else f" +- {p['stderr']:.3g}"
-                lines.append(f"  {n} = {p['value']:.4g}{err} {p['unit']}")
+        lines.append(f"  [{c['round']}] {c['effect']:<18} {c['signature_score']:.3f}  {gain:>9}  "
+                     f"{c['reason']}")
+    for name, params in s.get("accepted_params", {}).items():
+        for n, p in params.items():
+            err = "" if p["stderr"] is None else f" +- {p['stderr']:.3g}"
+            lines.append(f"  {name}: {n} = {p['value']:.4g}{err} {p['unit']}")
     lines.append("signature: " + "; ".join(s["signature"]["features"]))
     lines.append(f"summary: {s['summary_file']}")
     return "\n".join(lines)

@@ -30,7 +30,7 @@ def _save(fig, path: Path) -> Path:
 def plot_residuals(component: str, model: str, cycles, res, out_dir: Path) -> Path:
     """One row per experiment: measured and modelled force against displacement (left),
     residual against phase before and after (right)."""
-    best = res["accepted"]
+    best = res["accepted"][-1] if res["accepted"] else None
     m = len(cycles)
     fig, axes = plt.subplots(m, 2, figsize=(10, 2.2 * m + 0.6), squeeze=False)
     for ax, c in zip(axes, cycles):
@@ -41,8 +41,8 @@ def plot_residuals(component: str, model: str, cycles, res, out_dir: Path) -> Pa
         ax[1].plot(ph, c.force - before, "C0", lw=0.9, label=f"{model}")
         if best:
             after = best.model_force[c.name]
-            ax[0].plot(1e3 * c.z, after, "C3--", lw=0.9, label=f"+ {best.effect.name}")
-            ax[1].plot(ph, c.force - after, "C3", lw=0.9, label=f"+ {best.effect.name}")
+            ax[0].plot(1e3 * c.z, after, "C3--", lw=0.9, label=f"+ {best.composite.name}")
+            ax[1].plot(ph, c.force - after, "C3", lw=0.9, label=f"+ {best.composite.name}")
         ax[0].set_ylabel("force [N]")
         ax[1].set_ylabel("residual [N]")
         ax[0].set_title(c.name, fontsize=8)
@@ -52,7 +52,7 @@ def plot_residuals(component: str, model: str, cycles, res, out_dir: Path) -> Pa
     axes[0][0].legend(fontsize=7)
     axes[0][1].legend(fontsize=7)
     fig.suptitle(f"{component}: residual before and after "
-                 + (best.effect.name if best else "(no effect accepted)"), fontsize=10)
+                 + (best.composite.name if best else "(no effect accepted)"), fontsize=10)
     fig.tight_layout()
     return _save(fig, out_dir / f"{component}.residual.png")
 

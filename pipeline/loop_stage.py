@@ -151,7 +151,7 @@ def run_loop_component(fit_path: str | Path, out_dir: str | Path, *,
                    options=options, progress=(lambda s: bar.set_description(s)) if bar else None)
     if bar:
         bar.close()
-    best = res["accepted"]
+    best = res["accepted"][-1] if res["accepted"] else None
     after_forces = best.model_force if best else res["base"]["model_force"]
     sig_before = signature(cycles, res["base"]["model_force"], order)
     sig_after = signature(cycles, after_forces, order) if best else None
@@ -159,8 +159,8 @@ def run_loop_component(fit_path: str | Path, out_dir: str | Path, *,
     loop_dir.mkdir(parents=True, exist_ok=True)
     summary = _summary(component, key, fit_path, res, sig_before, sig_after)
     if best:
-        record = _augmented_record(component, key, entry, spec, best, fit_path)
-        rec_path = loop_dir / f"{component}.{key}+{best.effect.name}.model.json"
+        record = _augmented_record(component, key, entry, spec, res["accepted"], fit_path)
+        rec_path = loop_dir / f"{component}.{key}+{best.composite.name}.model.json"
         _write_atomic(rec_path, json.dumps(record, indent=1, allow_nan=False))
         summary["augmented_model"] = str(rec_path)
     figures = []
@@ -184,13 +184,14 @@ def _finite(x):
 
 
 def _summary(component, key, fit_path, res, sig_before, sig_after) -> dict[str, Any]:
-    base, best = res["base"], res["accepted"]
+    base = res["base"]
+    best = res["accepted"][-1] if res["accepted"] else None
     before = {"E_M": _mean(base["E_j"]), "E_E": _finite(np.nanmean(list(base["E_E_j"].values()))),
               "held_out_E_M": res["loo_base_E_M"], "E_j": base["E_j"],
               "held_out_E_j": base["loo_E_j"]}
     cands = []
     for c in res["candidates"]:
-        row = {"effect": c.effect.name, "signature_score": c.score, "estimate": c.estimate,
+        row = {"effect": c.effect.name, "round": c.round, "signature_score": c.score, "estimate": c.estimate,
                "fitted": c.fitted, "accepted": c.accepted, "reason": c.reason,
                "description": c.effect.description}
         if c.fitted:
@@ -207,10 +208,16 @@ def _summary(component, key, fit_path, res, sig_before, sig_after) -> dict[str, 
                  "held_out_E_M": _mean(best.loo_E_j), "E_j": best.E_j,
                  "held_out_E_j": best.loo_E_j}
     words = describe(sig_before)
+    accepted = {}
+    for a in res["accepted"]:            # final values: from the last joint fit
+        accepted[a.effect.name] = {n: {"value": best.values[n], "stderr": best.stderr.get(n),
+                                       "unit": p.unit}
+                                   for p, n in zip(a.effect.params, a.effect.param_names)}
     return {"level": "component", "component": component, "model": key,
             "fit_file": str(fit_path), "washlab_version": _version(), "status": res["status"],
-            "accepted": [best.effect.name] if best else [],
-            "message": (f"{best.effect.name} explains the residual: held-out E_M "
+            "accepted": [a.effect.name for a in res["accepted"]],
+            "accepted_params": accepted,
+            "message": (f"{' and '.join(accepted)} explain(s) the residual: held-out E_M "
                         f"{100 * before['held_out_E_M']:.2f} -> {100 * after['held_out_E_M']:.2f} %"
                         if best else
                         "residual at the noise floor: nothing to explain"
@@ -223,8 +230,9 @@ def _summary(component, key, fit_path, res, sig_before, sig_after) -> dict[str, 
             "machine_level_missing": MACHINE_CANDIDATES}
 
 
-def _augmented_record(component, key, entry, spec, best, fit_path) -> dict[str, Any]:
-    eff = best.effect
+def _augmented_record(component, key, entry, spec, accepted_all, fit_path) -> dict[str, Any]:
+    best = accepted_all[-1]
+    eff = best.composite
     aug = augmented_spec(spec, eff)
     params = {n: {"value": best.values[n], "unit": p.unit, "stderr": best.stderr.get(n),
                   "vary": p.vary} for p, n in zip(eff.params, eff.param_names)}
@@ -237,7 +245,8 @@ def _augmented_record(component, key, entry, spec, best, fit_path) -> dict[str, 
                   for o, c in entry.get("companions", {}).items()}
     return {"component": component, "base_fit": str(fit_path), "base_model": key,
             "model": aug.name, "family": aug.family, "equation": aug.equation,
-            "effect": describe_effect(eff), "effect_params": params,
+            "effects": [describe_effect(a.effect) for a in accepted_all],
+            "effect_params": params,
             "params": base_params["params"], "rig_params": base_params["rig_params"],
             "companions": companions,
             "errors": {"E_M": _mean(best.E_j), "E_j": best.E_j, "loo_E_M": _mean(best.loo_E_j),

@@ -101,17 +101,17 @@ def test_inertia_added_to_library_cycles_is_named_and_its_mass_recovered():
         return 0.8 * a
     res = _loop(_cycles(mass))
     assert res["status"] == "accepted"
-    assert res["accepted"].effect.name == "inertia"
-    assert res["accepted"].values["moving_mass"] == pytest.approx(0.8, rel=0.05)
-    loo_after = np.mean(list(res["accepted"].loo_E_j.values()))
+    assert [a.effect.name for a in res["accepted"]] == ["inertia"]
+    assert res["accepted"][-1].values["moving_mass"] == pytest.approx(0.8, rel=0.05)
+    loo_after = np.mean(list(res["accepted"][-1].loo_E_j.values()))
     assert loo_after < 0.5 * res["loo_base_E_M"]
 
 
 def test_missing_viscous_term_found_when_the_base_lacks_it():
     res = _loop(_cycles(), model="coulomb")           # truth: Bingham, base: Coulomb
     assert res["status"] == "accepted"
-    best = res["accepted"]
-    assert best.effect.name == "missing_viscous"
+    assert [a.effect.name for a in res["accepted"]] == ["missing_viscous"]
+    best = res["accepted"][-1]
     assert best.values["c_extra"] == pytest.approx(TRUTH["C"], rel=0.1)
 
 
@@ -121,13 +121,16 @@ def test_a_stiffness_the_rig_spring_already_has_is_not_identifiable():
     cand = Candidate(get_effect("missing_stiffness"), 0.1, {"k_extra": 100.0})
     fit_candidate("strut", fit.spec, cand, fit.values, fit.vary, cycles,
                   list(range(len(cycles))), LoopOptions())
-    a, b, r = cand.correlation
-    assert {a, b} == {"k_extra", "k_s"} and abs(r) > 0.98
+    assert cand.duplicate is not None and cand.duplicate[0] == "k_extra"
+    visc = Candidate(get_effect("inertia"), 0.1, {"moving_mass": 0.1})
+    fit_candidate("strut", fit.spec, visc, fit.values, fit.vary, cycles,
+                  list(range(len(cycles))), LoopOptions())
+    assert visc.duplicate is None          # m zddot differs with frequency: not in the span
 
 
 def test_clean_library_campaign_accepts_nothing():
     res = _loop(_cycles())
-    assert res["accepted"] is None
+    assert res["accepted"] == []
     assert res["status"] == "noise floor"
     assert all(not c.accepted for c in res["candidates"])
 

@@ -69,8 +69,8 @@ def _run(tmp_path_factory, name, toml, tamper=None):
 
 
 def _param(summary, effect, name):
-    row = next(c for c in summary["candidates"] if c["effect"] == effect)
-    return row["params"][name]["value"]
+    """The accepted effect's parameter from the final joint fit."""
+    return summary["accepted_params"][effect][name]["value"]
 
 
 def _check_accepted(summary, effect):
@@ -173,6 +173,24 @@ def test_default_truth_shear_thinning_grease_found_as_rate_dependence(grease):
                                                                         abs=0.05)
     assert _param(summary, "rate_dependence", "c_rate") == pytest.approx(
         t["viscous_coefficient"], rel=0.15)
+
+
+@pytest.fixture(scope="module")
+def grease_and_mass(tmp_path_factory):
+    return _run(tmp_path_factory, "grease_mass", _campaign("effect_inertia", linear_grease=False))
+
+
+def test_two_undeclared_effects_are_both_named_in_two_rounds(grease_and_mass):
+    summary, truth = grease_and_mass
+    assert summary["status"] == "accepted"
+    assert sorted(summary["accepted"]) == ["inertia", "rate_dependence"], [
+        (c["round"], c["effect"], c["reason"]) for c in summary["candidates"]]
+    assert _param(summary, "inertia", "moving_mass") == pytest.approx(
+        truth["effects"][0]["params"]["mass"], rel=0.05)
+    t = truth["truth_models"]["strut"]["specimen"]
+    assert _param(summary, "rate_dependence", "q_rate") == pytest.approx(t["viscous_exponent"],
+                                                                        abs=0.05)
+    assert summary["after"]["held_out_E_M"] < 0.3 * summary["before"]["held_out_E_M"]
 
 
 @pytest.fixture(scope="module")
