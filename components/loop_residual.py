@@ -107,7 +107,8 @@ def describe(sig: Mapping[str, Any]) -> list[str]:
         out.append(f"residual correlates with the {key.replace('_', ' ')} (r = {corr[key]:+.2f})")
     odd, even = np.asarray(sig["odd_in_rate"]), np.asarray(sig["even_in_rate"])
     n = odd.size
-    for label, prof in (("even in the rate (elastic)", even), ("odd in the rate (dissipative)", odd)):
+    for label, prof in (("even in the rate (elastic)", even),
+                        ("odd in the rate (dissipative)", odd)):
         k = int(np.argmax(np.abs(prof)))
         if np.abs(prof[k]) > 2.0 * np.median(np.abs(prof)) + 1e-12 and np.abs(prof[k]) > 0.02:
             u = -1 + (k + 0.5) * 2 / n

@@ -46,7 +46,7 @@ class LoopOptions:
     max_nfev: int = 300
     irls_passes: int = 2
     loo_max_nfev: int = 60
-    noise_factor: float = 1.5          # residual within this factor of the noise: nothing to explain
+    noise_factor: float = 1.5          # residual within this factor of the noise: at the floor
 
 
 def augmented_spec(base: ModelSpec, effect: Effect) -> ModelSpec:
@@ -57,7 +57,8 @@ def augmented_spec(base: ModelSpec, effect: Effect) -> ModelSpec:
     extra["effect"] = effect.name
     extra["base_model"] = base.name
     return ModelSpec(f"{base.name}+{effect.name}", base.family,
-                     f"{base.equation} + {effect.name}", f"{base.description}; {effect.description}",
+                     f"{base.equation} + {effect.name}",
+                     f"{base.description}; {effect.description}",
                      base.params + effect.params, base.law, base.stateful, extra)
 
 
@@ -215,7 +216,8 @@ def _campaign_order(prob: Problem, forces: list[np.ndarray]) -> list[np.ndarray]
     return out
 
 
-def held_out(problem: Problem, values: Mapping[str, float], make, max_nfev: int) -> dict[str, float]:
+def held_out(problem: Problem, values: Mapping[str, float], make,
+             max_nfev: int) -> dict[str, float]:
     """E_j of each experiment predicted by a fit to the others, polished from `values`
     with the full fit's Eq. (19) weights (as the fit stage's leave-one-out)."""
     e = problem.errors(values)

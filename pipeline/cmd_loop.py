@@ -42,7 +42,8 @@ def _text(s: dict[str, Any]) -> str:
              s["message"],
              f"{'':<22}{'before':>10}{'after':>10}",
              f"{'E_M training (%)':<22}{_pct(b['E_M']):>10}{_pct(a.get('E_M')):>10}",
-             f"{'E_M held out (%)':<22}{_pct(b['held_out_E_M']):>10}{_pct(a.get('held_out_E_M')):>10}",
+             f"{'E_M held out (%)':<22}{_pct(b['held_out_E_M']):>10}"
+             f"{_pct(a.get('held_out_E_M')):>10}",
              f"{'E_E training (%)':<22}{_pct(b['E_E']):>10}{_pct(a.get('E_E')):>10}",
              "candidates (signature score, held-out gain): "]
     for c in s["candidates"]:

@@ -122,7 +122,7 @@ def run_loop_component(fit_path: str | Path, out_dir: str | Path, *,
     fit_path = Path(fit_path)
     doc = _load_fit(fit_path)
     component = doc["component"]
-    comp = get_component(component)
+    get_component(component)              # an unknown component: ModelInputError, exit 2
     models = doc["models"]
     if not models:
         raise PipelineInputError(f"{fit_path}: no fitted models")
@@ -191,7 +191,8 @@ def _summary(component, key, fit_path, res, sig_before, sig_after) -> dict[str, 
               "held_out_E_j": base["loo_E_j"]}
     cands = []
     for c in res["candidates"]:
-        row = {"effect": c.effect.name, "round": c.round, "signature_score": c.score, "estimate": c.estimate,
+        row = {"effect": c.effect.name, "round": c.round, "signature_score": c.score,
+               "estimate": c.estimate,
                "fitted": c.fitted, "accepted": c.accepted, "reason": c.reason,
                "description": c.effect.description}
         if c.fitted:

@@ -5,7 +5,7 @@ nothing."""
 import numpy as np
 import pytest
 
-from washlab.components.assembly import CycleData, evaluate_law, get_component, make_groups
+from washlab.components.assembly import CycleData, evaluate_law, make_groups
 from washlab.components.fitting import FitOptions, fit_model
 from washlab.components.loop_effects import (EFFECTS, MACHINE_CANDIDATES, effects_for,
                                              get_effect, play_operator, prepare, acceleration)
@@ -68,7 +68,8 @@ def test_every_effect_entry_is_complete_and_switches_off(name):
 def test_registry_lookup_and_machine_candidates_listed():
     with pytest.raises(ModelInputError, match="valid effects"):
         get_effect("gremlins")
-    assert {e.name for e in effects_for("bushing")} >= {"inertia", "missing_stiffness", "missing_viscous", "warmup"}
+    assert {e.name for e in effects_for("bushing")} >= {"inertia", "missing_stiffness",
+                                                        "missing_viscous", "warmup"}
     assert "breakaway" not in {e.name for e in effects_for("foot")}
     assert set(MACHINE_CANDIDATES) == {"housing_mode", "unbalance", "sensor_error"}
 

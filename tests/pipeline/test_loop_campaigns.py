@@ -75,7 +75,8 @@ def _param(summary, effect, name):
 
 def _check_accepted(summary, effect):
     assert summary["status"] == "accepted", summary["message"]
-    assert summary["accepted"] == [effect], [(c["effect"], c["reason"]) for c in summary["candidates"]]
+    assert summary["accepted"] == [effect], [(c["effect"], c["reason"])
+                                             for c in summary["candidates"]]
     assert summary["after"]["held_out_E_M"] < 0.8 * summary["before"]["held_out_E_M"]
     assert summary["after"]["E_M"] < summary["before"]["E_M"]
     assert Path(summary["augmented_model"]).exists()
@@ -108,8 +109,8 @@ def test_backlash_named_and_play_recovered(backlash):
     assert _param(summary, "backlash", "backlash_play") == pytest.approx(play, rel=0.15)
 
 
-# the example's breakaway (10 N over 1 mm) is absorbed by the Iwan model's stiff elements
-# (the loop calls it unexplained); a stronger, longer one is the test case
+# the example's breakaway (10 N over 1 mm) is mostly absorbed by the Iwan model's stiff
+# elements (named, but its parameters are not recovered); a stronger, longer one is the case
 @pytest.fixture(scope="module")
 def breakaway(tmp_path_factory):
     return _run(tmp_path_factory, "breakaway", _campaign(
@@ -121,7 +122,8 @@ def test_breakaway_named_and_parameters_recovered(breakaway):
     _check_accepted(summary, "breakaway")
     p = truth["effects"][0]["params"]
     # Iwan takes part of the peak: +-50 % on both
-    assert _param(summary, "breakaway", "breakaway_force") == pytest.approx(p["peak_force"], rel=0.5)
+    assert _param(summary, "breakaway", "breakaway_force") == pytest.approx(p["peak_force"],
+                                                                          rel=0.5)
     assert _param(summary, "breakaway", "breakaway_distance") == pytest.approx(p["slip_distance"],
                                                                              rel=0.5)
 
