@@ -83,6 +83,7 @@ def main(argv):
                             ("linearly_implicit", "implicit", 2e-3),
                             ("linearly_implicit", "implicit", 1e-3),
                             ("linearly_implicit", "per_step", 1e-3)):
+        # newton_contractivity 0.5 throughout (the default since the 0.1 trial)
         # the implicit loads with the Newton settings they were tuned with
         newton = {"newton_contractivity": 0.5} if forces == "implicit" else {}
         rec, st = timed(SolverOptions(step=h, forces=forces, spin_loads=spin, **newton), end)

@@ -1,36 +1,44 @@
 """Linearly implicit treatment of the non-linear force elements (the default for `run`).
 
-`washlab.machine.batch` evaluates the struts, feet and spinning-part loads as Python loads
-inside every Newton residual; Newton's matrix sees only the native tangent connectors, and
-a step costs several Python evaluations. Here every law is evaluated ONCE per step, after
-the previous step has converged, and the native connectors carry an affine model of it
-over the next step:
+`washlab.machine.batch` evaluates the struts and feet as Python loads inside every Newton
+residual (Newton's matrix sees only native tangent connectors). Here each strut and foot
+law is evaluated ONCE per step, after the previous step has converged, and the native
+connectors carry an affine model of it over the next step:
 
     F(z, v) ~ F_p + K (z - z_p) + C (v - v_p),
 
-linearised at the kinematics (z_p, v_p) predicted for the end of the step from the last two
-converged states (z_p = z + h v + h^2 a / 2, v_p = v + h a, a from the last two
-velocities). Since z - z_p and v - v_p are O(h^3) and O(h^2), the model's error is of
-higher order than the integrator's; the slopes K, C are the law's own (finite differences
-of the law at the predicted point), so Newton's matrix is exact for the model and each step
-converges in one or two iterations of pure C++.
+linearised at the kinematics (z_p, v_p) predicted for the end of the step: v_p by
+quadratic extrapolation of the last three converged rates (error O(h^3)), z_p by the
+Adams-Moulton rule with it (O(h^4)). The slopes K, C are the law's own at the predicted
+point (finite differences; a connector's slope is reset when the law's has moved by more
+than 5 %, the stateful laws' slopes are re-evaluated every 10 steps), and the model is
+exact at the predicted point whatever the slope. The Newton iterations are then pure C++
+for these elements.
 
 - strut i (ObjectConnectorSpringDamper along P-Q, its force f = k (L - L0) + d L' + force
   pulls the markers together): the compression law F(zc, vc), zc = L_ref - L, vc = -L',
-  as k = dF/dzc, d = dF/dvc, L0 = L_p, force = -F_p - d L'_p;
+  as k = dF/dzc, d = dF/dvc, L0 = L_ref, force = -F_p - k (L_p - L_ref) - d L'_p;
 - foot i (ObjectConnectorCartesianSpringDamper, ground to housing at R; it pushes the
   housing by -(k (dR - offset) + d vR)): the vertical law F(z, z'), z = z_pre - dR_z, as
   k_z = dF/dz, d_z = dF/dz', offset_z = dR_z,p + (F_p + d_z vR_z,p) / k_z; the lateral
   part of Eq. (11) is linear and stays the connector's own;
-- the spinning parts (`washlab.machine.spinning.SpinLoads`): evaluated once per step for
-  the tub state predicted at the step's end (angular velocity and accelerations
-  extrapolated linearly) and applied as constant loads over the step.
+- the spinning parts (`washlab.machine.spinning.SpinLoads`): spin="implicit" (default)
+  keeps them as loads evaluated at every residual (exact at convergence; they depend on
+  the tub's accelerations); spin="per_step" evaluates them once per step for the tub state
+  predicted at the step's end (rotation, angular velocity and accelerations extrapolated)
+  and applies them as constant loads: cheaper (no Python inside the iterations at all);
+  its accuracy against the implicit spin loads is measured by benchmarks/machine_speed.py.
 
 Laws whose force jumps at zero velocity (Coulomb, Bingham) are taken at the last converged
 velocity with no slope, as in `washlab.machine.batch`. The stateful laws are advanced from
 their committed state inside each evaluation and committed at the converged state; the
 logged foot forces are the laws' at the converged state. The laws themselves are those of
 `washlab.components`, reached through `washlab.machine.forces`.
+
+Newton still needs ~2-3 iterations per step at speed: the unbalance's inertia (a load, not
+in Newton's matrix) and the haversine dampers' slopes, which change by a factor ~40 at each
+velocity reversal while modified Newton keeps its matrix. What this treatment saves is the
+Python evaluation of the strut and foot laws inside every iteration.
 """
 from __future__ import annotations
 

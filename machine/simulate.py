@@ -44,10 +44,11 @@ class SolverOptions:
     # step to step, and with the matrix they define Newton converges in one iteration
     jacobian_every_step: bool = False
     # modified Newton keeps its matrix while each iteration reduces the residual by this
-    # factor; 0.1 (Exudyn's default is 0.5) renews it when the struts' damper slopes have
-    # moved far from it: a few renewals per run, 2.7 instead of 4 iterations per step at
-    # 1000 rpm (benchmarks/machine_speed.py)
-    newton_contractivity: float = 0.1
+    # factor (Exudyn's default 0.5). 0.1 renews it when the struts' damper slopes have moved
+    # far from it (2.5 instead of 3.4 iterations per step on the 1000 rpm ramp at 1 ms, with
+    # the linearly implicit forces), but its renewals left spikes in the P_TC z envelope
+    # (4.8 % against 2.1 % off the 0.5 ms reference; benchmarks/machine_speed.py)
+    newton_contractivity: float = 0.5
     # spinning parts' loads with the linearly implicit forces: "implicit" (evaluated at
     # every Newton residual, exact at convergence) or "per_step" (once per step, for the
     # predicted tub state: cheaper, but ~2 % off in the P_TC envelopes at 1 ms)
