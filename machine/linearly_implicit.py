@@ -1,4 +1,4 @@
-"""Linearly implicit treatment of the non-linear force elements (the default for `run`).
+"""Linearly implicit treatment of the non-linear force elements (`SolverOptions.forces`).
 
 `washlab.machine.batch` evaluates the struts and feet as Python loads inside every Newton
 residual (Newton's matrix sees only native tangent connectors). Here each strut and foot

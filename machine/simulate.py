@@ -36,10 +36,13 @@ class SolverOptions:
     newton_relative_tolerance: float = 1e-3
     newton_absolute_tolerance: float = 1e-1
     formulation: str = "fast"
-    # "linearly_implicit": every non-linear law evaluated once per step, the native
-    # connectors carrying its affine model over the step (washlab.machine.linearly_implicit);
-    # "implicit": the laws as Python loads inside every Newton iteration (washlab.machine.batch)
-    forces: str = "linearly_implicit"
+    # "implicit": the laws as Python loads inside every Newton iteration (washlab.machine.batch);
+    # "linearly_implicit": every strut and foot law evaluated once per step, the native
+    # connectors carrying its affine model over the step (washlab.machine.linearly_implicit).
+    # The latter ran the 1000 rpm ramp ~20-30 % faster at 1 ms but further off the 0.5 ms
+    # reference (P_TC z envelope 2.1 % against 1.5 %; benchmarks/machine_speed.py), so it
+    # is not the default
+    forces: str = "implicit"
     # a fresh Newton matrix at every step: the linearly implicit models' slopes change from
     # step to step, and with the matrix they define Newton converges in one iteration
     jacobian_every_step: bool = False

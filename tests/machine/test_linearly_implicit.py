@@ -54,7 +54,7 @@ def test_agrees_with_the_implicit_loads_evaluating_the_laws_once_per_step(spec, 
     counting(batch.ForceBatch, "_evaluate", "implicit")
     counting(linearly_implicit.LinearlyImplicitForces, "strut_forces", "linearised")
     scenario = spin_scenario([0.0, 0.5, 0.8], [0.0, 600.0, 600.0])
-    new, info_new = run(spec, scenario, SolverOptions(step=1e-3))
+    new, info_new = run(spec, scenario, SolverOptions(step=1e-3, forces="linearly_implicit"))
     n_new = dict(calls)
     old, info_old = run(spec, scenario, SolverOptions(step=1e-3, forces="implicit",
                                                       newton_contractivity=0.5))
