@@ -8,9 +8,9 @@ Runs, on one core:
   (the "much smaller step");
 - candidates: fast formulation at 2 and 1 ms with the default tolerances, with the old
   force treatment (forces="implicit": struts, feet and spin loads as Python loads in every
-  Newton residual) and the new default (forces="linearly_implicit": struts and feet as
-  per-step affine models in native connectors, washlab.machine.linearly_implicit; spin
-  loads implicit, or once per step);
+  Newton residual; the default) and the linearly implicit one (forces="linearly_implicit":
+  struts and feet as per-step affine models in native connectors,
+  washlab.machine.linearly_implicit; spin loads implicit, or once per step);
 - baseline: the straightforward ("full") formulation, drum and motor rotor as spinning
   bodies, 1 ms step, over the first 4 s (its speed only: it is ~5x slower).
 For each candidate: CPU time, real-time factor, and the largest difference between its
@@ -83,7 +83,6 @@ def main(argv):
                             ("linearly_implicit", "implicit", 2e-3),
                             ("linearly_implicit", "implicit", 1e-3),
                             ("linearly_implicit", "per_step", 1e-3)):
-        # newton_contractivity 0.5 throughout (the default since the 0.1 trial)
         # the implicit loads with the Newton settings they were tuned with
         newton = {"newton_contractivity": 0.5} if forces == "implicit" else {}
         rec, st = timed(SolverOptions(step=h, forces=forces, spin_loads=spin, **newton), end)
