@@ -1,4 +1,5 @@
-"""The chain of `washlab run`: ingest -> average -> fit -> db -> eigen -> simulate -> report.
+"""The chain of `washlab run`: ingest -> average -> fit -> db -> eigen -> simulate -> validate
+-> report.
 
 `plan_run(settings, data_dir, out_dir)` turns a pipeline file (data/pipeline.toml) into the
 orchestrator's stages, each reading only what an earlier stage wrote under `out_dir`:
@@ -11,6 +12,7 @@ orchestrator's stages, each reading only what an earlier stage wrote under `out_
                           records) exported as db/machine.toml
     machine/              eigen.json and the Campbell diagram of that variant
     simulations/          one machine-rig recording per scenario
+    validation/           contour envelopes, E_D, E_F, E_M against each machine-rig recording
     report.html
 
 A stage whose inputs are absent (no raw files of a rig, no machine-rig recording to
@@ -84,10 +86,14 @@ def plan_run(settings: dict[str, Any], data_dir: Path, out_dir: Path, *,
     sim = _section(settings, "simulate")
     for scenario in sim.get("scenarios", []):
         stages.append(_simulate_stage(machine_toml, data_dir / scenario, out_dir, sim, progress))
+    validation = _section(settings, "validate")
     if "machine" not in present:
         left_out.append("validate: no machine-rig recording in raw/machine to validate against")
     else:
-        left_out.append("validate: the validation stage is not built yet")
+        stages.append(_validate_stage(out_dir, validation, progress))
+        if not validation.get("identify", False):
+            left_out.append("validate --identify (xi of Eq. 23 by repeated simulation, several "
+                            "minutes): set [validate] identify = true in the pipeline file")
     stages.append(_report_stage(out_dir))
     return stages, left_out
 
@@ -251,6 +257,37 @@ def _simulate_stage(machine_toml: Path, scenario: Path, out_dir: Path, settings:
 
     return StageSpec(f"simulate:{scenario.stem}", run, inputs=[machine_toml, scenario],
                      params=params, outputs=[target], code=("machine", "components", "rigs"))
+
+
+def _validate_stage(out_dir: Path, settings: dict, progress: bool) -> StageSpec:
+    """Validate the run's variant against every ingested machine-rig recording."""
+    source, target = out_dir / "recordings" / "machine", out_dir / "validation"
+    machine_toml, chain_json = out_dir / "db" / "machine.toml", out_dir / "db" / "chain.json"
+    params = {"step": float(settings.get("step", 1e-3)), "end": settings.get("end"),
+              "identify": bool(settings.get("identify", False)),
+              "max_sims": int(settings.get("max_sims", 60)), "workers": int(settings.get("workers", 2))}
+
+    def run():
+        import json
+
+        from washlab.pipeline.stage_validate import validate
+        recordings = sorted(source.glob("*.mcap"))
+        if not recordings:
+            raise PipelineInputError(f"{source}: no machine-rig recording was ingested")
+        variant = json.loads(chain_json.read_text())["variant"]
+        _fresh(target)
+        results = []
+        for rec in recordings:   # one recording each: the last one's errors.json stays
+            results.append(validate(variant=variant, recording=rec, out_dir=out_dir,
+                                    db_path=out_dir / "params.db", step=params["step"],
+                                    end=params["end"], identify=params["identify"],
+                                    max_sims=params["max_sims"], workers=params["workers"],
+                                    progress=progress))
+        return {"validated": [{k: r.get(k) for k in ("variant", "recording", "scenario", "before",
+                                                     "after", "xi_after")} for r in results]}
+
+    return StageSpec("validate", run, inputs=[source, machine_toml], params=params,
+                     outputs=[target], code=("machine", "components", "rigs", "pipeline"))
 
 
 def _report_stage(out_dir: Path) -> StageSpec:
