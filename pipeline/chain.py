@@ -10,7 +10,9 @@ orchestrator's stages, each reading only what an earlier stage wrote under `out_
     params.db, db/        the database: the machine file as its variant, the fits as records,
                           and the variant `fitted-<hash>` (the base variant with the fitted
                           records) exported as db/machine.toml
+    loop/                 the component-level loop on the chosen fits
     machine/              eigen.json and the Campbell diagram of that variant
+    verification/         the Fig. 19 convergence study on the start of a scenario
     simulations/          one machine-rig recording per scenario
     validation/           contour envelopes, E_D, E_F, E_M against each machine-rig recording
     report.html
@@ -81,8 +83,18 @@ def plan_run(settings: dict[str, Any], data_dir: Path, out_dir: Path, *,
     fitted = [RIG_COMPONENT[r] for r in present if r in RIG_COMPONENT]
     db = _section(settings, "db")
     stages.append(_db_stage(fitted, data_dir / db.get("machine", "machines/paper.toml"), out_dir, db))
+    loop = _section(settings, "loop")
+    for component in loop.get("components", []):
+        if component in fitted:
+            stages.append(_loop_stage(component, out_dir, progress))
+        else:
+            left_out.append(f"loop {component}: no {component} fit in this run")
     machine_toml = out_dir / "db" / "machine.toml"
     stages.append(_eigen_stage(machine_toml, out_dir, _section(settings, "machine")))
+    verify = _section(settings, "verify")
+    if verify.get("scenario"):
+        stages.append(_verify_stage(machine_toml, data_dir / verify["scenario"], out_dir, verify,
+                                    progress))
     sim = _section(settings, "simulate")
     for scenario in sim.get("scenarios", []):
         stages.append(_simulate_stage(machine_toml, data_dir / scenario, out_dir, sim, progress))
@@ -233,6 +245,45 @@ def _eigen_stage(machine_toml: Path, out_dir: Path, settings: dict) -> StageSpec
                      outputs=[target], code=("machine", "components", "pipeline"))
 
 
+def _loop_stage(component: str, out_dir: Path, progress: bool) -> StageSpec:
+    fit, target = out_dir / "fits" / f"{component}.fit.json", out_dir / "loop"
+    cycles = out_dir / "cycles" / {v: k for k, v in RIG_COMPONENT.items()}[component]
+
+    def outputs():
+        return sorted(target.glob(f"*{component}*"))
+
+    def run():
+        from washlab.pipeline.loop_stage import run_loop_component
+        for old in outputs():
+            old.unlink()
+        result = run_loop_component(fit, out_dir, cycle_paths=sorted(cycles.glob("*.cycle.json")),
+                                    progress=progress)
+        return {k: result[k] for k in ("status", "accepted") if k in result}
+
+    return StageSpec(f"loop:{component}", run, inputs=[fit, cycles], outputs=outputs,
+                     code=("components", "rigs", "pipeline"))
+
+
+def _verify_stage(machine_toml: Path, scenario: Path, out_dir: Path, settings: dict,
+                  progress: bool) -> StageSpec:
+    target = out_dir / "verification"
+    params = {"steps_ms": [float(h) for h in settings.get("steps_ms", [8, 4, 2, 1, 0.5])],
+              "end": settings.get("end"), "signal": settings.get("signal", "force_LF")}
+
+    def run():
+        from washlab.machine.geometry import load_machine_toml
+        from washlab.machine.scenarios import load_scenario
+        from washlab.pipeline.stage_verify import run_verify
+        result = run_verify(load_machine_toml(machine_toml), load_scenario(scenario),
+                            [h * 1e-3 for h in params["steps_ms"]], _fresh(target),
+                            end_time=params["end"], signal=params["signal"], progress=progress)
+        return {"converged_step_s": result["converged_step_s"],
+                "rel_max_diff": {r["step_s"]: r["rel_max_diff"] for r in result["runs"]}}
+
+    return StageSpec("verify", run, inputs=[machine_toml, scenario], params=params,
+                     outputs=[target], code=("machine", "components", "pipeline"))
+
+
 def _simulate_stage(machine_toml: Path, scenario: Path, out_dir: Path, settings: dict,
                     progress: bool) -> StageSpec:
     target = out_dir / "simulations" / scenario.stem
@@ -292,8 +343,8 @@ def _validate_stage(out_dir: Path, settings: dict, progress: bool) -> StageSpec:
 
 def _report_stage(out_dir: Path) -> StageSpec:
     report = out_dir / "report.html"
-    inputs = [out_dir / d for d in ("recordings", "cycles", "fits", "db", "machine",
-                                    "simulations", "validation")]
+    inputs = [out_dir / d for d in ("recordings", "cycles", "fits", "db", "machine", "verification",
+                                    "simulations", "validation", "loop")]
 
     def run():
         from washlab.pipeline.report import run_report

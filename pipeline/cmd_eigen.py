@@ -93,37 +93,15 @@ def _eigen_text(s) -> str:
 def verify(variant, db_path, machine_file, scenario_file, steps_text, end_time, signal, out_dir,
            as_json) -> None:
     """Integrator convergence study as in Fig 19: a foot force at decreasing step size."""
-    from tqdm import tqdm
-
     from washlab.machine.scenarios import load_scenario
-    from washlab.machine.verification import convergence_study
-    from washlab.pipeline.machine_figures import convergence_figure
-    from washlab.rigs.fileio import write_json_atomic
-    from washlab.rigs.signals import rig
+    from washlab.pipeline.stage_verify import run_verify
 
     try:
         steps = [float(x) * 1e-3 for x in steps_text.split(",") if x.strip()]
     except ValueError:
         raise PipelineInputError(f"--steps: expected a comma-separated list in ms, got '{steps_text}'") from None
-    if len(steps) < 2 or any(h <= 0 or h > 0.05 for h in steps):
-        raise PipelineInputError("--steps: give at least two steps between 0 and 50 ms")
-    try:
-        rig("machine").signal(signal)
-    except KeyError as exc:
-        raise PipelineInputError(str(exc).strip("'\"")) from None
-    spec = load_spec(variant, db_path, machine_file)
-    scenario = load_scenario(scenario_file)
-    end_time = scenario.duration if end_time is None else end_time
-    with tqdm(total=len(steps), desc="convergence study", unit="run", leave=False) as bar:
-        study = convergence_study(spec, scenario, steps, end_time=end_time, signal=signal,
-                                  progress=lambda h: bar.update(1))
-    out_dir.mkdir(parents=True, exist_ok=True)
-    png = convergence_figure(study, out_dir / "convergence.png")
-    summary = {"machine": study["machine"], "scenario": study["scenario"], "signal": signal,
-               "end_s": end_time, "figure": str(png), "converged_step_s": study["converged_step_s"],
-               "runs": [{k: r[k] for k in ("step_s", "max_abs_diff", "rms_diff", "rel_max_diff", "cpu_s")}
-                        for r in study["runs"]]}
-    write_json_atomic(out_dir / "convergence.json", summary)
+    summary = run_verify(load_spec(variant, db_path, machine_file), load_scenario(scenario_file),
+                         steps, out_dir, end_time=end_time, signal=signal)
     emit(summary, as_json, lambda s: "\n".join(
         [f"convergence of {s['signal']} ({s['scenario']}, {s['end_s']:g} s) against the finest step:"]
         + [f"  step {r['step_s'] * 1e3:5.2f} ms: max diff {r['max_abs_diff']:.3g} "

@@ -72,6 +72,14 @@ def _brief(s: dict[str, Any]) -> str:
         return "  f = " + ", ".join(f"{f:.2f}" for f in s["standstill_hz"][:6]) + " ... Hz"
     if "real_time_factor" in s:
         return f"  {s['simulated_s']:.1f} s simulated at {s['real_time_factor']:.2f}x real time"
+    if "status" in s:
+        return f"  {s['status']}" + (f": {', '.join(s['accepted'])}" if s.get("accepted") else "")
+    if "converged_step_s" in s:
+        step = s["converged_step_s"]
+        return "" if step is None else f"  converged at {step * 1e3:g} ms steps"
+    if "validated" in s:
+        return "".join(f"  E_D {v['before']['E_D_mm']:.2f} mm, E_F {v['before']['E_F']:.0f} N, E_M {v['before']['E_M_mm']:.2f}" if v.get("before") and "E_M_mm" in v["before"]
+                       else "" for v in s["validated"])
     if "sections_run" in s:
         return f"  {s['sections_run']}/{s['sections_total']} sections"
     return ""
@@ -89,7 +97,8 @@ def _brief(s: dict[str, Any]) -> str:
 @stage
 def run(pipeline_file: Path | None, out_dir: Path, data_dir: Path | None, force: bool, quiet: bool,
         as_json: bool) -> None:
-    """Run the whole chain: ingest, average, fit, db, eigen, simulate, report."""
+    """Run the whole chain: ingest, average, fit, db, loop, eigen, verify, simulate, validate,
+    report."""
     summary = run_pipeline(pipeline_file, out_dir, data_dir or PROJECT_ROOT / "data", force=force,
                            progress=not quiet)
     emit(summary, as_json, summary_text)

@@ -20,10 +20,7 @@ The recording sequence (for warm-up drift) is the order of the cycles' raw sourc
 """
 from __future__ import annotations
 
-import importlib.metadata
 import json
-import os
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -36,6 +33,7 @@ from washlab.components.loop_residual import describe, signature
 from washlab.components.loop_search import LoopOptions, augmented_spec, run_loop
 from washlab.components.registry import get_model, iwan_spec
 from washlab.pipeline.errors import PipelineInputError
+from washlab.rigs.fileio import washlab_version, write_text_atomic
 
 
 def _expand(paths: Sequence[str | Path]) -> list[Path]:
@@ -54,24 +52,6 @@ def _expand(paths: Sequence[str | Path]) -> list[Path]:
         raise PipelineInputError("no cycle files given")
     return out
 
-
-def _version() -> str:
-    try:
-        return importlib.metadata.version("washlab")
-    except importlib.metadata.PackageNotFoundError:
-        return "unknown"
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def _load_fit(path: Path) -> dict:
@@ -161,7 +141,7 @@ def run_loop_component(fit_path: str | Path, out_dir: str | Path, *,
     if best:
         record = _augmented_record(component, key, entry, spec, res["accepted"], fit_path)
         rec_path = loop_dir / f"{component}.{key}+{best.composite.name}.model.json"
-        _write_atomic(rec_path, json.dumps(record, indent=1, allow_nan=False))
+        write_text_atomic(rec_path, json.dumps(record, indent=1, allow_nan=False))
         summary["augmented_model"] = str(rec_path)
     figures = []
     if plots:
@@ -170,7 +150,7 @@ def run_loop_component(fit_path: str | Path, out_dir: str | Path, *,
         figures.append(str(plot_signature(component, sig_before, sig_after, loop_dir)))
     summary["figures"] = figures
     out_path = loop_dir / f"component_{component}.json"
-    _write_atomic(out_path, json.dumps(summary, indent=1, allow_nan=False))
+    write_text_atomic(out_path, json.dumps(summary, indent=1, allow_nan=False))
     summary["summary_file"] = str(out_path)
     return summary
 
@@ -215,7 +195,7 @@ def _summary(component, key, fit_path, res, sig_before, sig_after) -> dict[str, 
                                        "unit": p.unit}
                                    for p, n in zip(a.effect.params, a.effect.param_names)}
     return {"level": "component", "component": component, "model": key,
-            "fit_file": str(fit_path), "washlab_version": _version(), "status": res["status"],
+            "fit_file": str(fit_path), "washlab_version": washlab_version(), "status": res["status"],
             "accepted": [a.effect.name for a in res["accepted"]],
             "accepted_params": accepted,
             "message": (f"{' and '.join(accepted)} explain(s) the residual: held-out E_M "
