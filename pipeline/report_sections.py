@@ -341,6 +341,10 @@ def provenance(build: Path) -> Section:
         sec.blocks.append(kv(doc["versions"], "Versions"))
     if doc.get("seeds"):
         sec.blocks.append(kv(doc["seeds"], "Seeds"))
+    left_out = doc.get("left_out")
+    if isinstance(left_out, list) and left_out:
+        sec.blocks.append(table(("what this run left out, and why",), [(str(x),) for x in left_out],
+                                "Left out"))
     stages = doc.get("stages") or {}
     if isinstance(stages, dict) and stages:
         sec.blocks.append(table(

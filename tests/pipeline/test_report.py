@@ -140,6 +140,7 @@ def _manifest(build: Path) -> None:
     (build / "manifest.json").write_text(json.dumps({
         "washlab_run": 1, "versions": {"washlab": "0.1.0", "numpy": "2"}, "seeds": {"lab": 7},
         "started": "2026-01-01T00:00:00+00:00", "finished": "2026-01-01T00:05:00+00:00",
+        "left_out": [f"validate --identify: off in the pipeline file {EVIL}"],
         "stages": {"simulate": {"params": {"variant": "paper"}, "seconds": 3.0},
                    "ingest": {"key": "k" * 64, "inputs": {f"data/raw/{EVIL}.tdms": "ef" * 32},
                               "params": {"rig": EVIL}, "code_hash": "c" * 64, "seconds": 1.5,
@@ -339,3 +340,8 @@ def test_paper_tables_agree_with_the_machine_file():
         t = paper_results()[key]
         for model, em, ee in zip(t["models"], t["E_M"], t["E_E"]):
             assert printed[model] == pytest.approx((em, ee)), model
+
+
+def test_provenance_says_what_the_run_left_out(report_text):
+    assert "Left out" in report_text
+    assert "validate --identify: off in the pipeline file &lt;script&gt;" in report_text
