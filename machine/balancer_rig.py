@@ -230,6 +230,7 @@ def run_balancer_case(carrier: CarrierSpec, scenario: BalancerScenario,
 
     mbs.Assemble()
     settings = exu.SimulationSettings()
+    settings.solutionSettings.writeSolutionToFile = False   # no solution/ folder in the cwd
     ti = settings.timeIntegration
     ti.endTime = t_end
     ti.numberOfSteps = int(round(t_end / scenario.step_size))
