@@ -124,6 +124,12 @@ def test_unknown_campaign_name_lists_the_known_ones():
 # ---------------------------------------------------------------- the shipped data
 SHIPPED = ROOT / "data" / "raw"
 MANIFEST = ROOT / "data" / "truth" / "default.json"
+MACHINE_MANIFEST = ROOT / "data" / "truth" / "machine.json"
+DEFAULT_RIGS = ("foot", "strut", "bushing")   # raw/machine comes from machine_validation.toml
+
+
+def default_files() -> dict[str, bytes]:
+    return {f"{rig}/{rel}": data for rig in DEFAULT_RIGS for rel, data in files(SHIPPED / rig).items()}
 
 
 def test_default_campaign_covers_the_issue():
@@ -149,13 +155,22 @@ def test_shipped_raw_data_is_what_the_manifest_describes():
     manifest = json.loads(MANIFEST.read_text())
     assert manifest["campaign"] == "default" and manifest["effects"] == []
     listed = {r["file"]: r["sha256"] for r in manifest["recordings"]}
-    shipped = {p.relative_to(SHIPPED).as_posix(): p for p in SHIPPED.rglob("*.tdms")}
+    shipped = {p.relative_to(SHIPPED).as_posix(): p for rig in DEFAULT_RIGS
+               for p in (SHIPPED / rig).rglob("*.tdms")}
     assert set(listed) == set(shipped)
     for name, path in shipped.items():
         assert hashlib.sha256(path.read_bytes()).hexdigest() == listed[name], name
     assert not list(SHIPPED.rglob("*.json"))        # the truth stays outside data/raw
     total = sum(p.stat().st_size for p in SHIPPED.rglob("*") if p.is_file())
     assert total < 40e6
+
+
+def test_every_shipped_raw_file_belongs_to_a_manifest():
+    listed = {r["file"] for r in json.loads(MANIFEST.read_text())["recordings"]}
+    machine = json.loads(MACHINE_MANIFEST.read_text())
+    listed |= {r["file"] if "/" in r["file"] else f"machine/{r['file']}" for r in machine["recordings"]}
+    shipped = {p.relative_to(SHIPPED).as_posix() for p in SHIPPED.rglob("*") if p.is_file()}
+    assert shipped <= listed, shipped - listed
 
 
 def test_shipped_raw_data_ingests_with_the_shipped_maps(tmp_path):
@@ -169,7 +184,7 @@ def test_shipped_raw_data_ingests_with_the_shipped_maps(tmp_path):
 @pytest.mark.slow
 def test_default_campaign_regenerates_the_shipped_files(tmp_path):
     generate("default", tmp_path, truth_path=tmp_path / "default.json", progress=False)
-    for rel, data in files(SHIPPED).items():
+    for rel, data in default_files().items():
         assert (tmp_path / rel).read_bytes() == data, rel
     assert (tmp_path / "default.json").read_bytes() == MANIFEST.read_bytes()
 
