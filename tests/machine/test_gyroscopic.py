@@ -69,6 +69,7 @@ def test_spin_loads_make_a_rotor_whirl_at_the_analytic_frequencies():
     s.timeIntegration.numberOfSteps = 20000
     s.timeIntegration.generalizedAlpha.spectralRadius = 1.0
     s.timeIntegration.verboseMode = 0
+    s.solutionSettings.writeSolutionToFile = False
     mbs.SolveDynamic(s)
     d = mbs.GetSensorStoredData(sens)
     t, z = d[:, 0], d[:, 4] + 1j * d[:, 6]            # tilt about x and z as one complex signal
