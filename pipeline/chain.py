@@ -233,13 +233,20 @@ def _eigen_stage(machine_toml: Path, out_dir: Path, settings: dict) -> StageSpec
     rpms = [float(r) for r in settings.get("eigen_rpm", [0, 250, 500, 750, 1000])]
 
     def run():
+        from washlab.machine.assembly import assemble
+        from washlab.machine.equilibrium import solve_equilibrium
         from washlab.machine.geometry import load_machine_toml
         from washlab.machine.linearise import eigen_summary
         from washlab.pipeline.machine_figures import eigen_vs_speed_figure
-        summary = eigen_summary(load_machine_toml(machine_toml), rpms)
+        spec = load_machine_toml(machine_toml)
+        summary = eigen_summary(spec, rpms)
+        eq = solve_equilibrium(assemble(spec))     # how close the preloads put it to Table 4
+        summary["equilibrium"] = {k: eq[k] for k in ("max_translation_mm", "max_rotation_deg",
+                                                     "foot_forces_N", "strut_forces_N") if k in eq}
         write_json_atomic(_fresh(target) / "eigen.json", summary)
         eigen_vs_speed_figure(summary, target / "eigen_vs_speed.png")
-        return {"standstill_hz": [round(m["f_hz"], 3) for m in summary["standstill"]]}
+        return {"standstill_hz": [round(m["f_hz"], 3) for m in summary["standstill"]],
+                "equilibrium_offset_mm": eq.get("max_translation_mm")}
 
     return StageSpec("eigen", run, inputs=[machine_toml], params={"rpm": rpms},
                      outputs=[target], code=("machine", "components", "pipeline"))
