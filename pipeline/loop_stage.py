@@ -33,24 +33,9 @@ from washlab.components.loop_residual import describe, signature
 from washlab.components.loop_search import LoopOptions, augmented_spec, run_loop
 from washlab.components.registry import get_model, iwan_spec
 from washlab.pipeline.errors import PipelineInputError
+from washlab.pipeline.stage_fit import expand_cycle_paths
 from washlab.rigs.fileio import washlab_version, write_text_atomic
 
-
-def _expand(paths: Sequence[str | Path]) -> list[Path]:
-    out = []
-    for p in map(Path, paths):
-        if p.is_dir():
-            found = sorted(p.glob("*.cycle.json"))
-            if not found:
-                raise PipelineInputError(f"{p}: no *.cycle.json files in this folder")
-            out += found
-        elif p.exists():
-            out.append(p)
-        else:
-            raise PipelineInputError(f"{p}: no such cycle file")
-    if not out:
-        raise PipelineInputError("no cycle files given")
-    return out
 
 
 
@@ -112,7 +97,7 @@ def run_loop_component(fit_path: str | Path, out_dir: str | Path, *,
     entry = models[key]
     spec = _spec_of(entry, fit_path)
     values, vary = _values_of(entry)
-    paths = _expand(cycle_paths or [i["path"] for i in doc.get("inputs", [])])
+    paths = expand_cycle_paths(cycle_paths or [i["path"] for i in doc.get("inputs", [])])
     raw = [load_cycle(p) for p in paths]
     if component == "bushing" and key.startswith("bushing_"):
         kind = key[len("bushing_"):]

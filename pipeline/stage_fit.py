@@ -31,7 +31,7 @@ def run_fit(cycle_paths: Sequence[str | Path], component: str, models: str | Seq
     from washlab.rigs.cycles import load_cycle
 
     comp = get_component(component)
-    paths = _expand(cycle_paths)
+    paths = expand_cycle_paths(cycle_paths)
     cycles, inputs = [], []
     for path in paths:
         cycle = load_cycle(path)
@@ -151,7 +151,8 @@ def _finite(x):
     return x if x is not None and math.isfinite(x) else None
 
 
-def _expand(paths: Sequence[str | Path]) -> list[Path]:
+def expand_cycle_paths(paths: Sequence[str | Path]) -> list[Path]:
+    """Cycle files, with each folder expanded to its *.cycle.json; bad input named."""
     out = []
     for p in map(Path, paths):
         if p.is_dir():
