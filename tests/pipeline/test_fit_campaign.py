@@ -19,8 +19,8 @@ RAW = ROOT / "data" / "raw"
 
 def _chain(rig, tmp_path, models="all"):
     raw = RAW / rig
-    if not raw.is_dir() or not any(raw.glob("*.tdms")):
-        pytest.skip(f"no shipped campaign in {raw}")
+    # the campaign ships with the repository: its absence is a failure, not a reason to skip
+    assert raw.is_dir() and any(raw.glob("*.tdms")), f"no shipped campaign in {raw}"
     ing = run_ingest([raw], rig, ROOT / "data" / "maps" / f"{rig}.toml", tmp_path / "rec")
     assert not ing["failed"], ing["failed"]
     avg = run_average([tmp_path / "rec"], tmp_path / "cyc")
