@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from washlab.components.errors import ModelInputError
-from washlab.components.params import ModelSpec, Param
+from washlab.components.params import ModelSpec, Param, lookup
 from washlab.components.registry import get_model
 
 
@@ -203,8 +203,4 @@ COMPONENTS: dict[str, Component] = {
 
 
 def get_component(name: str) -> Component:
-    try:
-        return COMPONENTS[name]
-    except KeyError:
-        raise ModelInputError(f"unknown component '{name}'; valid components: "
-                              f"{', '.join(COMPONENTS)}") from None
+    return lookup(COMPONENTS, name, "component", "components")

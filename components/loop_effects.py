@@ -29,8 +29,7 @@ from typing import Any
 import numpy as np
 
 from washlab.components.assembly import Group
-from washlab.components.errors import ModelInputError
-from washlab.components.params import Param
+from washlab.components.params import Param, lookup
 
 # contact stiffness of the breakaway: an averaged cycle of 256 phase points cannot resolve
 # an elastic rise of a few micrometres, so it is held (sub-sample at any rig stroke)
@@ -273,11 +272,7 @@ def compose(first: Effect | None, then: Effect) -> Effect:
 
 
 def get_effect(name: str) -> Effect:
-    try:
-        return EFFECTS[name]
-    except KeyError:
-        raise ModelInputError(f"unknown candidate effect '{name}'; valid effects: "
-                              f"{', '.join(EFFECTS)}") from None
+    return lookup(EFFECTS, name, "candidate effect", "effects")
 
 
 def effects_for(family: str) -> list[Effect]:

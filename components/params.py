@@ -70,3 +70,12 @@ class ModelSpec:
         if missing:
             raise ModelInputError(f"model '{self.name}' lacks parameter(s) {', '.join(missing)}")
         return {n: float(values[n]) for n in self.param_names}
+
+
+def lookup(table: Mapping[str, Any], name: str, what: str, plural: str) -> Any:
+    """`table[name]`, or ModelInputError naming `what` and listing the valid `plural`."""
+    try:
+        return table[name]
+    except KeyError:
+        raise ModelInputError(f"unknown {what} '{name}'; valid {plural}: "
+                              f"{', '.join(table)}") from None

@@ -12,8 +12,7 @@ the others fixed), `grid` and `derive` (the global start, see `starts.py`).
 from __future__ import annotations
 
 from washlab.components import bushings, dampers, feet, springs, starts
-from washlab.components.errors import ModelInputError
-from washlab.components.params import ModelSpec, Param
+from washlab.components.params import ModelSpec, Param, lookup
 
 INF = float("inf")
 
@@ -142,13 +141,5 @@ FAMILIES: dict[str, dict[str, ModelSpec]] = {
 
 def get_model(family: str, name: str) -> ModelSpec:
     """The registry entry `name` of `family`; ModelInputError listing the valid ones."""
-    try:
-        models = FAMILIES[family]
-    except KeyError:
-        raise ModelInputError(f"unknown model family '{family}'; valid families: "
-                              f"{', '.join(FAMILIES)}") from None
-    try:
-        return models[name]
-    except KeyError:
-        raise ModelInputError(f"unknown {family} model '{name}'; valid models: "
-                              f"{', '.join(models)}") from None
+    models = lookup(FAMILIES, family, "model family", "families")
+    return lookup(models, name, f"{family} model", "models")
