@@ -131,11 +131,15 @@ def add_rig_sensors(machine, sensors: dict) -> dict:
 
 
 def run(spec, scenario, options: SolverOptions | None = None, *, progress=None,
-        sensors_file=SENSORS_FILE, end_time: float | None = None, equilibrium: bool = True):
+        sensors_file=SENSORS_FILE, end_time: float | None = None, equilibrium: bool = True,
+        on_assembled=None):
     """Simulate `scenario` on machine `spec`. Returns (Recording, info).
 
     progress: called with the simulated seconds advanced since its last call (about every
-    0.1 s of simulated time), e.g. a tqdm bar's update."""
+    0.1 s of simulated time), e.g. a tqdm bar's update.
+    on_assembled: called with the assembled `Machine` before its final Assemble(), so that
+    a caller can add sensors of its own (the parameter studies' tub point and feet) and
+    read them from `machine.mbs` after the run."""
     from washlab.rigs.recording import Recording, Signal
 
     options = options or SolverOptions()
@@ -144,6 +148,8 @@ def run(spec, scenario, options: SolverOptions | None = None, *, progress=None,
     t_build = time.perf_counter()
     machine = assemble(spec, spin, formulation=options.formulation)
     found = add_rig_sensors(machine, sensors)
+    if on_assembled is not None:
+        on_assembled(machine)
     machine.mbs.Assemble()
     dof = degrees_of_freedom(machine)
     if dof["mechanical"] != 12 or dof["redundant_constraints"]:
