@@ -35,24 +35,39 @@ class Migration:
     apply: Callable[[sqlite3.Connection], None] | None = None   # after the statements
 
 
-def _allow_merge_runs(conn: sqlite3.Connection) -> None:
-    """Widen the CHECK on runs.kind to admit 'merge' runs (records completed from a base
-    variant, machine/db_merge.py). SQLite cannot ALTER a CHECK constraint, and rebuilding
-    `runs` would break the foreign keys of every record; this is the in-place schema edit
-    the SQLite documentation gives for changes that leave the stored data valid (section
-    "Making Other Kinds Of Table Schema Changes" of its ALTER TABLE page)."""
-    old = "CHECK (kind IN ('machine_file', 'fit'))"
-    new = "CHECK (kind IN ('machine_file', 'fit', 'merge'))"
-    version = conn.execute("PRAGMA schema_version").fetchone()[0]
-    conn.execute("PRAGMA writable_schema = ON")
-    try:
-        conn.execute("UPDATE sqlite_master SET sql = replace(sql, ?, ?) "
-                     "WHERE type = 'table' AND name = 'runs'", (old, new))
-        conn.execute(f"PRAGMA schema_version = {int(version) + 1}")
-    finally:
-        conn.execute("PRAGMA writable_schema = OFF")
-    if conn.execute("PRAGMA integrity_check").fetchone()[0] != "ok":
-        raise MachineInputError("schema migration 4 left the database inconsistent")
+def _widen_run_kinds(before: tuple[str, ...], added: str, version: int) -> Callable[[sqlite3.Connection], None]:
+    """A migration step that widens the CHECK on runs.kind from the kinds `before` to admit
+    `added` as well. SQLite cannot ALTER a CHECK constraint, and rebuilding `runs` would
+    break the foreign keys of every record; this is the in-place schema edit the SQLite
+    documentation gives for changes that leave the stored data valid (section "Making Other
+    Kinds Of Table Schema Changes" of its ALTER TABLE page)."""
+    def quoted(kinds):
+        return ", ".join(f"'{k}'" for k in kinds)
+    old = f"CHECK (kind IN ({quoted(before)}))"
+    new = f"CHECK (kind IN ({quoted(before + (added,))}))"
+
+    def apply(conn: sqlite3.Connection) -> None:
+        sql = conn.execute("SELECT sql FROM sqlite_master WHERE type = 'table' AND name = 'runs'").fetchone()[0]
+        if old not in sql:
+            raise MachineInputError(f"schema migration {version}: the runs table does not have the "
+                                    f"expected {old}")
+        schema = conn.execute("PRAGMA schema_version").fetchone()[0]
+        conn.execute("PRAGMA writable_schema = ON")
+        try:
+            conn.execute("UPDATE sqlite_master SET sql = replace(sql, ?, ?) "
+                         "WHERE type = 'table' AND name = 'runs'", (old, new))
+            conn.execute(f"PRAGMA schema_version = {int(schema) + 1}")
+        finally:
+            conn.execute("PRAGMA writable_schema = OFF")
+        if conn.execute("PRAGMA integrity_check").fetchone()[0] != "ok":
+            raise MachineInputError(f"schema migration {version} left the database inconsistent")
+    return apply
+
+
+# 4: records completed from a base variant (machine/db_merge.py)
+_allow_merge_runs = _widen_run_kinds(("machine_file", "fit"), "merge", 4)
+# 5: xi (Eq. 23) identified by validation against a machine-rig run (washlab validate --identify)
+_allow_validation_runs = _widen_run_kinds(("machine_file", "fit", "merge"), "validation", 5)
 
 
 def _append_only(table: str) -> tuple[str, str]:
@@ -149,6 +164,8 @@ MIGRATIONS: tuple[Migration, ...] = (
               tuple(s for table in APPEND_ONLY_TABLES for s in _append_only(table))),
     Migration(4, "runs of kind 'merge': fitted records completed from a base variant", (),
               apply=_allow_merge_runs),
+    Migration(5, "runs of kind 'validation': xi (Eq. 23) identified against a machine-rig run", (),
+              apply=_allow_validation_runs),
 )
 SCHEMA_VERSION = MIGRATIONS[-1].version
 

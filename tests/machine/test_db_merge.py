@@ -1,4 +1,4 @@
-"""Fitted records completed from a base variant (machine/db_merge.py), and migration 4."""
+"""Fitted records completed from a base variant (machine/db_merge.py), and migrations 4 and 5."""
 from __future__ import annotations
 
 import json
@@ -87,3 +87,39 @@ def test_migration_4_admits_merge_runs_only(tmp_path):
             conn.execute(insert, ("bogus",))
         assert [r[0] for r in conn.execute("SELECT kind FROM runs ORDER BY id")] == ["fit", "merge"]
         assert conn.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
+
+
+def test_migration_5_admits_validation_runs_and_keeps_older_databases(tmp_path):
+    path = tmp_path / "v4.db"
+    conn = dbm.connect(path, create=True, upto=4)
+    insert = ("INSERT INTO runs (kind, source, source_sha256, created, washlab_version, added, added_by) "
+              "VALUES (?, 's', 'ff', 't', 'v', 't', 'v')")
+    conn.execute(insert, ("fit",))
+    conn.execute(insert, ("merge",))
+    conn.execute("INSERT INTO records (run_id, family, model, provenance, created) "
+                 "VALUES (1, 'bushing', 'bushing', 'fit', 't')")
+    with pytest.raises(sqlite3.IntegrityError):
+        conn.execute(insert, ("validation",))
+    conn.close()
+    s = dbm.init_db(path)
+    assert (s["schema_version_before"], s["schema_version"]) == (4, 5)
+    with dbm.open_db(path) as conn:
+        conn.execute(insert, ("validation",))
+        with pytest.raises(sqlite3.IntegrityError):
+            conn.execute(insert, ("bogus",))
+        assert [r[0] for r in conn.execute("SELECT kind FROM runs ORDER BY id")] == ["fit", "merge", "validation"]
+        assert conn.execute("SELECT run_id FROM records").fetchone()[0] == 1        # foreign keys intact
+        assert conn.execute("PRAGMA foreign_key_check").fetchall() == []
+        assert conn.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
+        with pytest.raises(sqlite3.IntegrityError, match="append-only"):      # still append-only
+            conn.execute("UPDATE runs SET kind = 'fit' WHERE kind = 'validation'")
+
+
+def test_migration_from_version_1_reaches_validation_runs(tmp_path):
+    path = tmp_path / "v1.db"
+    dbm.connect(path, create=True, upto=1).close()
+    dbm.init_db(path)
+    with dbm.open_db(path) as conn:
+        sql = conn.execute("SELECT sql FROM sqlite_master WHERE name = 'runs'").fetchone()[0]
+        assert "'machine_file', 'fit', 'merge', 'validation'" in sql
+        assert dbm.schema_version(conn) == dbm.SCHEMA_VERSION == 5
