@@ -283,6 +283,27 @@ def envelope_errors(sim: Mapping[str, ChannelContours], meas: Mapping[str, Chann
                           combine=s.combine, abscissa=s.abscissa, channels=errors)
 
 
+def residual_vector(sim: Mapping[str, ChannelContours], meas: Mapping[str, ChannelContours],
+                    grid: np.ndarray, *, settings: ValidationSettings | None = None) -> np.ndarray:
+    """The contour differences sim - meas of every channel and contour on the time `grid`
+    (s), as one vector: per channel (displacements, then forces, in the settings' order) the
+    upper then the lower contour, each block divided by sqrt(grid size) and the force blocks
+    multiplied by k_d, so that each block's norm is that contour's RMS error in m (the terms
+    of E_M for combine = "sum"). For sensitivities and the Gauss-Newton approximation; the
+    grid is fixed by the caller so that vectors of different runs line up.
+    """
+    s = settings or load_validation_settings()
+    grid = np.asarray(grid, dtype=float)
+    scale = 1.0 / math.sqrt(grid.size)
+    blocks = []
+    for c in s.displacement_channels + s.force_channels:
+        w = scale * (s.k_d if c in s.force_channels else 1.0)
+        for side in ("upper", "lower"):
+            a, b = getattr(sim[c], side), getattr(meas[c], side)
+            blocks.append(w * (np.interp(grid, a.t, a.values) - np.interp(grid, b.t, b.values)))
+    return np.concatenate(blocks)
+
+
 def save_envelope_errors(errors: EnvelopeErrors, path: str | Path,
                          extra: Mapping[str, Any] | None = None) -> Path:
     """Write `errors` (and `extra` entries) as JSON, atomically."""

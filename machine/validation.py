@@ -158,16 +158,44 @@ def compare(spec, archive_path, *, scenario_file=None, step: float = 1e-3, end: 
             "scenario": scenario, "info": info}
 
 
+RESIDUAL_DT = 5e-3     # s: spacing of the residual grid (a contour has one point per revolution,
+                       # at most 20 per second at 1200 rpm)
+
+
+def residual_grid(meas: dict[str, ChannelContours], dt: float = RESIDUAL_DT) -> tuple[list, int]:
+    """The fixed time grid [t0, t1, n] on which every simulation's residual vector is taken
+    (inside the span of every measured contour, its first 0.5 s left out, where the first
+    revolutions make the contours start), and the number of measured contour points in it:
+    the independent residuals of `washlab.machine.identifiability`."""
+    curves = [c for m in meas.values() for c in (m.upper, m.lower)]
+    t0 = max(c.t[0] for c in curves) + 0.5
+    t1 = min(c.t[-1] for c in curves)
+    if not t1 > t0 + 10 * dt:
+        raise MachineInputError("the measured contours share too short a time span for residuals")
+    n = int(round((t1 - t0) / dt)) + 1
+    n_eff = sum(int(np.count_nonzero((c.t >= t0) & (c.t <= t1))) for c in curves)
+    return [float(t0), float(t1), n], n_eff
+
+
 def evaluate_point(point: dict) -> dict:
     """One identification simulation: point = {"xi": {name: SI value}, "db", "variant"
     (or "machine_file"), "recording", "scenario_file", "step", "end"}; returns E_D, E_F,
-    E_M and the simulation's wall time. Module level, so Dask workers can import it."""
+    E_M and the simulation's wall and CPU time (process time of the worker); with
+    "residual_grid": [t0, t1, n] also "residual", the contour residual vector on that time
+    grid (`envelope_errors.residual_vector`). Module level, so Dask workers can import it."""
     spec = _base_spec(point.get("db"), point.get("variant"), point.get("machine_file"))
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     out = compare(with_xi(spec, point["xi"]), point["recording"], scenario_file=point.get("scenario_file"),
                   step=float(point["step"]), end=point.get("end"))
     e = out["errors"]
-    return {"E_D": e.E_D, "E_F": e.E_F, "E_M": e.E_M, "sim_wall_s": time.perf_counter() - t0}
+    result = {"E_D": e.E_D, "E_F": e.E_F, "E_M": e.E_M, "sim_wall_s": time.perf_counter() - t0,
+              "sim_cpu_s": time.process_time() - c0}
+    if point.get("residual_grid"):
+        from washlab.machine.envelope_errors import residual_vector
+        t0_, t1_, n = point["residual_grid"]
+        grid = np.linspace(float(t0_), float(t1_), int(n))
+        result["residual"] = [float(f"{v:.6g}") for v in residual_vector(out["sim"], out["meas"], grid)]
+    return result
 
 
 @functools.lru_cache(maxsize=4)

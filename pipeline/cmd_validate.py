@@ -69,7 +69,9 @@ def _text(s: dict) -> str:
         i = s["identification"]
         lines.append(f"identified xi in {i['simulations']} simulations ({i['wall_s']:.0f} s wall, "
                      f"{i['sim_wall_s_mean']:.1f} s per simulation): {errs(s['after'])}")
-        lines.append("xi*: " + ", ".join(f"{n} {v:.3g}" for n, v in s["xi_after"].items()))
+        sig = (i.get("uncertainty") or {}).get("sigma_factor") or {}
+        lines.append("xi*: " + ", ".join(f"{n} {v:.3g}" + (f" (x/ {sig[n]:.3g})" if n in sig else "")
+                                         for n, v in s["xi_after"].items()))
         if s.get("stored"):
             lines.append(f"stored as variant {s['stored']['variant']}")
     lines.append(f"wrote {s['errors_file']} and {len(s['figures'])} figures")

@@ -11,14 +11,21 @@ writes errors.json with "before" and "after" entries, the plots of the identifie
 stored in the database as new bushing records and a new variant
 `<variant>-xi-<hash>` (washlab.machine.db_merge.fitted_variant).
 
-The optimiser (derivative-free, in log-parameters within bounds): a parallel poll of the
-2n points x +- h e_i around the current point x, evaluated at once on the Dask cluster,
-plus the point of the diagonal quadratic model through f(x - h e_i), f(x), f(x + h e_i)
-(each coordinate's parabola minimum, clipped to +-h), evaluated after the poll. The best
-point found becomes the new centre; h halves when the centre stays best. It stops at the
-simulation budget or when h < h_min. Every simulation is stored at once
-(pipeline.cluster.resumable_map, in <out>/validate_work/identify/), so an interrupted
-identification resumes where it was.
+The optimiser (derivative-free: no derivative of the model is asked for, only simulations;
+in log-parameters within bounds): each iteration polls the 2n points x +- h e_i around the
+current point x, evaluated at once on the Dask cluster. Every simulation returns its contour
+residual vector (`washlab.machine.envelope_errors.residual_vector` on one fixed time grid),
+so the poll is also a central-difference stencil: its Jacobian gives the Gauss-Newton step
+of E_M (`washlab.machine.identifiability`; E_M is a sum of contour RMS errors, so each
+block is weighted by its inverse norm), limited to a trust region of 2h, and it is
+evaluated together with the point of the diagonal quadratic model (each coordinate's
+parabola minimum through f(x - h e_i), f(x), f(x + h e_i), clipped to +-h). The best point
+found becomes the new centre if it lowers E_M by more than MIN_GAIN; otherwise the search
+has converged if the poll's Gauss-Newton step is below h_min in every parameter, and
+else h halves. It stops there, at the simulation budget, or when h < h_min. The last poll around the final point gives the
+Gauss-Newton covariance of the identified log-parameters (their uncertainty, reported with
+xi*). Every simulation is stored at once (pipeline.cluster.resumable_map, in
+<out>/validate_work/identify/), so an interrupted identification resumes where it was.
 """
 from __future__ import annotations
 
@@ -38,6 +45,8 @@ from washlab.pipeline.errors import PipelineInputError
 BOUND_FACTOR = 4.0
 START_STEP = math.log(1.6)      # first poll step in log-parameters: +-60 %
 MIN_STEP = math.log(1.05)       # stop when the step is below +-5 %
+MIN_GAIN = 1e-3                 # a new centre must lower E_M by this fraction (0.1 %): smaller
+                                # gains are within the solver's tolerances and only wander
 WORK = "validate_work"          # <out>/validate_work/: the ingested recording, the stored simulations
                                 # (outside validation/, which the report reads whole)
 
@@ -116,8 +125,8 @@ def validate(*, variant: str | None, recording: Path, out_dir: Path, db_path: Pa
     summary["after"] = _brief(after["errors"])
     summary["xi_after"] = ident["xi"]
     summary["identification"] = {k: ident[k] for k in ("simulations", "wall_s", "sim_wall_s_mean",
-                                                      "sim_wall_s_total", "iterations", "workers",
-                                                      "scheduler", "converged")}
+                                                      "sim_wall_s_total", "sim_cpu_s_mean", "iterations",
+                                                      "workers", "scheduler", "converged", "uncertainty")}
     if db_path is not None and variant is not None:
         summary["stored"] = store_xi(db_path, variant, ident["xi"], archive, summary)
     doc = {"before": before["errors"].to_dict(), "after": after["errors"].to_dict(), **entries,
@@ -150,7 +159,8 @@ def identify_xi(spec, archive: Path, *, db_path, variant, machine_file, scenario
                 max_sims: int, workers: int, scheduler: str | None, out_dir: Path,
                 progress: bool = True, client=None) -> dict[str, Any]:
     """Find xi minimising E_M by repeated simulation (the optimiser of the module docstring)."""
-    from washlab.machine.validation import XI_NAMES, evaluate_point, xi_of
+    from washlab.machine.envelope_errors import load_validation_settings
+    from washlab.machine.validation import XI_NAMES, evaluate_point, measured, residual_grid, xi_of
     from washlab.pipeline.cluster import dask_client, resumable_map
 
     if max_sims < 1:
@@ -160,63 +170,127 @@ def identify_xi(spec, archive: Path, *, db_path, variant, machine_file, scenario
         raise PipelineInputError(f"variant '{spec.name}': xi must be positive to be identified")
     lo = {n: v - math.log(BOUND_FACTOR) for n, v in x0.items()}
     hi = {n: v + math.log(BOUND_FACTOR) for n, v in x0.items()}
+    settings = load_validation_settings()
+    grid, n_eff = residual_grid(measured(str(archive), end)[1])
+    n_blocks = 2 * len(settings.displacement_channels + settings.force_channels)
     context = {"db": None if db_path is None else str(db_path), "variant": variant,
                "machine_file": None if machine_file is None else str(machine_file),
                "recording": str(archive), "scenario_file": None if scenario_file is None else str(scenario_file),
-               "step": float(step), "end": end}
+               "step": float(step), "end": end, "residual_grid": grid}
     history: list[dict] = []
+    polls: list[dict] = []
     t_start = time.perf_counter()
 
-    def run(xs: list[dict], cl) -> list[float]:
+    def run(xs: list[dict], cl, role: str) -> list[tuple[float, np.ndarray]]:
         xs = xs[:max(0, max_sims - len(history))]
         points = [{**context, "xi": {n: float(f"{math.exp(x[n]):.10g}") for n in XI_NAMES}} for x in xs]
         records = resumable_map(evaluate_point, points, out_dir, client=cl, workers=workers,
                                 progress=progress, description="identify xi") if points else []
         for x, r in zip(xs, records):
-            history.append({"xi": r["point"]["xi"], "E_M": r["result"]["E_M"], "E_D": r["result"]["E_D"],
-                            "E_F": r["result"]["E_F"], "seconds": r["seconds"], "log": dict(x)})
-        return [r["result"]["E_M"] for r in records]
+            res = r["result"]
+            history.append({"xi": r["point"]["xi"], "E_M": res["E_M"], "E_D": res["E_D"], "E_F": res["E_F"],
+                            "seconds": r["seconds"], "cpu_s": res.get("sim_cpu_s"), "role": role,
+                            "log": dict(x)})
+        return [(r["result"]["E_M"], np.asarray(r["result"]["residual"])) for r in records]
 
     def clip(x):
         return {n: min(hi[n], max(lo[n], v)) for n, v in x.items()}
 
     iterations, converged = 0, False
     with _maybe_client(client, workers, scheduler, dask_client) as cl:
-        x, fx = dict(x0), run([dict(x0)], cl)[0]
+        x, (fx, rx) = dict(x0), run([dict(x0)], cl, "start")[0]
         h = START_STEP
         while len(history) < max_sims:
             iterations += 1
-            poll = []
-            for n in XI_NAMES:
-                for sgn in (1.0, -1.0):
-                    poll.append(clip({**x, n: x[n] + sgn * h}))
-            f_poll = run(poll, cl)
-            if len(f_poll) < len(poll):
-                cand = list(zip(poll, f_poll))
-            else:
-                model = dict(x)
-                for i, n in enumerate(XI_NAMES):
-                    fp, fm = f_poll[2 * i], f_poll[2 * i + 1]
-                    curv = fp - 2.0 * fx + fm
-                    d = 0.5 * h * (fm - fp) / curv if curv > 0 else (h if fp < fm else -h)
-                    model[n] = x[n] + float(np.clip(d, -h, h))
-                f_model = run([clip(model)], cl)
-                cand = list(zip(poll, f_poll)) + list(zip([clip(model)], f_model))
-            best_x, best_f = min(cand, key=lambda c: c[1]) if cand else (x, fx)
-            if best_f < fx:
-                x, fx = best_x, best_f
-            else:
-                h *= 0.5
-                if h < MIN_STEP:
-                    converged = True
-                    break
+            poll = [clip({**x, n: x[n] + sgn * h}) for n in XI_NAMES for sgn in (1.0, -1.0)]
+            f_poll = run(poll, cl, "poll")
+            cand = list(zip(poll, f_poll))
+            if len(f_poll) == len(poll):
+                g = _gauss_newton(x, rx, poll, [r for _, r in f_poll], n_blocks, n_eff, settings.combine)
+                polls.append({"centre_log": dict(x), "h_log": h, **g})
+                model = [clip(_limited(x, g["gauss_newton_step_log"], 2.0 * h)),
+                         clip(_parabolas(x, fx, [f for f, _ in f_poll], h))]
+                cand += list(zip(model, run(model, cl, "model")))
+            best_x, (best_f, best_r) = min(cand, key=lambda c: c[1][0])
+            if best_f < fx * (1.0 - MIN_GAIN):
+                x, fx, rx = best_x, best_f, best_r
+                continue
+            # the centre stays best: converged if the Gauss-Newton model of this poll also
+            # puts the minimum within h_min of it, else look closer
+            if polls and polls[-1]["centre_log"] == x and \
+                    max(abs(v) for v in polls[-1]["gauss_newton_step_log"].values()) < MIN_STEP:
+                converged = True
+                break
+            h *= 0.5
+            if h < MIN_STEP:
+                converged = True
+                break
     wall = time.perf_counter() - t_start
     secs = [r["seconds"] for r in history]
+    cpus = [r["cpu_s"] for r in history if r["cpu_s"] is not None]
+    at_x = [p for p in polls if p["centre_log"] == x]
+    uncertainty = at_x[-1] if at_x else (polls[-1] if polls else None)
     return {"xi": {n: math.exp(x[n]) for n in XI_NAMES}, "E_M": fx, "simulations": len(history),
             "iterations": iterations, "converged": converged, "final_step_log": h, "wall_s": wall,
             "sim_wall_s_mean": float(np.mean(secs)) if secs else 0.0,
-            "sim_wall_s_total": float(np.sum(secs)), "workers": workers if not scheduler else None,
-            "scheduler": scheduler, "bounds_factor": BOUND_FACTOR, "history": history}
+            "sim_wall_s_total": float(np.sum(secs)),
+            "sim_cpu_s_mean": float(np.mean(cpus)) if cpus else None,
+            "workers": workers if not scheduler else None, "scheduler": scheduler,
+            "bounds_factor": BOUND_FACTOR, "residual_grid": grid, "n_eff": n_eff,
+            "uncertainty": None if uncertainty is None else {
+                "at_xi_star": bool(at_x), "sigma_log": uncertainty["sigma_log"],
+                "sigma_factor": uncertainty["sigma_factor"], "correlation": uncertainty["correlation"],
+                "condition": uncertainty["condition"], "h_log": uncertainty["h_log"]},
+            "polls": polls, "history": history}
+
+
+def _gauss_newton(x, rx, poll, r_poll, n_blocks, n_eff, combine) -> dict:
+    """The Gauss-Newton model of one poll (washlab.machine.identifiability) around x: its
+    step, the covariance of the log-parameters, the correlations. The poll points must be
+    x +- h e_i in XI_NAMES order; a point clipped at a bound falls back to a one-sided
+    difference (the residual at x stands in for the clipped side)."""
+    from washlab.machine.identifiability import gauss_newton
+    from washlab.machine.validation import XI_NAMES
+
+    plus, minus, spans = [], [], []
+    for i, n in enumerate(XI_NAMES):
+        rp, rm = r_poll[2 * i], r_poll[2 * i + 1]
+        dp, dm = poll[2 * i][n] - x[n], x[n] - poll[2 * i + 1][n]
+        if dp <= 0 and dm <= 0:
+            raise PipelineInputError(f"{n}: its bounds leave no room for a difference")
+        if dp <= 0:                         # at the upper bound: the lower side only
+            rp = rx
+        elif dm <= 0:
+            rm = rx
+        plus.append(rp)
+        minus.append(rm)
+        spans.append(max(dp, 0.0) + max(dm, 0.0))
+    # gauss_newton takes one h (columns (plus - minus) / 2h): scale each column to it
+    h = float(np.median(spans)) / 2.0
+    plus = [rx + (p - rx) * (2.0 * h / d) for p, d in zip(plus, spans)]
+    minus = [rx + (m - rx) * (2.0 * h / d) for m, d in zip(minus, spans)]
+    return gauss_newton(XI_NAMES, rx, plus, minus, h, n_blocks=n_blocks, n_eff=n_eff, combine=combine)
+
+
+def _limited(x: dict, step: dict, radius: float) -> dict:
+    """x + step, the step scaled down so no component exceeds `radius` (a trust region)."""
+    big = max(abs(v) for v in step.values())
+    f = min(1.0, radius / big) if big > 0 else 0.0
+    return {n: x[n] + f * step[n] for n in x}
+
+
+def _parabolas(x: dict, fx: float, f_poll: list[float], h: float) -> dict:
+    """Each coordinate's parabola minimum through f(x - h e_i), f(x), f(x + h e_i), clipped
+    to +-h (downhill by h where the parabola opens downwards)."""
+    from washlab.machine.validation import XI_NAMES
+
+    model = dict(x)
+    for i, n in enumerate(XI_NAMES):
+        fp, fm = f_poll[2 * i], f_poll[2 * i + 1]
+        curv = fp - 2.0 * fx + fm
+        d = 0.5 * h * (fm - fp) / curv if curv > 0 else (h if fp < fm else -h)
+        model[n] = x[n] + float(np.clip(d, -h, h))
+    return model
 
 
 class _maybe_client:
@@ -250,7 +324,7 @@ def store_xi(db_path: Path, variant: str, xi: dict[str, float], archive: Path, s
         return {"variant": name, "created": False}
     before, after = summary["before"]["E_M"], summary["after"]["E_M"]
     with open_db(db_path) as conn, transaction(conn):
-        run_id = add_run(conn, kind="fit", source=f"washlab validate --identify on {archive}",
+        run_id = add_run(conn, kind="validation", source=f"washlab validate --identify on {archive}",
                          source_sha256=sha256_file(archive), created=now_utc(),
                          version=washlab_version(), inputs=[{"variant": variant, "recording": str(archive)}])
         ids = {}

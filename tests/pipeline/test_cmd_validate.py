@@ -67,6 +67,12 @@ def test_identify_tiny_on_two_dask_workers_stores_a_variant(tmp_path):
     best = min(h["E_M"] for h in ident["history"])
     assert s["after"]["E_M"] == pytest.approx(best, rel=1e-6)      # the workers' runs are reproduced
     assert s["after"]["E_M"] <= s["before"]["E_M"] * (1 + 1e-6)
+    from washlab.machine.db import open_db
+    with open_db(db) as conn:                         # xi* records come from a run of their own kind
+        kinds = [row[0] for row in conn.execute(
+            "SELECT DISTINCT runs.kind FROM records JOIN runs ON runs.id = records.run_id "
+            "WHERE records.id IN (?, ?)", tuple(s["stored"]["records"].values()))]
+    assert kinds == ["validation"]
     stored = resolve_variant(db, s["stored"]["variant"])
     assert xi_of(stored) == pytest.approx(s["xi_after"], rel=1e-9)
     errors = json.loads((tmp_path / "validation" / "errors.json").read_text())
