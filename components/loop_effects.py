@@ -68,12 +68,17 @@ ACCELERATION_HARMONIC_FLOOR = 1e-3
 
 def acceleration(z: np.ndarray, dt: float, threshold: float = 5.0) -> np.ndarray:
     """d2z/dt2 of one period of z: the periodic spectral second derivative over the
-    harmonics above both the noise floor (as `denoised_velocity`) and
-    ACCELERATION_HARMONIC_FLOOR times the fundamental."""
+    harmonics above both `threshold` times the noise floor and
+    ACCELERATION_HARMONIC_FLOOR times the fundamental.
+
+    The noise floor is the median magnitude of harmonics 2 to N/4, not of the upper half
+    of the spectrum (as `denoised_velocity`): a short period (a foot cycle at 200 Hz has
+    50 raw samples) resampled onto the phase grid has its upper harmonics smoothed away,
+    and a floor taken there lets noise harmonics through, each multiplied by k^2."""
     n = z.size
     Z = np.fft.rfft(np.asarray(z, dtype=float))
     mag = np.abs(Z)
-    floor = np.median(mag[max(2, Z.size // 2):]) if Z.size > 4 else 0.0
+    floor = np.median(mag[2:max(5, Z.size // 2)]) if Z.size > 4 else 0.0
     keep = mag > max(threshold * floor, ACCELERATION_HARMONIC_FLOOR * mag[1])
     keep[0] = False
     keep[1] = True
@@ -149,6 +154,30 @@ def _backlash(damper, values, g, aux):
     return out
 
 
+def dead_zone(z: np.ndarray, half: float) -> tuple[np.ndarray, np.ndarray]:
+    """(the element's deflection, contact side +1/-1/0) behind a play of half-width `half`
+    centred on the rig's zero, for an elastic element: its own restoring force keeps the
+    contact closed after a reversal of the motion, so the gap opens only where the force
+    reverses (about zero deflection)."""
+    side = np.where(np.abs(z) > half, np.sign(z), 0.0)
+    return np.where(side != 0, z - side * half, 0.0), side
+
+
+def _elastic_backlash(damper, values, g, aux):
+    play = np.asarray(values["elastic_play"], dtype=float)
+    out = None
+    for u in np.unique(play):
+        idx = np.flatnonzero(play == u)
+        y, side = dead_zone(g.z, 0.5 * u)
+        sub = {k: np.asarray(v)[idx] for k, v in values.items()}
+        f = damper(dataclasses.replace(g, z=y, v=np.where(side != 0, g.v, 0.0)), sub)
+        f = np.where(side > 0, np.maximum(f, 0.0), np.where(side < 0, np.minimum(f, 0.0), 0.0))
+        if out is None:
+            out = np.empty((play.size,) + f.shape[1:])
+        out[idx] = f
+    return out
+
+
 def _inertia(damper, values, g, aux):
     return damper(g) + _p(values, "moving_mass") * aux["acc"][None]
 
@@ -201,25 +230,46 @@ EFFECTS: dict[str, Effect] = {e.name: e for e in (
            _backlash,
            grid=_grid("backlash_play", lambda s: np.geomspace(0.01, 0.5, 12) * s["amp_min"]),
            families=("strut_damper",), neutral={"backlash_play": 0.0}),
+    Effect("elastic_backlash",
+           "backlash ahead of an elastic element (the bushing rig's shaft and the bushing's "
+           "sleeve): a dead zone of total width `elastic_play` about the neutral, where the "
+           "element's force reverses; after a reversal of the motion its own restoring "
+           "force keeps the contact closed",
+           "the force vanishes over a band of deflection about zero in both directions and "
+           "the curve beyond is shifted by half the play: a residual even in the rate, odd "
+           "in the deflection, largest just outside the band",
+           (Param("elastic_play", "rad", 1e-3, 0.0, 0.1, doc="total free angle"),),
+           _elastic_backlash,
+           grid=_grid("elastic_play", lambda s: np.geomspace(0.01, 0.5, 12) * s["amp_min"]),
+           families=("bushing",), neutral={"elastic_play": 0.0},
+           notes=("centred on the rig's zero angle",)),
     Effect("inertia",
            "moving-mass inertia: a mass on the load cell's sensing side, F + m zddot",
            "a residual in phase with the acceleration (minus the displacement at a "
            "sinusoid), growing with frequency squared",
            (Param("moving_mass", "kg", 0.0, 0.0, 50.0, doc="moving mass (a mass is positive)"),),
-           _inertia, linear=("moving_mass",)),
+           _inertia, linear=("moving_mass",), families=("strut_damper", "foot"),
+           notes=("not on the bushing static rig: a constant-rate sweep has no acceleration "
+                  "but at its reversal kinks",)),
     Effect("missing_stiffness",
            "a missing linear stiffness, k z",
            "a residual in phase with the displacement, even in the rate, with one "
            "coefficient for every experiment",
            (Param("k_extra", "N/m", 0.0, -1e7, 1e7, doc="missing stiffness"),),
-           _stiffness, linear=("k_extra",)),
+           _stiffness, linear=("k_extra",),
+           notes=("not identifiable beside a linear stiffness of the model or rig (the "
+                  "strut spring, the foot's k0 / k_z, the bushing's K): flagged, never "
+                  "accepted",)),
     Effect("missing_viscous",
            "a missing linear viscous term, c zdot",
            "a residual in phase with the rate, growing with frequency times stroke, with one "
            "coefficient for every experiment",
            (Param("c_extra", "N s/m", 0.0, 0.0, 1e5,
                   doc="missing viscous coefficient (dissipative: >= 0)"),),
-           _viscous, linear=("c_extra",)),
+           _viscous, linear=("c_extra",), families=("strut_damper", "foot"),
+           notes=("not on the bushing static rig: at one sweep rate a viscous term cannot be "
+                  "told from dry friction, and the rig does not measure damping (Sec. 4.2)",
+                  "foot: not identifiable beside the foot law's own c0 / c_z (flagged)")),
     Effect("rate_dependence",
            "rate dependence: a force c sign(zdot) |zdot|^q, q < 1 (shear-thinning grease, "
            "friction rising with sliding speed)",
@@ -230,7 +280,10 @@ EFFECTS: dict[str, Effect] = {e.name: e for e in (
             Param("q_rate", "1", 0.5, 0.05, 0.95, doc="rate exponent")),
            _rate, linear=("c_rate",),
            grid=_grid("q_rate", lambda s: [0.15, 0.3, 0.45, 0.6, 0.75, 0.9]),
-           families=("strut_damper", "foot")),
+           families=("strut_damper",),
+           notes=("not on the foot: a rubber foot's rate dependence is viscoelastic (the "
+                  "Maxwell branch); a power-law sliding term has no mechanism on the "
+                  "vertical foot rig",)),
     Effect("warmup",
            "warm-up drift: the component's force falls (or rises) steadily over the "
            "recording sequence, a factor 1 - d j on the law for the j-th recording",

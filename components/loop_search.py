@@ -32,7 +32,7 @@ from scipy.optimize import lsq_linear
 
 from washlab.components.assembly import CycleData, evaluate_law, get_component
 from washlab.components.error_measures import energy_errors, force_error
-from washlab.components.fitting import Problem, _irls, polish
+from washlab.components.fitting import Problem, _irls, _linear_starts, polish
 from washlab.components.loop_effects import Effect, compose, effects_for, prepare
 from washlab.components.params import ModelSpec
 
@@ -43,6 +43,7 @@ class LoopOptions:
     min_score: float = 0.02            # signature score below which a candidate is not fitted
     max_effects: int = 2               # selection rounds (effects accepted at most)
     max_joint: int = 2                 # candidates fitted jointly (best signature scores)
+    grid_starts: int = 1               # base-model grid starts polished beside the estimate
     max_nfev: int = 300
     irls_passes: int = 2
     loo_max_nfev: int = 60
@@ -244,6 +245,16 @@ def fit_candidate(component: str, base: ModelSpec, cand: Candidate, values, vary
     prob = AugmentedProblem(comp, base, effect, cycles, start, order)
     prob.vary.update({n: bool(vary.get(n, prob.vary[n])) for n in values})
     res, v = polish(prob, start, opts.max_nfev)
+    if base.extra.get("grid"):
+        # the base fit may sit in a minimum shaped by the missing effect (a foot's Maxwell
+        # branch mimicking an inertia's negative stiffness): the base model's own start
+        # grid, with every linear parameter (the effect's too) solved, competes
+        e_v = float(np.mean(prob.errors(v)))
+        for _, g0 in _linear_starts(prob)[:opts.grid_starts]:
+            res_g, v_g = polish(prob, g0, opts.max_nfev)
+            e_g = float(np.mean(prob.errors(v_g)))
+            if e_g < e_v:
+                res, v, e_v = res_g, v_g, e_g
     v, raws, _ = _irls(prob, v, opts.irls_passes, opts.max_nfev)
     final = raws[-1] if raws else res
     cand.values = v

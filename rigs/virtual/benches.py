@@ -191,7 +191,11 @@ def run_bushing(*, truth: BushingTruth, bushing_type: str, axis: str, amplitude:
     rate = RATES["bushing"]
     exc = Sweep(amplitude, sweep_rate, cycles, hold)
     kin: Kinematics = exc.sample(rate)
-    torque = truth.torque(kin.x, kin.v, kin.dt)
+    fixture = hooks.get("fixture")       # between the rig's shaft and the bushing
+    if fixture is not None:
+        _, torque = fixture.specimen(truth, kin.x, kin.v, kin.dt)
+    else:
+        torque = truth.torque(kin.x, kin.v, kin.dt)
     torque = _crosstalk("bushing", hooks, torque, kin.x, "torque", "angle")
     channels, realised = _measure("bushing", {"angle": kin.x, "torque": torque}, rate, rng, hooks)
     props = {

@@ -11,10 +11,16 @@ were on, with their parameters, goes into the truth manifest only, never into a 
 | inertia | strut | a moving mass between the actuator and the load cell's sensing side: the load cell reads F + m zddot |
 | warmup | strut | the damper heats with the power it dissipates; friction and grease viscosity fall with temperature over a test |
 | fixture_resonance | foot | a lightly damped mode of the fixture between the actuator (where the laser looks) and the foot |
+| plate_inertia | foot | the load cell rides on the actuator: the pressing plate's mass sits on its sensing side, it reads F + m zddot |
+| rubber_warmup | foot, bushing | the rubber warms while the rig runs; its whole force (preload included) falls by a coefficient per kelvin |
+| sleeve_play | bushing | free play between the rig's drive shaft and the bushing's inner sleeve: a dead zone where the torque reverses |
 | crosstalk | foot, strut, bushing | multiplexed-ADC ghosting: the force (torque) channel picks up a fraction of the displacement (angle) channel's voltage |
 | glitches | foot, strut, bushing | interference spikes: isolated samples of the force (torque) channel jump by a fraction of full scale |
 
-`EFFECTS[name].build(params)` returns an object used at its hook (see `benches.py`).
+`EFFECTS[name].build(params)` returns an object used at its hook (see `benches.py`). The
+"fixture" hook (foot and bushing benches) maps the actuator's motion onto what the load
+cell reads, `specimen(law, x, v, dt) -> (specimen displacement, force or torque)`; one
+fixture-hook effect at a time.
 """
 from __future__ import annotations
 
@@ -221,6 +227,64 @@ class FixtureResonance:
         return z_out, f_out
 
 
+def _law_output(law, x: np.ndarray, v: np.ndarray, dt: float) -> np.ndarray:
+    """The truth specimen's force (foot) or torque (bushing) for the path x, v."""
+    torque = getattr(law, "torque", None)
+    return torque(x, v, dt) if torque is not None else law.force(x, v, dt)
+
+
+class PlateInertia:
+    """The foot rig built with its load cell on the actuator: the plate (and adapter) that
+    presses the foot sits between the load cell and the foot, so the load cell reads the
+    foot force plus m times the imposed acceleration (central differences of the imposed
+    rate: at 200 Hz and 10 kHz, 0.3 % below the exact acceleration)."""
+
+    def __init__(self, mass: float):
+        self.mass = mass
+
+    def specimen(self, law, x: np.ndarray, v: np.ndarray, dt: float):
+        return x, _law_output(law, x, v, dt) + self.mass * np.gradient(v, dt)
+
+
+class RubberWarmUp:
+    """The rubber specimen warms while the rig runs (heat from the actuator and the
+    specimen's own hysteresis, lumped as a constant heating rate, no cooling between the
+    recordings of a quick series): T = heating_rate x running time, counted over the
+    rig's recordings in order. The whole rubber force (elastic, preload included, and
+    dissipative) scales by 1 - softening_coefficient T. The rig imposes the displacement
+    (the foot's preload compression is set once, cold), so a warm foot carries less."""
+
+    def __init__(self, heating_rate: float, softening_coefficient: float):
+        self.rate, self.alpha = heating_rate, softening_coefficient
+        self.elapsed = 0.0            # s of rig running time before this recording
+
+    def specimen(self, law, x: np.ndarray, v: np.ndarray, dt: float):
+        t = self.elapsed + np.arange(x.size) * dt
+        self.elapsed += x.size * dt
+        scale = np.maximum(0.1, 1.0 - self.alpha * self.rate * t)
+        return x, scale * _law_output(law, x, v, dt)
+
+
+class SleevePlay:
+    """Free play of total width `play` (rad) between the bushing rig's drive shaft and the
+    bushing's inner sleeve. The bushing's own restoring torque keeps the sleeve pressed
+    against the shaft after a reversal of the sweep, so the contact opens only where the
+    torque reverses: the sleeve rests at the bushing's neutral (zero angle) while the
+    shaft crosses the gap, and the rig reads no torque there. The neutral's small offset
+    by the rubber's hysteresis (about `hysteresis` x the progression angle) is neglected."""
+
+    def __init__(self, play: float):
+        self.half = 0.5 * play
+
+    def specimen(self, law, x: np.ndarray, v: np.ndarray, dt: float):
+        engaged = np.abs(x) > self.half
+        side = np.where(engaged, np.sign(x), 0.0)
+        y = np.where(engaged, x - side * self.half, 0.0)
+        torque = _law_output(law, y, np.where(engaged, v, 0.0), dt)
+        return y, np.where(side > 0, np.maximum(torque, 0.0),
+                           np.where(side < 0, np.minimum(torque, 0.0), 0.0))
+
+
 # ---------------------------------------------------------------- crosstalk
 class Crosstalk:
     """The force channel reads V_F + fraction V_x: a fraction of the displacement channel's
@@ -302,6 +366,29 @@ EFFECTS: dict[str, EffectSpec] = {spec.name: spec for spec in (
          EffectParam("substeps", "1", 16, 4, 64, "integration steps per sample")),
         lambda p: FixtureResonance(p["mass"], p["natural_frequency"], p["damping_ratio"],
                                    p["substeps"])),
+    EffectSpec(
+        "plate_inertia", ("foot",), "fixture",
+        "The foot rig with its load cell on the actuator: the pressing plate's mass is on "
+        "the load cell's sensing side, which reads F_foot + m zddot (grows with frequency "
+        "squared: 1 kg at 200 Hz and 0.05 mm is 79 N).",
+        (EffectParam("mass", "kg", 1.0, 0.0, 20.0, "plate and adapter below the load cell"),),
+        lambda p: PlateInertia(p["mass"])),
+    EffectSpec(
+        "rubber_warmup", ("foot", "bushing"), "fixture",
+        "The rubber warms at heating_rate per second of rig running time over a series "
+        "(no cooling between recordings); its whole force falls by softening_coefficient "
+        "per kelvin.",
+        (EffectParam("heating_rate", "K/s", 0.5, 0.0, 10.0, "while the rig runs"),
+         EffectParam("softening_coefficient", "1/K", 0.005, -0.1, 0.1,
+                     "relative force loss per kelvin")),
+        lambda p: RubberWarmUp(p["heating_rate"], p["softening_coefficient"])),
+    EffectSpec(
+        "sleeve_play", ("bushing",), "fixture",
+        "Free play of total width `play` between the bushing rig's shaft and the bushing's "
+        "inner sleeve: a dead zone where the torque reverses (around zero angle), not at "
+        "the sweep's reversal, since the rubber keeps the sleeve pressed on the shaft.",
+        (EffectParam("play", "rad", 0.5 * np.pi / 180.0, 0.0, 0.1, "total free angle"),),
+        lambda p: SleevePlay(p["play"])),
     EffectSpec(
         "crosstalk", ("foot", "strut", "bushing"), "crosstalk",
         "Multiplexed-ADC ghosting: the force (torque) channel carries `fraction` of the "
