@@ -15,6 +15,8 @@ orchestrator's stages, each reading only what an earlier stage wrote under `out_
     verification/         the Fig. 19 convergence study on the start of a scenario
     simulations/          one machine-rig recording per scenario
     validation/           contour envelopes, E_D, E_F, E_M against each machine-rig recording
+    studies/<spec>/       parameter studies of that variant (pipeline/study.py; points kept in
+                          study_work/<spec>/ so that a rerun computes only new points)
     report.html
 
 A stage whose inputs are absent (no raw files of a rig, no machine-rig recording to
@@ -106,6 +108,9 @@ def plan_run(settings: dict[str, Any], data_dir: Path, out_dir: Path, *,
         if not validation.get("identify", False):
             left_out.append("validate --identify (xi of Eq. 23 by repeated simulation, several "
                             "minutes): set [validate] identify = true in the pipeline file")
+    study = _section(settings, "study")
+    for spec in study.get("specs", []):
+        stages.append(_study_stage(machine_toml, data_dir / spec, out_dir, study, progress))
     stages.append(_report_stage(out_dir))
     return stages, left_out
 
@@ -348,10 +353,38 @@ def _validate_stage(out_dir: Path, settings: dict, progress: bool) -> StageSpec:
                      outputs=[target], code=("machine", "components", "rigs", "pipeline"))
 
 
+def _study_stage(machine_toml: Path, spec: Path, out_dir: Path, settings: dict,
+                 progress: bool) -> StageSpec:
+    """A parameter study (pipeline/study.py) of the run's variant: results in
+    studies/<spec stem>/, the stored points in study_work/<spec stem>/ (kept across runs,
+    outside the folder the report reads)."""
+    target, work = out_dir / "studies" / spec.stem, out_dir / "study_work" / spec.stem
+    params = {"workers": int(settings.get("workers", 2))}
+    inputs = [machine_toml, spec]
+    try:
+        responses = load_settings(spec).get("responses")
+    except PipelineInputError:
+        responses = None                  # the stage itself reports the bad spec
+    if isinstance(responses, dict) and isinstance(responses.get("scenario"), str):
+        inputs.append((spec.parent / responses["scenario"]).resolve())
+
+    def run():
+        from washlab.pipeline.study import run_study
+        from washlab.pipeline.study_spec import load_study
+        base = {"machine": str(machine_toml)}
+        load_study(spec, base_override=base)      # a bad spec fails before anything is removed
+        result = run_study(spec, _fresh(target), work_dir=work, workers=params["workers"],
+                           base_override=base, progress=progress)
+        return {k: result[k] for k in ("study", "points", "computed", "reused", "wall_s")}
+
+    return StageSpec(f"study:{spec.stem}", run, inputs=inputs, params=params, outputs=[target],
+                     code=("machine", "components", "pipeline"))
+
+
 def _report_stage(out_dir: Path) -> StageSpec:
     report = out_dir / "report.html"
     inputs = [out_dir / d for d in ("recordings", "cycles", "fits", "db", "machine", "verification",
-                                    "simulations", "validation", "loop")]
+                                    "simulations", "validation", "loop", "studies")]
 
     def run():
         from washlab.pipeline.report import run_report
