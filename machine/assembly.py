@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from washlab.machine import forces as fe
+from washlab.machine import native
 from washlab.machine.batch import ForceBatch
 from washlab.machine.bodies import RigidPart, add_point_mass, add_rigid_body, axisymmetrised, combine
 from washlab.machine.errors import MachineInputError
@@ -43,6 +44,9 @@ class Spin:
     axis: tuple = (0.0, -1.0, 0.0)
     unbalance_mass: float | None = None         # None: Table 4's unbalance
     unbalance_position: tuple | None = None
+    # (knots s, omega rad/s) of a piecewise-linear speed profile that `spin` integrates:
+    # lets the native formulation compile the unbalance's path (washlab.machine.native)
+    profile: tuple | None = None
 
     def __call__(self, t: float):
         return (0.0, 0.0, 0.0) if self.spin is None else self.spin(t)
@@ -69,12 +73,15 @@ class Machine:
     hooks: list = field(default_factory=list)      # called as hook(t) after each accepted step
     batch_loads: list = field(default_factory=list)  # the batch's loads: tub F, T, housing F, T
     static: bool = False
+    forces: str = "batch"
 
     def set_static(self, flag: bool) -> None:
         """Static mode: standstill spin and relaxed internal states (SolveStatic runs at t=1)."""
         self.static = flag
         for elem in self.stateful_elements():
             elem.static = flag
+        if self.forces == "native":
+            self.batch.set_static(flag)
 
     def spin_now(self, t: float):
         return (0.0, 0.0, 0.0) if self.static else self.spin(t)
@@ -92,13 +99,16 @@ class Machine:
 
 
 def assemble(spec, spin: Spin | None = None, *, formulation: str = "fast", damping: bool = True,
-             unbalance: str = "turning") -> Machine:
+             unbalance: str = "turning", forces: str = "batch") -> Machine:
     """Build the Exudyn system of machine `spec` (a MachineSpec).
 
     damping=False removes every damping term (Section 5.1's undamped linearisation: the
     dashpots, the friction dampers and the Maxwell branch of the feet).
     unbalance: "turning" (with the drum), "rigid" (fixed to the tub at its drum-angle-0
     position, for the linearisation at standstill) or "none".
+    forces: "batch" (struts and feet as Python loads with native tangent connectors,
+    `washlab.machine.batch`) or "native" (compiled connectors, the unbalance as a body on
+    its path: `washlab.machine.native`; every law must have a native expression).
     """
     import exudyn as exu
     from exudyn.itemInterface import (LoadForceVector, LoadTorqueVector, MarkerBodyRigid,
@@ -111,6 +121,11 @@ def assemble(spec, spin: Spin | None = None, *, formulation: str = "fast", dampi
     missing = spec.missing()
     if missing:
         raise MachineInputError(f"machine '{spec.name}' lacks {', '.join(missing)}")
+    if forces not in ("batch", "native"):
+        raise MachineInputError(f"unknown force path '{forces}'; valid: batch, native")
+    if forces == "native" and native.unsupported(spec):
+        raise MachineInputError(f"machine '{spec.name}': no native law for "
+                                f"{', '.join(native.unsupported(spec))}; use forces='batch'")
     spin = spin or Spin()
     g = np.asarray(spec.assumption("gravity"), float)
     belt = float(spec.assumption("belt_ratio"))
@@ -138,7 +153,10 @@ def assemble(spec, spin: Spin | None = None, *, formulation: str = "fast", dampi
         nodes[name], bodies[name] = add_rigid_body(mbs, part, g, spinning=spinning)
         com[name] = part.com
 
-    machine = Machine(SC, mbs, spec, formulation, nodes, bodies, com, {}, {}, {}, None, spin)
+    machine = Machine(SC, mbs, spec, formulation, nodes, bodies, com, {}, {}, {}, None, spin,
+                      forces=forces)
+    native_ub = forces == "native" and formulation == "fast" and has_unbalance and not rigid_unbalance
+    unbalance_joints = ()
 
     # -- tub with the spinning parts
     if formulation == "fast":
@@ -147,9 +165,17 @@ def assemble(spec, spin: Spin | None = None, *, formulation: str = "fast", dampi
                       + ([parts["unbalance"]] if rigid_unbalance else []))
         add("tub", tub)
         ub = Unbalance(parts["unbalance"].mass, parts["unbalance"].com, drum_axis_point, e) \
-            if has_unbalance and not rigid_unbalance else None
+            if has_unbalance and not rigid_unbalance and not native_ub else None
         loads = SpinLoads(rotors, ub, tub.com, g, machine.spin_now)
         machine.spin_loads = loads
+        if native_ub:
+            # the unbalance as a body on its path, its inertia in the system matrix
+            u = parts["unbalance"]
+            add("unbalance", RigidPart("unbalance", u.mass, u.com, np.zeros((3, 3))))
+            unbalance_joints = native.add_unbalance_joints(
+                mbs, rigid_marker(mbs, bodies["tub"], com["tub"], u.com),
+                rigid_marker(mbs, bodies["unbalance"], com["unbalance"], u.com), spin.profile,
+                machine.spin_now, e, u.com - drum_axis_point)
     else:
         if rigid_unbalance:
             raise MachineInputError("the full formulation carries the unbalance on the drum")
@@ -202,16 +228,20 @@ def assemble(spec, spin: Spin | None = None, *, formulation: str = "fast", dampi
         strut = fe.Strut(spec.components[f"strut_{s}.spring"], spec.components[f"strut_{s}.damper"],
                          length_ref, offset, damping)
         machine.struts[s] = strut
+        m_P = position_marker(mbs, bodies["housing"], com["housing"], P)
+        m_Q = position_marker(mbs, bodies["tub"], com["tub"], Q)
+        if forces == "native":
+            machine.strut_connectors[s] = native.add_strut(mbs, strut, m_P, m_Q, f"strut_{s}")
+            continue
         machine.strut_connectors[s] = mbs.AddObject(ObjectConnectorSpringDamper(
-            name=f"strut_{s}_tangent", markerNumbers=[position_marker(mbs, bodies["housing"], com["housing"], P),
-                                                      position_marker(mbs, bodies["tub"], com["tub"], Q)],
+            name=f"strut_{s}_tangent", markerNumbers=[m_P, m_Q],
             stiffness=strut.tangent(), referenceLength=length_ref, damping=0.0))
 
     # -- feet: ground plane at the preload compression under the mean foot load
     total_mass = sum(p.mass for p in parts.values()) if has_unbalance else \
         sum(p.mass for n, p in parts.items() if n != "unbalance")
     foot_load = total_mass * float(np.linalg.norm(g)) / 4.0
-    natives = []
+    natives, maxwell = [], {}
     for s in STRUTS:
         R = spec.point(f"R_{s}")
         choice = spec.components[f"foot_{s}"]
@@ -220,14 +250,28 @@ def assemble(spec, spin: Spin | None = None, *, formulation: str = "fast", dampi
         natives.append((K, C))
         m_g = mbs.AddMarker(MarkerBodyRigid(bodyNumber=ground, localPosition=R.tolist()))
         m_h = position_marker(mbs, bodies["housing"], com["housing"], R)
+        machine.feet[s] = foot
+        if forces == "native":
+            machine.foot_connectors[s], maxwell[s] = native.add_foot(mbs, foot, m_g, m_h, f"foot_{s}")
+            continue
         machine.foot_connectors[s] = mbs.AddObject(ObjectConnectorCartesianSpringDamper(
             name=f"foot_{s}_tangent", markerNumbers=[m_g, m_h], stiffness=K, damping=C))
-        machine.feet[s] = foot
 
     # -- struts and feet evaluated together as loads (washlab.machine.batch)
-    batch = ForceBatch(machine, machine.struts, machine.feet, natives)
-    machine.batch = batch
-    for body in ("tub", "housing"):
+    if forces == "native":
+        batch = native.NativeForces(machine, machine.struts, machine.feet, natives, maxwell,
+                                    unbalance_joints)
+        machine.batch = batch
+        if machine.spin_loads is not None:
+            # the rotors' loads (their inertia beyond the merged one): torque only
+            marker = mbs.AddMarker(MarkerBodyRigid(bodyNumber=bodies["tub"], localPosition=[0.0, 0.0, 0.0]))
+            machine.batch_loads.append(mbs.AddLoad(LoadTorqueVector(
+                markerNumber=marker, bodyFixed=False,
+                loadVectorUserFunction=lambda m, t, v: batch.spin_torque(t))))
+    else:
+        batch = ForceBatch(machine, machine.struts, machine.feet, natives)
+        machine.batch = batch
+    for body in ("tub", "housing") if forces == "batch" else ():
         marker = mbs.AddMarker(MarkerBodyRigid(bodyNumber=bodies[body], localPosition=[0.0, 0.0, 0.0]))
         k = 0 if body == "tub" else 2
         machine.batch_loads.append(mbs.AddLoad(LoadForceVector(

@@ -20,6 +20,7 @@ import numpy as np
 from washlab.machine.assembly import Spin, assemble, degrees_of_freedom
 from washlab.machine.equilibrium import solve_equilibrium
 from washlab.machine.errors import MachineInputError
+from washlab.machine import native
 from washlab.machine.linearly_implicit import LinearlyImplicitForces
 
 SENSORS_FILE = Path(__file__).resolve().parents[1] / "data" / "scenarios" / "machine_rig_sensors.toml"
@@ -42,7 +43,11 @@ class SolverOptions:
     # The latter ran the 1000 rpm ramp ~20-30 % faster at 1 ms but further off the 0.5 ms
     # reference (P_TC z envelope 2.1 % against 1.5 %; benchmarks/machine_speed.py), so it
     # is not the default
-    forces: str = "implicit"
+    # "native": every strut and foot law compiled into its Exudyn connector and the unbalance
+    # a body on its path (washlab.machine.native): no Python inside Newton but the rotors'
+    # torque. "auto" (the default): "native" where every law of the variant has a native
+    # expression (washlab.machine.native_laws), else "implicit"
+    forces: str = "auto"
     # a fresh Newton matrix at every step: the linearly implicit models' slopes change from
     # step to step, and with the matrix they define Newton converges in one iteration
     jacobian_every_step: bool = False
@@ -56,6 +61,19 @@ class SolverOptions:
     # every Newton residual, exact at convergence) or "per_step" (once per step, for the
     # predicted tub state: cheaper, but ~2 % off in the P_TC envelopes at 1 ms)
     spin_loads: str = "implicit"
+
+
+FORCE_TREATMENTS = ("auto", "native", "implicit", "linearly_implicit")
+
+
+def force_treatment(spec, options: SolverOptions) -> str:
+    """The force treatment `options.forces` resolves to for machine `spec`."""
+    if options.forces not in FORCE_TREATMENTS:
+        raise MachineInputError(f"unknown force treatment '{options.forces}'; "
+                                f"valid: {', '.join(FORCE_TREATMENTS)}")
+    if options.forces == "auto":
+        return "implicit" if native.unsupported(spec) else "native"
+    return options.forces
 
 
 def load_sensors(path=SENSORS_FILE) -> dict:
@@ -144,9 +162,12 @@ def run(spec, scenario, options: SolverOptions | None = None, *, progress=None,
 
     options = options or SolverOptions()
     sensors = load_sensors(sensors_file)
-    spin = Spin(scenario.spin, scenario.axis, scenario.unbalance_mass, scenario.unbalance_position)
+    spin = Spin(scenario.spin, scenario.axis, scenario.unbalance_mass, scenario.unbalance_position,
+                profile=(scenario.time, scenario.omega))
     t_build = time.perf_counter()
-    machine = assemble(spec, spin, formulation=options.formulation)
+    treatment = force_treatment(spec, options)
+    machine = assemble(spec, spin, formulation=options.formulation,
+                       forces="native" if treatment == "native" else "batch")
     found = add_rig_sensors(machine, sensors)
     if on_assembled is not None:
         on_assembled(machine)
@@ -169,14 +190,11 @@ def run(spec, scenario, options: SolverOptions | None = None, *, progress=None,
         machine.hooks.append(tick)
     machine.batch.reset(0.0)
     machine.batch.step = options.step
-    if options.forces == "linearly_implicit":
+    if treatment == "linearly_implicit":
         forces = LinearlyImplicitForces(machine, options.step, options.spin_loads)
         forces.install(0.0)
-    elif options.forces == "implicit":
-        forces = machine.batch
     else:
-        raise MachineInputError(f"unknown force treatment '{options.forces}'; "
-                                "valid: linearly_implicit, implicit")
+        forces = machine.batch
     forces.log = [(0.0, forces.last["foot_force"].copy())]
     t0 = time.perf_counter()
     c0 = time.process_time()
@@ -188,7 +206,7 @@ def run(spec, scenario, options: SolverOptions | None = None, *, progress=None,
     cpu = time.process_time() - c0
     stats = {"wall_s": wall, "cpu_s": cpu, "build_s": t0 - t_build, "simulated_s": end,
              "real_time_factor": end / cpu if cpu > 0 else float("inf"),
-             "forces": options.forces, **solver_statistics(machine.mbs)}
+             "forces": treatment, **solver_statistics(machine.mbs)}
 
     grid = np.arange(int(np.floor(end * scenario.rate + 1e-9)) + 1) / scenario.rate
     signals = {}

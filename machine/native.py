@@ -1,0 +1,212 @@
+"""The struts, the feet and the unbalance as native Exudyn items (forces="native").
+
+The batch path (`washlab.machine.batch`) evaluates the struts and feet in Python inside
+every Newton residual and applies them as loads, which Newton's matrix does not see. Here
+each law is a connector whose force is a compiled expression of `washlab.machine.native_laws`
+(the components/ formulas, tested equal to them), so Exudyn evaluates it in C++ and
+differentiates it for its Newton matrix:
+
+- strut: ObjectConnectorSpringDamper P (housing) - Q (tub), spring Eq. (2) + damper;
+- foot: ObjectConnectorCartesianSpringDamper ground - housing at R with the lateral Eq. (11)
+  and the elastic vertical law; the Maxwell branch of Eq. (12-14) a second one whose
+  `stiffness` parameter carries the committed branch state (t_n, w_n, z_n);
+- the unbalance (fast formulation): a body of the unbalance's mass carried by a locked
+  generic joint on the tub along its prescribed path R(phi(t)) r0, so its inertia is in
+  the system matrix (the batch path applies m (g - a) as a load instead). It has no
+  rotational inertia of its own (Table 4 gives none); its rotation is locked to the tub's.
+
+Python runs once per accepted step only: the Maxwell states advance with the components/
+law's `exact_update` (through `forces.History`), the explicit dampers (Coulomb, Bingham)
+are evaluated at the step's velocity, and the foot forces are logged. The rotors' loads
+(drum and motor rotor of the fast formulation) stay a Python load on the tub
+(`washlab.machine.spinning`).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from washlab.machine import native_laws as nl
+from washlab.machine.batch import ForceBatch
+from washlab.machine.errors import MachineInputError
+
+
+def unsupported(spec) -> list[str]:
+    """Slots of `spec` whose law has no native expression (empty: forces="native" works)."""
+    out = []
+    for slot, choice in spec.components.items():
+        if getattr(choice, "law", None) is not None:
+            out.append(slot)                   # a law object of its own (virtual lab truth)
+        elif choice.family == "strut_damper" and choice.model not in nl.NATIVE_DAMPERS:
+            out.append(slot)
+        elif choice.family == "foot" and choice.model not in nl.NATIVE_FEET:
+            out.append(slot)
+        elif choice.family == "strut_spring" and choice.model != "strut_spring":
+            out.append(slot)
+    return out
+
+
+def add_strut(mbs, strut, m_P, m_Q, name: str) -> int:
+    """The strut's native connector (markers: housing P, tub Q)."""
+    from exudyn.itemInterface import ObjectConnectorSpringDamper
+
+    d = strut.damper
+    args = (strut.spring_params, d.choice.model, d.params, strut.length_ref, strut.offset)
+    item = mbs.AddObject(ObjectConnectorSpringDamper(
+        name=name, markerNumbers=[m_P, m_Q], referenceLength=strut.length_ref, stiffness=0.0,
+        damping=0.0, force=0.0, springForceUserFunction=nl.strut_function(nl.FLOAT, *args)))
+    nl.compile_into(mbs, item, nl.strut_function(nl.symbolic_ops(), *args), "springForceUserFunction")
+    return item
+
+
+def add_foot(mbs, foot, m_ground, m_housing, name: str) -> tuple[int, int | None]:
+    """The foot's native connector and, for a Maxwell foot, its branch connector."""
+    from exudyn.itemInterface import ObjectConnectorCartesianSpringDamper
+
+    e = foot.vertical
+    args = (e.choice.model, e.params, foot.z_pre, foot.lateral_params)
+    zero = [0.0, 0.0, 0.0]
+    item = mbs.AddObject(ObjectConnectorCartesianSpringDamper(
+        name=name, markerNumbers=[m_ground, m_housing], stiffness=zero, damping=zero, offset=zero,
+        springForceUserFunction=nl.foot_function(nl.FLOAT, *args)))
+    nl.compile_into(mbs, item, nl.foot_function(nl.symbolic_ops(), *args), "springForceUserFunction")
+    branch = None
+    if e.stateful and e.stateful_branch:
+        k4, c1 = e.params["k4"], e.params["c1"]
+        if not (k4 > 0.0 and c1 > 0.0):
+            raise MachineInputError(f"foot '{name}': the Maxwell branch needs k4 > 0 and c1 > 0 "
+                                    "for the native formulation")
+        branch = mbs.AddObject(ObjectConnectorCartesianSpringDamper(
+            name=f"{name}_maxwell", markerNumbers=[m_ground, m_housing],
+            stiffness=[0.0, 0.0, foot.z_pre], damping=zero, offset=zero,
+            springForceUserFunction=nl.maxwell_function(nl.FLOAT, k4, c1, foot.z_pre)))
+        nl.compile_into(mbs, branch, nl.maxwell_function(nl.symbolic_ops(), k4, c1, foot.z_pre),
+                        "springForceUserFunction")
+    return item, branch
+
+
+def add_unbalance_joints(mbs, m_tub, m_unbalance, profile, spin, axis, r0, name="unbalance_path"):
+    """Generic joints (identity frame: tub axes) locking the unbalance body to the tub marker
+    at its drum-angle-0 position, offset by R(phi) r0 - r0 (tub axes).
+    profile = (knots, omega) compiles it; None uses `spin(t) -> (phi, phi', phi'')` in Python."""
+    from exudyn.itemInterface import ObjectJointGeneric
+
+    I3 = np.eye(3).tolist()
+
+    def python_offset(mbs_, t, item, params):
+        phi, dphi, _ = spin(t)
+        d = nl.rodrigues(nl.FLOAT, axis, r0, params[0] * phi)
+        return d + [0.0, 0.0, 0.0]
+
+    def python_offset_t(mbs_, t, item, params):
+        phi, dphi, _ = spin(t)
+        d = nl.rodrigues_rate(nl.FLOAT, axis, r0, params[0] * phi, params[0] * dphi)
+        return d + [0.0, 0.0, 0.0]
+
+    # Exudyn applies a translational offset in global axes when all three translations of
+    # one joint are locked, and in the joint frame (here: the tub's axes) otherwise: so two
+    # joints, x'y' and z' (with the rotations), lock the six relative coordinates together
+    joints = []
+    for k, axes in enumerate(([1, 1, 0, 1, 1, 1], [0, 0, 1, 0, 0, 0])):
+        joint = mbs.AddObject(ObjectJointGeneric(
+            name=f"{name}_{k}", markerNumbers=[m_tub, m_unbalance], constrainedAxes=axes,
+            rotationMarker0=I3, rotationMarker1=I3,
+            offsetUserFunctionParameters=[1.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            offsetUserFunction=python_offset, offsetUserFunction_t=python_offset_t))
+        if profile is not None and len(profile[0]) <= 64:
+            ops = nl.symbolic_ops()
+            f, f_t = nl.unbalance_offset_functions(ops, profile[0], profile[1], axis, r0)
+            nl.compile_into(mbs, joint, f, "offsetUserFunction")
+            nl.compile_into(mbs, joint, f_t, "offsetUserFunction_t")
+        joints.append(joint)
+    return joints
+
+
+class NativeForces(ForceBatch):
+    """The batch's Python evaluation for reports (reset, equilibrium), and the once-per-step
+    work of the native items: commit the Maxwell states, set the explicit dampers' forces,
+    log the foot forces. Nothing here runs inside Newton."""
+
+    def __init__(self, machine, struts, feet, foot_native, maxwell: dict, unbalance_joints=()):
+        super().__init__(machine, struts, feet, foot_native)
+        self.maxwell = [maxwell.get(s) for s in feet]
+        self.unbalance_joints = list(unbalance_joints)
+        self.explicit = [i for i, s in enumerate(self.struts)
+                         if s.damper.choice.model in nl.EXPLICIT_DAMPERS]
+
+    def _outputs(self, item):
+        import exudyn as exu
+
+        out = exu.OutputVariableType
+        return (self.mbs.GetObjectOutput(item, out.Displacement),
+                self.mbs.GetObjectOutput(item, out.Velocity))
+
+    def foot_forces(self) -> np.ndarray:
+        import exudyn as exu
+
+        get, F = self.mbs.GetObjectOutput, exu.OutputVariableType.Force
+        out = []
+        for item, branch in zip(self.foot_connectors, self.maxwell):
+            f = -get(item, F)[2]
+            if branch is not None:
+                f -= get(branch, F)[2]
+            out.append(f)
+        return np.array(out)
+
+    def commit(self, t: float) -> None:
+        for i, (foot, branch) in enumerate(zip(self.feet, self.maxwell)):
+            if branch is None:
+                continue
+            d, v = self._outputs(self.foot_connectors[i])
+            z, zd = foot.z_pre - d[2], -v[2]
+            foot.vertical.commit(t, z, zd)
+            self._set_branch(i, z)
+        self._set_explicit()
+        if self.log is not None:
+            self.log.append((t, self.foot_forces()))
+
+    def _set_branch(self, i: int, z: float) -> None:
+        h = self.feet[i].vertical.history
+        self.mbs.SetObjectParameter(self.maxwell[i], "stiffness", [h.t, h.z - float(h.state[0]), h.z])
+
+    def _set_explicit(self, static: bool = False) -> None:
+        for i in self.explicit:
+            item = self.strut_connectors[i]
+            if static:
+                f = 0.0
+            else:
+                d, v = self._outputs(item)
+                vc = -float(np.dot(d, v) / np.linalg.norm(d))
+                f = float(self.struts[i].damper.law(vc, **self.struts[i].damper.params))
+            self.mbs.SetObjectParameter(item, "force", f)
+
+    def spin_torque(self, t: float) -> list:
+        """The rotors' torque on the tub (`SpinLoads.loads`; the unbalance is a body here)."""
+        import exudyn as exu
+
+        out, get = exu.OutputVariableType, self.mbs.GetNodeOutput
+        A = get(self.tub, out.RotationMatrix)
+        w = get(self.tub, out.AngularVelocity)
+        wdot = get(self.tub, out.AngularAcceleration)
+        return self.machine.spin_loads.loads(t, A, None, (0.0, 0.0, 0.0), w, wdot)[1]
+
+    def update_tangents(self, t: float, threshold: float = 0.1) -> None:
+        """Nothing to do: Exudyn differentiates the native laws itself."""
+
+    def reset(self, t: float = 0.0) -> None:
+        super().reset(t)
+        for i, branch in enumerate(self.maxwell):
+            if branch is not None:
+                self._set_branch(i, 0.0)
+        self._set_explicit(static=self.machine.static)
+
+    def set_static(self, flag: bool) -> None:
+        """Static mode: the unbalance at drum angle 0, no Maxwell branch, no friction."""
+        mbs = self.mbs
+        for joint in self.unbalance_joints:
+            mbs.SetObjectParameter(joint, "offsetUserFunctionParameters",
+                                   [0.0 if flag else 1.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+        for branch in self.maxwell:
+            if branch is not None:
+                mbs.SetObjectParameter(branch, "activeConnector", not flag)
+        if flag:
+            self._set_explicit(static=True)
