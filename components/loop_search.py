@@ -44,6 +44,7 @@ class LoopOptions:
     max_effects: int = 2               # selection rounds (effects accepted at most)
     max_joint: int = 2                 # candidates fitted jointly (best signature scores)
     grid_starts: int = 1               # base-model grid starts polished beside the estimate
+    max_shape_spread: float = 0.25     # leave-one-out change allowed of a shape parameter
     max_nfev: int = 300
     irls_passes: int = 2
     loo_max_nfev: int = 60
@@ -97,6 +98,7 @@ class Candidate:
     gain: float | None = None          # relative reduction of the held-out E_M
     rank_score: float | None = None    # gain less the parameter penalty
     improved_share: float | None = None
+    loo_spread: dict[str, float] = field(default_factory=dict)   # see _spread
     correlation: tuple[str, str, float] | None = None   # strongest with another parameter
     duplicate: tuple[str, float] | None = None   # an effect parameter the base's linear terms span
     accepted: bool = False
@@ -218,9 +220,10 @@ def _campaign_order(prob: Problem, forces: list[np.ndarray]) -> list[np.ndarray]
 
 
 def held_out(problem: Problem, values: Mapping[str, float], make,
-             max_nfev: int) -> dict[str, float]:
+             max_nfev: int, fitted: dict | None = None) -> dict[str, float]:
     """E_j of each experiment predicted by a fit to the others, polished from `values`
-    with the full fit's Eq. (19) weights (as the fit stage's leave-one-out)."""
+    with the full fit's Eq. (19) weights (as the fit stage's leave-one-out). `fitted`, if
+    given, receives each of those fits' values by the name of the experiment left out."""
     e = problem.errors(values)
     weights = np.mean(e) / np.maximum(e, 1e-9 * np.mean(e) + 1e-300)
     out = {}
@@ -230,6 +233,8 @@ def held_out(problem: Problem, values: Mapping[str, float], make,
         sub.vary = dict(problem.vary)
         sub.weights = weights[rest]
         _, v = polish(sub, dict(values), max_nfev, tr_solver="lsmr")
+        if fitted is not None:
+            fitted[cyc.name] = v
         check = make([cyc], [j], v)
         out[cyc.name] = float(force_error(check.cycle_forces(v)[0], cyc.force))
     return out
@@ -279,7 +284,10 @@ def fit_candidate(component: str, base: ModelSpec, cand: Candidate, values, vary
         p = AugmentedProblem(comp, base, effect, cs, start_values,
                              np.asarray(order, dtype=float)[idx])
         return p
-    cand.loo_E_j = held_out(prob, v, make, opts.loo_max_nfev)
+    loo_values: dict[str, dict] = {}
+    cand.loo_E_j = held_out(prob, v, make, opts.loo_max_nfev, loo_values)
+    cand.loo_spread = {n: _spread([lv[n] for lv in loo_values.values()], v[n])
+                       for n in cand.effect.param_names}
     cand.fitted = True
 
 
@@ -372,6 +380,28 @@ def _duplicate(prob: Problem, values, effect: Effect, vary, tol: float = 1e-6):
     return None
 
 
+def _spread(loo: Sequence[float], full: float) -> float:
+    """How far an effect parameter moves when one experiment is left out: the largest
+    change over the leave-one-out fits, relative to the full fit's value."""
+    return float(max(abs(x - full) for x in loo) / max(abs(full), 1e-300))
+
+
+def _unstable(c: Candidate, opts: LoopOptions) -> tuple[str, float] | None:
+    """The effect's shape parameter (one it is not affine in: a play, a decay distance, an
+    exponent) that moves most when one experiment is left out, if beyond the allowed
+    spread. A mechanism's shape is the same in every experiment; an effect that mimics
+    something else (a dead zone standing in for a progressive stiffness) needs a shape
+    that follows the experiments' amplitudes. Linear (amplitude) parameters are not
+    checked: leaving out an end of a drift series legitimately moves its slope."""
+    worst = None
+    for n, x in c.loo_spread.items():
+        if n in c.effect.linear or not np.isfinite(x):
+            continue
+        if worst is None or x > worst[1]:
+            worst = (n, x)
+    return worst if worst is not None and worst[1] > opts.max_shape_spread else None
+
+
 def _significant(c: Candidate, name: str) -> bool:
     err = c.stderr.get(name)
     return err is not None and abs(c.values[name]) > 2.0 * err
@@ -414,6 +444,11 @@ def _round(component, base, current, values, vary, cycles, order, opts, effects,
             c.reason = (f"held-out E_M {100 * loo_ref:.2f} -> {100 * loo:.2f} %: a gain of "
                         f"{100 * c.gain:.1f} %, below {100 * opts.min_gain_per_param * k:.0f} % "
                         f"for {k} parameter(s)")
+        elif (unstable := _unstable(c, opts)) is not None:
+            c.reason = (f"its shape parameter {unstable[0]} moves by {100 * unstable[1]:.0f} % "
+                        f"when one experiment is left out (more than "
+                        f"{100 * opts.max_shape_spread:.0f} %): it adapts to each experiment "
+                        f"rather than describing one mechanism")
         elif c.improved_share <= 0.5:
             c.reason = (f"held-out error falls in only {100 * c.improved_share:.0f} % of the "
                         f"experiments: does not generalise")
