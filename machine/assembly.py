@@ -155,27 +155,30 @@ def assemble(spec, spin: Spin | None = None, *, formulation: str = "fast", dampi
 
     machine = Machine(SC, mbs, spec, formulation, nodes, bodies, com, {}, {}, {}, None, spin,
                       forces=forces)
-    native_ub = forces == "native" and formulation == "fast" and has_unbalance and not rigid_unbalance
-    unbalance_joints = ()
+    drive = None
 
     # -- tub with the spinning parts
-    if formulation == "fast":
+    if formulation == "fast" and forces == "native":
+        # the drum (with the unbalance) a body turning on the tub, the motor rotor merged
+        motor = Rotor(parts["motor_rotor"], e, belt)
+        tub = combine("tub", [parts["tub"], motor.merged] + ([parts["unbalance"]] if rigid_unbalance else []))
+        add("tub", tub)
+        turning = has_unbalance and not rigid_unbalance
+        add("drum", combine("drum", [parts["drum"]] + ([parts["unbalance"]] if turning else [])),
+            spinning=True)
+        machine.spin_loads = SpinLoads([motor], None, tub.com, g, machine.spin_now)
+        drive = native.add_drum_drive(mbs, rigid_marker(mbs, bodies["tub"], com["tub"], drum_axis_point),
+                                      rigid_marker(mbs, bodies["drum"], com["drum"], drum_axis_point),
+                                      axis_frame(e), spin.profile, machine.spin_now)
+    elif formulation == "fast":
         rotors = [Rotor(parts["drum"], e, 1.0), Rotor(parts["motor_rotor"], e, belt)]
         tub = combine("tub", [parts["tub"]] + [r.merged for r in rotors]
                       + ([parts["unbalance"]] if rigid_unbalance else []))
         add("tub", tub)
         ub = Unbalance(parts["unbalance"].mass, parts["unbalance"].com, drum_axis_point, e) \
-            if has_unbalance and not rigid_unbalance and not native_ub else None
+            if has_unbalance and not rigid_unbalance else None
         loads = SpinLoads(rotors, ub, tub.com, g, machine.spin_now)
         machine.spin_loads = loads
-        if native_ub:
-            # the unbalance as a body on its path, its inertia in the system matrix
-            u = parts["unbalance"]
-            add("unbalance", RigidPart("unbalance", u.mass, u.com, np.zeros((3, 3))))
-            unbalance_joints = native.add_unbalance_joints(
-                mbs, rigid_marker(mbs, bodies["tub"], com["tub"], u.com),
-                rigid_marker(mbs, bodies["unbalance"], com["unbalance"], u.com), spin.profile,
-                machine.spin_now, e, u.com - drum_axis_point)
     else:
         if rigid_unbalance:
             raise MachineInputError("the full formulation carries the unbalance on the drum")
@@ -260,7 +263,7 @@ def assemble(spec, spin: Spin | None = None, *, formulation: str = "fast", dampi
     # -- struts and feet evaluated together as loads (washlab.machine.batch)
     if forces == "native":
         batch = native.NativeForces(machine, machine.struts, machine.feet, natives, maxwell,
-                                    unbalance_joints)
+                                    drive)
         machine.batch = batch
         if machine.spin_loads is not None:
             # the rotors' loads (their inertia beyond the merged one): torque only

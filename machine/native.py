@@ -10,10 +10,12 @@ differentiates it for its Newton matrix:
 - foot: ObjectConnectorCartesianSpringDamper ground - housing at R with the lateral Eq. (11)
   and the elastic vertical law; the Maxwell branch of Eq. (12-14) a second one whose
   `stiffness` parameter carries the committed branch state (t_n, w_n, z_n);
-- the unbalance (fast formulation): a body of the unbalance's mass carried by a locked
-  generic joint on the tub along its prescribed path R(phi(t)) r0, so its inertia is in
-  the system matrix (the batch path applies m (g - a) as a load instead). It has no
-  rotational inertia of its own (Table 4 gives none); its rotation is locked to the tub's.
+- the drum with the unbalance (fast formulation): one rigid body (Euler parameters) on a
+  locked generic joint to the tub whose rotation about the spin axis is prescribed,
+  phi(t) compiled from the speed profile. Its inertia, gyroscopic terms and the
+  unbalance's are then Exudyn's own, in the system matrix (the batch path applies them as
+  loads). The drum turns at most ~0.1 rad per 1 ms step, which a spinning body takes;
+  the motor rotor (11 x faster) stays merged into the tub, its loads exact as before.
 
 Python runs once per accepted step only: the Maxwell states advance with the components/
 law's `exact_update` (through `forces.History`), the explicit dampers (Coulomb, Bingham)
@@ -84,41 +86,29 @@ def add_foot(mbs, foot, m_ground, m_housing, name: str) -> tuple[int, int | None
     return item, branch
 
 
-def add_unbalance_joints(mbs, m_tub, m_unbalance, profile, spin, axis, r0, name="unbalance_path"):
-    """Generic joints (identity frame: tub axes) locking the unbalance body to the tub marker
-    at its drum-angle-0 position, offset by R(phi) r0 - r0 (tub axes).
-    profile = (knots, omega) compiles it; None uses `spin(t) -> (phi, phi', phi'')` in Python."""
+def add_drum_drive(mbs, m_tub, m_drum, frame, profile, spin, name="drive_drum") -> int:
+    """Locked generic joint (frame: z along the spin axis) between the tub and the drum at
+    the drum's axis point, its rotation about z prescribed as phi(t). profile = (knots,
+    omega) compiles it; None keeps `spin(t) -> (phi, phi', phi'')` in Python."""
     from exudyn.itemInterface import ObjectJointGeneric
 
-    I3 = np.eye(3).tolist()
-
     def python_offset(mbs_, t, item, params):
-        phi, dphi, _ = spin(t)
-        d = nl.rodrigues(nl.FLOAT, axis, r0, params[0] * phi)
-        return d + [0.0, 0.0, 0.0]
+        return [0.0, 0.0, 0.0, 0.0, 0.0, params[0] * spin(t)[0]]
 
     def python_offset_t(mbs_, t, item, params):
-        phi, dphi, _ = spin(t)
-        d = nl.rodrigues_rate(nl.FLOAT, axis, r0, params[0] * phi, params[0] * dphi)
-        return d + [0.0, 0.0, 0.0]
+        return [0.0, 0.0, 0.0, 0.0, 0.0, params[0] * spin(t)[1]]
 
-    # Exudyn applies a translational offset in global axes when all three translations of
-    # one joint are locked, and in the joint frame (here: the tub's axes) otherwise: so two
-    # joints, x'y' and z' (with the rotations), lock the six relative coordinates together
-    joints = []
-    for k, axes in enumerate(([1, 1, 0, 1, 1, 1], [0, 0, 1, 0, 0, 0])):
-        joint = mbs.AddObject(ObjectJointGeneric(
-            name=f"{name}_{k}", markerNumbers=[m_tub, m_unbalance], constrainedAxes=axes,
-            rotationMarker0=I3, rotationMarker1=I3,
-            offsetUserFunctionParameters=[1.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-            offsetUserFunction=python_offset, offsetUserFunction_t=python_offset_t))
-        if profile is not None and len(profile[0]) <= 64:
-            ops = nl.symbolic_ops()
-            f, f_t = nl.unbalance_offset_functions(ops, profile[0], profile[1], axis, r0)
-            nl.compile_into(mbs, joint, f, "offsetUserFunction")
-            nl.compile_into(mbs, joint, f_t, "offsetUserFunction_t")
-        joints.append(joint)
-    return joints
+    R = np.asarray(frame, float).tolist()
+    joint = mbs.AddObject(ObjectJointGeneric(
+        name=name, markerNumbers=[m_tub, m_drum], constrainedAxes=[1] * 6,
+        rotationMarker0=R, rotationMarker1=R,
+        offsetUserFunctionParameters=[1.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        offsetUserFunction=python_offset, offsetUserFunction_t=python_offset_t))
+    if profile is not None and len(profile[0]) <= 64:
+        f, f_t = nl.drive_offset_functions(nl.symbolic_ops(), profile[0], profile[1])
+        nl.compile_into(mbs, joint, f, "offsetUserFunction")
+        nl.compile_into(mbs, joint, f_t, "offsetUserFunction_t")
+    return joint
 
 
 class NativeForces(ForceBatch):
@@ -126,10 +116,10 @@ class NativeForces(ForceBatch):
     work of the native items: commit the Maxwell states, set the explicit dampers' forces,
     log the foot forces. Nothing here runs inside Newton."""
 
-    def __init__(self, machine, struts, feet, foot_native, maxwell: dict, unbalance_joints=()):
+    def __init__(self, machine, struts, feet, foot_native, maxwell: dict, drive=None):
         super().__init__(machine, struts, feet, foot_native)
         self.maxwell = [maxwell.get(s) for s in feet]
-        self.unbalance_joints = list(unbalance_joints)
+        self.drive = drive
         self.explicit = [i for i, s in enumerate(self.struts)
                          if s.damper.choice.model in nl.EXPLICIT_DAMPERS]
 
@@ -180,14 +170,17 @@ class NativeForces(ForceBatch):
             self.mbs.SetObjectParameter(item, "force", f)
 
     def spin_torque(self, t: float) -> list:
-        """The rotors' torque on the tub (`SpinLoads.loads`; the unbalance is a body here)."""
+        """The motor rotor's torque on the tub (`SpinLoads.loads`; the drum is a body here)."""
         import exudyn as exu
 
         out, get = exu.OutputVariableType, self.mbs.GetNodeOutput
+        loads = self.machine.spin_loads
         A = get(self.tub, out.RotationMatrix)
         w = get(self.tub, out.AngularVelocity)
-        wdot = get(self.tub, out.AngularAcceleration)
-        return self.machine.spin_loads.loads(t, A, None, (0.0, 0.0, 0.0), w, wdot)[1]
+        # an axisymmetric rotor's torque has no angular-acceleration term
+        wdot = get(self.tub, out.AngularAcceleration) if any(d is not None for d in loads._dJ0) \
+            else (0.0, 0.0, 0.0)
+        return loads.loads(t, A, None, (0.0, 0.0, 0.0), w, wdot)[1]
 
     def update_tangents(self, t: float, threshold: float = 0.1) -> None:
         """Nothing to do: Exudyn differentiates the native laws itself."""
@@ -200,10 +193,10 @@ class NativeForces(ForceBatch):
         self._set_explicit(static=self.machine.static)
 
     def set_static(self, flag: bool) -> None:
-        """Static mode: the unbalance at drum angle 0, no Maxwell branch, no friction."""
+        """Static mode: the drum at angle 0, no Maxwell branch, no friction."""
         mbs = self.mbs
-        for joint in self.unbalance_joints:
-            mbs.SetObjectParameter(joint, "offsetUserFunctionParameters",
+        if self.drive is not None:
+            mbs.SetObjectParameter(self.drive, "offsetUserFunctionParameters",
                                    [0.0 if flag else 1.0, 0.0, 0.0, 0.0, 0.0, 0.0])
         for branch in self.maxwell:
             if branch is not None:
