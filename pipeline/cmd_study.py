@@ -42,12 +42,19 @@ def _text(s: dict) -> str:
     lines = [f"study {s['study']} ({s['design']}): {s['points']} points, {s['computed']} computed, "
              f"{s['reused']} reused from earlier runs, {s['wall_s']:.1f} s"]
     for p in s["parameters"]:
-        lines.append(f"  {p['label']}: {p['targets']} [{p['unit'] or '-'}], base {p['base']:.4g}, "
-                     f"{len(p['values'])} values from {min(p['values']):.4g} to {max(p['values']):.4g}")
+        n = len(p["targets"].split(", "))
+        lines.append(f"  {p['label']} ({n} value{'s' if n > 1 else ''} set together) [{p['unit'] or '-'}]: "
+                     f"base {p['base']:.4g}, {len(p['values'])} values from {min(p['values']):.4g} "
+                     f"to {max(p['values']):.4g}")
     for e in s["effects"]:
+        if e["min"] is None:
+            lines.append(f"  {e['response']} vs {e['parameter']}: undefined at every point")
+            continue
         rel = "" if e["relative_range"] is None else f" ({e['relative_range']:.1%} of base)"
+        base = "undefined" if e["at_base"] is None else f"{e['at_base']:.4g}"
+        gaps = f", undefined at {e['undefined_points']} point(s)" if e["undefined_points"] else ""
         lines.append(f"  {e['response']} vs {e['parameter']}: {e['min']:.4g} .. {e['max']:.4g}, "
-                     f"base {e['at_base']:.4g}{rel}")
+                     f"base {base}{rel}{gaps}")
     lines.append(f"  table: {s['table']}" + (f" (and {s['parquet']})" if s.get("parquet") else ""))
     lines += [f"  figure: {f}" for f in s["figures"]]
     return "\n".join(lines)

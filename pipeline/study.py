@@ -24,6 +24,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from washlab.pipeline.errors import PipelineInputError
 from washlab.pipeline.study_spec import PlannedPoint, Study, expand, load_study, read_toml, study_kind
 
@@ -122,7 +124,12 @@ def results_table(study: Study, planned: list[PlannedPoint], records: list[dict]
         row["seconds"] = rec["seconds"]
         row["key"] = rec["key"]
         rows.append(row)
-    return pd.DataFrame(rows)
+    table = pd.DataFrame(rows)
+    for col in table.columns:      # a response that is undefined at some points (None) -> NaN
+        values = table[col].dropna()
+        if table[col].dtype == object and values.map(lambda v: isinstance(v, (int, float))).all():
+            table[col] = pd.to_numeric(table[col])
+    return table
 
 
 def response_columns(study: Study, table) -> list[str]:
@@ -146,11 +153,13 @@ def effects(study: Study, table) -> list[dict[str, Any]]:
         for col in response_columns(study, table):
             (_, x, y), = curves(table, study, p, col)
             base = float(base_row[col])
-            lo, hi = float(min(y)), float(max(y))
+            finite = y[np.isfinite(y)]
+            lo, hi = (float(finite.min()), float(finite.max())) if finite.size else (None, None)
             out.append({"parameter": p.label, "response": col, "at_base": base,
                         "at_lowest_value": float(y[0]), "at_highest_value": float(y[-1]),
-                        "min": lo, "max": hi,
-                        "relative_range": (hi - lo) / abs(base) if base else None})
+                        "min": lo, "max": hi, "undefined_points": int(y.size - finite.size),
+                        "relative_range": (hi - lo) / abs(base)
+                        if finite.size and np.isfinite(base) and base else None})
     return out
 
 

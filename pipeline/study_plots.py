@@ -47,6 +47,41 @@ def _log_axis(x: np.ndarray) -> bool:
     return x.size > 1 and x.min() > 0 and x.max() / x.min() >= 4.0
 
 
+def _set_log(ax, x: np.ndarray) -> None:
+    """A log axis, ticked at the study's own values when there are few of them."""
+    from matplotlib.ticker import FixedLocator, FuncFormatter, NullFormatter, NullLocator
+
+    ax.set_xscale("log")
+    ticks = np.unique(x[np.isfinite(x)])
+    if ticks.size <= 9:
+        ax.xaxis.set_major_locator(FixedLocator(ticks))
+        ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:.3g}"))
+        ax.xaxis.set_minor_locator(NullLocator())
+    ax.xaxis.set_minor_formatter(NullFormatter())
+
+
+def label_of(column: str, study) -> tuple[str, float]:
+    """(axis label, scale from SI) of a response column; lengths in mm."""
+    if column in SCALES:
+        return SCALES[column]
+    from washlab.pipeline.study_responses import signal_unit
+
+    for o in study.responses.outputs:
+        if o.name == column:
+            unit = signal_unit(o.signal)
+            where = "" if o.window is None else f", {o.window[0]:g}-{o.window[1]:g} s"
+            if unit == "m":
+                return f"{column} ({o.statistic} of {o.signal}{where}) [mm]", 1e3
+            return f"{column} ({o.statistic} of {o.signal}{where}) [{unit}]", 1.0
+    return column, 1.0
+
+
+def _undefined(ax, y) -> None:
+    if not np.isfinite(np.asarray(y, float)).any():
+        ax.text(0.5, 0.5, "undefined at every point\n(a foot lifts off)", ha="center",
+                va="center", transform=ax.transAxes, fontsize=8)
+
+
 def _axis_label(p) -> str:
     return f"{p.label} [{p.unit or '-'}]"
 
@@ -64,7 +99,7 @@ def eigen_figure(table, study, path: Path, modes) -> Path:
                 xs_all.append(x)
         _mark_base(ax, p)
         if _log_axis(np.concatenate(xs_all)):
-            ax.set_xscale("log")
+            _set_log(ax, np.concatenate(xs_all))
         ax.set_xlabel(_axis_label(p))
         ax.set_ylabel("eigenfrequency at standstill [Hz]")
         ax.grid(True, lw=0.3)
@@ -80,15 +115,17 @@ def scenario_figure(table, study, path: Path, columns: list[str]) -> Path:
     if shared:
         fig, axes = _grid(len(columns), width=4.6, height=3.4)
         for ax, column in zip(axes, columns):
-            label, scale = SCALES.get(column, (column, 1.0))
-            xs = []
+            label, scale = label_of(column, study)
+            xs, ys = [], []
             for p in study.parameters:
                 (_, x, y), = curves(table, study, p, column)
                 ax.plot(x / p.base[0], y * scale, marker="o", ms=3, label=p.label)
                 xs.append(x / p.base[0])
+                ys.append(y)
+            _undefined(ax, np.concatenate(ys))
             ax.axvline(1.0, color="k", lw=0.6, ls=":")
             if _log_axis(np.concatenate(xs)):
-                ax.set_xscale("log")
+                _set_log(ax, np.concatenate(xs))
             ax.set_xlabel("parameter / its base value [-]")
             ax.set_ylabel(label)
             ax.grid(True, lw=0.3)
@@ -97,15 +134,16 @@ def scenario_figure(table, study, path: Path, columns: list[str]) -> Path:
         n = len(study.parameters)
         fig, axes = _grid(len(columns) * n, width=4.2, height=3.2, ncols=n)
         for i, column in enumerate(columns):
-            label, scale = SCALES.get(column, (column, 1.0))
+            label, scale = label_of(column, study)
             for j, p in enumerate(study.parameters):
                 ax = axes[i * n + j]
                 cs = curves(table, study, p, column)
                 for name, x, y in cs:
                     ax.plot(x, y * scale, marker="o", ms=3, label=name or None)
+                _undefined(ax, np.concatenate([y for _, _, y in cs]))
                 _mark_base(ax, p)
                 if _log_axis(np.concatenate([x for _, x, _ in cs])):
-                    ax.set_xscale("log")
+                    _set_log(ax, np.concatenate([x for _, x, _ in cs]))
                 ax.set_xlabel(_axis_label(p))
                 ax.set_ylabel(label)
                 ax.grid(True, lw=0.3)

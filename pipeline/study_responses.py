@@ -42,6 +42,16 @@ RESERVED = ("varied", "seconds", "key", "simulated_s", "sim_cpu_s", "F_D_N", "F_
             "walking_machine_ratio_max", "lift_off")
 
 
+def signal_unit(name: str) -> str:
+    """SI unit of a signal a named output may use."""
+    if name.startswith("tub_point_"):
+        return "m"
+    if name.startswith("foot_f"):
+        return "N"
+    from washlab.rigs.signals import rig
+    return rig("machine").signal(name).unit
+
+
 @functools.lru_cache(maxsize=4)
 def base_spec(machine: str | None, db: str | None, variant: str | None):
     """The base MachineSpec, from a machine file or a database variant (cached per worker;

@@ -157,6 +157,11 @@ def load_study(path: str | Path, *, base_override: dict[str, Any] | None = None)
     labels = [p.label for p in params]
     if len(set(labels)) != len(labels):
         fail("parameters", f"labels must be distinct, got {labels}")
+    from washlab.pipeline.study_responses import RESERVED
+    taken_names = set(RESERVED) | {o.name for o in responses.outputs}
+    for label in labels:
+        if label in taken_names or re.fullmatch(r"f\d+_hz", label):
+            fail("parameters", f"label '{label}' is the name of a response column")
     taken: dict[str, str] = {}
     for p in params:
         for t in p.targets:

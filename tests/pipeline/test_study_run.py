@@ -1,0 +1,251 @@
+"""The study stage end to end: responses on tiny cases, interrupted and resumed runs, the
+CLI, the balancer dispatch, and the chain's study stage as the report shows it."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+from click.testing import CliRunner
+
+from washlab.machine.geometry import PAPER_MACHINE
+from washlab.pipeline import study_responses
+from washlab.pipeline.cli import main
+from washlab.pipeline.cluster import load_results
+from washlab.pipeline.study import run_study
+
+SHORT_SCENARIO = """
+[scenario]
+name = "short_300rpm"
+[profile]
+time = [0.0, 1.5]           # s: 300 rpm from the start (the unbalance load is a step)
+rpm = [300.0, 300.0]
+[unbalance]
+mass = 0.5
+position = [0.0, -167.0, 215.0]
+[output]
+rate = 1000.0
+tacho_rate = 2000.0
+"""
+
+
+def eigen_spec(tmp_path, target="foot_*.k_x", factors="[0.5, 2.0]", name="spec.toml"):
+    path = tmp_path / name
+    path.write_text(f"""
+[study]
+name = "eig"
+[base]
+machine = "{PAPER_MACHINE}"
+[[parameters]]
+target = "{target}"
+factors = {factors}
+[responses]
+eigenfrequencies = true
+modes = [1, 2, 7, 8]
+""")
+    return path
+
+
+def test_stiffer_feet_raise_every_standstill_frequency(tmp_path):
+    # Rayleigh: a stiffer spring can lower no eigenfrequency; the lateral foot
+    # stiffness carries no preload, so the equilibrium stays where it was
+    spec = eigen_spec(tmp_path, target="foot_*.k_y", factors="[0.5, 2.0]")
+    s = run_study(spec, tmp_path / "out", workers=0, progress=False)
+    table = pd.read_csv(s["table"]).sort_values("foot_*.k_y")
+    freqs = table[[f"f{i}_hz" for i in range(1, 13)]].to_numpy()
+    assert (freqs[1:] >= freqs[:-1] * (1 - 1e-6)).all()
+    assert freqs[2, 6] > 1.05 * freqs[0, 6] or freqs[2, 7] > 1.05 * freqs[0, 7]
+    assert s["points"] == 3 and s["computed"] == 3
+    assert Path(s["figures"][0]).name == "eig_eigen.png" and Path(s["figures"][0]).stat().st_size > 5000
+
+
+def test_objectives_under_a_short_scenario(tmp_path):
+    (tmp_path / "short.toml").write_text(SHORT_SCENARIO)
+    spec = tmp_path / "spec.toml"
+    spec.write_text(f"""
+[study]
+name = "ub"
+[base]
+machine = "{PAPER_MACHINE}"
+[[parameters]]
+target = "scenario.unbalance_mass"
+values = [0.0, 1.0]
+[responses]
+scenario = "short.toml"
+friction_coefficient = 0.4
+[[responses.outputs]]
+name = "tub_y_min"
+signal = "tub_point_y"
+statistic = "min"
+[[responses.outputs]]
+name = "force_LF_pp_late"
+signal = "force_LF"
+statistic = "peak_to_peak"
+window = [1.0, 1.5]
+""")
+    s = run_study(spec, tmp_path / "out", workers=0, progress=False)
+    t = pd.read_csv(s["table"]).sort_values("scenario.unbalance_mass").set_index("scenario.unbalance_mass")
+    # no unbalance: nothing drives the machine off its equilibrium (at constant speed the
+    # drum's drive torque is zero too)
+    assert t.loc[0.0, "F_D_N"] < 0.02 * t.loc[0.5, "F_D_N"]
+    assert t.loc[0.0, "F_Kp_m"] < 0.02 * t.loc[0.5, "F_Kp_m"]
+    assert t.loc[0.0, "walking_margin"] == pytest.approx(0.4, abs=1e-3)
+    # more unbalance, more transmitted force and motion, less margin against walking
+    assert t.loc[0.5, "F_D_N"] < t.loc[1.0, "F_D_N"]
+    assert t.loc[0.5, "F_Kp_m"] < t.loc[1.0, "F_Kp_m"]
+    assert t.loc[0.5, "walking_margin"] > t.loc[1.0, "walking_margin"]
+    assert t.loc[0.5, "force_LF_pp_late"] < t.loc[1.0, "force_LF_pp_late"]
+    # F_Kp is the largest motion towards the front panel (-y): the lowest tub_point_y
+    assert t["tub_y_min"].to_numpy() == pytest.approx(-t["F_Kp_m"].to_numpy(), abs=1e-12)
+    assert (t["simulated_s"] == 1.5).all()
+    assert Path(s["figures"][0]).name == "ub_scenario.png"
+
+
+def counting(log: Path, fail_after: int | None = None):
+    """evaluate_point, logging each call; raising on call number fail_after + 1."""
+    real = study_responses.evaluate_point
+
+    def fn(point):
+        n = len(list(log.iterdir()))
+        (log / f"{n}-{json.dumps(point['setting'], sort_keys=True)}").touch()
+        if fail_after is not None and n >= fail_after:
+            raise RuntimeError("interrupted on purpose")
+        return real(point)
+    return fn
+
+
+def test_interrupted_study_resumes_without_recomputing(tmp_path, monkeypatch):
+    spec = eigen_spec(tmp_path, target="top_spring_*.k_t", factors="[0.5, 2.0]")
+    log = tmp_path / "log"
+    log.mkdir()
+    out = tmp_path / "out"
+    monkeypatch.setattr(study_responses, "evaluate_point", counting(log, fail_after=2))
+    with pytest.raises(RuntimeError, match="on purpose"):
+        run_study(spec, out, workers=0, progress=False)
+    stored = load_results(out / "work")
+    assert len(stored) == 2
+    assert not (out / "eig.csv").exists() and not (out / "eig.json").exists()
+    before = {k: r["result"] for k, r in stored.items()}
+    monkeypatch.setattr(study_responses, "evaluate_point", counting(log))
+    s = run_study(spec, out, workers=0, progress=False)
+    assert (s["computed"], s["reused"], s["points"]) == (1, 2, 3)
+    assert len(list(log.iterdir())) == 4            # 3 calls, the failed one, once more
+    table = pd.read_csv(s["table"])
+    for key, result in before.items():              # what was stored is what is reported
+        row = table[table["key"] == key].iloc[0]
+        assert row["f1_hz"] == pytest.approx(result["f1_hz"], rel=1e-12)
+    assert len(table) == 3 and table["f1_hz"].notna().all()
+
+
+@pytest.mark.slow
+def test_killed_study_resumes_through_dask(tmp_path, monkeypatch):
+    spec = eigen_spec(tmp_path, target="strut_*.spring.k_s", factors="[0.8, 0.9, 1.1, 1.25]")
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "washlab.pipeline.cli", "study", str(spec),
+                             "--out", str(out), "--workers", "1"], cwd=tmp_path,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    try:
+        deadline = time.monotonic() + 240
+        while len(list((out / "work" / "points").glob("*.json"))) < 2:
+            assert proc.poll() is None, "the study ended before it could be killed"
+            assert time.monotonic() < deadline, "no point stored in time"
+            time.sleep(0.2)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)          # the study and its Dask workers
+        proc.wait()
+    stored = {p.name: p.read_bytes() for p in (out / "work" / "points").glob("*.json")}
+    assert 2 <= len(stored) < 5
+    assert not (out / "eig.json").exists()
+    log = tmp_path / "log"
+    log.mkdir()
+    monkeypatch.setattr(study_responses, "evaluate_point", counting(log))
+    s = run_study(spec, out, workers=0, progress=False)
+    assert s["reused"] == len(stored) and s["computed"] == 5 - len(stored)
+    assert len(list(log.iterdir())) == 5 - len(stored)
+    for name, data in stored.items():               # untouched by the second run
+        assert (out / "work" / "points" / name).read_bytes() == data
+    assert not list((out / "work" / "points").glob(".*"))
+
+
+def test_cli_study_then_rerun_reuses_everything(tmp_path):
+    spec = eigen_spec(tmp_path, target="strut_*.bushing_lower.K_y", factors="[2.0]")
+    runner = CliRunner()
+    first = runner.invoke(main, ["study", str(spec), "--out", str(tmp_path / "o"), "--workers", "0",
+                                 "--json"])
+    assert first.exit_code == 0, first.output
+    s = json.loads(first.stdout)
+    assert (s["points"], s["computed"]) == (2, 2)
+    assert Path(s["table"]).exists() and Path(s["summary_file"]).exists()
+    assert s["parquet"] is None or Path(s["parquet"]).exists()
+    second = runner.invoke(main, ["study", str(spec), "--out", str(tmp_path / "o"), "--workers", "0"])
+    assert second.exit_code == 0, second.output
+    assert "0 computed, 2 reused" in second.stdout
+    assert "f1_hz vs strut_*.bushing_lower.K_y" in second.stdout
+
+
+def test_cli_bad_spec_exits_2_and_writes_nothing(tmp_path):
+    spec = eigen_spec(tmp_path, target="strut_*.bushing_lower.K_q")
+    result = CliRunner().invoke(main, ["study", str(spec), "--out", str(tmp_path / "o")])
+    assert result.exit_code == 2
+    assert str(spec) in result.output and "parameters[0].target" in result.output
+    assert not (tmp_path / "o").exists()
+
+
+def test_balancer_kind_goes_to_the_balancer_sweep(tmp_path, monkeypatch):
+    from washlab.pipeline import balancer_sweep
+
+    spec = tmp_path / "b.toml"
+    spec.write_text('[study]\nkind = "balancer"\nname = "bb"\n[sweep]\nc_b = [1.0, 2.0]\n')
+    calls = []
+
+    def fake(doc, spec_path, out_dir, *, workers, scheduler, progress):
+        calls.append((doc, spec_path, out_dir, workers, scheduler, progress))
+        return {"kind": "balancer", "points": 2}
+
+    monkeypatch.setattr(balancer_sweep, "run_balancer_study", fake, raising=False)
+    result = CliRunner().invoke(main, ["study", str(spec), "--out", str(tmp_path / "o"),
+                                       "--workers", "1", "--json"])
+    assert result.exit_code == 0, result.output
+    assert json.loads(result.stdout) == {"kind": "balancer", "points": 2}
+    doc, path, out, workers, scheduler, progress = calls[0]
+    assert doc["sweep"]["c_b"] == [1.0, 2.0] and path == spec and out == tmp_path / "o"
+    assert (workers, scheduler) == (1, None)
+
+
+def test_balancer_kind_without_the_sweep_is_bad_input(tmp_path, monkeypatch):
+    from washlab.pipeline import balancer_sweep
+
+    monkeypatch.delattr(balancer_sweep, "run_balancer_study", raising=False)
+    spec = tmp_path / "b.toml"
+    spec.write_text('[study]\nkind = "balancer"\n')
+    result = CliRunner().invoke(main, ["study", str(spec)])
+    assert result.exit_code == 2 and "run_balancer_study" in result.output
+
+
+def test_chain_study_stage_and_its_report_section(tmp_path):
+    from washlab.pipeline.chain import _study_stage
+    from washlab.pipeline.report_stages import studies
+
+    build = tmp_path / "build"
+    (build / "db").mkdir(parents=True)
+    machine = build / "db" / "machine.toml"
+    machine.write_bytes(PAPER_MACHINE.read_bytes())
+    spec = eigen_spec(tmp_path, target="tub.mass", factors="[1.2]", name="mass_eigen.toml")
+    stage = _study_stage(machine, spec, build, {"workers": 0}, progress=False)
+    assert stage.name == "study:mass_eigen"
+    summary = stage.run()
+    assert summary["points"] == 2
+    assert (build / "studies" / "mass_eigen" / "eig.csv").exists()
+    assert len(load_results(build / "study_work" / "mass_eigen")) == 2
+    stored = json.loads((build / "studies" / "mass_eigen" / "eig.json").read_text())
+    assert stored["base"]["machine"] == str(machine)      # the run's variant, not the spec's
+    section = studies(build)
+    html = "\n".join(section.blocks)
+    assert not section.not_run
+    assert html.count("<img") == 1 and "f1_hz" in html and "effects" in html
+    assert "points/" not in html                          # the stored points stay out

@@ -1,0 +1,180 @@
+"""Study specs: one-at-a-time and grid expansion, groups, ranges, units, and bad specs."""
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from washlab.machine.geometry import PAPER_MACHINE, load_machine_toml
+from washlab.pipeline.errors import PipelineInputError
+from washlab.pipeline.study_spec import expand, load_study, read_toml, study_kind
+
+SCENARIO = PAPER_MACHINE.parents[1] / "scenarios" / "ramp_1000rpm.toml"
+HEAD = f"""
+[study]
+name = "t"
+design = "{{design}}"
+[base]
+machine = "{PAPER_MACHINE}"
+"""
+EIGEN = """
+[responses]
+eigenfrequencies = true
+"""
+
+
+def write(tmp_path, text, name="spec.toml"):
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def study(tmp_path, params, design="one_at_a_time", responses=EIGEN):
+    return load_study(write(tmp_path, HEAD.format(design=design) + params + responses))
+
+
+def test_one_at_a_time_around_the_base(tmp_path):
+    s = study(tmp_path, """
+[[parameters]]
+label = "C"
+target = "strut_*.damper.C"
+factors = [0.5, 1.0, 2.0]
+[[parameters]]
+label = "k_t front"
+target = "top_spring_front.k_t"
+unit = "N/mm"
+values = [1.0, 3.0]
+""")
+    spec = load_machine_toml(PAPER_MACHINE)
+    points = expand(s)
+    # the base, then each parameter's values; factor 1 is the base point itself
+    assert [p.varied for p in points] == ["base", "C", "C", "k_t front", "k_t front"]
+    assert points[0].setting == {}
+    half = points[1].setting
+    assert sorted(half) == [f"strut_{x}.damper.C" for x in ("LB", "LF", "RB", "RF")]
+    for slot in ("LF", "LB", "RF", "RB"):   # the four dampers differ: each is scaled
+        base = spec.components[f"strut_{slot}.damper"].params["C"]
+        assert half[f"strut_{slot}.damper.C"] == pytest.approx(0.5 * base)
+    assert points[3].setting == {"top_spring_front.k_t": pytest.approx(1000.0)}   # 1 N/mm in SI
+    assert points[3].index == {"C": None, "k_t front": 0}
+
+
+def test_grid_is_every_combination_once(tmp_path):
+    s = study(tmp_path, """
+[[parameters]]
+target = "foot_*.k_x"
+factors = [0.5, 2.0]
+[[parameters]]
+target = "tub.mass"
+range = [20.0, 30.0]
+num = 3
+""", design="grid")
+    points = expand(s)
+    assert len(points) == 6
+    combos = {(p.index["foot_*.k_x"], p.index["tub.mass"]) for p in points}
+    assert combos == {(i, j) for i in range(2) for j in range(3)}
+    masses = sorted({p.setting["tub.mass"] for p in points})
+    assert masses == pytest.approx([20.0, 25.0, 30.0])
+
+
+def test_log_range_of_factors_and_points_and_bodies(tmp_path):
+    s = study(tmp_path, """
+[[parameters]]
+target = "points.R_*.z"
+values = [-50.0, -30.0]
+unit = "mm"
+[[parameters]]
+target = "strut_LF.bushing_lower.K_y"
+range = [0.25, 4.0]
+num = 5
+spacing = "log"
+relative = true
+""")
+    p_points, p_bush = s.parameters
+    assert len(p_points.targets) == 4 and p_points.values[0] == (-0.05,) * 4
+    assert p_points.unit == "m"
+    factors = [p_bush.factor(k) for k in range(5)]
+    assert factors == pytest.approx([0.25, 0.5, 1.0, 2.0, 4.0])
+    assert p_bush.unit == "N m/rad"
+
+
+def test_scenario_parameter_takes_the_scenario_base(tmp_path):
+    s = study(tmp_path, """
+[[parameters]]
+target = "scenario.unbalance_mass"
+values = [0.5, 1.0]
+""", responses=f"""
+[responses]
+scenario = "{SCENARIO}"
+objectives = ["F_D"]
+""")
+    assert s.parameters[0].base == (0.5,)          # data/scenarios/ramp_1000rpm.toml
+    assert [p.setting for p in expand(s)] == [{}, {"scenario.unbalance_mass": 1.0}]
+
+
+BAD = [
+    ("[study]\ndesing = 'grid'", "[study]"),
+    ("[[parameters]]\ntarget = 'strut_*.dumper.C'\nfactors = [2.0]", "parameters[0].target"),
+    ("[[parameters]]\ntarget = 'strut_LF.damper.Q'\nfactors = [2.0]", "has no parameter 'Q'"),
+    ("[[parameters]]\ntarget = 'tub.mass'\nfactors = [2.0]\nvalues = [3.0]", "parameters[0]"),
+    ("[[parameters]]\ntarget = 'tub.mass'\nrange = [0.0, 2.0]\nspacing = 'log'", "parameters[0].range"),
+    ("[[parameters]]\ntarget = 'strut_LF.spring.k_s'\nvalues = [2.0]\nunit = 'N s/mm'", "parameters[0].unit"),
+    ("[[parameters]]\ntarget = 'scenario.unbalance_mass'\nvalues = [1.0]", "parameters[0].target"),
+    ("[[parameters]]\ntarget = 'tub.mass'\nfactors = []", "parameters[0].factors"),
+    ("[[parameters]]\ntarget = 'tub.mass'\nfactors = [2.0]\n[[parameters]]\ntarget = 'tub.mass'\n"
+     "label = 'again'\nfactors = [3.0]", "set by both"),
+]
+
+
+@pytest.mark.parametrize("text, key", BAD)
+def test_bad_spec_names_file_and_key(tmp_path, text, key):
+    head = HEAD.format(design="one_at_a_time")
+    if text.startswith("[study]"):
+        head = head.replace('design = "one_at_a_time"', text.splitlines()[1])
+        text = "[[parameters]]\ntarget = 'tub.mass'\nfactors = [2.0]"
+    path = write(tmp_path, head + text + EIGEN)
+    with pytest.raises(PipelineInputError) as err:
+        load_study(path)
+    assert str(path) in str(err.value) and key in str(err.value)
+
+
+@pytest.mark.parametrize("responses, key", [
+    ("[responses]\n", "responses"),
+    ("[responses]\nobjectives = ['F_D']\n", "responses.scenario"),
+    (f"[responses]\nscenario = '{SCENARIO}'\nobjectives = ['F_X']\n", "responses.objectives"),
+    (f"[responses]\nscenario = '{SCENARIO}'\n[[responses.outputs]]\nsignal = 'disp_q'\n",
+     "responses.outputs[0].signal"),
+    (f"[responses]\nscenario = '{SCENARIO}'\n[[responses.outputs]]\nsignal = 'disp_x'\n"
+     "window = [2.0, 1.0]\n", "responses.outputs[0].window"),
+    ("[responses]\neigenfrequencies = true\nmodes = [0, 13]\n", "responses.modes"),
+    ("[responses]\neigenfrequencies = true\nscenario = 'nowhere.toml'\n", "responses.scenario"),
+])
+def test_bad_responses(tmp_path, responses, key):
+    path = write(tmp_path, HEAD.format(design="grid")
+                 + "[[parameters]]\ntarget = 'tub.mass'\nfactors = [2.0]\n" + responses)
+    with pytest.raises(PipelineInputError) as err:
+        load_study(path)
+    assert str(path) in str(err.value) and key in str(err.value)
+
+
+def test_bad_base_and_bad_toml(tmp_path):
+    path = write(tmp_path, "[study]\nname = 't'\n[base]\nmachine = 'missing.toml'\n"
+                 "[[parameters]]\ntarget = 'tub.mass'\nfactors = [2.0]\n" + EIGEN)
+    with pytest.raises(PipelineInputError, match="base.machine"):
+        load_study(path)
+    broken = write(tmp_path, "[study\nname = 1", "broken.toml")
+    with pytest.raises(PipelineInputError, match="broken.toml"):
+        load_study(broken)
+
+
+def test_shipped_specs_load(tmp_path):
+    folder = Path(PAPER_MACHINE).parents[1] / "studies"
+    specs = sorted(folder.glob("*.toml"))
+    assert specs
+    for path in specs:
+        if study_kind(read_toml(path), path) != "parameters":
+            continue                      # the balancer's specs belong to its sweep
+        s = load_study(path)
+        assert len(expand(s)) >= 2
+        assert all(math.isfinite(v) for p in s.parameters for row in p.values for v in row)
+        assert not np.any([p.base[0] == 0 for p in s.parameters])
