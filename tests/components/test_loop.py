@@ -59,7 +59,7 @@ def test_every_effect_entry_is_complete_and_switches_off(name):
     base = evaluate_law(spec, values, g)
     got = eff.apply(lambda gg, vals=None: evaluate_law(spec, values if vals is None else vals, gg),
                     values, g, aux)
-    if name == "backlash":       # play 0: the sponge follows, and can only push
+    if name in ("backlash", "elastic_backlash"):   # play 0: the contact can only push
         assert np.all(np.abs(got) <= np.abs(base) + 1e-9)
     else:
         np.testing.assert_allclose(got, base, atol=1e-9)
@@ -68,9 +68,14 @@ def test_every_effect_entry_is_complete_and_switches_off(name):
 def test_registry_lookup_and_machine_candidates_listed():
     with pytest.raises(ModelInputError, match="valid effects"):
         get_effect("gremlins")
-    assert {e.name for e in effects_for("bushing")} >= {"inertia", "missing_stiffness",
-                                                        "missing_viscous", "warmup"}
-    assert "breakaway" not in {e.name for e in effects_for("foot")}
+    # per rig (docs/loop.md): the static bushing rig has no acceleration and one sweep rate
+    # (no inertia, no viscous term), its play is an elastic element's; the preloaded foot
+    # has no play, no stiction and no sliding rate law
+    assert {e.name for e in effects_for("bushing")} == {"elastic_backlash",
+                                                        "missing_stiffness", "warmup"}
+    assert {e.name for e in effects_for("foot")} == {"inertia", "missing_stiffness",
+                                                     "missing_viscous", "warmup"}
+    assert len(effects_for("strut_damper")) == 7
     assert set(MACHINE_CANDIDATES) == {"housing_mode", "unbalance", "sensor_error"}
 
 
