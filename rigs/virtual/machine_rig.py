@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from washlab.rigs.errors import RecordingError
-from washlab.rigs.virtual import benches
+from washlab.rigs.virtual import benches, machine_effects
 from washlab.rigs.fileio import sha256_file, washlab_version, write_json_atomic
 from washlab.rigs.virtual.campaign import CAMPAIGN_DIR
 from washlab.rigs.virtual.machine_truth import XI_NAMES, paper_xi, truth_spec, truth_xi
@@ -37,7 +37,11 @@ from washlab.rigs.virtual.writers import write_tdms
 DATA = Path(__file__).resolve().parents[2] / "data"
 SIGNALS = ("force_LF", "force_LB", "force_RF", "force_RB", "acc_a1z", "acc_a2y", "acc_a3x",
            "acc_a3y", "acc_a3z", "disp_x", "disp_y", "disp_z")
-KEYS = {"name", "seed", "start_time", "scenario", "specimen", "machine", "step", "xi_factors"}
+KEYS = {"name", "seed", "start_time", "scenario", "specimen", "machine", "step", "xi_factors",
+        "truth", "effects"}
+# the truth machine: "virtual_lab" (the truth laws of machine_truth.py with the xi factors)
+# or "machine" (the machine file's own component models: the model a loop test starts from)
+TRUTHS = ("virtual_lab", "machine")
 
 
 def load_machine_campaign(campaign: str | Path) -> tuple[Path, dict]:
@@ -59,6 +63,9 @@ def load_machine_campaign(campaign: str | Path) -> tuple[Path, dict]:
         raise RecordingError(path, f"[xi_factors]: unknown {', '.join(bad)}; valid: {', '.join(XI_NAMES)}")
     if any(not (isinstance(v, (int, float)) and v > 0) for v in raw.get("xi_factors", {}).values()):
         raise RecordingError(path, "[xi_factors]: every factor must be a positive number")
+    if raw.get("truth", "virtual_lab") not in TRUTHS:
+        raise RecordingError(path, f"truth '{raw['truth']}'; valid: {', '.join(TRUTHS)}")
+    machine_effects.check(path, raw.get("effects", {}))
     return path, raw
 
 
@@ -67,7 +74,8 @@ def generate(campaign: str | Path, out_dir: str | Path, *, truth_path: str | Pat
     """Simulate the truth machine and write its raw run; returns the summary."""
     from washlab.machine.geometry import load_machine_toml
     from washlab.machine.scenarios import load_scenario
-    from washlab.machine.simulate import SolverOptions, run
+    from washlab.machine.loop_machine_sim import run_cached
+    from washlab.machine.simulate import SolverOptions
 
     path, cmp = load_machine_campaign(campaign)
     out_dir = Path(out_dir)
@@ -80,13 +88,20 @@ def generate(campaign: str | Path, out_dir: str | Path, *, truth_path: str | Pat
     rate = RATES["machine"]
     scenario = load_scenario(DATA / "scenarios" / f"{cmp['scenario']}.toml")
     scenario = dataclasses.replace(scenario, rate=rate, tacho_rate=rate)
-    xi = truth_xi(base, dict(cmp.get("xi_factors", {})))
-    truth = truth_spec(base, xi)
-    rec, info = run(truth.spec, scenario, SolverOptions(step=float(cmp.get("step", 1e-3))),
-                    progress=progress, end_time=end_time)
+    kind = cmp.get("truth", "virtual_lab")
+    effects = dict(cmp.get("effects", {}))
+    xi = truth_xi(base, dict(cmp.get("xi_factors", {}))) if kind == "virtual_lab" else paper_xi(base)
+    truth = truth_spec(base, xi) if kind == "virtual_lab" else None
+    # undeclared effects (machine_effects): on the machine and its spin, then on the signals;
+    # the bench below still declares the scenario's own unbalance
+    spec_t, scenario_t = machine_effects.apply_machine(effects, truth.spec if truth else base, scenario,
+                                                       base.bodies["drum"].com)
+    rec, info, _ = run_cached(spec_t, scenario_t, SolverOptions(step=float(cmp.get("step", 1e-3))),
+                              progress=progress, end_time=end_time)
     n = rec["force_LF"].values.size
     t = np.arange(n) / rate
-    signals = {s: rec[s].values for s in SIGNALS}
+    signals = machine_effects.apply_signals(effects, {s: rec[s].values for s in SIGNALS}, t,
+                                            scenario.angle(t))
     signals["motor_speed"] = scenario.speed(t)
     signals["unbalance_estimate"] = np.full(n, scenario.unbalance_mass)
     rng = np.random.default_rng([int(cmp["seed"]), 3])
@@ -108,9 +123,11 @@ def generate(campaign: str | Path, out_dir: str | Path, *, truth_path: str | Pat
         "seed": int(cmp["seed"]), "washlab_version": washlab_version(),
         "xi_truth": xi, "xi_paper": paper_xi(base), "xi_factors": dict(cmp.get("xi_factors", {})),
         "xi_units": {n: ("N m s/rad" if n.startswith("C") else "N m/rad") for n in XI_NAMES},
-        "truth_models": {"strut": truth.strut.manifest(), "foot": truth.foot.manifest(),
-                         "bushing": "Eq. (15) linear with xi_truth; lower K from Table 7 "
-                                    "(sinh progression and hysteresis of BushingTruth left out)"},
+        "truth_models": ({"strut": truth.strut.manifest(), "foot": truth.foot.manifest(),
+                          "bushing": "Eq. (15) linear with xi_truth; lower K from Table 7 "
+                                     "(sinh progression and hysteresis of BushingTruth left out)"}
+                         if truth else {"machine": f"the component models of {base.name}"}),
+        "truth": kind, "effects": effects,
         "sensors": {sig: s.manifest() for sig, s in benches.SENSORS["machine"].items()
                     if sig in bench.realised},
         "tachometer": tacho.manifest(), "rate": rate,

@@ -1,0 +1,158 @@
+"""The machine-level loop as a stage: files in, files out (`washlab loop --recording`).
+
+`run_loop_machine(recording=..., out_dir=..., variant=..., db_path=... | machine_file=...)`
+runs washlab.machine.loop_machine_search on a machine-rig recording (an archive, or a raw
+machine-rig file, which is ingested first with data/maps/machine.toml into
+<out>/loop_machine_work/) and writes into <out>/loop/machine/ (the report's loop section
+shows everything there):
+
+- `machine_loop.json`: status ("accepted", "unexplained", "noise floor"), message, how the
+  data were held out, E_D/E_F/E_M before and after on training and held-out data, the
+  accepted effects with parameters and standard errors, every candidate with its
+  signature, screening and held-out scores and the reason it was accepted or rejected,
+  the residual signature before (and after);
+- `augmented_model.json` when an effect is accepted: the record of the augmented model
+  (the base variant or machine file, the recording, the effects in order with their
+  parameters and how each augments the model, the errors before and after). Not a
+  database variant: the database's slots hold component models of the paper's kinds,
+  and the accepted effects (a housing corner in series with the feet, an unbalance the
+  recording did not declare, a sensor's error) are none of those;
+- `envelope_residual[_after].png` (the envelope residual against spin speed, displacements
+  and forces) and `residual_orders[_after].png` (the raw residual's order map and its
+  order-1 amplitude against speed).
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from washlab.pipeline.errors import PipelineInputError
+
+WORK = "loop_machine_work"
+RPM = 60.0 / (2.0 * math.pi)
+
+
+def _archive(recording: Path, out_dir: Path) -> Path:
+    if not recording.exists():
+        raise PipelineInputError(f"recording {recording} does not exist")
+    if recording.suffix.lower() == ".mcap":
+        return recording
+    from washlab.rigs.errors import RecordingError
+    from washlab.rigs.ingest import run_ingest
+
+    maps = Path(__file__).resolve().parents[1] / "data" / "maps" / "machine.toml"
+    s = run_ingest([recording], "machine", maps, out_dir / WORK / "recording")
+    if s["failed"]:
+        raise RecordingError(recording, s["failed"][0]["error"])
+    return Path(s["ingested"][0]["output"])
+
+
+def _spec(db_path, variant, machine_file):
+    if machine_file is None and (db_path is None or variant is None):
+        raise PipelineInputError("the machine-level loop needs --variant with --db, or --machine-file")
+    from washlab.machine.validation import _base_spec
+    return _base_spec(None if db_path is None else str(db_path), variant,
+                      None if machine_file is None else str(machine_file))
+
+
+def run_loop_machine(*, recording: Path, out_dir: Path, variant: str | None = None,
+                     db_path: Path | None = None, machine_file: Path | None = None,
+                     scenario_file: Path | None = None, step: float = 1e-3, end: float | None = None,
+                     max_effects: int = 2, max_sims: int = 3, plots: bool = True,
+                     progress: bool = False) -> dict[str, Any]:
+    """Run the machine-level loop; returns its summary (JSON-ready)."""
+    from washlab.machine.loop_machine_search import LoopMachineOptions, run
+    from washlab.machine.validation import scenario_of
+    from washlab.rigs.archive import read_recording
+    from washlab.rigs.errors import RecordingError
+
+    out_dir = Path(out_dir)
+    archive = _archive(Path(recording), out_dir)
+    spec = _spec(db_path, variant, machine_file)
+    try:
+        rec = read_recording(archive, signals=["force_LF"])
+    except RecordingError:
+        raise
+    scenario = scenario_of(rec, archive, scenario_file)
+    if step <= 0 or (end is not None and end <= 0) or max_effects < 1 or max_sims < 1:
+        raise PipelineInputError("--step and --end must be positive, --max-effects and --max-sims at least 1")
+    options = LoopMachineOptions(step=step, end=end, max_effects=max_effects, max_sims=max_sims)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(unit="s sim", desc="loop (machine)", leave=False)
+    try:
+        result = run(archive, spec, scenario, options, progress=None if bar is None else bar.update)
+    finally:
+        if bar is not None:
+            bar.close()
+    arrays = result.pop("_arrays")
+    model = result.pop("model")
+    folder = out_dir / "loop" / "machine"
+    folder.mkdir(parents=True, exist_ok=True)
+    base_name = variant if machine_file is None else str(machine_file)
+    summary: dict[str, Any] = {"level": "machine", "variant": spec.name, "base": base_name,
+                               "recording": str(archive), "scenario": scenario.name, **result}
+    _trim(summary)
+    figures = []
+    if plots:
+        from washlab.pipeline.loop_machine_plots import envelope_residual_plot, order_plot
+        pair = arrays["pair"]
+        figures.append(str(envelope_residual_plot(pair, arrays["before"], folder / "envelope_residual.png",
+                                                  f"{spec.name}: envelope residual (measured - simulated)")))
+        figures.append(str(order_plot(pair, arrays["before"], folder / "residual_orders.png",
+                                      f"{spec.name}: orders of the raw residual")))
+        if result["accepted"]:
+            label = " + ".join(e["label"] for e in result["accepted"])
+            figures.append(str(envelope_residual_plot(pair, arrays["after"], folder / "envelope_residual_after.png",
+                                                      f"{spec.name} + {label}: envelope residual")))
+            figures.append(str(order_plot(pair, arrays["after"], folder / "residual_orders_after.png",
+                                          f"{spec.name} + {label}: orders of the raw residual")))
+    summary["figures"] = figures
+    if result["accepted"]:
+        record = {"kind": "washlab machine-level loop: augmented model", "base_variant": variant,
+                  "base_machine_file": None if machine_file is None else str(machine_file),
+                  "database": None if db_path is None else str(db_path), "recording": str(archive),
+                  "scenario": scenario.name, "effects": result["accepted"],
+                  "apply": "washlab.machine.loop_machine_effects.CANDIDATES[effect].apply, in order "
+                           "(machine effects change the machine or the scenario's unbalance, sensor "
+                           "effects the simulated signals)",
+                  "scenario_unbalance_after": {"mass_kg": float(model.scenario.unbalance_mass),
+                                               "position_m": [float(x) for x in model.scenario.unbalance_position]},
+                  "errors_before": result["before"], "errors_after": result["after"]}
+        summary["augmented_model_file"] = str(_write(folder / "augmented_model.json", record))
+    summary["summary_file"] = str(folder / "machine_loop.json")
+    _write(folder / "machine_loop.json", summary)
+    return summary
+
+
+def _trim(doc: dict) -> None:
+    """Keep the summary readable in the report: no long arrays."""
+    for key in ("signature_before", "signature_after"):
+        sig = doc.get(key)
+        if isinstance(sig, dict) and isinstance(sig.get("force_peak"), dict):
+            sig["force_peak"] = {k: v for k, v in sig["force_peak"].items() if not k.startswith("profile")}
+
+
+def _write(path: Path, doc: dict) -> Path:
+    from washlab.machine.envelope_errors import _finite_or_none
+    from washlab.rigs.fileio import write_json_atomic
+    write_json_atomic(path, _finite_or_none(_plain(doc)), sort_keys=True)
+    return path
+
+
+def _plain(obj):
+    if isinstance(obj, dict):
+        return {str(k): _plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_plain(v) for v in obj]
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, (str, int, float, bool)) or obj is None:
+        return obj
+    return str(obj)
