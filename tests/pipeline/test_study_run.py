@@ -18,12 +18,13 @@ from washlab.pipeline.cli import main
 from washlab.pipeline.cluster import load_results
 from washlab.pipeline.study import run_study
 
+EVALUATE_POINT = study_responses.evaluate_point
 SHORT_SCENARIO = """
 [scenario]
 name = "short_300rpm"
 [profile]
-time = [0.0, 1.5]           # s: 300 rpm from the start (the unbalance load is a step)
-rpm = [300.0, 300.0]
+time = [0.0, 0.5, 1.5]      # s: from rest to 300 rpm, then held
+rpm = [0.0, 300.0, 300.0]
 [unbalance]
 mass = 0.5
 position = [0.0, -167.0, 215.0]
@@ -89,16 +90,15 @@ window = [1.0, 1.5]
 """)
     s = run_study(spec, tmp_path / "out", workers=0, progress=False)
     t = pd.read_csv(s["table"]).sort_values("scenario.unbalance_mass").set_index("scenario.unbalance_mass")
-    # no unbalance: nothing drives the machine off its equilibrium (at constant speed the
-    # drum's drive torque is zero too)
-    assert t.loc[0.0, "F_D_N"] < 0.02 * t.loc[0.5, "F_D_N"]
-    assert t.loc[0.0, "F_Kp_m"] < 0.02 * t.loc[0.5, "F_Kp_m"]
-    assert t.loc[0.0, "walking_margin"] == pytest.approx(0.4, abs=1e-3)
+    # no unbalance: at constant speed (after 1 s) nothing drives the machine but the decay
+    # of the spin-up's reaction torque
+    assert t.loc[0.0, "force_LF_pp_late"] < 0.02 * t.loc[0.5, "force_LF_pp_late"]
     # more unbalance, more transmitted force and motion, less margin against walking
-    assert t.loc[0.5, "F_D_N"] < t.loc[1.0, "F_D_N"]
-    assert t.loc[0.5, "F_Kp_m"] < t.loc[1.0, "F_Kp_m"]
-    assert t.loc[0.5, "walking_margin"] > t.loc[1.0, "walking_margin"]
-    assert t.loc[0.5, "force_LF_pp_late"] < t.loc[1.0, "force_LF_pp_late"]
+    # (undefined, NaN, once a foot lifts off)
+    for column in ("F_D_N", "F_Kp_m", "force_LF_pp_late"):
+        assert t.loc[0.0, column] < t.loc[0.5, column] < t.loc[1.0, column]
+    assert 0.4 > t.loc[0.0, "walking_margin"] > t.loc[0.5, "walking_margin"]
+    assert not t.loc[1.0, "walking_margin"] >= t.loc[0.5, "walking_margin"]
     # F_Kp is the largest motion towards the front panel (-y): the lowest tub_point_y
     assert t["tub_y_min"].to_numpy() == pytest.approx(-t["F_Kp_m"].to_numpy(), abs=1e-12)
     assert (t["simulated_s"] == 1.5).all()
@@ -107,7 +107,7 @@ window = [1.0, 1.5]
 
 def counting(log: Path, fail_after: int | None = None):
     """evaluate_point, logging each call; raising on call number fail_after + 1."""
-    real = study_responses.evaluate_point
+    real = EVALUATE_POINT
 
     def fn(point):
         n = len(list(log.iterdir()))
