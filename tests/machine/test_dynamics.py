@@ -78,8 +78,12 @@ def test_fast_formulation_agrees_with_full(spec):
     # the same short spin-up with the drum and motor rotor as spinning bodies (full) and as
     # exact loads (fast); small step so that the full formulation's rotor (11x) is resolved
     scenario = spin_scenario([0.0, 0.8], [0.0, 400.0])
-    fast, _ = run(spec, scenario, SolverOptions(step=5e-4, formulation="fast"))
-    full, _ = run(spec, scenario, SolverOptions(step=5e-4, formulation="full"))
-    for name in ("force_LF", "force_RB", "disp_x", "disp_z", "acc_a1z"):
-        a, b = fast[name].values, full[name].values
-        assert np.max(np.abs(a - b)) <= 0.01 * np.ptp(b), name
+    full, _ = run(spec, scenario, SolverOptions(step=5e-4, formulation="full", forces="implicit"))
+    # both fast treatments: the spinning parts as Python loads (implicit), and the drum as a
+    # body on a compiled drive with compiled laws (native)
+    for forces in ("implicit", "native"):
+        fast, info = run(spec, scenario, SolverOptions(step=5e-4, formulation="fast", forces=forces))
+        assert info["stats"]["forces"] == forces
+        for name in ("force_LF", "force_RB", "disp_x", "disp_z", "acc_a1z"):
+            a, b = fast[name].values, full[name].values
+            assert np.max(np.abs(a - b)) <= 0.01 * np.ptp(b), (forces, name)
