@@ -1,13 +1,23 @@
-"""Ingest throughput against a plain file copy, on a machine-rig TDMS file of >= 100 MB.
+"""Ingest throughput against copies of the same file, on a machine-rig TDMS file of >= 100 MB.
 
 Writes the file in a temporary folder (channels per data/maps/machine.toml, 10 kHz,
-written in one-second segments as LabVIEW does), then times `shutil.copyfile` of it and
-`run_ingest` of it, alternating, and keeps the median of each (wall clock; the CPU time
-of the ingest and the machine's load average are printed too, since the machine is
-shared). Target (issue 2): ingest takes at most 3 times as long as the copy. The last
-line is one JSON object.
+written in one-second segments as LabVIEW does), then times, alternating, in the same
+run (wall clock, median of the repeats):
 
-    python benchmarks/ingest_throughput.py [--mb 100] [--repeats 3]
+- plain copy: `shutil.copyfile` (on Linux a kernel `sendfile`, page cache to page cache;
+  the copy is not on disk when it returns);
+- durable copy: the same, then `os.fsync` of the copy (the copy is on disk);
+- ingest: `run_ingest` of the file, as shipped: the archive is written to a temporary
+  file, fsync'ed and renamed (rigs/archive.py), so it is on disk when ingest returns.
+
+Target (issue 2): ingest takes at most 3 times as long as a copy. It is judged against
+the durable copy, because that is the copy that does what the ingest does with its
+output (puts it on disk before returning); against the plain copy the ingest would be
+charged the disk flush that the copy skips. Both ratios are printed, and whether each
+meets the target; the machine is shared, so the ingest's CPU time and the load average
+are printed too. The last line is one JSON object.
+
+    python benchmarks/ingest_throughput.py [--mb 100] [--repeats 5]
 """
 from __future__ import annotations
 
@@ -62,43 +72,69 @@ def write_machine_tdms(path: Path, megabytes: float) -> int:
     return n
 
 
+def durable_copy(src: Path, dst: Path) -> None:
+    shutil.copyfile(src, dst)
+    fd = os.open(dst, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--mb", type=float, default=100.0)
-    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--repeats", type=int, default=5)
     args = parser.parse_args()
     from washlab.rigs.ingest import run_ingest
 
+    load_before = os.getloadavg()[0]
     with tempfile.TemporaryDirectory(dir=ROOT / "benchmarks") as tmp:
         tmp = Path(tmp)
         src = tmp / "machine_bench.tdms"
         samples = write_machine_tdms(src, args.mb)
         size_mb = src.stat().st_size / 1e6
-        copies, ingests, ingest_cpu, out_mb = [], [], [], 0.0
+        copy = tmp / "copy.tdms"
+        archive = tmp / "out" / "machine_bench.mcap"
+        times: dict[str, list[float]] = {"plain": [], "durable": [], "ingest": []}
+        ingest_cpu, out_mb = [], 0.0
         for _ in range(args.repeats):
             t0 = time.perf_counter()
-            shutil.copyfile(src, tmp / "copy.tdms")
-            copies.append(time.perf_counter() - t0)
-            (tmp / "copy.tdms").unlink()
+            shutil.copyfile(src, copy)
+            times["plain"].append(time.perf_counter() - t0)
+            copy.unlink()
+            t0 = time.perf_counter()
+            durable_copy(src, copy)
+            times["durable"].append(time.perf_counter() - t0)
+            copy.unlink()
             t0, c0 = time.perf_counter(), time.process_time()
             summary = run_ingest([src], "machine", MAP, tmp / "out")
-            ingests.append(time.perf_counter() - t0)
+            times["ingest"].append(time.perf_counter() - t0)
             ingest_cpu.append(time.process_time() - c0)
             if summary["failed"]:
                 sys.exit(f"ingest failed: {summary['failed']}")
-            out_mb = (tmp / "out" / "machine_bench.mcap").stat().st_size / 1e6
-            (tmp / "out" / "machine_bench.mcap").unlink()
-    copy_s, ingest_s = statistics.median(copies), statistics.median(ingests)
-    print(f"file {size_mb:.1f} MB ({samples} samples x 15 channels); copy {copy_s:.3f} s, "
-          f"ingest {ingest_s:.3f} s (archive {out_mb:.1f} MB)", file=sys.stderr)
+            out_mb = archive.stat().st_size / 1e6
+            archive.unlink()
+    plain, durable, ingest = (statistics.median(times[k]) for k in ("plain", "durable", "ingest"))
+    print(f"file {size_mb:.1f} MB ({samples} samples x 15 channels, archive {out_mb:.1f} MB): "
+          f"plain copy {plain:.3f} s, durable copy {durable:.3f} s, ingest {ingest:.3f} s; "
+          f"ingest / durable copy {ingest / durable:.2f}, ingest / plain copy {ingest / plain:.2f} "
+          f"(target {TARGET_RATIO:g})", file=sys.stderr)
     print(json.dumps({
         "file_mb": round(size_mb, 2), "archive_mb": round(out_mb, 2), "repeats": args.repeats,
-        "copy_s": round(copy_s, 4), "copy_mb_s": round(size_mb / copy_s, 1),
-        "ingest_s": round(ingest_s, 4), "ingest_mb_s": round(size_mb / ingest_s, 1),
+        "plain_copy_s": round(plain, 4), "plain_copy_mb_s": round(size_mb / plain, 1),
+        "durable_copy_s": round(durable, 4), "durable_copy_mb_s": round(size_mb / durable, 1),
+        "ingest_s": round(ingest, 4), "ingest_mb_s": round(size_mb / ingest, 1),
         "ingest_cpu_s": round(statistics.median(ingest_cpu), 4),
-        "load_average_1min": round(os.getloadavg()[0], 2),
-        "ratio": round(ingest_s / copy_s, 2), "target_ratio": TARGET_RATIO,
-        "target_met": ingest_s <= TARGET_RATIO * copy_s}))
+        "ingest_durable": True,
+        "ratio_vs_durable_copy": round(ingest / durable, 2),
+        "ratio_vs_plain_copy": round(ingest / plain, 2),
+        "target_ratio": TARGET_RATIO,
+        "target_judged_against": "durable_copy",
+        "target_met": ingest <= TARGET_RATIO * durable,
+        "target_met_vs_plain_copy": ingest <= TARGET_RATIO * plain,
+        "load_average_1min_before": round(load_before, 2),
+        "load_average_1min_after": round(os.getloadavg()[0], 2)}))
 
 
 if __name__ == "__main__":

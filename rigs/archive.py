@@ -36,7 +36,7 @@ from mcap.reader import make_reader
 
 from . import archive_schema as schema
 from .errors import RecordingError
-from .mcap_writer import BlockWriter, message_table
+from .mcap_writer import BlockWriter, MessageRows, message_table
 from .recording import Recording, Signal
 from .signals import CONDITIONS, RIGS
 from .tacho import revolution_speed
@@ -83,12 +83,19 @@ def write_recording(recording: Recording, path: str | Path, *, source: str | Pat
     """
     path = Path(path)
     _check_recording(recording, path)
+    previews = {name: preview_windows(sig) for name, sig in recording.signals.items()}
+    for name, sig in recording.signals.items():
+        _check_finite(name, sig, previews[name], path)
     metadata = _recording_metadata(recording, source)
     attachments = _attachments(recording, channel_map_text, rig_config, attach_raw)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
         with open(tmp, "wb") as stream:
-            _write(stream, recording, metadata, attachments, path)
+            _write(stream, recording, previews, metadata, attachments, path)
+            # on disk before the rename: a crash after it must not leave a renamed but
+            # half-written archive (the rename can reach the disk before the data)
+            stream.flush()
+            os.fsync(stream.fileno())
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
@@ -113,13 +120,20 @@ def _check_recording(recording: Recording, path: Path) -> None:
             raise RecordingError(path, f"sample rate {sig.rate} is not positive", channel=name)
         if sig.values.ndim != 1 or sig.values.size == 0:
             raise RecordingError(path, "needs a non-empty 1-D array of samples", channel=name)
-        bad = np.flatnonzero(~np.isfinite(sig.values))
-        if bad.size:
-            raise RecordingError(path, f"{bad.size} non-finite samples, the first at index "
-                                       f"{bad[0]} (t = {sig.t0 + bad[0] / sig.rate:.6g} s)", channel=name)
     for name in recording.conditions:
         if name not in CONDITIONS:
             raise RecordingError(path, f"unknown condition '{name}'; known: {', '.join(CONDITIONS)}")
+
+
+def _check_finite(name: str, sig: Signal, preview: dict[str, np.ndarray], path: Path) -> None:
+    """Refuse non-finite samples. NaN and infinity reach a window's min, mean or max, so
+    finite previews prove finite samples; only otherwise are the samples searched."""
+    if all(np.isfinite(preview[k]).all() for k in ("min", "mean", "max")):
+        return
+    bad = np.flatnonzero(~np.isfinite(sig.values))
+    if bad.size:
+        raise RecordingError(path, f"{bad.size} non-finite samples, the first at index "
+                                   f"{bad[0]} (t = {sig.t0 + bad[0] / sig.rate:.6g} s)", channel=name)
 
 
 def _file_facts(source: Path) -> dict[str, Any]:
@@ -187,7 +201,8 @@ def _json_default(obj: Any) -> Any:
     return str(obj)
 
 
-def _write(stream, recording: Recording, metadata: dict, attachments: list, path: Path) -> None:
+def _write(stream, recording: Recording, previews: dict, metadata: dict, attachments: list,
+           path: Path) -> None:
     writer = BlockWriter(stream, chunk_size=CHUNK_SIZE, zstd_level=ZSTD_LEVEL,
                          library=f"washlab {metadata['washlab_version']}")
     descriptor = schema.file_descriptor_set()
@@ -208,7 +223,7 @@ def _write(stream, recording: Recording, metadata: dict, attachments: list, path
             tables += [(block_id, t) for t in _block_tables(sig, origin, path)]
             preview_id = writer.add_channel(f"/preview/{name}", "protobuf", preview_schema, {
                 "signal": name, "unit": sig.unit, "preview_rate": repr(PREVIEW_RATE)})
-            overview.append((preview_id, _preview_table(sig, origin)))
+            overview.append((preview_id, _preview_table(previews[name], origin)))
         if TACHO_SIGNAL in recording.signals:
             overview.append(_speed_table(writer, descriptor, recording, origin, path))
         # separate chunks let a reader of the samples skip the previews and vice versa
@@ -231,8 +246,12 @@ def _log_times(times: np.ndarray, origin: int, path: Path, name: str) -> np.ndar
     return ns
 
 
-def _block_tables(sig: Signal, origin: int, path: Path) -> list[np.ndarray]:
-    """The SampleBlock messages of one signal: a table of the full blocks, one of the rest."""
+def _block_tables(sig: Signal, origin: int, path: Path) -> list[MessageRows]:
+    """The SampleBlock messages of one signal: the full blocks, and the rest (if any).
+
+    Each is a small table of the block headers plus a view of the samples, which the
+    writer copies straight into the chunks.
+    """
     unit = sig.unit.encode()
     values = np.ascontiguousarray(sig.values, dtype="<f8")
     n_full, rest = divmod(values.size, BLOCK_SAMPLES)
@@ -240,14 +259,13 @@ def _block_tables(sig: Signal, origin: int, path: Path) -> list[np.ndarray]:
     for first, count, size in ((0, n_full, BLOCK_SAMPLES), (n_full * BLOCK_SAMPLES, int(rest > 0), rest)):
         if count == 0:
             continue
-        table = message_table(schema.block_fields(unit, size), count)
-        schema.fill_block_tags(table, unit, size)
+        head = message_table(schema.block_head_fields(unit, size), count)
+        schema.fill_block_tags(head, unit, size)
         start = sig.t0 + (first + size * np.arange(count)) / sig.rate
-        table["start_time"] = start
-        table["sample_rate"] = sig.rate
-        table["values"] = values[first:first + count * size].reshape(count, size)
-        table["_log"] = _log_times(start, origin, path, sig.name)
-        out.append(table)
+        head["start_time"] = start
+        head["sample_rate"] = sig.rate
+        head["_log"] = _log_times(start, origin, path, sig.name)
+        out.append(MessageRows(head, values[first:first + count * size].reshape(count, size)))
     return out
 
 
@@ -260,13 +278,14 @@ def preview_windows(sig: Signal) -> dict[str, np.ndarray]:
     width = max(1, int(round(sig.rate / PREVIEW_RATE)))
     n_full = sig.values.size // width
     full = sig.values[:n_full * width].reshape(n_full, width)
-    mins, means, maxs = full.min(axis=1), full.mean(axis=1), full.max(axis=1)
-    counts = np.full(n_full, width)
-    tail = sig.values[n_full * width:]
-    if tail.size:
-        mins, means, maxs = (np.append(mins, tail.min()), np.append(means, tail.mean()),
-                             np.append(maxs, tail.max()))
-        counts = np.append(counts, tail.size)
+    with np.errstate(over="ignore", invalid="ignore"):     # non-finite samples are refused later
+        mins, means, maxs = full.min(axis=1), full.mean(axis=1), full.max(axis=1)
+        counts = np.full(n_full, width)
+        tail = sig.values[n_full * width:]
+        if tail.size:
+            mins, means, maxs = (np.append(mins, tail.min()), np.append(means, tail.mean()),
+                                 np.append(maxs, tail.max()))
+            counts = np.append(counts, tail.size)
     start = sig.t0 + np.arange(counts.size) * width / sig.rate
     return {"start_time": start, "duration": counts / sig.rate, "min": mins, "mean": means,
             "max": maxs}
@@ -281,8 +300,7 @@ def _fixed_table(columns: dict[str, np.ndarray], names: list[str], log: np.ndarr
     return table
 
 
-def _preview_table(sig: Signal, origin: int) -> np.ndarray:
-    win = preview_windows(sig)
+def _preview_table(win: dict[str, np.ndarray], origin: int) -> np.ndarray:
     log = origin + np.round(win["start_time"] * 1e9).astype(np.int64)
     return _fixed_table(win, PREVIEW_FIELDS, log)
 

@@ -86,6 +86,13 @@ def block_fields(unit: bytes, n_values: int) -> list[tuple]:
                      ("values", "<f8", (n_values,))]
 
 
+def block_head_fields(unit: bytes, n_values: int) -> list[tuple]:
+    """`block_fields` without the values: everything of a SampleBlock before its samples."""
+    fields = block_fields(unit, n_values)
+    assert fields[-1][0] == "values"
+    return fields[:-1]
+
+
 def fill_block_tags(table: np.ndarray, unit: bytes, n_values: int) -> None:
     table["t1"], table["t2"], table["t3"], table["t4"] = 0x09, 0x11, 0x1A, 0x22
     table["unit_len"] = len(unit)

@@ -162,7 +162,11 @@ def _samples(path: Path, chan: RawChannel) -> np.ndarray:
         raise RecordingError(path, f"holds {values.dtype} data, not numbers", channel=chan.name)
     if values.ndim != 1 or values.size == 0:
         raise RecordingError(path, "holds no samples", channel=chan.name)
-    if values.dtype.kind == "f":
+    # a finite sum means every sample is finite (NaN and infinity propagate); only a
+    # non-finite sum (or an overflow of huge finite samples) needs the sample-wise check
+    with np.errstate(over="ignore", invalid="ignore"):
+        total = np.add.reduce(values) if values.dtype.kind == "f" else 0.0
+    if not np.isfinite(total):
         finite = np.isfinite(values)
         if not finite.all():
             bad = np.flatnonzero(~finite)

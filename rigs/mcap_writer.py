@@ -9,16 +9,24 @@ metadata indexes, summary offsets) and every CRC: chunk, attachment, data sectio
 summary. The small records are written with the mcap library's own record classes; only
 the hot paths (message records, message indexes, the chunk header) are packed here. The
 tests read its files back with the mcap library, CRC validation on.
+
+Each chunk's bytes are assembled once, straight from the message tables (a message whose
+payload ends in a large array, such as a SampleBlock's samples, is given as a small table
+of everything before the array plus the array itself, so the samples are copied exactly
+once, into the chunk). The CRCs are ISA-L's crc32 (the same CRC-32 as zlib's, several
+times faster here); compression and writing run in a background thread.
 """
 from __future__ import annotations
 
+import math
 import struct
-import zlib
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
 from typing import BinaryIO
 
 import numpy as np
 import zstandard
+from isal.isal_zlib import crc32
 from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
 from mcap.records import (Attachment, AttachmentIndex, Channel, ChunkIndex, DataEnd, Footer,
@@ -38,6 +46,40 @@ def message_table(payload: list[tuple], n: int) -> np.ndarray:
     fills the rest of the record header.
     """
     return np.zeros(n, dtype=np.dtype(_MESSAGE_HEADER + list(payload)))
+
+
+@dataclass(frozen=True)
+class MessageRows:
+    """Messages whose payload ends in a fixed-size array: `head` (a `message_table` with
+    everything before the array) and `tail` (n rows, C-contiguous: row i's bytes end
+    message i, as its bytes lie in memory). Nothing is copied until the messages are
+    written into their chunk."""
+    head: np.ndarray
+    tail: np.ndarray
+
+    def __post_init__(self) -> None:
+        if self.tail.shape[0] != self.head.size or not self.tail.flags.c_contiguous:
+            raise ValueError("tail needs one C-contiguous row per message of head")
+
+    @property
+    def size(self) -> int:
+        return self.head.size
+
+    @property
+    def itemsize(self) -> int:
+        return self.head.dtype.itemsize + self.tail_bytes
+
+    @property
+    def tail_bytes(self) -> int:
+        return math.prod(self.tail.shape[1:]) * self.tail.itemsize
+
+
+def _itemsize(table) -> int:
+    return table.itemsize if isinstance(table, MessageRows) else table.dtype.itemsize
+
+
+def _parts(table) -> tuple[np.ndarray, np.ndarray | None]:
+    return (table.head, table.tail) if isinstance(table, MessageRows) else (table, None)
 
 
 class BlockWriter:
@@ -65,7 +107,7 @@ class BlockWriter:
     # -- low level
     def _emit(self, data: bytes) -> None:
         self._stream.write(data)
-        self._crc = zlib.crc32(data, self._crc)
+        self._crc = crc32(data, self._crc)
         self._pos += len(data)
 
     def _record(self, record) -> tuple[int, int]:
@@ -94,61 +136,73 @@ class BlockWriter:
         return channel.id
 
     # -- messages
-    def write_tables(self, tables: list[tuple[int, np.ndarray]]) -> None:
-        """Write message tables [(channel id, table from `message_table`)], chunked by time.
+    def write_tables(self, tables: list[tuple[int, np.ndarray | MessageRows]]) -> None:
+        """Write message tables [(channel id, table)], chunked by time.
 
-        Each table holds one channel's messages in log-time order, one message record per
-        row, with "_log" (log time, ns) and the payload fields filled in. The messages of
-        all tables are merged by log time into chunks of about `chunk_size` bytes; inside a
-        chunk each table's run of rows is written as one contiguous block of bytes.
+        A table is a `message_table` or a `MessageRows`, holding one channel's messages in
+        log-time order, one message per row, with "_log" (log time, ns) and the payload
+        fields filled in. The messages of all tables are merged by log time into chunks of
+        about `chunk_size` bytes; inside a chunk each table's run of rows is one
+        contiguous block of bytes.
         """
         tables = [(cid, t) for cid, t in tables if t.size]
         if not tables:
             return
         for cid, table in tables:
-            table["_op"] = Opcode.MESSAGE
-            table["_len"] = table.dtype.itemsize - 9
-            table["_channel"] = cid
-            table["_seq"] = 0
-            table["_pub"] = table["_log"]
-        log_times = np.concatenate([t["_log"] for _, t in tables])
-        sizes = np.concatenate([np.full(t.size, t.dtype.itemsize) for _, t in tables])
+            head, _ = _parts(table)
+            head["_op"] = Opcode.MESSAGE
+            head["_len"] = _itemsize(table) - 9
+            head["_channel"] = cid
+            head["_seq"] = 0
+            head["_pub"] = head["_log"]
+        log_times = np.concatenate([_parts(t)[0]["_log"] for _, t in tables])
+        sizes = np.concatenate([np.full(t.size, _itemsize(t)) for _, t in tables])
         order = np.argsort(log_times, kind="stable")
         chunk_of = np.empty(order.size, dtype=np.int64)
         chunk_of[order] = (np.cumsum(sizes[order]) - 1) // self._chunk_size
         starts = np.cumsum([0] + [t.size for _, t in tables])
-        per_table = [chunk_of[a:b] for a, b in zip(starts[:-1], starts[1:])]
-        for chunk in range(int(chunk_of.max()) + 1):
-            runs = []
-            for (cid, table), ids in zip(tables, per_table):
-                a, b = np.searchsorted(ids, [chunk, chunk + 1])
-                if b > a:
-                    runs.append((cid, table[a:b]))
+        n_chunks = int(chunk_of.max()) + 1
+        # per table, the first row of every chunk (rows are in log-time order)
+        firsts = [np.searchsorted(chunk_of[a:b], np.arange(n_chunks + 1)).tolist()
+                  for a, b in zip(starts[:-1], starts[1:])]
+        for chunk in range(n_chunks):
+            runs = [(cid, table, first[chunk], first[chunk + 1])
+                    for (cid, table), first in zip(tables, firsts) if first[chunk + 1] > first[chunk]]
             self._chunk(runs)
 
-    def _chunk(self, runs: list[tuple[int, np.ndarray]]) -> None:
-        data = b"".join(memoryview(rows).cast("B") for _, rows in runs)
+    def _chunk(self, runs: list[tuple[int, np.ndarray | MessageRows, int, int]]) -> None:
+        # the chunk's records, assembled in one buffer: per run, the rows' heads and tails
+        data = np.empty(sum((b - a) * _itemsize(t) for _, t, a, b in runs), dtype=np.uint8)
         index: dict[int, list[np.ndarray]] = {}
         offset = 0
-        for cid, rows in runs:
-            entries = np.empty(rows.size, dtype=_INDEX_ENTRY)
-            entries["log_time"] = rows["_log"]
-            entries["offset"] = offset + rows.dtype.itemsize * np.arange(rows.size, dtype=np.uint64)
+        start, end = None, 0
+        for cid, table, a, b in runs:
+            head, tail = _parts(table)
+            rows, width = b - a, _itemsize(table)
+            block = data[offset:offset + rows * width].reshape(rows, width)
+            head_width = head.dtype.itemsize
+            block[:, :head_width] = head[a:b].view(np.uint8).reshape(rows, head_width)
+            if tail is not None:
+                block[:, head_width:] = tail[a:b].reshape(rows, -1).view(np.uint8)
+            entries = np.empty(rows, dtype=_INDEX_ENTRY)
+            entries["log_time"] = head["_log"][a:b]
+            entries["offset"] = offset + width * np.arange(rows, dtype=np.uint64)
             index.setdefault(cid, []).append(entries)
-            offset += rows.nbytes
-        start = int(min(rows["_log"][0] for _, rows in runs))
-        end = int(max(rows["_log"][-1] for _, rows in runs))
+            offset += rows * width
+            first, last = int(head["_log"][a]), int(head["_log"][b - 1])
+            start = first if start is None else min(start, first)
+            end = max(end, last)
         records = []
         for cid, parts in index.items():
             entries = np.concatenate(parts) if len(parts) > 1 else parts[0]
             records.append((cid, entries[np.argsort(entries["log_time"], kind="stable")].tobytes()))
             self._counts[cid] += entries.size
-        # compression, the data-section CRC and the write run in one background thread (all
-        # release the GIL), in submission order, while this thread takes the chunk's own
-        # CRC and assembles the next chunk
+        # compression, the data-section CRC and the write run in one background thread
+        # (zstd releases the GIL), in submission order, while this thread takes the
+        # chunk's own CRC and assembles the next chunk
         future = self._pool.submit(self._compressor.compress, data)
-        crc = zlib.crc32(data)
-        self._pending.append(self._pool.submit(self._emit_chunk, future, len(data), crc, records,
+        crc = crc32(data)
+        self._pending.append(self._pool.submit(self._emit_chunk, future, data.size, crc, records,
                                                start, end))
         if len(self._pending) > 3:
             self._pending.pop(0).result()
@@ -223,8 +277,8 @@ class BlockWriter:
         for offset in offsets:
             offset.write(builder)
         summary = builder.end()
-        crc = zlib.crc32(summary)
-        crc = zlib.crc32(struct.pack("<BQQQ", Opcode.FOOTER, 8 + 8 + 4, summary_start, offset_start), crc)
+        crc = crc32(summary)
+        crc = crc32(struct.pack("<BQQQ", Opcode.FOOTER, 8 + 8 + 4, summary_start, offset_start), crc)
         self._stream.write(summary)
         footer = RecordBuilder()
         Footer(summary_start=summary_start, summary_offset_start=offset_start,

@@ -81,20 +81,40 @@ def read_raw(path: str | Path) -> RawFile:
     if kind is None:
         raise RecordingError(path, f"unknown raw format '{path.suffix}'; washlab reads "
                                    f"{', '.join(FORMATS)}")
+    if kind == "tdms":
+        return _read_tdms(path)
     try:
         data = path.read_bytes()
     except OSError as exc:
         raise RecordingError(path, f"cannot read: {exc.strerror or exc}") from None
-    digest: dict[str, str] = {}
-    # hashing runs beside parsing: hashlib releases the GIL on large buffers
-    hasher = threading.Thread(target=lambda: digest.update(sha=hashlib.sha256(data).hexdigest()))
-    hasher.start()
-    try:
-        raw = {"tdms": _read_tdms, "csv": _read_csv, "lvm": _read_lvm}[kind](path, data)
-    finally:
-        hasher.join()
-    raw.size, raw.sha256 = len(data), digest["sha"]
+    raw = {"csv": _read_csv, "lvm": _read_lvm}[kind](path, data)
+    raw.size, raw.sha256 = len(data), hashlib.sha256(data).hexdigest()
     return raw
+
+
+class _Hasher(threading.Thread):
+    """The sha256 and size of a file, read in a thread beside the parsing of the same file.
+
+    hashlib and file reads release the GIL, so on a second core the hash costs the parse
+    no time; the file is read in blocks into one reused buffer (page cache to cache).
+    """
+    BLOCK = 1 << 20
+
+    def __init__(self, handle) -> None:
+        super().__init__(daemon=True)
+        self._handle = handle
+        self.sha256, self.size, self.error = "", 0, None
+
+    def run(self) -> None:
+        try:
+            digest, buffer = hashlib.sha256(), bytearray(self.BLOCK)
+            view = memoryview(buffer)
+            while n := self._handle.readinto(buffer):
+                digest.update(view[:n])
+                self.size += n
+            self.sha256 = digest.hexdigest()
+        except OSError as exc:
+            self.error = exc
 
 
 # ---------------------------------------------------------------------------- TDMS
@@ -148,20 +168,25 @@ def _short_channels(groups) -> str:
     return ", ".join(short)
 
 
-def _read_tdms(path: Path, data: bytes) -> RawFile:
-    from nptdms import TdmsFile
+def _read_tdms(path: Path) -> RawFile:
+    """A TDMS file, streamed chunk by chunk (npTDMS `data_chunks`), its sha256 beside it.
 
-    with _nptdms_warnings() as problems:
+    Each channel's chunks are joined once into its array: the file is not first read
+    into memory as a whole, nor copied into npTDMS's own arrays.
+    """
+    try:
+        handle = open(path, "rb")
+    except OSError as exc:
+        raise RecordingError(path, f"cannot read: {exc.strerror or exc}") from None
+    with handle, open(path, "rb") as hashed:
+        hasher = _Hasher(hashed)
+        hasher.start()
         try:
-            tdms = TdmsFile.read(io.BytesIO(data))
-            groups = [(g, [(c, c[:]) for c in g.channels()]) for g in tdms.groups()]
-        except Exception as exc:
-            raise RecordingError(path, f"damaged or not a TDMS file ({type(exc).__name__}: "
-                                       f"{str(exc)[:200]})") from None
-    if problems:
-        short = _short_channels(groups)
-        raise RecordingError(path, "truncated or damaged TDMS file"
-                                   f"{f' (cut short: {short})' if short else ''}; npTDMS: {problems[0]}")
+            tdms, groups = _parse_tdms(path, handle)
+        finally:
+            hasher.join()
+    if hasher.error is not None:
+        raise RecordingError(path, f"cannot read: {hasher.error.strerror or hasher.error}")
     channels = []
     for group, members in groups:
         for chan, values in members:
@@ -169,14 +194,63 @@ def _read_tdms(path: Path, data: bytes) -> RawFile:
             inc = props.get("wf_increment")
             start = props.get("wf_start_time")
             channels.append(RawChannel(
-                chan.name, np.asarray(values), group.name,
+                chan.name, values, group.name,
                 unit=props.get("unit_string"),
                 increment=None if inc is None else float(inc),
                 start_time=None if start is None else np.datetime64(start, "ns"),
                 start_offset=float(props.get("wf_start_offset", 0.0) or 0.0),
                 properties={k: _plain(v) for k, v in props.items()}))
     return RawFile(path, "tdms", channels, {k: _plain(v) for k, v in tdms.properties.items()},
-                   {g.name: {k: _plain(v) for k, v in g.properties.items()} for g, _ in groups})
+                   {g.name: {k: _plain(v) for k, v in g.properties.items()} for g, _ in groups},
+                   size=hasher.size, sha256=hasher.sha256)
+
+
+class _Filling:
+    """One channel's array, filled chunk by chunk; sized from the metadata up front, so
+    each chunk is copied once and its buffer freed for the next one."""
+
+    def __init__(self, channel) -> None:
+        self._data = np.empty(len(channel), dtype=channel.dtype)
+        self._filled = 0
+
+    def append(self, chunk: np.ndarray) -> None:
+        end = self._filled + chunk.size
+        if end > self._data.size or chunk.dtype != self._data.dtype:   # metadata was wrong
+            self._data = np.concatenate([self._data[:self._filled], chunk])
+        else:
+            self._data[self._filled:end] = chunk
+        self._filled = end
+
+    def values(self) -> np.ndarray:
+        return self._data[:self._filled]
+
+
+def _parse_tdms(path: Path, handle):
+    """(TdmsFile with its metadata, [(group, [(channel, values)])]); RecordingError if damaged.
+
+    npTDMS is given the open file rather than its path, so that it reads the file itself
+    and never a `.tdms_index` lying beside it (which may be stale).
+    """
+    from nptdms import TdmsFile
+
+    with _nptdms_warnings() as problems:
+        try:
+            with TdmsFile.open(handle) as tdms:
+                arrays = {(g.name, c.name): _Filling(c) for g in tdms.groups() for c in g.channels()}
+                for chunk in tdms.data_chunks():
+                    for group in chunk.groups():
+                        for chan in group.channels():
+                            arrays[group.name, chan.name].append(chan[:])
+                groups = [(g, [(c, arrays[g.name, c.name].values()) for c in g.channels()])
+                          for g in tdms.groups()]
+        except Exception as exc:
+            raise RecordingError(path, f"damaged or not a TDMS file ({type(exc).__name__}: "
+                                       f"{str(exc)[:200]})") from None
+    if problems:
+        short = _short_channels(groups)
+        raise RecordingError(path, "truncated or damaged TDMS file"
+                                   f"{f' (cut short: {short})' if short else ''}; npTDMS: {problems[0]}")
+    return tdms, groups
 
 
 # ---------------------------------------------------------------------------- sidecar

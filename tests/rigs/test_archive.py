@@ -321,3 +321,107 @@ def test_message_indexes_point_at_their_messages(tmp_path):
                 checked += 1
     total = make_reader(io.BytesIO(path.read_bytes())).get_summary().statistics.message_count
     assert checked == total > 50                       # every message is indexed
+
+
+def test_message_rows_give_the_bytes_of_the_full_table():
+    """A head table plus its tail array writes exactly what one table with both writes."""
+    from washlab.rigs.mcap_writer import BlockWriter, MessageRows, message_table
+
+    rng = np.random.default_rng(3)
+    values = {1: rng.normal(size=(37, 16)), 2: rng.normal(size=(11, 5))}
+    files = []
+    for split in (False, True):
+        out = io.BytesIO()
+        writer = BlockWriter(out, chunk_size=900, zstd_level=1, library="test")
+        sid = writer.add_schema("s", "protobuf", b"")
+        tables = []
+        for cid, vals in values.items():
+            writer.add_channel(f"/{cid}", "protobuf", sid, {})
+            head_fields = [("start_time", "<f8"), ("tag", "u1")]
+            fields = head_fields + ([] if split else [("values", "<f8", (vals.shape[1],))])
+            table = message_table(fields, len(vals))
+            table["start_time"] = np.arange(len(vals)) * (0.1 * cid)
+            table["tag"] = 0x22
+            table["_log"] = np.arange(len(vals)) * 100_000_000 * cid
+            if split:
+                tables.append((cid, MessageRows(table, vals)))
+            else:
+                table["values"] = vals
+                tables.append((cid, table))
+        writer.write_tables(tables)
+        writer.finish()
+        writer.close()
+        files.append(out.getvalue())
+    assert files[0] == files[1]
+    summary = make_reader(io.BytesIO(files[1]), validate_crcs=True).get_summary()
+    assert len(summary.chunk_indexes) > 3 and summary.statistics.message_count == 48
+
+
+def test_chunk_crcs_are_real_and_a_corrupted_chunk_is_detected(tmp_path):
+    import struct
+    import zlib
+
+    import zstandard
+    from mcap.exceptions import McapError
+    from mcap.records import Chunk, DataEnd
+    from mcap.stream_reader import StreamReader
+
+    path = write_recording(_strut(n=300_000), tmp_path / "m.mcap")    # 4.8 MB of samples
+    data = path.read_bytes()
+    chunks = []
+    for record in StreamReader(io.BytesIO(data), emit_chunks=True).records:
+        if isinstance(record, Chunk):
+            body = zstandard.ZstdDecompressor().decompress(record.data,
+                                                           max_output_size=record.uncompressed_size)
+            assert record.uncompressed_crc != 0 and record.uncompressed_crc == zlib.crc32(body)
+            chunks.append(record)
+        elif isinstance(record, DataEnd):
+            data_end = record
+    summary = make_reader(io.BytesIO(data)).get_summary()
+    # the data-section CRC (computed with ISA-L) is zlib's CRC-32 of everything before DataEnd
+    (summary_start,) = struct.unpack_from("<Q", data, len(data) - 8 - 29 + 9)   # Footer record
+    data_end_at = summary_start - (1 + 8 + 4)
+    assert data[data_end_at] == 0x0F
+    assert data_end.data_section_crc == zlib.crc32(data[:data_end_at]) != 0
+    # one flipped byte in the compressed samples of a chunk
+    index = summary.chunk_indexes[len(summary.chunk_indexes) // 2]
+    i = index.chunk_start_offset + index.chunk_length - index.compressed_size // 2
+    bad = bytearray(data)
+    bad[i] ^= 0x01
+    path.write_bytes(bytes(bad))
+    with pytest.raises((McapError, zstandard.ZstdError, ValueError)):
+        reader = make_reader(io.BytesIO(bytes(bad)), validate_crcs=True)
+        for _ in reader.iter_messages():
+            pass
+    with pytest.raises(RecordingError, match="m.mcap"):
+        read_recording(path)
+    assert len(chunks) == len(summary.chunk_indexes) > 2
+
+
+def test_archive_is_on_disk_before_it_is_renamed(tmp_path, monkeypatch):
+    import os
+
+    from washlab.rigs import archive
+
+    events = []
+    real_fsync, real_replace = os.fsync, os.replace
+    monkeypatch.setattr(archive.os, "fsync", lambda fd: (events.append(("fsync", os.readlink(
+        f"/proc/self/fd/{fd}"))), real_fsync(fd))[1])
+    monkeypatch.setattr(archive.os, "replace", lambda a, b: (events.append(("replace", str(a))),
+                                                           real_replace(a, b))[1])
+    path = write_recording(_strut(), tmp_path / "run.mcap")
+    assert [e[0] for e in events] == ["fsync", "replace"]
+    assert events[0][1] == events[1][1] != str(path)      # the temporary file, then the rename
+    assert read_recording(path)["force"].values.size == 5000
+
+
+def test_huge_finite_samples_are_archived_and_inf_minus_inf_refused(tmp_path):
+    rec = _strut()
+    rec["force"].values[:] = 1.5e308                      # a sum overflows; the samples are finite
+    back = read_recording(write_recording(rec, tmp_path / "big.mcap"))
+    assert np.array_equal(back["force"].values, rec["force"].values)
+    rec = _strut()
+    rec["force"].values[[300, 301]] = [np.inf, -np.inf]   # one window: its mean is NaN
+    with pytest.raises(RecordingError, match=r"channel 'force': 2 non-finite.*index 300"):
+        write_recording(rec, tmp_path / "inf.mcap")
+    assert not (tmp_path / "inf.mcap").exists()

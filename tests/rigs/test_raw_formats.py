@@ -204,3 +204,25 @@ def test_unknown_suffix_and_missing_file(tmp_path):
         read_raw(tmp_path / "x.dat")
     with pytest.raises(RecordingError, match=r"gone.tdms: cannot read"):
         read_raw(tmp_path / "gone.tdms")
+
+
+def test_tdms_sha256_read_beside_the_parse_is_the_files(tmp_path):
+    """The hash thread reads the file in 1 MiB blocks: several blocks and a partial last one."""
+    raw = rig_channels("machine", n=40_000)                     # 15 channels, ~4.8 MB
+    src = write_rig_tdms(tmp_path / "m.tdms", "machine", raw, segments=7)
+    data = src.read_bytes()
+    assert len(data) > 4 * (1 << 20) and len(data) % (1 << 20)
+    got = read_raw(src)
+    assert got.sha256 == hashlib.sha256(data).hexdigest() and got.size == len(data)
+    for name, values in raw.items():
+        assert np.array_equal(got.find(name, None)[0].values, values)   # all 7 segments, in order
+
+
+def test_tdms_ignores_a_stale_index_file_beside_it(tmp_path):
+    raw = rig_channels("strut", n=3000)
+    src = write_rig_tdms(tmp_path / "s.tdms", "strut", raw)
+    other = write_rig_tdms(tmp_path / "other.tdms", "strut", rig_channels("strut", n=10))
+    (tmp_path / "s.tdms_index").write_bytes(other.read_bytes())   # wrong, and not an index
+    got = read_raw(src)
+    for name, values in raw.items():
+        assert np.array_equal(got.find(name, None)[0].values, values)
