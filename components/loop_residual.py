@@ -10,9 +10,11 @@ experiment, normalised by the spread of its measured force (as Eq. 18):
 - around reversals: the share of r's energy in the first 10 % of each stroke after a
   reversal, divided by that window's share of the cycle (1 = no concentration);
 - correlations of r with the displacement, the rate, the acceleration and sign(rate);
-- across experiments: Spearman rank correlations of E_j and of the residual's
-  friction level (its projection on sign(rate)) with the excitation frequency, the
-  amplitude and the position in the recording sequence.
+- across experiments: Spearman rank correlations of E_j, of the residual's friction
+  level (its projection on sign(rate)) and of its force scale (its projection on the
+  model force, preload included, relative to it: a steady loss of force such as a
+  warm-up shows there whatever the force's sign or preload) with the excitation
+  frequency, the amplitude and the position in the recording sequence.
 
 `describe` turns the strongest of these into sentences for the summary.
 """
@@ -31,6 +33,12 @@ def _corr(a: np.ndarray, b: np.ndarray) -> float:
     a, b = a - a.mean(), b - b.mean()
     d = np.sqrt((a @ a) * (b @ b))
     return float(a @ b / d) if d > 0 else 0.0
+
+
+def _scale(r: np.ndarray, f: np.ndarray) -> float:
+    """The residual's projection on the model force, relative to it."""
+    d = float(f @ f)
+    return float(r @ f / d) if d > 0 else 0.0
 
 
 def _rank(x: Sequence[float], y: Sequence[float]) -> float | None:
@@ -78,15 +86,15 @@ def signature(cycles: Sequence[CycleData], model_forces: Mapping[str, np.ndarray
         s = np.sign(v)
         per_exp.append({"name": c.name, "E_j": float(np.sqrt(np.mean(r ** 2))),
                         "frequency": 1.0 / (n * c.dt), "amplitude": amp,
-                        "friction_level": float(np.mean(r * s))})
+                        "friction_level": float(np.mean(r * s)),
+                        "force_scale": _scale(c.force - model_forces[c.name],
+                                              model_forces[c.name])})
     m = max(len(cycles), 1)
     across = {}
-    for key in ("frequency", "amplitude"):
-        xs = [e[key] for e in per_exp]
-        across[f"E_j~{key}"] = _rank(xs, [e["E_j"] for e in per_exp])
-        across[f"friction_level~{key}"] = _rank(xs, [e["friction_level"] for e in per_exp])
-    across["E_j~sequence"] = _rank(list(order), [e["E_j"] for e in per_exp])
-    across["friction_level~sequence"] = _rank(list(order), [e["friction_level"] for e in per_exp])
+    for key in ("frequency", "amplitude", "sequence"):
+        xs = list(order) if key == "sequence" else [e[key] for e in per_exp]
+        for what in ("E_j", "friction_level", "force_scale"):
+            across[f"{what}~{key}"] = _rank(xs, [e[what] for e in per_exp])
     return {"phase_bins": n_phase, "phase_profile": (phase_prof / m).tolist(),
             "displacement_bins": n_u, "odd_in_rate": (odd / m).tolist(),
             "even_in_rate": (even / m).tolist(),

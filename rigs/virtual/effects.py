@@ -11,9 +11,9 @@ were on, with their parameters, goes into the truth manifest only, never into a 
 | inertia | strut | a moving mass between the actuator and the load cell's sensing side: the load cell reads F + m zddot |
 | warmup | strut | the damper heats with the power it dissipates; friction and grease viscosity fall with temperature over a test |
 | fixture_resonance | foot | a lightly damped mode of the fixture between the actuator (where the laser looks) and the foot |
-| plate_inertia | foot | the load cell rides on the actuator: the pressing plate's mass sits on its sensing side, it reads F + m zddot |
-| rubber_warmup | foot, bushing | the rubber warms while the rig runs; its whole force (preload included) falls by a coefficient per kelvin |
-| sleeve_play | bushing | free play between the rig's drive shaft and the bushing's inner sleeve: a dead zone where the torque reverses |
+| foot_inertia | foot | the load cell rides on the actuator: the pressing plate's mass sits on its sensing side, it reads F + m zddot |
+| foot_warmup, bushing_warmup | foot; bushing | the rubber warms while the rig runs; its whole force (preload included) falls by a coefficient per kelvin |
+| bushing_play | bushing | free play between the rig's drive shaft and the bushing's inner sleeve: a dead zone where the torque reverses |
 | crosstalk | foot, strut, bushing | multiplexed-ADC ghosting: the force (torque) channel picks up a fraction of the displacement (angle) channel's voltage |
 | glitches | foot, strut, bushing | interference spikes: isolated samples of the force (torque) channel jump by a fraction of full scale |
 
@@ -367,23 +367,25 @@ EFFECTS: dict[str, EffectSpec] = {spec.name: spec for spec in (
         lambda p: FixtureResonance(p["mass"], p["natural_frequency"], p["damping_ratio"],
                                    p["substeps"])),
     EffectSpec(
-        "plate_inertia", ("foot",), "fixture",
+        "foot_inertia", ("foot",), "fixture",
         "The foot rig with its load cell on the actuator: the pressing plate's mass is on "
         "the load cell's sensing side, which reads F_foot + m zddot (grows with frequency "
         "squared: 1 kg at 200 Hz and 0.05 mm is 79 N).",
         (EffectParam("mass", "kg", 1.0, 0.0, 20.0, "plate and adapter below the load cell"),),
         lambda p: PlateInertia(p["mass"])),
-    EffectSpec(
-        "rubber_warmup", ("foot", "bushing"), "fixture",
-        "The rubber warms at heating_rate per second of rig running time over a series "
-        "(no cooling between recordings); its whole force falls by softening_coefficient "
-        "per kelvin.",
-        (EffectParam("heating_rate", "K/s", 0.5, 0.0, 10.0, "while the rig runs"),
+    *(EffectSpec(
+        f"{rig}_warmup", (rig,), "fixture",
+        f"The {rig}'s rubber warms at heating_rate per second of rig running time over a "
+        "series (no cooling between recordings); its whole force falls by "
+        "softening_coefficient per kelvin.",
+        (EffectParam("heating_rate", "K/s", 0.5 if rig == "foot" else 0.05, 0.0, 10.0,
+                     "while the rig runs"),
          EffectParam("softening_coefficient", "1/K", 0.005, -0.1, 0.1,
                      "relative force loss per kelvin")),
-        lambda p: RubberWarmUp(p["heating_rate"], p["softening_coefficient"])),
+        lambda p: RubberWarmUp(p["heating_rate"], p["softening_coefficient"]))
+      for rig in ("foot", "bushing")),
     EffectSpec(
-        "sleeve_play", ("bushing",), "fixture",
+        "bushing_play", ("bushing",), "fixture",
         "Free play of total width `play` between the bushing rig's shaft and the bushing's "
         "inner sleeve: a dead zone where the torque reverses (around zero angle), not at "
         "the sweep's reversal, since the rubber keeps the sleeve pressed on the shaft.",

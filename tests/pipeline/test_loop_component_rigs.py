@@ -129,6 +129,10 @@ def test_foot_warmup_named_and_drift_matches_the_manifest(foot_warmup):
     _check_accepted(summary, "warmup", "foot_maxwell")
     assert _param(summary, "warmup", "drift_per_experiment") == pytest.approx(
         _expected_drift(truth), rel=0.10)
+    # the signature before: the force scale (residual on the model force) falls along the
+    # series
+    assert summary["signature"]["before"]["across_experiments"]["force_scale~sequence"] <= -0.8
+    assert "force scale falls with the sequence" in summary["signature"]["features"]
 
 
 @pytest.fixture(scope="session")
@@ -184,6 +188,7 @@ def test_bushing_warmup_named_and_drift_matches_the_manifest(bushing_warmup):
     _check_accepted(summary, "warmup", "bushing_lower")
     assert _param(summary, "warmup", "drift_per_experiment") == pytest.approx(
         _expected_drift(truth), rel=0.05)
+    assert summary["signature"]["before"]["across_experiments"]["force_scale~sequence"] <= -0.8
 
 
 @pytest.fixture(scope="session")
