@@ -265,11 +265,18 @@ def _loop_stage(component: str, out_dir: Path, progress: bool) -> StageSpec:
         return sorted(target.glob(f"*{component}*"))
 
     def run():
-        from washlab.pipeline.loop_stage import run_loop_component
+        from washlab.pipeline.loop_stage import TooFewExperiments, run_loop_component
         for old in outputs():
             old.unlink()
-        result = run_loop_component(fit, out_dir, cycle_paths=sorted(cycles.glob("*.cycle.json")),
-                                    progress=progress)
+        try:
+            result = run_loop_component(fit, out_dir, progress=progress,
+                                        cycle_paths=sorted(cycles.glob("*.cycle.json")))
+        except TooFewExperiments as exc:     # e.g. 2 bushings of each type: none to hold out
+            target.mkdir(parents=True, exist_ok=True)
+            write_json_atomic(target / f"component_{component}.json",
+                              {"level": "component", "component": component,
+                               "status": "not run", "message": str(exc)})
+            return {"status": "not run"}
         return {k: result[k] for k in ("status", "accepted") if k in result}
 
     return StageSpec(f"loop:{component}", run, inputs=[fit, cycles], outputs=outputs,

@@ -39,6 +39,19 @@ from washlab.rigs.fileio import washlab_version, write_text_atomic
 
 
 
+class TooFewExperiments(PipelineInputError):
+    """Fewer than 3 experiments of the model: nothing to hold out (bad input at the CLI;
+    `washlab run` leaves the loop of that component out and says so)."""
+
+
+def _cycles_of(component: str, key: str, cycles: list) -> list:
+    """The cycles a fit entry covers: a bushing entry `bushing_<type>` one type's."""
+    if component == "bushing" and key.startswith("bushing_"):
+        kind = key[len("bushing_"):]
+        return [c for c in cycles if str(c.conditions.get("bushing_type", "")).strip() == kind]
+    return list(cycles)
+
+
 def _load_fit(path: Path) -> dict:
     try:
         doc = json.loads(Path(path).read_text(encoding="utf-8"))
@@ -91,23 +104,24 @@ def run_loop_component(fit_path: str | Path, out_dir: str | Path, *,
     models = doc["models"]
     if not models:
         raise PipelineInputError(f"{fit_path}: no fitted models")
-    key = model or min(models, key=lambda k: models[k]["errors"]["E_M"])
-    if key not in models:
-        raise PipelineInputError(f"{fit_path}: no model '{key}'; fitted: {', '.join(models)}")
+    if model is not None and model not in models:
+        raise PipelineInputError(f"{fit_path}: no model '{model}'; fitted: {', '.join(models)}")
+    paths = expand_cycle_paths(cycle_paths or [i["path"] for i in doc.get("inputs", [])])
+    every = [load_cycle(p) for p in paths]
+    wrong = [c.name for c in every if c.rig != component]
+    if wrong:
+        raise PipelineInputError(f"cycle(s) {', '.join(wrong)} are not {component} cycles")
+    # by default the best fit by E_M among those the loop can hold experiments out of (a
+    # bushing entry covers one bushing type's cycles only)
+    usable = [k for k in models if len(_cycles_of(component, k, every)) >= 3]
+    key = model or min(usable or models, key=lambda k: models[k]["errors"]["E_M"])
     entry = models[key]
     spec = _spec_of(entry, fit_path)
     values, vary = _values_of(entry)
-    paths = expand_cycle_paths(cycle_paths or [i["path"] for i in doc.get("inputs", [])])
-    raw = [load_cycle(p) for p in paths]
-    if component == "bushing" and key.startswith("bushing_"):
-        kind = key[len("bushing_"):]
-        raw = [c for c in raw if str(c.conditions.get("bushing_type", "")).strip() == kind]
-    wrong = [c.name for c in raw if c.rig != component]
-    if wrong:
-        raise PipelineInputError(f"cycle(s) {', '.join(wrong)} are not {component} cycles")
+    raw = _cycles_of(component, key, every)
     if len(raw) < 3:
-        raise PipelineInputError(f"{fit_path}: the loop holds one experiment out at a time "
-                                 f"and needs at least 3 cycles of '{key}', got {len(raw)}")
+        raise TooFewExperiments(f"{fit_path}: the loop holds one experiment out at a time "
+                                f"and needs at least 3 cycles of '{key}', got {len(raw)}")
     raw.sort(key=lambda c: (str(c.provenance.get("raw_source", "")), c.name))
     cycles = [CycleData.from_cycle(c) for c in raw]
     order = list(range(len(cycles)))

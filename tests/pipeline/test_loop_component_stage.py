@@ -1,0 +1,73 @@
+"""The loop stage on bushing fits (issue 9): a bushing entry covers one bushing type, so the
+loop starts from the best entry it can hold experiments out of; with fewer than 3
+experiments of every type it is bad input (exit 2, nothing written), which `washlab run`
+records as the loop not run. Synthetic triangle sweeps of a linear bushing behind a play."""
+import json
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from washlab.components.loop_effects import dead_zone
+from washlab.pipeline.cli import main as cli
+from washlab.pipeline.loop_stage import TooFewExperiments, run_loop_component
+from washlab.rigs.cycles import Cycle, save_cycle
+
+DEG = np.pi / 180
+PLAY = 0.6 * DEG
+
+
+def _write(folder, specs, seed=4):
+    """specs: (bushing type, axis, amplitude deg, stiffness N m/rad) per recording."""
+    rng = np.random.default_rng(seed)
+    folder.mkdir(parents=True)
+    n = 128
+    phase = np.arange(n) / n
+    tri = np.where(phase < 0.25, 4 * phase, np.where(phase < 0.75, 2 - 4 * phase, 4 * phase - 4))
+    for k, (kind, axis, amp, K) in enumerate(specs):
+        z = amp * DEG * tri
+        f = 3.0 * DEG / (4 * amp * DEG)
+        torque = K * dead_zone(z[None], 0.5 * PLAY)[0][0] + 0.3
+        torque = torque + 1e-3 * np.std(torque) * rng.standard_normal(n)
+        name = f"bushing_{k + 1:02d}_{kind}_{axis}"
+        cyc = Cycle(name, "bushing", f, amp * DEG, phase, phase / f, z, torque, np.zeros(n),
+                    np.full(n, 1e-3 * np.std(torque) * np.sqrt(8)), 8,
+                    {"bushing_type": kind, "bushing_axis": f"{axis}'"},
+                    {"raw_source": f"{name}.tdms"})
+        save_cycle(cyc, folder / f"{name}.cycle.json")
+
+
+def _fit(tmp):
+    r = CliRunner().invoke(cli, ["fit", str(tmp / "cyc"), "--component", "bushing",
+                                 "--models", "bushing", "--out", str(tmp / "fits"), "--no-loo",
+                                 "--no-figures"])
+    assert r.exit_code == 0, r.output
+    return tmp / "fits" / "bushing.fit.json"
+
+
+def test_loop_starts_from_the_bushing_type_it_can_hold_out(tmp_path):
+    # the upper type fits better (no play) but has only 2 experiments
+    _write(tmp_path / "cyc", [("lower", "x", 3.0, 1600.0), ("lower", "y", 5.0, 160.0),
+                              ("lower", "x", 6.0, 1600.0), ("upper", "x", 5.0, 115.0),
+                              ("upper", "y", 5.0, 137.0)])
+    fit = _fit(tmp_path)
+    doc = json.loads(fit.read_text())
+    assert set(doc["models"]) == {"bushing_lower", "bushing_upper"}
+    s = run_loop_component(fit, tmp_path / "out", progress=False, plots=False)
+    assert s["model"] == "bushing_lower"
+    assert s["accepted"] == ["elastic_backlash"], s["message"]
+    assert s["accepted_params"]["elastic_backlash"]["elastic_play"]["value"] == pytest.approx(
+        PLAY, rel=0.05)
+    assert set(s["before"]["E_j"]) == {"bushing_01_lower_x", "bushing_02_lower_y",
+                                       "bushing_03_lower_x"}
+
+
+def test_too_few_experiments_of_every_type_is_bad_input(tmp_path):
+    _write(tmp_path / "cyc", [("lower", "x", 3.0, 1600.0), ("lower", "y", 5.0, 160.0),
+                              ("upper", "x", 5.0, 115.0), ("upper", "y", 5.0, 137.0)])
+    fit = _fit(tmp_path)
+    with pytest.raises(TooFewExperiments, match="at least 3 cycles of 'bushing_"):
+        run_loop_component(fit, tmp_path / "out", progress=False, plots=False)
+    r = CliRunner().invoke(cli, ["loop", str(fit), "--out", str(tmp_path / "out2")])
+    assert r.exit_code == 2 and "bushing.fit.json" in r.output
+    assert not (tmp_path / "out2" / "loop").exists() or not any((tmp_path / "out2" / "loop").iterdir())
