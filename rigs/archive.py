@@ -29,7 +29,7 @@ import struct
 import zlib
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 from mcap.reader import make_reader
@@ -50,6 +50,10 @@ CHUNK_SIZE = 1024 * 1024      # bytes of messages per zstd chunk
 # nothing for under the copy time. Signals that do compress still do at -1 (measured: a
 # pulse train to 0.7 %, a signal quantised in 1 mV steps to 32 %, 26 % at level 3).
 ZSTD_LEVEL = -1
+# bytes after which the archive written so far starts going to disk while the rest is
+# prepared, so the fsync before the rename waits for little (measured here: the final
+# fsync of 100 MB from 65-78 ms to 10-19 ms, the writing itself no slower)
+WRITE_BEHIND = 8 * 1024 * 1024
 TACHO_SIGNAL = "tacho"
 
 _MAGIC = b"\x89MCAP0\r\n"
@@ -71,14 +75,22 @@ def washlab_version() -> str:
 
 def write_recording(recording: Recording, path: str | Path, *, source: str | Path | None = None,
                     channel_map_text: str | None = None, rig_config: dict | None = None,
-                    attach_raw: str | Path | bytes | None = None) -> Path:
+                    attach_raw: str | Path | bytes | None = None,
+                    source_facts: Callable[[], dict[str, Any]] | None = None) -> Path:
     """Write `recording` as a washlab MCAP archive at `path`, atomically; returns the path.
+
+    Atomic and durable: the archive is written to a temporary file in the same folder,
+    fsync'ed, then renamed over `path`, so a crash leaves the old file or the complete
+    new one, never half of one.
 
     source: the raw file the recording came from (its name, size and sha256 go into the
     metadata unless `recording.metadata` already has them); None for a simulated run.
     channel_map_text: the channel map used (attached verbatim). rig_config: attached as
     JSON (default: the rig's canonical signals and conditions from washlab.rigs.signals).
     attach_raw: a raw file (path or bytes) to store as an attachment as well.
+    source_facts: called once the samples are written, returns metadata to add (the
+    ingest's source_size and source_sha256, hashed meanwhile in a thread); when given,
+    `source` is not hashed here.
     Raises RecordingError naming the file and signal for a recording that cannot be archived.
     """
     path = Path(path)
@@ -86,12 +98,12 @@ def write_recording(recording: Recording, path: str | Path, *, source: str | Pat
     previews = {name: preview_windows(sig) for name, sig in recording.signals.items()}
     for name, sig in recording.signals.items():
         _check_finite(name, sig, previews[name], path)
-    metadata = _recording_metadata(recording, source)
+    metadata = _recording_metadata(recording, source if source_facts is None else None)
     attachments = _attachments(recording, channel_map_text, rig_config, attach_raw)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
         with open(tmp, "wb") as stream:
-            _write(stream, recording, previews, metadata, attachments, path)
+            _write(stream, recording, previews, metadata, attachments, path, source_facts)
             # on disk before the rename: a crash after it must not leave a renamed but
             # half-written archive (the rename can reach the disk before the data)
             stream.flush()
@@ -202,9 +214,9 @@ def _json_default(obj: Any) -> Any:
 
 
 def _write(stream, recording: Recording, previews: dict, metadata: dict, attachments: list,
-           path: Path) -> None:
+           path: Path, source_facts: Callable[[], dict[str, Any]] | None) -> None:
     writer = BlockWriter(stream, chunk_size=CHUNK_SIZE, zstd_level=ZSTD_LEVEL,
-                         library=f"washlab {metadata['washlab_version']}")
+                         library=f"washlab {metadata['washlab_version']}", write_behind=WRITE_BEHIND)
     descriptor = schema.file_descriptor_set()
     block_schema = writer.add_schema(schema.SAMPLE_BLOCK, "protobuf", descriptor)
     preview_schema = writer.add_schema(schema.PREVIEW, "protobuf", descriptor)
@@ -229,6 +241,8 @@ def _write(stream, recording: Recording, previews: dict, metadata: dict, attachm
         # separate chunks let a reader of the samples skip the previews and vice versa
         writer.write_tables(tables)
         writer.write_tables(overview)
+        if source_facts is not None:
+            metadata.update(source_facts())
         writer.add_metadata("recording", _string_record(metadata))
         writer.add_metadata("conditions", _string_record(recording.conditions))
         created = int(dt.datetime.now(dt.timezone.utc).timestamp() * 1e9)

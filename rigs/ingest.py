@@ -75,19 +75,26 @@ def run_ingest(paths: list[str | Path], rig: str, map_path: str | Path, out_dir:
         iterator = tqdm(files, desc="ingest", unit="file", file=sys.stderr)
     for source in iterator:
         target = out / f"{source.stem}.mcap"
+        raw = None
         try:
             if target in claimed:
                 raise RecordingError(source, f"its output {target.name} is already taken by "
                                              f"{claimed[target]}; rename one of them")
             claimed[target] = source
-            raw = read_raw(source)
+            # the source's sha256 goes on in a thread while the archive is written; the
+            # archive's metadata record, written last, takes it from source_facts
+            raw = read_raw(source, wait_for_hash=False)
             recording = build_recording(raw, cmap)
             write_recording(recording, target, source=source, channel_map_text=cmap.text,
-                            attach_raw=source if attach_raw else None)
+                            attach_raw=source if attach_raw else None,
+                            source_facts=raw.source_facts)
         except RecordingError as exc:
             message = str(exc) if str(source) in str(exc) else f"{source}: {exc}"
             summary["failed"].append({"source": str(source), "error": message})
             continue
+        finally:
+            if raw is not None:
+                raw.close()
         summary["ingested"].append({
             "source": str(source), "output": str(target), "signals": list(recording.signals),
             "samples": int(sum(s.values.size for s in recording.signals.values())),

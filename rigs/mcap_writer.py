@@ -39,6 +39,22 @@ _MESSAGE_HEADER = [("_op", "u1"), ("_len", "<u8"), ("_channel", "<u2"), ("_seq",
                    ("_log", "<u8"), ("_pub", "<u8")]
 
 
+def _sync_file_range():
+    """Linux's sync_file_range(2) (start writing a range of a file to disk, not waiting),
+    or None where libc has none."""
+    try:
+        import ctypes
+        func = ctypes.CDLL(None, use_errno=True).sync_file_range
+    except (OSError, AttributeError, ImportError):
+        return None
+    func.argtypes = [ctypes.c_int, ctypes.c_longlong, ctypes.c_longlong, ctypes.c_uint]
+    return func
+
+
+_START_WRITEBACK = _sync_file_range()
+_SYNC_FILE_RANGE_WRITE = 2
+
+
 def message_table(payload: list[tuple], n: int) -> np.ndarray:
     """An empty table of n Message records whose payload has the (packed) fields `payload`.
 
@@ -85,8 +101,18 @@ def _parts(table) -> tuple[np.ndarray, np.ndarray | None]:
 class BlockWriter:
     """Write an MCAP file to `stream`: add schemas and channels, then messages, then finish."""
 
-    def __init__(self, stream: BinaryIO, *, chunk_size: int, zstd_level: int, library: str):
+    def __init__(self, stream: BinaryIO, *, chunk_size: int, zstd_level: int, library: str,
+                 write_behind: int = 0):
+        """write_behind: if > 0 and `stream` is a file, every that many bytes the part
+        written so far starts going to disk (Linux), so that a final fsync finds little
+        left to write; the caller still fsyncs."""
         self._stream = stream
+        self._write_behind = write_behind if _START_WRITEBACK is not None else 0
+        self._synced = 0
+        try:
+            self._fd = stream.fileno() if self._write_behind else -1
+        except (AttributeError, OSError, ValueError):
+            self._fd, self._write_behind = -1, 0
         self._chunk_size = chunk_size
         self._compressor = zstandard.ZstdCompressor(level=zstd_level)
         self._pos = 0
@@ -109,6 +135,10 @@ class BlockWriter:
         self._stream.write(data)
         self._crc = crc32(data, self._crc)
         self._pos += len(data)
+        if self._write_behind and self._pos - self._synced >= self._write_behind:
+            self._stream.flush()
+            _START_WRITEBACK(self._fd, self._synced, self._pos - self._synced, _SYNC_FILE_RANGE_WRITE)
+            self._synced = self._pos
 
     def _record(self, record) -> tuple[int, int]:
         self._drain()

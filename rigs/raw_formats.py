@@ -62,6 +62,22 @@ class RawFile:
     sha256: str = ""
     time_channel: str | None = None                 # from a sidecar's time_column
     increment: float | None = None                  # file-wide sample interval (sidecar)
+    hashing: Any = field(default=None, repr=False, compare=False)   # a _Hasher still running
+
+    def close(self) -> None:
+        """Wait for the hash thread, if one is still running (errors surface in source_facts)."""
+        if self.hashing is not None:
+            self.hashing.join()
+
+    def source_facts(self) -> dict[str, Any]:
+        """{"source_size", "source_sha256"}, once the hash of the file is done (see read_raw)."""
+        if self.hashing is not None:
+            hasher, self.hashing = self.hashing, None
+            hasher.join()
+            if hasher.error is not None:
+                raise RecordingError(self.path, f"cannot read: {hasher.error.strerror or hasher.error}")
+            self.size, self.sha256 = hasher.size, hasher.sha256
+        return {"source_size": self.size, "source_sha256": self.sha256}
 
     def find(self, name: str, group: str | None) -> list[RawChannel]:
         """The channels called `name` (in `group`; groups exist only in TDMS files)."""
@@ -74,15 +90,24 @@ def sidecar_path(path: Path) -> Path:
     return path.with_name(path.name + ".toml")
 
 
-def read_raw(path: str | Path) -> RawFile:
-    """Read one raw file of any supported format (chosen by its suffix)."""
+def read_raw(path: str | Path, *, wait_for_hash: bool = True) -> RawFile:
+    """Read one raw file of any supported format (chosen by its suffix).
+
+    The sha256 of a TDMS file is taken in a thread beside the parse. With
+    wait_for_hash=False that thread may still run when the file is returned: `size` and
+    `sha256` are then filled in by `RawFile.source_facts()`, so the hash can go on beside
+    whatever comes next (the ingest writes the archive meanwhile).
+    """
     path = Path(path)
     kind = FORMATS.get(path.suffix.lower())
     if kind is None:
         raise RecordingError(path, f"unknown raw format '{path.suffix}'; washlab reads "
                                    f"{', '.join(FORMATS)}")
     if kind == "tdms":
-        return _read_tdms(path)
+        raw = _read_tdms(path)
+        if wait_for_hash:
+            raw.source_facts()
+        return raw
     try:
         data = path.read_bytes()
     except OSError as exc:
@@ -100,18 +125,19 @@ class _Hasher(threading.Thread):
     """
     BLOCK = 1 << 20
 
-    def __init__(self, handle) -> None:
+    def __init__(self, path: Path) -> None:
         super().__init__(daemon=True)
-        self._handle = handle
+        self._path = path
         self.sha256, self.size, self.error = "", 0, None
 
     def run(self) -> None:
         try:
             digest, buffer = hashlib.sha256(), bytearray(self.BLOCK)
             view = memoryview(buffer)
-            while n := self._handle.readinto(buffer):
-                digest.update(view[:n])
-                self.size += n
+            with open(self._path, "rb") as handle:
+                while n := handle.readinto(buffer):
+                    digest.update(view[:n])
+                    self.size += n
             self.sha256 = digest.hexdigest()
         except OSError as exc:
             self.error = exc
@@ -178,15 +204,14 @@ def _read_tdms(path: Path) -> RawFile:
         handle = open(path, "rb")
     except OSError as exc:
         raise RecordingError(path, f"cannot read: {exc.strerror or exc}") from None
-    with handle, open(path, "rb") as hashed:
-        hasher = _Hasher(hashed)
-        hasher.start()
-        try:
+    hasher = _Hasher(path)
+    hasher.start()
+    try:
+        with handle:
             tdms, groups = _parse_tdms(path, handle)
-        finally:
-            hasher.join()
-    if hasher.error is not None:
-        raise RecordingError(path, f"cannot read: {hasher.error.strerror or hasher.error}")
+    except BaseException:
+        hasher.join()
+        raise
     channels = []
     for group, members in groups:
         for chan, values in members:
@@ -202,7 +227,7 @@ def _read_tdms(path: Path) -> RawFile:
                 properties={k: _plain(v) for k, v in props.items()}))
     return RawFile(path, "tdms", channels, {k: _plain(v) for k, v in tdms.properties.items()},
                    {g.name: {k: _plain(v) for k, v in g.properties.items()} for g, _ in groups},
-                   size=hasher.size, sha256=hasher.sha256)
+                   hashing=hasher)
 
 
 class _Filling:

@@ -425,3 +425,31 @@ def test_huge_finite_samples_are_archived_and_inf_minus_inf_refused(tmp_path):
     with pytest.raises(RecordingError, match=r"channel 'force': 2 non-finite.*index 300"):
         write_recording(rec, tmp_path / "inf.mcap")
     assert not (tmp_path / "inf.mcap").exists()
+
+
+def test_write_behind_starts_writeback_and_changes_no_byte(tmp_path, monkeypatch):
+    from washlab.rigs import mcap_writer
+    from washlab.rigs.mcap_writer import BlockWriter, message_table
+
+    calls = []
+    monkeypatch.setattr(mcap_writer, "_START_WRITEBACK", lambda fd, offset, n, flags: calls.append(
+        (offset, n)))
+    files = []
+    for behind in (0, 5000):
+        with open(tmp_path / f"w{behind}.mcap", "wb") as stream:
+            writer = BlockWriter(stream, chunk_size=4000, zstd_level=1, library="t",
+                                 write_behind=behind)
+            sid = writer.add_schema("s", "protobuf", b"")
+            writer.add_channel("/x", "protobuf", sid, {})
+            table = message_table([("v", "<f8", (50,))], 200)
+            table["v"] = np.random.default_rng(5).normal(size=(200, 50))   # incompressible
+            table["_log"] = np.arange(200) * 1000
+            writer.write_tables([(1, table)])
+            writer.finish()
+            writer.close()
+        files.append((tmp_path / f"w{behind}.mcap").read_bytes())
+    assert files[0] == files[1]
+    # contiguous ranges from the start, each at least write_behind long, none beyond the file
+    assert len(calls) > 5 and calls[0][0] == 0
+    assert all(a + n == b for (a, n), (b, _) in zip(calls, calls[1:]))
+    assert all(n >= 5000 for _, n in calls) and calls[-1][0] + calls[-1][1] <= len(files[1])

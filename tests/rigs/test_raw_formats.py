@@ -216,6 +216,14 @@ def test_tdms_sha256_read_beside_the_parse_is_the_files(tmp_path):
     assert got.sha256 == hashlib.sha256(data).hexdigest() and got.size == len(data)
     for name, values in raw.items():
         assert np.array_equal(got.find(name, None)[0].values, values)   # all 7 segments, in order
+    later = read_raw(src, wait_for_hash=False)                         # as the ingest reads
+    assert later.source_facts() == {"source_size": len(data),
+                                    "source_sha256": hashlib.sha256(data).hexdigest()}
+    # the ingest writes the archive while the hash runs; the metadata has the final hash
+    summary = run_ingest([src], "machine", MAPS / "machine.toml", tmp_path / "out")
+    meta = read_recording(summary["ingested"][0]["output"]).metadata
+    assert meta["source_sha256"] == hashlib.sha256(data).hexdigest()
+    assert meta["source_size"] == len(data)
 
 
 def test_tdms_ignores_a_stale_index_file_beside_it(tmp_path):
