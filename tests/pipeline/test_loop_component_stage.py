@@ -71,3 +71,22 @@ def test_too_few_experiments_of_every_type_is_bad_input(tmp_path):
     r = CliRunner().invoke(cli, ["loop", str(fit), "--out", str(tmp_path / "out2")])
     assert r.exit_code == 2 and "bushing.fit.json" in r.output
     assert not (tmp_path / "out2" / "loop").exists() or not any((tmp_path / "out2" / "loop").iterdir())
+
+
+def test_run_chain_records_the_bushing_loop_as_not_run(tmp_path):
+    """`washlab run`'s loop stage on the shipped layout (2 experiments per bushing type):
+    the loop is recorded as not run, with the reason, instead of failing the run."""
+    from washlab.pipeline.chain import _loop_stage
+
+    out = tmp_path / "build"
+    _write(out / "cycles" / "bushing", [("lower", "x", 3.0, 1600.0), ("lower", "y", 5.0, 160.0),
+                                        ("upper", "x", 5.0, 115.0), ("upper", "y", 5.0, 137.0)])
+    r = CliRunner().invoke(cli, ["fit", str(out / "cycles" / "bushing"), "--component",
+                                 "bushing", "--models", "bushing", "--out", str(out / "fits"),
+                                 "--no-loo", "--no-figures"])
+    assert r.exit_code == 0, r.output
+    stage = _loop_stage("bushing", out, progress=False)
+    assert stage.run() == {"status": "not run"}
+    doc = json.loads((out / "loop" / "component_bushing.json").read_text())
+    assert doc["status"] == "not run" and "at least 3 cycles" in doc["message"]
+    assert stage.outputs() == [out / "loop" / "component_bushing.json"]
