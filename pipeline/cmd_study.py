@@ -43,7 +43,8 @@ def _text(s: dict) -> str:
              f"{s['reused']} reused from earlier runs, {s['wall_s']:.1f} s"]
     for p in s["parameters"]:
         n = len(p["targets"].split(", "))
-        lines.append(f"  {p['label']} ({n} value{'s' if n > 1 else ''} set together) [{p['unit'] or '-'}]: "
+        together = f" ({n} values set together)" if n > 1 else ""
+        lines.append(f"  {p['label']}{together} [{p['unit'] or '-'}]: "
                      f"base {p['base']:.4g}, {len(p['values'])} values from {min(p['values']):.4g} "
                      f"to {max(p['values']):.4g}")
     for e in s["effects"]:

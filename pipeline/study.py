@@ -17,6 +17,7 @@ washlab.pipeline.balancer_sweep.run_balancer_study (Section 5.2), which owns its
 from __future__ import annotations
 
 import importlib
+import importlib.util
 import io
 import json
 import math

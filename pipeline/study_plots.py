@@ -103,7 +103,9 @@ def eigen_figure(table, study, path: Path, modes) -> Path:
         ax.set_xlabel(_axis_label(p))
         ax.set_ylabel("eigenfrequency at standstill [Hz]")
         ax.grid(True, lw=0.3)
-    axes[0].legend(fontsize=6, ncol=2)
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", fontsize=7,
+               ncol=min(len(labels), 3 if study.design == "grid" else 6))
     fig.suptitle(f"{study.title}: undamped eigenfrequencies at static equilibrium (Fig. 26 style)",
                  fontsize=9)
     return _save(fig, path)

@@ -1,5 +1,6 @@
 """The study stage end to end: responses on tiny cases, interrupted and resumed runs, the
 CLI, the balancer dispatch, and the chain's study stage as the report shows it."""
+import importlib.util
 import json
 import os
 import signal
@@ -181,7 +182,12 @@ def test_cli_study_then_rerun_reuses_everything(tmp_path):
     s = json.loads(first.stdout)
     assert (s["points"], s["computed"]) == (2, 2)
     assert Path(s["table"]).exists() and Path(s["summary_file"]).exists()
-    assert s["parquet"] is None or Path(s["parquet"]).exists()
+    if importlib.util.find_spec("pyarrow") is None:
+        assert s["parquet"] is None
+    else:
+        parquet, csv = pd.read_parquet(s["parquet"]), pd.read_csv(s["table"])
+        assert list(parquet.columns) == list(csv.columns)
+        assert parquet["f1_hz"].to_numpy() == pytest.approx(csv["f1_hz"].to_numpy(), rel=1e-12)
     second = runner.invoke(main, ["study", str(spec), "--out", str(tmp_path / "o"), "--workers", "0"])
     assert second.exit_code == 0, second.output
     assert "0 computed, 2 reused" in second.stdout
