@@ -104,7 +104,6 @@ class Study:
     base: dict[str, Any]                # {"machine": path} or {"db": path, "variant": name}
     parameters: list[Parameter] = field(default_factory=list)
     responses: Responses | None = None
-    doc: dict[str, Any] = field(default_factory=dict)   # the file as read
 
 
 def read_toml(path: Path) -> dict[str, Any]:
@@ -168,8 +167,7 @@ def load_study(path: str | Path, *, base_override: dict[str, Any] | None = None)
             if t in taken:
                 fail("parameters", f"'{t}' is set by both '{taken[t]}' and '{p.label}'")
             taken[t] = p.label
-    study = Study(path, kind, name, str(head.get("title", name)), design, base, params,
-                  responses, doc)
+    study = Study(path, kind, name, str(head.get("title", name)), design, base, params, responses)
     n = len(expand(study))
     if n > MAX_POINTS:
         fail("parameters", f"the {design} design has {n} points, more than {MAX_POINTS}")
