@@ -9,13 +9,17 @@ its cycles, and
    with the base parameters held, its linear parameters solved by bounded least squares
    and its grid searched; the best grid point is the effect's first estimate;
 2. fits the `max_joint` best-scoring candidates jointly with the base model's parameters
-   (`AugmentedProblem`, the fitter's `polish` and Eq. 19 re-weighting);
+   (`AugmentedProblem`, the fitter's `polish` and Eq. 19 re-weighting), from the base fit
+   plus the first estimate and, for a model with a start grid, from the base model's own
+   grid start too (the base fit may sit in a minimum the missing effect shaped);
 3. predicts every experiment from a fit to the others (leave-one-experiment-out, polished
    from the full fit as the fit stage does), for the base model and for each augmented one;
 4. ranks them by the relative reduction of the held-out E_M less a penalty per added
    parameter, and accepts the best only when that score is positive, the held-out error
-   falls in most experiments (it generalises) and no effect parameter is collinear with
-   another (identifiable). Otherwise the residual stays unexplained and its signature
+   falls in most experiments (it generalises), its shape parameters (those it is not
+   affine in) stay within `max_shape_spread` when one experiment is left out (one
+   mechanism, not a shape adapted to each experiment) and no effect parameter is
+   collinear with the model's own linear terms (identifiable). Otherwise the residual stays unexplained and its signature
    (`loop_residual.signature`) is what the loop shows.
 5. Forward selection: after an acceptance the same round runs again on the augmented
    model (the accepted effects composed with `loop_effects.compose`), against its

@@ -3,7 +3,10 @@ signature, the candidate effects ranked on held-out experiments, the accepted on
 
 `run_loop_component(fit_path, out_dir, cycle_paths=None, model=None)` reads
 `fits/<component>.fit.json` (contracts.md), the model's cycles (by default the fit's own
-inputs) and runs `washlab.components.loop_search.run_loop`. It writes, atomically,
+inputs) and runs `washlab.components.loop_search.run_loop`. Without `model` it starts from
+the best entry by E_M among those with at least 3 experiments (a bushing entry
+`bushing_<type>` covers that type's cycles); with fewer it raises `TooFewExperiments`
+(bad input, exit 2; `washlab run` records the loop as not run). It writes, atomically,
 
 - `<out>/loop/component_<component>.json`: the summary (what the report's loop section
   shows): base errors (Eq. 18-20, training and held out), the signature, every candidate

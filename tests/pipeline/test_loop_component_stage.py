@@ -70,7 +70,8 @@ def test_too_few_experiments_of_every_type_is_bad_input(tmp_path):
         run_loop_component(fit, tmp_path / "out", progress=False, plots=False)
     r = CliRunner().invoke(cli, ["loop", str(fit), "--out", str(tmp_path / "out2")])
     assert r.exit_code == 2 and "bushing.fit.json" in r.output
-    assert not (tmp_path / "out2" / "loop").exists() or not any((tmp_path / "out2" / "loop").iterdir())
+    left = tmp_path / "out2" / "loop"
+    assert not left.exists() or not any(left.iterdir())
 
 
 def test_run_chain_records_the_bushing_loop_as_not_run(tmp_path):
