@@ -14,6 +14,9 @@ Layout (docs/raw-data.md has the full contract):
 - attachments: the channel map, the rig configuration, optionally the raw file itself;
 - zstd-compressed chunks, every CRC written (chunks, data section, summary, attachments).
 
+Writing is atomic and durable: a temporary file in the target folder, fsync'ed (its
+writeback started while it is being written), then renamed over the target.
+
 Reading always checks every CRC: the mcap reader's own chunk check (validate_crcs=True)
 plus the data-section and summary CRCs, which the Python reader leaves unchecked, so a
 single corrupted byte anywhere is an error instead of silently missing data.
@@ -26,12 +29,12 @@ import io
 import json
 import os
 import struct
-import zlib
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
+from isal.isal_zlib import crc32
 from mcap.reader import make_reader
 
 from . import archive_schema as schema
@@ -372,13 +375,13 @@ def _read_verified(path: Path) -> bytes:
     _, summary_start, _, summary_crc = struct.unpack_from("<QQQI", data, footer + 1)
     if not 8 + _DATA_END_SIZE <= summary_start <= footer:
         raise RecordingError(path, "damaged archive: no summary section")
-    if summary_crc and zlib.crc32(data[summary_start:len(data) - 8 - 4]) != summary_crc:
+    if summary_crc and crc32(memoryview(data)[summary_start:len(data) - 8 - 4]) != summary_crc:
         raise RecordingError(path, "damaged archive: summary CRC mismatch")
     data_end = summary_start - _DATA_END_SIZE
     if data[data_end] != _OP_DATA_END:
         raise RecordingError(path, "damaged archive: no data-end record")
     (data_crc,) = struct.unpack_from("<I", data, data_end + 9)
-    if data_crc and zlib.crc32(data[:data_end]) != data_crc:
+    if data_crc and crc32(memoryview(data)[:data_end]) != data_crc:
         raise RecordingError(path, "damaged archive: data section CRC mismatch")
     return data
 

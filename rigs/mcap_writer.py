@@ -127,6 +127,7 @@ class BlockWriter:
         self._end = 0
         self._pool = ThreadPoolExecutor(max_workers=1)
         self._pending: list = []
+        self._spare: list[np.ndarray] = []     # chunk buffers free for reuse
         self._emit(MAGIC)
         self._record(Header(profile="", library=library))
 
@@ -202,7 +203,7 @@ class BlockWriter:
 
     def _chunk(self, runs: list[tuple[int, np.ndarray | MessageRows, int, int]]) -> None:
         # the chunk's records, assembled in one buffer: per run, the rows' heads and tails
-        data = np.empty(sum((b - a) * _itemsize(t) for _, t, a, b in runs), dtype=np.uint8)
+        data = self._buffer(sum((b - a) * _itemsize(t) for _, t, a, b in runs))
         index: dict[int, list[np.ndarray]] = {}
         offset = 0
         start, end = None, 0
@@ -231,11 +232,21 @@ class BlockWriter:
         # (zstd releases the GIL), in submission order, while this thread takes the
         # chunk's own CRC and assembles the next chunk
         future = self._pool.submit(self._compressor.compress, data)
+        future.add_done_callback(lambda _, base=data.base: self._spare.append(base))
         crc = crc32(data)
         self._pending.append(self._pool.submit(self._emit_chunk, future, data.size, crc, records,
                                                start, end))
         if len(self._pending) > 3:
             self._pending.pop(0).result()
+
+    def _buffer(self, size: int) -> np.ndarray:
+        """A chunk buffer of `size` bytes: one a compressed chunk has given back, or a new
+        one (reusing a few buffers spares the kernel zeroing fresh pages for every chunk)."""
+        while self._spare:
+            base = self._spare.pop()
+            if base.size >= size:
+                return base[:size]
+        return np.empty(max(size, self._chunk_size + (64 << 10)), dtype=np.uint8)[:size]
 
     def _emit_chunk(self, compressing, size: int, crc: int, records: list[tuple[int, bytes]],
                     start: int, end: int) -> None:
