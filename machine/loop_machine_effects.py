@@ -48,10 +48,27 @@ class MachineCandidate:
     apply: Callable
     internal: Callable = None            # params -> internal coordinates (space mapping)
     external: Callable = None            # internal -> params
+    # (ctx, params, simulated signals, mask) -> internal coordinates of the next estimate,
+    # from the surrogate linearised about that simulation (None: read back through `fit`)
+    local_update: Callable = None
+    predict: Callable = None             # (ctx, params, target) -> signals, through the surrogate
 
     @property
     def n_params(self) -> int:
         return len(self.params)
+
+    def to_internal(self, ctx, params) -> np.ndarray:
+        if self.internal is not None:
+            return self.internal(ctx, params)
+        return np.array([params[p.name] for p in self.params], float)
+
+    def to_external(self, ctx, x) -> dict:
+        if self.external is not None:
+            return self.external(ctx, x)
+        return {p.name: float(v) for p, v in zip(self.params, x)}
+
+    def surrogate(self, ctx, params, target) -> dict:
+        return (self.predict or self.apply)(ctx, params, target)
 
     def table(self) -> list[dict]:
         return [{"name": p.name, "unit": p.unit, "lower": p.lower, "upper": p.upper, "doc": p.doc}
@@ -197,6 +214,15 @@ def _ub_apply(ctx, params, target):
                                          unbalance_position=pos)
 
 
+def _ub_local(ctx, params, sig, mask):
+    """Newton-like step: the order-1 factor the measurement asks of this simulation,
+    applied to its unbalance (q_next = q q_local)."""
+    local, _ = _ub_fit(ctx, {}, mask, base=sig)
+    m_u = ctx.scenario.unbalance_mass
+    q = _q(params, m_u) * _q(local, m_u)
+    return np.array([q.real, q.imag])
+
+
 def _ub_internal(ctx, params):
     q = _q(params, ctx.scenario.unbalance_mass)
     return np.array([q.real, q.imag])
@@ -278,14 +304,16 @@ CANDIDATES: dict[str, MachineCandidate] = {c.name: c for c in (
         "the force envelope residual, order 1), with little change in the tub's P_TC motion",
         "each foot carries the housing through a flexible corner (k_c, c_c in series with the "
         "foot law): the housing's bounce and rocking on its feet come down into the spin range",
-        HOUSING, lambda ctx: [{}], _housing_fit, _housing_apply, _housing_internal, _housing_external),
+        HOUSING, lambda ctx: [{}], _housing_fit, _housing_apply, _housing_internal, _housing_external,
+        predict=lambda ctx, params, target: _housing_surrogate(ctx, params)),
     MachineCandidate(
         "extra_unbalance", "machine",
         "the order-1 residual of every channel is one complex multiple of the simulated order-1 "
         "response (all channels scaled and phase-shifted alike, at every speed)",
         "a second unbalance mass in the declared unbalance's plane, at its radius (the scenario's "
         "unbalance becomes their resultant)",
-        UNBALANCE, lambda ctx: [{}], _ub_fit, _ub_apply, _ub_internal, _ub_external),
+        UNBALANCE, lambda ctx: [{}], _ub_fit, _ub_apply, _ub_internal, _ub_external, _ub_local,
+        predict=lambda ctx, params, target: _ub_surrogate(ctx, _q(params, ctx.scenario.unbalance_mass))),
     MachineCandidate(
         "sensor_gain", "sensor",
         "one channel's residual is proportional to its own simulated signal",

@@ -156,7 +156,7 @@ class CornerFoot:
         h = 1e-9
         r, s = g(zm)
         slope = (g(zm + h)[0] - r) / h                 # chord method: one slope per step
-        for _ in range(12):
+        for _ in range(60):
             dz = -r / slope
             zm += dz
             r, s = g(zm)

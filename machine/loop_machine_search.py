@@ -16,19 +16,24 @@
    (space mapping, derivative-free): simulate the surrogate's estimate, read the
    simulated change back through the surrogate, shift the estimate by the difference,
    at most `max_sims` simulations; the simulation closest to the training data is kept.
-5. Ranking: the held-out gain is the relative fall of E_M (Eq. 23-25: contours of the
-   run-down, as the validate stage measures) from the base model to the augmented one;
-   rank score = held-out gain - `penalty` x parameters. The best candidate is accepted
-   when its rank score and its screening score are both positive: it explains residual
-   it was not fitted to. Otherwise the status is "unexplained", with the signature.
+5. Ranking: the held-out gain is the share of the held-out raw residual (E_M-weighted sum
+   of squares of measured - simulated) that the augmented model (simulated, for a
+   machine candidate) removes; rank score = held-out gain - `penalty` x parameters. The
+   best candidate is accepted when its rank score and its screening score are both
+   positive (it explains residual it was not fitted to) and its held-out E_M (Eq. 23-25,
+   contours of the held-out part, as the validate stage measures) does not grow by more
+   than `E_M_growth`. E_M is reported before and after; it does not rank, being an
+   envelope measure that a delay hardly changes. Otherwise the status is "unexplained",
+   with the signature.
 6. After an acceptance the augmented model is the new base and the steps repeat, up to
    `max_effects` effects.
 
-Uncertainty of a fitted parameter: the candidate is fitted again on the held-out data
-alone (through the surrogate, shifted by the training fit's space-mapping correction);
-stderr = half the difference of the two estimates (two independent passes of the same
-speeds), which also holds what autocorrelated residuals would hide from a
-least-squares covariance.
+Uncertainty of a fitted parameter: the larger of (a) the Gauss-Newton standard error of
+the surrogate fit on the training data, its residual variance inflated by the residual's
+autocorrelation time (neighbouring samples of a spin run are far from independent), and
+(b) half the difference between the training estimate and the candidate fitted again on
+the held-out data alone (two passes of the same speeds; through the surrogate, shifted by
+the training fit's space-mapping correction).
 """
 from __future__ import annotations
 
@@ -45,10 +50,17 @@ from washlab.machine.loop_machine_effects import CANDIDATES, target_label
 @dataclass
 class LoopMachineOptions:
     penalty: float = 0.05          # per parameter, on the relative held-out gain (as the component loop)
-    max_effects: int = 2
+    # effects accepted in turn (forward selection). 1: a second round on the effect runs of
+    # tests/machine/test_loop_machine_effects.py accepted what the first effect's fit had left
+    # (after the housing corners a 0.05 kg unbalance, +13 % held out; after the extra
+    # unbalance a gain of 1.08 on one load cell, +17 %), so it is opt-in
+    max_effects: int = 1
     max_sims: int = 3              # simulations per machine candidate fit
-    machine_fits: int = 2          # machine candidates fitted by simulation per round, at most
+    machine_fits: int = 1          # machine candidates fitted by simulation per round (best screened first)
     noise_factor: float = 1.5      # residual within this factor of the sensor noise: noise floor
+    # an accepted effect may not make the held-out E_M grow by more than this share (E_M is
+    # an envelope measure: blind to a delay, which the raw residual shows)
+    E_M_growth: float = 0.05
     step: float = 1e-3             # s, solver step
     end: float | None = None       # s, cut the run (None: the whole recording)
     candidates: tuple = tuple(CANDIDATES)
@@ -127,6 +139,65 @@ def _stderr(a: dict, b: dict, params) -> dict:
             d = (d + math.pi) % (2 * math.pi) - math.pi
         out[p.name] = abs(d) / 2.0
     return out
+
+
+def _tau(x: np.ndarray) -> float:
+    """Integrated autocorrelation time (samples) of a residual: 1 + 2 sum of rho_k up to
+    the first lag where rho falls below 0.05."""
+    x = x - x.mean()
+    n = x.size
+    f = np.fft.rfft(x, 2 * n)
+    ac = np.fft.irfft(f * np.conj(f))[:n]
+    if ac[0] <= 0:
+        return 1.0
+    rho = ac / ac[0]
+    below = np.flatnonzero(rho < 0.05)
+    k = int(below[0]) if below.size else n
+    return float(1.0 + 2.0 * np.sum(rho[1:k]))
+
+
+def _gn_stderr(ctx, cand, target, est: dict, final: dict, mask) -> dict:
+    """Standard errors from the surrogate's Jacobian at the training estimate `est`
+    (Gauss-Newton, the residual variance inflated by its autocorrelation time), carried
+    to the final parameters in the candidate's internal coordinates."""
+    pair = ctx.pair
+
+    def vec(params):
+        pred = cand.surrogate(ctx, params, target)
+        out = []
+        for c in pair.channels:
+            r = (pair.meas[c] - pred[c])[mask]
+            out.append(pair.weights[c] * (r - r.mean()))
+        return np.concatenate(out)
+
+    x0 = cand.to_internal(ctx, est)
+    r0 = vec(est)
+    J = []
+    for i in range(x0.size):
+        h = 1e-3 * (1.0 + abs(x0[i]))
+        xp = x0.copy()
+        xp[i] += h
+        J.append((vec(cand.to_external(ctx, xp)) - r0) / h)
+    J = np.stack(J, axis=1)
+    n = int(np.count_nonzero(mask))
+    tau = float(np.mean([_tau(seg) for seg in np.split(r0, len(pair.channels))]))
+    s2 = float(r0 @ r0) / max(r0.size - x0.size, 1)
+    try:
+        cov = s2 * tau * np.linalg.inv(J.T @ J)
+    except np.linalg.LinAlgError:
+        return {p.name: float("inf") for p in cand.params}
+    xf = cand.to_internal(ctx, final)
+    pf = cand.to_external(ctx, xf)
+    E = []
+    for i in range(xf.size):
+        h = 1e-6 * (1.0 + abs(xf[i]))
+        xp = xf.copy()
+        xp[i] += h
+        q = cand.to_external(ctx, xp)
+        E.append([(q[p.name] - pf[p.name]) / h for p in cand.params])
+    E = np.array(E).T                        # d external / d internal
+    var = np.diag(E @ cov @ E.T)
+    return {p.name: float(np.sqrt(max(v, 0.0))) for p, v in zip(cand.params, var)}
 
 
 def run(archive, spec, scenario, options: LoopMachineOptions | None = None, *, progress=None) -> dict:
@@ -209,23 +280,28 @@ def run(archive, spec, scenario, options: LoopMachineOptions | None = None, *, p
                 b["params"], b["signals"] = b["estimate"], b["pred"]
                 hold_params, _ = cand.fit(ctx, b["target"], pair.hold)
                 b["held_out_estimate"] = hold_params
-                b["stderr"] = _stderr(b["params"], hold_params, cand.params)
+                b["stderr_split"] = _stderr(b["params"], hold_params, cand.params)
+            b["stderr_fit"] = _gn_stderr(ctx, cand, b["target"], b["estimate"], b["params"], pair.train)
+            b["stderr"] = {k: max(v, b["stderr_split"][k]) for k, v in b["stderr_fit"].items()}
             b["errors"] = _errors(pair, b["signals"])
             e_b, e_a = base_err["held_out"]["E_M"], b["errors"]["held_out"]["E_M"]
-            b["held_out_gain"] = 1.0 - e_a / e_b if e_b > 0 else 0.0
+            b["held_out_E_M_gain"] = 1.0 - e_a / e_b if e_b > 0 else 0.0
+            b["held_out_gain"] = 1.0 - _sse(pair, b["signals"], pair.hold, pair.train) / base_ho
             b["rank_score"] = b["held_out_gain"] - options.penalty * cand.n_params
             fitted.append(b)
         fitted.sort(key=lambda b: -b["rank_score"])
-        winner = fitted[0] if fitted and fitted[0]["rank_score"] > 0 else None
+        ok = [b for b in fitted if b["rank_score"] > 0 and b["held_out_E_M_gain"] > -options.E_M_growth]
+        winner = ok[0] if ok else None
         for b in fitted:
+            gains = (f"held-out residual {b['held_out_gain']:+.1%}, held-out E_M {b['held_out_E_M_gain']:+.1%}")
             if b is winner:
-                b["reason"] = (f"accepted: held-out E_M {b['held_out_gain']:+.1%} "
-                               f"(rank score {b['rank_score']:+.3f})")
+                b["reason"] = f"accepted: {gains} (rank score {b['rank_score']:+.3f})"
             elif b["rank_score"] <= 0:
-                b["reason"] = (f"rejected: held-out E_M gain {b['held_out_gain']:+.1%} does not pay for "
-                               f"{b['cand'].n_params} parameter(s)")
+                b["reason"] = f"rejected: {gains}; does not pay for {b['cand'].n_params} parameter(s)"
+            elif b["held_out_E_M_gain"] <= -options.E_M_growth:
+                b["reason"] = f"rejected: {gains}; the envelope error grows"
             else:
-                b["reason"] = f"rejected: a better candidate was accepted this round (rank score {b['rank_score']:+.3f})"
+                b["reason"] = f"rejected: {gains}; a better candidate was accepted this round"
         candidates_out += [_public(b, pair) for b in screened]
         if winner is None:
             break
@@ -235,6 +311,7 @@ def run(archive, spec, scenario, options: LoopMachineOptions | None = None, *, p
                   "params": {p.name: {"value": winner["params"][p.name], "unit": p.unit,
                                       "stderr": winner["stderr"][p.name]} for p in cand.params},
                   "augments": cand.augments, "held_out_gain": winner["held_out_gain"],
+                  "held_out_E_M_gain": winner["held_out_E_M_gain"],
                   "errors_after": winner["errors"]}
         if cand.name == "extra_unbalance":
             effect["resultant_unbalance"] = _resultant(ctx, winner["params"])
@@ -257,8 +334,8 @@ def run(archive, spec, scenario, options: LoopMachineOptions | None = None, *, p
     res1 = lr.residual(pair, base)
     sig1 = lr.signature(pair, base, res1) if accepted else None
     if status == "accepted":
-        message = "accepted: " + ", ".join(f"{e['label']} (held-out E_M {e['held_out_gain']:+.1%})"
-                                           for e in accepted)
+        message = "accepted: " + ", ".join(f"{e['label']} (held-out residual {e['held_out_gain']:+.1%}, "
+                                           f"held-out E_M {e['held_out_E_M_gain']:+.1%})" for e in accepted)
     elif status == "noise floor":
         message = (f"the residual is {noise_ratio:.2f}x the sensor noise (<= {options.noise_factor}): "
                    "nothing to explain")
@@ -282,29 +359,52 @@ def _resultant(ctx, params):
 
 
 def _fit_machine(ctx, b, options):
-    """Space mapping of a machine candidate (module docstring, step 4)."""
+    """Space mapping of a machine candidate (module docstring, step 4), with Broyden's
+    update of how the correction responds to the estimate: the first step takes the
+    correction as it is, later ones scale it by what the earlier simulations showed
+    (friction makes the machine answer an unbalance change less than linearly)."""
     cand, target, pair = b["cand"], b["target"], ctx.pair
     theta_t = cand.internal(ctx, b["estimate"])
     theta = theta_t.copy()
     history, best = [], None
+    J = -np.eye(theta.size)                  # d(correction)/d(estimate), updated by Broyden
+    prev = None
     for _ in range(options.max_sims):
         params = cand.external(ctx, theta)
+        theta = cand.internal(ctx, params)       # within the bounds
         spec_, scenario_ = cand.apply(ctx, params, target)
         sig = ctx.model.with_sensors(ctx, ctx.simulate(spec_, scenario_))
         sse = _sse(pair, sig, pair.train, pair.train)
         history.append({"params": params, "training_sse": sse})
         if best is None or sse < best[0]:
             best = (sse, params, sig, theta.copy())
-        read, _ = cand.fit(ctx, target, pair.train, meas=sig)
-        d = theta_t - cand.internal(ctx, read)
-        if float(np.max(np.abs(d))) < 0.02:
+        if cand.local_update is not None:        # the surrogate linearised about this simulation
+            d = cand.local_update(ctx, params, sig, pair.train) - theta
+        else:                                   # the simulated change read back through the surrogate
+            read, _ = cand.fit(ctx, target, pair.train, meas=sig)
+            d = theta_t - cand.internal(ctx, read)
+        if float(np.max(np.abs(d))) < 0.01:
             break
-        theta = theta + d
+        if prev is not None:
+            dt, dd = theta - prev[0], d - prev[1]
+            if float(dt @ dt) > 0:
+                J = J + np.outer(dd - J @ dt, dt) / float(dt @ dt)
+        prev = (theta.copy(), d.copy())
+        try:
+            step = -np.linalg.solve(J, d)
+        except np.linalg.LinAlgError:
+            step = d
+        if not np.all(np.isfinite(step)) or float(np.max(np.abs(step))) > 10 * float(np.max(np.abs(d))) + 1.0:
+            step = d                               # a degenerate update: fall back to the plain step
+        theta = theta + step
     _, params, sig, theta_best = best
-    hold_raw, _ = cand.fit(ctx, target, pair.hold)
-    hold = cand.external(ctx, cand.internal(ctx, hold_raw) + (theta_best - theta_t))
+    if cand.local_update is not None:
+        hold = cand.external(ctx, cand.local_update(ctx, params, sig, pair.hold))
+    else:
+        hold_raw, _ = cand.fit(ctx, target, pair.hold)
+        hold = cand.external(ctx, cand.internal(ctx, hold_raw) + (theta_best - theta_t))
     b.update(params=params, signals=sig, fit_history=history, held_out_estimate=hold,
-             stderr=_stderr(params, hold, cand.params))
+             stderr_split=_stderr(params, hold, cand.params))
 
 
 def _public(b: dict, pair) -> dict:
@@ -315,7 +415,8 @@ def _public(b: dict, pair) -> dict:
            "first_estimate": b["estimate"], "screening_gain": b["screening_gain"],
            "explained_training": b["explained_training"], "screening_score": b["screening_score"],
            "reason": b.get("reason", "")}
-    for k in ("params", "stderr", "held_out_estimate", "held_out_gain", "rank_score", "errors", "fit_history"):
+    for k in ("params", "stderr", "stderr_fit", "stderr_split", "held_out_estimate", "held_out_gain",
+              "held_out_E_M_gain", "rank_score", "errors", "fit_history"):
         if k in b:
             out[k] = b[k]
     return out

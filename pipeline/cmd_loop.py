@@ -10,7 +10,7 @@ from washlab.pipeline.cli import emit, json_option, stage
 
 
 @click.command("loop")
-@click.argument("fit_file", type=click.Path(dir_okay=False, path_type=Path))
+@click.argument("fit_file", required=False, type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--cycles", "cycles", multiple=True, type=click.Path(path_type=Path),
               help="Cycle files or folders (default: the fit's own inputs).")
 @click.option("--model", default=None,
@@ -19,12 +19,48 @@ from washlab.pipeline.cli import emit, json_option, stage
               type=click.Path(file_okay=False, path_type=Path),
               help="Output folder; the loop writes OUT/loop/component_<component>.json.")
 @click.option("--no-figures", is_flag=True, help="Do not draw the residual figures.")
+@click.option("--recording", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Machine level: a machine-rig recording (archive .mcap or raw file) instead of FIT_FILE.")
+@click.option("--variant", default=None, help="Machine level: database variant to start from (with --db).")
+@click.option("--db", "db_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Machine level: parameter database holding --variant.")
+@click.option("--machine-file", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Machine level: a machine TOML (e.g. data/machines/paper.toml) instead of a variant.")
+@click.option("--scenario-file", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Machine level: the scenario (default: the one the recording names).")
+@click.option("--step", type=float, default=1e-3, show_default=True, help="Machine level: solver step, s.")
+@click.option("--end", type=float, default=None, help="Machine level: compare the first END seconds only.")
+@click.option("--max-effects", type=int, default=1, show_default=True,
+              help="Machine level: effects accepted in turn (forward selection).")
+@click.option("--max-sims", type=int, default=3, show_default=True,
+              help="Machine level: simulations per machine-candidate fit.")
 @json_option
 @stage
-def loop(fit_file: Path, cycles: tuple[Path, ...], model: str | None, out_dir: Path,
-         no_figures: bool, as_json: bool) -> None:
+def loop(fit_file: Path | None, cycles: tuple[Path, ...], model: str | None, out_dir: Path,
+         no_figures: bool, recording: Path | None, variant: str | None, db_path: Path | None,
+         machine_file: Path | None, scenario_file: Path | None, step: float, end: float | None,
+         max_effects: int, max_sims: int, as_json: bool) -> None:
     """Analyse the residual of FIT_FILE (fits/<component>.fit.json), rank the candidate
-    effects on held-out experiments, accept one only where it generalises."""
+    effects on held-out experiments, accept one only where it generalises.
+
+    With --recording (and --variant/--db or --machine-file) the machine level: the
+    residual of a validation run (envelopes against spin speed, orders of the raw
+    residual), machine and sensor candidates, held out on the run-down."""
+    from washlab.pipeline.errors import PipelineInputError
+
+    if recording is not None:
+        if fit_file is not None:
+            raise PipelineInputError("give FIT_FILE (component level) or --recording (machine level), not both")
+        from washlab.pipeline.loop_machine_stage import run_loop_machine
+
+        summary = run_loop_machine(recording=recording, out_dir=out_dir, variant=variant, db_path=db_path,
+                                   machine_file=machine_file, scenario_file=scenario_file, step=step,
+                                   end=end, max_effects=max_effects, max_sims=max_sims,
+                                   plots=not no_figures, progress=not as_json)
+        emit(summary, as_json, _machine_text)
+        return
+    if fit_file is None:
+        raise PipelineInputError("give FIT_FILE (component level) or --recording (machine level)")
     from washlab.pipeline.loop_stage import run_loop_component
 
     summary = run_loop_component(fit_file, out_dir, cycle_paths=list(cycles) or None,
@@ -55,5 +91,30 @@ def _text(s: dict[str, Any]) -> str:
             err = "" if p["stderr"] is None else f" +- {p['stderr']:.3g}"
             lines.append(f"  {name}: {n} = {p['value']:.4g}{err} {p['unit']}")
     lines.append("signature: " + "; ".join(s["signature"]["features"]))
+    lines.append(f"summary: {s['summary_file']}")
+    return "\n".join(lines)
+
+
+def _mm(e: dict | None, part: str, key: str) -> str:
+    return "-" if not e else f"{e[part][key] * (1e3 if key != 'E_F' else 1.0):.3g}"
+
+
+def _machine_text(s: dict[str, Any]) -> str:
+    b, a = s["before"], s["after"]
+    lines = [f"machine-level loop on {s['variant']} against {s['recording']}: {s['status']}",
+             s["message"], f"held out: {s['holdout']}",
+             f"{'':<24}{'before':>10}{'after':>10}"]
+    for part in ("training", "held_out"):
+        for key, unit in (("E_D", "mm"), ("E_F", "N"), ("E_M", "mm")):
+            lines.append(f"{key + ' ' + part.replace('_', '-') + ' (' + unit + ')':<24}"
+                         f"{_mm(b, part, key):>10}{_mm(a, part, key):>10}")
+    lines.append("candidates (screening gain, held-out residual gain):")
+    for c in s["candidates"]:
+        gain = "-" if c.get("held_out_gain") is None else f"{100 * c['held_out_gain']:+.1f} %"
+        lines.append(f"  {c['label']:<36} {c['screening_gain']:+.3f} {gain:>9}  {c['reason']}")
+    for e in s["accepted"]:
+        for n, p in e["params"].items():
+            lines.append(f"  {e['label']}: {n} = {p['value']:.4g} +- {p['stderr']:.2g} {p['unit']}")
+    lines.append("signature: " + "; ".join(s["signature_before"]["features"]))
     lines.append(f"summary: {s['summary_file']}")
     return "\n".join(lines)

@@ -1,0 +1,46 @@
+"""Shared effect runs of the machine-level loop tests (tests/machine/test_loop_machine_effects.py,
+tests/pipeline/test_loop_machine_stage.py): each virtual machine-rig campaign
+data/campaigns/machine_effect_<name>.toml is generated and ingested once per test session,
+and the loop run on it once. The loop sees only the ingested archive; the tests read the
+truth manifest to check what the loop found."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+_RUNS: dict = {}
+_LOOPS: dict = {}
+
+
+def effect_run(name: str, folder: Path) -> dict:
+    """{"archive": ingested .mcap, "raw": raw .tdms, "truth": manifest dict} of one campaign."""
+    if name not in _RUNS:
+        from washlab.rigs.ingest import run_ingest
+        from washlab.rigs.virtual.machine_rig import generate
+
+        out = Path(folder) / name
+        s = generate(f"machine_effect_{name}", out, truth_path=out / "truth.json")
+        r = run_ingest([Path(s["file"])], "machine", ROOT / "data" / "maps" / "machine.toml", out / "rec")
+        assert not r["failed"], r["failed"]
+        _RUNS[name] = {"archive": Path(r["ingested"][0]["output"]), "raw": Path(s["file"]),
+                       "truth": json.loads((out / "truth.json").read_text())}
+    return _RUNS[name]
+
+
+def paper_spec():
+    from washlab.machine.geometry import load_machine_toml
+    return load_machine_toml(ROOT / "data" / "machines" / "paper.toml")
+
+
+def loop_result(name: str, folder: Path) -> dict:
+    """The machine-level loop (default options) on campaign `name`, with the paper machine."""
+    if name not in _LOOPS:
+        from washlab.machine.loop_machine_search import run
+        from washlab.machine.validation import scenario_of
+        from washlab.rigs.archive import read_recording
+
+        arch = effect_run(name, folder)["archive"]
+        scenario = scenario_of(read_recording(arch, signals=["force_LF"]), arch)
+        _LOOPS[name] = run(arch, paper_spec(), scenario)
+    return _LOOPS[name]

@@ -1,0 +1,112 @@
+"""The machine-level loop on virtual machine-rig runs with one undeclared effect.
+
+The virtual rig (rigs/virtual/machine_rig.py with data/campaigns/machine_effect_<name>.toml)
+runs the paper machine's own component models, so the loop's model lacks only what the
+campaign switches on; the loop gets only the ingested recording, never the truth manifest
+(loop_machine_runs.py). Held out: the run-down of the short effect_ramp scenario.
+
+Tolerances (stated here, seen on the first runs in the comments):
+- sensor gain within 0.005 (1.0798 for 1.08), delay within 0.2 ms (4.002 ms for 4 ms),
+  crosstalk within 0.01 (0.1499 for 0.15);
+- extra unbalance: the resultant unbalance (what the run determines) within 10 % in mass
+  and 12 degrees in angle;
+- housing corners: k_c within 20 % (46.0 kN/m for 45); the corner damping c_c is weakly
+  determined by the run (457 N s/m for 150): only within a factor 4.
+"""
+import math
+
+import numpy as np
+import pytest
+
+from loop_machine_runs import effect_run, loop_result
+
+
+@pytest.fixture(scope="session")
+def lab(tmp_path_factory):
+    return tmp_path_factory.mktemp("machine_effects")
+
+
+def _truth(name, lab):
+    return effect_run(name, lab)["truth"]["effects"]
+
+
+def _only(result, effect):
+    assert result["status"] == "accepted", result["message"]
+    assert [e["effect"] for e in result["accepted"]] == [effect], result["message"]
+    return result["accepted"][0]
+
+
+def _falls(result, factor):
+    b, a = result["before"]["held_out"]["E_M"], result["after"]["held_out"]["E_M"]
+    assert a < factor * b, (a, b)
+
+
+def test_clean_run_accepts_nothing(lab):
+    r = loop_result("clean", lab)
+    assert r["accepted"] == [] and r["after"] is None
+    assert r["status"] == "noise floor", r["message"]
+    assert r["noise_ratio"] < 1.5
+
+
+def test_sensor_gain_named_and_recovered(lab):
+    r = loop_result("gain", lab)
+    e = _only(r, "sensor_gain")
+    truth = _truth("gain", lab)["sensor_gain"]
+    assert e["target"] == {"channel": truth["channel"]}
+    assert e["params"]["gain"]["value"] == pytest.approx(truth["gain"], abs=0.005)
+    _falls(r, 0.5)
+
+
+def test_sensor_delay_named_and_recovered(lab):
+    r = loop_result("delay", lab)
+    e = _only(r, "sensor_delay")
+    truth = _truth("delay", lab)["sensor_delay"]
+    assert e["target"] == {"channel": truth["channel"]}
+    assert e["params"]["delay"]["value"] == pytest.approx(truth["delay_s"], abs=2e-4)
+    # the envelopes hardly see a delay; the held-out raw residual does
+    assert e["held_out_gain"] > 0.8
+    assert r["after"]["held_out"]["E_M"] <= 1.05 * r["before"]["held_out"]["E_M"]
+
+
+def test_sensor_crosstalk_named_and_recovered(lab):
+    r = loop_result("crosstalk", lab)
+    e = _only(r, "sensor_crosstalk")
+    truth = _truth("crosstalk", lab)["sensor_crosstalk"]
+    assert e["target"] == {"channel": truth["channel"], "source": truth["source"]}
+    assert e["params"]["coefficient"]["value"] == pytest.approx(truth["coefficient"], abs=0.01)
+    _falls(r, 0.7)
+
+
+def test_outside_the_registry_is_unexplained_with_its_signature(lab):
+    """The hall sensor's pickup of the motor field (order 11) is no candidate of the registry."""
+    r = loop_result("pickup", lab)
+    assert r["status"] == "unexplained" and r["accepted"] == []
+    sig = r["signature_before"]
+    assert sig["orders"]["order_11"] > 0.5
+    assert sig["group_share"]["displacement"] > 0.8
+    assert "11" in r["message"] and "unexplained" in r["message"]
+
+
+@pytest.mark.slow
+def test_extra_unbalance_named_and_recovered(lab):
+    r = loop_result("unbalance", lab)
+    e = _only(r, "extra_unbalance")
+    truth = _truth("unbalance", lab)["extra_unbalance"]
+    declared = 0.3
+    t = declared + truth["mass"] * np.exp(1j * math.radians(truth["angle_deg"]))
+    got = e["resultant_unbalance"]
+    assert got["mass_kg"] == pytest.approx(abs(t), rel=0.10)
+    assert math.degrees(abs(got["angle_rad"] - np.angle(t))) < 12.0
+    _falls(r, 0.6)
+
+
+@pytest.mark.slow
+def test_housing_mode_named_and_recovered(lab):
+    r = loop_result("housing", lab)
+    e = _only(r, "housing_mode")
+    truth = _truth("housing", lab)["housing_corner"]
+    assert e["params"]["k_c"]["value"] == pytest.approx(truth["k_c"], rel=0.20)
+    assert truth["c_c"] / 4 < e["params"]["c_c"]["value"] < 4 * truth["c_c"]
+    _falls(r, 0.5)
+    # the softened housing's modes lie in the spin range the run covered (0-900 rpm)
+    assert min(e["housing_frequencies_hz"]["fitted"]) < 15.0
