@@ -29,6 +29,7 @@ import io
 import json
 import os
 import struct
+from concurrent.futures import Future, ThreadPoolExecutor
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any, Callable
@@ -98,23 +99,38 @@ def write_recording(recording: Recording, path: str | Path, *, source: str | Pat
     """
     path = Path(path)
     _check_recording(recording, path)
-    previews = {name: preview_windows(sig) for name, sig in recording.signals.items()}
-    for name, sig in recording.signals.items():
-        _check_finite(name, sig, previews[name], path)
+    ppr = _pulses_per_rev(recording, path) if TACHO_SIGNAL in recording.signals else None
     metadata = _recording_metadata(recording, source if source_facts is None else None)
     attachments = _attachments(recording, channel_map_text, rig_config, attach_raw)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with open(tmp, "wb") as stream:
-            _write(stream, recording, previews, metadata, attachments, path, source_facts)
-            # on disk before the rename: a crash after it must not leave a renamed but
-            # half-written archive (the rename can reach the disk before the data)
-            stream.flush()
-            os.fsync(stream.fileno())
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    # previews (which also prove the samples finite) and the drum speed are computed in a
+    # thread (numpy releases the GIL) while the sample chunks are written; a recording
+    # they refuse is refused before the rename, so it leaves nothing behind
+    with ThreadPoolExecutor(max_workers=1) as helper:
+        overview = helper.submit(_overview, recording, ppr, path)
+        try:
+            with open(tmp, "wb") as stream:
+                _write(stream, recording, overview, ppr, metadata, attachments, path, source_facts)
+                # on disk before the rename: a crash after it must not leave a renamed but
+                # half-written archive (the rename can reach the disk before the data)
+                stream.flush()
+                os.fsync(stream.fileno())
+            os.replace(tmp, path)
+        finally:
+            tmp.unlink(missing_ok=True)
     return path
+
+
+def _overview(recording: Recording, ppr: int | None, path: Path) -> tuple[dict, tuple | None]:
+    """The previews of every signal (refusing non-finite samples) and the drum speed."""
+    previews = {name: preview_windows(sig) for name, sig in recording.signals.items()}
+    for name, sig in recording.signals.items():
+        _check_finite(name, sig, previews[name], path)
+    speed = None
+    if ppr is not None:
+        tacho = recording.signals[TACHO_SIGNAL]
+        speed = revolution_speed(tacho.values, tacho.rate, pulses_per_rev=ppr, t0=tacho.t0)
+    return previews, speed
 
 
 def _check_recording(recording: Recording, path: Path) -> None:
@@ -216,8 +232,8 @@ def _json_default(obj: Any) -> Any:
     return str(obj)
 
 
-def _write(stream, recording: Recording, previews: dict, metadata: dict, attachments: list,
-           path: Path, source_facts: Callable[[], dict[str, Any]] | None) -> None:
+def _write(stream, recording: Recording, overview: Future, ppr: int | None, metadata: dict,
+           attachments: list, path: Path, source_facts: Callable[[], dict[str, Any]] | None) -> None:
     writer = BlockWriter(stream, chunk_size=CHUNK_SIZE, zstd_level=ZSTD_LEVEL,
                          library=f"washlab {metadata['washlab_version']}", write_behind=WRITE_BEHIND)
     descriptor = schema.file_descriptor_set()
@@ -226,8 +242,8 @@ def _write(stream, recording: Recording, previews: dict, metadata: dict, attachm
     try:
         origin = int(metadata["time_origin_ns"])
         spec = RIGS[recording.rig]
-        tables: list[tuple[int, np.ndarray]] = []      # sample blocks
-        overview: list[tuple[int, np.ndarray]] = []    # previews and speed, in chunks of their own
+        tables: list[tuple[int, MessageRows]] = []     # sample blocks
+        preview_ids: dict[str, int] = {}
         for name, sig in recording.signals.items():
             sspec = spec.signal(name)
             block_id = writer.add_channel(f"/{name}", "protobuf", block_schema, {
@@ -236,14 +252,21 @@ def _write(stream, recording: Recording, previews: dict, metadata: dict, attachm
                 "block_samples": str(BLOCK_SAMPLES), "source_channel": sig.source_channel,
                 "sensor": sig.sensor, "quantity": sspec.quantity, "convention": sspec.convention})
             tables += [(block_id, t) for t in _block_tables(sig, origin, path)]
-            preview_id = writer.add_channel(f"/preview/{name}", "protobuf", preview_schema, {
+            preview_ids[name] = writer.add_channel(f"/preview/{name}", "protobuf", preview_schema, {
                 "signal": name, "unit": sig.unit, "preview_rate": repr(PREVIEW_RATE)})
-            overview.append((preview_id, _preview_table(previews[name], origin)))
-        if TACHO_SIGNAL in recording.signals:
-            overview.append(_speed_table(writer, descriptor, recording, origin, path))
-        # separate chunks let a reader of the samples skip the previews and vice versa
+        speed_id = None
+        if ppr is not None:
+            speed_schema = writer.add_schema(schema.SPEED, "protobuf", descriptor)
+            speed_id = writer.add_channel("/speed", "protobuf", speed_schema, {
+                "source": f"/{TACHO_SIGNAL}", "pulses_per_rev": str(ppr),
+                "method": "full-revolution pulse interval, once per revolution"})
         writer.write_tables(tables)
-        writer.write_tables(overview)
+        # previews and speed in chunks of their own: a reader of the samples skips them
+        previews, speed = overview.result()
+        tables = [(preview_ids[name], _preview_table(previews[name], origin)) for name in preview_ids]
+        if speed is not None:
+            tables.append((speed_id, _speed_table(*speed, origin, path)))
+        writer.write_tables(tables)
         if source_facts is not None:
             metadata.update(source_facts())
         writer.add_metadata("recording", _string_record(metadata))
@@ -322,8 +345,7 @@ def _preview_table(win: dict[str, np.ndarray], origin: int) -> np.ndarray:
     return _fixed_table(win, PREVIEW_FIELDS, log)
 
 
-def _speed_table(writer: BlockWriter, descriptor: bytes, recording: Recording, origin: int,
-                 path: Path) -> tuple[int, np.ndarray]:
+def _pulses_per_rev(recording: Recording, path: Path) -> int:
     ppr = recording.conditions.get("tacho_pulses_per_rev")
     if ppr is None:
         raise RecordingError(path, "a tachometer signal needs the condition tacho_pulses_per_rev "
@@ -331,15 +353,13 @@ def _speed_table(writer: BlockWriter, descriptor: bytes, recording: Recording, o
     if not (float(ppr) >= 1 and float(ppr) == int(float(ppr))):
         raise RecordingError(path, f"tacho_pulses_per_rev = {ppr} is not a positive whole number",
                              channel=TACHO_SIGNAL)
-    tacho = recording.signals[TACHO_SIGNAL]
-    t, omega = revolution_speed(tacho.values, tacho.rate, pulses_per_rev=int(float(ppr)), t0=tacho.t0)
-    speed_schema = writer.add_schema(schema.SPEED, "protobuf", descriptor)
-    channel_id = writer.add_channel("/speed", "protobuf", speed_schema, {
-        "source": f"/{TACHO_SIGNAL}", "pulses_per_rev": str(int(float(ppr))),
-        "method": "full-revolution pulse interval, once per revolution"})
+    return int(float(ppr))
+
+
+def _speed_table(t: np.ndarray, omega: np.ndarray, origin: int, path: Path) -> np.ndarray:
     columns = {"time": t, "rad_per_s": omega, "rpm": omega * 60.0 / (2.0 * np.pi)}
     log = _log_times(t, origin, path, TACHO_SIGNAL)
-    return channel_id, _fixed_table(columns, SPEED_FIELDS, log)
+    return _fixed_table(columns, SPEED_FIELDS, log)
 
 
 # ---------------------------------------------------------------------------- reading
