@@ -95,6 +95,7 @@ def gauss_newton(names: Sequence[str], r0: np.ndarray, r_plus: Sequence[np.ndarr
         "correlation": {f"{a}|{b}": float(corr[i, j]) for i, a in enumerate(names)
                         for j, b in enumerate(names) if j > i},
         "singular_values": sv.tolist(),
+        "hessian": H.tolist(), "gradient": g.tolist(),    # J^T W J and J^T W r (in `names` order)
         "condition": float(sv[0] / sv[-1]) if sv[-1] > 0 else float("inf"),
         "objective": f0,
         "sensitivity": {n: {"plus": (objective(a) - f0) / f0, "minus": (objective(b) - f0) / f0}

@@ -15,10 +15,11 @@ The optimiser (derivative-free: no derivative of the model is asked for, only si
 in log-parameters within bounds): each iteration polls the 2n points x +- h e_i around the
 current point x, evaluated at once on the Dask cluster. Every simulation returns its contour
 residual vector (`washlab.machine.envelope_errors.residual_vector` on one fixed time grid),
-so the poll is also a central-difference stencil: its Jacobian gives the Gauss-Newton step
+so the poll is also a central-difference stencil: its Jacobian gives the Gauss-Newton model
 of E_M (`washlab.machine.identifiability`; E_M is a sum of contour RMS errors, so each
-block is weighted by its inverse norm), limited to a trust region of 2h, and it is
-evaluated together with the point of the diagonal quadratic model (each coordinate's
+block is weighted by its inverse norm). Its Levenberg-Marquardt steps for the dampings
+LM_DAMPING, each limited to a trust region of 2h, are evaluated together with the point
+of the diagonal quadratic model (each coordinate's
 parabola minimum through f(x - h e_i), f(x), f(x + h e_i), clipped to +-h). The best point
 found becomes the new centre if it lowers E_M by more than MIN_GAIN; otherwise the search
 has converged if the poll's Gauss-Newton step is below h_min in every parameter, and
@@ -45,6 +46,7 @@ from washlab.pipeline.errors import PipelineInputError
 BOUND_FACTOR = 4.0
 START_STEP = math.log(1.6)      # first poll step in log-parameters: +-60 %
 MIN_STEP = math.log(1.05)       # stop when the step is below +-5 %
+LM_DAMPING = (0.0, 1.0, 10.0)    # Levenberg-Marquardt dampings tried after each poll
 MIN_GAIN = 1e-3                 # a new centre must lower E_M by this fraction (0.1 %): smaller
                                 # gains are within the solver's tolerances and only wander
 WORK = "validate_work"          # <out>/validate_work/: the ingested recording, the stored simulations
@@ -208,8 +210,8 @@ def identify_xi(spec, archive: Path, *, db_path, variant, machine_file, scenario
             if len(f_poll) == len(poll):
                 g = _gauss_newton(x, rx, poll, [r for _, r in f_poll], n_blocks, n_eff, settings.combine)
                 polls.append({"centre_log": dict(x), "h_log": h, **g})
-                model = [clip(_limited(x, g["gauss_newton_step_log"], 2.0 * h)),
-                         clip(_parabolas(x, fx, [f for f, _ in f_poll], h))]
+                model = [clip(_limited(x, step, 2.0 * h)) for step in _lm_steps(g)]
+                model.append(clip(_parabolas(x, fx, [f for f, _ in f_poll], h)))
                 cand += list(zip(model, run(model, cl, "model")))
             best_x, (best_f, best_r) = min(cand, key=lambda c: c[1][0])
             if best_f < fx * (1.0 - MIN_GAIN):
@@ -270,6 +272,21 @@ def _gauss_newton(x, rx, poll, r_poll, n_blocks, n_eff, combine) -> dict:
     plus = [rx + (p - rx) * (2.0 * h / d) for p, d in zip(plus, spans)]
     minus = [rx + (m - rx) * (2.0 * h / d) for m, d in zip(minus, spans)]
     return gauss_newton(XI_NAMES, rx, plus, minus, h, n_blocks=n_blocks, n_eff=n_eff, combine=combine)
+
+
+def _lm_steps(g: dict) -> list[dict]:
+    """The Levenberg-Marquardt steps -(H + lambda diag H)^-1 grad of a poll's Gauss-Newton
+    model for each lambda of LM_DAMPING (0: the Gauss-Newton step; large: towards steepest
+    descent, shorter), evaluated side by side: the model is linear in the log-parameters
+    and E_M is not, so which damping gets furthest is found by simulation."""
+    from washlab.machine.validation import XI_NAMES
+
+    H, grad = np.asarray(g["hessian"]), np.asarray(g["gradient"])
+    out = []
+    for lam in LM_DAMPING:
+        step = -np.linalg.lstsq(H + lam * np.diag(np.diag(H)), grad, rcond=None)[0]
+        out.append(dict(zip(XI_NAMES, step.tolist())))
+    return out
 
 
 def _limited(x: dict, step: dict, radius: float) -> dict:

@@ -48,7 +48,7 @@ def test_finds_the_minimum_of_the_model_and_its_uncertainty(model, tmp_path):
     r = identify_xi(spec, tmp_path / "run.mcap", db_path=None, variant=None, machine_file=PAPER,
                     scenario_file=None, step=1e-3, end=None, max_sims=60, workers=0, scheduler=None,
                     out_dir=tmp_path / "identify", progress=False)
-    assert r["simulations"] == len(calls) <= 60
+    assert r["simulations"] == len(calls) <= 60 and r["converged"]
     found = np.log([r["xi"][n] for n in validation.XI_NAMES])
     # the weak K directions too: Gauss-Newton steps use the poll's cross terms
     assert np.abs(found - x_min) == pytest.approx(np.zeros(6), abs=0.02)
