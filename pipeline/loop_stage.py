@@ -183,7 +183,8 @@ def _summary(component, key, fit_path, res, sig_before, sig_after) -> dict[str, 
                                    for i, n in enumerate(c.effect.param_names)},
                         "E_M": _mean(c.E_j), "held_out_E_M": _mean(c.loo_E_j),
                         "held_out_gain": c.gain, "rank_score": c.rank_score,
-                        "improved_share": c.improved_share, "held_out_E_j": c.loo_E_j})
+                        "improved_share": c.improved_share, "held_out_E_j": c.loo_E_j,
+                        "held_out_param_spread": c.loo_spread})
         cands.append(row)
     after = None
     if best:

@@ -176,6 +176,8 @@ def test_bushing_sleeve_play_named_as_backlash_and_play_recovered(bushing_play):
     _check_accepted(summary, "elastic_backlash", "bushing_lower")
     play = truth["effects"][0]["params"]["play"]
     assert _param(summary, "elastic_backlash", "elastic_play") == pytest.approx(play, rel=0.05)
+    row = [c for c in summary["candidates"] if c["accepted"]][0]
+    assert row["held_out_param_spread"]["elastic_play"] < 0.25
 
 
 @pytest.fixture(scope="session")
@@ -219,6 +221,7 @@ def test_bushing_progressive_stiffness_outside_the_registry_is_unexplained(bushi
     play = [c for c in summary["candidates"] if c["effect"] == "elastic_backlash"][0]
     assert play["fitted"] and play["held_out_gain"] > 0.05
     assert "shape parameter elastic_play moves" in play["reason"], play["reason"]
+    assert play["held_out_param_spread"]["elastic_play"] > 0.25
     # the signature: a part even in the rate, at the ends of the sweep
     sig = summary["signature"]
     even = np.abs(sig["before"]["even_in_rate"])
