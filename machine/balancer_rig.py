@@ -50,7 +50,7 @@ class BalancerScenario:
     spectral_radius: float
     output_rate: float
     newton_tolerance: float = 1e-5
-    sweep: dict = field(default_factory=dict)
+    recovery_steps: int = 10  # Exudyn's adaptiveStepRecoverySteps
 
     @property
     def end_time(self) -> float:
@@ -104,7 +104,7 @@ def load_scenario_toml(path: str | Path) -> BalancerScenario:
             unbalance_offset=float(ub["axial_offset"]), step_size=float(so["step_size"]),
             spectral_radius=float(so["spectral_radius"]), output_rate=float(so["output_rate"]),
             newton_tolerance=float(so.get("newton_relative_tolerance", 1e-5)),
-            sweep=dict(doc.get("sweep", {})))
+            recovery_steps=int(so.get("adaptive_recovery_steps", 10)))
     except (KeyError, TypeError, ValueError) as exc:
         raise MachineInputError(f"{path}: missing or bad scenario entry: {exc!r}") from exc
     if sc.ramp_rate <= 0 or sc.top_speed <= 0 or sc.step_size <= 0 or sc.hold < 0:
@@ -122,6 +122,7 @@ class BalancerRun:
     speed: np.ndarray  # (N,) drum speed rad/s
     c_b: float | None
     wall_time: float = 0.0
+    stats: dict = field(default_factory=dict)  # solver statistics
 
 
 def _rot_about(axis: np.ndarray, angle: float) -> np.ndarray:
@@ -129,14 +130,32 @@ def _rot_about(axis: np.ndarray, angle: float) -> np.ndarray:
     return np.eye(3) + math.sin(angle) * k + (1 - math.cos(angle)) * k @ k
 
 
+def suspension_laws(carrier: CarrierSpec, masses, g) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Stiffness, damping and preload offset of the carrier's 6-DOF suspension at the tub's
+    centre of mass. masses: (mass, global position) of everything it holds at reference."""
+    total = sum(m for m, _ in masses)
+    weight = total * g
+    moment = sum(np.cross(p - carrier.tub_com, m * g) for m, p in masses)
+    # stiffness tuned on the total mass and the tub + drum inertias (frequencies nominal)
+    modal = np.concatenate([[total] * 3, carrier.tub_inertia + carrier.drum_inertia])
+    omega_n = 2 * np.pi * carrier.frequencies
+    k = modal * omega_n**2
+    c = 2 * carrier.damping_ratio * modal * omega_n
+    return k, c, -np.concatenate([weight, moment]) / k  # the spring holds the weight at u = 0
+
+
 def run_balancer_case(carrier: CarrierSpec, scenario: BalancerScenario,
                       balancer: BalancerSpec | None, *, c_b: float | None = None,
                       end_time: float | None = None, unbalance_offset: float | None = None,
-                      unbalance_mass: float | None = None, gravity=GRAVITY) -> BalancerRun:
+                      unbalance_mass: float | None = None, gravity=GRAVITY,
+                      formulation: str = "tree") -> BalancerRun:
     """Simulate the scenario; `balancer=None` runs without balancers.
 
     c_b overrides the balancer's C_B [N m s/rad]; end_time, unbalance_offset (m along global
-    y from the drum centre) and unbalance_mass override the scenario's.
+    y from the drum centre) and unbalance_mass override the scenario's. formulation:
+    "tree" (minimal coordinates, machine/balancer_tree.py; the default, for the sweeps) or
+    "bodies" (rigid-body balls on revolute joints, `attach_balancer`, as on the machine);
+    the two are the same mechanics (tests/machine/test_balancer_tree.py compares them).
     """
     import time as _time
 
@@ -149,6 +168,13 @@ def run_balancer_case(carrier: CarrierSpec, scenario: BalancerScenario,
     d_u = scenario.unbalance_offset if unbalance_offset is None else float(unbalance_offset)
     m_u = scenario.unbalance_mass if unbalance_mass is None else float(unbalance_mass)
     g = np.asarray(gravity, dtype=float)
+    if formulation == "tree":
+        from .balancer_tree import run_tree_case
+
+        return run_tree_case(carrier, scenario, balancer, end_time=t_end, unbalance_offset=d_u,
+                             unbalance_mass=m_u, gravity=g)
+    if formulation != "bodies":
+        raise MachineInputError(f"balancer formulation must be 'tree' or 'bodies', got {formulation!r}")
 
     sc = exu.SystemContainer()
     mbs = sc.AddSystem()
@@ -202,17 +228,9 @@ def run_balancer_case(carrier: CarrierSpec, scenario: BalancerScenario,
             for th in angles:
                 p = carrier.tub_com + c + frm @ np.array([math.cos(th), math.sin(th), 0.0]) * balancer.track_radius
                 masses.append((balancer.ball_mass, p))
-    total = sum(m for m, _ in masses)
-    weight = total * g
-    moment = sum(np.cross(p - carrier.tub_com, m * g) for m, p in masses)
-    # stiffness tuned on the total mass and the tub + drum inertias (frequencies nominal)
-    modal = np.concatenate([[total] * 3, carrier.tub_inertia + carrier.drum_inertia])
-    omega_n = 2 * np.pi * carrier.frequencies
-    k = modal * omega_n**2
-    c = 2 * carrier.damping_ratio * modal * omega_n
+    k, c, preload = suspension_laws(carrier, masses, g)
     m_ground = mbs.AddMarker(ei.MarkerBodyRigid(bodyNumber=ground, localPosition=list(carrier.tub_com)))
     m_tub = mbs.AddMarker(ei.MarkerBodyRigid(bodyNumber=tub, localPosition=[0.0, 0.0, 0.0]))
-    preload = -np.concatenate([weight, moment]) / k  # spring holds the weight at u = 0
     mbs.AddObject(ei.ObjectConnectorRigidBodySpringDamper(
         markerNumbers=[m_ground, m_tub], stiffness=np.diag(k).tolist(), damping=np.diag(c).tolist(),
         offset=preload.tolist()))
@@ -239,6 +257,7 @@ def run_balancer_case(carrier: CarrierSpec, scenario: BalancerScenario,
     ti.newton.useModifiedNewton = True
     ti.newton.relativeTolerance = scenario.newton_tolerance
     ti.adaptiveStep = True
+    ti.adaptiveStepRecoverySteps = scenario.recovery_steps
     settings.linearSolverType = exu.LinearSolverType.EigenSparse
     settings.solution.file.write = False
     settings.solution.sensors.writePeriod = 1.0 / scenario.output_rate

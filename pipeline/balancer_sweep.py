@@ -1,20 +1,34 @@
-"""Section 5.2 balancer study: the scenario figure (Fig. 32a-c) and the C_B sweep (Fig. 32d).
+"""Section 5.2 balancer study: the C_B sweep (Fig. 32d) and the time histories (Fig. 32a-c).
 
-The simulations run on the suspended-tub test carrier (machine/balancer_rig.py), not on the
-full machine; the sweep goes through `pipeline.cluster.resumable_map` (Dask), one stored
-result per C_B value, so an interrupted sweep continues where it stopped.
+`run_balancer_study(spec, spec_path, out_dir, ...)` is what `washlab study SPEC.toml` calls
+for a spec with `[study] kind = "balancer"` (format below; data/studies/balancer_cb.toml is
+the paper's 300-step sweep). Every simulation is one point of `pipeline.cluster.
+resumable_map` (Dask), stored as soon as it is done, so an interrupted study continues where
+it stopped. The simulations run on the suspended-tub test carrier in minimal coordinates
+(machine/balancer_rig.py, machine/balancer_tree.py), not on the full machine: the machine
+alone costs more CPU per simulated second than the sweep's budget (docs/balancer/README.md).
+
+Spec format (paths relative to the spec file; C_B values in `[sweep] unit`):
+
+    [study]   kind = "balancer", name, title
+    [files]   balancer, carrier, scenario          (optional; defaults: data/...)
+    [sweep]   c_b_first, c_b_last, points  (or c_b = [...]), unit = "N mm s/rad" | "N m s/rad",
+              robust_from (the paper's C_B > 80, in `unit`)
+    [figure]  c_b = [...]  (Fig. 32a-c curves, besides the run without balancers)
+    [scenario] ramp_rate_rpm_s, top_speed_rpm, hold_s  (optional overrides, for short tests)
 """
 from __future__ import annotations
 
-import functools
-import os
-import tempfile
+import dataclasses
+import math
+import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from .cluster import resumable_map
+from .cluster import resumable_map, write_json_atomic
+from .errors import PipelineInputError
 
 DATA = Path(__file__).resolve().parent.parent / "data"
 DEFAULT_FILES = {
@@ -22,150 +36,176 @@ DEFAULT_FILES = {
     "carrier": DATA / "carriers" / "suspended_tub.toml",
     "scenario": DATA / "scenarios" / "balancer.toml",
 }
+UNITS = {"N m s/rad": 1.0, "N mm s/rad": 1e-3}  # -> SI (N m s/rad)
+RPM = 2.0 * math.pi / 60.0
+SERIES_RATE = 250.0  # Hz: samples kept of the Fig. 32a-c time histories
+_KEYS = {"study": {"kind", "name", "title"}, "files": set(DEFAULT_FILES),
+         "sweep": {"c_b_first", "c_b_last", "points", "c_b", "unit", "robust_from"},
+         "figure": {"c_b"}, "scenario": {"ramp_rate_rpm_s", "top_speed_rpm", "hold_s"}}
 
 
-def _specs(files: dict[str, str | Path] | None = None):
+def _specs(files: dict[str, str] | None = None, overrides: dict[str, float] | None = None):
     from washlab.machine.balancer import load_balancer_toml
     from washlab.machine.balancer_rig import load_carrier_toml, load_scenario_toml
 
     f = {**DEFAULT_FILES, **(files or {})}
-    return (load_balancer_toml(f["balancer"]), load_carrier_toml(f["carrier"]),
-            load_scenario_toml(f["scenario"]))
+    scenario = load_scenario_toml(f["scenario"])
+    o = overrides or {}
+    scenario = dataclasses.replace(
+        scenario, ramp_rate=o.get("ramp_rate_rpm_s", scenario.ramp_rate / RPM) * RPM,
+        top_speed=o.get("top_speed_rpm", scenario.top_speed / RPM) * RPM,
+        hold=o.get("hold_s", scenario.hold))
+    return load_balancer_toml(f["balancer"]), load_carrier_toml(f["carrier"]), scenario
 
 
-def sweep_values(scenario) -> np.ndarray:
-    """C_B values of the scenario's [sweep] table, SI (N m s/rad)."""
-    s = scenario.sweep
-    return np.linspace(float(s.get("c_b_first", 1.0)), float(s.get("c_b_last", 200.0)),
-                       int(s.get("points", 300)))
-
-
-def balancer_point(point: dict[str, Any], *, files: dict[str, str] | None = None) -> dict[str, Any]:
-    """One sweep point: simulate with C_B = point["c_b"] [N m s/rad]; plain-JSON results.
+def balancer_point(point: dict[str, Any]) -> dict[str, Any]:
+    """One simulation; plain-JSON results. point: {"c_b": SI or None (no balancers),
+    "files": {...}, "scenario": {...overrides}, "series": bool}.
 
     pp_*: peak-to-peak of the rotating system's CoM over the whole run (Fig. 32d), m;
     pp_hold_*: over the last 2 s at top speed, m; balls_vs_unbalance_deg: angle of each
-    plane's ball mass centre from the unbalance at the end (180 = opposite).
+    plane's ball mass centre from the unbalance at the end (180 = opposite); series: the CoM
+    history at SERIES_RATE (Fig. 32a-c) when asked for.
     """
     from washlab.machine.balancer_rig import peak_to_peak, run_balancer_case
 
-    balancer, carrier, scenario = _specs(files)
-    run = run_balancer_case(carrier, scenario, balancer, c_b=float(point["c_b"]))
+    balancer, carrier, scenario = _specs(point.get("files"), point.get("scenario"))
+    c_b = point.get("c_b")
+    cpu = time.process_time()
+    run = run_balancer_case(carrier, scenario, None if c_b is None else balancer,
+                            c_b=None if c_b is None else float(c_b))
+    cpu = time.process_time() - cpu
     pp = peak_to_peak(run)
-    hold = peak_to_peak(run, start=run.time[-1] - 2.0)
-    balls = np.exp(1j * run.ball_angles[-1]).sum(axis=1)
-    rel = np.degrees(np.angle(balls * np.exp(-1j * run.unbalance_angle[-1]))) % 360.0
-    return {"c_b": float(point["c_b"]), "pp_x": pp[0], "pp_y": pp[1], "pp_z": pp[2],
-            "pp_hold_x": hold[0], "pp_hold_y": hold[1], "pp_hold_z": hold[2],
-            "balls_vs_unbalance_deg": rel.tolist(), "sim_seconds": float(run.time[-1]),
-            "solver_seconds": run.wall_time}
+    hold = peak_to_peak(run, start=run.time[-1] - min(2.0, scenario.hold))
+    out = {"c_b": c_b, "pp_x": pp[0], "pp_y": pp[1], "pp_z": pp[2],
+           "pp_hold_x": hold[0], "pp_hold_y": hold[1], "pp_hold_z": hold[2],
+           "sim_seconds": float(run.time[-1]), "solver_seconds": run.wall_time, "cpu_seconds": cpu,
+           **{f"solver_{k}": v for k, v in run.stats.items()}}
+    if run.ball_angles is not None:
+        balls = np.exp(1j * run.ball_angles[-1]).sum(axis=1)
+        rel = np.degrees(np.angle(balls * np.exp(-1j * run.unbalance_angle[-1]))) % 360.0
+        out["balls_vs_unbalance_deg"] = [float(v) for v in rel]
+    if point.get("series"):
+        every = max(1, int(round(1.0 / (SERIES_RATE * np.median(np.diff(run.time))))))
+        rel = (run.com - run.com_reference)[::every]
+        out["series"] = {"time": np.round(run.time[::every], 6).tolist(),
+                         **{a: np.round(rel[:, k], 7).tolist() for k, a in enumerate("xyz")}}
+    return {k: (float(v) if isinstance(v, (np.floating, np.integer)) else v) for k, v in out.items()}
 
 
-def run_balancer_sweep(out_dir: str | Path, *, c_b_values=None, workers: int = 2,
-                       scheduler: str | None = None, client=None, progress: bool = True,
-                       files: dict[str, str] | None = None, robust_from: float = 80.0) -> dict[str, Any]:
-    """Sweep C_B; robust_from: the C_B [N m s/rad] splitting the sensitivity summary (the
-    paper's "C_B > 80"). Writes out_dir/points/*.json, out_dir/balancer_sweep.csv and the Fig. 32d
-    plot out_dir/balancer_sweep.png. Returns a summary."""
+def _fail(path: Path, key: str, why: str):
+    raise PipelineInputError(f"{path}: {key}: {why}")
+
+
+def parse_spec(spec: dict, spec_path: Path) -> dict[str, Any]:
+    """Check a balancer spec; returns the C_B values (spec unit and SI), files and overrides."""
+    for table, allowed in _KEYS.items():
+        got = spec.get(table, {})
+        if not isinstance(got, dict):
+            _fail(spec_path, f"[{table}]", "must be a table")
+        extra = sorted(set(got) - allowed)
+        if extra:
+            _fail(spec_path, f"[{table}] {', '.join(extra)}", f"unknown; valid: {', '.join(sorted(allowed))}")
+    extra = sorted(set(spec) - set(_KEYS))
+    if extra:
+        _fail(spec_path, ", ".join(extra), f"unknown table(s); valid: {', '.join(_KEYS)}")
+    sweep = spec.get("sweep", {})
+    unit = sweep.get("unit")
+    if unit not in UNITS:
+        _fail(spec_path, "[sweep] unit", f"must be one of {', '.join(UNITS)} (see data/balancer.toml), got {unit!r}")
+    try:
+        if "c_b" in sweep:
+            values = np.asarray(sweep["c_b"], dtype=float).ravel()
+        else:
+            values = np.linspace(float(sweep["c_b_first"]), float(sweep["c_b_last"]), int(sweep["points"]))
+        figure = np.asarray(spec.get("figure", {}).get("c_b", []), dtype=float).ravel()
+        robust = float(sweep.get("robust_from", 80.0))
+        overrides = {k: float(v) for k, v in spec.get("scenario", {}).items()}
+    except (KeyError, TypeError, ValueError) as exc:
+        _fail(spec_path, "[sweep]/[figure]/[scenario]", f"need c_b = [...] or c_b_first, c_b_last, points; numbers only ({exc!r})")
+    if not len(values) or not np.all(np.isfinite(values)) or np.any(values <= 0) or np.any(figure <= 0):
+        _fail(spec_path, "[sweep] c_b", "values must be finite and positive")
+    if any(v <= 0 for v in overrides.values()):
+        _fail(spec_path, "[scenario]", "overrides must be positive")
+    files = {}
+    for name, rel in spec.get("files", {}).items():
+        p = (spec_path.parent / str(rel)).resolve()
+        if not p.is_file():
+            _fail(spec_path, f"[files] {name}", f"no such file {p}")
+        files[name] = str(p)
+    scale = UNITS[unit]
+    return {"unit": unit, "values": values, "si": [round(float(v) * scale, 12) for v in values],
+            "figure": figure, "figure_si": [round(float(v) * scale, 12) for v in figure],
+            "robust_from": robust, "files": files, "scenario": overrides,
+            "name": str(spec.get("study", {}).get("name", spec_path.stem)),
+            "title": str(spec.get("study", {}).get("title", "Section 5.2 balancer sweep"))}
+
+
+def run_balancer_study(spec: dict, spec_path: Path, out_dir: Path, *, workers: int = 2,
+                       scheduler: str | None = None, progress: bool = True, client: Any = None) -> dict:
+    """Run the balancer study of `spec` (the parsed TOML of `spec_path`) into out_dir.
+
+    Writes out_dir/balancer_sweep.csv (one row per C_B), fig32d_sweep.png, fig32abc_com.png
+    and summary.json; the points are stored in out_dir/work (resumable). Returns the summary.
+    """
     import pandas as pd
 
-    out_dir = Path(out_dir)
-    _, _, scenario = _specs(files)
-    values = sweep_values(scenario) if c_b_values is None else np.asarray(c_b_values, float)
-    points = [{"c_b": round(float(v), 10)} for v in values]
-    fn = functools.partial(balancer_point, files={k: str(v) for k, v in (files or {}).items()})
-    records = resumable_map(fn, points, out_dir, client=client, workers=workers,
-                            scheduler=scheduler, progress=progress, description="C_B sweep")
-    rows = [{k: v for k, v in r["result"].items() if k != "balls_vs_unbalance_deg"} | {"seconds": r["seconds"]}
-            for r in records]
-    table = pd.DataFrame(rows).sort_values("c_b")
-    _write_csv(table, out_dir / "balancer_sweep.csv")
-    plot_sweep(table, out_dir / "balancer_sweep.png")
-    return {"points": len(points), "table": str(out_dir / "balancer_sweep.csv"),
-            "figure": str(out_dir / "balancer_sweep.png"), **sweep_findings(table, robust_from)}
+    spec_path, out_dir = Path(spec_path), Path(out_dir)
+    p = parse_spec(spec, spec_path)
+    common = {"files": p["files"], "scenario": p["scenario"]}
+    sweep = [{**common, "c_b": v} for v in p["si"]]
+    figure = [{**common, "c_b": v, "series": True} for v in [None] + p["figure_si"]]
+    t0 = time.perf_counter()
+    records = resumable_map(balancer_point, figure + sweep, out_dir / "work", client=client, workers=workers,
+                            scheduler=scheduler, progress=progress, description="balancer study")
+    wall = time.perf_counter() - t0
+    res = [r["result"] for r in records]
+    bare, curves, points = res[0], res[1:len(figure)], res[len(figure):]
+    scale = UNITS[p["unit"]]
+    table = pd.DataFrame([{"c_b": r["c_b"] / scale, "c_b_si": r["c_b"],
+                           **{k: r[k] for k in ("pp_x", "pp_y", "pp_z", "pp_hold_x", "pp_hold_y", "pp_hold_z",
+                                                "cpu_seconds", "solver_seconds")},
+                           **{f"balls_vs_unbalance_deg_{i}": a for i, a in enumerate(r.get("balls_vs_unbalance_deg", []))}}
+                          for r in points]).sort_values("c_b")
+    from .balancer_figures import plot_history, plot_sweep, write_table
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    write_table(table, out_dir / "balancer_sweep.csv")
+    plot_sweep(table, bare, p["unit"], out_dir / "fig32d_sweep.png")
+    plot_history(bare, curves, p["unit"], scale, out_dir / "fig32abc_com.png")
+    cpu = [r["cpu_seconds"] for r in points]
+    summary = {"kind": "balancer", "study": p["name"], "title": p["title"], "unit": p["unit"],
+               "points": len(points), "c_b_range": [float(p["values"].min()), float(p["values"].max())],
+               "carrier": "suspended-tub test carrier, minimal coordinates (machine/balancer_tree.py)",
+               "wall_s": round(wall, 1), "cpu_s_per_point_mean": float(np.mean(cpu)),
+               "cpu_s_per_point_max": float(np.max(cpu)),
+               "no_balancer_pp_mm": [1e3 * bare[f"pp_{a}"] for a in "xyz"],
+               "no_balancer_pp_hold_mm": [1e3 * bare[f"pp_hold_{a}"] for a in "xyz"],
+               **sweep_findings(table, p["robust_from"], bare),
+               "table": str(out_dir / "balancer_sweep.csv"),
+               "figures": [str(out_dir / "fig32d_sweep.png"), str(out_dir / "fig32abc_com.png")]}
+    write_json_atomic(out_dir / "summary.json", summary)
+    return summary
 
 
-def sweep_findings(table, robust_from: float = 80.0) -> dict[str, Any]:
-    """Local maxima of pp per direction, and the mean sensitivity |d pp / d C_B| [m per
-    N m s/rad] below and above `robust_from`."""
-    out: dict[str, Any] = {}
+def sweep_findings(table, robust_from: float, bare: dict) -> dict[str, Any]:
+    """The paper's three observations, measured: local maxima of the whole-run peak-to-peak
+    per direction (C_B in the table's unit), the sensitivity |d pp / d C_B| (mm per unit of
+    C_B, median) below and above `robust_from`, and the hold-window reduction against the
+    run without balancers."""
+    out: dict[str, Any] = {"robust_from": robust_from}
     c = table["c_b"].to_numpy()
-    for axis in "xyz":
-        pp = table[f"pp_{axis}"].to_numpy()
+    for a in "xyz":
+        pp = 1e3 * table[f"pp_{a}"].to_numpy()
+        hold = 1e3 * table[f"pp_hold_{a}"].to_numpy()
         interior = np.flatnonzero((pp[1:-1] > pp[:-2]) & (pp[1:-1] > pp[2:])) + 1
-        slope = np.abs(np.gradient(pp, c)) if len(c) > 2 else np.zeros_like(pp)
-        out[f"local_maxima_{axis}"] = [float(c[i]) for i in interior]
-        out[f"pp_{axis}_range_m"] = [float(pp.min()), float(pp.max())]
+        out[f"local_maxima_{a}"] = [round(float(c[i]), 3) for i in interior]
+        out[f"pp_{a}_mm_range"] = [float(pp.min()), float(pp.max())]
+        slope = np.abs(np.gradient(pp, c)) if len(c) > 2 else np.full_like(pp, np.nan)
         for name, sel in (("below", c < robust_from), ("above", c >= robust_from)):
-            out[f"mean_abs_slope_{axis}_{name}"] = float(slope[sel].mean()) if sel.any() else None
-    out["robust_from"] = robust_from
+            out[f"sensitivity_{a}_{name}_mm_per_unit"] = float(np.median(slope[sel])) if sel.sum() > 2 else None
+            out[f"pp_hold_{a}_{name}_mm_max"] = float(hold[sel].max()) if sel.any() else None
+        ref = 1e3 * bare[f"pp_hold_{a}"]
+        out[f"hold_reduction_{a}_min"] = float(ref / hold.max()) if hold.max() > 0 else None
+        out[f"ramp_worse_than_no_balancer_{a}"] = int(np.sum(pp > 1e3 * bare[f"pp_{a}"]))
     return out
-
-
-def _write_csv(table, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    os.close(fd)
-    table.to_csv(tmp, index=False)
-    os.replace(tmp, path)
-
-
-def _save(fig, path: Path) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
-    os.close(fd)
-    fig.savefig(tmp, dpi=120)
-    os.replace(tmp, path)
-
-
-def plot_sweep(table, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(7, 4))
-    for axis in "xyz":
-        ax.plot(table["c_b"], 1e3 * table[f"pp_{axis}"], label=axis)
-    ax.set_xlabel("C_B [N m s/rad] (paper: 'Nms/rad')")
-    ax.set_ylabel("peak-to-peak of rotating-system CoM [mm]")
-    ax.set_title("Fig. 32d: C_B sweep (suspended-tub test carrier)")
-    ax.legend()
-    ax.grid(True, alpha=0.3)
-    fig.tight_layout()
-    _save(fig, path)
-    plt.close(fig)
-
-
-def run_scenario_figure(out_path: str | Path, *, c_b_values=(1.0, 100.0),
-                        files: dict[str, str] | None = None) -> dict[str, Any]:
-    """Fig. 32a-c: CoM of the rotating system in x, y, z without and with balancers."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from washlab.machine.balancer_rig import peak_to_peak, run_balancer_case
-
-    balancer, carrier, scenario = _specs(files)
-    runs = {"no balancer": run_balancer_case(carrier, scenario, None)}
-    for c_b in c_b_values:
-        runs[f"C_B = {c_b:g} N m s/rad"] = run_balancer_case(carrier, scenario, balancer, c_b=c_b)
-    fig, axes = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
-    for label, run in runs.items():
-        for k, ax in enumerate(axes):
-            ax.plot(run.time, 1e3 * (run.com[:, k] - run.com_reference[k]), lw=0.6, label=label)
-    for ax, name in zip(axes, "xyz"):
-        ax.set_ylabel(f"{name} [mm]")
-        ax.grid(True, alpha=0.3)
-    axes[0].legend(loc="upper left", fontsize=8)
-    axes[0].set_title("Fig. 32a-c: CoM of drum + unbalance + balls (suspended-tub test carrier)")
-    axes[-1].set_xlabel("time [s]")
-    fig.tight_layout()
-    out_path = Path(out_path)
-    out_path.parent.mkdir(parents=True, exist_ok=True)
-    _save(fig, out_path)
-    plt.close(fig)
-    return {"figure": str(out_path),
-            "peak_to_peak_mm": {k: (1e3 * peak_to_peak(r)).round(2).tolist() for k, r in runs.items()},
-            "peak_to_peak_hold_mm": {k: (1e3 * peak_to_peak(r, start=r.time[-1] - 2.0)).round(2).tolist()
-                                     for k, r in runs.items()}}
