@@ -105,6 +105,11 @@ def plan_run(settings: dict[str, Any], data_dir: Path, out_dir: Path, *,
         left_out.append("validate: no machine-rig recording in raw/machine to validate against")
     else:
         stages.append(_validate_stage(out_dir, validation, progress))
+        if loop.get("machine", False):
+            stages.append(_loop_machine_stage(out_dir, loop, progress))
+        else:
+            left_out.append("loop machine (the machine-level loop, a few simulations): set "
+                            "[loop] machine = true in the pipeline file")
         if not validation.get("identify", False):
             left_out.append("validate --identify (xi of Eq. 23 by repeated simulation, several "
                             "minutes): set [validate] identify = true in the pipeline file")
@@ -357,6 +362,32 @@ def _validate_stage(out_dir: Path, settings: dict, progress: bool) -> StageSpec:
                                                      "after", "xi_after")} for r in results]}
 
     return StageSpec("validate", run, inputs=[source, machine_toml], params=params,
+                     outputs=[target], code=("machine", "components", "rigs", "pipeline"))
+
+
+def _loop_machine_stage(out_dir: Path, settings: dict, progress: bool) -> StageSpec:
+    """The machine-level loop (pipeline/loop_machine_stage.py) of the run's variant on the
+    first ingested machine-rig recording; results in loop/machine/."""
+    source, target = out_dir / "recordings" / "machine", out_dir / "loop" / "machine"
+    machine_toml, chain_json = out_dir / "db" / "machine.toml", out_dir / "db" / "chain.json"
+    params = {"step": float(settings.get("machine_step", 1e-3)), "end": settings.get("machine_end"),
+              "max_sims": int(settings.get("machine_max_sims", 3))}
+
+    def run():
+        import json
+
+        from washlab.pipeline.loop_machine_stage import run_loop_machine
+        recordings = sorted(source.glob("*.mcap"))
+        if not recordings:
+            raise PipelineInputError(f"{source}: no machine-rig recording was ingested")
+        _fresh(target)
+        r = run_loop_machine(recording=recordings[0], out_dir=out_dir,
+                             variant=json.loads(chain_json.read_text())["variant"],
+                             db_path=out_dir / "params.db", step=params["step"], end=params["end"],
+                             max_sims=params["max_sims"], progress=progress)
+        return {k: r.get(k) for k in ("status", "message", "recording")}
+
+    return StageSpec("loop:machine", run, inputs=[source, machine_toml], params=params,
                      outputs=[target], code=("machine", "components", "rigs", "pipeline"))
 
 
