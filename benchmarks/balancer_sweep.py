@@ -1,29 +1,53 @@
-"""Benchmark: the Section 5.2 C_B sweep (300 points, Fig. 32d) through Dask on this machine.
+"""Benchmark: the Section 5.2 C_B sweep (data/studies/balancer_cb.toml, 300 points, Fig. 32d)
+through Dask on this machine. Target: the full sweep in under 30 minutes.
 
-Measures, in one run: the speed-up from 1 to 2 Dask workers on a subset of the sweep's
-points (each timing in a fresh result folder, so nothing is resumed), then the wall time of
-the full sweep on 2 workers. Target: the full sweep in under 30 minutes here.
-Prints the figures as ONE JSON object on its last line.
+Measures, in one run:
+1. the speed-up from 1 to 2 Dask workers on `--subset` points of the sweep (each timing in
+   a fresh folder, so nothing is resumed);
+2. the full study on `--workers` workers in `--out`/full (resumable: points stored there by
+   an earlier, interrupted run are reused, and the figures say how many were computed now);
+   with `--every K` only every K-th C_B value of the 300 (an estimate, marked as such).
+Records `uptime` at start and end: the machine is shared, so every time is under the load
+printed beside it. Prints the figures as ONE JSON object on its last line.
 
-    python benchmarks/balancer_sweep.py [--out DIR] [--subset N] [--workers 2]
+    python benchmarks/balancer_sweep.py [--out DIR] [--subset 4] [--workers 2] [--every 1]
 """
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
+import subprocess
 import time
+import tomllib
 from pathlib import Path
 
 import numpy as np
 
-from washlab.pipeline.balancer_sweep import _specs, run_balancer_sweep, sweep_values
+from washlab.pipeline.balancer_sweep import parse_spec, run_balancer_study
+
+SPEC = Path(__file__).resolve().parents[1] / "data" / "studies" / "balancer_cb.toml"
 
 
-def timed_sweep(out: Path, values, workers: int) -> tuple[float, dict]:
-    shutil.rmtree(out, ignore_errors=True)
+def uptime() -> str:
+    return subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
+
+
+def subset_spec(spec: dict, values, *, figure: bool) -> dict:
+    out = {k: dict(v) for k, v in spec.items()}
+    out["sweep"] = {k: v for k, v in out["sweep"].items() if k not in ("c_b_first", "c_b_last", "points")}
+    out["sweep"]["c_b"] = [float(v) for v in values]
+    if not figure:
+        out["figure"] = {"c_b": []}
+    return out
+
+
+def timed(spec: dict, out: Path, workers: int, *, fresh: bool) -> tuple[float, dict]:
+    if fresh:
+        shutil.rmtree(out, ignore_errors=True)
     start = time.perf_counter()
-    summary = run_balancer_sweep(out, c_b_values=values, workers=workers)
+    summary = run_balancer_study(spec, SPEC, out, workers=workers, progress=True)
     return time.perf_counter() - start, summary
 
 
@@ -32,29 +56,42 @@ def main() -> None:
     ap.add_argument("--out", default="benchmarks/out/balancer_sweep")
     ap.add_argument("--subset", type=int, default=4, help="points for the 1- vs 2-worker timing")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--every", type=int, default=1, help="full sweep: every K-th point only")
+    ap.add_argument("--skip-full", action="store_true", help="only the 1- vs 2-worker timing")
     args = ap.parse_args()
     out = Path(args.out)
-    _, _, scenario = _specs()
-    values = sweep_values(scenario)
-    subset = values[np.linspace(0, len(values) - 1, args.subset).round().astype(int)]
+    spec = tomllib.loads(SPEC.read_text())
+    values = parse_spec(spec, SPEC)["values"]
+    figures = {"benchmark": "balancer_sweep", "spec": str(SPEC), "cpus": os.cpu_count(),
+               "carrier": "suspended-tub test carrier, minimal coordinates (machine/balancer_tree.py)",
+               "uptime_start": uptime()}
 
-    t1, _ = timed_sweep(out / "subset_1_worker", subset, 1)
-    t2, _ = timed_sweep(out / "subset_2_workers", subset, 2)
-    t_full, summary = timed_sweep(out / "full", values, args.workers)
-    figures = {
-        "benchmark": "balancer_sweep",
-        "carrier": "suspended-tub test carrier (machine/balancer_rig.py)",
-        "full_sweep_points": len(values),
-        "full_sweep_workers": args.workers,
-        "full_sweep_wall_s": round(t_full, 1),
-        "full_sweep_target_s": 1800,
-        "full_sweep_within_target": t_full < 1800,
-        "subset_points": len(subset),
-        "subset_wall_1_worker_s": round(t1, 1),
-        "subset_wall_2_workers_s": round(t2, 1),
-        "speedup_1_to_2_workers": round(t1 / t2, 2),
-        "findings": summary,
-    }
+    subset = values[np.linspace(0, len(values) - 1, args.subset).round().astype(int)]
+    one = subset_spec(spec, subset, figure=False)
+    t1, s1 = timed(one, out / "subset_1_worker", 1, fresh=True)
+    t2, s2 = timed(one, out / "subset_2_workers", 2, fresh=True)
+    figures.update({"subset_c_b": [float(v) for v in subset], "subset_wall_1_worker_s": round(t1, 1),
+                    "subset_wall_2_workers_s": round(t2, 1), "speedup_1_to_2_workers": round(t1 / t2, 2),
+                    "subset_cpu_s_per_point_mean": round(s1["cpu_s_per_point_mean"], 2),
+                    "uptime_after_subset": uptime()})
+
+    if not args.skip_full:
+        chosen = values[::args.every]
+        full = spec if args.every == 1 else subset_spec(spec, chosen, figure=True)
+        before = len(list((out / "full" / "work" / "points").glob("*.json")))
+        t_full, summary = timed(full, out / "full", args.workers, fresh=False)
+        after = len(list((out / "full" / "work" / "points").glob("*.json")))
+        figures.update({
+            "full_sweep_points": len(chosen), "full_sweep_every": args.every,
+            "full_sweep_workers": args.workers, "full_sweep_wall_s": round(t_full, 1),
+            "full_sweep_points_computed_now": after - before,
+            "full_sweep_cpu_s_per_point_mean": round(summary["cpu_s_per_point_mean"], 2),
+            "full_sweep_cpu_s_per_point_max": round(summary["cpu_s_per_point_max"], 2),
+            # what 300 points would take on `workers` otherwise idle cores, from the CPU time
+            "estimate_300_points_idle_cores_s": round(300 * summary["cpu_s_per_point_mean"] / args.workers, 0),
+            "full_sweep_target_s": 1800,
+            "findings": summary})
+    figures["uptime_end"] = uptime()
     print(json.dumps(figures, sort_keys=True))
 
 

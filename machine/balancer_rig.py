@@ -3,8 +3,11 @@
 The carrier (data/carriers/suspended_tub.toml) is one rigid tub system on a linear 6-DOF
 spring-damper, with the drum + unbalance as a second rigid body whose rotation relative to
 the tub is prescribed by the spin profile (a generic joint with a rotation offset). It is
-a stand-in for the full machine, small enough to sweep C_B 300 times; `attach_balancer`
-works the same on any carrier body.
+a stand-in for the full machine, small enough to sweep C_B 300 times. It is built in one
+of two formulations of the same mechanics: "tree" (minimal coordinates, one Exudyn
+KinematicTree, machine/balancer_tree.py: the default) or "bodies" (rigid-body balls on
+revolute joints through `attach_balancer`, which works the same on any carrier body, the
+full machine included).
 
 `run_balancer_case` returns the motion of the centre of mass of the rotating system (drum +
 unbalance + balls, Fig. 32a-c), the ball and unbalance angles on the tracks, and
