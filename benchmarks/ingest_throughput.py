@@ -14,8 +14,10 @@ Target (issue 2): ingest takes at most 3 times as long as a copy. It is judged a
 the durable copy, because that is the copy that does what the ingest does with its
 output (puts it on disk before returning); against the plain copy the ingest would be
 charged the disk flush that the copy skips. Both ratios are printed, and whether each
-meets the target; the machine is shared, so the ingest's CPU time and the load average
-are printed too. The last line is one JSON object.
+meets the target. The machine is shared, so the CPU time of each (all threads, user and
+system) and the load average before and after are printed too: under load the wall clock
+of the multi-threaded ingest suffers far more than that of a copy. The last line is one
+JSON object.
 
     python benchmarks/ingest_throughput.py [--mb 100] [--repeats 5]
 """
@@ -97,20 +99,23 @@ def main() -> None:
         copy = tmp / "copy.tdms"
         archive = tmp / "out" / "machine_bench.mcap"
         times: dict[str, list[float]] = {"plain": [], "durable": [], "ingest": []}
-        ingest_cpu, out_mb = [], 0.0
+        cpu: dict[str, list[float]] = {"plain": [], "durable": [], "ingest": []}
+        out_mb = 0.0
         for _ in range(args.repeats):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             shutil.copyfile(src, copy)
             times["plain"].append(time.perf_counter() - t0)
+            cpu["plain"].append(time.process_time() - c0)
             copy.unlink()
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             durable_copy(src, copy)
             times["durable"].append(time.perf_counter() - t0)
+            cpu["durable"].append(time.process_time() - c0)
             copy.unlink()
             t0, c0 = time.perf_counter(), time.process_time()
             summary = run_ingest([src], "machine", MAP, tmp / "out")
             times["ingest"].append(time.perf_counter() - t0)
-            ingest_cpu.append(time.process_time() - c0)
+            cpu["ingest"].append(time.process_time() - c0)
             if summary["failed"]:
                 sys.exit(f"ingest failed: {summary['failed']}")
             out_mb = archive.stat().st_size / 1e6
@@ -125,7 +130,11 @@ def main() -> None:
         "plain_copy_s": round(plain, 4), "plain_copy_mb_s": round(size_mb / plain, 1),
         "durable_copy_s": round(durable, 4), "durable_copy_mb_s": round(size_mb / durable, 1),
         "ingest_s": round(ingest, 4), "ingest_mb_s": round(size_mb / ingest, 1),
-        "ingest_cpu_s": round(statistics.median(ingest_cpu), 4),
+        # CPU time of this process (all threads, user + system; the copies' kernel work
+        # counts): less disturbed by other jobs on a shared machine than the wall clock
+        "plain_copy_cpu_s": round(statistics.median(cpu["plain"]), 4),
+        "durable_copy_cpu_s": round(statistics.median(cpu["durable"]), 4),
+        "ingest_cpu_s": round(statistics.median(cpu["ingest"]), 4),
         "ingest_durable": True,
         "ratio_vs_durable_copy": round(ingest / durable, 2),
         "ratio_vs_plain_copy": round(ingest / plain, 2),
