@@ -225,8 +225,11 @@ class BlockWriter:
             end = max(end, last)
         records = []
         for cid, parts in index.items():
-            entries = np.concatenate(parts) if len(parts) > 1 else parts[0]
-            records.append((cid, entries[np.argsort(entries["log_time"], kind="stable")].tobytes()))
+            entries = parts[0]                     # one table's rows are in log-time order
+            if len(parts) > 1:                     # several tables of one channel: merge
+                entries = np.concatenate(parts)
+                entries = entries[np.argsort(entries["log_time"], kind="stable")]
+            records.append((cid, entries.tobytes()))
             self._counts[cid] += entries.size
         # compression, the data-section CRC and the write run in one background thread
         # (zstd releases the GIL), in submission order, while this thread takes the
