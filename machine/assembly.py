@@ -155,21 +155,35 @@ def assemble(spec, spin: Spin | None = None, *, formulation: str = "fast", dampi
 
     machine = Machine(SC, mbs, spec, formulation, nodes, bodies, com, {}, {}, {}, None, spin,
                       forces=forces)
-    drive = None
+    drives = []
+    spin_parts = native.SPIN_PARTS if forces == "native" and formulation == "fast" else None
+    turning = has_unbalance and not rigid_unbalance
 
     # -- tub with the spinning parts
-    if formulation == "fast" and forces == "native":
+    if spin_parts == "drum_body":
         # the drum (with the unbalance) a body turning on the tub, the motor rotor merged
         motor = Rotor(parts["motor_rotor"], e, belt)
         tub = combine("tub", [parts["tub"], motor.merged] + ([parts["unbalance"]] if rigid_unbalance else []))
         add("tub", tub)
-        turning = has_unbalance and not rigid_unbalance
         add("drum", combine("drum", [parts["drum"]] + ([parts["unbalance"]] if turning else [])),
             spinning=True)
         machine.spin_loads = SpinLoads([motor], None, tub.com, g, machine.spin_now)
-        drive = native.add_drum_drive(mbs, rigid_marker(mbs, bodies["tub"], com["tub"], drum_axis_point),
-                                      rigid_marker(mbs, bodies["drum"], com["drum"], drum_axis_point),
-                                      axis_frame(e), spin.profile, machine.spin_now)
+        drives.append(native.add_drum_drive(
+            mbs, rigid_marker(mbs, bodies["tub"], com["tub"], drum_axis_point),
+            rigid_marker(mbs, bodies["drum"], com["drum"], drum_axis_point), axis_frame(e),
+            spin.profile, machine.spin_now))
+    elif spin_parts == "unbalance_body" and turning:
+        # drum and motor rotor merged with their exact loads; the unbalance a body on its path
+        rotors = [Rotor(parts["drum"], e, 1.0), Rotor(parts["motor_rotor"], e, belt)]
+        tub = combine("tub", [parts["tub"]] + [r.merged for r in rotors])
+        add("tub", tub)
+        machine.spin_loads = SpinLoads(rotors, None, tub.com, g, machine.spin_now)
+        u = parts["unbalance"]
+        add("unbalance", RigidPart("unbalance", u.mass, u.com, np.zeros((3, 3))))
+        drives += native.add_unbalance_joints(
+            mbs, rigid_marker(mbs, bodies["tub"], com["tub"], u.com),
+            rigid_marker(mbs, bodies["unbalance"], com["unbalance"], u.com), spin.profile,
+            machine.spin_now, e, u.com - drum_axis_point)
     elif formulation == "fast":
         rotors = [Rotor(parts["drum"], e, 1.0), Rotor(parts["motor_rotor"], e, belt)]
         tub = combine("tub", [parts["tub"]] + [r.merged for r in rotors]
@@ -263,14 +277,19 @@ def assemble(spec, spin: Spin | None = None, *, formulation: str = "fast", dampi
     # -- struts and feet evaluated together as loads (washlab.machine.batch)
     if forces == "native":
         batch = native.NativeForces(machine, machine.struts, machine.feet, natives, maxwell,
-                                    drive)
+                                    drives)
+        batch.add_force_sensors()
         machine.batch = batch
         if machine.spin_loads is not None:
-            # the rotors' loads (their inertia beyond the merged one): torque only
+            # the spinning parts' loads on the tub (a force only with the unbalance among them)
             marker = mbs.AddMarker(MarkerBodyRigid(bodyNumber=bodies["tub"], localPosition=[0.0, 0.0, 0.0]))
             machine.batch_loads.append(mbs.AddLoad(LoadTorqueVector(
                 markerNumber=marker, bodyFixed=False,
-                loadVectorUserFunction=lambda m, t, v: batch.spin_torque(t))))
+                loadVectorUserFunction=lambda m, t, v: batch.spin_load(t)[1])))
+            if machine.spin_loads.unbalance is not None:
+                machine.batch_loads.insert(0, mbs.AddLoad(LoadForceVector(
+                    markerNumber=marker, bodyFixed=False,
+                    loadVectorUserFunction=lambda m, t, v: batch.spin_load(t)[0])))
     else:
         batch = ForceBatch(machine, machine.struts, machine.feet, natives)
         machine.batch = batch

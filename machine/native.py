@@ -32,6 +32,13 @@ from washlab.machine.batch import ForceBatch
 from washlab.machine.errors import MachineInputError
 
 
+# how the native fast formulation carries the spinning parts: "drum_body" (the drum with the
+# unbalance a spinning body on a compiled drive joint), "unbalance_body" (the unbalance a
+# body on its compiled path, drum and rotor merged with exact loads), "loads" (all three
+# as the batch path's exact loads)
+SPIN_PARTS = "unbalance_body"
+
+
 def unsupported(spec) -> list[str]:
     """Slots of `spec` whose law has no native expression (empty: forces="native" works)."""
     out = []
@@ -111,15 +118,55 @@ def add_drum_drive(mbs, m_tub, m_drum, frame, profile, spin, name="drive_drum") 
     return joint
 
 
+def add_unbalance_joints(mbs, m_tub, m_unbalance, profile, spin, axis, r0, name="unbalance_path"):
+    """Generic joints (identity frame: tub axes) locking the unbalance body to the tub marker
+    at its drum-angle-0 position, offset by R(phi) r0 - r0 (tub axes).
+    profile = (knots, omega) compiles it; None uses `spin(t) -> (phi, phi', phi'')` in Python."""
+    from exudyn.itemInterface import ObjectJointGeneric
+
+    I3 = np.eye(3).tolist()
+
+    def python_offset(mbs_, t, item, params):
+        phi, dphi, _ = spin(t)
+        d = nl.rodrigues(nl.FLOAT, axis, r0, params[0] * phi)
+        return d + [0.0, 0.0, 0.0]
+
+    def python_offset_t(mbs_, t, item, params):
+        phi, dphi, _ = spin(t)
+        d = nl.rodrigues_rate(nl.FLOAT, axis, r0, params[0] * phi, params[0] * dphi)
+        return d + [0.0, 0.0, 0.0]
+
+    # Exudyn applies a translational offset in global axes when all three translations of
+    # one joint are locked, and in the joint frame (here: the tub's axes) otherwise: so two
+    # joints, x'y' and z' (with the rotations), lock the six relative coordinates together
+    joints = []
+    for k, axes in enumerate(([1, 1, 0, 1, 1, 1], [0, 0, 1, 0, 0, 0])):
+        joint = mbs.AddObject(ObjectJointGeneric(
+            name=f"{name}_{k}", markerNumbers=[m_tub, m_unbalance], constrainedAxes=axes,
+            rotationMarker0=I3, rotationMarker1=I3,
+            offsetUserFunctionParameters=[1.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            offsetUserFunction=python_offset, offsetUserFunction_t=python_offset_t))
+        if profile is not None and len(profile[0]) <= 64:
+            ops = nl.symbolic_ops()
+            f, f_t = nl.unbalance_offset_functions(ops, profile[0], profile[1], axis, r0)
+            nl.compile_into(mbs, joint, f, "offsetUserFunction")
+            nl.compile_into(mbs, joint, f_t, "offsetUserFunction_t")
+        joints.append(joint)
+    return joints
+
+
 class NativeForces(ForceBatch):
     """The batch's Python evaluation for reports (reset, equilibrium), and the once-per-step
     work of the native items: commit the Maxwell states, set the explicit dampers' forces,
     log the foot forces. Nothing here runs inside Newton."""
 
-    def __init__(self, machine, struts, feet, foot_native, maxwell: dict, drive=None):
+    def __init__(self, machine, struts, feet, foot_native, maxwell: dict, drives=()):
         super().__init__(machine, struts, feet, foot_native)
         self.maxwell = [maxwell.get(s) for s in feet]
-        self.drive = drive
+        self.drives = list(drives)
+        self._log_head = None
+        self._maxwell_law = None
+        self._spin_key = self._spin_value = None
         self.explicit = [i for i, s in enumerate(self.struts)
                          if s.damper.choice.model in nl.EXPLICIT_DAMPERS]
 
@@ -142,21 +189,70 @@ class NativeForces(ForceBatch):
             out.append(f)
         return np.array(out)
 
-    def commit(self, t: float) -> None:
-        for i, (foot, branch) in enumerate(zip(self.feet, self.maxwell)):
-            if branch is None:
-                continue
-            d, v = self._outputs(self.foot_connectors[i])
-            z, zd = foot.z_pre - d[2], -v[2]
-            foot.vertical.commit(t, z, zd)
-            self._set_branch(i, z)
-        self._set_explicit()
-        if self.log is not None:
-            self.log.append((t, self.foot_forces()))
+    def add_force_sensors(self) -> None:
+        """C++ sensors of the foot connectors' forces: the foot-force log costs no Python."""
+        import exudyn as exu
+        from exudyn.itemInterface import SensorObject
 
-    def _set_branch(self, i: int, z: float) -> None:
-        h = self.feet[i].vertical.history
-        self.mbs.SetObjectParameter(self.maxwell[i], "stiffness", [h.t, h.z - float(h.state[0]), h.z])
+        F = exu.OutputVariableType.Force
+        self._sensors = [[self.mbs.AddSensor(SensorObject(objectNumber=item, outputVariableType=F,
+                                                          storeInternal=True))
+                          for item in (conn, branch) if item is not None]
+                         for conn, branch in zip(self.foot_connectors, self.maxwell)]
+
+    @property
+    def log(self):
+        """[(t, vertical foot forces)]: the entries set before the solve, then the sensors'."""
+        head = self._log_head
+        if head is None or not getattr(self, "_sensors", None):
+            return head
+        data = [sum(self.mbs.GetSensorStoredData(s) for s in group) for group in self._sensors]
+        n = len(self._sensors[0])
+        if data[0].ndim != 2 or data[0].shape[0] == 0:
+            return head
+        t = data[0][:, 0] / n
+        F = -np.column_stack([d[:, 3] for d in data])
+        return head + [(float(ti), Fi) for ti, Fi in zip(t, F) if ti > head[-1][0] + 1e-12]
+
+    @log.setter
+    def log(self, value):
+        self._log_head = value
+
+    def commit(self, t: float) -> None:
+        mbs, get = self.mbs, self.mbs.GetObjectOutput
+        if self._maxwell_law is not None:
+            import exudyn as exu
+
+            idx = self._maxwell_index
+            D = exu.OutputVariableType.Displacement
+            z = np.array([self.feet[i].z_pre - get(self.foot_connectors[i], D)[2] for i in idx])
+            # the components/ law's exact update, all Maxwell feet at once (state row u)
+            u = self._maxwell_law.exact_update(self._u[None, :], self._z, z, t - self._t,
+                                               self._maxwell_params)[0] \
+                if t - self._t > 1e-12 else self._u
+            self._u, self._z, self._t = np.asarray(u, float), z, float(t)
+            for k, i in enumerate(idx):
+                mbs.SetObjectParameter(self.maxwell[i], "stiffness",
+                                       [self._t, float(z[k] - self._u[k]), float(z[k])])
+        self._set_explicit()
+
+    def _sync_maxwell(self) -> None:
+        """Take the Maxwell states from the feet's histories (after a reset) and set the
+        branch connectors from them."""
+        idx = [i for i, b in enumerate(self.maxwell) if b is not None]
+        self._maxwell_index = idx
+        self._maxwell_law = None
+        if not idx:
+            return
+        hist = [self.feet[i].vertical.history for i in idx]
+        self._maxwell_law = hist[0].law
+        self._maxwell_params = {k: np.array([h.params[k] for h in hist]) for k in hist[0].params}
+        self._u = np.array([float(h.state[0]) for h in hist])
+        self._z = np.array([h.z for h in hist])
+        self._t = hist[0].t
+        for k, i in enumerate(idx):
+            self.mbs.SetObjectParameter(self.maxwell[i], "stiffness",
+                                        [self._t, float(self._z[k] - self._u[k]), float(self._z[k])])
 
     def _set_explicit(self, static: bool = False) -> None:
         for i in self.explicit:
@@ -169,34 +265,39 @@ class NativeForces(ForceBatch):
                 f = float(self.struts[i].damper.law(vc, **self.struts[i].damper.params))
             self.mbs.SetObjectParameter(item, "force", f)
 
-    def spin_torque(self, t: float) -> list:
-        """The motor rotor's torque on the tub (`SpinLoads.loads`; the drum is a body here)."""
+    def spin_load(self, t: float):
+        """(force, torque) of the spinning parts' loads on the tub (`SpinLoads.loads`): the
+        motor rotor's, and the drum's and the unbalance's where they are not bodies."""
         import exudyn as exu
 
-        out, get = exu.OutputVariableType, self.mbs.GetNodeOutput
         loads = self.machine.spin_loads
+        key = self.state_key(t) if loads.unbalance is not None else None
+        if key is not None and key == self._spin_key:
+            return self._spin_value
+        out, get = exu.OutputVariableType, self.mbs.GetNodeOutput
         A = get(self.tub, out.RotationMatrix)
         w = get(self.tub, out.AngularVelocity)
         # an axisymmetric rotor's torque has no angular-acceleration term
-        wdot = get(self.tub, out.AngularAcceleration) if any(d is not None for d in loads._dJ0) \
-            else (0.0, 0.0, 0.0)
-        return loads.loads(t, A, None, (0.0, 0.0, 0.0), w, wdot)[1]
+        wdot = get(self.tub, out.AngularAcceleration) \
+            if loads.unbalance is not None or any(d is not None for d in loads._dJ0) else (0.0, 0.0, 0.0)
+        a = get(self.tub, out.Acceleration) if loads.unbalance is not None else (0.0, 0.0, 0.0)
+        self._spin_value = loads.loads(t, A, None, a, w, wdot)
+        self._spin_key = key
+        return self._spin_value
 
     def update_tangents(self, t: float, threshold: float = 0.1) -> None:
         """Nothing to do: Exudyn differentiates the native laws itself."""
 
     def reset(self, t: float = 0.0) -> None:
         super().reset(t)
-        for i, branch in enumerate(self.maxwell):
-            if branch is not None:
-                self._set_branch(i, 0.0)
+        self._sync_maxwell()
         self._set_explicit(static=self.machine.static)
 
     def set_static(self, flag: bool) -> None:
         """Static mode: the drum at angle 0, no Maxwell branch, no friction."""
         mbs = self.mbs
-        if self.drive is not None:
-            mbs.SetObjectParameter(self.drive, "offsetUserFunctionParameters",
+        for joint in self.drives:
+            mbs.SetObjectParameter(joint, "offsetUserFunctionParameters",
                                    [0.0 if flag else 1.0, 0.0, 0.0, 0.0, 0.0, 0.0])
         for branch in self.maxwell:
             if branch is not None:

@@ -116,6 +116,25 @@ def spin_angle(ops, t, knots, omega):
     return phi, dphi
 
 
+def rodrigues(ops, axis, r0, phi):
+    """R(phi) r0 - r0 about the unit `axis` (floats), as three expressions."""
+    e = [float(x) for x in axis]
+    r = [float(x) for x in r0]
+    exr = [e[1] * r[2] - e[2] * r[1], e[2] * r[0] - e[0] * r[2], e[0] * r[1] - e[1] * r[0]]
+    er = e[0] * r[0] + e[1] * r[1] + e[2] * r[2]
+    c, s = ops.cos(phi), ops.sin(phi)
+    return [r[k] * (c - 1.0) + exr[k] * s + e[k] * er * (1.0 - c) for k in range(3)]
+
+
+def rodrigues_rate(ops, axis, r0, phi, dphi):
+    """d/dt of `rodrigues`: phi' e x R(phi) r0."""
+    e = [float(x) for x in axis]
+    d = rodrigues(ops, axis, r0, phi)
+    r = [float(r0[k]) + d[k] for k in range(3)]
+    return [dphi * (e[1] * r[2] - e[2] * r[1]), dphi * (e[2] * r[0] - e[0] * r[2]),
+            dphi * (e[0] * r[1] - e[1] * r[0])]
+
+
 def symbolic_ops():
     """The `ops` namespace of Exudyn's symbolic expressions."""
     return _symbolic()
@@ -178,6 +197,23 @@ def drive_offset_functions(ops, knots, omega):
         _, dphi = spin_angle(ops, t, knots, omega)
         return [0.0, 0.0, 0.0, 0.0, 0.0, offsetUserFunctionParameters[0] * dphi]
     return drum_drive, drum_drive_t
+
+
+def unbalance_offset_functions(ops, knots, omega, axis, r0):
+    """offsetUserFunction and offsetUserFunction_t of the generic joint that carries the
+    unbalance on the tub: its displacement from the drum-angle-0 position, R(phi) r0 - r0,
+    in the tub frame. offsetUserFunctionParameters[0] scales the angle (0: static)."""
+    def unbalance_offset(mbs, t, itemNumber, offsetUserFunctionParameters):
+        phi, _ = spin_angle(ops, t, knots, omega)
+        d = rodrigues(ops, axis, r0, offsetUserFunctionParameters[0] * phi)
+        return d + [0.0, 0.0, 0.0]
+
+    def unbalance_offset_t(mbs, t, itemNumber, offsetUserFunctionParameters):
+        phi, dphi = spin_angle(ops, t, knots, omega)
+        s = offsetUserFunctionParameters[0]
+        d = rodrigues_rate(ops, axis, r0, s * phi, s * dphi)
+        return d + [0.0, 0.0, 0.0]
+    return unbalance_offset, unbalance_offset_t
 
 
 _KEEP: list = []   # symbolic user functions must outlive the items that use them
