@@ -24,6 +24,8 @@ import hashlib
 import io
 import logging
 import math
+import mmap
+import os
 import threading
 import tomllib
 from contextlib import contextmanager
@@ -230,6 +232,70 @@ def _read_tdms(path: Path) -> RawFile:
                    hashing=hasher)
 
 
+def _direct_channel_data(tdms, handle) -> dict[str, np.ndarray] | None:
+    """Every channel's samples copied straight from a memory map of the file, or None.
+
+    The plain case LabVIEW writes (little-endian contiguous segments of numbers, no DAQmx
+    raw data, no scaling, no truncated segment) needs no decoding: each segment's data is
+    located from npTDMS's segment index and copied once into the channel's array. Anything
+    else, or an npTDMS whose internals differ, gives None and the caller reads the file
+    through npTDMS's public `data_chunks` (same values, more copies).
+    """
+    from nptdms import types
+    from nptdms.common import toc_properties
+
+    try:
+        segments = tdms._reader._segments
+        channels = {c.path: c for g in tdms.groups() for c in g.channels()}
+        for chan in channels.values():
+            kind = chan.data_type
+            if (chan._scaling is not None or kind in (types.String, types.TimeStamp) or kind is None
+                    or kind.nptype is None or kind.size is None):
+                return None
+        pieces: dict[str, list[tuple[int, int]]] = {path: [] for path in channels}
+        for seg in segments:
+            if not seg.toc_mask & toc_properties["kTocRawData"]:
+                continue
+            if (seg.toc_mask & toc_properties["kTocBigEndian"] or seg._have_daqmx_objects()
+                    or seg._have_interleaved_data() or seg.final_chunk_lengths_override is not None
+                    or seg.segment_incomplete):
+                return None
+            objects = [o for o in seg.ordered_objects if o.has_data]
+            chunk_size = seg._get_chunk_size()
+            for k in range(seg.num_chunks):
+                offset = seg.data_position + k * chunk_size
+                for obj in objects:
+                    if obj.path not in channels or obj.data_type is not channels[obj.path].data_type:
+                        return None
+                    pieces[obj.path].append((offset, obj.number_values))
+                    offset += obj.number_values * obj.data_type.size
+                if offset > seg.next_segment_pos:
+                    return None
+    except (AttributeError, KeyError, TypeError):
+        return None
+    size = os.fstat(handle.fileno()).st_size
+    if not size:
+        return None
+    mapped = mmap.mmap(handle.fileno(), 0, access=mmap.ACCESS_READ)
+    data = np.frombuffer(mapped, dtype=np.uint8)
+    try:
+        out = {}
+        for path, spans in pieces.items():
+            dtype = np.dtype(channels[path].data_type.nptype).newbyteorder("<")
+            if any(start + n * dtype.itemsize > size for start, n in spans):
+                return None
+            values = np.empty(sum(n for _, n in spans), dtype=dtype)
+            at = 0
+            for start, n in spans:
+                values[at:at + n] = data[start:start + n * dtype.itemsize].view(dtype)
+                at += n
+            out[path] = values
+        return out
+    finally:
+        del data                    # no view may outlive the map
+        mapped.close()
+
+
 class _Filling:
     """One channel's array, filled chunk by chunk; sized from the metadata up front, so
     each chunk is copied once and its buffer freed for the next one."""
@@ -261,13 +327,18 @@ def _parse_tdms(path: Path, handle):
     with _nptdms_warnings() as problems:
         try:
             with TdmsFile.open(handle) as tdms:
-                arrays = {(g.name, c.name): _Filling(c) for g in tdms.groups() for c in g.channels()}
-                for chunk in tdms.data_chunks():
-                    for group in chunk.groups():
-                        for chan in group.channels():
-                            arrays[group.name, chan.name].append(chan[:])
-                groups = [(g, [(c, arrays[g.name, c.name].values()) for c in g.channels()])
-                          for g in tdms.groups()]
+                direct = _direct_channel_data(tdms, handle)
+                if direct is not None:
+                    groups = [(g, [(c, direct[c.path]) for c in g.channels()]) for g in tdms.groups()]
+                else:
+                    arrays = {(g.name, c.name): _Filling(c) for g in tdms.groups()
+                              for c in g.channels()}
+                    for chunk in tdms.data_chunks():
+                        for group in chunk.groups():
+                            for chan in group.channels():
+                                arrays[group.name, chan.name].append(chan[:])
+                    groups = [(g, [(c, arrays[g.name, c.name].values()) for c in g.channels()])
+                              for g in tdms.groups()]
         except Exception as exc:
             raise RecordingError(path, f"damaged or not a TDMS file ({type(exc).__name__}: "
                                        f"{str(exc)[:200]})") from None

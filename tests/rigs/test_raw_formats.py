@@ -234,3 +234,47 @@ def test_tdms_ignores_a_stale_index_file_beside_it(tmp_path):
     got = read_raw(src)
     for name, values in raw.items():
         assert np.array_equal(got.find(name, None)[0].values, values)
+
+
+def test_tdms_direct_copy_equals_nptdms_data_chunks(tmp_path, monkeypatch):
+    """The plain-case fast path (copies from a memory map) gives npTDMS's values exactly."""
+    from washlab.rigs import raw_formats
+
+    raw = rig_channels("machine", n=25_000)
+    raw["Fz_LF"] = raw["Fz_LF"].astype(np.float32)          # another width, same file
+    src = write_rig_tdms(tmp_path / "m.tdms", "machine", raw, segments=5)
+    taken = []
+    real = raw_formats._direct_channel_data
+    monkeypatch.setattr(raw_formats, "_direct_channel_data",
+                        lambda *a: taken.append(1) or real(*a))
+    fast = read_raw(src)
+    monkeypatch.setattr(raw_formats, "_direct_channel_data", lambda *a: None)
+    slow = read_raw(src)
+    from nptdms import TdmsFile
+    with open(src, "rb") as handle, TdmsFile.open(handle) as tdms:
+        assert taken and real(tdms, handle) is not None       # the fast path was the one used
+    for a, b in zip(fast.channels, slow.channels):
+        assert (a.group, a.name) == (b.group, b.name)
+        assert a.values.dtype == b.values.dtype and np.array_equal(a.values, b.values)
+    assert np.array_equal(fast.find("Fz_LF", None)[0].values, raw["Fz_LF"])
+
+
+def test_tdms_with_a_timestamp_channel_falls_back_and_reads_exactly(tmp_path):
+    from nptdms import ChannelObject, GroupObject, RootObject, TdmsWriter
+
+    stamps = np.datetime64("2026-03-02T09:30:00", "us") + np.arange(3000).astype("timedelta64[ms]")
+    force = np.random.default_rng(2).normal(size=3000)
+    src = tmp_path / "stamped.tdms"
+    with TdmsWriter(src) as writer:
+        for lo in (0, 1500):
+            writer.write_segment([RootObject(), GroupObject("G"),
+                                  ChannelObject("G", "Time", stamps[lo:lo + 1500]),
+                                  ChannelObject("G", "Force", force[lo:lo + 1500])])
+    from nptdms import TdmsFile
+
+    from washlab.rigs.raw_formats import _direct_channel_data
+    with open(src, "rb") as handle, TdmsFile.open(handle) as tdms:
+        assert _direct_channel_data(tdms, handle) is None      # timestamps need npTDMS
+    got = read_raw(src)
+    assert np.array_equal(got.find("Time", "G")[0].values, stamps)
+    assert np.array_equal(got.find("Force", "G")[0].values, force)
