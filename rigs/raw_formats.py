@@ -9,6 +9,10 @@ malformed) raises RecordingError naming it; a reader never returns part of a fil
 - TDMS (npTDMS): every group and channel; per channel wf_increment, wf_start_time,
   wf_start_offset and unit_string; file and group properties. npTDMS reads a truncated
   or damaged file as far as it can and only logs a warning, so warnings count as errors.
+  npTDMS reads the metadata and the segment index; in the plain case LabVIEW writes
+  (contiguous little-endian numbers, unscaled) the samples are then copied once from a
+  memory map of the file, otherwise npTDMS decodes them. The sha256 is taken in a thread
+  meanwhile.
 - CSV: one header row of channel names, then one row per sample. The sidecar
   `<file>.toml` (e.g. run3.csv.toml) gives `sample_rate` (Hz) or `time_column`, the
   units in `[units]`, the file's properties in `[conditions]`, and for files written
