@@ -23,7 +23,7 @@ tolerance is |b| + 2 s, rounded up:
 | K_y' upper | +0.03 | 0.07 | 1.2 |
 
 C_x' lower and upper are correlated -0.99 (the run determines a combination of the two),
-hence their wide tolerances.
+hence their wide tolerances. About 80 simulations of 13 s (each ~7 s CPU on a free core).
 """
 from __future__ import annotations
 
@@ -43,7 +43,7 @@ RAW = ROOT / "data" / "raw" / "machine" / "machine_01_validation_short.tdms"
 TRUTH = ROOT / "data" / "truth" / "machine.json"
 TOLERANCE_FACTOR = {"C_x_lower": 2.25, "C_y_lower": 1.45, "C_x_upper": 2.3, "C_y_upper": 2.5,
                     "K_x_upper": 1.6, "K_y_upper": 1.2}
-MAX_SIMS = 15        # one iteration: the start, the 12 poll points, the two model points
+MAX_SIMS = 80        # the budget of the identification reported in docs/validation.md
 
 
 @pytest.mark.slow
@@ -65,7 +65,7 @@ def test_identification_lowers_E_M_and_finds_xi_within_the_stated_tolerances(tmp
     monkeypatch.setattr(io, "open", real_open)
     assert r.exit_code == 0, r.output
     s = json.loads(r.output.strip().splitlines()[-1])
-    assert s["identification"]["simulations"] == MAX_SIMS
+    assert s["identification"]["simulations"] <= MAX_SIMS
     assert s["after"]["E_M"] < 0.8 * s["before"]["E_M"]
     truth = json.loads(TRUTH.read_text())["xi_truth"]
     off = {n: s["xi_after"][n] / truth[n] for n in TOLERANCE_FACTOR}
