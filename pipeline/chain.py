@@ -404,7 +404,9 @@ def _study_stage(machine_toml: Path, spec: Path, out_dir: Path, settings: dict,
     except PipelineInputError:
         responses = None                  # the stage itself reports the bad spec
     if isinstance(responses, dict) and isinstance(responses.get("scenario"), str):
-        inputs.append((spec.parent / responses["scenario"]).resolve())
+        from washlab.machine.objectives import SETTINGS_FILE
+        # the F_Kp point and the default friction coefficient of the scenario responses
+        inputs += [(spec.parent / responses["scenario"]).resolve(), SETTINGS_FILE]
 
     def run():
         from washlab.pipeline.study import run_study
@@ -416,7 +418,7 @@ def _study_stage(machine_toml: Path, spec: Path, out_dir: Path, settings: dict,
         return {k: result[k] for k in ("study", "points", "computed", "reused", "wall_s")}
 
     return StageSpec(f"study:{spec.stem}", run, inputs=inputs, params=params, outputs=[target],
-                     code=("machine", "components", "pipeline"))
+                     code=("machine", "components", "rigs", "pipeline"))
 
 
 def _report_stage(out_dir: Path) -> StageSpec:

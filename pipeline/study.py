@@ -16,6 +16,7 @@ washlab.pipeline.balancer_sweep.run_balancer_study (Section 5.2), which owns its
 """
 from __future__ import annotations
 
+import hashlib
 import importlib
 import importlib.util
 import io
@@ -77,16 +78,26 @@ def run_study(spec_path: str | Path, out_dir: str | Path | None = None, *,
         "effects": effects(study, table) if study.design == "one_at_a_time" else [],
         **files}
     from washlab.rigs.fileio import write_json_atomic
+    # a response undefined at the base (a walking margin after a lift-off) is None, as in
+    # the file: NaN is no JSON (`--json`) and the text summary says "undefined" for None
+    summary = _finite(summary)
     _remove_stale(out / f"{study.name}.json", files)
-    write_json_atomic(out / f"{study.name}.json", _finite(summary))
+    write_json_atomic(out / f"{study.name}.json", summary)
     summary["summary_file"] = str(out / f"{study.name}.json")
     return summary
 
 
+# the code that computes a point's responses: a point stored by other code is not reused
+RESPONSE_CODE = ("machine", "components", "rigs")
+
+
 def point_context(study: Study) -> dict[str, Any]:
     """What every point of the study shares: the base machine (with the machine file's
-    sha256, so an edited file is a new base) and the resolved responses."""
+    sha256, so an edited file is a new base), the resolved responses and the hash of the
+    code that computes them (a point stored before a change of that code is recomputed)."""
     from washlab.machine.objectives import load_objective_settings
+    from washlab.pipeline import study_responses
+    from washlab.pipeline.orchestrator import code_hash
     from washlab.rigs.fileio import sha256_file
 
     base = dict(study.base)
@@ -106,7 +117,9 @@ def point_context(study: Study) -> dict[str, Any]:
                                 "direction": list(kp.direction)},
             "outputs": [{"name": o.name, "signal": o.signal, "statistic": o.statistic,
                          "window": None if o.window is None else list(o.window)} for o in r.outputs]})
-    return {"base": base, "responses": responses}
+    code = code_hash(RESPONSE_CODE) + sha256_file(study_responses.__file__)
+    return {"base": base, "responses": responses,
+            "code": hashlib.sha256(code.encode()).hexdigest()[:16]}
 
 
 def results_table(study: Study, planned: list[PlannedPoint], records: list[dict]):

@@ -22,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -52,10 +53,19 @@ def signal_unit(name: str) -> str:
     return rig("machine").signal(name).unit
 
 
-@functools.lru_cache(maxsize=4)
 def base_spec(machine: str | None, db: str | None, variant: str | None):
-    """The base MachineSpec, from a machine file or a database variant (cached per worker;
-    never changed in place: `apply_setting` copies)."""
+    """The base MachineSpec, from a machine file or a database variant (cached per process
+    and file content, so an edited file is read again; never changed in place:
+    `apply_setting` copies)."""
+    from washlab.rigs.fileio import sha256_file
+
+    source = machine or db
+    digest = sha256_file(source) if source and Path(source).is_file() else None
+    return _base_spec(machine, db, variant, digest)
+
+
+@functools.lru_cache(maxsize=4)
+def _base_spec(machine: str | None, db: str | None, variant: str | None, digest: str | None):
     if machine:
         from washlab.machine.geometry import load_machine_toml
         return load_machine_toml(machine)

@@ -158,9 +158,12 @@ def load_study(path: str | Path, *, base_override: dict[str, Any] | None = None)
         fail("parameters", f"labels must be distinct, got {labels}")
     from washlab.pipeline.study_responses import RESERVED
     taken_names = set(RESERVED) | {o.name for o in responses.outputs}
+    factor_columns = {f"{label} / base" for label in labels}
     for label in labels:
         if label in taken_names or re.fullmatch(r"f\d+_hz", label):
             fail("parameters", f"label '{label}' is the name of a response column")
+        if label in factor_columns:
+            fail("parameters", f"label '{label}' is the name of another parameter's factor column")
     taken: dict[str, str] = {}
     for p in params:
         for t in p.targets:
@@ -168,7 +171,8 @@ def load_study(path: str | Path, *, base_override: dict[str, Any] | None = None)
                 fail("parameters", f"'{t}' is set by both '{taken[t]}' and '{p.label}'")
             taken[t] = p.label
     study = Study(path, kind, name, str(head.get("title", name)), design, base, params, responses)
-    n = len(expand(study))
+    # counted before expanding: a grid of a few long lists is millions of points
+    n = math.prod(len(p.values) for p in params) if design == "grid" else len(expand(study))
     if n > MAX_POINTS:
         fail("parameters", f"the {design} design has {n} points, more than {MAX_POINTS}")
     return study
@@ -230,15 +234,16 @@ def _responses(raw, path: Path, fail) -> Responses:
     if not isinstance(eigen, bool):
         fail("responses.eigenfrequencies", f"expected true or false, got {eigen!r}")
     modes = raw.get("modes", [1, 2, 3, 4, 5, 6])
-    if not (isinstance(modes, list) and modes and all(isinstance(m, int) and 1 <= m <= 12 for m in modes)):
+    if not (isinstance(modes, list) and modes and all(
+            isinstance(m, int) and not isinstance(m, bool) and 1 <= m <= 12 for m in modes)):
         fail("responses.modes", f"expected a list of mode numbers 1-12, got {modes!r}")
-    scenario = None
+    scenario, duration = None, None
     if "scenario" in raw:
         scenario = _relative(raw["scenario"], path, "responses.scenario", fail)
         from washlab.machine.errors import MachineInputError
         from washlab.machine.scenarios import load_scenario
         try:
-            load_scenario(scenario)
+            duration = load_scenario(scenario).duration
         except MachineInputError as exc:
             fail("responses.scenario", str(exc))
     objectives = raw.get("objectives", list(OBJECTIVES) if scenario else [])
@@ -256,6 +261,13 @@ def _responses(raw, path: Path, fail) -> Responses:
     end = raw.get("end")
     if end is not None:
         end = _number(end, "responses.end", fail, positive=True)
+        if duration is not None and end > duration:
+            fail("responses.end", f"{end:g} s is past the end of the scenario ({duration:g} s)")
+    span = end if end is not None else duration
+    for i, o in enumerate(outs):     # a window past the simulated span fails only after it ran
+        if o.window is not None and span is not None and o.window[0] >= span:
+            fail(f"responses.outputs[{i}].window", f"starts at {o.window[0]:g} s, after the "
+                 f"simulated {span:g} s")
     mu = raw.get("friction_coefficient")
     if mu is not None:
         mu = _number(mu, "responses.friction_coefficient", fail, positive=True)
@@ -277,7 +289,8 @@ def _output(raw: dict, i: int, fail) -> Output:
     window = raw.get("window")
     if window is not None:
         if not (isinstance(window, list) and len(window) == 2
-                and all(isinstance(w, (int, float)) for w in window) and 0 <= window[0] < window[1]):
+                and all(isinstance(w, (int, float)) and not isinstance(w, bool) for w in window)
+                and 0 <= window[0] < window[1]):
             fail(f"{where}.window", f"expected [start, stop] in s with 0 <= start < stop, got {window!r}")
         window = (float(window[0]), float(window[1]))
     from washlab.pipeline.study_responses import RESERVED, SIGNALS
@@ -399,7 +412,10 @@ def _parameter(raw: dict, i: int, spec, responses: Responses, fail) -> Parameter
         fail(where, "give exactly one of values, factors or range")
     kind = given[0]
     if kind == "range":
-        numbers, relative = _range(raw, where, fail), bool(raw.get("relative", False))
+        relative = raw.get("relative", False)
+        if not isinstance(relative, bool):
+            fail(f"{where}.relative", f"expected true or false, got {relative!r}")
+        numbers = _range(raw, where, fail)
     else:
         numbers, relative = raw[kind], kind == "factors"
         if "num" in raw or "spacing" in raw or "relative" in raw:
@@ -430,7 +446,8 @@ def _parameter(raw: dict, i: int, spec, responses: Responses, fail) -> Parameter
 
 def _range(raw: dict, where: str, fail) -> list[float]:
     r, num, spacing = raw["range"], raw.get("num", 5), raw.get("spacing", "linear")
-    if not (isinstance(r, list) and len(r) == 2 and all(isinstance(v, (int, float)) for v in r)
+    if not (isinstance(r, list) and len(r) == 2 and all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in r)
             and r[0] != r[1]):
         fail(f"{where}.range", f"expected [start, stop] with start != stop, got {r!r}")
     if not isinstance(num, int) or isinstance(num, bool) or num < 2:

@@ -119,7 +119,16 @@ def counting(log: Path, fail_after: int | None = None):
     return fn
 
 
+def fixed_code(monkeypatch):
+    """Hold the code hash of the stored points (others edit machine/ in the shared tree
+    while a test runs; a point stored by other code is recomputed, by design)."""
+    from washlab.pipeline import orchestrator
+
+    monkeypatch.setattr(orchestrator, "code_hash", lambda packages: "fixed")
+
+
 def test_interrupted_study_resumes_without_recomputing(tmp_path, monkeypatch):
+    fixed_code(monkeypatch)
     spec = eigen_spec(tmp_path, target="top_spring_*.k_t", factors="[0.5, 2.0]")
     log = tmp_path / "log"
     log.mkdir()
@@ -173,7 +182,8 @@ def test_killed_study_resumes_through_dask(tmp_path, monkeypatch):
     assert not list((out / "work" / "points").glob(".*"))
 
 
-def test_cli_study_then_rerun_reuses_everything(tmp_path):
+def test_cli_study_then_rerun_reuses_everything(tmp_path, monkeypatch):
+    fixed_code(monkeypatch)
     spec = eigen_spec(tmp_path, target="strut_*.bushing_lower.K_y", factors="[2.0]")
     runner = CliRunner()
     first = runner.invoke(main, ["study", str(spec), "--out", str(tmp_path / "o"), "--workers", "0",
@@ -255,3 +265,63 @@ def test_chain_study_stage_and_its_report_section(tmp_path):
     assert not section.not_run
     assert html.count("<img") == 1 and "f1_hz" in html and "effects" in html
     assert "points/" not in html                          # the stored points stay out
+
+
+def fabricated(log: Path):
+    """A stand-in for evaluate_point (the summary is under test, not the physics): the
+    eigenfrequencies 1..12 Hz, f1 undefined (None) at the base point, as a walking margin
+    is after a lift-off; each call logged."""
+    def fn(point):
+        (log / f"{len(list(log.iterdir()))}").touch()
+        out = {f"f{i}_hz": float(i) for i in range(1, 13)}
+        if not point["setting"]:
+            out["f1_hz"] = None
+        return out
+    return fn
+
+
+def test_response_undefined_at_the_base_is_null_in_the_json_summary(tmp_path, monkeypatch):
+    spec = eigen_spec(tmp_path, target="tub.mass", factors="[2.0]")
+    log = tmp_path / "log"
+    log.mkdir()
+    monkeypatch.setattr(study_responses, "evaluate_point", fabricated(log))
+    runner = CliRunner()
+    first = runner.invoke(main, ["study", str(spec), "--out", str(tmp_path / "o"), "--workers", "0",
+                                 "--json"])
+    assert first.exit_code == 0, first.output
+
+    def no_nan(constant):
+        raise AssertionError(f"{constant} is not JSON")
+    s = json.loads(first.stdout, parse_constant=no_nan)
+    effect = [e for e in s["effects"] if e["response"] == "f1_hz"][0]
+    assert effect["at_base"] is None and effect["undefined_points"] == 1
+    second = runner.invoke(main, ["study", str(spec), "--out", str(tmp_path / "o"), "--workers", "0"])
+    assert second.exit_code == 0, second.output
+    assert "f1_hz vs tub.mass: 1 .. 1, base undefined" in second.stdout
+
+
+def test_points_stored_by_other_code_are_recomputed(tmp_path, monkeypatch):
+    from washlab.pipeline import orchestrator
+
+    spec = eigen_spec(tmp_path, target="tub.mass", factors="[2.0]")
+    log = tmp_path / "log"
+    log.mkdir()
+    monkeypatch.setattr(study_responses, "evaluate_point", fabricated(log))
+    monkeypatch.setattr(orchestrator, "code_hash", lambda packages: "some code")
+    first = run_study(spec, tmp_path / "out", workers=0, progress=False)
+    again = run_study(spec, tmp_path / "out", workers=0, progress=False)
+    assert (first["computed"], again["computed"], again["reused"]) == (2, 0, 2)
+    monkeypatch.setattr(orchestrator, "code_hash", lambda packages: "other code")
+    changed = run_study(spec, tmp_path / "out", workers=0, progress=False)
+    assert (changed["computed"], changed["reused"]) == (2, 0)
+    assert len(list(log.iterdir())) == 4
+
+
+def test_an_edited_machine_file_is_read_again_in_the_same_process(tmp_path):
+    machine = tmp_path / "machine.toml"
+    text = PAPER_MACHINE.read_text()
+    assert text.count("mass = { value = 35.6, unit = \"kg\" }") == 1      # the tub, Table 4
+    machine.write_text(text)
+    assert study_responses.base_spec(str(machine), None, None).bodies["tub"].mass == 35.6
+    machine.write_text(text.replace("mass = { value = 35.6,", "mass = { value = 40.0,"))
+    assert study_responses.base_spec(str(machine), None, None).bodies["tub"].mass == 40.0

@@ -123,6 +123,11 @@ BAD = [
     ("[[parameters]]\ntarget = 'tub.mass'\nfactors = []", "parameters[0].factors"),
     ("[[parameters]]\ntarget = 'tub.mass'\nfactors = [2.0]\n[[parameters]]\ntarget = 'tub.mass'\n"
      "label = 'again'\nfactors = [3.0]", "set by both"),
+    # TOML's true is a Python int and a string is truthy: neither may pass for a number or a flag
+    ("[[parameters]]\ntarget = 'tub.mass'\nrange = [0.5, 2.0]\nrelative = 'no'", "parameters[0].relative"),
+    ("[[parameters]]\ntarget = 'tub.mass'\nrange = [true, 30.0]", "parameters[0].range"),
+    ("[[parameters]]\ntarget = 'tub.mass'\nlabel = 'm'\nfactors = [2.0]\n[[parameters]]\n"
+     "target = 'drum.mass'\nlabel = 'm / base'\nfactors = [2.0]", "factor column"),
 ]
 
 
@@ -148,6 +153,12 @@ def test_bad_spec_names_file_and_key(tmp_path, text, key):
      "window = [2.0, 1.0]\n", "responses.outputs[0].window"),
     ("[responses]\neigenfrequencies = true\nmodes = [0, 13]\n", "responses.modes"),
     ("[responses]\neigenfrequencies = true\nscenario = 'nowhere.toml'\n", "responses.scenario"),
+    ("[responses]\neigenfrequencies = true\nmodes = [true]\n", "responses.modes"),
+    # the 20 s ramp: an end past it, or a window after the simulated span, is refused before
+    # any simulation runs
+    (f"[responses]\nscenario = '{SCENARIO}'\nend = 30.0\n", "responses.end"),
+    (f"[responses]\nscenario = '{SCENARIO}'\nend = 8.0\n[[responses.outputs]]\nsignal = 'disp_x'\n"
+     "window = [9.0, 10.0]\n", "responses.outputs[0].window"),
 ])
 def test_bad_responses(tmp_path, responses, key):
     path = write(tmp_path, HEAD.format(design="grid")
@@ -178,3 +189,11 @@ def test_shipped_specs_load(tmp_path):
         assert len(expand(s)) >= 2
         assert all(math.isfinite(v) for p in s.parameters for row in p.values for v in row)
         assert not np.any([p.base[0] == 0 for p in s.parameters])
+
+
+def test_a_grid_too_large_is_refused_before_it_is_expanded(tmp_path):
+    # 1e9 points: refused by counting, not by building a list of them
+    params = "".join(f"[[parameters]]\ntarget = '{body}.mass'\nrange = [10.0, 30.0]\nnum = 1000\n"
+                     for body in ("tub", "drum", "housing"))
+    with pytest.raises(PipelineInputError, match="1000000000 points, more than 10000"):
+        study(tmp_path, params, design="grid")
