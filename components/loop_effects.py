@@ -14,10 +14,11 @@ law over a (possibly transformed) group; `aux` holds per-group arrays prepared o
 (`prepare`): acceleration, travel since the last reversal and its direction, the position
 of each cycle in the recording sequence.
 
-Component level only. Machine-level candidates (a flexible housing mode, an extra or
-misplaced unbalance, a sensor gain/crosstalk/delay error) need the validation stage's
-residual of envelopes against spin speed; they are listed in `MACHINE_CANDIDATES` as not
-built and would enter a registry of the same shape, keyed by name.
+Component level only. The machine-level candidates (a flexible housing mode, an extra or
+misplaced unbalance, a sensor gain/crosstalk/delay error) work on a validation's residual
+against spin speed and have a registry of their own
+(`washlab.machine.loop_machine_effects.CANDIDATES`, `washlab loop --recording`);
+`MACHINE_CANDIDATES` here only names them and says where they are.
 """
 from __future__ import annotations
 
@@ -138,20 +139,25 @@ def play_operator(z: np.ndarray, half: float) -> tuple[np.ndarray, np.ndarray]:
     return y, side
 
 
-def _backlash(damper, values, g, aux):
-    play = np.asarray(values["backlash_play"], dtype=float)
+def _behind_play(damper, values, g, name: str, operator) -> np.ndarray:
+    """The law driven through a play of total width values[name] (`operator`: the play
+    operator or the dead zone): no rate in the gap, and a contact that only pushes."""
+    play = np.asarray(values[name], dtype=float)
     out = None
     for u in np.unique(play):
         idx = np.flatnonzero(play == u)
-        y, side = play_operator(g.z, 0.5 * u)
-        vs = np.where(side != 0, g.v, 0.0)
+        y, side = operator(g.z, 0.5 * u)
         sub = {k: np.asarray(v)[idx] for k, v in values.items()}
-        f = damper(dataclasses.replace(g, z=y, v=vs), sub)
+        f = damper(dataclasses.replace(g, z=y, v=np.where(side != 0, g.v, 0.0)), sub)
         f = np.where(side > 0, np.maximum(f, 0.0), np.where(side < 0, np.minimum(f, 0.0), 0.0))
         if out is None:
             out = np.empty((play.size,) + f.shape[1:])
         out[idx] = f
     return out
+
+
+def _backlash(damper, values, g, aux):
+    return _behind_play(damper, values, g, "backlash_play", play_operator)
 
 
 def dead_zone(z: np.ndarray, half: float) -> tuple[np.ndarray, np.ndarray]:
@@ -164,18 +170,7 @@ def dead_zone(z: np.ndarray, half: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _elastic_backlash(damper, values, g, aux):
-    play = np.asarray(values["elastic_play"], dtype=float)
-    out = None
-    for u in np.unique(play):
-        idx = np.flatnonzero(play == u)
-        y, side = dead_zone(g.z, 0.5 * u)
-        sub = {k: np.asarray(v)[idx] for k, v in values.items()}
-        f = damper(dataclasses.replace(g, z=y, v=np.where(side != 0, g.v, 0.0)), sub)
-        f = np.where(side > 0, np.maximum(f, 0.0), np.where(side < 0, np.minimum(f, 0.0), 0.0))
-        if out is None:
-            out = np.empty((play.size,) + f.shape[1:])
-        out[idx] = f
-    return out
+    return _behind_play(damper, values, g, "elastic_play", dead_zone)
 
 
 def _inertia(damper, values, g, aux):
@@ -294,13 +289,14 @@ EFFECTS: dict[str, Effect] = {e.name: e for e in (
            _warmup, linear=("drift_per_experiment",)),
 )}
 
-# machine level (issue 9): need the validation stage's envelope residuals; not built
+# machine level (issue 9): on a validation's residual, not a fit's; built in
+# washlab.machine.loop_machine_effects and run by `washlab loop --recording`
 MACHINE_CANDIDATES: dict[str, str] = {
     "housing_mode": "a flexible housing mode (the paper's suspected cause of the foot-force "
-                    "resonance near 800 rpm): needs the validation residual against spin speed",
-    "unbalance": "an extra or misplaced unbalance: needs the validation residual's orders",
-    "sensor_error": "a sensor gain, crosstalk or delay error: needs the raw machine residual "
-                    "and its spectra",
+                    "resonance near 800 rpm): machine level, candidate housing_mode",
+    "unbalance": "an extra or misplaced unbalance: machine level, candidate extra_unbalance",
+    "sensor_error": "a sensor gain, crosstalk or delay error: machine level, candidates "
+                    "sensor_gain, sensor_crosstalk, sensor_delay",
 }
 
 

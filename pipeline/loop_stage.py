@@ -19,11 +19,13 @@ the best entry by E_M among those with at least 3 experiments (a bushing entry
 - `<out>/loop/<component>.residual.png` (before and after) and `...signature.png`.
 
 The recording sequence (for warm-up drift) is the order of the cycles' raw source files
-(`provenance.raw_source`, the rig's running number), else of their names.
+(`provenance.raw_source`, the rig's running number: digits compare as numbers), else of
+their names.
 """
 from __future__ import annotations
 
 import json
+import re
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -53,6 +55,13 @@ def _cycles_of(component: str, key: str, cycles: list) -> list:
         kind = key[len("bushing_"):]
         return [c for c in cycles if str(c.conditions.get("bushing_type", "")).strip() == kind]
     return list(cycles)
+
+
+def _running(name: str) -> tuple:
+    """Sort key reading the runs of digits in a name as numbers: a rig's running number
+    without zero padding (run_9 before run_10)."""
+    return tuple((0, int(part), "") if part.isdigit() else (1, 0, part)
+                 for part in re.split(r"(\d+)", str(name)) if part)
 
 
 def _load_fit(path: Path) -> dict:
@@ -125,7 +134,7 @@ def run_loop_component(fit_path: str | Path, out_dir: str | Path, *,
     if len(raw) < 3:
         raise TooFewExperiments(f"{fit_path}: the loop holds one experiment out at a time "
                                 f"and needs at least 3 cycles of '{key}', got {len(raw)}")
-    raw.sort(key=lambda c: (str(c.provenance.get("raw_source", "")), c.name))
+    raw.sort(key=lambda c: (_running(c.provenance.get("raw_source") or ""), _running(c.name)))
     cycles = [CycleData.from_cycle(c) for c in raw]
     order = list(range(len(cycles)))
     bar = _bar(progress)
@@ -211,7 +220,7 @@ def _summary(component, key, fit_path, res, sig_before, sig_after) -> dict[str, 
             "noise_E_M": res["noise_E_M"], "before": before, "after": after,
             "candidates": cands, "signature": {"before": sig_before, "after": sig_after,
                                                 "features": words},
-            "machine_level_missing": MACHINE_CANDIDATES}
+            "machine_level": MACHINE_CANDIDATES}
 
 
 def _augmented_record(component, key, entry, spec, accepted_all, fit_path) -> dict[str, Any]:

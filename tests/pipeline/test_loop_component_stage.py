@@ -91,3 +91,15 @@ def test_run_chain_records_the_bushing_loop_as_not_run(tmp_path):
     doc = json.loads((out / "loop" / "component_bushing.json").read_text())
     assert doc["status"] == "not run" and "at least 3 cycles" in doc["message"]
     assert stage.outputs() == [out / "loop" / "component_bushing.json"]
+
+
+def test_recording_sequence_reads_running_numbers_as_numbers():
+    """The warm-up's sequence: a lab's unpadded running numbers (run_9 before run_10)."""
+    from washlab.pipeline.loop_stage import _running
+
+    names = ["/lab/day2/run_10.tdms", "/lab/day2/run_9.tdms", "/lab/day2/run_1.tdms",
+             "/lab/day2/run_100.tdms"]
+    assert sorted(names, key=_running) == ["/lab/day2/run_1.tdms", "/lab/day2/run_9.tdms",
+                                           "/lab/day2/run_10.tdms", "/lab/day2/run_100.tdms"]
+    padded = ["bushing_02_lower_y", "bushing_01_lower_x", "bushing_03_lower_x"]
+    assert sorted(padded, key=_running) == sorted(padded)
