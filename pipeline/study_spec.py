@@ -170,12 +170,31 @@ def load_study(path: str | Path, *, base_override: dict[str, Any] | None = None)
             if t in taken:
                 fail("parameters", f"'{t}' is set by both '{taken[t]}' and '{p.label}'")
             taken[t] = p.label
+    _check_values(params, spec, fail)
     study = Study(path, kind, name, str(head.get("title", name)), design, base, params, responses)
     # counted before expanding: a grid of a few long lists is millions of points
     n = math.prod(len(p.values) for p in params) if design == "grid" else len(expand(study))
     if n > MAX_POINTS:
         fail("parameters", f"the {design} design has {n} points, more than {MAX_POINTS}")
     return study
+
+
+def _check_values(params: list[Parameter], spec, fail) -> None:
+    """Each study value on the base machine: a body's mass or inertia the machine refuses
+    (or a negative unbalance) stops here, not at its point after the others ran."""
+    from washlab.machine.errors import MachineInputError
+    from washlab.pipeline.study_responses import apply_setting
+
+    for i, p in enumerate(params):
+        for k in range(len(p.values)):
+            setting = p.setting(k)
+            if any(a.startswith("scenario.") and v < 0 for a, v in setting.items()):
+                fail(f"parameters[{i}]", f"'{p.label}': a negative unbalance mass")
+            try:
+                apply_setting(spec, None, {a: v for a, v in setting.items()
+                                           if not a.startswith("scenario.")})
+            except MachineInputError as exc:
+                fail(f"parameters[{i}]", f"'{p.label}' = {p.shown(k):g} {p.unit}: {exc}")
 
 
 def _failer(path: Path):

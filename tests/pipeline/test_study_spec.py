@@ -128,6 +128,8 @@ BAD = [
     ("[[parameters]]\ntarget = 'tub.mass'\nrange = [true, 30.0]", "parameters[0].range"),
     ("[[parameters]]\ntarget = 'tub.mass'\nlabel = 'm'\nfactors = [2.0]\n[[parameters]]\n"
      "target = 'drum.mass'\nlabel = 'm / base'\nfactors = [2.0]", "factor column"),
+    # a value the machine refuses stops at load, not at its point after the others ran
+    ("[[parameters]]\ntarget = 'tub.mass'\nfactors = [0.5, -1.0]", "mass must be positive"),
 ]
 
 
