@@ -135,6 +135,7 @@ def run_loop_component(fit_path: str | Path, out_dir: str | Path, *,
         raise TooFewExperiments(f"{fit_path}: the loop holds one experiment out at a time "
                                 f"and needs at least 3 cycles of '{key}', got {len(raw)}")
     raw.sort(key=lambda c: (_running(c.provenance.get("raw_source") or ""), _running(c.name)))
+    _check_not_flat(raw)
     cycles = [CycleData.from_cycle(c) for c in raw]
     order = list(range(len(cycles)))
     bar = _bar(progress)
@@ -149,6 +150,8 @@ def run_loop_component(fit_path: str | Path, out_dir: str | Path, *,
     loop_dir = Path(out_dir) / "loop"
     loop_dir.mkdir(parents=True, exist_ok=True)
     summary = _summary(component, key, fit_path, res, sig_before, sig_after)
+    for stale in loop_dir.glob(f"{component}.*.model.json"):
+        stale.unlink()                    # an earlier run's augmented model of this component
     if best:
         record = _augmented_record(component, key, entry, spec, res["accepted"], fit_path)
         rec_path = loop_dir / f"{component}.{key}+{best.composite.name}.model.json"
@@ -164,6 +167,18 @@ def run_loop_component(fit_path: str | Path, out_dir: str | Path, *,
     write_text_atomic(out_path, json.dumps(summary, indent=1, allow_nan=False))
     summary["summary_file"] = str(out_path)
     return summary
+
+
+def _check_not_flat(cycles) -> None:
+    """The residual is normalised by each cycle's force spread and stroke: a cycle without
+    either (a dead channel, a rig that did not move) cannot be analysed."""
+    for c in cycles:
+        source = c.provenance.get("source") or c.name
+        for what, x in (("force", c.force), ("displacement", c.displacement)):
+            x = np.asarray(x, dtype=float)
+            if not np.all(np.isfinite(x)) or np.ptp(x) <= 0.0:
+                raise PipelineInputError(f"{source}: cycle '{c.name}' has a flat or non-finite "
+                                         f"{what}; the loop cannot normalise its residual")
 
 
 def _mean(d: dict) -> float:

@@ -3,6 +3,7 @@ loop starts from the best entry it can hold experiments out of; with fewer than 
 experiments of every type it is bad input (exit 2, nothing written), which `washlab run`
 records as the loop not run. Synthetic triangle sweeps of a linear bushing behind a play."""
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -103,3 +104,33 @@ def test_recording_sequence_reads_running_numbers_as_numbers():
                                            "/lab/day2/run_10.tdms", "/lab/day2/run_100.tdms"]
     padded = ["bushing_02_lower_y", "bushing_01_lower_x", "bushing_03_lower_x"]
     assert sorted(padded, key=_running) == sorted(padded)
+
+
+def test_a_flat_cycle_is_bad_input_naming_it(tmp_path):
+    """A dead force channel gives a cycle with no force spread: the residual cannot be
+    normalised, so the loop refuses it before any work, naming the cycle."""
+    specs = [("lower", "x", 3.0, 1600.0), ("lower", "y", 5.0, 160.0), ("lower", "x", 6.0, 1600.0)]
+    _write(tmp_path / "cyc", specs)
+    fit = _fit(tmp_path)
+    paths = sorted((tmp_path / "cyc").glob("*.cycle.json"))
+    doc = json.loads(paths[1].read_text())
+    doc["force"] = [0.25] * len(doc["force"])
+    paths[1].write_text(json.dumps(doc))
+    r = CliRunner().invoke(cli, ["loop", str(fit), "--out", str(tmp_path / "out")])
+    assert r.exit_code == 2, r.output
+    assert "bushing_02_lower_y" in r.output and "flat" in r.output
+    left = tmp_path / "out" / "loop"
+    assert not left.exists() or not any(left.iterdir())
+
+
+def test_a_rerun_removes_the_earlier_augmented_model(tmp_path):
+    _write(tmp_path / "cyc", [("lower", "x", 3.0, 1600.0), ("lower", "y", 5.0, 160.0),
+                              ("lower", "x", 6.0, 1600.0)])
+    fit = _fit(tmp_path)
+    stale = tmp_path / "out" / "loop" / "bushing.bushing_lower+warmup.model.json"
+    stale.parent.mkdir(parents=True)
+    stale.write_text("{}")
+    s = run_loop_component(fit, tmp_path / "out", progress=False, plots=False)
+    assert not stale.exists()
+    models = sorted(p.name for p in stale.parent.glob("*.model.json"))
+    assert models == ([Path(s["augmented_model"]).name] if "augmented_model" in s else [])
