@@ -249,26 +249,35 @@ def _housing_surrogate(ctx, params, base=None):
 
 
 def _housing_fit(ctx, target, mask, meas=None, base=None):
-    """Grid in (log k_c, log c_c), then Nelder-Mead on the surrogate."""
+    """Grid in (log k_c, log c_c), then Nelder-Mead on the surrogate. Reading a
+    simulation back (`meas` given: the space mapping) searches 20 times beyond the
+    bounds and does not clip: the surrogate, which leaves out the tub's coupling to the
+    housing, reads a simulated corner softer than it is (on the housing run about 4x),
+    and a read-back clipped at the bound would stall the mapping."""
     from scipy.optimize import minimize
 
     p = ctx.pair
+    readback = meas is not None
     meas = p.meas if meas is None else meas
     kc_p, cc_p = HOUSING
+    wide = 20.0 if readback else 1.0
 
     def sse(x):
         pred = _housing_surrogate(ctx, {"k_c": math.exp(x[0]), "c_c": math.exp(x[1])}, base)
         return sum(float(np.sum((p.weights[c] * ((meas[c] - pred[c])[mask] - (meas[c] - pred[c])[mask].mean())) ** 2))
                    for c in p.channels)
 
-    lk = np.linspace(math.log(kc_p.lower), math.log(kc_p.upper), 22)
-    lc = np.linspace(math.log(cc_p.lower), math.log(cc_p.upper), 6)
+    lk = np.linspace(math.log(kc_p.lower / wide), math.log(kc_p.upper), 22 + (5 if readback else 0))
+    lc = np.linspace(math.log(cc_p.lower / wide), math.log(cc_p.upper * wide), 6 + (2 if readback else 0))
     grid = [(a, b) for a in lk for b in lc]
     best = min(grid, key=sse)
     res = minimize(sse, np.array(best), method="Nelder-Mead",
                    options={"xatol": 1e-3, "fatol": 1e-12, "maxfev": 120})
     x = res.x if res.fun <= sse(np.array(best)) else np.array(best)
-    params = {"k_c": _clip(kc_p, math.exp(x[0])), "c_c": _clip(cc_p, math.exp(x[1]))}
+    if readback:
+        params = {"k_c": math.exp(x[0]), "c_c": math.exp(x[1])}
+    else:
+        params = {"k_c": _clip(kc_p, math.exp(x[0])), "c_c": _clip(cc_p, math.exp(x[1]))}
     return params, _housing_surrogate(ctx, params, base)
 
 

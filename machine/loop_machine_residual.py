@@ -220,7 +220,8 @@ def order_map(x: np.ndarray, angle: np.ndarray, speed: np.ndarray, *, revs: int 
               max_order: float = 24.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(speed rad/s (m,), orders (k,), amplitude (m, k)) of x: windows of `revs`
     revolutions resampled to a uniform angle grid, Fourier amplitudes at multiples of
-    1/revs orders."""
+    1/revs orders; the windows follow each other in time (a run-up and run-down pass the
+    same speeds twice)."""
     n_per_rev = 64
     edges = np.arange(angle[0], angle[-1], 2 * np.pi * revs)
     orders = np.arange(1, int(max_order * revs) + 1) / revs

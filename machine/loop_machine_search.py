@@ -359,10 +359,11 @@ def _resultant(ctx, params):
 
 
 def _fit_machine(ctx, b, options):
-    """Space mapping of a machine candidate (module docstring, step 4), with Broyden's
-    update of how the correction responds to the estimate: the first step takes the
-    correction as it is, later ones scale it by what the earlier simulations showed
-    (friction makes the machine answer an unbalance change less than linearly)."""
+    """Space mapping of a machine candidate (module docstring, step 4). With a local
+    update (the unbalance), Broyden's update of how the correction responds to the
+    estimate: the first step takes the correction as it is, later ones scale it by what
+    the earlier simulations showed (the friction dampers make the machine answer an
+    unbalance change less than linearly: plain steps closed only a third of the gap)."""
     cand, target, pair = b["cand"], b["target"], ctx.pair
     theta_t = cand.internal(ctx, b["estimate"])
     theta = theta_t.copy()
@@ -385,7 +386,10 @@ def _fit_machine(ctx, b, options):
             d = theta_t - cand.internal(ctx, read)
         if float(np.max(np.abs(d))) < 0.01:
             break
-        if prev is not None:
+        if prev is not None and cand.local_update is not None:
+            # Broyden only where the correction comes from a local linearisation: read back
+            # through the housing surrogate, the corner damping is too weakly mapped for it
+            # (on the housing run it sent k_c from 46 to 22 kN/m against a truth of 45)
             dt, dd = theta - prev[0], d - prev[1]
             if float(dt @ dt) > 0:
                 J = J + np.outer(dd - J @ dt, dt) / float(dt @ dt)

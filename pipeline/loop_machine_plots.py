@@ -62,10 +62,13 @@ def order_plot(pair, sim: dict, path: Path, title: str) -> Path:
             continue
         speed, orders, _ = maps[0]
         amp = np.sqrt(sum(m[2] ** 2 for m in maps)) * scale
-        mesh = ax.pcolormesh(orders, speed * RPM, amp, shading="auto", cmap="magma")
+        k = np.arange(speed.size)                  # windows in time order (speeds repeat)
+        mesh = ax.pcolormesh(orders, k, amp, shading="auto", cmap="magma")
         fig.colorbar(mesh, ax=ax, label=f"residual amplitude [{unit}]")
+        ticks = k[:: max(1, speed.size // 8)]
+        ax.set_yticks(ticks, [f"{speed[i] * RPM:.0f}" for i in ticks], fontsize=7)
         ax.set_xlabel("order (multiples of the drum speed)")
-        ax.set_ylabel("spin speed [rpm]")
+        ax.set_ylabel("spin speed [rpm] (windows in time order)")
         ax.set_title(f"{kind} channels", fontsize=9)
     ax = axes[2]
     for c in pair.channels:

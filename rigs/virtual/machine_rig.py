@@ -14,6 +14,14 @@ the five accelerometers, the three P_TC displacements, the motor controller's sp
 unbalance estimate (the run's unbalance mass: the controller weighs it on the distribution
 plateau) and the tachometer.
 
+For the machine-level loop's tests a campaign may also set `truth = "machine"` (the truth
+machine is then the machine file's own component models, the model the loop starts from)
+and switch on undeclared effects in `[effects.<name>]` (rigs/virtual/machine_effects.py:
+flexible housing corners, an extra unbalance, sensor gain/delay/crosstalk, a hall-sensor
+pickup); the raw file and its conditions still declare only the scenario's unbalance.
+Identical truth simulations (e.g. effect runs that differ only in the sensors) run once
+per process (washlab.machine.loop_machine_sim).
+
 Deterministic: the simulation is deterministic, every random draw comes from a generator
 seeded by the campaign's seed, the time stamp from the campaign.
 """

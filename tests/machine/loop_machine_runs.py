@@ -6,6 +6,7 @@ truth manifest to check what the loop found."""
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -43,4 +44,9 @@ def loop_result(name: str, folder: Path) -> dict:
         arch = effect_run(name, folder)["archive"]
         scenario = scenario_of(read_recording(arch, signals=["force_LF"]), arch)
         _LOOPS[name] = run(arch, paper_spec(), scenario)
+        dump = os.environ.get("WASHLAB_LOOP_DUMP")       # to read the numbers a run gave
+        if dump:
+            doc = {k: v for k, v in _LOOPS[name].items() if k not in ("_arrays", "model")}
+            Path(dump).mkdir(parents=True, exist_ok=True)
+            (Path(dump) / f"{name}.json").write_text(json.dumps(doc, indent=1, default=str))
     return _LOOPS[name]

@@ -8,8 +8,9 @@ campaign switches on; the loop gets only the ingested recording, never the truth
 Tolerances (stated here, seen on the first runs in the comments):
 - sensor gain within 0.005 (1.0798 for 1.08), delay within 0.2 ms (4.002 ms for 4 ms),
   crosstalk within 0.01 (0.1499 for 0.15);
-- extra unbalance: the resultant unbalance (what the run determines) within 10 % in mass
-  and 12 degrees in angle;
+- extra unbalance: the resultant unbalance (what the run determines) within 5 % in mass
+  and 6 degrees in angle (0.261 kg at 26 deg for 0.260 kg at 30 deg), the extra mass within
+  15 % and 10 degrees (0.133 kg at 120 deg for 0.15 kg at 120 deg);
 - housing corners: k_c within 20 % (46.0 kN/m for 45); the corner damping c_c is weakly
   determined by the run (457 N s/m for 150): only within a factor 4.
 """
@@ -95,8 +96,10 @@ def test_extra_unbalance_named_and_recovered(lab):
     declared = 0.3
     t = declared + truth["mass"] * np.exp(1j * math.radians(truth["angle_deg"]))
     got = e["resultant_unbalance"]
-    assert got["mass_kg"] == pytest.approx(abs(t), rel=0.10)
-    assert math.degrees(abs(got["angle_rad"] - np.angle(t))) < 12.0
+    assert got["mass_kg"] == pytest.approx(abs(t), rel=0.05)
+    assert math.degrees(abs(got["angle_rad"] - np.angle(t))) < 6.0
+    assert e["params"]["mass"]["value"] == pytest.approx(truth["mass"], rel=0.15)
+    assert math.degrees(abs(e["params"]["angle"]["value"] - math.radians(truth["angle_deg"]))) < 10.0
     _falls(r, 0.6)
 
 

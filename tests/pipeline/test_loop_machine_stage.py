@@ -26,7 +26,7 @@ def test_loop_machine_cli_writes_its_files(lab, tmp_path):
     r = CliRunner().invoke(cli, ["loop", "--recording", str(raw), "--machine-file",
                                  str(ROOT / "data" / "machines" / "paper.toml"), "--out", str(out), "--json"])
     assert r.exit_code == 0, r.output
-    s = json.loads(r.output)
+    s = json.loads(r.output.strip().splitlines()[-1])     # Exudyn prints its warnings on stdout
     assert s["level"] == "machine" and s["status"] == "accepted"
     assert [e["label"] for e in s["accepted"]] == ["sensor_gain[force_RF]"]
     folder = out / "loop" / "machine"
@@ -63,3 +63,17 @@ def test_loop_machine_cli_bad_input(tmp_path):
     assert r.exit_code == 2 and "--variant" in r.output
     r = runner.invoke(cli, ["loop", "--out", str(tmp_path)])
     assert r.exit_code == 2 and "--recording" in r.output
+
+
+def test_washlab_run_plans_the_machine_loop_only_when_asked(tmp_path):
+    import tomllib
+
+    from washlab.pipeline.chain import plan_run
+
+    settings = tomllib.loads((ROOT / "data" / "pipeline.toml").read_text())
+    stages, left_out = plan_run(settings, ROOT / "data", tmp_path, progress=False)
+    assert "loop:machine" not in [s.name for s in stages]
+    assert any(item.startswith("loop machine") for item in left_out)
+    settings["loop"]["machine"] = True
+    names = [s.name for s in plan_run(settings, ROOT / "data", tmp_path, progress=False)[0]]
+    assert names.index("loop:machine") == names.index("validate") + 1
