@@ -6,17 +6,22 @@
 Runs, on one core:
 - reference: fast formulation, implicit force loads, 0.5 ms step, Newton tolerances 1e-8
   (the "much smaller step");
-- candidates: fast formulation at 2 and 1 ms with the default tolerances, with the old
-  force treatment (forces="implicit": struts, feet and spin loads as Python loads in every
-  Newton residual; the default) and the linearly implicit one (forces="linearly_implicit":
-  struts and feet as per-step affine models in native connectors,
-  washlab.machine.linearly_implicit; spin loads implicit, or once per step);
+- candidates, fast formulation with the default Newton tolerances:
+  - forces="native" (the default, `SolverOptions.forces="auto"` for the paper variant):
+    struts and feet as compiled Exudyn connectors (washlab.machine.native_laws), the
+    unbalance a body on its compiled path; only the drum's and motor rotor's exact loads
+    stay in Python. At 1 and 2 ms;
+  - forces="implicit" (the previous default: struts, feet and spin loads as Python loads
+    in every Newton residual, washlab.machine.batch) at 1 ms;
+  - forces="linearly_implicit" (per-step affine models, washlab.machine.linearly_implicit)
+    at 1 ms;
 - baseline: the straightforward ("full") formulation, drum and motor rotor as spinning
-  bodies, 1 ms step, over the first 4 s (its speed only: it is ~5x slower).
-For each candidate: CPU time, real-time factor, and the largest difference between its
-upper/lower contours (Fig. 20) of the four foot forces and the three P_TC displacements and
-the reference's, relative to the reference's dynamic range (its largest contour excursion
-from the static value). The target is >= 2x real time with every envelope within 1 %.
+  bodies, implicit loads, 1 ms step, over the first 4 s (its speed only).
+For each candidate: CPU time (process_time), the real-time factors on CPU and wall time,
+Newton iterations per step, and the largest difference between its upper/lower contours
+(Fig. 20) of the four foot forces and the three P_TC displacements and the reference's,
+relative to the reference's dynamic range (its largest contour excursion from the static
+value). The target is >= 2x real time with every envelope within 1 %.
 The last line printed is one JSON object. --quick runs the first 6 s only.
 """
 from __future__ import annotations
@@ -72,6 +77,7 @@ def main(argv):
         st = info["stats"]
         return rec, {"cpu_s": st["cpu_s"], "cpu_total_s": cpu, "wall_s": st["wall_s"],
                      "real_time_factor": end_time / st["cpu_s"],
+                     "real_time_factor_wall": end_time / st["wall_s"],
                      **{k: st[k] for k in ("newton_iterations_per_step", "jacobian_updates") if k in st}}
 
     ref, ref_stats = timed(SolverOptions(step=5e-4, forces="implicit", newton_contractivity=0.5,
@@ -79,10 +85,9 @@ def main(argv):
                                          newton_absolute_tolerance=1e-8), end)
     print(f"reference 0.5 ms: {ref_stats}", file=sys.stderr, flush=True)
     candidates = []
-    for forces, spin, h in (("implicit", "implicit", 2e-3), ("implicit", "implicit", 1e-3),
-                            ("linearly_implicit", "implicit", 2e-3),
-                            ("linearly_implicit", "implicit", 1e-3),
-                            ("linearly_implicit", "per_step", 1e-3)):
+    for forces, spin, h in (("native", "implicit", 1e-3), ("native", "implicit", 2e-3),
+                            ("implicit", "implicit", 1e-3),
+                            ("linearly_implicit", "implicit", 1e-3)):
         # the implicit loads with the Newton settings they were tuned with
         newton = {"newton_contractivity": 0.5} if forces == "implicit" else {}
         rec, st = timed(SolverOptions(step=h, forces=forces, spin_loads=spin, **newton), end)

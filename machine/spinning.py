@@ -119,9 +119,10 @@ class SpinLoads:
                 # the spin-periodic rest of the inertia, dJ = Q dJ0 Q^T with Q = A R(n phi),
                 # turning with the rotor; applied as products, never formed
                 R = rotation_about(axis, n * phi)
+                Q = _mm(A, R)
 
                 def dJ(x):
-                    return _mv(A, _mv(R, _mv(dJ0, _mtv(R, _mtv(A, x)))))
+                    return _mv(Q, _mv(dJ0, _mtv(Q, x)))
                 wb = [w[k] + n * dphi * e[k] for k in range(3)]
                 wbdot = [wdot[k] + n * ddphi * e[k] + n * dphi * wxe[k] for k in range(3)]
                 T = _add(dJ(wbdot), _cross(wb, dJ(wb)))
@@ -176,6 +177,12 @@ def _mv(M, x):
             M[1][0] * x[0] + M[1][1] * x[1] + M[1][2] * x[2],
             M[2][0] * x[0] + M[2][1] * x[1] + M[2][2] * x[2]]
 
+
+
+def _mm(M, N):
+    """M N of two 3x3 nested lists."""
+    return [[M[i][0] * N[0][j] + M[i][1] * N[1][j] + M[i][2] * N[2][j] for j in range(3)]
+            for i in range(3)]
 
 
 def _mtv(M, x):
