@@ -6,7 +6,10 @@ Measures, in one run:
    a fresh folder, so nothing is resumed);
 2. the full study on `--workers` workers in `--out`/full (resumable: points stored there by
    an earlier, interrupted run are reused, and the figures say how many were computed now);
-   with `--every K` only every K-th C_B value of the 300 (an estimate, marked as such).
+   with `--every K` only every K-th C_B value of the 300 (an estimate, marked as such);
+   with `--budget-s T` in chunks of `--chunk` points, stopping after the chunk that ends
+   past T seconds (a shared machine may not give the whole sweep its 30 minutes): the
+   figures then say how many points were done and extrapolate from their measured rate.
 Records `uptime` at start and end: the machine is shared, so every time is under the load
 printed beside it. Prints the figures as ONE JSON object on its last line.
 
@@ -19,6 +22,7 @@ import json
 import os
 import shutil
 import subprocess
+import sys
 import time
 import tomllib
 from pathlib import Path
@@ -58,6 +62,8 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--every", type=int, default=1, help="full sweep: every K-th point only")
     ap.add_argument("--skip-full", action="store_true", help="only the 1- vs 2-worker timing")
+    ap.add_argument("--budget-s", type=float, default=None, help="stop the full sweep after this")
+    ap.add_argument("--chunk", type=int, default=20, help="points per chunk with --budget-s")
     args = ap.parse_args()
     out = Path(args.out)
     spec = tomllib.loads(SPEC.read_text())
@@ -75,16 +81,32 @@ def main() -> None:
                     "subset_cpu_s_per_point_mean": round(s1["cpu_s_per_point_mean"], 2),
                     "uptime_after_subset": uptime()})
 
+    print(json.dumps(figures, sort_keys=True), file=sys.stderr, flush=True)  # kept if stopped later
+
     if not args.skip_full:
         chosen = values[::args.every]
-        full = spec if args.every == 1 else subset_spec(spec, chosen, figure=True)
-        before = len(list((out / "full" / "work" / "points").glob("*.json")))
-        t_full, summary = timed(full, out / "full", args.workers, fresh=False)
-        after = len(list((out / "full" / "work" / "points").glob("*.json")))
+        folder = out / "full"
+        before = len(list((folder / "work" / "points").glob("*.json")))
+        start = time.perf_counter()
+        if args.budget_s is None:
+            chunks = [chosen]
+        else:
+            chunks = [chosen[:k + args.chunk] for k in range(0, len(chosen), args.chunk)]
+        for part in chunks:
+            full = spec if len(part) == 300 else subset_spec(spec, part, figure=True)
+            _, summary = timed(full, folder, args.workers, fresh=False)
+            if args.budget_s is not None and time.perf_counter() - start > args.budget_s:
+                break
+        t_full = time.perf_counter() - start
+        now = len(list((folder / "work" / "points").glob("*.json"))) - before
+        done = summary["points"]
         figures.update({
             "full_sweep_points": len(chosen), "full_sweep_every": args.every,
+            "full_sweep_points_done": done, "full_sweep_complete": done == len(chosen),
             "full_sweep_workers": args.workers, "full_sweep_wall_s": round(t_full, 1),
-            "full_sweep_points_computed_now": after - before,
+            "full_sweep_points_computed_now": now,
+            "wall_s_per_point_now": round(t_full / now, 1) if now else None,
+            "estimate_300_points_at_this_rate_s": round(300 * t_full / now, 0) if now else None,
             "full_sweep_cpu_s_per_point_mean": round(summary["cpu_s_per_point_mean"], 2),
             "full_sweep_cpu_s_per_point_max": round(summary["cpu_s_per_point_max"], 2),
             # what 300 points would take on `workers` otherwise idle cores, from the CPU time
