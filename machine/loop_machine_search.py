@@ -12,10 +12,13 @@
    sum of squares) it removes, its screening score that gain less `penalty` per
    parameter. The best target of each candidate is kept.
 4. Fit: a candidate with a positive screening score is fitted to the training data. A
-   sensor candidate's surrogate is exact. A machine candidate is fitted by simulation
-   (space mapping, derivative-free): simulate the surrogate's estimate, read the
-   simulated change back through the surrogate, shift the estimate by the difference,
-   at most `max_sims` simulations; the simulation closest to the training data is kept.
+   sensor candidate's surrogate is exact. The best-screened machine candidate is fitted
+   by simulation (derivative-free, at most `max_sims` simulations; the one closest to
+   the training data is kept): simulate the surrogate's estimate, then correct it. The
+   unbalance: the order-1 factor the measurement asks of that simulation, the steps
+   accelerated by Broyden's update. The housing: first the space-mapping step (the
+   simulated change read back through the surrogate, the estimate shifted by the
+   difference), then secant steps along the line through the last two simulations.
 5. Ranking: the held-out gain is the share of the held-out raw residual (E_M-weighted sum
    of squares of measured - simulated) that the augmented model (simulated, for a
    machine candidate) removes; rank score = held-out gain - `penalty` x parameters. The
@@ -381,9 +384,14 @@ def _fit_machine(ctx, b, options):
             best = (sse, params, sig, theta.copy())
         if cand.local_update is not None:        # the surrogate linearised about this simulation
             d = cand.local_update(ctx, params, sig, pair.train) - theta
-        else:                                   # the simulated change read back through the surrogate
+        elif prev is None:                      # the simulated change read back through the surrogate
             read, _ = cand.fit(ctx, target, pair.train, meas=sig)
             d = theta_t - cand.internal(ctx, read)
+        else:
+            # the last two simulations as the model: the measured residual projected on
+            # their difference gives the step along the line through them (a secant in
+            # the signals; the surrogate's read-back of the housing corners is too flat)
+            d = _secant(pair, sig, prev[2], pair.train) * (theta - prev[0])
         if float(np.max(np.abs(d))) < 0.01:
             break
         if prev is not None and cand.local_update is not None:
@@ -393,7 +401,10 @@ def _fit_machine(ctx, b, options):
             dt, dd = theta - prev[0], d - prev[1]
             if float(dt @ dt) > 0:
                 J = J + np.outer(dd - J @ dt, dt) / float(dt @ dt)
-        prev = (theta.copy(), d.copy())
+        prev = (theta.copy(), d.copy(), sig)
+        if cand.local_update is None and len(history) > 1:
+            theta = theta + d
+            continue
         try:
             step = -np.linalg.solve(J, d)
         except np.linalg.LinAlgError:
@@ -409,6 +420,20 @@ def _fit_machine(ctx, b, options):
         hold = cand.external(ctx, cand.internal(ctx, hold_raw) + (theta_best - theta_t))
     b.update(params=params, signals=sig, fit_history=history, held_out_estimate=hold,
              stderr_split=_stderr(params, hold, cand.params))
+
+
+def _secant(pair, sig, sig_prev, mask, limit: float = 2.0) -> float:
+    """s minimising the training residual of sig + s (sig - sig_prev) (E_M-weighted, free
+    offsets), within +-limit."""
+    num = den = 0.0
+    for c in pair.channels:
+        w = pair.weights[c]
+        D = (sig[c] - sig_prev[c])[mask]
+        r = (pair.meas[c] - sig[c])[mask]
+        D, r = D - D.mean(), r - r.mean()
+        num += w * w * float(D @ r)
+        den += w * w * float(D @ D)
+    return float(np.clip(num / den, -limit, limit)) if den > 0 else 0.0
 
 
 def _public(b: dict, pair) -> dict:

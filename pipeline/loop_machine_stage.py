@@ -102,7 +102,7 @@ def run_loop_machine(*, recording: Path, out_dir: Path, variant: str | None = No
         from washlab.pipeline.loop_machine_plots import envelope_residual_plot, order_plot
         pair = arrays["pair"]
         figures.append(str(envelope_residual_plot(pair, arrays["before"], folder / "envelope_residual.png",
-                                                  f"{spec.name}: envelope residual (measured - simulated)")))
+                                                  f"{spec.name}: envelope residual")))
         figures.append(str(order_plot(pair, arrays["before"], folder / "residual_orders.png",
                                       f"{spec.name}: orders of the raw residual")))
         if result["accepted"]:

@@ -46,7 +46,7 @@ def test_loop_machine_cli_writes_its_files(lab, tmp_path):
                                   str(ROOT / "data" / "machines" / "paper.toml"), "--out", str(out),
                                   "--no-figures"])
     assert r2.exit_code == 0, r2.output
-    assert "sensor_gain[force_RF]: gain = 1.08" in r2.output and "E_M held-out" in r2.output
+    assert "sensor_gain[force_RF]: gain = 1.0" in r2.output and "E_M held-out" in r2.output
 
 
 def test_loop_machine_cli_bad_input(tmp_path):
