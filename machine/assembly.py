@@ -15,6 +15,12 @@ the tub at Q) and a cylinder (Hooke joint to the housing at P) on a cylindrical 
 12 mechanical degrees of freedom. Force elements: `washlab.machine.forces` (laws),
 `washlab.machine.batch` (struts and feet as loads with native tangent connectors); the
 top springs and bushings are native linear connectors built from their laws.
+
+forces="native" (`washlab.machine.native`) builds the struts and feet as connectors whose
+laws are compiled expressions (`washlab.machine.native_laws`, tested equal to the
+components/ laws) and, in the fast formulation, the unbalance as a body on its compiled
+path relative to the tub (6 more coordinates, 6 more constraints: still 12 DOF); the
+drum's and motor rotor's loads stay exact Python loads.
 """
 from __future__ import annotations
 

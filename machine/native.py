@@ -10,18 +10,25 @@ differentiates it for its Newton matrix:
 - foot: ObjectConnectorCartesianSpringDamper ground - housing at R with the lateral Eq. (11)
   and the elastic vertical law; the Maxwell branch of Eq. (12-14) a second one whose
   `stiffness` parameter carries the committed branch state (t_n, w_n, z_n);
-- the drum with the unbalance (fast formulation): one rigid body (Euler parameters) on a
-  locked generic joint to the tub whose rotation about the spin axis is prescribed,
-  phi(t) compiled from the speed profile. Its inertia, gyroscopic terms and the
-  unbalance's are then Exudyn's own, in the system matrix (the batch path applies them as
-  loads). The drum turns at most ~0.1 rad per 1 ms step, which a spinning body takes;
-  the motor rotor (11 x faster) stays merged into the tub, its loads exact as before.
+- the spinning parts of the fast formulation, by `SPIN_PARTS`:
+  - "unbalance_body" (the default): the unbalance a body of its mass, without rotational
+    inertia (Table 4 gives none), locked to the tub by two generic joints whose offset is
+    its compiled path R(phi(t)) r0 - r0 in the tub's axes: its inertia is in Newton's
+    matrix (the batch path applies m (g - a) as a load). The drum and the motor rotor
+    stay merged into the tub with their exact loads (`washlab.machine.spinning`), a
+    Python torque on the tub;
+  - "drum_body": the drum with the unbalance one Euler-parameter body on a locked generic
+    joint whose rotation about the spin axis is the compiled phi(t). Exact too, but its
+    constraint Jacobian turns with the drum, so modified Newton's matrix goes stale: on
+    the 1000 rpm ramp at 1 ms it took 5.0 iterations and 2827 matrix updates against 3.8
+    and 89 (0.66x against 1.0x real time, CPU, loaded machine);
+  - "loads": all three as the batch path's exact Python loads (3.4 iterations per step,
+    0.95x).
 
 Python runs once per accepted step only: the Maxwell states advance with the components/
-law's `exact_update` (through `forces.History`), the explicit dampers (Coulomb, Bingham)
-are evaluated at the step's velocity, and the foot forces are logged. The rotors' loads
-(drum and motor rotor of the fast formulation) stay a Python load on the tub
-(`washlab.machine.spinning`).
+law's `exact_update` (all Maxwell feet at once), the explicit dampers (Coulomb, Bingham)
+are evaluated at the step's velocity; the foot forces are logged by C++ sensors. Inside
+Newton only the spinning parts' loads remain in Python.
 """
 from __future__ import annotations
 
