@@ -10,6 +10,7 @@ accept), 1 on an internal error.
 """
 from __future__ import annotations
 
+import contextlib
 import functools
 import importlib
 import importlib.util
@@ -102,12 +103,17 @@ def json_option(fn: Callable) -> Callable:
                         help="Print the summary as one JSON object.")(fn)
 
 
+# where `emit` prints: the command's own stdout, set by `stage` while a command runs
+_summary_stream: list[Any] = []
+
+
 def emit(summary: dict[str, Any], as_json: bool, text: Callable[[dict[str, Any]], str]) -> None:
     """Print a stage summary: `text(summary)` for people, or the dict as JSON."""
+    out = _summary_stream[-1] if _summary_stream else None
     if as_json:
-        click.echo(json.dumps(summary, default=json_default, sort_keys=True))
+        click.echo(json.dumps(summary, default=json_default, sort_keys=True), file=out)
     else:
-        click.echo(text(summary))
+        click.echo(text(summary), file=out)
 
 
 def stage(fn: Callable) -> Callable:
@@ -115,8 +121,13 @@ def stage(fn: Callable) -> Callable:
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
+        # Only the summary goes to stdout, so that `--json` output is one JSON object:
+        # anything else printed while the stage runs (Exudyn's solver warnings, which it
+        # writes through Python's sys.stdout) goes to stderr.
+        _summary_stream.append(sys.stdout)
         try:
-            return fn(*args, **kwargs)
+            with contextlib.redirect_stdout(sys.stderr):
+                return fn(*args, **kwargs)
         except click.exceptions.Exit:
             raise
         except input_errors() as exc:
@@ -129,6 +140,8 @@ def stage(fn: Callable) -> Callable:
             click.echo(f"internal error: {type(exc).__name__}: {exc}", err=True)
             click.echo(traceback.format_exc(), err=True)
             sys.exit(EXIT_INTERNAL)
+        finally:
+            _summary_stream.pop()
 
     return wrapper
 
