@@ -185,7 +185,7 @@ def identify_xi(spec, archive: Path, *, db_path, variant, machine_file, scenario
 
     def run(xs: list[dict], cl, role: str) -> list[tuple[float, np.ndarray]]:
         xs = xs[:max(0, max_sims - len(history))]
-        points = [{**context, "xi": {n: float(f"{math.exp(x[n]):.10g}") for n in XI_NAMES}} for x in xs]
+        points = [{**context, "xi": {n: _digits(math.exp(x[n])) for n in XI_NAMES}} for x in xs]
         records = resumable_map(evaluate_point, points, out_dir, client=cl, workers=workers,
                                 progress=progress, description="identify xi") if points else []
         for x, r in zip(xs, records):
@@ -232,7 +232,9 @@ def identify_xi(spec, archive: Path, *, db_path, variant, machine_file, scenario
     cpus = [r["cpu_s"] for r in history if r["cpu_s"] is not None]
     at_x = [p for p in polls if p["centre_log"] == x]
     uncertainty = at_x[-1] if at_x else (polls[-1] if polls else None)
-    return {"xi": {n: math.exp(x[n]) for n in XI_NAMES}, "E_M": fx, "simulations": len(history),
+    # xi* as it was simulated (the points carry xi to 10 digits): E_M is a function of the
+    # solver's Newton iterations too, and moves by ~1e-4 for a change in the 11th digit
+    return {"xi": {n: _digits(math.exp(x[n])) for n in XI_NAMES}, "E_M": fx, "simulations": len(history),
             "iterations": iterations, "converged": converged, "final_step_log": h, "wall_s": wall,
             "sim_wall_s_mean": float(np.mean(secs)) if secs else 0.0,
             "sim_wall_s_total": float(np.sum(secs)),
@@ -244,6 +246,11 @@ def identify_xi(spec, archive: Path, *, db_path, variant, machine_file, scenario
                 "sigma_factor": uncertainty["sigma_factor"], "correlation": uncertainty["correlation"],
                 "condition": uncertainty["condition"], "h_log": uncertainty["h_log"]},
             "polls": polls, "history": history}
+
+
+def _digits(v: float) -> float:
+    """A parameter value as the simulation points carry it (10 significant digits)."""
+    return float(f"{v:.10g}")
 
 
 def _gauss_newton(x, rx, poll, r_poll, n_blocks, n_eff, combine) -> dict:
