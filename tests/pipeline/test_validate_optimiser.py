@@ -3,7 +3,6 @@ the simulation replaced by a residual that is linear in the log-parameters, so t
 and the Gauss-Newton covariance are known exactly. In process (workers=0), no Dask."""
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import numpy as np
