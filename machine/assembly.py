@@ -80,6 +80,9 @@ class Machine:
     batch_loads: list = field(default_factory=list)  # the batch's loads: tub F, T, housing F, T
     static: bool = False
     forces: str = "batch"
+    # bodies held on a prescribed path relative to the tub (the native path's unbalance):
+    # (node, velocity(t) in the tub's axes), so that a run starting at speed starts on it
+    path_velocities: list = field(default_factory=list)
 
     def set_static(self, flag: bool) -> None:
         """Static mode: standstill spin and relaxed internal states (SolveStatic runs at t=1)."""
@@ -190,6 +193,9 @@ def assemble(spec, spin: Spin | None = None, *, formulation: str = "fast", dampi
             mbs, rigid_marker(mbs, bodies["tub"], com["tub"], u.com),
             rigid_marker(mbs, bodies["unbalance"], com["unbalance"], u.com), spin.profile,
             machine.spin_now, e, u.com - drum_axis_point)
+        machine.path_velocities.append(
+            (nodes["unbalance"], native.unbalance_path_velocity(machine.spin_now, e,
+                                                                u.com - drum_axis_point)))
     elif formulation == "fast":
         rotors = [Rotor(parts["drum"], e, 1.0), Rotor(parts["motor_rotor"], e, belt)]
         tub = combine("tub", [parts["tub"]] + [r.merged for r in rotors]

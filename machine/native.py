@@ -125,6 +125,15 @@ def add_drum_drive(mbs, m_tub, m_drum, frame, profile, spin, name="drive_drum") 
     return joint
 
 
+def unbalance_path_velocity(spin, axis, r0):
+    """velocity(t) of the unbalance on its path, in the tub's axes (the rate of the joints'
+    offset R(phi) r0 - r0)."""
+    def velocity(t: float) -> np.ndarray:
+        phi, dphi, _ = spin(t)
+        return np.asarray(nl.rodrigues_rate(nl.FLOAT, axis, r0, phi, dphi), dtype=float)
+    return velocity
+
+
 def add_unbalance_joints(mbs, m_tub, m_unbalance, profile, spin, axis, r0, name="unbalance_path"):
     """Generic joints (identity frame: tub axes) locking the unbalance body to the tub marker
     at its drum-angle-0 position, offset by R(phi) r0 - r0 (tub axes).

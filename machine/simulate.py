@@ -148,6 +148,28 @@ def add_rig_sensors(machine, sensors: dict) -> dict:
     return found
 
 
+def start_on_paths(machine) -> None:
+    """A spin profile that starts at speed: the bodies held on prescribed paths (the native
+    path's unbalance) start with their path's velocity, not at rest, which the constraints
+    would otherwise correct by an impulse at t = 0. The drum as a spinning body (the full
+    formulation) is only built to start from standstill."""
+    import exudyn as exu
+
+    if machine.spin(0.0)[1] == 0.0:
+        return
+    if "drum" in machine.bodies:
+        raise MachineInputError("the spin profile starts at speed: the formulation with the drum "
+                                "as a spinning body starts only from standstill; use the fast one")
+    mbs, cfg = machine.mbs, exu.ConfigurationType.Initial
+    A = np.asarray(mbs.GetNodeOutput(machine.nodes["tub"], exu.OutputVariableType.RotationMatrix,
+                                     configuration=cfg)).reshape(3, 3)
+    qt = np.array(mbs.systemData.GetODE2Coordinates_t(configuration=cfg))
+    for node, velocity in machine.path_velocities:
+        i = mbs.GetNodeODE2Index(node)
+        qt[i:i + 3] = A @ velocity(0.0)
+    mbs.systemData.SetODE2Coordinates_t(qt, configuration=cfg)
+
+
 def run(spec, scenario, options: SolverOptions | None = None, *, progress=None,
         sensors_file=SENSORS_FILE, end_time: float | None = None, equilibrium: bool = True,
         on_assembled=None):
@@ -177,6 +199,7 @@ def run(spec, scenario, options: SolverOptions | None = None, *, progress=None,
         raise MachineInputError(f"machine '{spec.name}' assembles with {dof['mechanical']} degrees of "
                                 f"freedom and {dof['redundant_constraints']} redundant constraints, not 12 and 0")
     eq = solve_equilibrium(machine) if equilibrium else None
+    start_on_paths(machine)
     end = scenario.duration if end_time is None else float(end_time)
     period = 1.0 / scenario.rate
     settings = dynamic_settings(end, options, period)
