@@ -46,7 +46,7 @@ TOLERANCE_FACTOR = {"C_x_lower": 2.25, "C_y_lower": 1.45, "C_x_upper": 2.3, "C_y
 MAX_SIMS = 80        # the budget of the identification reported in docs/validation.md
 
 
-@pytest.mark.slow
+@pytest.mark.acceptance
 def test_identification_lowers_E_M_and_finds_xi_within_the_stated_tolerances(tmp_path, monkeypatch):
     db = tmp_path / "params.db"
     assert CliRunner().invoke(main, ["db", "import", "--db", str(db)]).exit_code == 0
@@ -64,7 +64,7 @@ def test_identification_lowers_E_M_and_finds_xi_within_the_stated_tolerances(tmp
     monkeypatch.setattr(builtins, "open", real_open)
     monkeypatch.setattr(io, "open", real_open)
     assert r.exit_code == 0, r.output
-    s = json.loads(r.output.strip().splitlines()[-1])
+    s = json.loads(r.stdout)        # stdout holds only the summary
     assert s["identification"]["simulations"] <= MAX_SIMS
     assert s["after"]["E_M"] < 0.8 * s["before"]["E_M"]
     truth = json.loads(TRUTH.read_text())["xi_truth"]
