@@ -36,18 +36,8 @@ RPM = 60.0 / (2.0 * math.pi)
 
 
 def _archive(recording: Path, out_dir: Path) -> Path:
-    if not recording.exists():
-        raise PipelineInputError(f"recording {recording} does not exist")
-    if recording.suffix.lower() == ".mcap":
-        return recording
-    from washlab.rigs.errors import RecordingError
-    from washlab.rigs.ingest import run_ingest
-
-    maps = Path(__file__).resolve().parents[1] / "data" / "maps" / "machine.toml"
-    s = run_ingest([recording], "machine", maps, out_dir / WORK / "recording")
-    if s["failed"]:
-        raise RecordingError(recording, s["failed"][0]["error"])
-    return Path(s["ingested"][0]["output"])
+    from washlab.pipeline.stage_validate import archive_of
+    return archive_of(recording, out_dir / WORK / "recording")
 
 
 def _spec(db_path, variant, machine_file):

@@ -74,6 +74,12 @@ def _spec(db_path, variant, machine_file):
 def _archive(recording: Path, out_dir: Path) -> Path:
     """The recording as an archive: an .mcap as it is, a raw machine-rig file ingested
     (data/maps/machine.toml) into <out>/validate_work/recording/."""
+    return archive_of(recording, out_dir / WORK / "recording")
+
+
+def archive_of(recording: Path, work_dir: Path) -> Path:
+    """A machine-rig recording as an archive: an .mcap as it is, a raw file ingested with
+    data/maps/machine.toml into `work_dir`."""
     if not recording.exists():
         raise PipelineInputError(f"recording {recording} does not exist")
     if recording.suffix.lower() == ".mcap":
@@ -82,7 +88,7 @@ def _archive(recording: Path, out_dir: Path) -> Path:
     from washlab.rigs.ingest import run_ingest
 
     maps = Path(__file__).resolve().parents[1] / "data" / "maps" / "machine.toml"
-    s = run_ingest([recording], "machine", maps, out_dir / WORK / "recording")
+    s = run_ingest([recording], "machine", maps, work_dir)
     if s["failed"]:
         raise RecordingError(recording, s["failed"][0]["error"])
     return Path(s["ingested"][0]["output"])
