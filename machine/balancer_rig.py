@@ -147,6 +147,27 @@ def suspension_laws(carrier: CarrierSpec, masses, g) -> tuple[np.ndarray, np.nda
     return k, c, -np.concatenate([weight, moment]) / k  # the spring holds the weight at u = 0
 
 
+def solver_settings(scenario: BalancerScenario, end_time: float, linear_solver):
+    """Exudyn settings of a balancer run: generalised-alpha with modified Newton and the
+    adaptive step that impacts need, as the scenario sets them; no solution file."""
+    import exudyn as exu
+
+    settings = exu.SimulationSettings()
+    settings.solution.file.write = False             # no solution/ folder in the cwd
+    ti = settings.timeIntegration
+    ti.endTime = end_time
+    ti.numberOfSteps = int(round(end_time / scenario.step_size))
+    ti.verboseMode = 0
+    ti.generalizedAlpha.spectralRadius = scenario.spectral_radius
+    ti.newton.useModifiedNewton = True
+    ti.newton.relativeTolerance = scenario.newton_tolerance
+    ti.adaptiveStep = True
+    ti.adaptiveStepRecoverySteps = scenario.recovery_steps
+    settings.linearSolver.solverType = linear_solver
+    settings.solution.sensors.writePeriod = 1.0 / scenario.output_rate
+    return settings
+
+
 def run_balancer_case(carrier: CarrierSpec, scenario: BalancerScenario,
                       balancer: BalancerSpec | None, *, c_b: float | None = None,
                       end_time: float | None = None, unbalance_offset: float | None = None,
@@ -250,20 +271,7 @@ def run_balancer_case(carrier: CarrierSpec, scenario: BalancerScenario,
     s_balls = attached.ball_positions_sensors(mbs, exu) if attached is not None else []
 
     mbs.Assemble()
-    settings = exu.SimulationSettings()
-    settings.solutionSettings.writeSolutionToFile = False   # no solution/ folder in the cwd
-    ti = settings.timeIntegration
-    ti.endTime = t_end
-    ti.numberOfSteps = int(round(t_end / scenario.step_size))
-    ti.verboseMode = 0
-    ti.generalizedAlpha.spectralRadius = scenario.spectral_radius
-    ti.newton.useModifiedNewton = True
-    ti.newton.relativeTolerance = scenario.newton_tolerance
-    ti.adaptiveStep = True
-    ti.adaptiveStepRecoverySteps = scenario.recovery_steps
-    settings.linearSolverType = exu.LinearSolverType.EigenSparse
-    settings.solution.file.write = False
-    settings.solution.sensors.writePeriod = 1.0 / scenario.output_rate
+    settings = solver_settings(scenario, t_end, exu.LinearSolverType.EigenSparse)
     settings.show.computationTime = False
     settings.show.statistics = False
     start = _time.perf_counter()

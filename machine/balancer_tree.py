@@ -259,7 +259,7 @@ def run_tree_case(carrier, scenario, balancer: BalancerSpec | None, *, end_time:
     import exudyn as exu
     import exudyn.itemInterface as ei
 
-    from .balancer_rig import BalancerRun, suspension_laws
+    from .balancer_rig import BalancerRun, solver_settings, suspension_laws
 
     g = np.asarray(gravity, dtype=float)
     sc = exu.SystemContainer()
@@ -299,19 +299,7 @@ def run_tree_case(carrier, scenario, balancer: BalancerSpec | None, *, end_time:
         control = ImpactStepControl(mbs, model, balancer)
         mbs.SetPostNewtonUserFunction(control)
 
-    settings = exu.SimulationSettings()
-    settings.solutionSettings.writeSolutionToFile = False   # no solution/ folder in the cwd
-    ti = settings.timeIntegration
-    ti.endTime = end_time
-    ti.numberOfSteps = int(round(end_time / scenario.step_size))
-    ti.verboseMode = 0
-    ti.generalizedAlpha.spectralRadius = scenario.spectral_radius
-    ti.newton.useModifiedNewton = True
-    ti.newton.relativeTolerance = scenario.newton_tolerance
-    ti.adaptiveStep = True
-    ti.adaptiveStepRecoverySteps = scenario.recovery_steps
-    settings.linearSolverType = exu.LinearSolverType.EigenDense
-    settings.solutionSettings.sensorsWritePeriod = 1.0 / scenario.output_rate
+    settings = solver_settings(scenario, end_time, exu.LinearSolverType.EigenDense)
     start = _time.perf_counter()
     ok = mbs.SolveDynamic(settings, exu.DynamicSolverType.GeneralizedAlpha)
     wall = _time.perf_counter() - start
