@@ -382,18 +382,20 @@ def expand_target(pattern: str, spec) -> list[tuple[str, float, str]]:
         if param not in c.params:
             raise ValueError(f"slot {slot} ({c.family}/{c.model}) has no parameter '{param}'; "
                              f"its parameters: {', '.join(c.params)}")
-        out.append((f"{slot}.{param}", float(c.params[param]), _unit(c.family, c.model, param)))
+        out.append((f"{slot}.{param}", float(c.params[param]), _unit(c.family, c.model, param, c.params)))
     return out
 
 
-def _unit(family: str, model: str, param: str) -> str:
-    from washlab.components.errors import ModelInputError
-    from washlab.components.registry import get_model
+def _unit(family: str, model: str, param: str, params) -> str:
+    """SI unit of `param` of a component model; an Iwan damper's table is that of its own
+    number of Jenkins elements (as many as its F_f* parameters), not the registry's five."""
+    from washlab.components.registry import get_model, iwan_spec
 
-    try:
-        return get_model(family, model).param(param).unit
-    except ModelInputError:
-        return ""          # a model whose table depends on its size (Iwan elements)
+    if family == "strut_damper" and model == "iwan":
+        spec = iwan_spec(sum(1 for name in params if name.startswith("F_f")))
+    else:
+        spec = get_model(family, model)
+    return spec.param(param).unit
 
 
 def _parameter(raw: dict, i: int, spec, responses: Responses, fail) -> Parameter:

@@ -199,3 +199,28 @@ def test_a_grid_too_large_is_refused_before_it_is_expanded(tmp_path):
                      for body in ("tub", "drum", "housing"))
     with pytest.raises(PipelineInputError, match="1000000000 points, more than 10000"):
         study(tmp_path, params, design="grid")
+
+
+def test_iwan_damper_units_follow_its_own_element_count():
+    from washlab.components.errors import ModelInputError
+    from washlab.pipeline.study_spec import _unit
+
+    three = {f"F_f{k}": 10.0 for k in (1, 2, 3)} | {f"k_{k}": 1e5 for k in (1, 2, 3)} | {"c0": 5.0}
+    assert _unit("strut_damper", "iwan", "F_f3", three) == "N"
+    assert _unit("strut_damper", "iwan", "k_3", three) == "N/m"
+    assert _unit("strut_damper", "iwan", "c0", three) == "N s/m"
+    with pytest.raises(ModelInputError, match="k_4"):
+        _unit("strut_damper", "iwan", "k_4", three)     # the registry's 5-element table has it
+    seven = {f"F_f{k}": 10.0 for k in range(1, 8)} | {f"k_{k}": 1e5 for k in range(1, 8)} | {"c0": 5.0}
+    assert _unit("strut_damper", "iwan", "k_7", seven) == "N/m"   # unknown to the 5-element table
+
+
+@pytest.mark.parametrize("unit, value, si", [
+    ("g", 250.0, (0.25, "kg")), ("kN", 1.5, (1500.0, "N")), ("kN/m", 45.0, (45e3, "N/m")),
+    ("N mm/deg", 1000.0, (180.0 / math.pi, "N m/rad")), ("N mm s/rad", 80.0, (0.08, "N m s/rad")),
+])
+def test_parameter_units_of_lab_sheets(unit, value, si):
+    from washlab.machine.quantities import to_si
+
+    got, name = to_si(value, unit)
+    assert name == si[1] and got == pytest.approx(si[0], rel=1e-12)
