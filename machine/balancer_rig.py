@@ -23,22 +23,60 @@ from pathlib import Path
 import numpy as np
 
 from .balancer import BalancerSpec, attach_balancer, plane_frame
+from .bodies import inertia6
 from .errors import MachineInputError
 
 GRAVITY = np.array([0.0, 0.0, -9.81])
 
 
 @dataclass(frozen=True)
+class Rotor:
+    """A part turning relative to the tub about the drum axis at `ratio` x the drum speed
+    (the motor rotor: belt ratio), carried by the tree formulation as a link of its own."""
+
+    name: str
+    mass: float
+    centre: np.ndarray  # global, m (its centre of mass, on its own axis)
+    inertia: np.ndarray  # (3, 3) about its centre, global axes, kg m^2
+    ratio: float
+
+
+@dataclass(frozen=True)
 class CarrierSpec:
+    """The tub system the balancer rides on. Its suspension is either six uncoupled
+    frequencies with one damping ratio (the hand-placed carrier) or a full 6 x 6 stiffness
+    and damping acting at `suspension_point` on (displacement of that point, small rotation
+    vector), global axes (the carrier condensed from a machine, machine/balancer_condense.py)."""
+
     tub_mass: float
     tub_com: np.ndarray  # global, m
-    tub_inertia: np.ndarray  # principal, about the CoM, kg m^2
+    tub_inertia: np.ndarray  # (3,) moments in global axes or (3, 3) tensor, about the CoM, kg m^2
     drum_mass: float
     drum_centre: np.ndarray  # global, m
-    drum_inertia: np.ndarray
+    drum_inertia: np.ndarray  # (3,) or (3, 3), global axes
     drum_axis: np.ndarray  # unit, global
-    frequencies: np.ndarray  # Hz: x, y, z, rx, ry, rz
-    damping_ratio: float
+    frequencies: np.ndarray | None = None  # Hz: x, y, z, rx, ry, rz (uncoupled form)
+    damping_ratio: float | None = None
+    stiffness: np.ndarray | None = None  # (6, 6): N/m, N/rad, N m/m, N m/rad
+    damping: np.ndarray | None = None  # (6, 6): N s/m, N s/rad, N m s/m, N m s/rad
+    suspension_point: np.ndarray | None = None  # global, m; default tub_com
+    rotors: tuple = ()  # Rotor, each a link of the tree formulation
+    source: str = ""
+
+    @property
+    def origin(self) -> np.ndarray:
+        """The point whose displacement the tub coordinates and the suspension measure."""
+        return self.tub_com if self.suspension_point is None else self.suspension_point
+
+    @property
+    def coupled(self) -> bool:
+        return self.stiffness is not None
+
+
+def tensor(inertia) -> np.ndarray:
+    """An inertia given as three moments (global axes) or as a 3 x 3 tensor, as the tensor."""
+    a = np.asarray(inertia, dtype=float)
+    return np.diag(a) if a.shape == (3,) else 0.5 * (a + a.T)
 
 
 @dataclass(frozen=True)
@@ -80,15 +118,36 @@ def _read(path: Path) -> dict:
 
 
 def load_carrier_toml(path: str | Path) -> CarrierSpec:
+    """Read a carrier file (data/carriers/*.toml); MachineInputError naming it when bad."""
     doc = _read(Path(path))
+
+    def matrix(value, shape, what):
+        a = np.asarray(value, dtype=float)
+        if a.shape != shape or not np.all(np.isfinite(a)):
+            raise ValueError(f"{what} must be {shape[0]} x {shape[1]} finite numbers")
+        return a
+
     try:
         t, d, s = doc["tub"], doc["drum"], doc["suspension"]
         axis = np.asarray(d["axis"], dtype=float)
+        common = dict(
+            tub_mass=float(t["mass"]), tub_com=matrix(t["centre_of_mass"], (3,), "tub centre_of_mass"),
+            tub_inertia=tensor(t["inertia"]), drum_mass=float(d["mass"]),
+            drum_centre=matrix(d["centre"], (3,), "drum centre"), drum_inertia=tensor(d["inertia"]),
+            drum_axis=axis / np.linalg.norm(axis), source=str(path),
+            rotors=tuple(Rotor(str(r["name"]), float(r["mass"]), matrix(r["centre"], (3,), "rotor centre"),
+                               tensor(r["inertia"]), float(r["ratio"])) for r in doc.get("rotor", [])))
+        if "stiffness" in s:
+            k = matrix(s["stiffness"], (6, 6), "[suspension] stiffness")
+            c = matrix(s["damping"], (6, 6), "[suspension] damping")
+            if np.any(np.linalg.eigvalsh(0.5 * (k + k.T)) <= 0):
+                raise ValueError("[suspension] stiffness is not positive definite")
+            if np.any(np.linalg.eigvalsh(0.5 * (c + c.T)) < -1e-9 * np.abs(c).max()):
+                raise ValueError("[suspension] damping is not positive semi-definite")
+            return CarrierSpec(**common, stiffness=k, damping=c,
+                               suspension_point=matrix(s["point"], (3,), "[suspension] point"))
         return CarrierSpec(
-            tub_mass=float(t["mass"]), tub_com=np.asarray(t["centre_of_mass"], float),
-            tub_inertia=np.asarray(t["inertia"], float), drum_mass=float(d["mass"]),
-            drum_centre=np.asarray(d["centre"], float), drum_inertia=np.asarray(d["inertia"], float),
-            drum_axis=axis / np.linalg.norm(axis),
+            **common,
             frequencies=np.array([float(s[f"frequency_{k}"]) for k in ("x", "y", "z", "rx", "ry", "rz")]),
             damping_ratio=float(s["damping_ratio"]))
     except (KeyError, TypeError, ValueError) as exc:
@@ -134,17 +193,22 @@ def _rot_about(axis: np.ndarray, angle: float) -> np.ndarray:
 
 
 def suspension_laws(carrier: CarrierSpec, masses, g) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Stiffness, damping and preload offset of the carrier's 6-DOF suspension at the tub's
-    centre of mass. masses: (mass, global position) of everything it holds at reference."""
+    """Stiffness and damping (6 x 6) of the carrier's suspension at `carrier.origin`, and the
+    preload offset that makes the reference pose static. masses: (mass, global position) of
+    everything it holds at reference."""
     total = sum(m for m, _ in masses)
     weight = total * g
-    moment = sum(np.cross(p - carrier.tub_com, m * g) for m, p in masses)
-    # stiffness tuned on the total mass and the tub + drum inertias (frequencies nominal)
-    modal = np.concatenate([[total] * 3, carrier.tub_inertia + carrier.drum_inertia])
-    omega_n = 2 * np.pi * carrier.frequencies
-    k = modal * omega_n**2
-    c = 2 * carrier.damping_ratio * modal * omega_n
-    return k, c, -np.concatenate([weight, moment]) / k  # the spring holds the weight at u = 0
+    moment = sum(np.cross(p - carrier.origin, m * g) for m, p in masses)
+    if carrier.coupled:
+        k, c = 0.5 * (carrier.stiffness + carrier.stiffness.T), carrier.damping
+    else:
+        # stiffness tuned on the total mass and the tub + drum inertias (frequencies nominal)
+        modal = np.concatenate([[total] * 3, np.diag(carrier.tub_inertia) + np.diag(carrier.drum_inertia)])
+        omega_n = 2 * np.pi * carrier.frequencies
+        k = np.diag(modal * omega_n**2)
+        c = np.diag(2 * carrier.damping_ratio * modal * omega_n)
+    # the spring holds the weight at u = 0
+    return k, c, -np.linalg.solve(k, np.concatenate([weight, moment]))
 
 
 def solver_settings(scenario: BalancerScenario, end_time: float, linear_solver):
@@ -199,6 +263,9 @@ def run_balancer_case(carrier: CarrierSpec, scenario: BalancerScenario,
                              unbalance_mass=m_u, gravity=g)
     if formulation != "bodies":
         raise MachineInputError(f"balancer formulation must be 'tree' or 'bodies', got {formulation!r}")
+    if carrier.rotors or carrier.suspension_point is not None:
+        raise MachineInputError(f"{carrier.source or 'carrier'}: the 'bodies' formulation takes only the "
+                                "uncoupled carrier (no rotors, suspension at the tub's CoM); use 'tree'")
 
     sc = exu.SystemContainer()
     mbs = sc.AddSystem()
@@ -208,14 +275,14 @@ def run_balancer_case(carrier: CarrierSpec, scenario: BalancerScenario,
 
     tub_node = mbs.AddNode(ei.NodeRigidBodyEP(referenceCoordinates=list(carrier.tub_com) + [1, 0, 0, 0]))
     tub = mbs.AddObject(ei.ObjectRigidBody(physicsMass=carrier.tub_mass,
-                                           physicsInertia=list(carrier.tub_inertia) + [0, 0, 0],
+                                           physicsInertia=inertia6(carrier.tub_inertia),
                                            nodeNumber=tub_node))
 
     # drum + unbalance: one rigid body, reference point at the drum centre, axes of `frame`
     u_local = np.array([scenario.unbalance_radius, 0.0, 0.0]) + frame.T @ np.array([0.0, d_u, 0.0])
     m_rot = carrier.drum_mass + m_u
     com_local = m_u * u_local / m_rot
-    drum_inertia_local = frame.T @ np.diag(carrier.drum_inertia) @ frame
+    drum_inertia_local = frame.T @ carrier.drum_inertia @ frame
     inertia = drum_inertia_local + m_u * ((u_local @ u_local) * np.eye(3) - np.outer(u_local, u_local))
     inertia -= m_rot * ((com_local @ com_local) * np.eye(3) - np.outer(com_local, com_local))
     from exudyn.rigidBodyUtilities import RotationMatrix2EulerParameters
@@ -256,8 +323,7 @@ def run_balancer_case(carrier: CarrierSpec, scenario: BalancerScenario,
     m_ground = mbs.AddMarker(ei.MarkerBodyRigid(bodyNumber=ground, localPosition=list(carrier.tub_com)))
     m_tub = mbs.AddMarker(ei.MarkerBodyRigid(bodyNumber=tub, localPosition=[0.0, 0.0, 0.0]))
     mbs.AddObject(ei.ObjectConnectorRigidBodySpringDamper(
-        markerNumbers=[m_ground, m_tub], stiffness=np.diag(k).tolist(), damping=np.diag(c).tolist(),
-        offset=preload.tolist()))
+        markerNumbers=[m_ground, m_tub], stiffness=k.tolist(), damping=c.tolist(), offset=preload.tolist()))
     for body in (tub, drum):
         mbs.AddLoad(ei.LoadMassProportional(markerNumber=mbs.AddMarker(ei.MarkerBodyMass(bodyNumber=body)),
                                             loadVector=g.tolist()))

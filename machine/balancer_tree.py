@@ -4,9 +4,13 @@ The same mechanics as `balancer_rig.run_balancer_case` with `attach_balancer` (r
 balls on revolute joints), written in the joint coordinates of an open tree instead of
 redundant bodies with constraints:
 
-- the tub (6 coordinates: x, y, z, then Cardan angles about x, y, z at its centre of mass),
+- the tub (6 coordinates: x, y, z, then Cardan angles about x, y, z, of the carrier's
+  suspension point `carrier.origin`: its centre of mass for the hand-placed carrier, the
+  machine's tub node for a condensed one),
 - the drum + unbalance (one revolute coordinate about the drum axis, relative to the tub,
   held to the prescribed drum angle by one coordinate constraint),
+- the carrier's further rotors (the motor rotor of a condensed carrier: one revolute
+  coordinate each, held to ratio x the drum angle),
 - each ball (one revolute coordinate about the drum axis, relative to the tub: its angle on
   the track from the lowest point; its inertia about its centre is I_BB, so the tree gives
   the revolute-joint ball of the paper, inertia I_BB + m_BB R_BB^2 about the axis, and all
@@ -36,8 +40,7 @@ from .balancer import BalancerSpec, check_spec, contact_time, hertz_stiffness, p
 
 _KEEP: list = []  # symbolic user functions must outlive the items that use them
 TUB_LINK = 5
-DRUM_LINK = 6
-FIRST_BALL_LINK = 7
+DRUM_LINK = 6  # then the carrier's rotors (the motor rotor), then the balls
 
 
 @dataclass
@@ -78,7 +81,7 @@ def build_tree(mbs, carrier, scenario, balancer: BalancerSpec | None, *, unbalan
     u_local = np.array([scenario.unbalance_radius, 0.0, 0.0]) + frame.T @ np.array([0.0, unbalance_offset, 0.0])
     m_rot = carrier.drum_mass + unbalance_mass
     com_local = unbalance_mass * u_local / m_rot
-    inertia = frame.T @ np.diag(carrier.drum_inertia) @ frame
+    inertia = frame.T @ carrier.drum_inertia @ frame
     inertia += unbalance_mass * ((u_local @ u_local) * eye - np.outer(u_local, u_local))
     inertia -= m_rot * ((com_local @ com_local) * eye - np.outer(com_local, com_local))
 
@@ -86,11 +89,25 @@ def build_tree(mbs, carrier, scenario, balancer: BalancerSpec | None, *, unbalan
     types = [jt.PrismaticX, jt.PrismaticY, jt.PrismaticZ, jt.RevoluteX, jt.RevoluteY, jt.RevoluteZ, jt.RevoluteZ]
     parents = [-1, 0, 1, 2, 3, 4, TUB_LINK]
     transforms = [eye] * 6 + [frame]
-    offsets = [np.zeros(3)] * 6 + [carrier.drum_centre - carrier.tub_com]
+    origin = carrier.origin  # the tub coordinates measure this point (the suspension's)
+    offsets = [np.zeros(3)] * 6 + [carrier.drum_centre - origin]
     masses = [0.0] * 5 + [carrier.tub_mass, m_rot]
-    coms = [np.zeros(3)] * 6 + [com_local]
-    inertias = [np.zeros((3, 3))] * 5 + [np.diag(carrier.tub_inertia), inertia]
+    coms = [np.zeros(3)] * 5 + [carrier.tub_com - origin, com_local]
+    inertias = [np.zeros((3, 3))] * 5 + [carrier.tub_inertia, inertia]
     q0 = [0.0] * 7
+    # further turning parts (the motor rotor), each a link of its own, its angle held to
+    # ratio x the drum angle
+    rotor_links = []
+    for rotor in carrier.rotors:
+        rotor_links.append(len(types))
+        types.append(jt.RevoluteZ)
+        parents.append(TUB_LINK)
+        transforms.append(frame)
+        offsets.append(rotor.centre - origin)
+        masses.append(rotor.mass)
+        coms.append(np.zeros(3))
+        inertias.append(frame.T @ rotor.inertia @ frame)
+        q0.append(0.0)
 
     n_planes = len(balancer.plane_offsets) if balancer is not None else 0
     n_balls = balancer.balls_per_plane if balancer is not None else 0
@@ -99,7 +116,7 @@ def build_tree(mbs, carrier, scenario, balancer: BalancerSpec | None, *, unbalan
         check_spec(balancer)
         pitch = balancer.pitch
         for offset in balancer.plane_offsets:
-            c_local = carrier.drum_centre - carrier.tub_com + offset * axis
+            c_local = carrier.drum_centre - origin + offset * axis
             angles = [(k - (n_balls - 1) / 2.0) * pitch for k in range(n_balls)]
             links = []
             for theta in angles:
@@ -120,7 +137,7 @@ def build_tree(mbs, carrier, scenario, balancer: BalancerSpec | None, *, unbalan
     node = mbs.AddNode(ei.NodeGenericODE2(referenceCoordinates=[0.0] * len(q0), initialCoordinates=q0,
                                           initialCoordinates_t=[0.0] * len(q0), numberOfODE2Coordinates=len(q0)))
     tree = mbs.AddObject(ei.ObjectKinematicTree(
-        nodeNumber=node, gravity=g.tolist(), baseOffset=list(carrier.tub_com), jointTypes=types,
+        nodeNumber=node, gravity=g.tolist(), baseOffset=list(origin), jointTypes=types,
         linkParents=parents, jointTransformations=exu.Matrix3DList([np.asarray(t) for t in transforms]),
         jointOffsets=exu.Vector3DList([list(o) for o in offsets]),
         linkInertiasCOM=exu.Matrix3DList([np.asarray(i) for i in inertias]),
@@ -149,6 +166,14 @@ def build_tree(mbs, carrier, scenario, balancer: BalancerSpec | None, *, unbalan
         offsetUserFunction_t=lambda mbs, t, i, o: scenario.speed(t)))
     _symbolic(mbs, drum_angle, "offsetUserFunction", drum)
     _symbolic(mbs, drum_speed, "offsetUserFunction_t", drum)
+    for rotor, link in zip(carrier.rotors, rotor_links):
+        item = mbs.AddObject(ei.ObjectConnectorCoordinate(
+            markerNumbers=[m_fixed, coordinate(link)],
+            offsetUserFunction=lambda mbs, t, i, o, r=rotor.ratio: r * scenario.angle(t),
+            offsetUserFunction_t=lambda mbs, t, i, o, r=rotor.ratio: r * scenario.speed(t)))
+        angle, speed = _scaled(drum_angle, rotor.ratio), _scaled(drum_speed, rotor.ratio)
+        _symbolic(mbs, angle, "offsetUserFunction", item)
+        _symbolic(mbs, speed, "offsetUserFunction_t", item)
 
     if balancer is not None:
         c_b = balancer.drive_damping
@@ -180,6 +205,14 @@ def build_tree(mbs, carrier, scenario, balancer: BalancerSpec | None, *, unbalan
     return TreeModel(mbs=mbs, tree=tree, node=node, n_planes=n_planes, n_balls=n_balls, drum_com=com_local,
                      contacts=contacts,
                      ball_links=ball_links, initial_angles=initial, centres=centres, frames=frames)
+
+
+def _scaled(fn, ratio: float):
+    """The symbolic offset function `fn` times `ratio` (a rotor turning at ratio x the drum)."""
+    def scaled(mbs, t, itemNumber, lOffset):
+        return ratio * fn(mbs, t, itemNumber, lOffset)
+
+    return scaled
 
 
 def _symbolic_contact(esym, k_h, a_hc, r_track, r_ball, wrap):
@@ -251,6 +284,34 @@ class ImpactStepControl:
         return [0.0, -1.0]
 
 
+def add_suspension(mbs, model: TreeModel, carrier, balancer: BalancerSpec | None, *,
+                   unbalance_mass: float, gravity) -> int:
+    """The carrier's suspension between the ground and the tub link (at `carrier.origin`),
+    preloaded so that the reference pose of `model` is static. Returns the connector."""
+    import exudyn.itemInterface as ei
+
+    from .balancer_rig import suspension_laws
+
+    g = np.asarray(gravity, dtype=float)
+    m_rot = carrier.drum_mass + unbalance_mass
+    com_local = model.drum_com
+    frame = plane_frame(carrier.drum_axis, g if np.linalg.norm(g) > 0 else [0, 0, -1.0])
+    origin = carrier.origin
+    masses = [(carrier.tub_mass, carrier.tub_com), (m_rot, carrier.drum_centre + frame @ com_local)]
+    masses += [(r.mass, r.centre) for r in carrier.rotors]
+    for c, frm, angles in zip(model.centres, model.frames, model.initial_angles):
+        for th in angles:
+            p = origin + c + frm @ np.array([math.cos(th), math.sin(th), 0.0]) * balancer.track_radius
+            masses.append((balancer.ball_mass, p))
+    k, c, preload = suspension_laws(carrier, masses, g)
+    ground = mbs.AddObject(ei.ObjectGround())
+    m_ground = mbs.AddMarker(ei.MarkerBodyRigid(bodyNumber=ground, localPosition=list(origin)))
+    m_tub = mbs.AddMarker(ei.MarkerKinematicTreeRigid(objectNumber=model.tree, linkNumber=TUB_LINK,
+                                                      localPosition=[0.0, 0.0, 0.0]))
+    return mbs.AddObject(ei.ObjectConnectorRigidBodySpringDamper(
+        markerNumbers=[m_ground, m_tub], stiffness=k.tolist(), damping=c.tolist(), offset=preload.tolist()))
+
+
 def run_tree_case(carrier, scenario, balancer: BalancerSpec | None, *, end_time: float,
                   unbalance_offset: float, unbalance_mass: float, gravity):
     """`balancer_rig.run_balancer_case` in minimal coordinates; returns a BalancerRun."""
@@ -259,29 +320,16 @@ def run_tree_case(carrier, scenario, balancer: BalancerSpec | None, *, end_time:
     import exudyn as exu
     import exudyn.itemInterface as ei
 
-    from .balancer_rig import BalancerRun, solver_settings, suspension_laws
+    from .balancer_rig import BalancerRun, solver_settings
 
     g = np.asarray(gravity, dtype=float)
     sc = exu.SystemContainer()
     mbs = sc.AddSystem()
     model = build_tree(mbs, carrier, scenario, balancer, unbalance_offset=unbalance_offset,
                        unbalance_mass=unbalance_mass, gravity=g)
+    add_suspension(mbs, model, carrier, balancer, unbalance_mass=unbalance_mass, gravity=g)
     m_rot = carrier.drum_mass + unbalance_mass
     com_local = model.drum_com
-    frame = plane_frame(carrier.drum_axis, g if np.linalg.norm(g) > 0 else [0, 0, -1.0])
-    masses = [(carrier.tub_mass, carrier.tub_com), (m_rot, carrier.drum_centre + frame @ com_local)]
-    for c, frm, angles in zip(model.centres, model.frames, model.initial_angles):
-        for th in angles:
-            p = carrier.tub_com + c + frm @ np.array([math.cos(th), math.sin(th), 0.0]) * balancer.track_radius
-            masses.append((balancer.ball_mass, p))
-    k, c, preload = suspension_laws(carrier, masses, g)
-    ground = mbs.AddObject(ei.ObjectGround())
-    m_ground = mbs.AddMarker(ei.MarkerBodyRigid(bodyNumber=ground, localPosition=list(carrier.tub_com)))
-    m_tub = mbs.AddMarker(ei.MarkerKinematicTreeRigid(objectNumber=model.tree, linkNumber=TUB_LINK,
-                                                      localPosition=[0.0, 0.0, 0.0]))
-    mbs.AddObject(ei.ObjectConnectorRigidBodySpringDamper(
-        markerNumbers=[m_ground, m_tub], stiffness=np.diag(k).tolist(), damping=np.diag(c).tolist(),
-        offset=preload.tolist()))
 
     out = exu.OutputVariableType
     s_drum = mbs.AddSensor(ei.SensorKinematicTree(objectNumber=model.tree, linkNumber=DRUM_LINK,

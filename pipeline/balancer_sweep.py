@@ -4,14 +4,18 @@
 for a spec with `[study] kind = "balancer"` (format below; data/studies/balancer_cb.toml is
 the paper's 300-step sweep). Every simulation is one point of `pipeline.cluster.
 resumable_map` (Dask), stored as soon as it is done, so an interrupted study continues where
-it stopped. The simulations run on the suspended-tub test carrier in minimal coordinates
-(machine/balancer_rig.py, machine/balancer_tree.py), not on the full machine: the machine
-alone costs more CPU per simulated second than the sweep's budget (docs/balancer/README.md).
+it stopped. The simulations run on a carrier in minimal coordinates (machine/balancer_rig.py,
+machine/balancer_tree.py: a carrier file, hand-placed or condensed from a machine variant by
+machine/balancer_condense.py) or on the full machine (machine/balancer_machine.py), which
+costs several times more CPU per point (docs/balancer/README.md).
 
 Spec format (paths relative to the spec file; C_B values in `[sweep] unit`):
 
     [study]   kind = "balancer", name, title
     [files]   balancer, carrier, scenario          (optional; defaults: data/...)
+    [carrier] kind = "file" (the tree carrier of [files] carrier, or of `file` here) or
+              "machine" (the full machine: `machine` = a machine TOML, default
+              data/machines/paper.toml, or `db` and `variant`)
     [sweep]   c_b_first, c_b_last, points  (or c_b = [...]), unit = "N mm s/rad" | "N m s/rad",
               robust_from (the paper's C_B > 80, in `unit`)
     [figure]  c_b = [...]  (Fig. 32a-c curves, besides the run without balancers)
@@ -39,7 +43,10 @@ DEFAULT_FILES = {
 UNITS = {"N m s/rad": 1.0, "N mm s/rad": 1e-3}  # -> SI (N m s/rad)
 RPM = 2.0 * math.pi / 60.0
 SERIES_RATE = 250.0  # Hz: samples kept of the Fig. 32a-c time histories
+DEFAULT_MACHINE = DATA / "machines" / "paper.toml"
+CARRIER_KINDS = ("file", "machine")
 _KEYS = {"study": {"kind", "name", "title"}, "files": set(DEFAULT_FILES),
+         "carrier": {"kind", "file", "machine", "db", "variant"},
          "sweep": {"c_b_first", "c_b_last", "points", "c_b", "unit", "robust_from"},
          "figure": {"c_b"}, "scenario": {"ramp_rate_rpm_s", "top_speed_rpm", "hold_s"}}
 
@@ -71,9 +78,16 @@ def balancer_point(point: dict[str, Any]) -> dict[str, Any]:
 
     balancer, carrier, scenario = _specs(point.get("files"), point.get("scenario"))
     c_b = point.get("c_b")
+    source = point.get("carrier", {"kind": "file"})
     cpu = time.process_time()
-    run = run_balancer_case(carrier, scenario, None if c_b is None else balancer,
-                            c_b=None if c_b is None else float(c_b))
+    if source["kind"] == "machine":
+        from washlab.machine.balancer_machine import load_machine, run_machine_case
+
+        run = run_machine_case(load_machine(source), scenario, None if c_b is None else balancer,
+                               c_b=None if c_b is None else float(c_b))
+    else:
+        run = run_balancer_case(carrier, scenario, None if c_b is None else balancer,
+                                c_b=None if c_b is None else float(c_b))
     cpu = time.process_time() - cpu
     pp = peak_to_peak(run)
     hold = peak_to_peak(run, start=run.time[-1] - min(2.0, scenario.hold))
@@ -133,12 +147,53 @@ def parse_spec(spec: dict, spec_path: Path) -> dict[str, Any]:
         if not p.is_file():
             _fail(spec_path, f"[files] {name}", f"no such file {p}")
         files[name] = str(p)
+    carrier = _carrier(spec.get("carrier", {}), spec_path, files)
     scale = UNITS[unit]
     return {"unit": unit, "values": values, "si": [round(float(v) * scale, 12) for v in values],
             "figure": figure, "figure_si": [round(float(v) * scale, 12) for v in figure],
-            "robust_from": robust, "files": files, "scenario": overrides,
+            "robust_from": robust, "files": files, "scenario": overrides, "carrier": carrier,
             "name": str(spec.get("study", {}).get("name", spec_path.stem)),
             "title": str(spec.get("study", {}).get("title", "Section 5.2 balancer sweep"))}
+
+
+def _carrier(table: dict, spec_path: Path, files: dict) -> dict[str, Any]:
+    """The carrier a spec names, as stored in every point (with the content hash of its
+    file, so that a regenerated carrier or an edited machine is a new point)."""
+    from washlab.rigs.fileio import sha256_file
+
+    kind = table.get("kind", "file")
+    if kind not in CARRIER_KINDS:
+        _fail(spec_path, "[carrier] kind", f"must be one of {', '.join(CARRIER_KINDS)}, got {kind!r}")
+    if kind == "file":
+        if set(table) - {"kind", "file"}:
+            _fail(spec_path, "[carrier]", "kind = 'file' takes only `file` (or [files] carrier)")
+        if "file" in table:
+            path = (spec_path.parent / str(table["file"])).resolve()
+            if not path.is_file():
+                _fail(spec_path, "[carrier] file", f"no such file {path}")
+            files["carrier"] = str(path)
+        path = Path(files.get("carrier", DEFAULT_FILES["carrier"]))
+        return {"kind": "file", "file": str(path), "sha256": sha256_file(path)}
+    if "file" in table:
+        _fail(spec_path, "[carrier] file", "only with kind = 'file'")
+    if "db" in table or "variant" in table:
+        if "machine" in table or not ("db" in table and "variant" in table):
+            _fail(spec_path, "[carrier]", "give either `machine` or both `db` and `variant`")
+        db = (spec_path.parent / str(table["db"])).resolve()
+        if not db.is_file():
+            _fail(spec_path, "[carrier] db", f"no such file {db}")
+        return {"kind": "machine", "db": str(db), "variant": str(table["variant"]), "sha256": sha256_file(db)}
+    path = (spec_path.parent / str(table["machine"])).resolve() if "machine" in table else DEFAULT_MACHINE
+    if not path.is_file():
+        _fail(spec_path, "[carrier] machine", f"no such file {path}")
+    return {"kind": "machine", "machine": str(path), "sha256": sha256_file(path)}
+
+
+def describe_carrier(carrier: dict) -> str:
+    if carrier["kind"] == "machine":
+        what = carrier.get("machine") or f"{carrier['db']} variant {carrier['variant']}"
+        return f"full machine ({what}), balls as bodies (machine/balancer_machine.py)"
+    return f"carrier {Path(carrier['file']).name}, minimal coordinates (machine/balancer_tree.py)"
 
 
 def run_balancer_study(spec: dict, spec_path: Path, out_dir: Path, *, workers: int = 2,
@@ -152,15 +207,19 @@ def run_balancer_study(spec: dict, spec_path: Path, out_dir: Path, *, workers: i
 
     spec_path, out_dir = Path(spec_path), Path(out_dir)
     p = parse_spec(spec, spec_path)
-    common = {"files": p["files"], "scenario": p["scenario"]}
-    sweep = [{**common, "c_b": v} for v in p["si"]]
-    figure = [{**common, "c_b": v, "series": True} for v in [None] + p["figure_si"]]
+    common = {"files": p["files"], "scenario": p["scenario"], "carrier": p["carrier"]}
+    # a Fig. 32a-c value that is also a sweep value is one simulation (with its series)
+    shown = set(p["figure_si"])
+    sweep = [{**common, "c_b": v, **({"series": True} if v in shown else {})} for v in p["si"]]
+    figure = [{**common, "c_b": v, "series": True} for v in [None] + [v for v in p["figure_si"] if v not in p["si"]]]
     t0 = time.perf_counter()
     records = resumable_map(balancer_point, figure + sweep, out_dir / "work", client=client, workers=workers,
                             scheduler=scheduler, progress=progress, description="balancer study")
     wall = time.perf_counter() - t0
     res = [r["result"] for r in records]
-    bare, curves, points = res[0], res[1:len(figure)], res[len(figure):]
+    bare, points = res[0], res[len(figure):]
+    with_series = {r["c_b"]: r for r in res[1:] if "series" in r}
+    curves = [with_series[v] for v in p["figure_si"]]
     scale = UNITS[p["unit"]]
     table = pd.DataFrame([{"c_b": r["c_b"] / scale, "c_b_si": r["c_b"],
                            **{k: r[k] for k in ("pp_x", "pp_y", "pp_z", "pp_hold_x", "pp_hold_y", "pp_hold_z",
@@ -176,9 +235,10 @@ def run_balancer_study(spec: dict, spec_path: Path, out_dir: Path, *, workers: i
     cpu = [r["cpu_seconds"] for r in points]
     summary = {"kind": "balancer", "study": p["name"], "title": p["title"], "unit": p["unit"],
                "points": len(points), "c_b_range": [float(p["values"].min()), float(p["values"].max())],
-               "carrier": "suspended-tub test carrier, minimal coordinates (machine/balancer_tree.py)",
+               "carrier": describe_carrier(p["carrier"]),
                "wall_s": round(wall, 1), "cpu_s_per_point_mean": float(np.mean(cpu)),
                "cpu_s_per_point_max": float(np.max(cpu)),
+               "no_balancer_cpu_s": bare["cpu_seconds"],
                "no_balancer_pp_mm": [1e3 * bare[f"pp_{a}"] for a in "xyz"],
                "no_balancer_pp_hold_mm": [1e3 * bare[f"pp_hold_{a}"] for a in "xyz"],
                **sweep_findings(table, p["robust_from"], bare),
@@ -209,3 +269,72 @@ def sweep_findings(table, robust_from: float, bare: dict) -> dict[str, Any]:
         out[f"hold_reduction_{a}_min"] = float(ref / hold.max()) if hold.max() > 0 else None
         out[f"ramp_worse_than_no_balancer_{a}"] = int(np.sum(pp > 1e3 * bare[f"pp_{a}"]))
     return out
+
+
+def compare_studies(studies: dict[str, Path], out_dir: Path) -> "Any":
+    """Side by side, the balancer studies run on different carriers over the same C_B values:
+    studies maps a label to a study's output folder (balancer_sweep.csv, summary.json).
+    Writes out_dir/carrier_comparison.csv (mm, s; the row c_b = 0 is the run without
+    balancers) and carrier_comparison.png (whole-run and last-2-s peak-to-peak per
+    direction against C_B). Returns the table."""
+    import json
+
+    import pandas as pd
+
+    rows = []
+    for label, folder in studies.items():
+        folder = Path(folder)
+        summary = json.loads((folder / "summary.json").read_text())
+        table = pd.read_csv(folder / "balancer_sweep.csv")
+        rows.append({"carrier": label, "c_b": 0.0, "cpu_s": summary.get("no_balancer_cpu_s"),
+                     **{f"pp_{a}_mm": v for a, v in zip("xyz", summary["no_balancer_pp_mm"])},
+                     **{f"pp_hold_{a}_mm": v for a, v in zip("xyz", summary["no_balancer_pp_hold_mm"])}})
+        for _, r in table.iterrows():
+            rows.append({"carrier": label, "c_b": float(r["c_b"]), "cpu_s": float(r["cpu_seconds"]),
+                         **{f"pp_{a}_mm": 1e3 * float(r[f"pp_{a}"]) for a in "xyz"},
+                         **{f"pp_hold_{a}_mm": 1e3 * float(r[f"pp_hold_{a}"]) for a in "xyz"}})
+    out = pd.DataFrame(rows)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    from washlab.rigs.fileio import write_text_atomic
+
+    write_text_atomic(out_dir / "carrier_comparison.csv", out.to_csv(index=False, float_format="%.5g"))
+    _plot_comparison(out, out_dir / "carrier_comparison.png")
+    return out
+
+
+def _plot_comparison(table, path: Path) -> None:
+    import os
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, 3, figsize=(12, 6.5), sharex=True)
+    for k, (label, part) in enumerate(table.groupby("carrier", sort=False)):
+        colour = f"C{k}"
+        bare, runs = part[part["c_b"] == 0.0], part[part["c_b"] > 0.0].sort_values("c_b")
+        for row, key in enumerate(("pp", "pp_hold")):
+            for col, a in enumerate("xyz"):
+                ax = axes[row, col]
+                ax.plot(runs["c_b"], runs[f"{key}_{a}_mm"], "o-", color=colour, ms=3, lw=1, label=label)
+                if len(bare):
+                    ax.axhline(float(bare[f"{key}_{a}_mm"].iloc[0]), color=colour, ls="--", lw=0.8)
+    for col, a in enumerate("xyz"):
+        axes[0, col].set_title(f"{a}: whole run (dashed: no balancers)")
+        axes[1, col].set_title(f"{a}: last 2 s at 800 rpm")
+        axes[1, col].set_xlabel("C_B [N mm s/rad]")
+        for row in range(2):
+            axes[row, col].set_xscale("log")
+            axes[row, col].set_yscale("log")
+            axes[row, col].grid(True, which="both", alpha=0.3)
+    axes[0, 0].set_ylabel("peak-to-peak [mm]")
+    axes[1, 0].set_ylabel("peak-to-peak [mm]")
+    axes[0, 0].legend(fontsize=8)
+    fig.suptitle("Section 5.2 balancer: CoM of the rotating system, three carriers")
+    fig.tight_layout()
+    tmp = path.with_name(path.name + ".tmp.png")
+    fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+    os.replace(tmp, path)

@@ -75,7 +75,9 @@ def interrupted_then_resumed(tmp_path_factory):
 def test_an_interrupted_study_resumes_without_recomputing(interrupted_then_resumed):
     out, stored, counted, summary = interrupted_then_resumed
     assert len(stored) == 3            # the three finished before the interruption were kept
-    assert len(counted) == 2           # 1 figure run without balancers + 1 figure C_B + 3 sweep = 5
+    # 1 run without balancers + 3 sweep points (C_B = 60, the Fig. 32a-c curve, is one of
+    # them, run once with its series) = 4
+    assert len(counted) == 1
     assert summary["points"] == 3
 
 
@@ -120,3 +122,42 @@ def test_cli_bad_balancer_spec_exits_2(tmp_path):
     bad.write_text(SMALL.read_text().replace('unit = "N mm s/rad"', 'unit = "lb ft s/rad"'))
     result = CliRunner().invoke(main, ["study", str(bad), "--out", str(tmp_path / "o"), "--workers", "0"])
     assert result.exit_code == 2 and "bad.toml" in result.output and "unit" in result.output
+
+
+def test_carrier_kinds_name_the_carrier_and_its_content():
+    base = _spec()
+    p = parse_spec(base, SMALL)
+    assert p["carrier"]["kind"] == "file" and p["carrier"]["file"].endswith("suspended_tub.toml")
+    assert len(p["carrier"]["sha256"]) == 64          # a regenerated carrier is a new point
+    spec = _spec()
+    spec["carrier"] = {"kind": "machine"}              # the paper variant by default
+    p = parse_spec(spec, SMALL)
+    assert p["carrier"]["machine"].endswith("machines/paper.toml") and len(p["carrier"]["sha256"]) == 64
+    spec["carrier"] = {"kind": "file", "file": "../carriers/paper_condensed.toml"}
+    assert parse_spec(spec, SMALL)["files"]["carrier"].endswith("paper_condensed.toml")
+
+
+@pytest.mark.parametrize("carrier, key", [
+    ({"kind": "rig"}, "kind"),
+    ({"kind": "machine", "db": "../../build/params.db"}, "carrier"),
+    ({"kind": "machine", "machine": "missing.toml"}, "machine"),
+    ({"kind": "file", "variant": "paper"}, "carrier"),
+])
+def test_bad_carrier_names_the_file_and_the_key(carrier, key):
+    spec = _spec()
+    spec["carrier"] = carrier
+    with pytest.raises(PipelineInputError, match=rf"balancer_cb_small\.toml.*{key}"):
+        parse_spec(spec, SMALL)
+
+
+def test_compare_studies_puts_the_carriers_side_by_side(interrupted_then_resumed, tmp_path):
+    out, _, _, summary = interrupted_then_resumed
+    table = balancer_sweep.compare_studies({"a": out, "b": out}, tmp_path)
+    assert list(table["carrier"]) == ["a"] * 4 + ["b"] * 4
+    bare = table[(table["carrier"] == "a") & (table["c_b"] == 0.0)].iloc[0]
+    assert [bare[f"pp_hold_{a}_mm"] for a in "xyz"] == pytest.approx(summary["no_balancer_pp_hold_mm"])
+    sweep = pd.read_csv(out / "balancer_sweep.csv")
+    got = table[(table["carrier"] == "b") & (table["c_b"] == 60.0)].iloc[0]
+    assert got["pp_z_mm"] == pytest.approx(1e3 * sweep.loc[sweep["c_b"] == 60.0, "pp_z"].iloc[0], rel=1e-4)
+    assert (tmp_path / "carrier_comparison.png").stat().st_size > 1000
+    assert pd.read_csv(tmp_path / "carrier_comparison.csv").shape == table.shape
