@@ -68,6 +68,8 @@ def _widen_run_kinds(before: tuple[str, ...], added: str, version: int) -> Calla
 _allow_merge_runs = _widen_run_kinds(("machine_file", "fit"), "merge", 4)
 # 5: xi (Eq. 23) identified by validation against a machine-rig run (washlab validate --identify)
 _allow_validation_runs = _widen_run_kinds(("machine_file", "fit", "merge"), "validation", 5)
+# 6: effects the machine-level loop accepted (washlab loop --recording --write-variant)
+_allow_loop_runs = _widen_run_kinds(("machine_file", "fit", "merge", "validation"), "loop", 6)
 
 
 def _append_only(table: str) -> tuple[str, str]:
@@ -87,6 +89,16 @@ _BODY_SLOTS = tuple(
 
 APPEND_ONLY_TABLES = ("slots", "runs", "records", "record_params", "variants", "assignments",
                       "geometry_sets", "points", "assumptions")
+
+# 6: a variant's machine-level loop effects, in the order the loop accepted them (each a
+# record of family "loop_effect"; washlab.machine.loop_machine_variant applies them)
+_VARIANT_EFFECTS = (
+    """CREATE TABLE variant_effects (
+        variant_id INTEGER NOT NULL REFERENCES variants(id),
+        position INTEGER NOT NULL,
+        record_id INTEGER NOT NULL REFERENCES records(id),
+        PRIMARY KEY (variant_id, position))""",
+) + _append_only("variant_effects")
 
 MIGRATIONS: tuple[Migration, ...] = (
     Migration(1, "slots, runs, model records with parameters, variants and slot assignments", (
@@ -166,6 +178,8 @@ MIGRATIONS: tuple[Migration, ...] = (
               apply=_allow_merge_runs),
     Migration(5, "runs of kind 'validation': xi (Eq. 23) identified against a machine-rig run", (),
               apply=_allow_validation_runs),
+    Migration(6, "machine-level loop effects of variants (table variant_effects); runs of kind 'loop'",
+              _VARIANT_EFFECTS, apply=_allow_loop_runs),
 )
 SCHEMA_VERSION = MIGRATIONS[-1].version
 

@@ -15,7 +15,8 @@ from typing import Any
 
 from washlab.machine.db import now_utc, open_db, transaction
 from washlab.rigs.fileio import washlab_version
-from washlab.machine.db_records import Record, add_record, add_run, get_record, sha256_file
+from washlab.machine.db_records import (LOOP_EFFECT_FAMILY, Record, add_record, add_run, get_record,
+                                        sha256_file)
 from washlab.machine.errors import MachineInputError
 from washlab.machine.geometry import (BODY_NAMES, SLOT_FAMILIES, Assumption, Body, ComponentChoice,
                                       MachineSpec, read_machine_file)
@@ -53,8 +54,16 @@ def _check_assignment(conn: sqlite3.Connection, slot: str, record_id: int) -> Re
     return record
 
 
+def variant_effects(conn: sqlite3.Connection, name: str) -> list[Record]:
+    """The machine-level loop effect records of variant `name`, in the order accepted
+    (washlab.machine.loop_machine_variant); [] for a plain variant."""
+    row = _variant_row(conn, name)
+    return [get_record(conn, r["record_id"]) for r in conn.execute(
+        "SELECT record_id FROM variant_effects WHERE variant_id = ? ORDER BY position", (row["id"],))]
+
+
 def _insert_variant(conn, name: str, parent: str | None, note: str, geometry_id: int | None,
-                    chosen: Mapping[str, int | None]) -> int:
+                    chosen: Mapping[str, int | None], effects: list[int] = ()) -> int:
     if conn.execute("SELECT 1 FROM variants WHERE name = ?", (name,)).fetchone():
         raise MachineInputError(f"variant '{name}' exists already; variants never change: create "
                                 f"a new one, e.g. --from {name}")
@@ -70,6 +79,13 @@ def _insert_variant(conn, name: str, parent: str | None, note: str, geometry_id:
             _check_assignment(conn, slot, rid)
         rows.append((vid, slot, rid))
     conn.executemany("INSERT INTO assignments (variant_id, slot, record_id) VALUES (?, ?, ?)", rows)
+    for position, rid in enumerate(effects):
+        record = get_record(conn, rid)
+        if record.family != LOOP_EFFECT_FAMILY:
+            raise MachineInputError(f"variant '{name}': record {rid} ({record.family}/{record.model}) is not "
+                                    "a machine-level loop effect")
+        conn.execute("INSERT INTO variant_effects (variant_id, position, record_id) VALUES (?, ?, ?)",
+                     (vid, position, rid))
     return vid
 
 
@@ -84,14 +100,17 @@ def create_variant(db_path, name: str, *, from_variant: str | None = None,
     with open_db(db_path) as conn, transaction(conn):
         chosen: dict[str, int | None] = {s: None for s in ALL_SLOTS}
         geometry_id = None
+        effects: list[int] = []
         if from_variant is not None:
             chosen.update(assignments(conn, from_variant))
             geometry_id = _variant_row(conn, from_variant)["geometry_id"]
+            effects = [r.id for r in variant_effects(conn, from_variant)]   # a loop's effects stay
         chosen.update(sets)
-        vid = _insert_variant(conn, name, from_variant, note, geometry_id, chosen)
+        vid = _insert_variant(conn, name, from_variant, note, geometry_id, chosen, effects)
     empty = [s for s, r in chosen.items() if r is None]
     return {"db": str(db_path), "variant": name, "id": vid, "from": from_variant,
-            "set": sets, "empty_slots": empty, "has_geometry": geometry_id is not None}
+            "set": sets, "empty_slots": empty, "has_geometry": geometry_id is not None,
+            "loop_effects": effects}
 
 
 def list_variants(db_path) -> list[dict[str, Any]]:
@@ -100,9 +119,11 @@ def list_variants(db_path) -> list[dict[str, Any]]:
         for row in conn.execute("SELECT * FROM variants ORDER BY id").fetchall():
             empty = conn.execute("SELECT COUNT(*) FROM assignments WHERE variant_id = ? AND record_id IS NULL",
                                  (row["id"],)).fetchone()[0]
+            effects = conn.execute("SELECT COUNT(*) FROM variant_effects WHERE variant_id = ?",
+                                   (row["id"],)).fetchone()[0]
             out.append({"name": row["name"], "id": row["id"], "parent": row["parent"], "note": row["note"],
                         "created": row["created"], "empty_slots": int(empty),
-                        "has_geometry": row["geometry_id"] is not None})
+                        "has_geometry": row["geometry_id"] is not None, "loop_effects": int(effects)})
     return out
 
 
@@ -140,7 +161,13 @@ def resolve(conn: sqlite3.Connection, name: str) -> MachineSpec:
             components[slot] = ComponentChoice(record.family, record.model, record.values(), record.provenance)
         else:
             bodies[slot] = Body.from_params(slot, record.values(), record.provenance)
-    return MachineSpec(name, bodies, points, assumptions, components, g["source"])
+    spec = MachineSpec(name, bodies, points, assumptions, components, g["source"])
+    effects = variant_effects(conn, name)
+    if not effects:
+        return spec
+    from washlab.machine.loop_machine_variant import LoopEffect, augment
+    return augment(spec, [LoopEffect(r.model, r.extra.get("level", ""), dict(r.extra.get("target") or {}),
+                                     r.values(), r.id, r.label, r.extra) for r in effects])
 
 
 def resolve_variant(db_path, name: str) -> MachineSpec:
@@ -229,8 +256,12 @@ def variant_table(db_path, name: str) -> dict[str, Any]:
         slots = {}
         for slot, rid in assignments(conn, name).items():
             slots[slot] = None if rid is None else _brief(get_record(conn, rid))
+        effects = [{"id": r.id, "effect": r.model, "label": r.label, "level": r.extra.get("level"),
+                    "provenance": r.provenance,
+                    "params": {n: [p.value, p.unit, p.stderr] for n, p in r.params.items()}}
+                   for r in variant_effects(conn, name)]
         return {"variant": name, "parent": row["parent"], "note": row["note"], "created": row["created"],
-                "has_geometry": row["geometry_id"] is not None, "slots": slots}
+                "has_geometry": row["geometry_id"] is not None, "slots": slots, "loop_effects": effects}
 
 
 def _brief(r: Record) -> dict[str, Any]:
@@ -253,5 +284,8 @@ def diff_variants(db_path, a: str, b: str) -> dict[str, Any]:
                      "changed_params": changed})
     with open_db(db_path) as conn:
         ga, gb = (_variant_row(conn, v)["geometry_id"] for v in (a, b))
+    ea = [e["id"] for e in ta["loop_effects"]]
+    eb = [e["id"] for e in tb["loop_effects"]]
     return {"a": a, "b": b, "rows": rows, "differing_slots": [r["slot"] for r in rows if not r["same"]],
-            "same_geometry": ga == gb}
+            "same_geometry": ga == gb, "same_loop_effects": ea == eb,
+            "loop_effects": {"a": ta["loop_effects"], "b": tb["loop_effects"]}}

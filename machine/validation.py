@@ -133,7 +133,12 @@ def simulated(spec, scenario, *, step: float = 1e-3, end: float | None = None, s
     settings = settings or load_validation_settings()
     from washlab.rigs.tacho import revolution_speed
 
-    rec, info = run(spec, scenario, SolverOptions(step=step), end_time=end, progress=progress)
+    from washlab.machine.loop_machine_variant import recording_with_sensors, scenario_with_effects
+    # a variant the machine-level loop augmented: its extra unbalance joins the scenario's,
+    # its sensor effects act on the simulated channels (washlab.machine.loop_machine_variant)
+    rec, info = run(spec, scenario_with_effects(spec, scenario), SolverOptions(step=step), end_time=end,
+                    progress=progress)
+    rec = recording_with_sensors(spec, rec)
     tacho = rec["tacho"]
     t_w, w = revolution_speed(tacho.values, tacho.rate, pulses_per_rev=scenario.tacho_pulses_per_rev)
     if t_w.size < 2:

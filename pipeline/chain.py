@@ -367,7 +367,8 @@ def _validate_stage(out_dir: Path, settings: dict, progress: bool) -> StageSpec:
 
 def _loop_machine_stage(out_dir: Path, settings: dict, progress: bool) -> StageSpec:
     """The machine-level loop (pipeline/loop_machine_stage.py) of the run's variant on the
-    first ingested machine-rig recording; results in loop/machine/."""
+    first ingested machine-rig recording; results in loop/machine/, and an accepted
+    effect's augmented model as a variant of params.db (`<variant>+loop:<effect>`)."""
     source, target = out_dir / "recordings" / "machine", out_dir / "loop" / "machine"
     machine_toml, chain_json = out_dir / "db" / "machine.toml", out_dir / "db" / "chain.json"
     params = {"step": float(settings.get("machine_step", 1e-3)), "end": settings.get("machine_end"),
@@ -384,8 +385,10 @@ def _loop_machine_stage(out_dir: Path, settings: dict, progress: bool) -> StageS
         r = run_loop_machine(recording=recordings[0], out_dir=out_dir,
                              variant=json.loads(chain_json.read_text())["variant"],
                              db_path=out_dir / "params.db", step=params["step"], end=params["end"],
-                             max_sims=params["max_sims"], progress=progress)
-        return {k: r.get(k) for k in ("status", "message", "recording")}
+                             max_sims=params["max_sims"], progress=progress, write_variant="if_accepted")
+        out = {k: r.get(k) for k in ("status", "message", "recording")}
+        out["variant_written"] = (r.get("variant_written") or {}).get("variant")
+        return out
 
     return StageSpec("loop:machine", run, inputs=[source, machine_toml], params=params,
                      outputs=[target], code=("machine", "components", "rigs", "pipeline"))

@@ -41,9 +41,14 @@ def eigen(variant, db_path, machine_file, rpm_text, zeta, out_dir, as_json) -> N
     """Natural frequencies and modes at standstill and against spin speed."""
     from washlab.machine.linearise import assumption_sensitivity, eigen_summary
 
+    from washlab.machine.loop_machine_variant import effects_of
+
     spec = load_spec(variant, db_path, machine_file)
     s = eigen_summary(spec, _rpm_list(rpm_text), zeta=zeta)
-    s["sensitivity"] = assumption_sensitivity(spec)
+    # its perturbed machines rebuild the feet from the model registry, which has no
+    # housing corner (a machine-level loop's housing_mode): not computed for such a variant
+    corners = any(e.effect == "housing_mode" for e in effects_of(spec))
+    s["sensitivity"] = [] if corners else assumption_sensitivity(spec)
     if out_dir is not None:
         from washlab.pipeline.machine_figures import eigen_vs_speed_figure
         from washlab.rigs.fileio import write_json_atomic
@@ -68,6 +73,10 @@ def _eigen_text(s) -> str:
     lines.append(f"Rayleigh C = {r['alpha']:.3g} M + {r['beta']:.3g} K (zeta {r['zeta_target']:.2f} at "
                  f"{r['f1_hz']:.2f} and {r['f2_hz']:.2f} Hz)")
     sens = s["sensitivity"]
+    if not sens:
+        lines.append("mismatch to Appendix A: not computed (a variant with housing corners of the "
+                     "machine-level loop)")
+        return "\n".join(lines)
     base = sens[0]
     lines.append(f"mismatch to Appendix A (RMS of log f/f_A): suspension modes {base['rms_suspension']:.2f}, "
                  f"housing modes {base['rms_housing']:.2f}; what moves it (likely causes first):")

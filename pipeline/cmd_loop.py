@@ -34,12 +34,18 @@ from washlab.pipeline.cli import emit, json_option, stage
               help="Machine level: effects accepted in turn (forward selection).")
 @click.option("--max-sims", type=int, default=3, show_default=True,
               help="Machine level: simulations per machine-candidate fit.")
+@click.option("--write-variant", is_flag=True,
+              help="Machine level: store the augmented model as a new variant of --db derived from "
+                   "--variant (exit 2 if no effect is accepted).")
+@click.option("--variant-name", default=None,
+              help="Machine level: name of the new variant (default: <variant>+loop:<effect>).")
 @json_option
 @stage
 def loop(fit_file: Path | None, cycles: tuple[Path, ...], model: str | None, out_dir: Path,
          no_figures: bool, recording: Path | None, variant: str | None, db_path: Path | None,
          machine_file: Path | None, scenario_file: Path | None, step: float, end: float | None,
-         max_effects: int, max_sims: int, as_json: bool) -> None:
+         max_effects: int, max_sims: int, write_variant: bool, variant_name: str | None,
+         as_json: bool) -> None:
     """Analyse the residual of FIT_FILE (fits/<component>.fit.json), rank the candidate
     effects on held-out experiments, accept one only where it generalises.
 
@@ -48,6 +54,8 @@ def loop(fit_file: Path | None, cycles: tuple[Path, ...], model: str | None, out
     residual), machine and sensor candidates, held out on the run-down."""
     from washlab.pipeline.errors import PipelineInputError
 
+    if recording is None and (write_variant or variant_name is not None):
+        raise PipelineInputError("--write-variant and --variant-name belong to the machine level (--recording)")
     if recording is not None:
         if fit_file is not None:
             raise PipelineInputError("give FIT_FILE (component level) or --recording (machine level), not both")
@@ -56,7 +64,9 @@ def loop(fit_file: Path | None, cycles: tuple[Path, ...], model: str | None, out
         summary = run_loop_machine(recording=recording, out_dir=out_dir, variant=variant, db_path=db_path,
                                    machine_file=machine_file, scenario_file=scenario_file, step=step,
                                    end=end, max_effects=max_effects, max_sims=max_sims,
-                                   plots=not no_figures, progress=not as_json)
+                                   plots=not no_figures, progress=not as_json,
+                                   write_variant="yes" if write_variant else "no",
+                                   variant_name=variant_name)
         emit(summary, as_json, _machine_text)
         return
     if fit_file is None:
@@ -104,10 +114,15 @@ def _machine_text(s: dict[str, Any]) -> str:
     lines = [f"machine-level loop on {s['variant']} against {s['recording']}: {s['status']}",
              s["message"], f"held out: {s['holdout']}",
              f"{'':<24}{'before':>10}{'after':>10}"]
-    for part in ("training", "held_out"):
+    whole = s.get("whole_run") or {}
+    wb, wa = {"whole": whole.get("before")}, {"whole": whole.get("after")} if whole.get("after") else None
+    for part in ("training", "held_out", "whole"):
         for key, unit in (("E_D", "mm"), ("E_F", "N"), ("E_M", "mm")):
+            before, after = (wb, wa) if part == "whole" else (b, a)
+            if part == "whole" and not whole.get("before"):
+                continue
             lines.append(f"{key + ' ' + part.replace('_', '-') + ' (' + unit + ')':<24}"
-                         f"{_mm(b, part, key):>10}{_mm(a, part, key):>10}")
+                         f"{_mm(before, part, key):>10}{_mm(after, part, key):>10}")
     lines.append("candidates (screening gain, held-out residual gain):")
     for c in s["candidates"]:
         gain = "-" if c.get("held_out_gain") is None else f"{100 * c['held_out_gain']:+.1f} %"
@@ -116,5 +131,10 @@ def _machine_text(s: dict[str, Any]) -> str:
         for n, p in e["params"].items():
             lines.append(f"  {e['label']}: {n} = {p['value']:.4g} +- {p['stderr']:.2g} {p['unit']}")
     lines.append("signature: " + "; ".join(s["signature_before"]["features"]))
+    w = s.get("variant_written")
+    if w:
+        lines.append(f"variant {w['variant']} (from {w['base']}) in {w['db']}"
+                     + (": unchanged, written by an earlier loop" if w.get("unchanged") else
+                        f": records {', '.join(str(r) for r in w['records'])}"))
     lines.append(f"summary: {s['summary_file']}")
     return "\n".join(lines)

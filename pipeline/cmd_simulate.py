@@ -35,8 +35,11 @@ def simulate(variant, db_path, machine_file, scenario_file, out_dir, step, formu
     from washlab.machine.scenarios import load_scenario
     from washlab.machine.simulate import SolverOptions, simulate_to_archive
 
+    from washlab.machine.loop_machine_variant import scenario_with_effects
+
     spec = load_spec(variant, db_path, machine_file)
-    scenario = load_scenario(scenario_file)
+    # a variant with a machine-level loop's extra unbalance carries it into every scenario
+    scenario = scenario_with_effects(spec, load_scenario(scenario_file))
     total = scenario.duration if end_time is None else end_time
     with tqdm(total=round(total, 3), unit="s", desc=f"simulate {scenario.name}", leave=False,
               bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} s simulated [{elapsed}<{remaining}]") as bar:

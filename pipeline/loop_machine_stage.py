@@ -13,10 +13,14 @@ shows everything there):
   the residual signature before (and after);
 - `augmented_model.json` when an effect is accepted: the record of the augmented model
   (the base variant or machine file, the recording, the effects in order with their
-  parameters and how each augments the model, the errors before and after). Not a
-  database variant: the database's slots hold component models of the paper's kinds,
-  and the accepted effects (a housing corner in series with the feet, an unbalance the
-  recording did not declare, a sensor's error) are none of those;
+  parameters and how each augments the model, the errors before and after);
+- with `write_variant` (`--write-variant`, a database and a base variant): the augmented
+  model as a new database variant `<base>+loop:<label>` (or `variant_name`), derived from
+  the base, its effects as records of family "loop_effect" with their uncertainties and
+  provenance (washlab.machine.loop_machine_variant); `washlab simulate/eigen/validate
+  --variant` then run the augmented model. "yes": no accepted effect is an error (exit
+  2, after the loop's results are written); "if_accepted" (`washlab run`): a variant
+  only when something was accepted, a clash of names resolved by the effects' digest;
 - `envelope_residual[_after].png` (the envelope residual against spin speed, displacements
   and forces) and `residual_orders[_after].png` (the raw residual's order map and its
   order-1 amplitude against speed).
@@ -48,27 +52,50 @@ def _spec(db_path, variant, machine_file):
                       None if machine_file is None else str(machine_file))
 
 
+WRITE_MODES = ("no", "yes", "if_accepted")
+
+
+def _check_write(write_variant: str, db_path, variant, machine_file, variant_name) -> None:
+    """Refuse a variant that could not be written before anything runs."""
+    if write_variant not in WRITE_MODES:
+        raise PipelineInputError(f"write_variant '{write_variant}': one of {', '.join(WRITE_MODES)}")
+    if write_variant == "no":
+        if variant_name is not None:
+            raise PipelineInputError("--variant-name needs --write-variant")
+        return
+    if machine_file is not None or db_path is None or variant is None:
+        raise PipelineInputError("--write-variant stores the augmented model in the parameter database: "
+                                 "it needs --variant with --db (not --machine-file)")
+    from washlab.machine.loop_machine_variant import check_new_variant
+    check_new_variant(db_path, variant, variant_name)
+
+
 def run_loop_machine(*, recording: Path, out_dir: Path, variant: str | None = None,
                      db_path: Path | None = None, machine_file: Path | None = None,
                      scenario_file: Path | None = None, step: float = 1e-3, end: float | None = None,
                      max_effects: int = 2, max_sims: int = 3, plots: bool = True,
-                     progress: bool = False) -> dict[str, Any]:
+                     progress: bool = False, write_variant: str = "no",
+                     variant_name: str | None = None) -> dict[str, Any]:
     """Run the machine-level loop; returns its summary (JSON-ready)."""
+    from washlab.machine import loop_machine_residual as lr
+    from washlab.machine.envelope_errors import load_validation_settings
     from washlab.machine.loop_machine_search import LoopMachineOptions, run
+    from washlab.machine.loop_machine_variant import effects_of, scenario_with_effects
     from washlab.machine.validation import scenario_of
     from washlab.rigs.archive import read_recording
-    from washlab.rigs.errors import RecordingError
 
     out_dir = Path(out_dir)
-    archive = _archive(Path(recording), out_dir)
-    spec = _spec(db_path, variant, machine_file)
-    try:
-        rec = read_recording(archive, signals=["force_LF"])
-    except RecordingError:
-        raise
-    scenario = scenario_of(rec, archive, scenario_file)
     if step <= 0 or (end is not None and end <= 0) or max_effects < 1 or max_sims < 1:
         raise PipelineInputError("--step and --end must be positive, --max-effects and --max-sims at least 1")
+    _check_write(write_variant, db_path, variant, machine_file, variant_name)
+    spec = _spec(db_path, variant, machine_file)
+    archive = _archive(Path(recording), out_dir)
+    settings = load_validation_settings()
+    # the channels the comparison needs, and the tachometer: refused before any simulation
+    lr.read_measured(archive, tuple(settings.displacement_channels + settings.force_channels))
+    rec = read_recording(archive, signals=["force_LF"])
+    # a base variant that a loop augmented before: its extra unbalance joins the declared one
+    scenario = scenario_with_effects(spec, scenario_of(rec, archive, scenario_file))
     options = LoopMachineOptions(step=step, end=end, max_effects=max_effects, max_sims=max_sims)
     bar = None
     if progress:
@@ -86,6 +113,13 @@ def run_loop_machine(*, recording: Path, out_dir: Path, variant: str | None = No
     base_name = variant if machine_file is None else str(machine_file)
     summary: dict[str, Any] = {"level": "machine", "variant": spec.name, "base": base_name,
                                "recording": str(archive), "scenario": scenario.name, **result}
+    pair = arrays["pair"]
+    whole = pair.train | pair.hold
+    summary["whole_run"] = {"before": _window(pair, arrays["before"], whole),
+                            "after": _window(pair, arrays["after"], whole) if result["accepted"] else None}
+    sensors = [e.label or e.effect for e in effects_of(spec) if e.level == "sensor"]
+    if sensors:
+        summary["base_sensor_effects_not_applied"] = sensors
     _trim(summary)
     figures = []
     if plots:
@@ -115,8 +149,33 @@ def run_loop_machine(*, recording: Path, out_dir: Path, variant: str | None = No
                   "errors_before": result["before"], "errors_after": result["after"]}
         summary["augmented_model_file"] = str(_write(folder / "augmented_model.json", record))
     summary["summary_file"] = str(folder / "machine_loop.json")
+    summary["variant_written"] = None
+    _write(folder / "machine_loop.json", summary)
+    if write_variant == "no" or (write_variant == "if_accepted" and not result["accepted"]):
+        return summary
+    if not result["accepted"]:
+        raise PipelineInputError(f"{archive}: the machine-level loop accepted no effect ({summary['status']}); "
+                                 f"no variant written. Its results are in {folder}")
+    from washlab.machine.errors import MachineInputError
+    from washlab.machine.loop_machine_variant import write_loop_variant
+    try:
+        written = write_loop_variant(db_path, base=variant, summary=summary, scenario=scenario, spec=spec,
+                                     recording=archive, name=variant_name,
+                                     on_clash="digest" if write_variant == "if_accepted" else "refuse",
+                                     summary_file=summary["summary_file"])
+    except MachineInputError as exc:
+        raise MachineInputError(f"{exc} (the loop's results are in {folder}; no variant written)") from None
+    summary["variant_written"] = written
     _write(folder / "machine_loop.json", summary)
     return summary
+
+
+def _window(pair, signals: dict, mask) -> dict:
+    """E_D, E_F, E_M of `signals` on the samples `mask` of the loop's pair (the loop's own
+    measure: offsets removed, contours on the pair's grid)."""
+    from washlab.machine import loop_machine_residual as lr
+    e, _, _ = lr.window_errors(pair, signals, mask)
+    return {"E_D": e.E_D, "E_F": e.E_F, "E_M": e.E_M, "E_D_mm": e.E_D * 1e3, "E_M_mm": e.E_M * 1e3}
 
 
 def _trim(doc: dict) -> None:

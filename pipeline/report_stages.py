@@ -42,8 +42,8 @@ def _folders(build: Path, names: tuple[str, ...]) -> list[Path]:
 
 
 def _stage_section(key: str, title: str, names: tuple[str, ...], caption: str,
-                   special: Callable[[dict, Path, Path], list[str]] | None = None
-                   ) -> Callable[[Path], Section]:
+                   special: Callable[[dict, Path, Path], list[str]] | None = None,
+                   recursive_figures: bool = True) -> Callable[[Path], Section]:
     def build_section(build: Path) -> Section:
         sec = Section(key, title)
         folders = _folders(build, names)
@@ -60,7 +60,7 @@ def _stage_section(key: str, title: str, names: tuple[str, ...], caption: str,
                     sec.blocks += render_json(doc, rel(path, build))
             for path in sorted(folder.rglob("*.csv")):
                 sec.blocks.append(_csv_table(path, build))
-            sec.blocks += png_blocks(folder, build, caption)
+            sec.blocks += png_blocks(folder, build, caption, recursive=recursive_figures)
         if not sec.blocks:
             sec.not_run = f"{', '.join(rel(f, build) + '/' for f in folders)} holds no results"
         return sec
@@ -290,8 +290,19 @@ machine = _stage_section("machine", "The machine: equilibrium, frequencies, Camp
 verification = _stage_section("verification", "Verification (Fig. 19)",
                               ("verification", "verify"), "Verification figure")
 
+def _loop_special(doc: dict, path: Path, build: Path) -> list[str]:
+    """The machine-level loop's summary drawn by pipeline/report_loop_machine.py (its figures
+    with it, before beside after); everything else generically."""
+    if doc.get("level") == "machine" and path.name == "machine_loop.json":
+        from washlab.pipeline.report_loop_machine import machine_loop_blocks
+        return machine_loop_blocks(doc, path, build)
+    return render_json(doc, rel(path, build))
+
+
+# the component-level figures lie in loop/, the machine level's in loop/machine/ (drawn
+# with its summary)
 loop = _stage_section("loop", "Loop: residual, missing effect, before and after", ("loop",),
-                      "Loop figure")
+                      "Loop figure", _loop_special, recursive_figures=False)
 
 studies = _stage_section("studies", "Parameter studies", ("studies", "study"), "Study figure")
 
