@@ -39,14 +39,16 @@ from isal.isal_zlib import crc32
 from mcap.reader import make_reader
 
 from . import archive_schema as schema
-from .errors import RecordingError
+from .errors import NonFiniteSamples, RecordingError
 from .mcap_writer import BlockWriter, MessageRows, message_table
+from .phases import phase
 from .recording import Recording, Signal
 from .signals import CONDITIONS, RIGS
 from .tacho import revolution_speed
 
 BLOCK_SAMPLES = 1024          # samples per SampleBlock message (contract: about 1024)
 PREVIEW_RATE = 10.0           # preview windows per second: enough to see a spin-up envelope
+PREVIEW_TILE_BYTES = 256 * 1024   # samples reduced at a time for the previews (fits a core's L2)
 CHUNK_SIZE = 1024 * 1024      # bytes of messages per zstd chunk
 # zstd level of the chunks. Float64 samples with sensor noise hardly compress: on the
 # benchmark file (benchmarks/ingest_throughput.py) level 3 saved 5 % of the size for
@@ -80,7 +82,8 @@ def washlab_version() -> str:
 def write_recording(recording: Recording, path: str | Path, *, source: str | Path | None = None,
                     channel_map_text: str | None = None, rig_config: dict | None = None,
                     attach_raw: str | Path | bytes | None = None,
-                    source_facts: Callable[[], dict[str, Any]] | None = None) -> Path:
+                    source_facts: Callable[[], dict[str, Any]] | None = None,
+                    compression_level: int = ZSTD_LEVEL) -> Path:
     """Write `recording` as a washlab MCAP archive at `path`, atomically; returns the path.
 
     Atomic and durable: the archive is written to a temporary file in the same folder,
@@ -94,7 +97,7 @@ def write_recording(recording: Recording, path: str | Path, *, source: str | Pat
     attach_raw: a raw file (path or bytes) to store as an attachment as well.
     source_facts: called once the samples are written, returns metadata to add (the
     ingest's source_size and source_sha256, hashed meanwhile in a thread); when given,
-    `source` is not hashed here.
+    `source` is not hashed here. compression_level: the chunks' zstd level (ZSTD_LEVEL).
     Raises RecordingError naming the file and signal for a recording that cannot be archived.
     """
     path = Path(path)
@@ -110,11 +113,13 @@ def write_recording(recording: Recording, path: str | Path, *, source: str | Pat
         overview = helper.submit(_overview, recording, ppr, path)
         try:
             with open(tmp, "wb") as stream:
-                _write(stream, recording, overview, ppr, metadata, attachments, path, source_facts)
+                _write(stream, recording, overview, ppr, metadata, attachments, path, source_facts,
+                       compression_level)
                 # on disk before the rename: a crash after it must not leave a renamed but
                 # half-written archive (the rename can reach the disk before the data)
                 stream.flush()
-                os.fsync(stream.fileno())
+                with phase("fsync"):
+                    os.fsync(stream.fileno())
             os.replace(tmp, path)
         finally:
             tmp.unlink(missing_ok=True)
@@ -123,13 +128,15 @@ def write_recording(recording: Recording, path: str | Path, *, source: str | Pat
 
 def _overview(recording: Recording, ppr: int | None, path: Path) -> tuple[dict, tuple | None]:
     """The previews of every signal (refusing non-finite samples) and the drum speed."""
-    previews = {name: preview_windows(sig) for name, sig in recording.signals.items()}
-    for name, sig in recording.signals.items():
-        _check_finite(name, sig, previews[name], path)
+    with phase("previews"):
+        previews = {name: preview_windows(sig) for name, sig in recording.signals.items()}
+        for name, sig in recording.signals.items():
+            _check_finite(name, sig, previews[name], path)
     speed = None
     if ppr is not None:
         tacho = recording.signals[TACHO_SIGNAL]
-        speed = revolution_speed(tacho.values, tacho.rate, pulses_per_rev=ppr, t0=tacho.t0)
+        with phase("speed"):
+            speed = revolution_speed(tacho.values, tacho.rate, pulses_per_rev=ppr, t0=tacho.t0)
     return previews, speed
 
 
@@ -163,8 +170,9 @@ def _check_finite(name: str, sig: Signal, preview: dict[str, np.ndarray], path: 
         return
     bad = np.flatnonzero(~np.isfinite(sig.values))
     if bad.size:
-        raise RecordingError(path, f"{bad.size} non-finite samples, the first at index "
-                                   f"{bad[0]} (t = {sig.t0 + bad[0] / sig.rate:.6g} s)", channel=name)
+        first = int(bad[0])
+        kind = "NaN" if np.isnan(sig.values[first]) else "infinite"
+        raise NonFiniteSamples(path, name, int(bad.size), first, kind, sig.t0 + first / sig.rate)
 
 
 def _file_facts(source: Path) -> dict[str, Any]:
@@ -233,8 +241,9 @@ def _json_default(obj: Any) -> Any:
 
 
 def _write(stream, recording: Recording, overview: Future, ppr: int | None, metadata: dict,
-           attachments: list, path: Path, source_facts: Callable[[], dict[str, Any]] | None) -> None:
-    writer = BlockWriter(stream, chunk_size=CHUNK_SIZE, zstd_level=ZSTD_LEVEL,
+           attachments: list, path: Path, source_facts: Callable[[], dict[str, Any]] | None,
+           compression_level: int) -> None:
+    writer = BlockWriter(stream, chunk_size=CHUNK_SIZE, zstd_level=compression_level,
                          library=f"washlab {metadata['washlab_version']}", write_behind=WRITE_BEHIND)
     descriptor = schema.file_descriptor_set()
     block_schema = writer.add_schema(schema.SAMPLE_BLOCK, "protobuf", descriptor)
@@ -262,7 +271,8 @@ def _write(stream, recording: Recording, overview: Future, ppr: int | None, meta
                 "method": "full-revolution pulse interval, once per revolution"})
         writer.write_tables(tables)
         # previews and speed in chunks of their own: a reader of the samples skips them
-        previews, speed = overview.result()
+        with phase("wait.previews"):
+            previews, speed = overview.result()
         tables = [(preview_ids[name], _preview_table(previews[name], origin)) for name in preview_ids]
         if speed is not None:
             tables.append((speed_id, _speed_table(*speed, origin, path)))
@@ -318,8 +328,17 @@ def preview_windows(sig: Signal) -> dict[str, np.ndarray]:
     width = max(1, int(round(sig.rate / PREVIEW_RATE)))
     n_full = sig.values.size // width
     full = sig.values[:n_full * width].reshape(n_full, width)
+    mins, sums, maxs = np.empty(n_full), np.empty(n_full), np.empty(n_full)
+    # the three reductions tile by tile, so that the second and third find the tile in
+    # the CPU cache (measured: a third less time than three passes over the whole signal)
+    rows = max(1, PREVIEW_TILE_BYTES // (8 * width))
     with np.errstate(over="ignore", invalid="ignore"):     # non-finite samples are refused later
-        mins, means, maxs = full.min(axis=1), full.mean(axis=1), full.max(axis=1)
+        for lo in range(0, n_full, rows):
+            tile, hi = full[lo:lo + rows], min(lo + rows, n_full)
+            np.minimum.reduce(tile, axis=1, out=mins[lo:hi])
+            np.add.reduce(tile, axis=1, out=sums[lo:hi])
+            np.maximum.reduce(tile, axis=1, out=maxs[lo:hi])
+        means = sums / width                                # as ndarray.mean computes it
         counts = np.full(n_full, width)
         tail = sig.values[n_full * width:]
         if tail.size:

@@ -57,18 +57,28 @@ class SignalMapping:
     override_file_unit: bool = False # the map's unit wins over a contradicting unit_string
 
     def to_si(self, raw: np.ndarray, file_unit: str | None, *, path: Path | None = None,
-              expected_unit: str | None = None) -> tuple[np.ndarray, str]:
-        """(SI values as float64, the raw unit used). RecordingError on a unit problem."""
+              expected_unit: str | None = None, in_place: bool = False) -> tuple[np.ndarray, str]:
+        """(SI values as float64, the raw unit used). RecordingError on a unit problem.
+
+        si = to_si(raw * scale + offset, unit), step by step as written (identity steps
+        skipped), so the values are exactly those of that formula. An identity conversion
+        (scale 1, offset 0, an SI unit) of float64 samples returns `raw` itself, not a
+        copy. `raw` is never modified unless `in_place` is given: the caller hands `raw`
+        over (a float64 array nobody else holds), and it is converted where it lies
+        rather than into a new array.
+        """
         unit = self.resolve_unit(file_unit, path=path, expected_unit=expected_unit)
-        values = np.asarray(raw, dtype=np.float64)
-        if self.scale != 1.0:
-            values = values * self.scale
-        if self.offset != 0.0:
-            values = values + self.offset
         _, factor, shift = UNITS[unit.strip()]
-        if factor == 1.0 and shift == 0.0:       # already SI: no copy of a large array
-            return values, unit
-        return to_si(values, unit), unit
+        values = np.asarray(raw, dtype=np.float64)
+        # a new array (from another dtype) is ours to overwrite; the caller's only if handed over
+        fresh = not (isinstance(raw, np.ndarray) and np.may_share_memory(values, raw))
+        writable = fresh or (in_place and values.flags.writeable)
+        for ufunc, operand, identity in ((np.multiply, self.scale, 1.0), (np.add, self.offset, 0.0),
+                                         (np.multiply, factor, 1.0), (np.add, shift, 0.0)):
+            if operand != identity:
+                values = ufunc(values, operand, out=values if writable else None)
+                writable = True
+        return values, unit
 
     def resolve_unit(self, file_unit: str | None, *, path: Path | None = None,
                      expected_unit: str | None = None) -> str:

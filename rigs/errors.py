@@ -19,3 +19,14 @@ class RecordingError(ValueError):
         where = "" if path is None else f"{self.path}: "
         which = "" if channel is None else f"channel '{channel}': "
         super().__init__(f"{where}{which}{problem}")
+
+
+class NonFiniteSamples(RecordingError):
+    """A signal holds NaN or infinite samples (raised by the archive writer, which finds
+    them while computing the previews; the ingest names the raw channel instead)."""
+
+    def __init__(self, path: str | Path | None, signal: str, count: int, first: int, kind: str,
+                 time: float):
+        self.signal, self.count, self.first, self.kind, self.time = signal, count, first, kind, time
+        super().__init__(path, f"{count} non-finite samples ({kind} first), the first at index "
+                               f"{first} (t = {time:.6g} s)", channel=signal)

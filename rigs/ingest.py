@@ -14,9 +14,10 @@ from typing import Any
 
 import numpy as np
 
-from .archive import TACHO_SIGNAL, write_recording
+from .archive import TACHO_SIGNAL, ZSTD_LEVEL, write_recording
 from .channel_map import ChannelMap, load_channel_map
-from .errors import RecordingError
+from .errors import NonFiniteSamples, RecordingError
+from .phases import phase
 from .raw_formats import FORMATS, RawChannel, RawFile, read_raw, sidecar_path
 from .recording import Recording, Signal
 from .signals import RIGS
@@ -49,8 +50,11 @@ def expand_paths(paths: list[str | Path]) -> list[Path]:
 
 
 def run_ingest(paths: list[str | Path], rig: str, map_path: str | Path, out_dir: str | Path,
-               attach_raw: bool = False, progress: bool = False) -> dict[str, Any]:
+               attach_raw: bool = False, progress: bool = False,
+               compression_level: int = ZSTD_LEVEL) -> dict[str, Any]:
     """Ingest raw files (and folders of them) of one rig into `out_dir`.
+
+    compression_level: the zstd level of the archive's chunks (see archive.ZSTD_LEVEL).
 
     Returns the summary: {"rig", "map", "out_dir", "ingested": [{"source", "output",
     "signals", "samples", "duration", "conditions"}], "failed": [{"source", "error"}]}.
@@ -83,11 +87,22 @@ def run_ingest(paths: list[str | Path], rig: str, map_path: str | Path, out_dir:
             claimed[target] = source
             # the source's sha256 goes on in a thread while the archive is written; the
             # archive's metadata record, written last, takes it from source_facts
-            raw = read_raw(source, wait_for_hash=False)
-            recording = build_recording(raw, cmap)
-            write_recording(recording, target, source=source, channel_map_text=cmap.text,
-                            attach_raw=source if attach_raw else None,
-                            source_facts=raw.source_facts)
+            with phase("read"):
+                raw = read_raw(source, wait_for_hash=False)
+            # the raw arrays are ours: converted where they lie; the archive writer proves
+            # the samples finite from its previews, so they are not checked twice
+            with phase("convert"):
+                recording = build_recording(raw, cmap, in_place=True, check_finite=False)
+            try:
+                with phase("archive"):
+                    write_recording(recording, target, source=source, channel_map_text=cmap.text,
+                                    attach_raw=source if attach_raw else None,
+                                    source_facts=raw.source_facts,
+                                    compression_level=compression_level)
+            except NonFiniteSamples as exc:
+                raise RecordingError(source, f"{exc.count} NaN or infinite samples (in SI units); "
+                                             f"the first is {exc.kind}, at sample {exc.first}",
+                                     channel=recording[exc.signal].source_channel) from None
         except RecordingError as exc:
             message = str(exc) if str(source) in str(exc) else f"{source}: {exc}"
             summary["failed"].append({"source": str(source), "error": message})
@@ -103,8 +118,15 @@ def run_ingest(paths: list[str | Path], rig: str, map_path: str | Path, out_dir:
     return summary
 
 
-def build_recording(raw: RawFile, cmap: ChannelMap) -> Recording:
-    """The canonical recording in one raw file, per the channel map; RecordingError if bad."""
+def build_recording(raw: RawFile, cmap: ChannelMap, *, in_place: bool = False,
+                    check_finite: bool = True) -> Recording:
+    """The canonical recording in one raw file, per the channel map; RecordingError if bad.
+
+    in_place: the caller hands `raw` over; its float64 arrays are converted to SI where
+    they lie (and become the signals' arrays) instead of into new arrays. check_finite:
+    refuse NaN and infinite samples here (False: the caller leaves it to write_recording,
+    which refuses them too).
+    """
     path, spec = raw.path, RIGS[cmap.rig]
     chosen: dict[str, RawChannel] = {}
     for name, m in cmap.signals.items():
@@ -126,8 +148,12 @@ def build_recording(raw: RawFile, cmap: ChannelMap) -> Recording:
     signals = {}
     for name, chan in chosen.items():
         m = cmap.signals[name]
-        values = _samples(path, chan)
-        si, _ = m.to_si(values, chan.unit, path=path, expected_unit=spec.signal(name).unit)
+        values = _samples(path, chan, check_finite)
+        # a raw channel chosen for two signals (a group given for one only) is not converted
+        # in place: the second conversion would start from the first one's result
+        alone = sum(c is chan for c in chosen.values()) == 1
+        si, _ = m.to_si(values, chan.unit, path=path, expected_unit=spec.signal(name).unit,
+                        in_place=in_place and alone)
         rate, t0 = timing[name]
         if chan.start_time is not None and origin is not None:
             t0 += (chan.start_time - origin) / np.timedelta64(1, "s")
@@ -163,12 +189,14 @@ def _listing(raw: RawFile, group: str | None) -> str:
     return ", ".join(names) or "no channels"
 
 
-def _samples(path: Path, chan: RawChannel) -> np.ndarray:
+def _samples(path: Path, chan: RawChannel, check_finite: bool = True) -> np.ndarray:
     values = chan.values
     if values.dtype.kind not in "biuf":
         raise RecordingError(path, f"holds {values.dtype} data, not numbers", channel=chan.name)
     if values.ndim != 1 or values.size == 0:
         raise RecordingError(path, "holds no samples", channel=chan.name)
+    if not check_finite:
+        return values
     # a finite sum means every sample is finite (NaN and infinity propagate); only a
     # non-finite sum (or an overflow of huge finite samples) needs the sample-wise check
     with np.errstate(over="ignore", invalid="ignore"):

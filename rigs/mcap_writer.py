@@ -27,6 +27,8 @@ from typing import BinaryIO
 import numpy as np
 import zstandard
 from isal.isal_zlib import crc32
+
+from .phases import phase
 from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
 from mcap.records import (Attachment, AttachmentIndex, Channel, ChunkIndex, DataEnd, Footer,
@@ -98,6 +100,24 @@ def _parts(table) -> tuple[np.ndarray, np.ndarray | None]:
     return (table.head, table.tail) if isinstance(table, MessageRows) else (table, None)
 
 
+class _Prepared:
+    """One table of messages as bytes, set up once for copying runs of its rows into chunks:
+    the per-run work is then a few slices (a chunk holds a run of every table)."""
+
+    __slots__ = ("cid", "width", "head_width", "head", "tail", "log", "entries")
+
+    def __init__(self, cid: int, table: np.ndarray | MessageRows) -> None:
+        head, tail = _parts(table)
+        self.cid, self.width, self.head_width = cid, _itemsize(table), head.dtype.itemsize
+        self.head = np.ascontiguousarray(head).view(np.uint8).reshape(head.size, self.head_width)
+        self.tail = None if tail is None else tail.reshape(head.size, -1).view(np.uint8)
+        self.log = np.ascontiguousarray(head["_log"])
+        # message index entries, offsets counted from the table's first row
+        self.entries = np.empty(head.size, dtype=_INDEX_ENTRY)
+        self.entries["log_time"] = self.log
+        self.entries["offset"] = self.width * np.arange(head.size, dtype=np.uint64)
+
+
 class BlockWriter:
     """Write an MCAP file to `stream`: add schemas and channels, then messages, then finish."""
 
@@ -133,12 +153,16 @@ class BlockWriter:
 
     # -- low level
     def _emit(self, data: bytes) -> None:
-        self._stream.write(data)
-        self._crc = crc32(data, self._crc)
+        with phase("write"):
+            self._stream.write(data)
+        with phase("crc.data_section"):
+            self._crc = crc32(data, self._crc)
         self._pos += len(data)
         if self._write_behind and self._pos - self._synced >= self._write_behind:
-            self._stream.flush()
-            _START_WRITEBACK(self._fd, self._synced, self._pos - self._synced, _SYNC_FILE_RANGE_WRITE)
+            with phase("writeback"):
+                self._stream.flush()
+                _START_WRITEBACK(self._fd, self._synced, self._pos - self._synced,
+                                 _SYNC_FILE_RANGE_WRITE)
             self._synced = self._pos
 
     def _record(self, record) -> tuple[int, int]:
@@ -196,31 +220,50 @@ class BlockWriter:
         # per table, the first row of every chunk (rows are in log-time order)
         firsts = [np.searchsorted(chunk_of[a:b], np.arange(n_chunks + 1)).tolist()
                   for a, b in zip(starts[:-1], starts[1:])]
+        prepared = [_Prepared(cid, table) for cid, table in tables]
         for chunk in range(n_chunks):
-            runs = [(cid, table, first[chunk], first[chunk + 1])
-                    for (cid, table), first in zip(tables, firsts) if first[chunk + 1] > first[chunk]]
+            runs = [(table, first[chunk], first[chunk + 1])
+                    for table, first in zip(prepared, firsts) if first[chunk + 1] > first[chunk]]
             self._chunk(runs)
 
-    def _chunk(self, runs: list[tuple[int, np.ndarray | MessageRows, int, int]]) -> None:
-        # the chunk's records, assembled in one buffer: per run, the rows' heads and tails
-        data = self._buffer(sum((b - a) * _itemsize(t) for _, t, a, b in runs))
+    def _chunk(self, runs: list[tuple[_Prepared, int, int]]) -> None:
+        with phase("chunk.assemble"):
+            data, records, start, end = self._assemble(runs)
+        # compression, the data-section CRC and the write run in one background thread
+        # (zstd releases the GIL), in submission order, while this thread takes the
+        # chunk's own CRC and assembles the next chunk
+        future = self._pool.submit(self._compress, data)
+        future.add_done_callback(lambda _, base=data.base: self._spare.append(base))
+        with phase("crc.chunk"):
+            crc = crc32(data)
+        self._pending.append(self._pool.submit(self._emit_chunk, future, data.size, crc, records,
+                                               start, end))
+        if len(self._pending) > 3:
+            self._pending.pop(0).result()
+
+    def _assemble(self, runs: list[tuple[_Prepared, int, int]]
+                  ) -> tuple[np.ndarray, list[tuple[int, bytes]], int, int]:
+        """A chunk's records in one buffer (per run, the rows' heads and tails), its message
+        indexes [(channel id, index entries)] and its first and last log time."""
+        data = self._buffer(sum((b - a) * t.width for t, a, b in runs))
         index: dict[int, list[np.ndarray]] = {}
         offset = 0
         start, end = None, 0
-        for cid, table, a, b in runs:
-            head, tail = _parts(table)
-            rows, width = b - a, _itemsize(table)
-            block = data[offset:offset + rows * width].reshape(rows, width)
-            head_width = head.dtype.itemsize
-            block[:, :head_width] = head[a:b].view(np.uint8).reshape(rows, head_width)
-            if tail is not None:
-                block[:, head_width:] = tail[a:b].reshape(rows, -1).view(np.uint8)
-            entries = np.empty(rows, dtype=_INDEX_ENTRY)
-            entries["log_time"] = head["_log"][a:b]
-            entries["offset"] = offset + width * np.arange(rows, dtype=np.uint64)
-            index.setdefault(cid, []).append(entries)
-            offset += rows * width
-            first, last = int(head["_log"][a]), int(head["_log"][b - 1])
+        for t, a, b in runs:
+            rows = b - a
+            block = data[offset:offset + rows * t.width].reshape(rows, t.width)
+            block[:, :t.head_width] = t.head[a:b]
+            if t.tail is not None:
+                block[:, t.head_width:] = t.tail[a:b]
+            entries = t.entries[a:b].copy()        # offsets from the table's row a to the chunk's
+            shift = offset - t.width * a
+            if shift >= 0:
+                entries["offset"] += np.uint64(shift)
+            else:
+                entries["offset"] -= np.uint64(-shift)
+            index.setdefault(t.cid, []).append(entries)
+            offset += rows * t.width
+            first, last = int(t.log[a]), int(t.log[b - 1])
             start = first if start is None else min(start, first)
             end = max(end, last)
         records = []
@@ -231,16 +274,11 @@ class BlockWriter:
                 entries = entries[np.argsort(entries["log_time"], kind="stable")]
             records.append((cid, entries.tobytes()))
             self._counts[cid] += entries.size
-        # compression, the data-section CRC and the write run in one background thread
-        # (zstd releases the GIL), in submission order, while this thread takes the
-        # chunk's own CRC and assembles the next chunk
-        future = self._pool.submit(self._compressor.compress, data)
-        future.add_done_callback(lambda _, base=data.base: self._spare.append(base))
-        crc = crc32(data)
-        self._pending.append(self._pool.submit(self._emit_chunk, future, data.size, crc, records,
-                                               start, end))
-        if len(self._pending) > 3:
-            self._pending.pop(0).result()
+        return data, records, start, end
+
+    def _compress(self, data: np.ndarray) -> bytes:
+        with phase("zstd"):
+            return self._compressor.compress(data)
 
     def _buffer(self, size: int) -> np.ndarray:
         """A chunk buffer of `size` bytes: one a compressed chunk has given back, or a new

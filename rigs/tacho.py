@@ -39,11 +39,23 @@ def thresholds(values: np.ndarray) -> tuple[float, float] | None:
     stride = max(1, values.size // ESTIMATE_SAMPLES)
     lo, hi = np.percentile(values[::stride], [0.5, 99.5])
     span = hi - lo
-    steps = (values[1:] - values[:-1])[::stride]
-    noise = 1.4826 * np.median(np.abs(steps - np.median(steps))) / np.sqrt(2.0)
+    # the same differences as (values[1:] - values[:-1])[::stride], without the full diff
+    steps = values[1::stride] - values[:-1:stride]
+    noise = 1.4826 * _median(np.abs(steps - _median(steps))) / np.sqrt(2.0)
     if span <= 0 or span < MIN_SPAN_IN_NOISE * noise:
         return None
     return lo + LOW_FRACTION * span, lo + HIGH_FRACTION * span
+
+
+def _median(x: np.ndarray) -> float:
+    """np.median of finite samples (the same value), from one single-pivot partition:
+    np.median partitions around both middle elements and checks for NaN, which here took
+    several times as long."""
+    if not np.isfinite(x).all():
+        return float(np.median(x))
+    k = x.size // 2
+    part = np.partition(x, k)
+    return float(part[k]) if x.size % 2 else float((part[:k].max() + part[k]) / 2)
 
 
 def pulse_times(values: np.ndarray, rate: float, *, t0: float = 0.0,
@@ -62,15 +74,20 @@ def pulse_times(values: np.ndarray, rate: float, *, t0: float = 0.0,
             return np.empty(0)
         low, high = found if low is None and high is None else (
             low if low is not None else found[0], high if high is not None else found[1])
-    # state: +1 above high, -1 below low, 0 in the band (keeps the previous state)
-    state = np.where(values >= high, 1, np.where(values <= low, -1, 0))
-    known = np.flatnonzero(state)
-    if known.size == 0:
-        return np.empty(0)
-    held = state[known]
-    # a rising edge: the last known state was low and this one is high
-    rises = known[1:][(held[1:] == 1) & (held[:-1] == -1)]
-    lows = known[:-1][(held[1:] == 1) & (held[:-1] == -1)]
+    # An edge is an "above" sample (>= high) whose last sample outside the band before it
+    # was "below" (<= low): samples inside the band keep the state. Only the ends of runs
+    # matter, so the search runs on the (few) run ends rather than on every sample.
+    above = values >= high
+    below = (values <= low) & ~above          # "above" wins should the levels overlap
+    # candidates: the first sample of each run of "above" samples
+    starts = np.flatnonzero(above[1:] & ~above[:-1]) + 1
+    # the last "below" and the last "above" sample before each candidate are ends of runs
+    # (-1 in front: none)
+    below_ends = np.concatenate(([-1], np.flatnonzero(below[:-1] & ~below[1:])))
+    above_ends = np.concatenate(([-1], np.flatnonzero(above[:-1] & ~above[1:])))
+    last_below = below_ends[np.searchsorted(below_ends, starts) - 1]
+    last_above = above_ends[np.searchsorted(above_ends, starts) - 1]
+    lows = last_below[last_below > last_above]      # also excludes "no below" (-1)
     middle = 0.5 * (low + high)
     # the first sample at or above `middle` after each edge's last low sample
     up = np.flatnonzero((values[1:] >= middle) & (values[:-1] < middle)) + 1

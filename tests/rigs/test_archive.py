@@ -453,3 +453,46 @@ def test_write_behind_starts_writeback_and_changes_no_byte(tmp_path, monkeypatch
     assert len(calls) > 5 and calls[0][0] == 0
     assert all(a + n == b for (a, n), (b, _) in zip(calls, calls[1:]))
     assert all(n >= 5000 for _, n in calls) and calls[-1][0] + calls[-1][1] <= len(files[1])
+
+
+@pytest.mark.parametrize("level", [None, -7, 3])
+def test_compression_levels_round_trip_and_compress_what_repeats(tmp_path, level):
+    from washlab.rigs.archive import ZSTD_LEVEL
+    rec = _strut(n=40_000)
+    # a held controller value next to noisy samples: only the held one compresses
+    rec.signals["displacement"].values[:] = np.repeat(np.round(rec["displacement"].values[::100], 4), 100)
+    kw = {} if level is None else {"compression_level": level}
+    path = write_recording(rec, tmp_path / "run.mcap", **kw)
+    back = read_recording(path)
+    for name in rec.signals:
+        assert np.array_equal(back[name].values, rec[name].values)
+    reader = make_reader(io.BytesIO(path.read_bytes()), validate_crcs=True)
+    chunks = reader.get_summary().chunk_indexes
+    assert {c.compression for c in chunks} == {"zstd"}
+    assert sum(1 for _ in reader.iter_messages()) > 80
+    raw = 2 * 40_000 * 8
+    stored = sum(c.compressed_size for c in chunks)
+    assert stored < 0.75 * raw                     # the held signal shrinks at every level
+    if level is None:
+        assert ZSTD_LEVEL == int(ZSTD_LEVEL)
+
+
+def test_phases_are_recorded_across_threads_only_when_asked():
+    import threading
+
+    from washlab.rigs.phases import phase, recording_phases
+
+    def work():
+        with phase("work"):
+            np.sort(np.random.default_rng(0).normal(size=200_000))
+    with recording_phases() as table:
+        threads = [threading.Thread(target=work) for _ in range(3)]
+        [t.start() for t in threads]
+        [t.join() for t in threads]
+    assert table["work"]["calls"] == 3 and table["work"]["cpu_s"] > 0
+    assert table["work"]["wall_s"] >= table["work"]["cpu_s"] * 0.5
+    work()                                         # not recording: nothing is added
+    assert table["work"]["calls"] == 3
+    with pytest.raises(RuntimeError):
+        with recording_phases(), recording_phases():
+            pass

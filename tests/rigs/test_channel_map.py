@@ -114,3 +114,40 @@ def test_raw_data_doc_lists_every_signal_and_condition_with_its_unit():
     from washlab.rigs.signals import CONDITIONS
     for name, unit in CONDITIONS.items():
         assert f"| `{name}` | {unit or 'text'} |" in doc, name
+
+
+def _mapping(**kw):
+    from washlab.rigs.channel_map import SignalMapping
+    return SignalMapping("force", "Load", **kw)
+
+
+def test_identity_conversion_returns_the_samples_exactly_without_a_copy():
+    raw = np.random.default_rng(0).normal(size=1000)
+    before = raw.copy()
+    si, unit = _mapping(unit="N").to_si(raw, None)
+    assert si is raw and unit == "N" and np.array_equal(raw, before)
+    # float32 samples become float64, exactly, in a new array
+    raw32 = raw.astype(np.float32)
+    si32, _ = _mapping(unit="N").to_si(raw32, None)
+    assert si32.dtype == np.float64 and np.array_equal(si32, raw32.astype(np.float64))
+
+
+@pytest.mark.parametrize("unit, scale, offset", [("kip", 1.0, 0.0), ("kip", -1.0, 0.002),
+                                                 ("N", 2.5, 0.0), ("kN", 1.0, -3.0)])
+def test_conversion_leaves_the_callers_samples_alone_unless_handed_over(unit, scale, offset):
+    from washlab.rigs.units import to_si
+    raw = np.random.default_rng(1).normal(size=1000)
+    before = raw.copy()
+    want = to_si(before * scale + offset, unit)       # the map's formula (no -0.0 in the data)
+    mapping = _mapping(unit=unit, scale=scale, offset=offset)
+    si, _ = mapping.to_si(raw, None)
+    assert np.array_equal(si, want) and np.array_equal(raw, before) and si is not raw
+    si, _ = mapping.to_si(raw, None, in_place=True)               # handed over: converted there
+    assert si is raw and np.array_equal(raw, want)
+    ints = (before * 1000).astype(np.int32)                        # another dtype: never touched
+    si, _ = mapping.to_si(ints, None, in_place=True)
+    assert np.array_equal(ints, (before * 1000).astype(np.int32)) and si.dtype == np.float64
+    frozen = before.copy()
+    frozen.flags.writeable = False                                 # read-only: a new array
+    si, _ = mapping.to_si(frozen, None, in_place=True)
+    assert np.array_equal(si, want) and np.array_equal(frozen, before)

@@ -223,3 +223,31 @@ def test_glob_style_paths_skip_sidecars_and_report_missing_files_once(tmp_path):
     summary = run_ingest(paths, "strut", MAPS / "strut.toml", tmp_path / "out")
     assert [i["source"] for i in summary["ingested"]] == [str(src)]
     assert len(summary["failed"]) == 1 and "gone.tdms: cannot read" in summary["failed"][0]["error"]
+
+
+def test_build_recording_converts_in_place_only_when_handed_the_raw_file(tmp_path):
+    raw_values = rig_channels("machine", n=3000)
+    src = write_rig_tdms(tmp_path / "m.tdms", "machine", raw_values)
+    cmap = load_channel_map(MAPS / "machine.toml")
+    raw = read_raw(src)
+    kept = {c.name: c.values.copy() for c in raw.channels}
+    rec = build_recording(raw, cmap)                        # default: the raw file is left alone
+    for c in raw.channels:
+        assert np.array_equal(c.values, kept[c.name])
+    handed = read_raw(src)
+    rec2 = build_recording(handed, cmap, in_place=True)
+    for name, entry in rig_map("machine")["signals"].items():
+        want = to_si(raw_values[entry["channel"]], entry["unit"])
+        assert np.array_equal(rec[name].values, want) and np.array_equal(rec2[name].values, want)
+        # handed over: the signal is the raw file's own array (no new one), now in SI
+        assert np.shares_memory(rec2[name].values, handed.find(entry["channel"], None)[0].values)
+
+
+def test_a_non_finite_sample_found_by_the_archive_names_the_raw_channel(tmp_path):
+    raw = rig_channels("machine", n=3000)
+    raw["a2y"][2500] = np.nan
+    src = write_rig_tdms(tmp_path / "m.tdms", "machine", raw)
+    summary = run_ingest([src], "machine", MAPS / "machine.toml", tmp_path / "out")
+    message = summary["failed"][0]["error"]
+    assert str(src) in message and "channel 'a2y'" in message and "sample 2500" in message
+    assert "NaN" in message and list((tmp_path / "out").iterdir()) == []

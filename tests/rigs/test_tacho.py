@@ -70,3 +70,59 @@ def test_pulses_per_rev_must_be_a_positive_integer():
         speed_from_pulses(np.arange(10.0), pulses_per_rev=0)
     with pytest.raises(ValueError, match="positive integer"):
         speed_from_pulses(np.arange(10.0), pulses_per_rev=2.5)
+
+
+def _reference_pulse_times(values, rate, low, high, t0=0.0):
+    """The edge search written sample by sample (the definition the vectorised one follows)."""
+    middle = 0.5 * (low + high)
+    out, state, last_low = [], 0, None
+    for i, v in enumerate(values):
+        if v >= high:
+            if state == -1:
+                j = last_low + 1
+                while not (values[j] >= middle and values[j - 1] < middle):
+                    j += 1
+                a, b = values[j - 1], values[j]
+                out.append(t0 + (j - 1 + (middle - a) / (b - a)) / rate)
+            state = 1
+        elif v <= low:
+            state, last_low = -1, i
+    return np.array(out)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_vectorised_edges_equal_the_sample_by_sample_definition(seed):
+    rng = np.random.default_rng(seed)
+    rate = 10_000.0
+    edges = np.cumsum(rng.uniform(2e-3, 6e-3, 60))
+    # noise large enough to chatter around both levels, slow edges, a dropout inside the band
+    x = _train(edges, rate, int(edges[-1] * rate) + 100, noise=0.8 * (seed + 1), seed=seed)
+    x[500:700] = 5.0
+    low, high = 3.0, 7.0
+    want = _reference_pulse_times(x, rate, low, high, t0=2.5)
+    got = pulse_times(x, rate, t0=2.5, low=low, high=high)
+    assert want.size > 30 and np.array_equal(got, want)
+    # the levels found from a less noisy train itself
+    from washlab.rigs.tacho import thresholds
+    x = _train(edges, rate, int(edges[-1] * rate) + 100, noise=0.3, seed=seed)
+    low, high = thresholds(x)
+    want = _reference_pulse_times(x, rate, low, high)
+    assert want.size == edges.size and np.array_equal(pulse_times(x, rate), want)
+
+
+def test_edges_at_the_ends_of_the_train():
+    rate = 1000.0
+    x = np.array([9.0, 9.0, 0.0, 0.0, 9.0, 0.0, 5.0, 9.0, 0.0])   # starts high, ends low
+    assert np.array_equal(pulse_times(x, rate, low=3.0, high=7.0),
+                          _reference_pulse_times(x, rate, 3.0, 7.0))
+    assert pulse_times(x, rate, low=3.0, high=7.0).size == 2
+    assert pulse_times(np.full(10, 9.0), rate, low=3.0, high=7.0).size == 0
+
+
+@pytest.mark.parametrize("n", [1, 2, 7, 1000, 1001])
+def test_fast_median_is_numpys(n):
+    from washlab.rigs.tacho import _median
+    x = np.random.default_rng(n).normal(size=n)
+    assert _median(x) == np.median(x)
+    x[0] = np.nan
+    assert np.isnan(_median(x))
