@@ -29,7 +29,8 @@ wall time), and for each zstd level in --levels one ingest's archive size, compr
 ratio and time. The last line is one JSON object.
 
     python benchmarks/ingest_throughput.py [--mb 100] [--repeats 5]
-        [--compression-level N] [--levels -5,-3,-1,1,3]
+        [--compression-level N] [--levels=-5,-1,1,3]
+    python benchmarks/ingest_throughput.py --kind-survey    # zstd per level and kind of signal
 """
 from __future__ import annotations
 
@@ -98,6 +99,37 @@ def write_machine_tdms(path: Path, megabytes: float) -> int:
     return n
 
 
+def kind_survey(levels: list[int]) -> list[dict]:
+    """zstd ratio and speed per level on 8 MiB of each kind of signal a rig records, in
+    1 MiB chunks as the archive compresses them (the figures behind archive.ZSTD_LEVEL)."""
+    import zstandard
+
+    rng = np.random.default_rng(1)
+    n = 1 << 20
+    t = np.arange(n) / RATE
+    kinds = {
+        "noise floor (load cell, N)": 180 + 25 * np.sin(2 * np.pi * 10 * t) + 0.2 * rng.normal(size=n),
+        "held controller value (rpm)": _held(np.round(900 + 50 * np.sin(t)), 100),
+        "1 um steps (laser, mm)": np.round((0.3 * np.sin(2 * np.pi * 20 * t)
+                                            + 1e-3 * rng.normal(size=n)) * 1000) / 1000,
+        "pulse train + noise (V)": np.where((t * 240) % 1 < 0.3, 10.0, 0.3) + 0.01 * rng.normal(size=n),
+    }
+    rows = []
+    for level in levels:
+        compressor = zstandard.ZstdCompressor(level=level)
+        for kind, x in kinds.items():
+            data = x.view(np.uint8)
+            chunks = [data[i:i + (1 << 20)] for i in range(0, data.size, 1 << 20)]
+            best, stored = float("inf"), 0
+            for _ in range(3):
+                c0 = time.thread_time()
+                stored = sum(len(compressor.compress(c)) for c in chunks)
+                best = min(best, time.thread_time() - c0)
+            rows.append({"level": level, "kind": kind, "ratio": round(data.size / stored, 2),
+                         "cpu_mb_s": round(data.size / best / 1e6)})
+    return rows
+
+
 def durable_copy(src: Path, dst: Path) -> None:
     shutil.copyfile(src, dst)
     fd = os.open(dst, os.O_RDONLY)
@@ -123,9 +155,18 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--compression-level", type=int, default=ZSTD_LEVEL,
                         help=f"zstd level of the timed ingests (default: the archive's, {ZSTD_LEVEL})")
-    parser.add_argument("--levels", default="-5,-3,-1,1,3",
+    parser.add_argument("--levels", default="-5,-1,1,3",
                         help="zstd levels to survey (size and time), comma-separated; '' for none")
+    parser.add_argument("--kind-survey", action="store_true",
+                        help="only print zstd ratio and speed per level and kind of signal")
     args = parser.parse_args()
+    if args.kind_survey:
+        rows = kind_survey([-1000, -50, -10, -5, -3, -1, 1, 3])
+        for row in rows:
+            print(f"level {row['level']:>5}  {row['kind']:30s} {row['ratio']:8.2f}x "
+                  f"{row['cpu_mb_s']:6d} MB/s", file=sys.stderr)
+        print(json.dumps({"kind_survey": rows, "load_average_1min": round(os.getloadavg()[0], 2)}))
+        return
     level = args.compression_level
     levels = [int(v) for v in args.levels.split(",") if v.strip()]
 

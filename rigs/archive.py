@@ -50,11 +50,18 @@ BLOCK_SAMPLES = 1024          # samples per SampleBlock message (contract: about
 PREVIEW_RATE = 10.0           # preview windows per second: enough to see a spin-up envelope
 PREVIEW_TILE_BYTES = 256 * 1024   # samples reduced at a time for the previews (fits a core's L2)
 CHUNK_SIZE = 1024 * 1024      # bytes of messages per zstd chunk
-# zstd level of the chunks. Float64 samples with sensor noise hardly compress: on the
-# benchmark file (benchmarks/ingest_throughput.py) level 3 saved 5 % of the size for
-# about 6 times the time of copying the file, level 1 the same 5 % for 4 times, level -1
-# nothing for under the copy time. Signals that do compress still do at -1 (measured: a
-# pulse train to 0.7 %, a signal quantised in 1 mV steps to 32 %, 26 % at level 3).
+# zstd level of the chunks (washlab ingest's default; write_recording's compression_level).
+# Measured 2026-12-14 (python-zstandard 0.26, zstd 1.6; 8 MiB of each kind of signal in
+# 1 MiB chunks, `python benchmarks/ingest_throughput.py --kind-survey`; CPU MB/s at load ~8,
+# so the speeds are rough): float64 with a sensor noise floor stays 1.00x at every negative
+# level (-1: 4.0 GB/s) and reaches 1.09x at level 1 (0.66 GB/s) or 3 (0.57 GB/s); a held
+# controller value shrinks 686x at -1 (6.2 GB/s); a laser signal in 1 um steps 4.2x at -1,
+# 4.6x at 1, 5.5x at 3 (0.26-0.29 GB/s at all three). Levels -3 to -10 were at most 10 %
+# faster on noise and compress the held and stepped signals less (-5: 339x, 3.7x); -1000
+# is 1.6x faster on noise but leaves them nearly as they are (2.5x, 1.05x). On the
+# benchmark file (13 noisy channels, 2 held ones) level -1 stores 88.2 MB of 100.1 and
+# level 1 83.0 MB, for 0.23 s more CPU per ingest (0.42 -> 0.66 s). So -1: what repeats is
+# still found, and noise is not entropy-coded for a few per cent.
 ZSTD_LEVEL = -1
 # bytes after which the archive written so far starts going to disk while the rest is
 # prepared, so the fsync before the rename waits for little (measured here: the final

@@ -301,8 +301,8 @@ def _direct_channel_data(tdms, handle) -> dict[str, np.ndarray] | None:
     except (AttributeError, KeyError, TypeError):
         return None
     size = os.fstat(handle.fileno()).st_size
-    if any(start + length > size for start, length, _ in runs):
-        return None
+    if not hasattr(os, "preadv") or any(start + length > size for start, length, _ in runs):
+        return None                           # (no preadv on Windows: npTDMS reads it)
     out = {path: np.empty(counts[path], dtype=np.dtype(chan.data_type.nptype).newbyteorder("<"))
            for path, chan in channels.items()}
     views = {path: memoryview(values).cast("B") for path, values in out.items()}

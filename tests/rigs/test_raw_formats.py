@@ -207,7 +207,8 @@ def test_unknown_suffix_and_missing_file(tmp_path):
 
 
 def test_tdms_sha256_read_beside_the_parse_is_the_files(tmp_path):
-    """The hash thread reads the file in 1 MiB blocks: several blocks and a partial last one."""
+    """The hash thread's sha256 (of a memory map of the file) is the file's, and reaches the
+    archive's metadata although the archive is written while it runs."""
     raw = rig_channels("machine", n=40_000)                     # 15 channels, ~4.8 MB
     src = write_rig_tdms(tmp_path / "m.tdms", "machine", raw, segments=7)
     data = src.read_bytes()
@@ -278,3 +279,43 @@ def test_tdms_with_a_timestamp_channel_falls_back_and_reads_exactly(tmp_path):
     got = read_raw(src)
     assert np.array_equal(got.find("Time", "G")[0].values, stamps)
     assert np.array_equal(got.find("Force", "G")[0].values, force)
+
+
+def test_samples_read_right_after_short_reads(tmp_path, monkeypatch):
+    """preadv may return fewer bytes than asked: the rest is read, into the right places."""
+    import os
+
+    from washlab.rigs import raw_formats
+
+    raw = rig_channels("machine", n=9000)
+    src = write_rig_tdms(tmp_path / "m.tdms", "machine", raw, segments=3)
+    real = os.preadv
+    calls = []
+
+    def stingy(fd, buffers, offset):                     # at most 1000 bytes per call
+        calls.append(len(buffers))
+        out, room = [], 1000
+        for b in buffers:
+            if room <= 0:
+                break
+            out.append(b[:room])
+            room -= len(out[-1])
+        return real(fd, out, offset)
+    monkeypatch.setattr(raw_formats.os, "preadv", stingy)
+    got = read_raw(src)
+    assert len(calls) > 100
+    for name, values in raw.items():
+        assert np.array_equal(got.find(name, None)[0].values, values)
+
+
+def test_sha256_without_a_memory_map_reads_the_file(tmp_path, monkeypatch):
+    from washlab.rigs import raw_formats
+
+    src = write_rig_tdms(tmp_path / "s.tdms", "strut", rig_channels("strut", n=20_000))
+
+    def no_map(*args, **kwargs):
+        raise OSError("no mmap here")
+    monkeypatch.setattr(raw_formats.mmap, "mmap", no_map)
+    got = read_raw(src)
+    assert got.sha256 == hashlib.sha256(src.read_bytes()).hexdigest()
+    assert got.size == src.stat().st_size
