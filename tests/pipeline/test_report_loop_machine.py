@@ -1,0 +1,107 @@
+"""The report's machine-level loop part (pipeline/report_loop_machine.py), through
+`washlab report` (CliRunner): the outcome, the error table before/after on training,
+held-out data and the whole run, the candidates with their scores, the accepted
+effect's parameters, the new variant's name, the residual figures before and after
+(each once); a broken summary exits 2 naming the file."""
+import json
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+
+from washlab.pipeline.cli import main as cli
+
+
+def _png(path: Path, label: str) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(2, 1.5))
+    ax.set_title(label)
+    ax.plot([0, 1], [0, 1])
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def _errors(scale):
+    return {"E_D": 2.5e-3 * scale, "E_F": 180.0 * scale, "E_M": 20.5e-3 * scale}
+
+
+def _doc(accepted=True):
+    cand = [{"round": 1, "label": "extra_unbalance", "level": "machine", "n_params": 2,
+             "screening_gain": 0.387, "screening_score": 0.287, "held_out_gain": 0.433,
+             "held_out_E_M_gain": 0.222, "rank_score": 0.333,
+             "reason": "accepted: held-out residual +43.3%" if accepted else "rejected: does not pay"},
+            {"round": 1, "label": "housing_mode", "level": "machine", "n_params": 2, "screening_gain": -0.038,
+             "screening_score": -0.138, "reason": "rejected: screening gain -0.038 does not pay for 2 parameter(s)"}]
+    doc = {"level": "machine", "variant": "fitted-abc", "recording": "/x/machine_01_validation_short.mcap",
+           "scenario": "validation_short", "holdout": "run-up for training, run-down held out",
+           "status": "accepted" if accepted else "unexplained",
+           "message": "accepted: extra_unbalance" if accepted else "unexplained: no candidate explains held-out residual",
+           "before": {"training": _errors(0.95), "held_out": _errors(1.0)},
+           "after": {"training": _errors(0.75), "held_out": _errors(0.8)} if accepted else None,
+           "whole_run": {"before": _errors(0.98), "after": _errors(0.79) if accepted else None},
+           "accepted": [{"effect": "extra_unbalance", "label": "extra_unbalance", "level": "machine",
+                         "params": {"mass": {"value": 0.0912, "unit": "kg", "stderr": 0.0052},
+                                    "angle": {"value": 2.776, "unit": "rad", "stderr": 0.049}},
+                         "held_out_gain": 0.433, "held_out_E_M_gain": 0.222}] if accepted else [],
+           "candidates": cand, "options": {"penalty": 0.05},
+           "signature_before": {"features": ["orders of the raw residual: 1 86%",
+                                             "force envelope residual peaks at 580 rpm"]},
+           "signature_after": {"features": ["orders of the raw residual: 1 87%"]} if accepted else None,
+           "variant_written": {"variant": "fitted-abc+loop:extra_unbalance", "base": "fitted-abc",
+                               "db": "/x/params.db", "records": [31], "unchanged": False} if accepted else None}
+    return doc
+
+
+def _build(tmp_path: Path, doc: dict) -> Path:
+    folder = tmp_path / "build" / "loop" / "machine"
+    folder.mkdir(parents=True)
+    (folder / "machine_loop.json").write_text(json.dumps(doc))
+    names = ["envelope_residual", "residual_orders"]
+    if doc["accepted"]:
+        names += ["envelope_residual_after", "residual_orders_after"]
+    for n in names:
+        _png(folder / f"{n}.png", n)
+    return tmp_path / "build"
+
+
+def _loop_section(html: str) -> str:
+    start = html.index('id="sec-loop"')
+    end = html.index('id="sec-studies"', start)
+    return html[start:end]
+
+
+def test_report_draws_the_machine_level_loop(tmp_path):
+    build = _build(tmp_path, _doc())
+    r = CliRunner().invoke(cli, ["report", str(build), "--json"])
+    assert r.exit_code == 0, r.output
+    sec = _loop_section((build / "report.html").read_text())
+    assert "Errors before and after" in sec and "held-out after" in sec and "whole run after" in sec
+    assert "20.5" in sec and "16.4" in sec             # E_M held out before / after, in mm
+    assert "180" in sec and "144" in sec                # E_F held out before / after, N
+    assert "0.0912" in sec and "0.0052" in sec         # the accepted effect and its standard error
+    assert "housing_mode" in sec and "does not pay" in sec
+    assert "fitted-abc+loop:extra_unbalance" in sec
+    assert "force envelope residual peaks at 580 rpm" in sec
+    assert sec.count("<img ") == 4                      # the four figures, each once
+    assert "Envelope residual against spin speed (displacements, foot forces), after" in sec
+
+
+def test_report_says_so_when_nothing_was_accepted(tmp_path):
+    build = _build(tmp_path, _doc(accepted=False))
+    r = CliRunner().invoke(cli, ["report", str(build)])
+    assert r.exit_code == 0, r.output
+    sec = _loop_section((build / "report.html").read_text())
+    assert "unexplained" in sec and "No effect accepted: no augmented model, no new variant." in sec
+    assert sec.count("<img ") == 2
+
+
+@pytest.mark.parametrize("broken", ["candidates", "status"])
+def test_report_refuses_a_broken_machine_loop_summary(tmp_path, broken):
+    doc = _doc()
+    del doc[broken]
+    build = _build(tmp_path, doc)
+    r = CliRunner().invoke(cli, ["report", str(build)])
+    assert r.exit_code == 2 and "machine_loop.json" in r.output and broken in r.output, r.output
+    assert not (build / "report.html").exists()
