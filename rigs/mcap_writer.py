@@ -112,10 +112,9 @@ class _Prepared:
         self.head = np.ascontiguousarray(head).view(np.uint8).reshape(head.size, self.head_width)
         self.tail = None if tail is None else tail.reshape(head.size, -1).view(np.uint8)
         self.log = np.ascontiguousarray(head["_log"])
-        # message index entries, offsets counted from the table's first row
+        # message index entries; write_tables fills in each row's offset in its chunk
         self.entries = np.empty(head.size, dtype=_INDEX_ENTRY)
         self.entries["log_time"] = self.log
-        self.entries["offset"] = self.width * np.arange(head.size, dtype=np.uint64)
 
 
 class BlockWriter:
@@ -217,18 +216,36 @@ class BlockWriter:
         chunk_of[order] = (np.cumsum(sizes[order]) - 1) // self._chunk_size
         starts = np.cumsum([0] + [t.size for _, t in tables])
         n_chunks = int(chunk_of.max()) + 1
-        # per table, the first row of every chunk (rows are in log-time order)
-        firsts = [np.searchsorted(chunk_of[a:b], np.arange(n_chunks + 1)).tolist()
-                  for a, b in zip(starts[:-1], starts[1:])]
+        # per table, the first row of every chunk (rows are in log-time order); inside a
+        # chunk the tables' runs of rows follow each other in table order, which fixes every
+        # message's offset in its chunk and each chunk's size and time range up front
+        firsts = np.array([np.searchsorted(chunk_of[a:b], np.arange(n_chunks + 1))
+                           for a, b in zip(starts[:-1], starts[1:])])
         prepared = [_Prepared(cid, table) for cid, table in tables]
+        counts = np.diff(firsts, axis=1)                                # rows per (table, chunk)
+        run_bytes = counts * np.array([t.width for t in prepared])[:, None]
+        run_offsets = np.cumsum(run_bytes, axis=0) - run_bytes
+        first_log = np.full(counts.shape, np.iinfo(np.int64).max)
+        last_log = np.full(counts.shape, -1)
+        for k, (t, a, b) in enumerate(zip(prepared, starts[:-1], starts[1:])):
+            rows_chunk = chunk_of[a:b]
+            t.entries["offset"] = (run_offsets[k, rows_chunk] + t.width
+                                   * (np.arange(t.log.size) - firsts[k, rows_chunk]))
+            used = counts[k] > 0
+            first_log[k, used] = t.log[firsts[k, :-1][used]]
+            last_log[k, used] = t.log[firsts[k, 1:][used] - 1]
+        sizes_of, starts_of, ends_of = (run_bytes.sum(axis=0).tolist(),
+                                        first_log.min(axis=0).tolist(), last_log.max(axis=0).tolist())
+        firsts = firsts.tolist()
         for chunk in range(n_chunks):
             runs = [(table, first[chunk], first[chunk + 1])
                     for table, first in zip(prepared, firsts) if first[chunk + 1] > first[chunk]]
-            self._chunk(runs)
+            self._chunk(runs, sizes_of[chunk], starts_of[chunk], ends_of[chunk])
 
-    def _chunk(self, runs: list[tuple[_Prepared, int, int]]) -> None:
+    def _chunk(self, runs: list[tuple[_Prepared, int, int]], size: int, start: int, end: int
+               ) -> None:
         with phase("chunk.assemble"):
-            data, records, start, end = self._assemble(runs)
+            data, records = self._assemble(runs, size)
         # compression, the data-section CRC and the write run in one background thread
         # (zstd releases the GIL), in submission order, while this thread takes the
         # chunk's own CRC and assembles the next chunk
@@ -241,31 +258,21 @@ class BlockWriter:
         if len(self._pending) > 3:
             self._pending.pop(0).result()
 
-    def _assemble(self, runs: list[tuple[_Prepared, int, int]]
-                  ) -> tuple[np.ndarray, list[tuple[int, bytes]], int, int]:
-        """A chunk's records in one buffer (per run, the rows' heads and tails), its message
-        indexes [(channel id, index entries)] and its first and last log time."""
-        data = self._buffer(sum((b - a) * t.width for t, a, b in runs))
+    def _assemble(self, runs: list[tuple[_Prepared, int, int]], size: int
+                  ) -> tuple[np.ndarray, list[tuple[int, bytes]]]:
+        """A chunk of `size` bytes: its records in one buffer (per run, the rows' heads and
+        tails) and its message indexes [(channel id, index entries)]."""
+        data = self._buffer(size)
         index: dict[int, list[np.ndarray]] = {}
         offset = 0
-        start, end = None, 0
         for t, a, b in runs:
             rows = b - a
             block = data[offset:offset + rows * t.width].reshape(rows, t.width)
             block[:, :t.head_width] = t.head[a:b]
             if t.tail is not None:
                 block[:, t.head_width:] = t.tail[a:b]
-            entries = t.entries[a:b].copy()        # offsets from the table's row a to the chunk's
-            shift = offset - t.width * a
-            if shift >= 0:
-                entries["offset"] += np.uint64(shift)
-            else:
-                entries["offset"] -= np.uint64(-shift)
-            index.setdefault(t.cid, []).append(entries)
+            index.setdefault(t.cid, []).append(t.entries[a:b])
             offset += rows * t.width
-            first, last = int(t.log[a]), int(t.log[b - 1])
-            start = first if start is None else min(start, first)
-            end = max(end, last)
         records = []
         for cid, parts in index.items():
             entries = parts[0]                     # one table's rows are in log-time order
@@ -274,7 +281,7 @@ class BlockWriter:
                 entries = entries[np.argsort(entries["log_time"], kind="stable")]
             records.append((cid, entries.tobytes()))
             self._counts[cid] += entries.size
-        return data, records, start, end
+        return data, records
 
     def _compress(self, data: np.ndarray) -> bytes:
         with phase("zstd"):
