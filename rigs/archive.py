@@ -60,8 +60,8 @@ CHUNK_SIZE = 1024 * 1024      # bytes of messages per zstd chunk
 # faster on noise and compress the held and stepped signals less (-5: 339x, 3.7x); -1000
 # is 1.6x faster on noise but leaves them nearly as they are (2.5x, 1.05x). On the
 # benchmark file (13 noisy channels, 2 held ones) level -1 stores 88.2 MB of 100.1 and
-# level 1 83.0 MB, for 0.23 s more CPU per ingest (0.42 -> 0.66 s). So -1: what repeats is
-# still found, and noise is not entropy-coded for a few per cent.
+# level 1 83.0 MB, for 36 % more CPU per ingest (0.26 -> 0.35 s; level 3: 82.7 MB, 0.43 s).
+# So -1: what repeats is still found, and noise is not entropy-coded for a few per cent.
 ZSTD_LEVEL = -1
 # bytes after which the archive written so far starts going to disk while the rest is
 # prepared, so the fsync before the rename waits for little (measured here: the final
