@@ -369,7 +369,7 @@ def _chain_postnewton(mbs, recommend: Callable) -> None:
     """Put the step control in front of an existing post-Newton function: a step it rejects
     is redone, so the earlier function (which may commit internal states of stateful laws)
     only sees accepted steps."""
-    previous = mbs.GetPostNewtonUserFunction()
+    previous = _user_function(mbs.GetPostNewtonUserFunction())
 
     def postnewton(mbs, t):
         step = recommend(mbs, t)
@@ -380,8 +380,16 @@ def _chain_postnewton(mbs, recommend: Callable) -> None:
     mbs.SetPostNewtonUserFunction(postnewton)
 
 
+def _user_function(got):
+    """The Python function Exudyn hands back for a system user function: Exudyn 1.13 returns
+    {'function': f, 'type': 'Python'} (a plain function, or 0 when none is set, in others)."""
+    if isinstance(got, dict):
+        got = got.get("function")
+    return got if callable(got) else None
+
+
 def _chain_prestep(mbs, update: Callable) -> None:
-    previous = mbs.GetPreStepUserFunction()
+    previous = _user_function(mbs.GetPreStepUserFunction())
 
     if callable(previous):
         def prestep(mbs, t):

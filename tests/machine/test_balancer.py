@@ -142,3 +142,39 @@ def test_attach_to_the_assembled_machine_keeps_its_equilibrium(spec):
     lowest = min(machine.mbs.GetSensorStoredData(s)[-1, 3] for plane in sensors for s in plane)
     drum_z = machine.spec.bodies["drum"].com[2]
     assert lowest == pytest.approx(drum_z - spec.track_radius + before[2] - machine.com["tub"][2], abs=3e-3)
+
+
+def test_attach_keeps_the_systems_own_step_functions(spec):
+    """The machine commits its stateful laws (Maxwell feet, explicit dampers) in its post-Newton
+    function and may have a pre-step function: attaching the balancer chains its own in front
+    and keeps calling them (Exudyn 1.13 hands them back as {'function': f, ...}; taking that
+    for 'none' had left the machine's commits out)."""
+    import exudyn as exu
+    import exudyn.itemInterface as ei
+
+    calls = {"post": 0, "pre": 0}
+
+    def post(mbs, t):
+        calls["post"] += 1
+        return [0.0, -1.0]
+
+    def pre(mbs, t):
+        calls["pre"] += 1
+        return True
+
+    sc = exu.SystemContainer()
+    mbs = sc.AddSystem()
+    ground = mbs.AddObject(ei.ObjectGround())
+    mbs.SetPostNewtonUserFunction(post)
+    mbs.SetPreStepUserFunction(pre)
+    one = dataclasses.replace(spec, plane_offsets=(0.0,), balls_per_plane=2)
+    attach_balancer(mbs, one, carrier_body=ground, carrier_position=[0, 0, 0], carrier_rotation=np.eye(3),
+                    drum_centre=[0, 0, 0], drum_axis=[0, -1, 0], drum_speed=lambda t: 1.0, step_size=1e-3)
+    mbs.Assemble()
+    s = exu.SimulationSettings()
+    s.timeIntegration.endTime = 0.02
+    s.timeIntegration.numberOfSteps = 20
+    s.timeIntegration.verboseMode = 0
+    s.solution.file.write = False
+    mbs.SolveDynamic(s)
+    assert calls["post"] >= 20 and calls["pre"] >= 20
