@@ -307,11 +307,13 @@ class BlockWriter:
         self._emit(struct.pack("<BQ", Opcode.CHUNK, len(body) + len(compressed)) + body)
         self._emit(compressed)
         chunk_length = self._pos - chunk_start
-        offsets, index_start = {}, self._pos
+        # the chunk's message index records, one per channel, written in one piece
+        offsets, index_start, indexes = {}, self._pos, []
         for cid, entries in records:
-            offsets[cid] = self._pos
-            self._emit(struct.pack("<BQHI", Opcode.MESSAGE_INDEX, 2 + 4 + len(entries),
-                                   cid, len(entries)) + entries)
+            offsets[cid] = index_start + sum(map(len, indexes))
+            indexes.append(struct.pack("<BQHI", Opcode.MESSAGE_INDEX, 2 + 4 + len(entries),
+                                       cid, len(entries)) + entries)
+        self._emit(b"".join(indexes))
         self._chunk_indexes.append(ChunkIndex(
             message_start_time=start, message_end_time=end, chunk_start_offset=chunk_start,
             chunk_length=chunk_length, message_index_offsets=offsets,

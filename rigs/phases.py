@@ -4,7 +4,7 @@ The ingest's work runs in several threads (the source hash, the previews, compre
 writing), so the time of the whole says little about its parts. Code marks a phase with
 `with phase("zstd"):`; while a `recording_phases()` block is active, each phase's wall time
 and the CPU time of the thread it ran in (`time.thread_time`) are added up per name.
-Outside such a block `phase` costs one dictionary lookup. benchmarks/ingest_throughput.py
+Outside such a block `phase` costs a dictionary lookup (a shared do-nothing context). benchmarks/ingest_throughput.py
 prints the breakdown.
 
 >>> with recording_phases() as table:
@@ -19,30 +19,40 @@ from __future__ import annotations
 
 import threading
 import time
-from contextlib import contextmanager
+from contextlib import AbstractContextManager, contextmanager, nullcontext
 from typing import Iterator
 
 _state: dict[str, dict[str, dict[str, float]] | None] = {"table": None}
 _lock = threading.Lock()
 
 
-@contextmanager
-def phase(name: str) -> Iterator[None]:
-    """Count the enclosed code as phase `name` (if phases are being recorded)."""
-    table = _state["table"]
-    if table is None:
-        yield
-        return
-    wall, cpu = time.perf_counter(), time.thread_time()
-    try:
-        yield
-    finally:
-        wall, cpu = time.perf_counter() - wall, time.thread_time() - cpu
+class _Timed:
+    """A phase being timed: wall and thread CPU time from __enter__ to __exit__."""
+
+    __slots__ = ("name", "table", "wall", "cpu")
+
+    def __init__(self, name: str, table: dict[str, dict[str, float]]) -> None:
+        self.name, self.table = name, table
+
+    def __enter__(self) -> None:
+        self.wall, self.cpu = time.perf_counter(), time.thread_time()
+
+    def __exit__(self, *exc) -> None:
+        wall, cpu = time.perf_counter() - self.wall, time.thread_time() - self.cpu
         with _lock:
-            entry = table.setdefault(name, {"wall_s": 0.0, "cpu_s": 0.0, "calls": 0})
+            entry = self.table.setdefault(self.name, {"wall_s": 0.0, "cpu_s": 0.0, "calls": 0})
             entry["wall_s"] += wall
             entry["cpu_s"] += cpu
             entry["calls"] += 1
+
+
+_OFF = nullcontext()
+
+
+def phase(name: str) -> AbstractContextManager[None]:
+    """Count the enclosed code as phase `name` (if phases are being recorded)."""
+    table = _state["table"]
+    return _OFF if table is None else _Timed(name, table)
 
 
 @contextmanager
