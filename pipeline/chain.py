@@ -105,11 +105,11 @@ def plan_run(settings: dict[str, Any], data_dir: Path, out_dir: Path, *,
         left_out.append("validate: no machine-rig recording in raw/machine to validate against")
     else:
         stages.append(_validate_stage(out_dir, validation, progress))
-        if loop.get("machine", False):
+        if loop.get("machine", True):
             stages.append(_loop_machine_stage(out_dir, loop, progress))
         else:
-            left_out.append("loop machine (the machine-level loop, a few simulations): set "
-                            "[loop] machine = true in the pipeline file")
+            left_out.append("loop machine (the machine-level loop, a few simulations): "
+                            "[loop] machine = false in the pipeline file")
         if not validation.get("identify", False):
             left_out.append("validate --identify (xi of Eq. 23 by repeated simulation, several "
                             "minutes): set [validate] identify = true in the pipeline file")
@@ -372,7 +372,8 @@ def _loop_machine_stage(out_dir: Path, settings: dict, progress: bool) -> StageS
     source, target = out_dir / "recordings" / "machine", out_dir / "loop" / "machine"
     machine_toml, chain_json = out_dir / "db" / "machine.toml", out_dir / "db" / "chain.json"
     params = {"step": float(settings.get("machine_step", 1e-3)), "end": settings.get("machine_end"),
-              "max_sims": int(settings.get("machine_max_sims", 3))}
+              "max_sims": int(settings.get("machine_max_sims", 3)),
+              "max_effects": int(settings.get("machine_max_effects", 1))}
 
     def run():
         import json
@@ -385,7 +386,8 @@ def _loop_machine_stage(out_dir: Path, settings: dict, progress: bool) -> StageS
         r = run_loop_machine(recording=recordings[0], out_dir=out_dir,
                              variant=json.loads(chain_json.read_text())["variant"],
                              db_path=out_dir / "params.db", step=params["step"], end=params["end"],
-                             max_sims=params["max_sims"], progress=progress, write_variant="if_accepted")
+                             max_sims=params["max_sims"], max_effects=params["max_effects"],
+                             progress=progress, write_variant="if_accepted")
         out = {k: r.get(k) for k in ("status", "message", "recording")}
         out["variant_written"] = (r.get("variant_written") or {}).get("variant")
         return out

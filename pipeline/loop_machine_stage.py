@@ -73,7 +73,7 @@ def _check_write(write_variant: str, db_path, variant, machine_file, variant_nam
 def run_loop_machine(*, recording: Path, out_dir: Path, variant: str | None = None,
                      db_path: Path | None = None, machine_file: Path | None = None,
                      scenario_file: Path | None = None, step: float = 1e-3, end: float | None = None,
-                     max_effects: int = 2, max_sims: int = 3, plots: bool = True,
+                     max_effects: int = 1, max_sims: int = 3, plots: bool = True,
                      progress: bool = False, write_variant: str = "no",
                      variant_name: str | None = None) -> dict[str, Any]:
     """Run the machine-level loop; returns its summary (JSON-ready)."""

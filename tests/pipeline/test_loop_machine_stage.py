@@ -65,15 +65,18 @@ def test_loop_machine_cli_bad_input(tmp_path):
     assert r.exit_code == 2 and "--recording" in r.output
 
 
-def test_washlab_run_plans_the_machine_loop_only_when_asked(tmp_path):
+def test_washlab_run_plans_the_machine_loop_by_default_after_validate(tmp_path):
     import tomllib
 
     from washlab.pipeline.chain import plan_run
 
     settings = tomllib.loads((ROOT / "data" / "pipeline.toml").read_text())
+    names = [s.name for s in plan_run(settings, ROOT / "data", tmp_path, progress=False)[0]]
+    assert names.index("loop:machine") == names.index("validate") + 1
+    stage = next(s for s in plan_run(settings, ROOT / "data", tmp_path, progress=False)[0]
+                 if s.name == "loop:machine")
+    assert stage.params["max_effects"] == 1          # as `washlab loop`
+    settings["loop"]["machine"] = False
     stages, left_out = plan_run(settings, ROOT / "data", tmp_path, progress=False)
     assert "loop:machine" not in [s.name for s in stages]
     assert any(item.startswith("loop machine") for item in left_out)
-    settings["loop"]["machine"] = True
-    names = [s.name for s in plan_run(settings, ROOT / "data", tmp_path, progress=False)[0]]
-    assert names.index("loop:machine") == names.index("validate") + 1
