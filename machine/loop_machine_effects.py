@@ -52,6 +52,13 @@ class MachineCandidate:
     # from the surrogate linearised about that simulation (None: read back through `fit`)
     local_update: Callable = None
     predict: Callable = None             # (ctx, params, target) -> signals, through the surrogate
+    # how the loop fits it by simulation: "space_mapping" (the surrogate corrected by a few
+    # simulations) or "least_squares" (Levenberg-Marquardt on the simulations themselves,
+    # washlab.machine.loop_machine_lsq, started from the surrogate's estimate)
+    fit_by: str = "space_mapping"
+    # (ctx) -> (lower, upper) box of the internal coordinates for a least-squares fit
+    # (None: the parameters' own bounds mapped through `internal`)
+    bounds: Callable = None
 
     @property
     def n_params(self) -> int:
@@ -232,6 +239,12 @@ def _ub_external(ctx, x):
     return _from_q(complex(x[0], x[1]), ctx.scenario.unbalance_mass)
 
 
+def _ub_bounds(ctx):
+    """The box of q = 1 + (m/m_u) e^{i angle} that holds every extra mass up to the bound."""
+    m = UNBALANCE[0].upper / ctx.scenario.unbalance_mass
+    return np.array([1.0 - m, -m]), np.array([1.0 + m, m])
+
+
 # -- housing mode -------------------------------------------------------------------------
 
 def _housing_surrogate(ctx, params, base=None):
@@ -314,7 +327,7 @@ CANDIDATES: dict[str, MachineCandidate] = {c.name: c for c in (
         "each foot carries the housing through a flexible corner (k_c, c_c in series with the "
         "foot law): the housing's bounce and rocking on its feet come down into the spin range",
         HOUSING, lambda ctx: [{}], _housing_fit, _housing_apply, _housing_internal, _housing_external,
-        predict=lambda ctx, params, target: _housing_surrogate(ctx, params)),
+        predict=lambda ctx, params, target: _housing_surrogate(ctx, params), fit_by="least_squares"),
     MachineCandidate(
         "extra_unbalance", "machine",
         "the order-1 residual of every channel is one complex multiple of the simulated order-1 "

@@ -13,12 +13,15 @@
    parameter. The best target of each candidate is kept.
 4. Fit: a candidate with a positive screening score is fitted to the training data. A
    sensor candidate's surrogate is exact. The best-screened machine candidate is fitted
-   by simulation (derivative-free, at most `max_sims` simulations; the one closest to
-   the training data is kept): simulate the surrogate's estimate, then correct it. The
-   unbalance: the order-1 factor the measurement asks of that simulation, the steps
-   accelerated by Broyden's update. The housing: first the space-mapping step (the
-   simulated change read back through the surrogate, the estimate shifted by the
-   difference), then secant steps along the line through the last two simulations.
+   by simulation. The unbalance (space mapping, at most `max_sims` simulations; the one
+   closest to the training data is kept): simulate the surrogate's estimate, then
+   correct it by the order-1 factor the measurement asks of that simulation, the steps
+   accelerated by Broyden's update. The housing (least squares,
+   washlab.machine.loop_machine_lsq): Levenberg-Marquardt on the simulated training
+   residual itself, started from the surrogate's estimate, run over the training window
+   only, then one whole run at the result (the housing surrogate, which leaves out the
+   tub's coupling to the housing, read a simulated corner 4.3x softer than it is: a
+   space mapping through it stopped 25 % and 3x off).
 5. Ranking: the held-out gain is the share of the held-out raw residual (E_M-weighted sum
    of squares of measured - simulated) that the augmented model (simulated, for a
    machine candidate) removes; rank score = held-out gain - `penalty` x parameters. The
@@ -31,8 +34,10 @@
 6. After an acceptance the augmented model is the new base and the steps repeat, up to
    `max_effects` effects.
 
-Uncertainty of a fitted parameter: the larger of (a) the Gauss-Newton standard error of
-the surrogate fit on the training data, its residual variance inflated by the residual's
+Uncertainty of a fitted parameter: for a least-squares fit by simulation, the
+Gauss-Newton standard error from the simulations' own Jacobian (loop_machine_lsq).
+Otherwise the larger of (a) the Gauss-Newton standard error of the surrogate fit on the
+training data, its residual variance inflated by the residual's
 autocorrelation time (neighbouring samples of a spin run are far from independent), and
 (b) half the difference between the training estimate and the candidate fitted again on
 the held-out data alone (two passes of the same speeds; through the surrogate, shifted by
@@ -58,7 +63,17 @@ class LoopMachineOptions:
     # (after the housing corners a 0.05 kg unbalance, +13 % held out; after the extra
     # unbalance a gain of 1.08 on one load cell, +17 %), so it is opt-in
     max_effects: int = 1
-    max_sims: int = 3              # simulations per machine candidate fit
+    max_sims: int = 3              # simulations per machine candidate fit (space mapping)
+    # least-squares fits by simulation (fit_by = "least_squares": the housing corners),
+    # washlab.machine.loop_machine_lsq: the simulation budget, the stopping step and the
+    # finite-difference step in internal coordinates (log k_c, log c_c), and whether to
+    # take a finite-difference Jacobian at the end for the covariance (2 more training
+    # runs) instead of the Broyden-updated one (on the housing run their standard errors
+    # agreed within 5 %)
+    lsq_max_sims: int = 16
+    lsq_xtol: float = 2e-3
+    lsq_h: float = 0.03
+    lsq_final_jacobian: bool = False
     machine_fits: int = 1          # machine candidates fitted by simulation per round (best screened first)
     noise_factor: float = 1.5      # residual within this factor of the sensor noise: noise floor
     # an accepted effect may not make the held-out E_M grow by more than this share (E_M is
@@ -211,16 +226,21 @@ def run(archive, spec, scenario, options: LoopMachineOptions | None = None, *, p
 
     options = options or LoopMachineOptions()
     t0 = time.perf_counter()
-    sims = {"count": 0, "cached": 0, "wall_s": 0.0}
+    sims = {"count": 0, "cached": 0, "wall_s": 0.0, "cpu_s": 0.0, "training_window_runs": 0}
     pair_holder = {}
 
-    def simulate(spec_, scenario_):
-        t = time.perf_counter()
+    def simulate(spec_, scenario_, end=None):
+        """The signals of a simulation on the pair's grid; `end` (s) cuts the run short
+        (a training-window run: its arrays end there)."""
+        t, c = time.perf_counter(), time.process_time()
+        stop = options.end if end is None else (end if options.end is None else min(end, options.end))
         rec, info, cached = run_cached(spec_, scenario_, SolverOptions(step=options.step),
-                                       end_time=options.end, progress=progress)
+                                       end_time=stop, progress=progress)
         sims["count"] += 1
         sims["cached"] += int(cached)
         sims["wall_s"] += time.perf_counter() - t
+        sims["cpu_s"] += time.process_time() - c
+        sims["training_window_runs"] += int(end is not None)
         if "pair" not in pair_holder:
             return rec
         p = pair_holder["pair"]
@@ -278,14 +298,18 @@ def run(archive, spec, scenario, options: LoopMachineOptions | None = None, *, p
                     b["reason"] = "not fitted: lower screening score than the machine candidates fitted"
                     continue
                 n_machine += 1
-                _fit_machine(ctx, b, options)
+                if not _fit_machine(ctx, b, options):
+                    b["reason"] = "not fitted: the candidate's model could not be simulated near its estimate"
+                    continue
             else:
                 b["params"], b["signals"] = b["estimate"], b["pred"]
                 hold_params, _ = cand.fit(ctx, b["target"], pair.hold)
                 b["held_out_estimate"] = hold_params
                 b["stderr_split"] = _stderr(b["params"], hold_params, cand.params)
-            b["stderr_fit"] = _gn_stderr(ctx, cand, b["target"], b["estimate"], b["params"], pair.train)
-            b["stderr"] = {k: max(v, b["stderr_split"][k]) for k, v in b["stderr_fit"].items()}
+            if "stderr_fit" not in b:       # a least-squares fit brings its own (the simulations' Jacobian)
+                b["stderr_fit"] = _gn_stderr(ctx, cand, b["target"], b["estimate"], b["params"], pair.train)
+            split = b.get("stderr_split") or {}
+            b["stderr"] = {k: max(v, split.get(k, 0.0)) for k, v in b["stderr_fit"].items()}
             b["errors"] = _errors(pair, b["signals"])
             e_b, e_a = base_err["held_out"]["E_M"], b["errors"]["held_out"]["E_M"]
             b["held_out_E_M_gain"] = 1.0 - e_a / e_b if e_b > 0 else 0.0
@@ -368,6 +392,9 @@ def _fit_machine(ctx, b, options):
     the earlier simulations showed (the friction dampers make the machine answer an
     unbalance change less than linearly: plain steps closed only a third of the gap)."""
     cand, target, pair = b["cand"], b["target"], ctx.pair
+    if cand.fit_by == "least_squares":
+        from washlab.machine.loop_machine_lsq import fit_candidate
+        return fit_candidate(ctx, b, options)
     theta_t = cand.internal(ctx, b["estimate"])
     theta = theta_t.copy()
     history, best = [], None
@@ -420,6 +447,7 @@ def _fit_machine(ctx, b, options):
         hold = cand.external(ctx, cand.internal(ctx, hold_raw) + (theta_best - theta_t))
     b.update(params=params, signals=sig, fit_history=history, held_out_estimate=hold,
              stderr_split=_stderr(params, hold, cand.params))
+    return True
 
 
 def _secant(pair, sig, sig_prev, mask, limit: float = 2.0) -> float:
@@ -445,7 +473,7 @@ def _public(b: dict, pair) -> dict:
            "explained_training": b["explained_training"], "screening_score": b["screening_score"],
            "reason": b.get("reason", "")}
     for k in ("params", "stderr", "stderr_fit", "stderr_split", "held_out_estimate", "held_out_gain",
-              "held_out_E_M_gain", "rank_score", "errors", "fit_history"):
+              "held_out_E_M_gain", "rank_score", "errors", "fit_history", "least_squares"):
         if k in b:
             out[k] = b[k]
     return out

@@ -233,3 +233,66 @@ def test_extra_unbalance_truth_and_candidate_agree():
         return np.linalg.norm(d - (d @ axis) * axis)
     assert radius(truth.unbalance_position) == pytest.approx(radius(sc.unbalance_position))
     assert not np.allclose(truth.unbalance_position, sc.unbalance_position)
+
+
+# -- least squares by simulation (washlab.machine.loop_machine_lsq), on synthetic residuals
+
+def _resonance(x, w):
+    """Complex response of a unit mass on k = e^x0, c = e^x1 over frequencies w, as reals."""
+    k, c = math.exp(x[0]), math.exp(x[1])
+    h = w ** 2 / (k - w ** 2 + 1j * w * c)
+    return np.concatenate([h.real, h.imag])
+
+
+def test_levenberg_marquardt_finds_a_resonance_from_far():
+    from washlab.machine.loop_machine_lsq import levenberg_marquardt
+    w = np.linspace(20.0, 120.0, 400)
+    truth = np.log([60.0 ** 2, 12.0])                      # 60 rad/s, damping ratio 0.1
+    meas = _resonance(truth, w)
+    res = levenberg_marquardt(lambda x: _resonance(x, w) - meas, truth + np.array([-1.2, 0.9]),
+                              np.log([1e2, 0.1]), np.log([1e5, 1e3]), xtol=1e-4, max_sims=40)
+    assert res["converged"], res["history"]
+    assert res["polished"] == pytest.approx(truth, abs=1e-3)
+    assert res["n_sims"] < 40
+
+
+def test_levenberg_marquardt_moves_a_start_that_cannot_be_simulated():
+    """A start where the model does not run (e.g. corners too soft to carry the housing)
+    moves halfway to the fallback until it runs; a step into that region is rejected."""
+    from washlab.machine.loop_machine_lsq import levenberg_marquardt
+    w = np.linspace(20.0, 120.0, 400)
+    truth = np.log([60.0 ** 2, 12.0])
+    meas = _resonance(truth, w)
+
+    def evaluate(x):
+        return None if x[0] < math.log(1500.0) else _resonance(x, w) - meas
+    res = levenberg_marquardt(evaluate, np.log([400.0, 12.0]), np.log([1e2, 0.1]), np.log([1e5, 1e3]),
+                              xtol=1e-4, max_sims=40, fallback=np.log([1e4, 20.0]))
+    assert res["history"][0]["kind"] == "failed" and res["failed"]
+    assert res["converged"] and res["polished"] == pytest.approx(truth, abs=1e-3)
+
+
+def test_covariance_matches_the_linear_theory():
+    from washlab.machine.loop_machine_lsq import covariance
+    rng = np.random.default_rng(4)
+    n = 7 * 3000
+    A = np.stack([np.sin(np.linspace(0, 40, n)), np.linspace(-1, 1, n)], axis=1)
+    sigma = 0.3
+    r = rng.normal(0.0, sigma, n)
+    cov, info = covariance(A, r, 7)
+    expect = np.sqrt(np.diag(sigma ** 2 * np.linalg.inv(A.T @ A)))
+    assert np.sqrt(np.diag(cov)) == pytest.approx(expect, rel=0.1)
+    assert info["tau_samples"] == pytest.approx(1.0, abs=0.15)
+    # a correlated residual (a 20-sample running mean) inflates the covariance
+    smooth = np.convolve(rng.normal(0.0, sigma, n), np.ones(20) / 20, mode="same")
+    cov_s, info_s = covariance(A, smooth, 7)
+    assert info_s["tau_samples"] > 10.0
+
+
+def test_training_window_end():
+    from washlab.machine.loop_machine_lsq import training_end
+    p, _ = _synthetic_pair(lambda t, s: s)
+    end = training_end(p)
+    assert end is not None and float(p.t[p.train][-1]) < end < float(p.t[p.hold][0]) + 0.05
+    p.train = np.arange(p.t.size) % 2 == 0                      # interleaved: the whole run
+    assert training_end(p) is None

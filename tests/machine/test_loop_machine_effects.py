@@ -11,9 +11,8 @@ Tolerances (stated here, seen on the first runs in the comments):
 - extra unbalance: the resultant unbalance (what the run determines) within 5 % in mass
   and 6 degrees in angle (0.261 kg at 26 deg for 0.260 kg at 30 deg), the extra mass within
   15 % and 10 degrees (0.133 kg at 120 deg for 0.15 kg at 120 deg);
-- housing corners: k_c within 30 % and c_c within a factor 4 (34.0 kN/m and 452 N s/m for
-  45 kN/m and 150 N s/m). These two were widened after seeing the runs: the surrogate
-  cannot tell the corner damping, and three simulations do not close the gap (docs/loop.md).
+- housing corners: see HOUSING_TOL below (stated from the method before the run that
+  the test checks; the earlier surrogate-based fit missed by 25 % and 3x, docs/loop.md).
 """
 import math
 
@@ -104,14 +103,32 @@ def test_extra_unbalance_named_and_recovered(lab):
     _falls(r, 0.6)
 
 
+# Housing corners, tolerance in log units, derived from the method BEFORE the
+# least-squares fit was first run (the run-up of this campaign, simulations at the truth
+# and at +5 % in each parameter, tests' model = the truth's structure):
+#   tol = |bias at the truth| + 2 sigma + the optimiser's stopping step (lsq_xtol, 2e-3)
+#   bias = the Gauss-Newton step at the truth (where the training minimum lies):
+#          log k_c -1.8e-5, log c_c +5.9e-4;
+#   sigma = Jacobian standard error (residual at the truth 1.00x the sensor noise, tau 1):
+#          log k_c 3.9e-5, log c_c 2.0e-4.
+#   k_c: 1.8e-5 + 7.7e-5 + 2e-3 = 2.1e-3 (0.21 %); c_c: 5.9e-4 + 3.9e-4 + 2e-3 = 3.0e-3 (0.30 %).
+HOUSING_TOL = {"k_c": 2.1e-3, "c_c": 3.0e-3}
+
+
 @pytest.mark.slow
 def test_housing_mode_named_and_recovered(lab):
     r = loop_result("housing", lab)
     e = _only(r, "housing_mode")
     truth = _truth("housing", lab)["housing_corner"]
-    assert e["params"]["k_c"]["value"] == pytest.approx(truth["k_c"], rel=0.30)
-    assert truth["c_c"] / 4 < e["params"]["c_c"]["value"] < 4 * truth["c_c"]
+    for p, tol in HOUSING_TOL.items():
+        got = e["params"][p]["value"]
+        assert abs(math.log(got / truth[p])) < tol, (p, got, truth[p])
+        assert 0 < e["params"][p]["stderr"] < 0.01 * got       # the simulations' Jacobian
+    fit = next(c for c in r["candidates"] if c["effect"] == "housing_mode")
+    assert fit["least_squares"]["converged"], fit["least_squares"]
     _falls(r, 0.6)
-    assert e["held_out_gain"] > 0.8
+    # within the stopping step of the truth the held-out residual is at the sensor noise:
+    # the base model's is 4.8e4 times that
+    assert e["held_out_gain"] > 0.99
     # the softened housing's modes lie in the spin range the run covered (0-900 rpm)
     assert min(e["housing_frequencies_hz"]["fitted"]) < 15.0
