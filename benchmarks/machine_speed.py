@@ -1,28 +1,47 @@
 """Speed of the machine simulation: simulated seconds per CPU second for Section 5.1's
 20 s ramp to 1000 rpm, and the accuracy that buys.
 
-    python benchmarks/machine_speed.py [--quick]
+    python benchmarks/machine_speed.py [--quick] [--no-validation] [--convergence]
 
-Runs, on one core:
-- reference: fast formulation, implicit force loads, 0.5 ms step, Newton tolerances 1e-8
-  (the "much smaller step");
-- candidates, fast formulation with the default Newton tolerances:
-  - forces="native" (the default, `SolverOptions.forces="auto"` for the paper variant):
-    struts and feet as compiled Exudyn connectors (washlab.machine.native_laws), the
-    unbalance a body on its compiled path; only the drum's and motor rotor's exact loads
-    stay in Python. At 1 and 2 ms;
-  - forces="implicit" (the previous default: struts, feet and spin loads as Python loads
-    in every Newton residual, washlab.machine.batch) at 1 ms;
-  - forces="linearly_implicit" (per-step affine models, washlab.machine.linearly_implicit)
-    at 1 ms;
+Reference: forces="native" with the spin loads compiled (washlab.machine.native_spin),
+0.25 ms steps, Newton tolerances 1e-8. Why (the step-size study, `--convergence`, first
+12.5 s of the ramp, which hold the largest errors; envelope measure, largest over the four
+foot forces / the three P_TC displacements, against native at 0.125 ms; measured
+2026-12-14):
+
+    step     native (compiled spin)   native (unbalance body)   implicit (Python loads)
+    1 ms     1.40 % / 0.40 %          1.49 % / 0.40 %           -
+    0.75 ms  0.83 % / 0.19 %          -                         -
+    0.5 ms   0.37 % / 0.08 %          0.39 % / 0.09 %           0.37 % / 0.08 %
+    0.25 ms  0.07 % / 0.02 %          0.08 % / 0.02 %           0.07 % / 0.02 %
+
+All three force treatments converge to one solution (at 0.25 ms within 0.01 % of each
+other; the compiled spin loads and the Python loads give the same discrete equations and
+agree to 0.00 %). The 1-2 % that earlier runs showed between the native path at 1 ms and
+the implicit path at 0.5 ms is the 1 ms step's integration error (second order: 1.40,
+0.37, 0.07 % at 1, 0.5, 0.25 ms), plus, in P_TC z, a jump of the Fig. 20 contour
+(`washlab.machine.native_accuracy`): 2.2 % by the contour, 0.4 % by the envelope. The
+0.25 ms run is within about 0.1 % of the converged solution, well inside the 1 % target.
+
+Candidates (full ramp, each with its CPU time (process_time) and wall time, Newton
+iterations per step and Jacobian updates):
+- native, compiled spin loads, 0.75 ms and 0.5 ms, Newton tolerances 1e-4 relative /
+  1e-2 absolute, a fresh Newton matrix every 100 steps (`SolverOptions.jacobian_interval`);
+- native, compiled spin loads, 1 ms, the older tolerances 1e-3 / 0.1;
+- native with the unbalance as a body and the drum's and rotor's loads in Python (the
+  previous default), 1 ms, 1e-3 / 0.1;
+- implicit Python loads (the default before that), 1 ms, 1e-3 / 0.1;
 - baseline: the straightforward ("full") formulation, drum and motor rotor as spinning
   bodies, implicit loads, 1 ms step, over the first 4 s (its speed only).
-For each candidate: CPU time (process_time), the real-time factors on CPU and wall time,
-Newton iterations per step, and the largest difference between its upper/lower contours
-(Fig. 20) of the four foot forces and the three P_TC displacements and the reference's,
-relative to the reference's dynamic range (its largest contour excursion from the static
-value). The target is >= 2x real time with every envelope within 1 %.
-The last line printed is one JSON object. --quick runs the first 6 s only.
+Accuracy: the largest difference of the candidate's upper/lower envelopes of the four
+foot forces and the three P_TC displacements from the reference's, relative to the
+reference's dynamic range, by both measures of `washlab.machine.native_accuracy`
+("envelope": running extremum over one revolution; "contour": Fig. 20). The target is
+>= 2x real time (CPU) with every envelope within 1 % (by the envelope measure; the contour
+measure is reported beside it). Unless --no-validation, the fastest candidate within 1 % is
+also checked on the validation scenario (Section 4.3) against a 0.25 ms reference there.
+The last line printed is one JSON object. --quick runs the first 6 s only (and no
+validation check); --convergence runs the step-size study above instead (several minutes).
 """
 from __future__ import annotations
 
@@ -37,77 +56,128 @@ import numpy as np
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 ROOT = Path(__file__).resolve().parents[1]
-SIGNALS = ("force_LF", "force_LB", "force_RF", "force_RB", "disp_x", "disp_y", "disp_z")
+TOL = {"newton_relative_tolerance": 1e-4, "newton_absolute_tolerance": 1e-2, "jacobian_interval": 100}
+OLD_TOL = {"newton_relative_tolerance": 1e-3, "newton_absolute_tolerance": 1e-1}
+TIGHT = {"newton_relative_tolerance": 1e-8, "newton_absolute_tolerance": 1e-8}
+REFERENCE_STEP = 2.5e-4
 
 
-def envelope_error(test, ref, scenario, t_from=1.0):
-    from washlab.machine.contour import contour
+def simulate(spec, scenario, options, end, spin_parts="compiled"):
+    from washlab.machine import native
+    from washlab.machine.simulate import run
 
-    t = np.arange(ref["force_LF"].values.size) / scenario.rate
-    w = scenario.speed(t)
-    grid = np.arange(t_from, t[-1] - 0.5, 0.02)
+    old = native.SPIN_PARTS
+    native.SPIN_PARTS = spin_parts
+    try:
+        rec, info = run(spec, scenario, options, end_time=end)
+    finally:
+        native.SPIN_PARTS = old
+    st = info["stats"]
+    stats = {"cpu_s": st["cpu_s"], "wall_s": st["wall_s"],
+             "real_time_factor_cpu": end / st["cpu_s"], "real_time_factor_wall": end / st["wall_s"],
+             **{k: st[k] for k in ("steps", "newton_iterations_per_step", "jacobian_updates") if k in st}}
+    return {name: rec[name].values for name in rec.signals}, stats
+
+
+def accuracy(test, ref, scenario) -> dict:
+    from washlab.machine.native_accuracy import MEASURES, envelope_errors
+
     out = {}
-    for name in SIGNALS:
-        a, b = test[name].values, ref[name].values
-        errs = []
-        for lower in (False, True):
-            ca = contour(t, a, w, lower=lower).at(grid)
-            cb = contour(t, b, w, lower=lower).at(grid)
-            span = np.nanmax(np.abs(cb - b[0]))
-            errs.append(float(np.nanmax(np.abs(ca - cb)) / span))
-        out[name] = max(errs)
+    for measure in MEASURES:
+        err = envelope_errors(test, ref, scenario.rate, scenario.speed, measure=measure)
+        out[measure] = {k: round(100.0 * e, 3) for k, (e, _) in err.items()}
+        worst = max(err, key=lambda k: err[k][0])
+        out[f"max_{measure}_pct"] = round(100.0 * err[worst][0], 3)
+        out[f"max_{measure}_at"] = f"{worst} t={err[worst][1]:.2f} s"
     return out
+
+
+def convergence(spec, scenario) -> dict:
+    """The step-size study of the docstring (first 12.5 s, tight Newton tolerances)."""
+    from washlab.machine.simulate import SolverOptions
+
+    end = 12.5
+    runs = {}
+    for label, forces, spin, h in (("native_compiled", "native", "compiled", 1.25e-4),
+                                   ("native_compiled", "native", "compiled", 2.5e-4),
+                                   ("native_compiled", "native", "compiled", 5e-4),
+                                   ("native_compiled", "native", "compiled", 7.5e-4),
+                                   ("native_compiled", "native", "compiled", 1e-3),
+                                   ("native_unbalance_body", "native", "unbalance_body", 5e-4),
+                                   ("native_unbalance_body", "native", "unbalance_body", 1e-3),
+                                   ("implicit", "implicit", "compiled", 5e-4)):
+        sig, st = simulate(spec, scenario, SolverOptions(step=h, forces=forces, **TIGHT), end, spin)
+        runs[(label, h)] = (sig, st)
+        print(f"convergence {label} {h * 1e3:g} ms: {st}", file=sys.stderr, flush=True)
+    finest = runs[("native_compiled", 1.25e-4)][0]
+    rows = [{"treatment": label, "step_s": h, **st, **accuracy(sig, finest, scenario)}
+            for (label, h), (sig, st) in runs.items() if h > 1.25e-4]
+    return {"benchmark": "machine_speed_convergence", "simulated_s": end,
+            "against": "native_compiled 0.125 ms", "runs": rows}
 
 
 def main(argv):
     warnings.simplefilter("ignore")
     from washlab.machine.geometry import PAPER_MACHINE, load_machine_toml
     from washlab.machine.scenarios import load_scenario
-    from washlab.machine.simulate import SolverOptions, run
+    from washlab.machine.simulate import SolverOptions
 
-    quick = "--quick" in argv
+    load = os.getloadavg()
     spec = load_machine_toml(PAPER_MACHINE)
     scenario = load_scenario(ROOT / "data" / "scenarios" / "ramp_1000rpm.toml")
+    if "--convergence" in argv:
+        print(json.dumps(convergence(spec, scenario)))
+        return
+    quick = "--quick" in argv
     end = 6.0 if quick else scenario.duration
 
-    def timed(options, end_time):
-        c0 = time.process_time()
-        rec, info = run(spec, scenario, options, end_time=end_time)
-        cpu = time.process_time() - c0
-        st = info["stats"]
-        return rec, {"cpu_s": st["cpu_s"], "cpu_total_s": cpu, "wall_s": st["wall_s"],
-                     "real_time_factor": end_time / st["cpu_s"],
-                     "real_time_factor_wall": end_time / st["wall_s"],
-                     **{k: st[k] for k in ("newton_iterations_per_step", "jacobian_updates") if k in st}}
-
-    ref, ref_stats = timed(SolverOptions(step=5e-4, forces="implicit", newton_contractivity=0.5,
-                                         newton_relative_tolerance=1e-8,
-                                         newton_absolute_tolerance=1e-8), end)
-    print(f"reference 0.5 ms: {ref_stats}", file=sys.stderr, flush=True)
+    ref, ref_stats = simulate(spec, scenario, SolverOptions(step=REFERENCE_STEP, **TIGHT), end)
+    print(f"reference {REFERENCE_STEP * 1e3:g} ms: {ref_stats}", file=sys.stderr, flush=True)
     candidates = []
-    for forces, spin, h in (("native", "implicit", 1e-3), ("native", "implicit", 2e-3),
-                            ("implicit", "implicit", 1e-3),
-                            ("linearly_implicit", "implicit", 1e-3)):
-        # the implicit loads with the Newton settings they were tuned with
-        newton = {"newton_contractivity": 0.5} if forces == "implicit" else {}
-        rec, st = timed(SolverOptions(step=h, forces=forces, spin_loads=spin, **newton), end)
-        err = envelope_error(rec, ref, scenario)
-        c = {"forces": forces, "spin_loads": spin, "step_s": h, **st, "envelope_error": err,
-             "max_envelope_error": max(err.values())}
+    for label, forces, spin, h, newton in (
+            ("native, compiled spin", "native", "compiled", 7.5e-4, TOL),
+            ("native, compiled spin", "native", "compiled", 5e-4, TOL),
+            ("native, compiled spin", "native", "compiled", 1e-3, OLD_TOL),
+            ("native, unbalance body (previous default)", "native", "unbalance_body", 1e-3, OLD_TOL),
+            ("implicit Python loads", "implicit", "compiled", 1e-3, OLD_TOL)):
+        sig, st = simulate(spec, scenario, SolverOptions(step=h, forces=forces, **newton), end, spin)
+        c = {"treatment": label, "forces": forces, "spin_parts": spin, "step_s": h, **newton, **st,
+             **accuracy(sig, ref, scenario)}
         candidates.append(c)
-        print(f"candidate {forces}/{spin} {h * 1e3:g} ms: {c}", file=sys.stderr, flush=True)
-    _, base = timed(SolverOptions(step=1e-3, formulation="full", forces="implicit",
-                                  newton_contractivity=0.5), min(4.0, end))
+        print(f"candidate {label} {h * 1e3:g} ms: {c}", file=sys.stderr, flush=True)
+    _, base = simulate(spec, scenario, SolverOptions(step=1e-3, formulation="full", forces="implicit",
+                                                     **OLD_TOL), min(4.0, end))
     print(f"baseline full 1 ms: {base}", file=sys.stderr, flush=True)
-    ok = [c for c in candidates if c["max_envelope_error"] <= 0.01]
-    best = max(ok, key=lambda c: c["real_time_factor"]) if ok else None
-    summary = {"benchmark": "machine_speed", "scenario": scenario.name, "simulated_s": end,
-               "reference": {"step_s": 5e-4, "forces": "implicit", **ref_stats},
-               "candidates": candidates,
-               "baseline_full_formulation_1ms": {"simulated_s": min(4.0, end), **base},
-               "best_within_1pct": best and {k: best[k] for k in ("forces", "spin_loads", "step_s",
-                                                                  "real_time_factor")},
-               "target_met": bool(best and best["real_time_factor"] >= 2.0)}
+    ok = [c for c in candidates if c["max_envelope_pct"] <= 1.0]
+    best = max(ok, key=lambda c: c["real_time_factor_cpu"]) if ok else None
+    validation = None
+    if best is not None and not quick and "--no-validation" not in argv:
+        val = load_scenario(ROOT / "data" / "scenarios" / "validation.toml")
+        vref, vref_stats = simulate(spec, val, SolverOptions(step=REFERENCE_STEP, **TIGHT), val.duration)
+        newton = {k: best[k] for k in TOL if k in best}
+        vsig, vst = simulate(spec, val, SolverOptions(step=best["step_s"], forces=best["forces"], **newton),
+                             val.duration, best["spin_parts"])
+        validation = {"scenario": val.name, "simulated_s": val.duration, "reference": vref_stats,
+                      "step_s": best["step_s"], **vst, **accuracy(vsig, vref, val)}
+        print(f"validation scenario: {validation}", file=sys.stderr, flush=True)
+    summary = {
+        "benchmark": "machine_speed", "scenario": scenario.name, "simulated_s": end,
+        "load_average_at_start": [round(x, 2) for x in load],
+        "load_average_at_end": [round(x, 2) for x in os.getloadavg()],
+        "reference": {"step_s": REFERENCE_STEP, "forces": "native", "spin_parts": "compiled", **TIGHT,
+                      **ref_stats,
+                      "justification": "step-size study (docstring, --convergence): every force "
+                                       "treatment converges to one solution; 0.25 ms is within "
+                                       "~0.1 % of 0.125 ms, the 1 ms step 1.4 % off"},
+        "candidates": candidates,
+        "baseline_full_formulation_1ms": {"simulated_s": min(4.0, end), **base},
+        "best_within_1pct": best and {k: best[k] for k in ("treatment", "step_s", "real_time_factor_cpu",
+                                                           "real_time_factor_wall", "max_envelope_pct",
+                                                           "max_contour_pct")},
+        "validation_check": validation,
+        "target_met": bool(best and best["real_time_factor_cpu"] >= 2.0
+                           and (validation is None or validation["max_envelope_pct"] <= 1.0)),
+    }
     print(json.dumps(summary))
 
 

@@ -165,6 +165,7 @@ def assemble(spec, spin: Spin | None = None, *, formulation: str = "fast", dampi
     machine = Machine(SC, mbs, spec, formulation, nodes, bodies, com, {}, {}, {}, None, spin,
                       forces=forces)
     drives = []
+    spin_tub = None
     spin_parts = native.SPIN_PARTS if forces == "native" and formulation == "fast" else None
     turning = has_unbalance and not rigid_unbalance
 
@@ -181,6 +182,18 @@ def assemble(spec, spin: Spin | None = None, *, formulation: str = "fast", dampi
             mbs, rigid_marker(mbs, bodies["tub"], com["tub"], drum_axis_point),
             rigid_marker(mbs, bodies["drum"], com["drum"], drum_axis_point), axis_frame(e),
             spin.profile, machine.spin_now))
+    elif spin_parts == "compiled":
+        # drum, motor rotor and unbalance: their inertia carried by the tub body (updated
+        # once per step), the rest a compiled connector (washlab.machine.native_spin)
+        rotors = [Rotor(parts["drum"], e, 1.0), Rotor(parts["motor_rotor"], e, belt)]
+        tub = combine("tub", [parts["tub"]] + [r.merged for r in rotors]
+                      + ([parts["unbalance"]] if rigid_unbalance else []))
+        ub = Unbalance(parts["unbalance"].mass, parts["unbalance"].com, drum_axis_point, e) \
+            if turning else None
+        machine.spin_loads = SpinLoads(rotors, ub, tub.com, g, machine.spin_now)
+        add("tub", native.spinning_tub(tub, machine.spin_loads))
+        spin_tub = native.add_compiled_spin(mbs, ground, bodies["tub"], tub, machine.spin_loads,
+                                            machine.spin_now)
     elif spin_parts == "unbalance_body" and turning:
         # drum and motor rotor merged with their exact loads; the unbalance a body on its path
         rotors = [Rotor(parts["drum"], e, 1.0), Rotor(parts["motor_rotor"], e, belt)]
@@ -289,10 +302,10 @@ def assemble(spec, spin: Spin | None = None, *, formulation: str = "fast", dampi
     # -- struts and feet evaluated together as loads (washlab.machine.batch)
     if forces == "native":
         batch = native.NativeForces(machine, machine.struts, machine.feet, natives, maxwell,
-                                    drives)
+                                    drives, spin_tub)
         batch.add_force_sensors()
         machine.batch = batch
-        if machine.spin_loads is not None:
+        if machine.spin_loads is not None and spin_tub is None:
             # the spinning parts' loads on the tub (a force only with the unbalance among them)
             marker = mbs.AddMarker(MarkerBodyRigid(bodyNumber=bodies["tub"], localPosition=[0.0, 0.0, 0.0]))
             machine.batch_loads.append(mbs.AddLoad(LoadTorqueVector(
@@ -328,7 +341,9 @@ def assemble(spec, spin: Spin | None = None, *, formulation: str = "fast", dampi
         # called once Newton has converged on a step, with t its end time: the state is
         # the accepted one, so this is where the stateful laws commit
         if not machine.static:
-            batch.commit(t)
+            redo = batch.commit(t)
+            if redo:                  # Newton again at t (see NativeForces.commit)
+                return [redo, -1.0]
             for hook in machine.hooks:
                 hook(t)
         return [0.0, -1.0]

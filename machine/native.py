@@ -11,7 +11,16 @@ differentiates it for its Newton matrix:
   and the elastic vertical law; the Maxwell branch of Eq. (12-14) a second one whose
   `stiffness` parameter carries the committed branch state (t_n, w_n, z_n);
 - the spinning parts of the fast formulation, by `SPIN_PARTS`:
-  - "unbalance_body" (the default): the unbalance a body of its mass, without rotational
+  - "compiled" (the default): no Python inside Newton at all. The tub body carries the
+    inertia of the drum, the motor rotor and the unbalance (their acceleration terms,
+    centre of mass and inertia set once per step for the step's end time), and a compiled
+    ground-tub connector the rest of their exact loads, affine in the tub's angular
+    velocity (`washlab.machine.native_spin`; equal to `SpinLoads` to ~1e-13 on random
+    states, the same discrete equations as the implicit path). On the 1000 rpm ramp
+    (first 12.5 s, 1 ms, Newton tolerances 1e-8) it runs the same solution as
+    "unbalance_body" within 0.13 % of range, at ~1.5x its speed; its Newton matrix holds
+    the gyroscopic terms, so a fresh matrix pays (`SolverOptions.jacobian_interval`);
+  - "unbalance_body" (the previous default): the unbalance a body of its mass, without rotational
     inertia (Table 4 gives none), locked to the tub by two generic joints whose offset is
     its compiled path R(phi(t)) r0 - r0 in the tub's axes: its inertia is in Newton's
     matrix (the batch path applies m (g - a) as a load). The drum and the motor rotor
@@ -24,11 +33,16 @@ differentiates it for its Newton matrix:
     and 89 (0.66x against 1.0x real time, CPU, loaded machine);
   - "loads": all three as the batch path's exact Python loads (3.4 iterations per step,
     0.95x).
+  The three converge to one solution with the step (benchmarks/machine_speed.py
+  --convergence): what separates them at 1 ms (0.1 %) is the unbalance body's path
+  integration, far below the 1 ms step's own integration error (1.4 % of the foot
+  forces' range against 0.125 ms).
 
 Python runs once per accepted step only: the Maxwell states advance with the components/
 law's `exact_update` (all Maxwell feet at once), the explicit dampers (Coulomb, Bingham)
-are evaluated at the step's velocity; the foot forces are logged by C++ sensors. Inside
-Newton only the spinning parts' loads remain in Python.
+are evaluated at the step's velocity, the spin parameters are set for the next step
+("compiled"); the foot forces are logged by C++ sensors. With "compiled" nothing runs in
+Python inside Newton; with the other two the spinning parts' loads do.
 """
 from __future__ import annotations
 
@@ -39,11 +53,12 @@ from washlab.machine.batch import ForceBatch
 from washlab.machine.errors import MachineInputError
 
 
-# how the native fast formulation carries the spinning parts: "drum_body" (the drum with the
-# unbalance a spinning body on a compiled drive joint), "unbalance_body" (the unbalance a
-# body on its compiled path, drum and rotor merged with exact loads), "loads" (all three
-# as the batch path's exact loads)
-SPIN_PARTS = "unbalance_body"
+# how the native fast formulation carries the spinning parts: "compiled" (their inertia in
+# the tub body, the rest a compiled connector: washlab.machine.native_spin), "drum_body"
+# (the drum with the unbalance a spinning body on a compiled drive joint),
+# "unbalance_body" (the unbalance a body on its compiled path, drum and rotor merged with
+# exact Python loads), "loads" (all three as the batch path's exact Python loads)
+SPIN_PARTS = "compiled"
 
 
 def unsupported(spec) -> list[str]:
@@ -125,6 +140,31 @@ def add_drum_drive(mbs, m_tub, m_drum, frame, profile, spin, name="drive_drum") 
     return joint
 
 
+def spinning_tub(tub, spin_loads):
+    """The tub body of SPIN_PARTS="compiled": tub + axisymmetrised rotors, with the turning
+    unbalance's mass (its centre of mass and inertia are set per step: `TubInertia`)."""
+    from washlab.machine.bodies import RigidPart
+
+    m_u = spin_loads.unbalance.mass if spin_loads.unbalance is not None else 0.0
+    return RigidPart(tub.name, tub.mass + m_u, tub.com.copy(), tub.inertia.copy())
+
+
+def add_compiled_spin(mbs, ground, tub_body, tub, spin_loads, spin):
+    """The compiled spin connector (tub node - ground) and the per-step parameters of it
+    and of the tub body (`washlab.machine.native_spin`); returns the `SpinParameters`."""
+    from exudyn.itemInterface import MarkerBodyRigid
+
+    from washlab.machine import native_spin as ns
+
+    model = ns.SpinModel(spin_loads, tub)
+    m_t = mbs.AddMarker(MarkerBodyRigid(bodyNumber=tub_body, localPosition=[0.0, 0.0, 0.0]))
+    m_g = mbs.AddMarker(MarkerBodyRigid(bodyNumber=ground, localPosition=tub.com.tolist()))
+    connector = ns.add_spin_connector(mbs, m_t, m_g)
+    parameters = ns.SpinParameters(mbs, tub_body, connector, model, spin)
+    parameters.update(0.0)
+    return parameters
+
+
 def unbalance_path_velocity(spin, axis, r0):
     """velocity(t) of the unbalance on its path, in the tub's axes (the rate of the joints'
     offset R(phi) r0 - r0)."""
@@ -171,15 +211,21 @@ def add_unbalance_joints(mbs, m_tub, m_unbalance, profile, spin, axis, r0, name=
     return joints
 
 
+# the post-Newton error that makes Exudyn repeat a step's Newton iteration (above
+# timeIntegration.discontinuous.iterationTolerance, 1 by default)
+REDO = 1e3
+
+
 class NativeForces(ForceBatch):
     """The batch's Python evaluation for reports (reset, equilibrium), and the once-per-step
     work of the native items: commit the Maxwell states, set the explicit dampers' forces,
     log the foot forces. Nothing here runs inside Newton."""
 
-    def __init__(self, machine, struts, feet, foot_native, maxwell: dict, drives=()):
+    def __init__(self, machine, struts, feet, foot_native, maxwell: dict, drives=(), spin_tub=None):
         super().__init__(machine, struts, feet, foot_native)
         self.maxwell = [maxwell.get(s) for s in feet]
         self.drives = list(drives)
+        self.spin_tub = spin_tub         # native_spin.SpinParameters (SPIN_PARTS="compiled")
         self._log_head = None
         self._maxwell_law = None
         self._spin_key = self._spin_value = None
@@ -234,8 +280,16 @@ class NativeForces(ForceBatch):
     def log(self, value):
         self._log_head = value
 
-    def commit(self, t: float) -> None:
+    def commit(self, t: float) -> float:
+        """Once per converged step at t. Returns 0, or a post-Newton error that makes
+        Exudyn solve the step again: when the tub's inertia was not set for t (a step of
+        another size than the last one), it is set now and nothing is committed."""
         mbs, get = self.mbs, self.mbs.GetObjectOutput
+        if self.spin_tub is not None:
+            if not abs(self.spin_tub.t - t) <= 1e-10:
+                self.spin_tub.update(t)
+                return REDO
+            self.spin_tub.update(t + self._step_size())
         if self._maxwell_law is not None:
             import exudyn as exu
 
@@ -251,6 +305,13 @@ class NativeForces(ForceBatch):
                 mbs.SetObjectParameter(self.maxwell[i], "stiffness",
                                        [self._t, float(z[k] - self._u[k]), float(z[k])])
         self._set_explicit()
+        return 0.0
+
+    def _step_size(self) -> float:
+        """The solver's current step size (the next step's, unless it changes it)."""
+        solver = self.mbs.sys.get("dynamicSolver")
+        h = float(solver.it.currentStepSize) if solver is not None else 0.0
+        return h if h > 0.0 else self.step
 
     def _sync_maxwell(self) -> None:
         """Take the Maxwell states from the feet's histories (after a reset) and set the
@@ -306,6 +367,8 @@ class NativeForces(ForceBatch):
 
     def reset(self, t: float = 0.0) -> None:
         super().reset(t)
+        if self.spin_tub is not None:
+            self.spin_tub.update(t)
         self._sync_maxwell()
         self._set_explicit(static=self.machine.static)
 
@@ -318,5 +381,7 @@ class NativeForces(ForceBatch):
         for branch in self.maxwell:
             if branch is not None:
                 mbs.SetObjectParameter(branch, "activeConnector", not flag)
+        if self.spin_tub is not None:
+            self.spin_tub.set_static(flag)
         if flag:
             self._set_explicit(static=True)

@@ -57,6 +57,11 @@ class SolverOptions:
     # the linearly implicit forces), but its renewals left spikes in the P_TC z envelope
     # (4.8 % against 2.1 % off the 0.5 ms reference; benchmarks/machine_speed.py)
     newton_contractivity: float = 0.5
+    # modified Newton keeps its matrix from step to step while it contracts; the spin
+    # loads' share of it (gyroscopic and Coriolis terms, proportional to the drum speed)
+    # grows along a ramp, so a fresh matrix every `jacobian_interval` steps (None: only
+    # when Newton asks for one) saves iterations: benchmarks/machine_speed.py
+    jacobian_interval: int | None = None
     # spinning parts' loads with the linearly implicit forces: "implicit" (evaluated at
     # every Newton residual, exact at convergence) or "per_step" (once per step, for the
     # predicted tub state: cheaper, but ~2 % off in the P_TC envelopes at 1 ms)
@@ -148,6 +153,20 @@ def add_rig_sensors(machine, sensors: dict) -> dict:
     return found
 
 
+def jacobian_renewal(mbs, interval: int):
+    """A step hook that asks the running solver for a fresh Newton matrix every
+    `interval` accepted steps."""
+    count = [0]
+
+    def renew(t: float) -> None:
+        count[0] += 1
+        if count[0] % interval == 0:
+            solver = mbs.sys.get("dynamicSolver")
+            if solver is not None:
+                solver.conv.jacobianUpdateRequested = True
+    return renew
+
+
 def start_on_paths(machine) -> None:
     """A spin profile that starts at speed: the bodies held on prescribed paths (the native
     path's unbalance) start with their path's velocity, not at rest, which the constraints
@@ -211,6 +230,8 @@ def run(spec, scenario, options: SolverOptions | None = None, *, progress=None,
                 progress(t - last[0])
                 last[0] = t
         machine.hooks.append(tick)
+    if options.jacobian_interval:
+        machine.hooks.append(jacobian_renewal(machine.mbs, int(options.jacobian_interval)))
     machine.batch.reset(0.0)
     machine.batch.step = options.step
     if treatment == "linearly_implicit":

@@ -137,7 +137,7 @@ def test_stateful_dampers_are_left_to_the_batch_path(spec):
         assemble(bw, Spin(None), forces="native")
 
 
-@pytest.mark.parametrize("spin_parts", ["unbalance_body", "drum_body", "loads"])
+@pytest.mark.parametrize("spin_parts", ["compiled", "unbalance_body", "drum_body", "loads"])
 def test_native_equilibrium_is_the_batch_equilibrium(spec, spin_parts, monkeypatch):
     from washlab.machine import native
 

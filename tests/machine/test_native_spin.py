@@ -1,0 +1,127 @@
+"""The spinning parts in C++ (SPIN_PARTS="compiled"): the tub body's per-step inertia plus
+the compiled spin connector are the Python spin loads (washlab.machine.spinning) exactly,
+on any state, and they run the same discrete solution with fewer Newton iterations."""
+import warnings
+
+import numpy as np
+import pytest
+
+from washlab.machine import native
+from washlab.machine.assembly import Spin, assemble
+from washlab.machine.native_spin import FastTerms, SpinModel
+from washlab.machine.simulate import SolverOptions, run
+
+from machine_helpers import paper_spec, spin_scenario
+
+
+@pytest.fixture(scope="module")
+def spec():
+    return paper_spec()
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    return spin_scenario([0.0, 0.3, 0.6, 2.0], [0.0, 400.0, 400.0, 1000.0])
+
+
+def machine(spec, scenario, spin_parts):
+    old = native.SPIN_PARTS
+    native.SPIN_PARTS = spin_parts
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return assemble(spec, Spin(scenario.spin, scenario.axis, scenario.unbalance_mass,
+                                       scenario.unbalance_position, profile=(scenario.time, scenario.omega)),
+                            forces="native")
+    finally:
+        native.SPIN_PARTS = old
+
+
+def residual(m, q, v, a, t):
+    """M(q) a - f(q, v, t) of the ODE2 equations (constraint forces at zero multipliers)."""
+    import exudyn as exu
+
+    mbs = m.mbs
+    solver = exu.MainSolverImplicitSecondOrder()
+    solver.InitializeSolver(mbs, exu.SimulationSettings())
+    sd = mbs.systemData
+    sd.SetODE2Coordinates(q)
+    sd.SetODE2Coordinates_t(v)
+    sd.SetODE2Coordinates_tt(a)
+    sd.SetTime(t)
+    if m.batch.spin_tub is not None:
+        m.batch.spin_tub.update(t)
+    solver.ComputeMassMatrix(mbs)
+    M = np.array(solver.GetSystemMassMatrix())
+    solver.ComputeODE2RHS(mbs)
+    f = np.array(solver.GetSystemResidual())[:len(q)]
+    return M @ a - f
+
+
+def test_connector_and_tub_inertia_are_the_python_spin_loads(spec, scenario):
+    import exudyn as exu
+
+    loads, compiled = machine(spec, scenario, "loads"), machine(spec, scenario, "compiled")
+    n = loads.mbs.systemData.ODE2Size()
+    assert compiled.mbs.systemData.ODE2Size() == n       # the unbalance is no body here
+    rng = np.random.default_rng(7)
+    out = exu.OutputVariableType
+    for _ in range(6):
+        q = rng.normal(0.0, 2e-3, n)
+        v = rng.normal(0.0, 0.2, n)
+        a = rng.normal(0.0, 20.0, n)
+        t = float(rng.uniform(0.05, 1.95))
+        r_loads = residual(loads, q, v, a, t)
+        r_comp = residual(compiled, q, v, a, t)
+        get, tub = loads.mbs.GetNodeOutput, loads.nodes["tub"]
+        F, T = loads.spin_loads.loads(t, get(tub, out.RotationMatrix), None, get(tub, out.Acceleration),
+                                      get(tub, out.AngularVelocity), get(tub, out.AngularAcceleration))
+        scale = np.linalg.norm(F) + np.linalg.norm(T)
+        assert scale > 1.0                                # the spin loads matter at these states
+        assert np.max(np.abs(r_comp - r_loads)) <= 1e-10 * scale, t
+    # and the check can fail: without the connector the residuals differ by its loads
+    compiled.mbs.SetObjectParameter(compiled.batch.spin_tub.connector, "activeConnector", False)
+    assert np.max(np.abs(residual(compiled, q, v, a, t) - r_loads)) > 0.01 * scale
+
+
+def test_fast_terms_are_the_model_terms(spec, scenario):
+    m = machine(spec, scenario, "compiled")
+    model = m.batch.spin_tub.model
+    fast = FastTerms(model, seed=3)
+    rng = np.random.default_rng(11)
+    for phi, dphi, ddphi in zip(rng.uniform(-50, 50, 20), rng.uniform(-120, 120, 20), rng.uniform(-9, 9, 20)):
+        for a, b in zip(fast(phi, dphi, ddphi), model.terms(phi, dphi, ddphi)):
+            b = np.asarray(b, float)
+            assert np.max(np.abs(np.asarray(a) - b)) <= 1e-11 * max(1.0, np.abs(b).max())
+
+
+def test_a_step_of_another_size_is_solved_again_with_its_inertia(spec, scenario, monkeypatch):
+    # the tub's inertia is set for the next step's end from a guess of its size; a wrong
+    # guess makes the commit set it for the actual end and Exudyn solve the step again,
+    # so the run equals the one with the right guesses
+    options = SolverOptions(step=2e-3, newton_relative_tolerance=1e-9, newton_absolute_tolerance=1e-9)
+    monkeypatch.setattr(native, "SPIN_PARTS", "compiled")
+    right, _ = run(spec, scenario, options, end_time=0.5)
+    monkeypatch.setattr(native.NativeForces, "_step_size", lambda self: 0.7 * self.step)
+    wrong, _ = run(spec, scenario, options, end_time=0.5)
+    for name in ("force_LF", "disp_z"):
+        a, b = wrong[name].values, right[name].values
+        assert np.max(np.abs(a - b)) <= 1e-6 * np.ptp(b), name
+
+
+def test_same_solution_as_the_python_loads_with_fewer_newton_iterations(spec, scenario, monkeypatch):
+    # a fresh Newton matrix every step: with the spin loads in it Newton converges in
+    # fewer iterations than with them as loads outside it
+    options = SolverOptions(step=1e-3, newton_relative_tolerance=1e-9, newton_absolute_tolerance=1e-9,
+                            jacobian_every_step=True)
+    recs, stats = {}, {}
+    for spin_parts in ("loads", "compiled"):
+        monkeypatch.setattr(native, "SPIN_PARTS", spin_parts)
+        recs[spin_parts], info = run(spec, scenario, options, end_time=1.0)
+        stats[spin_parts] = info["stats"]
+    # the same discrete equations (the loads are equal on every state)
+    for name in ("force_LF", "force_RB", "disp_x", "disp_z"):
+        a, b = recs["compiled"][name].values, recs["loads"][name].values
+        assert np.max(np.abs(a - b)) <= 1e-4 * np.ptp(b), name
+    # in Newton's matrix: fewer iterations per step
+    assert stats["compiled"]["newton_iterations_per_step"] < 0.8 * stats["loads"]["newton_iterations_per_step"]
