@@ -82,9 +82,6 @@ class AugmentedSpec(MachineSpec):
 
     loop_effects: tuple = ()
 
-    def sensor_effects(self) -> list[LoopEffect]:
-        return [e for e in self.loop_effects if e.level == "sensor"]
-
 
 def effects_of(spec) -> tuple:
     return tuple(getattr(spec, "loop_effects", ()) or ())

@@ -17,7 +17,6 @@ from washlab.machine.db_records import get_record
 from washlab.machine.db_variants import (assignments, create_variant, diff_variants, import_machine,
                                          list_variants, resolve_variant, variant_table)
 from washlab.machine.errors import MachineInputError
-from washlab.machine.geometry import load_machine_toml
 from washlab.machine.loop_machine_effects import CANDIDATES
 from washlab.machine.loop_machine_variant import (AugmentedSpec, recording_with_sensors, scenario_with_effects,
                                                   write_loop_variant)
