@@ -102,7 +102,7 @@ def test_migration_5_admits_validation_runs_and_keeps_older_databases(tmp_path):
         conn.execute(insert, ("validation",))
     conn.close()
     s = dbm.init_db(path)
-    assert (s["schema_version_before"], s["schema_version"]) == (4, 5)
+    assert (s["schema_version_before"], s["schema_version"]) == (4, dbm.SCHEMA_VERSION)
     with dbm.open_db(path) as conn:
         conn.execute(insert, ("validation",))
         with pytest.raises(sqlite3.IntegrityError):
@@ -122,4 +122,4 @@ def test_migration_from_version_1_reaches_validation_runs(tmp_path):
     with dbm.open_db(path) as conn:
         sql = conn.execute("SELECT sql FROM sqlite_master WHERE name = 'runs'").fetchone()[0]
         assert "'machine_file', 'fit', 'merge', 'validation'" in sql
-        assert dbm.schema_version(conn) == dbm.SCHEMA_VERSION == 5
+        assert dbm.schema_version(conn) == dbm.SCHEMA_VERSION >= 5
