@@ -26,7 +26,9 @@ the implicit path at 0.5 ms is the 1 ms step's integration error (second order: 
 Candidates (full ramp, each with its CPU time (process_time) and wall time, Newton
 iterations per step and Jacobian updates):
 - native, compiled spin loads, 0.75 ms and 0.5 ms, Newton tolerances 1e-4 relative /
-  1e-2 absolute, a fresh Newton matrix every 100 steps (`SolverOptions.jacobian_interval`);
+  0.1 absolute, a fresh Newton matrix every 100 steps (`SolverOptions.jacobian_interval`)
+  (the SolverOptions defaults). The relative tolerance matters: at 1e-3 the P_TC envelopes
+  move by 0.6 % (0.75 ms, first 12.5 s), at 1e-4 by 0.2 %, as much as at 1e-5;
 - native, compiled spin loads, 1 ms, the older tolerances 1e-3 / 0.1;
 - native with the unbalance as a body and the drum's and rotor's loads in Python (the
   previous default), 1 ms, 1e-3 / 0.1;
@@ -56,7 +58,7 @@ import numpy as np
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 ROOT = Path(__file__).resolve().parents[1]
-TOL = {"newton_relative_tolerance": 1e-4, "newton_absolute_tolerance": 1e-2, "jacobian_interval": 100}
+TOL = {"newton_relative_tolerance": 1e-4, "newton_absolute_tolerance": 1e-1, "jacobian_interval": 100}
 OLD_TOL = {"newton_relative_tolerance": 1e-3, "newton_absolute_tolerance": 1e-1}
 TIGHT = {"newton_relative_tolerance": 1e-8, "newton_absolute_tolerance": 1e-8}
 REFERENCE_STEP = 2.5e-4

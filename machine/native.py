@@ -293,17 +293,21 @@ class NativeForces(ForceBatch):
         if self._maxwell_law is not None:
             import exudyn as exu
 
-            idx = self._maxwell_index
+            # the branch deflection w = z - u advanced exactly over the step, with
+            # `native_laws.maxwell_branch` (the branch connector's own expression, tested
+            # equal to the components/ law's exact_update), in plain floats: four feet
             D = exu.OutputVariableType.Displacement
-            z = np.array([self.feet[i].z_pre - get(self.foot_connectors[i], D)[2] for i in idx])
-            # the components/ law's exact update, all Maxwell feet at once (state row u)
-            u = self._maxwell_law.exact_update(self._u[None, :], self._z, z, t - self._t,
-                                               self._maxwell_params)[0] \
-                if t - self._t > 1e-12 else self._u
-            self._u, self._z, self._t = np.asarray(u, float), z, float(t)
-            for k, i in enumerate(idx):
-                mbs.SetObjectParameter(self.maxwell[i], "stiffness",
-                                       [self._t, float(z[k] - self._u[k]), float(z[k])])
+            t_n = self._t
+            u_new, z_new = [], []
+            for k, i in enumerate(self._maxwell_index):
+                z = self.feet[i].z_pre - get(self.foot_connectors[i], D)[2]
+                z_n, u_n = self._z[k], self._u[k]
+                k4, c1 = self._k4c1[k]
+                w = nl.maxwell_branch(nl.FLOAT, z, t, t_n, z_n - u_n, z_n, k4, c1) / k4
+                u_new.append(z - w)
+                z_new.append(z)
+                mbs.SetObjectParameter(self.maxwell[i], "stiffness", [float(t), w, z])
+            self._u, self._z, self._t = u_new, z_new, float(t)
         self._set_explicit()
         return 0.0
 
@@ -324,8 +328,9 @@ class NativeForces(ForceBatch):
         hist = [self.feet[i].vertical.history for i in idx]
         self._maxwell_law = hist[0].law
         self._maxwell_params = {k: np.array([h.params[k] for h in hist]) for k in hist[0].params}
-        self._u = np.array([float(h.state[0]) for h in hist])
-        self._z = np.array([h.z for h in hist])
+        self._u = [float(h.state[0]) for h in hist]
+        self._z = [float(h.z) for h in hist]
+        self._k4c1 = [(float(h.params["k4"]), float(h.params["c1"])) for h in hist]
         self._t = hist[0].t
         for k, i in enumerate(idx):
             self.mbs.SetObjectParameter(self.maxwell[i], "stiffness",

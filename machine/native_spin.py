@@ -40,15 +40,38 @@ import numpy as np
 from washlab.machine import native_laws as nl
 
 
-def skew(a) -> np.ndarray:
-    """[a]x: skew(a) @ b = a x b."""
-    return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+# plain-float 3-vector and 3x3 helpers: run once per step, where numpy's small-array
+# overhead would dominate, and deterministic (no BLAS)
+def _cross(a, b):
+    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
 
 
-def rotation(axis, angle: float) -> np.ndarray:
+def _mv(M, x):
+    return [M[i][0] * x[0] + M[i][1] * x[1] + M[i][2] * x[2] for i in range(3)]
+
+
+def _mm(M, N):
+    return [[M[i][0] * N[0][j] + M[i][1] * N[1][j] + M[i][2] * N[2][j] for j in range(3)]
+            for i in range(3)]
+
+
+def _t(M):
+    return [[M[j][i] for j in range(3)] for i in range(3)]
+
+
+def skew(a) -> list:
+    """[a]x: skew(a) x = a x x."""
+    return [[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]]
+
+
+def rotation(axis, angle: float) -> list:
     """Rodrigues' rotation matrix about the unit `axis` by `angle`."""
-    K = skew(np.asarray(axis, float))
-    return np.eye(3) + math.sin(angle) * K + (1.0 - math.cos(angle)) * (K @ K)
+    x, y, z = (float(v) for v in axis)
+    c, s = math.cos(angle), math.sin(angle)
+    C = 1.0 - c
+    return [[c + x * x * C, x * y * C - z * s, x * z * C + y * s],
+            [y * x * C + z * s, c + y * y * C, y * z * C - x * s],
+            [z * x * C - y * s, z * y * C + x * s, c + z * z * C]]
 
 
 class SpinModel:
@@ -68,6 +91,11 @@ class SpinModel:
             np.asarray(u.axis, float))
         self.tub_mass = float(tub_part.mass)
         self.tub_inertia = np.asarray(tub_part.inertia, float)
+        self._J = self.tub_inertia.tolist()
+        self._rotors = [(e0.tolist(), n, Ip, None if dJ0 is None else dJ0.tolist())
+                        for e0, n, Ip, dJ0 in self.rotors]
+        self._unbalance = None if self.unbalance is None else (
+            self.unbalance[0], *(x.tolist() for x in self.unbalance[1:]))
 
     @property
     def mass(self) -> float:
@@ -75,84 +103,104 @@ class SpinModel:
 
     def terms(self, phi: float, dphi: float, ddphi: float):
         """(com, inertia6, c, K) at drum angle phi and its rates: the body's centre of mass
-        and inertia about the node, and the connector's c (6,) and K (6, 3)."""
-        J = self.tub_inertia.copy()
-        c = np.zeros(6)
-        K = np.zeros((6, 3))
-        for e0, n, Ip, dJ0 in self.rotors:
-            psi, dpsi, ddpsi = n * phi, n * dphi, n * ddphi
+        and inertia about the node (lists of 3 and 6) and the connector's c (6) and K
+        (6 rows of 3), body axes."""
+        J = [row[:] for row in self._J]
+        c = [0.0] * 6
+        K = [[0.0] * 3 for _ in range(6)]
+        for e0, n, Ip, dJ0 in self._rotors:
+            dpsi, ddpsi = n * dphi, n * ddphi
             E = skew(e0)
             # the axisymmetric part: spin-acceleration reaction and gyroscopic torque
-            c[3:] -= Ip * ddpsi * e0
-            K[3:] += Ip * dpsi * E                      # -Ip psi' W x e0 = Ip psi' [e0]x W
+            # (-Ip psi' W x e0 = Ip psi' [e0]x W)
+            for i in range(3):
+                c[3 + i] -= Ip * ddpsi * e0[i]
+                for j in range(3):
+                    K[3 + i][j] += Ip * dpsi * E[i][j]
             if dJ0 is None:
                 continue
-            R = rotation(e0, psi)
-            D = R @ dJ0 @ R.T
-            J += D
-            De0 = D @ e0
-            c[3:] -= ddpsi * De0 + dpsi * dpsi * np.cross(e0, De0)
-            K[3:] += dpsi * (D @ E + skew(De0) - E @ D)
-        com = np.zeros(3)
+            R = rotation(e0, n * phi)
+            D = _mm(_mm(R, dJ0), _t(R))
+            De0 = _mv(D, e0)
+            eDe0 = _cross(e0, De0)
+            DE, ED, S = _mm(D, E), _mm(E, D), skew(De0)
+            for i in range(3):
+                c[3 + i] -= ddpsi * De0[i] + dpsi * dpsi * eDe0[i]
+                for j in range(3):
+                    J[i][j] += D[i][j]
+                    K[3 + i][j] += dpsi * (DE[i][j] + S[i][j] - ED[i][j])
+        com = [0.0, 0.0, 0.0]
         if self.unbalance is not None:
-            m, c0, r0, e0 = self.unbalance
-            r = rotation(e0, phi) @ r0
-            s = c0 + r
-            er = np.cross(e0, r)
-            sd = dphi * er
-            sdd = ddphi * er + dphi * dphi * np.cross(e0, er)
-            cF = -m * sdd
-            KF = 2.0 * m * skew(sd)                      # -2 m W x s' = 2 m [s']x W
-            c[:3] += cF
-            K[:3] += KF
+            m, c0, r0, e0 = self._unbalance
+            r = _mv(rotation(e0, phi), r0)
+            s = [c0[i] + r[i] for i in range(3)]
+            er = _cross(e0, r)
+            eer = _cross(e0, er)
+            cF = [-m * (ddphi * er[i] + dphi * dphi * eer[i]) for i in range(3)]
+            KF = skew([2.0 * m * dphi * x for x in er])          # -2 m W x s' = 2 m [s']x W
             S = skew(s)
-            c[3:] += S @ cF
-            K[3:] += S @ KF
-            J += m * (float(s @ s) * np.eye(3) - np.outer(s, s))
-            com = m * s / self.mass
-        inertia6 = [J[0, 0], J[1, 1], J[2, 2], J[1, 2], J[0, 2], J[0, 1]]
+            cT, KT = _mv(S, cF), _mm(S, KF)
+            ss = s[0] * s[0] + s[1] * s[1] + s[2] * s[2]
+            for i in range(3):
+                c[i] += cF[i]
+                c[3 + i] += cT[i]
+                for j in range(3):
+                    K[i][j] += KF[i][j]
+                    K[3 + i][j] += KT[i][j]
+                    J[i][j] += m * ((ss if i == j else 0.0) - s[i] * s[j])
+            com = [m * x / self.mass for x in s]
+        inertia6 = [J[0][0], J[1][1], J[2][2], J[1][2], J[0][2], J[0][1]]
         return com, inertia6, c, K
 
 
-class FastTerms:
-    """`SpinModel.terms` as one matrix product per step: every term is a trigonometric
-    polynomial in the drum angle (frequencies 1, 2 of the unbalance, n and 2 n of each
-    rotor's rest) times 1, phi', phi'' or phi'^2, so a least-squares fit on samples
-    reproduces it exactly; the fit is checked at construction."""
+class FourierTerms:
+    """`SpinModel.terms` by one small matrix product per step. In phi'' and phi' the terms
+    are J(phi), c = phi'' C1(phi) + phi'^2 C2(phi), K = phi' K1(phi), each a trigonometric
+    polynomial in phi (degree 2 for the unbalance, 2 n for a rotor's rest with integer
+    ratio n). Its coefficients come from a discrete Fourier transform of `terms` on
+    equispaced angles (plain floats: deterministic), checked against `terms` at
+    construction; None if the check fails (a non-integer ratio: use `terms`)."""
 
-    def __init__(self, model: SpinModel, samples: int = 256, seed: int = 0):
-        freqs = {1.0, 2.0}
+    def __init__(self, model: SpinModel):
+        degree = 2
         for _, n, _, dJ0 in model.rotors:
             if dJ0 is not None:
-                freqs |= {abs(n), 2.0 * abs(n)}
-        self.freqs = sorted(freqs)
-        rng = np.random.default_rng(seed)
-        phi = rng.uniform(-np.pi, np.pi, samples)
-        dphi = rng.uniform(-150.0, 150.0, samples)
-        ddphi = rng.uniform(-50.0, 50.0, samples)
-        X = np.array([self.features(*x) for x in zip(phi, dphi, ddphi)])
-        Y = np.array([self._flat(model.terms(*x)) for x in zip(phi, dphi, ddphi)])
-        self.C, *_ = np.linalg.lstsq(X, Y, rcond=None)
-        err = np.abs(X @ self.C - Y).max()
-        if not err <= 1e-9 * max(np.abs(Y).max(), 1.0):
-            raise AssertionError(f"spin terms: the trigonometric fit is off by {err:g}")
-        self.C = np.ascontiguousarray(self.C.T)
-
-    def features(self, phi, dphi, ddphi) -> list[float]:
-        h = [1.0]
-        for k in self.freqs:
-            h += [math.cos(k * phi), math.sin(k * phi)]
-        d2 = dphi * dphi
-        return h + [dphi * x for x in h] + [ddphi * x for x in h] + [d2 * x for x in h]
+                degree = max(degree, int(round(2 * abs(n))))
+        self.degree = degree
+        N = 2 * degree + 2
+        angles = [2.0 * math.pi * i / N for i in range(N)]
+        rows = [self._parts(model, a) for a in angles]
+        size = len(rows[0])
+        coef = [[sum(r[j] for r in rows) / N for j in range(size)]]
+        for k in range(1, degree + 1):
+            cos_k = [sum(r[j] * math.cos(k * a) for r, a in zip(rows, angles)) * 2.0 / N for j in range(size)]
+            sin_k = [sum(r[j] * math.sin(k * a) for r, a in zip(rows, angles)) * 2.0 / N for j in range(size)]
+            coef += [cos_k, sin_k]
+        self.C = np.array(coef).T                   # (size, 2 degree + 1)
+        self.ok = True
+        for phi in (0.3, 1.7, -2.9, 11.3):
+            want = np.array(self._parts(model, phi))
+            if not np.allclose(self.C @ self._basis(phi), want, rtol=1e-12,
+                               atol=1e-12 * max(1.0, np.abs(want).max())):
+                self.ok = False
 
     @staticmethod
-    def _flat(terms) -> np.ndarray:
-        com, inertia6, c, K = terms
-        return np.concatenate([com, inertia6, c, np.ravel(K)])
+    def _parts(model, phi):
+        com, J, c2, K1 = model.terms(phi, 1.0, 0.0)
+        _, _, c1, _ = model.terms(phi, 0.0, 1.0)
+        return com + J + c1 + c2 + [x for row in K1 for x in row]
+
+    def _basis(self, phi):
+        out = [1.0]
+        for k in range(1, self.degree + 1):
+            out += [math.cos(k * phi), math.sin(k * phi)]
+        return out
 
     def __call__(self, phi: float, dphi: float, ddphi: float):
-        y = self.C @ self.features(phi, dphi, ddphi)
-        return y[:3], y[3:9], y[9:15], y[15:].reshape(6, 3)
+        y = (self.C @ self._basis(phi)).tolist()
+        c = [ddphi * a + dphi * dphi * b for a, b in zip(y[9:15], y[15:21])]
+        K = [[dphi * x for x in y[21 + 3 * i:24 + 3 * i]] for i in range(6)]
+        return y[:3], y[3:9], c, K
 
 
 def spin_function(mbs, t, itemNumber, displacement, rotation, velocity, angularVelocity,
@@ -184,8 +232,8 @@ class SpinParameters:
         self.mbs, self.body, self.connector, self.model, self.spin = mbs, body, connector, model, spin
         self.t = math.nan
         self.static = False
-        self.terms = FastTerms(model)
-        self._D = np.zeros((6, 6))
+        fourier = FourierTerms(model)
+        self.terms = fourier if fourier.ok else model.terms
 
     def set_static(self, flag: bool) -> None:
         self.static = flag
@@ -197,11 +245,9 @@ class SpinParameters:
             return
         phi, dphi, ddphi = (0.0, 0.0, 0.0) if self.static else self.spin(t)
         com, inertia6, c, K = self.terms(phi, dphi, ddphi)
-        D = self._D
-        D[:, :3] = K
         mbs = self.mbs
-        mbs.SetObjectParameter(self.body, "physicsCenterOfMass", com.tolist())
-        mbs.SetObjectParameter(self.body, "physicsInertia", inertia6.tolist())
-        mbs.SetObjectParameter(self.connector, "offset", c.tolist())
-        mbs.SetObjectParameter(self.connector, "damping", D.tolist())
+        mbs.SetObjectParameter(self.body, "physicsCenterOfMass", com)
+        mbs.SetObjectParameter(self.body, "physicsInertia", inertia6)
+        mbs.SetObjectParameter(self.connector, "offset", c)
+        mbs.SetObjectParameter(self.connector, "damping", [row + [0.0, 0.0, 0.0] for row in K])
         self.t = t

@@ -29,12 +29,17 @@ AXES = {"x": 0, "y": 1, "z": 2}
 
 @dataclass
 class SolverOptions:
-    step: float = 1e-3                 # s: the step whose ramp envelopes are within ~1 % (benchmark)
-    spectral_radius: float = 0.8       # numerical damping of the highest frequencies
-    # Newton tolerances: 1e-3 relative / 0.1 N absolute change the ramp's foot forces and
-    # P_TC displacement by about 0.2 % of their range against 1e-8 / 1e-8 and halve the
-    # cost (benchmarks/machine_speed.py measures the envelope error against a tight run)
-    newton_relative_tolerance: float = 1e-3
+    # s: on the 1000 rpm ramp the envelopes at 1 ms are 1.4 % (foot forces) and 0.4 %
+    # (P_TC) off the converged solution, for every force treatment (the step's integration
+    # error, second order); 0.75 ms is within 1 % (0.8 %, 0.2 %): benchmarks/machine_speed.py.
+    # The default stays 1 ms: the stages pass their own step, and runs with the default
+    # options are compared with runs at 1 ms (validation)
+    step: float = 1e-3
+    spectral_radius: float = 0.8       # numerical damping of the highest frequencies (0.95: 1.35 %
+    #                                    instead of 1.40 % at 1 ms, 0.6: 1.51 %)
+    # Newton tolerances: 1e-4 relative / 0.1 N absolute move the ramp's P_TC envelopes by
+    # 0.2 % against 1e-8 (0.75 ms, as much as 1e-5 / 1e-3 does); 1e-3 relative by 0.6 %
+    newton_relative_tolerance: float = 1e-4
     newton_absolute_tolerance: float = 1e-1
     formulation: str = "fast"
     # "implicit": the laws as Python loads inside every Newton iteration (washlab.machine.batch);
@@ -43,10 +48,11 @@ class SolverOptions:
     # The latter ran the 1000 rpm ramp ~20-30 % faster at 1 ms but further off the 0.5 ms
     # reference (P_TC z envelope 2.1 % against 1.5 %; benchmarks/machine_speed.py), so it
     # is not the default
-    # "native": every strut and foot law compiled into its Exudyn connector and the unbalance
-    # a body on its path (washlab.machine.native): no Python inside Newton but the rotors'
-    # torque. "auto" (the default): "native" where every law of the variant has a native
-    # expression (washlab.machine.native_laws), else "implicit"
+    # "native": every strut and foot law compiled into its Exudyn connector, the spinning
+    # parts' inertia in the tub body and the rest of their loads a compiled connector
+    # (washlab.machine.native, native_spin): no Python inside Newton. The same discrete
+    # equations as "implicit", ~3-4x faster. "auto" (the default): "native" where every law
+    # of the variant has a native expression (washlab.machine.native_laws), else "implicit"
     forces: str = "auto"
     # a fresh Newton matrix at every step: the linearly implicit models' slopes change from
     # step to step, and with the matrix they define Newton converges in one iteration
@@ -60,8 +66,9 @@ class SolverOptions:
     # modified Newton keeps its matrix from step to step while it contracts; the spin
     # loads' share of it (gyroscopic and Coriolis terms, proportional to the drum speed)
     # grows along a ramp, so a fresh matrix every `jacobian_interval` steps (None: only
-    # when Newton asks for one) saves iterations: benchmarks/machine_speed.py
-    jacobian_interval: int | None = None
+    # when Newton asks for one) saves iterations: 2.2 instead of 3.4 per step at speed
+    # (1 ms, native); a matrix costs ~0.5 ms, ~1-2 Newton iterations
+    jacobian_interval: int | None = 100
     # spinning parts' loads with the linearly implicit forces: "implicit" (evaluated at
     # every Newton residual, exact at convergence) or "per_step" (once per step, for the
     # predicted tub state: cheaper, but ~2 % off in the P_TC envelopes at 1 ms)

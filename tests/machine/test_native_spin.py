@@ -8,7 +8,6 @@ import pytest
 
 from washlab.machine import native
 from washlab.machine.assembly import Spin, assemble
-from washlab.machine.native_spin import FastTerms, SpinModel
 from washlab.machine.simulate import SolverOptions, run
 
 from machine_helpers import paper_spec, spin_scenario
@@ -84,15 +83,17 @@ def test_connector_and_tub_inertia_are_the_python_spin_loads(spec, scenario):
     assert np.max(np.abs(residual(compiled, q, v, a, t) - r_loads)) > 0.01 * scale
 
 
-def test_fast_terms_are_the_model_terms(spec, scenario):
-    m = machine(spec, scenario, "compiled")
-    model = m.batch.spin_tub.model
-    fast = FastTerms(model, seed=3)
+def test_fourier_terms_are_the_model_terms(spec, scenario):
+    from washlab.machine.native_spin import FourierTerms
+
+    model = machine(spec, scenario, "compiled").batch.spin_tub.model
+    fast = FourierTerms(model)
+    assert fast.ok
     rng = np.random.default_rng(11)
     for phi, dphi, ddphi in zip(rng.uniform(-50, 50, 20), rng.uniform(-120, 120, 20), rng.uniform(-9, 9, 20)):
         for a, b in zip(fast(phi, dphi, ddphi), model.terms(phi, dphi, ddphi)):
-            b = np.asarray(b, float)
-            assert np.max(np.abs(np.asarray(a) - b)) <= 1e-11 * max(1.0, np.abs(b).max())
+            a, b = np.asarray(a, float), np.asarray(b, float)
+            assert np.max(np.abs(a - b)) <= 1e-11 * max(1.0, np.abs(b).max())
 
 
 def test_a_step_of_another_size_is_solved_again_with_its_inertia(spec, scenario, monkeypatch):
