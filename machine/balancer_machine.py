@@ -71,7 +71,8 @@ def run_machine_case(spec, scenario: BalancerScenario, balancer: BalancerSpec | 
     m_u = scenario.unbalance_mass if unbalance_mass is None else float(unbalance_mass)
     sc = spin_scenario(spec, scenario, unbalance_offset=d_u, unbalance_mass=m_u, end_time=t_end)
     options = SolverOptions(step=scenario.step_size, spectral_radius=scenario.spectral_radius,
-                            newton_relative_tolerance=scenario.newton_tolerance)
+                            newton_relative_tolerance=scenario.newton_tolerance,
+                            newton_absolute_tolerance=scenario.machine_absolute_tolerance)
     treatment = force_treatment(spec, options)
     machine = assemble(spec, Spin(sc.spin, sc.axis, sc.unbalance_mass, sc.unbalance_position,
                                   profile=(sc.time, sc.omega)),
@@ -110,7 +111,9 @@ def run_machine_case(spec, scenario: BalancerScenario, balancer: BalancerSpec | 
     try:
         ok = mbs.SolveDynamic(settings)
     except Exception as exc:  # Exudyn raises a bare SolverError
-        raise RuntimeError(f"balancer on machine '{spec.name}': the dynamic solver failed ({exc})") from exc
+        t_fail = mbs.systemData.GetTime(exu.ConfigurationType.Current)
+        raise RuntimeError(f"balancer on machine '{spec.name}' (C_B = {c_b} N m s/rad): the dynamic solver "
+                           f"failed at t = {t_fail:.4f} s ({exc})") from exc
     wall = _time.perf_counter() - start
     if ok is False:
         raise RuntimeError(f"balancer on machine '{spec.name}': the dynamic solver did not converge")

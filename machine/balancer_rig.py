@@ -92,6 +92,7 @@ class BalancerScenario:
     output_rate: float
     newton_tolerance: float = 1e-5
     recovery_steps: int = 10  # Exudyn's adaptiveStepRecoverySteps
+    machine_absolute_tolerance: float = 0.1  # N: Newton's absolute tolerance on the full machine
 
     @property
     def end_time(self) -> float:
@@ -166,7 +167,8 @@ def load_scenario_toml(path: str | Path) -> BalancerScenario:
             unbalance_offset=float(ub["axial_offset"]), step_size=float(so["step_size"]),
             spectral_radius=float(so["spectral_radius"]), output_rate=float(so["output_rate"]),
             newton_tolerance=float(so.get("newton_relative_tolerance", 1e-5)),
-            recovery_steps=int(so.get("adaptive_recovery_steps", 10)))
+            recovery_steps=int(so.get("adaptive_recovery_steps", 10)),
+            machine_absolute_tolerance=float(so.get("machine_newton_absolute_tolerance", 0.1)))
     except (KeyError, TypeError, ValueError) as exc:
         raise MachineInputError(f"{path}: missing or bad scenario entry: {exc!r}") from exc
     if sc.ramp_rate <= 0 or sc.top_speed <= 0 or sc.step_size <= 0 or sc.hold < 0:

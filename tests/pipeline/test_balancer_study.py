@@ -26,6 +26,8 @@ def test_the_paper_sweep_spec_is_300_steps_from_1_to_200_in_n_mm():
     assert p["unit"] == "N mm s/rad"
     assert p["si"][0] == pytest.approx(1e-3) and p["si"][-1] == pytest.approx(0.2)  # N m s/rad
     assert p["robust_from"] == 80.0
+    # the default carrier: condensed from the paper variant (docs/balancer/README.md)
+    assert p["carrier"]["kind"] == "file" and p["carrier"]["file"].endswith("paper_condensed.toml")
 
 
 @pytest.mark.parametrize("edit, key", [
