@@ -19,6 +19,12 @@ from the current tub state and the prescribed spin phi(t):
 
 W and W' are the tub's angular velocity and acceleration (global). The loads use the
 current iterate's accelerations, which makes them exact at convergence of each step.
+
+These are Python loads, outside Newton's matrix (the batch path and the native path's
+"unbalance_body"/"loads" options). The native default carries the same loads in C++:
+their acceleration terms as the tub body's per-step centre of mass and inertia, the rest
+as a compiled connector (`washlab.machine.native_spin`, tested equal to `loads` to
+~1e-13 on random states).
 """
 from __future__ import annotations
 
