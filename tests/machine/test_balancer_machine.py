@@ -46,8 +46,8 @@ def test_balls_settle_opposite_an_in_plane_unbalance_on_the_machine(paper, scena
     (764 rpm, above the machine's suspension modes, 1.9-8.8 Hz at standstill), then 3 s at
     that speed; one ring (5 balls), C_B = 50 N mm s/rad. The balls' mass centre ends opposite
     the unbalance with its moment, and the peak-to-peak motion of the rotating system's CoM
-    over the last second drops by at least 10x, as on the carrier (measured: 24x in x, 21x in
-    z, balls 179.0 deg from the unbalance with 1.7 % more moment; 16 s of CPU for both runs)."""
+    over the last second drops by at least 10x, as on the carrier (measured: 38x in x, 32x in
+    z, balls 178.9 deg from the unbalance with 1.8 % more moment; 9 s of CPU for both runs)."""
     sc = dataclasses.replace(scenario, ramp_rate=40.0, top_speed=80.0, hold=3.0)
     front = dataclasses.replace(load_balancer_toml(DATA / "balancer.toml"), plane_offsets=(0.15,))
     common = dict(unbalance_offset=-0.15, unbalance_mass=0.3)  # the front plane: 150 mm along -y
