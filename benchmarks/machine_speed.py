@@ -29,10 +29,10 @@ iterations per step and Jacobian updates):
   0.1 absolute, a fresh Newton matrix every 100 steps (`SolverOptions.jacobian_interval`)
   (the SolverOptions defaults). The relative tolerance matters: at 1e-3 the P_TC envelopes
   move by 0.6 % (0.75 ms, first 12.5 s), at 1e-4 by 0.2 %, as much as at 1e-5;
-- native, compiled spin loads, 1 ms, the older tolerances 1e-3 / 0.1;
+- native, compiled spin loads, 1 ms, the older settings (1e-3 / 0.1, no scheduled matrix);
 - native with the unbalance as a body and the drum's and rotor's loads in Python (the
-  previous default), 1 ms, 1e-3 / 0.1;
-- implicit Python loads (the default before that), 1 ms, 1e-3 / 0.1;
+  previous default), 1 ms, the older settings;
+- implicit Python loads (the default before that), 1 ms, the older settings;
 - baseline: the straightforward ("full") formulation, drum and motor rotor as spinning
   bodies, implicit loads, 1 ms step, over the first 4 s (its speed only).
 Accuracy: the largest difference of the candidate's upper/lower envelopes of the four
@@ -59,7 +59,7 @@ import numpy as np
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 ROOT = Path(__file__).resolve().parents[1]
 TOL = {"newton_relative_tolerance": 1e-4, "newton_absolute_tolerance": 1e-1, "jacobian_interval": 100}
-OLD_TOL = {"newton_relative_tolerance": 1e-3, "newton_absolute_tolerance": 1e-1}
+OLD_TOL = {"newton_relative_tolerance": 1e-3, "newton_absolute_tolerance": 1e-1, "jacobian_interval": None}
 TIGHT = {"newton_relative_tolerance": 1e-8, "newton_absolute_tolerance": 1e-8}
 REFERENCE_STEP = 2.5e-4
 
@@ -156,7 +156,7 @@ def main(argv):
     if best is not None and not quick and "--no-validation" not in argv:
         val = load_scenario(ROOT / "data" / "scenarios" / "validation.toml")
         vref, vref_stats = simulate(spec, val, SolverOptions(step=REFERENCE_STEP, **TIGHT), val.duration)
-        newton = {k: best[k] for k in TOL if k in best}
+        newton = {k: best[k] for k in TOL}
         vsig, vst = simulate(spec, val, SolverOptions(step=best["step_s"], forces=best["forces"], **newton),
                              val.duration, best["spin_parts"])
         validation = {"scenario": val.name, "simulated_s": val.duration, "reference": vref_stats,
