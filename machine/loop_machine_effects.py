@@ -335,7 +335,8 @@ CANDIDATES: dict[str, MachineCandidate] = {c.name: c for c in (
         "a second unbalance mass in the declared unbalance's plane, at its radius (the scenario's "
         "unbalance becomes their resultant)",
         UNBALANCE, lambda ctx: [{}], _ub_fit, _ub_apply, _ub_internal, _ub_external, _ub_local,
-        predict=lambda ctx, params, target: _ub_surrogate(ctx, _q(params, ctx.scenario.unbalance_mass))),
+        predict=lambda ctx, params, target: _ub_surrogate(ctx, _q(params, ctx.scenario.unbalance_mass)),
+        fit_by="least_squares", bounds=_ub_bounds),
     MachineCandidate(
         "sensor_gain", "sensor",
         "one channel's residual is proportional to its own simulated signal",

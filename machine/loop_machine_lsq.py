@@ -18,8 +18,13 @@ Parameters are fitted in the candidate's internal coordinates (log k_c, log c_c)
   Jacobian after two rejected steps in a row;
 - the step (J^T J + lam diag(J^T J)) d = -J^T r, each component limited to `max_step`
   and to the bounds;
-- stops when the step falls below `xtol` in every coordinate (converged), or when the
-  simulation budget is spent (not converged: said so in the result).
+- stops when the step falls below `xtol` in every coordinate (converged); when the
+  linearised model (Gauss-Newton, undamped) promises to remove less than `ftol` (1 %) of
+  the residual left and the last accepted step removed less than that too (MINPACK's
+  ftol; a candidate that cannot explain the rest: on the housing run the unbalance
+  candidate crept from 0.0586 to 0.0560 over ten simulations; the promise alone stopped
+  a far start on a flat stretch of a resonance); or when the simulation budget is spent. The result says which (`stopped`), and `converged`
+  only for the first.
 
 `covariance(J, r, n_channels)`: the Gauss-Newton covariance of the internal coordinates,
 s^2 tau (J^T J)^-1 with s^2 = r^T r / (n - p) and tau the residual's integrated
@@ -110,7 +115,7 @@ def _step(J, r, lam, x, lower, upper, max_step):
 
 def levenberg_marquardt(evaluate, x0, lower, upper, *, h: float = 0.03, xtol: float = 2e-3,
                         max_sims: int = 16, max_step: float = 1.0, lam0: float = 1e-3,
-                        fallback=None) -> dict:
+                        fallback=None, ftol: float = 1e-2) -> dict:
     """Minimise |evaluate(x)|^2 (module docstring). `evaluate(x)` simulates and returns the
     residual vector, or None when the model cannot be simulated there (a step to such a
     point is rejected; a start there moves halfway to `fallback`, e.g. the parameters'
@@ -143,10 +148,21 @@ def levenberg_marquardt(evaluate, x0, lower, upper, *, h: float = 0.03, xtol: fl
     J = _fd_jacobian(ev, x, r, h, lower, upper)
     j_kind = "finite differences"
     lam, rejected, converged = lam0, 0, False
+    reason, last_gain = "budget", math.inf
     while True:
         d = _step(J, r, lam, x, lower, upper, max_step)
         if float(np.max(np.abs(d))) < xtol:
-            converged = True
+            converged, reason = True, "step below xtol"
+            break
+        sse = float(r @ r)
+        d_gn = _step(J, r, 0.0, x, lower, upper, max_step)          # undamped: what the model promises
+        predicted = sse - float(np.sum((r + J @ d_gn) ** 2))
+        if predicted < ftol * sse and last_gain < ftol:
+            # the linearised model promises less than ftol of what is left and the last
+            # accepted step removed less than that too (as MINPACK's ftol): the residual
+            # left is what this model cannot explain (far below the ranking's resolution,
+            # a penalty of 0.05 per parameter on the share removed)
+            reason = "reduction below ftol"
             break
         if n_sims[0] >= max_sims:
             break
@@ -162,13 +178,15 @@ def levenberg_marquardt(evaluate, x0, lower, upper, *, h: float = 0.03, xtol: fl
         if ok:
             x, r = x + d, r_new
             lam, rejected = lam / 3.0, 0
+            last_gain = (sse - sse_new) / sse
         else:
             lam, rejected = max(4.0 * lam, 1e-2), rejected + 1
             if rejected >= 2 and n_sims[0] + x.size <= max_sims:
                 J = _fd_jacobian(ev, x, r, h, lower, upper)
                 j_kind, rejected = "finite differences", 0
     return {"x": x, "r": r, "J": J, "jacobian": j_kind, "history": history, "n_sims": n_sims[0],
-            "converged": converged, "last_step": d.tolist(), "xtol": xtol, "failed": failed,
+            "converged": converged, "stopped": reason, "last_step": d.tolist(), "xtol": xtol,
+            "failed": failed,
             "polished": x + d if converged else x}
 
 
@@ -273,6 +291,6 @@ def fit_candidate(ctx, b: dict, options) -> bool:
 def _record(res: dict, info: dict | None) -> dict:
     return {"method": "Levenberg-Marquardt on simulations (training window)",
             "converged": bool(res["converged"]), "simulations": int(res["n_sims"]),
-            "jacobian": res["jacobian"], "xtol_internal": res["xtol"],
+            "jacobian": res["jacobian"], "stopped": res.get("stopped"), "xtol_internal": res["xtol"],
             "last_step_internal": res["last_step"], "failed_simulations": len(res["failed"]),
             "covariance": info}

@@ -74,7 +74,12 @@ class LoopMachineOptions:
     lsq_xtol: float = 2e-3
     lsq_h: float = 0.03
     lsq_final_jacobian: bool = False
-    machine_fits: int = 1          # machine candidates fitted by simulation per round (best screened first)
+    # machine candidates fitted by simulation per round (best screened first). 2: every
+    # machine candidate that screens positive. The screening goes through surrogates, and
+    # on a second housing truth (30 kN/m, 300 N s/m) the housing surrogate screened 0.523
+    # against the unbalance's 0.560: fitting only the first named an extra unbalance
+    # (held-out residual 63 % removed) where the corners remove it all
+    machine_fits: int = 2
     noise_factor: float = 1.5      # residual within this factor of the sensor noise: noise floor
     # an accepted effect may not make the held-out E_M grow by more than this share (E_M is
     # an envelope measure: blind to a delay, which the raw residual shows)

@@ -8,9 +8,9 @@ campaign switches on; the loop gets only the ingested recording, never the truth
 Tolerances (stated here, seen on the first runs in the comments):
 - sensor gain within 0.005 (1.0798 for 1.08), delay within 0.2 ms (4.002 ms for 4 ms),
   crosstalk within 0.01 (0.1499 for 0.15);
-- extra unbalance: the resultant unbalance (what the run determines) within 5 % in mass
-  and 6 degrees in angle (0.261 kg at 26 deg for 0.260 kg at 30 deg), the extra mass within
-  15 % and 10 degrees (0.133 kg at 120 deg for 0.15 kg at 120 deg);
+- extra unbalance: the resultant unbalance within 5 % in mass and 6 degrees in angle
+  (0.261 kg at 26 deg for 0.260 kg at 30 deg, first runs); the extra mass and angle as
+  stated in the test (from the method);
 - housing corners: see HOUSING_TOL below (stated from the method before the run that
   the test checks; the earlier surrogate-based fit missed by 25 % and 3x, docs/loop.md).
 """
@@ -98,8 +98,15 @@ def test_extra_unbalance_named_and_recovered(lab):
     got = e["resultant_unbalance"]
     assert got["mass_kg"] == pytest.approx(abs(t), rel=0.05)
     assert math.degrees(abs(got["angle_rad"] - np.angle(t))) < 6.0
-    assert e["params"]["mass"]["value"] == pytest.approx(truth["mass"], rel=0.15)
-    assert math.degrees(abs(e["params"]["angle"]["value"] - math.radians(truth["angle_deg"]))) < 10.0
+    # extra mass and angle: tolerance derived from the method before the least-squares fit
+    # was first run on this campaign (as HOUSING_TOL): in q = 1 + (m/m_u) e^{i angle},
+    # |bias at the truth| + 2 sigma + lsq_xtol per coordinate, Re q 7.3e-5 + 6.0e-5 + 2e-3,
+    # Im q 1.76e-4 + 7.7e-5 + 2e-3, so |dq| < 3.1e-3: mass within 0.3 kg x 3.1e-3 = 0.93 g,
+    # angle within 3.1e-3 / (0.15 / 0.3) = 6.2e-3 rad. (The earlier space mapping, three
+    # simulations, stopped 11 % short in mass; tolerance then 15 % and 10 degrees.)
+    assert abs(e["params"]["mass"]["value"] - truth["mass"]) < 0.93e-3
+    assert abs(e["params"]["angle"]["value"] - math.radians(truth["angle_deg"])) < 6.2e-3
+    assert 0 < e["params"]["mass"]["stderr"] < 0.01 * truth["mass"]
     _falls(r, 0.6)
 
 
