@@ -15,6 +15,7 @@ Tolerances (stated here, seen on the first runs in the comments):
   the test checks; the earlier surrogate-based fit missed by 25 % and 3x, docs/loop.md).
 """
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -139,3 +140,48 @@ def test_housing_mode_named_and_recovered(lab):
     assert e["held_out_gain"] > 0.99
     # the softened housing's modes lie in the spin range the run covered (0-900 rpm)
     assert min(e["housing_frequencies_hz"]["fitted"]) < 15.0
+
+
+# A second housing truth, so that the fit is not tuned to one case: 30 kN/m, 300 N s/m
+# (the housing surrogate's first estimate, 5.46 kN/m, cannot even carry the housing; it
+# screens below the extra unbalance, 0.522 against 0.560). Tolerance as HOUSING_TOL, from
+# this truth's own figures, computed before its least-squares fit first ran: bias
+# log k_c -1.5e-4, log c_c +2.2e-4; sigma 8.4e-5 and 1.5e-4 (residual at the truth 1.00x
+# the noise): k_c 1.5e-4 + 1.7e-4 + 2e-3 = 2.3e-3, c_c 2.2e-4 + 3.0e-4 + 2e-3 = 2.5e-3.
+HOUSING2 = {"k_c": 30000.0, "c_c": 300.0}
+HOUSING2_TOL = {"k_c": 2.3e-3, "c_c": 2.5e-3}
+
+
+@pytest.mark.slow
+def test_second_housing_truth_named_and_recovered(lab):
+    from loop_machine_runs import ROOT, paper_spec
+    from washlab.machine.loop_machine_search import run
+    from washlab.machine.validation import scenario_of
+    from washlab.rigs.archive import read_recording
+    from washlab.rigs.ingest import run_ingest
+    from washlab.rigs.virtual.machine_rig import generate
+
+    text = (ROOT / "data" / "campaigns" / "machine_effect_housing.toml").read_text()
+    lines = []
+    for line in text.splitlines():
+        key = line.split("=")[0].strip()
+        if key in HOUSING2:
+            line = f"{key} = {HOUSING2[key]}"
+        elif key == "name":
+            line = 'name = "machine_effect_housing2"'
+        elif key == "seed":
+            line = "seed = 37"
+        lines.append(line)
+    out = lab / "housing2"
+    out.mkdir()
+    campaign = out / "machine_effect_housing2.toml"
+    campaign.write_text("\n".join(lines) + "\n")
+    s = generate(campaign, out, truth_path=out / "truth.json")
+    ing = run_ingest([Path(s["file"])], "machine", ROOT / "data" / "maps" / "machine.toml", out / "rec")
+    arch = Path(ing["ingested"][0]["output"])
+    r = run(arch, paper_spec(), scenario_of(read_recording(arch, signals=["force_LF"]), arch))
+    e = _only(r, "housing_mode")
+    for p, tol in HOUSING2_TOL.items():
+        got = e["params"][p]["value"]
+        assert abs(math.log(got / HOUSING2[p])) < tol, (p, got)
+    _falls(r, 0.05)         # factor set after a script run of the same case (41.8 -> 0.20 mm)
