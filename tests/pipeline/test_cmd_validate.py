@@ -64,8 +64,11 @@ def test_identify_tiny_on_two_dask_workers_stores_a_variant(tmp_path):
     ident = json.loads((tmp_path / "validation" / "identification.json").read_text())
     assert s["identification"]["simulations"] == 3 == len(ident["history"])
     assert s["identification"]["workers"] == 2 and all(h["seconds"] > 0 for h in ident["history"])
-    best = min(h["E_M"] for h in ident["history"])
-    assert s["after"]["E_M"] == pytest.approx(best, rel=1e-6)      # the workers' runs are reproduced
+    from washlab.pipeline.stage_validate import MIN_GAIN
+    at_xi = [h["E_M"] for h in ident["history"] if h["xi"] == s["xi_after"]]
+    assert at_xi and s["after"]["E_M"] == pytest.approx(at_xi[0], rel=1e-9)   # the workers' run of xi* is reproduced
+    # xi* is the best simulated point, up to the gain a move must buy
+    assert s["after"]["E_M"] <= min(h["E_M"] for h in ident["history"]) / (1.0 - MIN_GAIN)
     assert s["after"]["E_M"] <= s["before"]["E_M"] * (1 + 1e-6)
     from washlab.machine.db import open_db
     with open_db(db) as conn:                         # xi* records come from a run of their own kind
