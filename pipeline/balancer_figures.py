@@ -30,7 +30,7 @@ def _pyplot():
     return plt
 
 
-def plot_sweep(table, bare: dict, unit: str, path: Path) -> None:
+def plot_sweep(table, bare: dict, unit: str, path: Path, carrier: str = "") -> None:
     """Fig. 32d: peak-to-peak of the rotating system's CoM per direction against C_B, over
     the whole run (solid) and the last 2 s at top speed (dashed); the run without balancers
     as horizontal lines."""
@@ -42,7 +42,8 @@ def plot_sweep(table, bare: dict, unit: str, path: Path) -> None:
         ax.axhline(1e3 * bare[f"pp_{a}"], color=colour, lw=0.6, ls=":")
     ax.set_xlabel(f"C_B [{unit}]")
     ax.set_ylabel("peak-to-peak of CoM [mm]")
-    ax.set_title("Fig. 32d: C_B sweep (dotted: no balancers, whole run); test carrier")
+    ax.set_title("Fig. 32d: C_B sweep (dotted: no balancers, whole run)" + (f"\n{carrier}" if carrier else ""),
+                 fontsize=10)
     ax.legend(fontsize=7, ncol=3)
     ax.grid(True, alpha=0.3)
     fig.tight_layout()
@@ -50,7 +51,8 @@ def plot_sweep(table, bare: dict, unit: str, path: Path) -> None:
     plt.close(fig)
 
 
-def plot_history(bare: dict, curves: list[dict], unit: str, scale: float, path: Path) -> None:
+def plot_history(bare: dict, curves: list[dict], unit: str, scale: float, path: Path,
+                 carrier: str = "") -> None:
     """Fig. 32a-c: CoM of drum + unbalance + balls in x, y, z against time."""
     plt = _pyplot()
     fig, axes = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
@@ -63,7 +65,8 @@ def plot_history(bare: dict, curves: list[dict], unit: str, scale: float, path: 
         ax.set_ylabel(f"{a} [mm]")
         ax.grid(True, alpha=0.3)
     axes[0].legend(loc="upper left", fontsize=8)
-    axes[0].set_title("Fig. 32a-c: CoM of the rotating system (suspended-tub test carrier)")
+    axes[0].set_title("Fig. 32a-c: CoM of the rotating system" + (f"\n{carrier}" if carrier else ""),
+                      fontsize=10)
     axes[-1].set_xlabel("time [s]")
     fig.tight_layout()
     _save(fig, path)

@@ -230,8 +230,9 @@ def run_balancer_study(spec: dict, spec_path: Path, out_dir: Path, *, workers: i
 
     out_dir.mkdir(parents=True, exist_ok=True)
     write_table(table, out_dir / "balancer_sweep.csv")
-    plot_sweep(table, bare, p["unit"], out_dir / "fig32d_sweep.png")
-    plot_history(bare, curves, p["unit"], scale, out_dir / "fig32abc_com.png")
+    what = describe_carrier(p["carrier"])
+    plot_sweep(table, bare, p["unit"], out_dir / "fig32d_sweep.png", what)
+    plot_history(bare, curves, p["unit"], scale, out_dir / "fig32abc_com.png", what)
     cpu = [r["cpu_seconds"] for r in points]
     summary = {"kind": "balancer", "study": p["name"], "title": p["title"], "unit": p["unit"],
                "points": len(points), "c_b_range": [float(p["values"].min()), float(p["values"].max())],
