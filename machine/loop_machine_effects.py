@@ -10,7 +10,9 @@ functions:
   the surrogate predicts; at the training mask this is the first estimate;
 - `apply(ctx, params, target)`: the augmented model. A sensor candidate changes the
   simulated signals (the sensor model), a machine candidate returns the machine and the
-  scenario to simulate (`washlab.machine.loop_machine_search` fits those by simulation).
+  scenario to simulate (`washlab.machine.loop_machine_search` fits those by simulation:
+  `fit_by = "least_squares"`, Levenberg-Marquardt on the simulations started from the
+  surrogate's estimate, washlab.machine.loop_machine_lsq).
 
 `targets(ctx)` lists what a candidate can act on: every channel for a gain or a delay,
 every pair of channels of one kind (displacement, force) for crosstalk, the machine as a
@@ -262,8 +264,9 @@ def _housing_surrogate(ctx, params, base=None):
 
 
 def _housing_fit(ctx, target, mask, meas=None, base=None):
-    """Grid in (log k_c, log c_c), then Nelder-Mead on the surrogate. Reading a
-    simulation back (`meas` given: the space mapping) searches 20 times beyond the
+    """Grid in (log k_c, log c_c), then Nelder-Mead on the surrogate: the screening and
+    the first estimate of the least-squares fit on simulations. Reading a
+    simulation back (`meas` given: a space mapping, unused by the loop's default fit) searches 20 times beyond the
     bounds and does not clip: the surrogate, which leaves out the tub's coupling to the
     housing, reads a simulated corner softer than it is (on the housing run about 4x),
     and a read-back clipped at the bound would stall the mapping."""

@@ -18,8 +18,11 @@ and barely in the tub's motion.
 - `HousingSurrogate`: the same change predicted without a simulation, from a simulation
   of the base model: the housing as a rigid body (vertical, roll, pitch) on its four feet,
   driven by the load the base run's foot forces imply, its feet made series with the
-  corners (a linear, frequency-domain model). The loop uses it for the first estimate and
-  the space-mapping corrections of the fit (washlab.machine.loop_machine_search).
+  corners (a linear, frequency-domain model). The loop uses it to screen the candidate and
+  for the fit's first estimate only: it leaves out the tub's coupling to the housing (the
+  corners change the tub's P_TC motion at 800 rpm from 1.4 to 0.5 mm on the housing run)
+  and reads a simulated 45 kN/m corner as 10.5 kN/m, so the fit itself runs on
+  simulations (washlab.machine.loop_machine_lsq).
 """
 from __future__ import annotations
 

@@ -202,7 +202,6 @@ def _gn_stderr(ctx, cand, target, est: dict, final: dict, mask) -> dict:
         xp[i] += h
         J.append((vec(cand.to_external(ctx, xp)) - r0) / h)
     J = np.stack(J, axis=1)
-    n = int(np.count_nonzero(mask))
     tau = float(np.mean([_tau(seg) for seg in np.split(r0, len(pair.channels))]))
     s2 = float(r0 @ r0) / max(r0.size - x0.size, 1)
     try:
