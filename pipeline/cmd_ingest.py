@@ -7,6 +7,7 @@ from typing import Any
 import click
 
 from washlab.pipeline.cli import emit, json_option, stage
+from washlab.rigs.archive import ZSTD_LEVEL
 from washlab.rigs.errors import RecordingError
 from washlab.rigs.ingest import run_ingest
 from washlab.rigs.signals import RIGS
@@ -44,13 +45,16 @@ def summary_text(summary: dict[str, Any]) -> str:
 @click.option("--out", "out_dir", required=True, type=click.Path(path_type=Path, file_okay=False),
               help="Folder for the MCAP archives.")
 @click.option("--attach-raw", is_flag=True, help="Store each original raw file in its archive too.")
+@click.option("--compression-level", type=click.IntRange(-7, 22), default=ZSTD_LEVEL, show_default=True,
+              help="zstd level of the archive's chunks (higher: smaller and slower; docs/raw-data.md).")
 @json_option
 @stage
 def ingest(paths: tuple[Path, ...], rig: str, map_path: Path | None, out_dir: Path,
-           attach_raw: bool, as_json: bool) -> None:
+           attach_raw: bool, compression_level: int, as_json: bool) -> None:
     """Ingest raw recordings (TDMS, CSV + sidecar, LVM; folders expand to their files)."""
     summary = run_ingest(list(paths), rig, map_path or default_map(rig), out_dir,
-                         attach_raw=attach_raw, progress=not as_json)
+                         attach_raw=attach_raw, progress=not as_json,
+                         compression_level=compression_level)
     emit(summary, as_json, summary_text)
     failed = summary["failed"]
     if failed:

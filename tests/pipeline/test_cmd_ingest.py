@@ -68,3 +68,24 @@ def test_foreign_map_option_and_missing_default_map(tmp_path, monkeypatch):
 def test_unknown_rig_is_a_usage_error(tmp_path):
     result = CliRunner().invoke(main, ["ingest", str(tmp_path), "--rig", "dryer", "--out", str(tmp_path)])
     assert result.exit_code == 2 and "dryer" in result.output
+
+
+def test_compression_level_option(tmp_path):
+    src = write_rig_tdms(tmp_path / "f.tdms", "foot", rig_channels("foot", n=20000))
+    sizes = {}
+    for level in ("-1", "12"):
+        out = tmp_path / f"out{level}"
+        r = CliRunner().invoke(main, ["ingest", str(src), "--rig", "foot", "--out", str(out),
+                                      "--compression-level", level])
+        assert r.exit_code == 0, r.output
+        sizes[level] = (out / "f.mcap").stat().st_size
+        rec = read_recording(out / "f.mcap")
+        if level == "-1":
+            first = {n: rec[n].values for n in ("force", "displacement")}
+        else:
+            for n, v in first.items():
+                assert np.array_equal(rec[n].values, v)     # the level changes the size, never a value
+    assert sizes["12"] < sizes["-1"]
+    r = CliRunner().invoke(main, ["ingest", str(src), "--rig", "foot", "--out", str(tmp_path / "x"),
+                                  "--compression-level", "40"])
+    assert r.exit_code == 2 and not (tmp_path / "x" / "f.mcap").exists()
