@@ -26,11 +26,12 @@
    of squares of measured - simulated) that the augmented model (simulated, for a
    machine candidate) removes; rank score = held-out gain - `penalty` x parameters. The
    best candidate is accepted when its rank score and its screening score are both
-   positive (it explains residual it was not fitted to) and its held-out E_M (Eq. 23-25,
-   contours of the held-out part, as the validate stage measures) does not grow by more
-   than `E_M_growth`. E_M is reported before and after; it does not rank, being an
-   envelope measure that a delay hardly changes. Otherwise the status is "unexplained",
-   with the signature.
+   positive (it explains residual it was not fitted to) and nothing objects to it
+   (`_objection`): none of its held-out E_D, E_F, E_M (Eq. 23-25, contours of the held-out
+   part, as the validate stage measures) grows by more than `E_M_growth`, no parameter
+   sits at the edge of its range, and a sensor fault is specific to its channel. The
+   error measures do not rank, being envelope measures that a delay hardly changes.
+   Otherwise the status is "unexplained", with the signature.
 6. After an acceptance the augmented model is the new base and the steps repeat, up to
    `max_effects` effects.
 
@@ -81,9 +82,24 @@ class LoopMachineOptions:
     # (held-out residual 63 % removed) where the corners remove it all
     machine_fits: int = 2
     noise_factor: float = 1.5      # residual within this factor of the sensor noise: noise floor
-    # an accepted effect may not make the held-out E_M grow by more than this share (E_M is
-    # an envelope measure: blind to a delay, which the raw residual shows)
+    # an accepted effect may not make any held-out error measure (E_D, E_F, E_M) grow by
+    # more than this share: the shipped validation run (no undeclared effect in its truth)
+    # had an extra unbalance "accepted" that lowered E_F by 32 % and raised E_D by 63 %
     E_M_growth: float = 0.05
+    # a fitted parameter this close to an end of its range (share of the range; of its log
+    # for a positive range) is not identified: the fit wanted more than the candidate's
+    # physics allows
+    bound_margin: float = 0.01
+    # a sensor fault is one channel's: refused when the same correction on another channel
+    # removes more than this share of what it removes on its own channel
+    sensor_specificity: float = 0.5
+    # ... and it explains its channel: refused when it removes less than this share of its
+    # own channel's held-out residual (the rest would be model error it only trims)
+    sensor_own_share: float = 0.5
+    # ... and it is the same at low and high speed: refused when its parameter fitted on the
+    # slower and the faster half of the training run differ by more than this share of its
+    # departure from the null value (gain 1, delay 0, coefficient 0)
+    sensor_band_spread: float = 0.5
     step: float = 1e-3             # s, solver step
     end: float | None = None       # s, cut the run (None: the whole recording)
     candidates: tuple = tuple(CANDIDATES)
@@ -144,6 +160,69 @@ def _sse(pair, sig, mask, train):
     off = lr.offsets(pair, sig) if train is None else {c: float(np.mean((pair.meas[c] - sig[c])[train]))
                                                        for c in pair.channels}
     return lr.weighted_sse(pair, lr.residual(pair, sig, off), mask)
+
+
+def _channel_share(pair, base: dict, sig: dict, channel: str) -> float:
+    """Share of `channel`'s own held-out residual (offsets from the training part, as
+    `_sse`) that the signals `sig` remove against `base`."""
+    def sse(x):
+        r = pair.meas[channel] - x[channel]
+        r = r - float(np.mean(r[pair.train]))
+        return float(np.sum((pair.weights[channel] * r[pair.hold]) ** 2))
+    before = sse(base)
+    return 1.0 - sse(sig) / before if before > 0 else 0.0
+
+
+def _band_fits(ctx, cand, target, pair) -> dict | None:
+    """The sensor candidate fitted again on the slower and on the faster half of the
+    training samples (split at their median speed): a sensor's gain, delay or crosstalk is
+    the same at every speed, a model error it stands in for need not be."""
+    speed = np.abs(pair.speed)
+    moving = pair.train & (speed > 0)
+    if np.count_nonzero(moving) < 20:
+        return None
+    split = float(np.median(speed[moving]))
+    low, high = moving & (speed < split), moving & (speed >= split)
+    return {"split_rad_s": split, "low": cand.fit(ctx, target, low)[0], "high": cand.fit(ctx, target, high)[0]}
+
+
+def _objection(b: dict, base_err: dict, options) -> str | None:
+    """Why a fitted candidate that pays for its parameters is still not an explanation, or
+    None. An effect the machine has lowers every error measure on held-out data; a
+    compensation of model error trades one for another, or needs a parameter at the edge
+    of its range, or (a sensor fault being one channel's) leaves most of its own channel's
+    residual, or corrects another channel about as well."""
+    cand = b["cand"]
+    for m in ("E_D", "E_F", "E_M"):
+        e_b, e_a = base_err["held_out"][m], b["errors"]["held_out"][m]
+        if e_b > 0 and e_a > e_b * (1.0 + options.E_M_growth):
+            return f"the held-out {m} grows by {e_a / e_b - 1.0:.0%} (a trade between error measures)"
+    for p in cand.params:
+        if p.name == "angle":                  # periodic
+            continue
+        v, lo, hi = b["params"][p.name], p.lower, p.upper
+        if lo > 0 and v > 0:                   # a positive range: its share in log terms
+            v, lo, hi = math.log(v), math.log(lo), math.log(hi)
+        if min(v - lo, hi - v) <= options.bound_margin * (hi - lo):
+            return f"{p.name} = {v:.4g} {p.unit} at the edge of its range [{p.lower:g}, {p.upper:g}]"
+    own = b.get("own_channel_gain")
+    if own is not None and own < options.sensor_own_share:
+        return (f"not a sensor fault: it removes {own:.0%} of {b['target']['channel']}'s own held-out "
+                f"residual, the rest is left to the model")
+    bands = b.get("band_params")
+    if bands is not None:
+        for p in cand.params:
+            lo, hi, v = bands["low"][p.name], bands["high"][p.name], b["params"][p.name]
+            if abs(lo - hi) > options.sensor_band_spread * abs(v - p.default):
+                return (f"not the same at every speed: {p.name} {lo:.4g} below and {hi:.4g} above "
+                        f"{bands['split_rad_s'] * 30 / np.pi:.0f} rpm (a sensor's would be)")
+    # (a crosstalk's other targets share its channel, with sources that move alike: no test)
+    runner = b.get("runner_up_gain") if set(b["target"]) == {"channel"} else None
+    if cand.level == "sensor" and runner is not None and b["screening_gain"] > 0 \
+            and runner > options.sensor_specificity * b["screening_gain"]:
+        return (f"not one channel's: the same correction on another channel removes "
+                f"{runner:+.1%} of the held-out residual against {b['screening_gain']:+.1%}")
+    return None
 
 
 def _errors(pair, sig):
@@ -274,14 +353,17 @@ def run(archive, spec, scenario, options: LoopMachineOptions | None = None, *, p
             cand = CANDIDATES[name]
             if any(e["effect"] == name for e in accepted) and cand.level == "machine":
                 continue
-            best = None
+            best, gains = None, []
             for target in cand.targets(ctx):
                 params, pred = cand.fit(ctx, target, pair.train)
                 gain = 1.0 - _sse(pair, pred, pair.hold, pair.train) / base_ho
                 expl = 1.0 - _sse(pair, pred, pair.train, pair.train) / base_tr
+                gains.append(gain)
                 if best is None or gain > best["screening_gain"]:
                     best = {"cand": cand, "target": target, "estimate": params, "pred": pred,
                             "screening_gain": gain, "explained_training": expl}
+            others = sorted(gains)[:-1]
+            best["runner_up_gain"] = others[-1] if others else None
             best["screening_score"] = best["screening_gain"] - options.penalty * cand.n_params
             screened.append(best)
         screened.sort(key=lambda b: -b["screening_score"])
@@ -319,9 +401,14 @@ def run(archive, spec, scenario, options: LoopMachineOptions | None = None, *, p
             b["held_out_E_M_gain"] = 1.0 - e_a / e_b if e_b > 0 else 0.0
             b["held_out_gain"] = 1.0 - _sse(pair, b["signals"], pair.hold, pair.train) / base_ho
             b["rank_score"] = b["held_out_gain"] - options.penalty * cand.n_params
+            if cand.level == "sensor":
+                b["own_channel_gain"] = _channel_share(pair, base, b["signals"], b["target"]["channel"])
+                b["band_params"] = _band_fits(ctx, cand, b["target"], pair)
             fitted.append(b)
         fitted.sort(key=lambda b: -b["rank_score"])
-        ok = [b for b in fitted if b["rank_score"] > 0 and b["held_out_E_M_gain"] > -options.E_M_growth]
+        for b in fitted:
+            b["objection"] = _objection(b, base_err, options)
+        ok = [b for b in fitted if b["rank_score"] > 0 and b["objection"] is None]
         winner = ok[0] if ok else None
         for b in fitted:
             gains = (f"held-out residual {b['held_out_gain']:+.1%}, held-out E_M {b['held_out_E_M_gain']:+.1%}")
@@ -329,8 +416,8 @@ def run(archive, spec, scenario, options: LoopMachineOptions | None = None, *, p
                 b["reason"] = f"accepted: {gains} (rank score {b['rank_score']:+.3f})"
             elif b["rank_score"] <= 0:
                 b["reason"] = f"rejected: {gains}; does not pay for {b['cand'].n_params} parameter(s)"
-            elif b["held_out_E_M_gain"] <= -options.E_M_growth:
-                b["reason"] = f"rejected: {gains}; the envelope error grows"
+            elif b["objection"] is not None:
+                b["reason"] = f"rejected: {gains}; {b['objection']}"
             else:
                 b["reason"] = f"rejected: {gains}; a better candidate was accepted this round"
         candidates_out += [_public(b, pair) for b in screened]
@@ -477,7 +564,8 @@ def _public(b: dict, pair) -> dict:
            "explained_training": b["explained_training"], "screening_score": b["screening_score"],
            "reason": b.get("reason", "")}
     for k in ("params", "stderr", "stderr_fit", "stderr_split", "held_out_estimate", "held_out_gain",
-              "held_out_E_M_gain", "rank_score", "errors", "fit_history", "least_squares"):
+              "held_out_E_M_gain", "rank_score", "errors", "fit_history", "least_squares",
+              "runner_up_gain", "own_channel_gain", "band_params", "objection"):
         if k in b:
             out[k] = b[k]
     return out
