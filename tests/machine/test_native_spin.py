@@ -42,7 +42,9 @@ def residual(m, q, v, a, t):
 
     mbs = m.mbs
     solver = exu.MainSolverImplicitSecondOrder()
-    solver.InitializeSolver(mbs, exu.SimulationSettings())
+    settings = exu.SimulationSettings()
+    settings.solutionSettings.writeSolutionToFile = False     # no solution/ folder in the cwd
+    solver.InitializeSolver(mbs, settings)
     sd = mbs.systemData
     sd.SetODE2Coordinates(q)
     sd.SetODE2Coordinates_t(v)
