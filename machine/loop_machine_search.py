@@ -54,6 +54,7 @@ import numpy as np
 
 from washlab.machine import loop_machine_residual as lr
 from washlab.machine.loop_machine_effects import CANDIDATES, target_label
+from washlab.machine.loop_machine_lsq import autocorrelation_time
 
 
 @dataclass
@@ -243,21 +244,6 @@ def _stderr(a: dict, b: dict, params) -> dict:
     return out
 
 
-def _tau(x: np.ndarray) -> float:
-    """Integrated autocorrelation time (samples) of a residual: 1 + 2 sum of rho_k up to
-    the first lag where rho falls below 0.05."""
-    x = x - x.mean()
-    n = x.size
-    f = np.fft.rfft(x, 2 * n)
-    ac = np.fft.irfft(f * np.conj(f))[:n]
-    if ac[0] <= 0:
-        return 1.0
-    rho = ac / ac[0]
-    below = np.flatnonzero(rho < 0.05)
-    k = int(below[0]) if below.size else n
-    return float(1.0 + 2.0 * np.sum(rho[1:k]))
-
-
 def _gn_stderr(ctx, cand, target, est: dict, final: dict, mask) -> dict:
     """Standard errors from the surrogate's Jacobian at the training estimate `est`
     (Gauss-Newton, the residual variance inflated by its autocorrelation time), carried
@@ -281,7 +267,7 @@ def _gn_stderr(ctx, cand, target, est: dict, final: dict, mask) -> dict:
         xp[i] += h
         J.append((vec(cand.to_external(ctx, xp)) - r0) / h)
     J = np.stack(J, axis=1)
-    tau = float(np.mean([_tau(seg) for seg in np.split(r0, len(pair.channels))]))
+    tau = float(np.mean([autocorrelation_time(seg) for seg in np.split(r0, len(pair.channels))]))
     s2 = float(r0 @ r0) / max(r0.size - x0.size, 1)
     try:
         cov = s2 * tau * np.linalg.inv(J.T @ J)

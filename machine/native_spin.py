@@ -38,6 +38,7 @@ import math
 import numpy as np
 
 from washlab.machine import native_laws as nl
+from washlab.machine.spinning import rotation_about as rotation
 
 
 # plain-float 3-vector and 3x3 helpers: run once per step, where numpy's small-array
@@ -62,16 +63,6 @@ def _t(M):
 def skew(a) -> list:
     """[a]x: skew(a) x = a x x."""
     return [[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]]
-
-
-def rotation(axis, angle: float) -> list:
-    """Rodrigues' rotation matrix about the unit `axis` by `angle`."""
-    x, y, z = (float(v) for v in axis)
-    c, s = math.cos(angle), math.sin(angle)
-    C = 1.0 - c
-    return [[c + x * x * C, x * y * C - z * s, x * z * C + y * s],
-            [y * x * C + z * s, c + y * y * C, y * z * C - x * s],
-            [z * x * C - y * s, z * y * C + x * s, c + z * z * C]]
 
 
 class SpinModel:

@@ -10,7 +10,8 @@ from washlab.machine.geometry import ComponentChoice, load_machine_toml
 from washlab.machine import loop_machine_residual as lr
 from washlab.machine.loop_machine_effects import CANDIDATES, get_candidate
 from washlab.machine.loop_machine_housing import CornerFoot, HousingSurrogate, with_housing_corners
-from washlab.machine.loop_machine_search import Context, LoopMachineOptions, Model, _tau
+from washlab.machine.loop_machine_lsq import autocorrelation_time as _tau
+from washlab.machine.loop_machine_search import Context, LoopMachineOptions, Model
 
 from machine_helpers import paper_spec
 
