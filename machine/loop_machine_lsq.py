@@ -215,7 +215,7 @@ def training_end(pair, margin: float = 0.02) -> float | None:
     return float(pair.t[idx[-1]]) + margin
 
 
-def _external_sd(cand, ctx, x, cov) -> dict:
+def external_stderr(cand, ctx, x, cov) -> dict:
     """Standard errors of the external parameters from the internal covariance (delta method)."""
     pf = cand.to_external(ctx, x)
     E = []
@@ -282,7 +282,7 @@ def fit_candidate(ctx, b: dict, options) -> bool:
     if options.lsq_final_jacobian:
         J = refine_jacobian(evaluate, x, r, options.lsq_h, lower, upper)
     cov, info = covariance(J, r, len(pair.channels))
-    sd = _external_sd(cand, ctx, x, cov)
+    sd = external_stderr(cand, ctx, x, cov)
     b.update(params=params, signals=sig, fit_history=history, stderr_fit=sd,
              least_squares=_record(res, info))
     return True

@@ -54,7 +54,7 @@ import numpy as np
 
 from washlab.machine import loop_machine_residual as lr
 from washlab.machine.loop_machine_effects import CANDIDATES, target_label
-from washlab.machine.loop_machine_lsq import autocorrelation_time
+from washlab.machine.loop_machine_lsq import autocorrelation_time, external_stderr
 
 
 @dataclass
@@ -273,18 +273,7 @@ def _gn_stderr(ctx, cand, target, est: dict, final: dict, mask) -> dict:
         cov = s2 * tau * np.linalg.inv(J.T @ J)
     except np.linalg.LinAlgError:
         return {p.name: float("inf") for p in cand.params}
-    xf = cand.to_internal(ctx, final)
-    pf = cand.to_external(ctx, xf)
-    E = []
-    for i in range(xf.size):
-        h = 1e-6 * (1.0 + abs(xf[i]))
-        xp = xf.copy()
-        xp[i] += h
-        q = cand.to_external(ctx, xp)
-        E.append([(q[p.name] - pf[p.name]) / h for p in cand.params])
-    E = np.array(E).T                        # d external / d internal
-    var = np.diag(E @ cov @ E.T)
-    return {p.name: float(np.sqrt(max(v, 0.0))) for p, v in zip(cand.params, var)}
+    return external_stderr(cand, ctx, cand.to_internal(ctx, final), cov)
 
 
 def run(archive, spec, scenario, options: LoopMachineOptions | None = None, *, progress=None) -> dict:
