@@ -62,7 +62,7 @@ def run_machine_case(spec, scenario: BalancerScenario, balancer: BalancerSpec | 
 
     from washlab.machine.assembly import Spin, assemble
     from washlab.machine.equilibrium import solve_equilibrium
-    from washlab.machine.simulate import SolverOptions, dynamic_settings, force_treatment, solver_statistics
+    from washlab.machine.simulate import SolverOptions, dynamic_settings, force_treatment, progress_hook, solver_statistics
 
     if balancer is not None and c_b is not None:
         balancer = balancer.with_drive_damping(c_b)
@@ -96,13 +96,7 @@ def run_machine_case(spec, scenario: BalancerScenario, balancer: BalancerSpec | 
         s_balls = attached.ball_positions_sensors(mbs, exu)
         _assemble_keeping_state(mbs)
     if progress is not None:
-        last = [0.0]
-
-        def tick(t):
-            if t - last[0] >= 0.1 or t >= t_end - 1e-9:
-                progress(t - last[0])
-                last[0] = t
-        machine.hooks.append(tick)
+        machine.hooks.append(progress_hook(progress, t_end))
     settings = dynamic_settings(t_end, options, 1.0 / scenario.output_rate)
     settings.timeIntegration.adaptiveStepRecoverySteps = scenario.recovery_steps
     machine.batch.reset(0.0)

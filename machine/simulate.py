@@ -160,6 +160,17 @@ def add_rig_sensors(machine, sensors: dict) -> dict:
     return found
 
 
+def progress_hook(progress, end: float, every: float = 0.1):
+    """A step hook that reports simulated time to `progress(dt)` every `every` s and at `end`."""
+    last = [0.0]
+
+    def tick(t: float) -> None:
+        if t - last[0] >= every or t >= end - 1e-9:
+            progress(t - last[0])
+            last[0] = t
+    return tick
+
+
 def jacobian_renewal(mbs, interval: int):
     """A step hook that asks the running solver for a fresh Newton matrix every
     `interval` accepted steps."""
@@ -230,13 +241,7 @@ def run(spec, scenario, options: SolverOptions | None = None, *, progress=None,
     period = 1.0 / scenario.rate
     settings = dynamic_settings(end, options, period)
     if progress is not None:
-        last = [0.0]
-
-        def tick(t):
-            if t - last[0] >= 0.1 or t >= end - 1e-9:
-                progress(t - last[0])
-                last[0] = t
-        machine.hooks.append(tick)
+        machine.hooks.append(progress_hook(progress, end))
     if options.jacobian_interval:
         machine.hooks.append(jacobian_renewal(machine.mbs, int(options.jacobian_interval)))
     machine.batch.reset(0.0)
