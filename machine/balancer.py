@@ -442,3 +442,19 @@ def attach_to_machine(machine, spec: BalancerSpec, *, step_size: float) -> Attac
         ae[:len(ae0)] = ae0
         sd.SetAECoordinates(ae, configuration=initial)
     return attached
+
+
+def ball_moments_and_angles(mbs, sensors, attached, ball_mass: float, carrier_rot, carrier_pos):
+    """(sum of m_BB x ball position, (N, planes, balls) ball angles on their tracks) from the
+    balls' position sensors (`ball_positions_sensors`) and the carrier's rotation matrices
+    (N, 3, 3) and positions (N, 3) at the same times."""
+    moments = 0.0
+    angles = np.empty((len(carrier_pos), len(sensors), len(sensors[0])))
+    for i, (plane, centre, frm) in enumerate(zip(sensors, attached.centres, attached.frames)):
+        for j, sensor in enumerate(plane):
+            p = mbs.GetSensorStoredData(sensor)[:, 1:4]
+            moments = moments + ball_mass * p
+            local = np.einsum("nji,nj->ni", carrier_rot, p - carrier_pos) - centre
+            in_plane = local @ frm[:, :2]
+            angles[:, i, j] = np.arctan2(in_plane[:, 1], in_plane[:, 0])
+    return moments, angles

@@ -20,7 +20,7 @@ import time as _time
 
 import numpy as np
 
-from .balancer import BalancerSpec, attach_to_machine
+from .balancer import BalancerSpec, attach_to_machine, ball_moments_and_angles
 from .balancer_rig import BalancerRun, BalancerScenario
 from .errors import MachineInputError
 
@@ -126,14 +126,8 @@ def run_machine_case(spec, scenario: BalancerScenario, balancer: BalancerSpec | 
     com, m_total = m_d * r_drum + m_u * r_u, m_d + m_u
     ball_angles = None
     if attached is not None:
-        ball_angles = np.empty((len(time), len(s_balls), len(s_balls[0])))
-        for i, (plane, centre, frm) in enumerate(zip(s_balls, attached.centres, attached.frames)):
-            for j, s in enumerate(plane):
-                p = mbs.GetSensorStoredData(s)[:, 1:4]
-                com += balancer.ball_mass * p
-                local = np.einsum("nji,nj->ni", A, p - r_tub) - centre
-                in_plane = local @ frm[:, :2]
-                ball_angles[:, i, j] = np.arctan2(in_plane[:, 1], in_plane[:, 0])
+        moments, ball_angles = ball_moments_and_angles(mbs, s_balls, attached, balancer.ball_mass, A, r_tub)
+        com = com + moments
         m_total += balancer.total_mass
     com /= m_total
     lengths = np.column_stack([np.linalg.norm(mbs.GetSensorStoredData(q)[:, 1:4] - mbs.GetSensorStoredData(p)[:, 1:4],

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .balancer import BalancerSpec, attach_balancer, plane_frame
+from .balancer import BalancerSpec, attach_balancer, ball_moments_and_angles, plane_frame
 from .bodies import inertia6
 from .errors import MachineInputError
 
@@ -355,14 +355,9 @@ def run_balancer_case(carrier: CarrierSpec, scenario: BalancerScenario,
     if attached is not None:
         tub_xyz = mbs.GetSensorStoredData(s_tub_pos)[:, 1:4]
         tub_rot = mbs.GetSensorStoredData(s_tub_rot)[:, 1:10].reshape(-1, 3, 3)
-        ball_angles = np.empty((len(time), len(s_balls), len(s_balls[0])))
-        for i, (plane, centre, frm) in enumerate(zip(s_balls, attached.centres, attached.frames)):
-            for j, sensor in enumerate(plane):
-                p = mbs.GetSensorStoredData(sensor)[:, 1:4]
-                com += balancer.ball_mass * p
-                local = np.einsum("nji,nj->ni", tub_rot, p - tub_xyz) - centre
-                in_plane = local @ frm[:, :2]
-                ball_angles[:, i, j] = np.arctan2(in_plane[:, 1], in_plane[:, 0])
+        moments, ball_angles = ball_moments_and_angles(mbs, s_balls, attached, balancer.ball_mass,
+                                                       tub_rot, tub_xyz)
+        com = com + moments
         m_rot_total = m_rot + balancer.total_mass
     else:
         m_rot_total = m_rot
