@@ -188,8 +188,11 @@ def _spec_of(conn, name: str) -> MachineSpec | None:
 def import_machine(db_path, toml_path, *, variant: str | None = None) -> dict[str, Any]:
     """Load a machine file (data/machines/paper.toml) as a variant, in one transaction: a
     run, one record per body, per distinct component entry and per library entry, the
-    geometry set, and the variant's assignments. Importing the same machine again under
-    the same name changes nothing."""
+    geometry set, the variant's assignments, and its [[loop_effect]] entries as loop_effect
+    records (washlab.machine.db_import_loop). Importing the same machine again under the
+    same name changes nothing."""
+    from washlab.machine.db_import_loop import add_loop_effects, machine_content, machine_of
+
     toml_path = Path(toml_path)
     mf = read_machine_file(toml_path)
     spec = mf.spec
@@ -198,7 +201,7 @@ def import_machine(db_path, toml_path, *, variant: str | None = None) -> dict[st
     with open_db(db_path) as conn, transaction(conn):
         if conn.execute("SELECT 1 FROM variants WHERE name = ?", (name,)).fetchone():
             existing = _spec_of(conn, name)
-            if existing is not None and _same_machine(existing, spec):
+            if existing is not None and machine_content(existing) == machine_content(machine_of(toml_path, mf)):
                 return {"db": str(db_path), "file": str(toml_path), "variant": name, "unchanged": True,
                         "records": 0, "library": 0}
             raise MachineInputError(f"{toml_path}: variant '{name}' exists already with a different "
@@ -215,6 +218,7 @@ def import_machine(db_path, toml_path, *, variant: str | None = None) -> dict[st
             for slot in entry.slots:
                 chosen[slot] = rid
         library = [_add_entry(conn, run_id, entry, toml_path, label="library") for entry in mf.library]
+        effects = add_loop_effects(conn, run_id, mf.loop_effects, toml_path)   # [[loop_effect]], in order
         cur = conn.execute("INSERT INTO geometry_sets (run_id, name, source, created) VALUES (?, ?, ?, ?)",
                            (run_id, spec.name, spec.source, now_utc()))
         gid = int(cur.lastrowid)
@@ -225,11 +229,11 @@ def import_machine(db_path, toml_path, *, variant: str | None = None) -> dict[st
             "VALUES (?, ?, ?, ?, ?, ?, ?)",
             [(gid, i, a.name, json.dumps(a.value), a.unit, a.note, a.source)
              for i, a in enumerate(spec.assumptions.values())])
-        _insert_variant(conn, name, None, f"imported from {toml_path.name}", gid, chosen)
+        _insert_variant(conn, name, None, f"imported from {toml_path.name}", gid, chosen, effects)
     empty = [s for s in ALL_SLOTS if s not in chosen]
     return {"db": str(db_path), "file": str(toml_path), "sha256": sha, "variant": name,
             "unchanged": False, "run": run_id, "records": len(spec.bodies) + len(mf.slot_records),
-            "library": len(library), "empty_slots": empty}
+            "library": len(library), "empty_slots": empty, "loop_effects": effects}
 
 
 def _add_entry(conn, run_id: int, entry, toml_path: Path, label: str) -> int:
@@ -241,10 +245,6 @@ def _add_entry(conn, run_id: int, entry, toml_path: Path, label: str) -> int:
                           errors=entry.errors, extra=extra)
     except MachineInputError as exc:
         raise MachineInputError(f"{toml_path}: {exc}") from None
-
-
-def _same_machine(a: MachineSpec, b: MachineSpec) -> bool:
-    return (a.bodies, a.points, a.assumptions, a.components) == (b.bodies, b.points, b.assumptions, b.components)
 
 
 # ---------------------------------------------------------------- looking at variants

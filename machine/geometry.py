@@ -200,18 +200,25 @@ class MachineFile:
     spec: MachineSpec
     slot_records: list[RecordEntry]
     library: list[RecordEntry]
+    # [[loop_effect]]: effects a machine-level loop added (washlab.machine.db_import_loop)
+    loop_effects: list = field(default_factory=list)
 
 
 def load_machine_toml(path, *, complete: bool = True) -> MachineSpec:
     """Read a machine TOML file (e.g. data/machines/paper.toml) into a MachineSpec in SI.
     With `complete` (the default) a machine lacking any slot or body is refused, as the
-    database refuses to assemble a variant with an empty slot."""
-    spec = read_machine_file(path).spec
-    missing = spec.missing()
+    database refuses to assemble a variant with an empty slot. A file with
+    [[loop_effect]] entries gives the machine with those effects applied (an AugmentedSpec,
+    as the database resolves a loop's variant)."""
+    mf = read_machine_file(path)
+    missing = mf.spec.missing()
     if complete and missing:
-        raise MachineInputError(f"{path}: machine '{spec.name}' cannot be assembled: no choice for "
+        raise MachineInputError(f"{path}: machine '{mf.spec.name}' cannot be assembled: no choice for "
                                 f"{', '.join(missing)}")
-    return spec
+    if mf.loop_effects:
+        from washlab.machine.db_import_loop import machine_of
+        return machine_of(path, mf)
+    return mf.spec
 
 
 def read_machine_file(path) -> MachineFile:
@@ -227,7 +234,7 @@ def read_machine_file(path) -> MachineFile:
 
 
 class _Reader:
-    TOP = {"machine", "bodies", "strut_parts", "points", "component", "record", "assumptions"}
+    TOP = {"machine", "bodies", "strut_parts", "points", "component", "record", "assumptions", "loop_effect"}
 
     def __init__(self, path: Path, doc: dict):
         self.path, self.doc = path, doc
@@ -266,7 +273,11 @@ class _Reader:
         ordered_components = {s: components[s] for s in SLOT_FAMILIES if s in components}
         spec = MachineSpec(name, ordered_bodies, points, self.assumptions, ordered_components,
                            str(machine.get("source", "")))
-        return MachineFile(spec, slot_records, library)
+        effects = []
+        if "loop_effect" in self.doc:
+            from washlab.machine.db_import_loop import read_loop_effects
+            effects = read_loop_effects(self.path, self.doc["loop_effect"])
+        return MachineFile(spec, slot_records, library, effects)
 
     # -- helpers for structure
     def _table(self, parent: dict, key: str, required: bool = False, where: str = "") -> dict:
