@@ -65,7 +65,9 @@ def import_(machine_file: Path | None, variant: str | None, db_path: Path, as_js
         if s["unchanged"]:
             return f"variant '{s['variant']}' already holds {s['file']}: nothing changed"
         return (f"imported {s['file']} as variant '{s['variant']}': {s['records']} records for its "
-                f"slots, {s['library']} further records, run {s['run']}")
+                f"slots, {s['library']} further records, run {s['run']}"
+                + (f", {len(s['loop_effects'])} loop effect(s) (records {', '.join(map(str, s['loop_effects']))})"
+                   if s["loop_effects"] else ""))
     emit(s, as_json, text)
 
 
@@ -206,7 +208,8 @@ def export(variant: str, out_path: Path, fmt: str | None, db_path: Path, as_json
 
     s = export_variant(db_path, variant, out_path, fmt)
     emit(s, as_json, lambda s: f"wrote variant '{s['variant']}' to {s['out']} ({s['format']}, "
-                               f"{s['records']} records)")
+                               f"{s['records']} records" + (f", {s['loop_effects']} loop effect(s)"
+                                                           if s["loop_effects"] else "") + ")")
 
 
 @db.group("variant")
