@@ -90,7 +90,7 @@ def write_recording(recording: Recording, path: str | Path, *, source: str | Pat
                     channel_map_text: str | None = None, rig_config: dict | None = None,
                     attach_raw: str | Path | bytes | None = None,
                     source_facts: Callable[[], dict[str, Any]] | None = None,
-                    compression_level: int = ZSTD_LEVEL) -> Path:
+                    compression_level: int = ZSTD_LEVEL, samples=None) -> Path:
     """Write `recording` as a washlab MCAP archive at `path`, atomically; returns the path.
 
     Atomic and durable: the archive is written to a temporary file in the same folder,
@@ -105,6 +105,10 @@ def write_recording(recording: Recording, path: str | Path, *, source: str | Pat
     source_facts: called once the samples are written, returns metadata to add (the
     ingest's source_size and source_sha256, hashed meanwhile in a thread); when given,
     `source` is not hashed here. compression_level: the chunks' zstd level (ZSTD_LEVEL).
+    samples: None (the samples are the signals' arrays), or the ingest's
+    `ingest_stream.SampleStream`, which converts the raw samples on their way into the
+    chunks and makes the previews as it goes (the signals' arrays are then placeholders
+    of the right length).
     Raises RecordingError naming the file and signal for a recording that cannot be archived.
     """
     path = Path(path)
@@ -117,11 +121,12 @@ def write_recording(recording: Recording, path: str | Path, *, source: str | Pat
     # thread (numpy releases the GIL) while the sample chunks are written; a recording
     # they refuse is refused before the rename, so it leaves nothing behind
     with ThreadPoolExecutor(max_workers=1) as helper:
-        overview = helper.submit(_overview, recording, ppr, path)
+        overview = (helper.submit(_overview, recording, ppr, path) if samples is None
+                    else samples.overview(recording, ppr, path, helper))
         try:
             with open(tmp, "wb") as stream:
                 _write(stream, recording, overview, ppr, metadata, attachments, path, source_facts,
-                       compression_level)
+                       compression_level, samples)
                 # on disk before the rename: a crash after it must not leave a renamed but
                 # half-written archive (the rename can reach the disk before the data)
                 stream.flush()
@@ -249,7 +254,7 @@ def _json_default(obj: Any) -> Any:
 
 def _write(stream, recording: Recording, overview: Future, ppr: int | None, metadata: dict,
            attachments: list, path: Path, source_facts: Callable[[], dict[str, Any]] | None,
-           compression_level: int) -> None:
+           compression_level: int, samples=None) -> None:
     writer = BlockWriter(stream, chunk_size=CHUNK_SIZE, zstd_level=compression_level,
                          library=f"washlab {metadata['washlab_version']}", write_behind=WRITE_BEHIND)
     descriptor = schema.file_descriptor_set()
@@ -267,7 +272,7 @@ def _write(stream, recording: Recording, overview: Future, ppr: int | None, meta
                 "t0": repr(float(sig.t0)), "samples": str(sig.values.size),
                 "block_samples": str(BLOCK_SAMPLES), "source_channel": sig.source_channel,
                 "sensor": sig.sensor, "quantity": sspec.quantity, "convention": sspec.convention})
-            tables += [(block_id, t) for t in _block_tables(sig, origin, path)]
+            tables += [(block_id, t) for t in _block_tables(sig, origin, path, samples)]
             preview_ids[name] = writer.add_channel(f"/preview/{name}", "protobuf", preview_schema, {
                 "signal": name, "unit": sig.unit, "preview_rate": repr(PREVIEW_RATE)})
         speed_id = None
@@ -303,14 +308,14 @@ def _log_times(times: np.ndarray, origin: int, path: Path, name: str) -> np.ndar
     return ns
 
 
-def _block_tables(sig: Signal, origin: int, path: Path) -> list[MessageRows]:
+def _block_tables(sig: Signal, origin: int, path: Path, samples=None) -> list[MessageRows]:
     """The SampleBlock messages of one signal: the full blocks, and the rest (if any).
 
-    Each is a small table of the block headers plus a view of the samples, which the
-    writer copies straight into the chunks.
+    Each is a small table of the block headers plus a view of the samples (or the
+    `samples` stream's source of them), which the writer copies straight into the chunks.
     """
     unit = sig.unit.encode()
-    values = np.ascontiguousarray(sig.values, dtype="<f8")
+    values = np.ascontiguousarray(sig.values, dtype="<f8") if samples is None else sig.values
     n_full, rest = divmod(values.size, BLOCK_SAMPLES)
     out = []
     for first, count, size in ((0, n_full, BLOCK_SAMPLES), (n_full * BLOCK_SAMPLES, int(rest > 0), rest)):
@@ -322,7 +327,8 @@ def _block_tables(sig: Signal, origin: int, path: Path) -> list[MessageRows]:
         head["start_time"] = start
         head["sample_rate"] = sig.rate
         head["_log"] = _log_times(start, origin, path, sig.name)
-        out.append(MessageRows(head, values[first:first + count * size].reshape(count, size)))
+        out.append(MessageRows(head, values[first:first + count * size].reshape(count, size)
+                               if samples is None else samples.rows(sig.name, first, count, size)))
     return out
 
 

@@ -17,7 +17,9 @@ import numpy as np
 from .archive import TACHO_SIGNAL, ZSTD_LEVEL, write_recording
 from .channel_map import ChannelMap, load_channel_map
 from .errors import NonFiniteSamples, RecordingError
+from .ingest_stream import SampleStream, conversion_steps
 from .phases import phase
+from .ingest_tdms import MappedSamples
 from .raw_formats import FORMATS, RawChannel, RawFile, read_raw, sidecar_path
 from .recording import Recording, Signal
 from .signals import RIGS
@@ -88,17 +90,22 @@ def run_ingest(paths: list[str | Path], rig: str, map_path: str | Path, out_dir:
             # the source's sha256 goes on in a thread while the archive is written; the
             # archive's metadata record, written last, takes it from source_facts
             with phase("read"):
-                raw = read_raw(source, wait_for_hash=False)
-            # the raw arrays are ours: converted where they lie; the archive writer proves
-            # the samples finite from its previews, so they are not checked twice
+                raw = read_raw(source, wait_for_hash=False, map_samples=True)
+            # samples left in a memory map of the file are converted on their way into the
+            # archive; other raw arrays are ours, converted where they lie. The archive
+            # writer proves the samples finite from its previews, so they are not checked twice
             with phase("convert"):
-                recording = build_recording(raw, cmap, in_place=True, check_finite=False)
+                if raw.mapped:
+                    recording, samples = stream_recording(raw, cmap)
+                else:
+                    recording = build_recording(raw, cmap, in_place=True, check_finite=False)
+                    samples = None
             try:
                 with phase("archive"):
                     write_recording(recording, target, source=source, channel_map_text=cmap.text,
                                     attach_raw=source if attach_raw else None,
                                     source_facts=raw.source_facts,
-                                    compression_level=compression_level)
+                                    compression_level=compression_level, samples=samples)
             except NonFiniteSamples as exc:
                 raise RecordingError(source, f"{exc.count} NaN or infinite samples (in SI units); "
                                              f"the first is {exc.kind}, at sample {exc.first}",
@@ -127,6 +134,43 @@ def build_recording(raw: RawFile, cmap: ChannelMap, *, in_place: bool = False,
     refuse NaN and infinite samples here (False: the caller leaves it to write_recording,
     which refuses them too).
     """
+    def to_si(name: str, chan: RawChannel, values: np.ndarray) -> np.ndarray:
+        # a raw channel chosen for two signals (a group given for one only) is not converted
+        # in place: the second conversion would start from the first one's result
+        alone = sum(c is chan for c in chosen.values()) == 1
+        si, _ = cmap.signals[name].to_si(values, chan.unit, path=raw.path,
+                                         expected_unit=RIGS[cmap.rig].signal(name).unit,
+                                         in_place=in_place and alone)
+        return si
+
+    chosen = _choose(raw, cmap)
+    return _build(raw, cmap, chosen, to_si, check_finite)
+
+
+def stream_recording(raw: RawFile, cmap: ChannelMap) -> tuple[Recording, SampleStream]:
+    """The recording in a raw file read with `read_raw(map_samples=True)` whose samples
+    lie in a memory map, and the stream that converts them on their way into the
+    archive (`write_recording(samples=...)`); RecordingError if bad, as build_recording.
+
+    The recording's arrays are placeholders of the right length (NaN, read-only): its
+    samples exist only in the stream, and `write_recording` without the stream refuses it.
+    """
+    sources = {}
+
+    def deferred(name: str, chan: RawChannel, values) -> np.ndarray:
+        if not isinstance(values, MappedSamples):
+            raise TypeError(f"{chan.name}: stream_recording needs samples in a memory map")
+        unit = cmap.signals[name].resolve_unit(chan.unit, path=raw.path,
+                                               expected_unit=RIGS[cmap.rig].signal(name).unit)
+        sources[name] = (values, conversion_steps(cmap.signals[name], unit))
+        return np.broadcast_to(np.float64(np.nan), (values.size,))
+
+    recording = _build(raw, cmap, _choose(raw, cmap), deferred, check_finite=False)
+    return recording, SampleStream(recording, sources)
+
+
+def _choose(raw: RawFile, cmap: ChannelMap) -> dict[str, RawChannel]:
+    """The raw channel of every mapped signal; RecordingError if missing or duplicated."""
     path, spec = raw.path, RIGS[cmap.rig]
     chosen: dict[str, RawChannel] = {}
     for name, m in cmap.signals.items():
@@ -143,17 +187,20 @@ def build_recording(raw: RawFile, cmap: ChannelMap, *, in_place: bool = False,
             raise RecordingError(path, f"duplicated channel ({len(found)} found, in {where}); "
                                        "name the group in the channel map", channel=m.channel)
         chosen[name] = found[0]
+    return chosen
+
+
+def _build(raw: RawFile, cmap: ChannelMap, chosen: dict[str, RawChannel], to_si,
+           check_finite: bool) -> Recording:
+    """The recording of the chosen channels, their samples in SI from to_si(name, channel,
+    values); timing, conditions and metadata from the file and the map."""
+    path, spec = raw.path, RIGS[cmap.rig]
     timing = _timing(raw, cmap, chosen)
     origin = min((c.start_time for c in chosen.values() if c.start_time is not None), default=None)
     signals = {}
     for name, chan in chosen.items():
         m = cmap.signals[name]
-        values = _samples(path, chan, check_finite)
-        # a raw channel chosen for two signals (a group given for one only) is not converted
-        # in place: the second conversion would start from the first one's result
-        alone = sum(c is chan for c in chosen.values()) == 1
-        si, _ = m.to_si(values, chan.unit, path=path, expected_unit=spec.signal(name).unit,
-                        in_place=in_place and alone)
+        si = to_si(name, chan, _samples(path, chan, check_finite))
         rate, t0 = timing[name]
         if chan.start_time is not None and origin is not None:
             t0 += (chan.start_time - origin) / np.timedelta64(1, "s")

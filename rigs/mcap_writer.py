@@ -22,7 +22,7 @@ import math
 import struct
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from typing import BinaryIO
+from typing import BinaryIO, Protocol
 
 import numpy as np
 import zstandard
@@ -66,17 +66,28 @@ def message_table(payload: list[tuple], n: int) -> np.ndarray:
     return np.zeros(n, dtype=np.dtype(_MESSAGE_HEADER + list(payload)))
 
 
+class RowSource(Protocol):
+    """The tails of a `MessageRows` made on demand, straight into the chunk: `shape` is
+    (rows, bytes per row); `fill(first, last, out)` writes rows first..last-1 into `out`
+    (uint8, shape (last - first, bytes per row), rows not adjacent). The writer asks for
+    each row exactly once, in order."""
+    shape: tuple[int, int]
+
+    def fill(self, first: int, last: int, out: np.ndarray) -> None: ...
+
+
 @dataclass(frozen=True)
 class MessageRows:
     """Messages whose payload ends in a fixed-size array: `head` (a `message_table` with
     everything before the array) and `tail` (n rows, C-contiguous: row i's bytes end
-    message i, as its bytes lie in memory). Nothing is copied until the messages are
-    written into their chunk."""
+    message i, as its bytes lie in memory; or a `RowSource` that makes them). Nothing is
+    copied until the messages are written into their chunk."""
     head: np.ndarray
-    tail: np.ndarray
+    tail: np.ndarray | RowSource
 
     def __post_init__(self) -> None:
-        if self.tail.shape[0] != self.head.size or not self.tail.flags.c_contiguous:
+        contiguous = not isinstance(self.tail, np.ndarray) or self.tail.flags.c_contiguous
+        if self.tail.shape[0] != self.head.size or not contiguous:
             raise ValueError("tail needs one C-contiguous row per message of head")
 
     @property
@@ -89,6 +100,8 @@ class MessageRows:
 
     @property
     def tail_bytes(self) -> int:
+        if not isinstance(self.tail, np.ndarray):
+            return self.tail.shape[1]
         return math.prod(self.tail.shape[1:]) * self.tail.itemsize
 
 
@@ -110,7 +123,8 @@ class _Prepared:
         head, tail = _parts(table)
         self.cid, self.width, self.head_width = cid, _itemsize(table), head.dtype.itemsize
         self.head = np.ascontiguousarray(head).view(np.uint8).reshape(head.size, self.head_width)
-        self.tail = None if tail is None else tail.reshape(head.size, -1).view(np.uint8)
+        self.tail = (tail.reshape(head.size, -1).view(np.uint8) if isinstance(tail, np.ndarray)
+                     else tail)
         self.log = np.ascontiguousarray(head["_log"])
         # message index entries; write_tables fills in each row's offset in its chunk
         self.entries = np.empty(head.size, dtype=_INDEX_ENTRY)
@@ -269,8 +283,10 @@ class BlockWriter:
             rows = b - a
             block = data[offset:offset + rows * t.width].reshape(rows, t.width)
             block[:, :t.head_width] = t.head[a:b]
-            if t.tail is not None:
+            if isinstance(t.tail, np.ndarray):
                 block[:, t.head_width:] = t.tail[a:b]
+            elif t.tail is not None:
+                t.tail.fill(a, b, block[:, t.head_width:])
             index.setdefault(t.cid, []).append(t.entries[a:b])
             offset += rows * t.width
         records = []

@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from .errors import RecordingError
+from .ingest_tdms import MappedSamples, mapped_channel_data, sample_dtype, segment_runs
 from .phases import phase
 
 FORMATS = {".tdms": "tdms", ".csv": "csv", ".lvm": "lvm"}
@@ -49,7 +50,7 @@ _SIDECAR_KEYS = {"sample_rate", "time_column", "units", "conditions", "delimiter
 @dataclass
 class RawChannel:
     name: str
-    values: np.ndarray
+    values: np.ndarray | MappedSamples     # MappedSamples only from read_raw(map_samples=True)
     group: str | None = None
     unit: str | None = None                  # the unit the file declares, if any
     increment: float | None = None           # sample interval the file declares, s
@@ -76,6 +77,11 @@ class RawFile:
         if self.hashing is not None:
             self.hashing.join()
 
+    @property
+    def mapped(self) -> bool:
+        """Whether the samples were left in a memory map of the file (MappedSamples)."""
+        return any(isinstance(c.values, MappedSamples) for c in self.channels)
+
     def source_facts(self) -> dict[str, Any]:
         """{"source_size", "source_sha256"}, once the hash of the file is done (see read_raw)."""
         if self.hashing is not None:
@@ -97,13 +103,20 @@ def sidecar_path(path: Path) -> Path:
     return path.with_name(path.name + ".toml")
 
 
-def read_raw(path: str | Path, *, wait_for_hash: bool = True) -> RawFile:
+def read_raw(path: str | Path, *, wait_for_hash: bool = True,
+             map_samples: bool = False) -> RawFile:
     """Read one raw file of any supported format (chosen by its suffix).
 
     The sha256 of a TDMS file is taken in a thread beside the parse. With
     wait_for_hash=False that thread may still run when the file is returned: `size` and
     `sha256` are then filled in by `RawFile.source_facts()`, so the hash can go on beside
     whatever comes next (the ingest writes the archive meanwhile).
+
+    map_samples: in a plain-case TDMS file (rigs/ingest_tdms.py) the channels' values are
+    `MappedSamples`, left in a memory map of the file (which the hash reads too) rather
+    than copied into arrays; `np.asarray` of one copies it, the ingest streams it. The
+    file must not change while it is read (a file cut short under a memory map kills the
+    process). Other files are read as without it.
     """
     path = Path(path)
     kind = FORMATS.get(path.suffix.lower())
@@ -111,7 +124,7 @@ def read_raw(path: str | Path, *, wait_for_hash: bool = True) -> RawFile:
         raise RecordingError(path, f"unknown raw format '{path.suffix}'; washlab reads "
                                    f"{', '.join(FORMATS)}")
     if kind == "tdms":
-        raw = _read_tdms(path)
+        raw = _read_tdms(path, map_samples)
         if wait_for_hash:
             raw.source_facts()
         return raw
@@ -134,9 +147,10 @@ class _Hasher(threading.Thread):
     """
     BLOCK = 1 << 20
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, data: np.ndarray | None = None) -> None:
+        """data: the file's bytes, if the caller has mapped it already (then hashed)."""
         super().__init__(daemon=True)
-        self._path = path
+        self._path, self._data = path, data
         self.sha256, self.size, self.error = "", 0, None
 
     def run(self) -> None:
@@ -144,6 +158,9 @@ class _Hasher(threading.Thread):
             self._hash()
 
     def _hash(self) -> None:
+        if self._data is not None:
+            self.sha256, self.size = hashlib.sha256(self._data).hexdigest(), self._data.size
+            return
         try:
             with open(self._path, "rb") as handle:
                 mapped = mmap.mmap(handle.fileno(), 0, access=mmap.ACCESS_READ)
@@ -216,21 +233,30 @@ def _short_channels(groups) -> str:
     return ", ".join(short)
 
 
-def _read_tdms(path: Path) -> RawFile:
-    """A TDMS file, streamed chunk by chunk (npTDMS `data_chunks`), its sha256 beside it.
+def _map_file(handle) -> np.ndarray | None:
+    """The file's bytes as a read-only array onto a memory map of it, or None if it
+    cannot be mapped (an empty file, a pipe)."""
+    try:
+        return np.frombuffer(mmap.mmap(handle.fileno(), 0, access=mmap.ACCESS_READ), dtype=np.uint8)
+    except (OSError, ValueError):
+        return None
 
-    Each channel's chunks are joined once into its array: the file is not first read
-    into memory as a whole, nor copied into npTDMS's own arrays.
+
+def _read_tdms(path: Path, map_samples: bool = False) -> RawFile:
+    """A TDMS file, its sha256 beside it: the samples read straight into arrays or left
+    in a memory map (the plain case, see `read_raw`), else streamed chunk by chunk
+    (npTDMS `data_chunks`), each channel's chunks joined once into its array.
     """
     try:
         handle = open(path, "rb")
     except OSError as exc:
         raise RecordingError(path, f"cannot read: {exc.strerror or exc}") from None
-    hasher = _Hasher(path)
+    data = _map_file(handle) if map_samples else None
+    hasher = _Hasher(path, data)
     hasher.start()
     try:
         with handle:
-            tdms, groups = _parse_tdms(path, handle)
+            tdms, groups = _parse_tdms(path, handle, data)
     except BaseException:
         hasher.join()
         raise
@@ -255,56 +281,21 @@ def _read_tdms(path: Path) -> RawFile:
 def _direct_channel_data(tdms, handle) -> dict[str, np.ndarray] | None:
     """Every channel's samples read straight from the file into its array, or None.
 
-    The plain case LabVIEW writes (little-endian contiguous segments of numbers, no DAQmx
-    raw data, no scaling, no truncated segment) needs no decoding: each segment's data is
-    located from npTDMS's segment index, and one `preadv` per data chunk reads the
-    channels' runs of samples into their arrays, so the samples are copied once, page
-    cache to array (measured: a third less time than copying them from a memory map).
-    Anything else, or an npTDMS whose internals differ, gives None and the caller reads
-    the file through npTDMS's public `data_chunks` (same values, more copies).
+    In the plain case (see rigs/ingest_tdms.py) the samples need no decoding: one
+    `preadv` per data chunk reads the channels' runs of samples into their arrays, so the
+    samples are copied once, page cache to array (measured: a third less time than copying
+    them from a memory map). Anything else, or an npTDMS whose internals differ, gives None
+    and the caller reads the file through npTDMS's public `data_chunks` (same values, more
+    copies).
     """
-    from nptdms import types
-    from nptdms.common import toc_properties
-
-    try:
-        segments = tdms._reader._segments
-        channels = {c.path: c for g in tdms.groups() for c in g.channels()}
-        for chan in channels.values():
-            kind = chan.data_type
-            if (chan._scaling is not None or kind in (types.String, types.TimeStamp) or kind is None
-                    or kind.nptype is None or kind.size is None):
-                return None
-        # per data chunk: (file offset, length, [(channel path, first sample, count)])
-        runs: list[tuple[int, int, list[tuple[str, int, int]]]] = []
-        counts = dict.fromkeys(channels, 0)
-        for seg in segments:
-            if not seg.toc_mask & toc_properties["kTocRawData"]:
-                continue
-            if (seg.toc_mask & toc_properties["kTocBigEndian"] or seg._have_daqmx_objects()
-                    or seg._have_interleaved_data() or seg.final_chunk_lengths_override is not None
-                    or seg.segment_incomplete):
-                return None
-            objects = [o for o in seg.ordered_objects if o.has_data]
-            chunk_size = seg._get_chunk_size()
-            for k in range(seg.num_chunks):
-                start = offset = seg.data_position + k * chunk_size
-                parts = []
-                for obj in objects:
-                    if obj.path not in channels or obj.data_type is not channels[obj.path].data_type:
-                        return None
-                    parts.append((obj.path, counts[obj.path], obj.number_values))
-                    counts[obj.path] += obj.number_values
-                    offset += obj.number_values * obj.data_type.size
-                if offset > seg.next_segment_pos:
-                    return None
-                runs.append((start, offset - start, parts))
-    except (AttributeError, KeyError, TypeError):
+    found = segment_runs(tdms)
+    if found is None:
         return None
+    channels, counts, runs = found
     size = os.fstat(handle.fileno()).st_size
     if not hasattr(os, "preadv") or any(start + length > size for start, length, _ in runs):
         return None                           # (no preadv on Windows: npTDMS reads it)
-    out = {path: np.empty(counts[path], dtype=np.dtype(chan.data_type.nptype).newbyteorder("<"))
-           for path, chan in channels.items()}
+    out = {path: np.empty(counts[path], dtype=sample_dtype(chan)) for path, chan in channels.items()}
     views = {path: memoryview(values).cast("B") for path, values in out.items()}
     for start, length, parts in runs:
         buffers = [views[path][first * out[path].itemsize:(first + n) * out[path].itemsize]
@@ -357,7 +348,7 @@ class _Filling:
         return self._data[:self._filled]
 
 
-def _parse_tdms(path: Path, handle):
+def _parse_tdms(path: Path, handle, data: np.ndarray | None = None):
     """(TdmsFile with its metadata, [(group, [(channel, values)])]); RecordingError if damaged.
 
     npTDMS is given the open file rather than its path, so that it reads the file itself
@@ -369,7 +360,8 @@ def _parse_tdms(path: Path, handle):
         try:
             with TdmsFile.open(handle) as tdms:
                 with phase("read.samples"):
-                    direct = _direct_channel_data(tdms, handle)
+                    direct = (_direct_channel_data(tdms, handle) if data is None
+                              else mapped_channel_data(tdms, data))
                 if direct is not None:
                     groups = [(g, [(c, direct[c.path]) for c in g.channels()]) for g in tdms.groups()]
                 else:

@@ -1,0 +1,198 @@
+"""The ingest's samples streamed from the raw file into the archive's chunks.
+
+`read_raw(map_samples=True)` leaves a plain-case TDMS file's samples in a memory map of
+the file (rigs/ingest_tdms.py). `SampleStream` hands them to the archive writer
+(`write_recording(samples=...)`) as row sources: when the writer assembles a chunk, each
+run of a signal's blocks is converted from the map into a small buffer (the channel map's
+steps, as `ChannelMap.to_si` takes them), the buffer's preview windows are reduced while
+it is in the CPU cache, and the buffer is copied into the chunk. So the samples are read
+from the file once and never copied into whole-signal arrays, and the previews take no
+second pass over memory. The drum speed needs the whole pulse train: the writer's helper
+thread computes it from a converted copy of the tacho signal alone.
+
+The archive is the one the copying path writes, byte for byte: the conversion is the same
+element-wise steps, and each complete preview window is reduced from its samples lying
+contiguous in the buffer, row by row as `archive.preview_windows` reduces them. A signal
+with non-finite samples is refused (`NonFiniteSamples`) before the archive is renamed.
+"""
+from __future__ import annotations
+
+from concurrent.futures import Executor, Future
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .archive import PREVIEW_RATE, TACHO_SIGNAL, _check_finite
+from .ingest_tdms import MappedSamples
+from .phases import phase
+from .recording import Recording, Signal
+from .tacho import revolution_speed
+from .units import UNITS
+
+# samples converted at a time: 256 kB, so that the buffer stays in a core's L2 cache
+# while its previews are reduced and it is copied into the chunk
+TILE_SAMPLES = 32 * 1024
+
+Steps = list[tuple[np.ufunc, float]]
+
+
+def conversion_steps(mapping, unit: str) -> Steps:
+    """The steps of `mapping.to_si` (a channel map's ChannelMapping) for raw `unit`:
+    si = to_si(raw * scale + offset, unit), identity steps left out."""
+    _, factor, shift = UNITS[unit.strip()]
+    steps = ((np.multiply, mapping.scale, 1.0), (np.add, mapping.offset, 0.0),
+             (np.multiply, factor, 1.0), (np.add, shift, 0.0))
+    return [(ufunc, operand) for ufunc, operand, identity in steps if operand != identity]
+
+
+def convert(raw: MappedSamples, lo: int, hi: int, steps: Steps, out: np.ndarray) -> None:
+    """Raw samples lo..hi-1 in SI, into `out` (float64, hi - lo samples): the values of
+    `np.asarray(raw, float64)` then `steps`, each step as one ufunc call."""
+    at = 0
+    for view in raw.views(lo, hi):
+        part = out[at:at + view.size]
+        rest = steps
+        if steps and view.dtype == np.float64 and view.flags.aligned:
+            ufunc, operand = steps[0]
+            ufunc(view, operand, out=part)
+            rest = steps[1:]
+        else:                                  # other types (and unaligned runs) cast first
+            np.copyto(part, view, casting="unsafe")
+        for ufunc, operand in rest:
+            ufunc(part, operand, out=part)
+        at += view.size
+
+
+class _SignalStream:
+    """One signal: its samples converted run by run in order, its preview windows
+    reduced as they fill up (a window cut by the end of a run waits at the buffer's
+    front for the rest of its samples)."""
+
+    def __init__(self, name: str, raw: MappedSamples, steps: Steps, rate: float, t0: float):
+        self.name, self.raw, self.steps, self.rate, self.t0 = name, raw, steps, rate, t0
+        self.width = max(1, int(round(rate / PREVIEW_RATE)))      # as archive.preview_windows
+        self.n_full = raw.size // self.width
+        self.mins, self.sums, self.maxs = (np.empty(self.n_full) for _ in range(3))
+        self.buffer = np.empty(self.width + TILE_SAMPLES + 1024)
+        self.kept = 0           # samples of an unfinished window at the buffer's front
+        self.windows = 0        # windows reduced
+        self.next = 0           # the next sample to convert
+
+    def take(self, lo: int, hi: int, size: int, out: np.ndarray) -> None:
+        """Samples lo..hi-1 (whole rows of `size` samples) into `out` (uint8, one row of
+        size * 8 bytes per block)."""
+        if lo != self.next:
+            raise RuntimeError(f"{self.name}: samples {lo}.. asked for before {self.next}..")
+        per = max(1, TILE_SAMPLES // size) * size
+        with np.errstate(over="ignore", invalid="ignore"):   # non-finite samples: refused later
+            for a in range(lo, hi, per):
+                b = min(hi, a + per)
+                piece = self.buffer[self.kept:self.kept + b - a]
+                convert(self.raw, a, b, self.steps, piece)
+                row = (a - lo) // size
+                out[row:row + (b - a) // size] = piece.view(np.uint8).reshape(-1, size * 8)
+                self._reduce(self.kept + b - a)
+        self.next = hi
+
+    def _reduce(self, filled: int) -> None:
+        width = self.width
+        n = filled // width
+        if n:
+            full, d = self.buffer[:n * width].reshape(n, width), self.windows
+            np.minimum.reduce(full, axis=1, out=self.mins[d:d + n])
+            np.add.reduce(full, axis=1, out=self.sums[d:d + n])
+            np.maximum.reduce(full, axis=1, out=self.maxs[d:d + n])
+            self.windows += n
+            self.buffer[:filled - n * width] = self.buffer[n * width:filled]
+        self.kept = filled - n * width
+
+    def previews(self) -> dict[str, np.ndarray]:
+        """The preview windows, as `archive.preview_windows` of the SI signal gives them."""
+        if self.next != self.raw.size:
+            raise RuntimeError(f"{self.name}: samples {self.next}.. were never written")
+        width, mins, maxs = self.width, self.mins, self.maxs
+        with np.errstate(over="ignore", invalid="ignore"):
+            means = self.sums / width
+            counts = np.full(self.n_full, width)
+            tail = self.buffer[:self.kept]
+            if tail.size:
+                mins, means, maxs = (np.append(mins, tail.min()), np.append(means, tail.mean()),
+                                     np.append(maxs, tail.max()))
+                counts = np.append(counts, tail.size)
+        start = self.t0 + np.arange(counts.size) * width / self.rate
+        return {"start_time": start, "duration": counts / self.rate, "min": mins, "mean": means,
+                "max": maxs}
+
+    def si(self) -> np.ndarray:
+        """All samples in SI, as a new array."""
+        out = np.empty(self.raw.size)
+        with np.errstate(over="ignore", invalid="ignore"):
+            convert(self.raw, 0, self.raw.size, self.steps, out)
+        return out
+
+
+class _Rows:
+    """A block table's samples as a `mcap_writer.RowSource`."""
+
+    def __init__(self, stream: _SignalStream, first: int, count: int, size: int) -> None:
+        self.stream, self.first, self.size = stream, first, size
+        self.shape = (count, size * 8)
+
+    def fill(self, first: int, last: int, out: np.ndarray) -> None:
+        with phase("stream"):
+            self.stream.take(self.first + first * self.size, self.first + last * self.size,
+                             self.size, out)
+
+
+class SampleStream:
+    """The SI samples of a recording's signals, still raw in a memory map of the file.
+
+    sources: {signal name: (raw samples, conversion steps)} for every signal of the
+    recording (whose arrays are placeholders; rate and t0 are taken from it).
+    """
+
+    def __init__(self, recording: Recording, sources: dict[str, tuple[MappedSamples, Steps]]):
+        if set(sources) != set(recording.signals):
+            raise ValueError("a sample stream needs a source for every signal")
+        self._streams = {name: _SignalStream(name, raw, steps, recording[name].rate,
+                                             recording[name].t0)
+                         for name, (raw, steps) in sources.items()}
+
+    def rows(self, name: str, first: int, count: int, size: int) -> _Rows:
+        """The tails of `count` blocks of `size` samples from sample `first` of `name`."""
+        return _Rows(self._streams[name], first, count, size)
+
+    def si(self, name: str) -> np.ndarray:
+        return self._streams[name].si()
+
+    def overview(self, recording: Recording, ppr: int | None, path: Path,
+                 helper: Executor) -> "_Overview":
+        """What `archive._overview` gives, once the samples are written: the drum speed
+        starts now in `helper`; the previews come from the stream."""
+        speed = None
+        if ppr is not None:
+            tacho = recording[TACHO_SIGNAL]
+            speed = helper.submit(self._speed, tacho.rate, tacho.t0, ppr)
+        return _Overview(self, recording, speed, path)
+
+    def _speed(self, rate: float, t0: float, ppr: int) -> tuple[np.ndarray, np.ndarray]:
+        with phase("speed"):
+            return revolution_speed(self.si(TACHO_SIGNAL), rate, pulses_per_rev=ppr, t0=t0)
+
+
+class _Overview:
+    """The previews (refusing non-finite samples) and the drum speed, as a future's result."""
+
+    def __init__(self, stream: SampleStream, recording: Recording, speed: Future | None,
+                 path: Path) -> None:
+        self._stream, self._recording, self._speed, self._path = stream, recording, speed, path
+
+    def result(self) -> tuple[dict[str, Any], Any]:
+        previews = {name: s.previews() for name, s in self._stream._streams.items()}
+        for name, preview in previews.items():
+            if not all(np.isfinite(preview[k]).all() for k in ("min", "mean", "max")):
+                sig = self._recording[name]
+                _check_finite(name, Signal(name, self._stream.si(name), sig.rate, sig.unit, sig.t0),
+                              preview, self._path)
+        return previews, None if self._speed is None else self._speed.result()
