@@ -262,19 +262,95 @@ def mismatch(f) -> np.ndarray:
     return np.log(np.asarray(f)[:ref.size] / ref)
 
 
-def assumption_sensitivity(spec) -> list[dict]:
+def housing_corners(spec) -> tuple[float, float] | None:
+    """(k_c, c_c) of the flexible housing corners the feet carry the housing through (a
+    machine-level loop's housing_mode, washlab.machine.loop_machine_housing), or None."""
+    from washlab.machine.errors import MachineInputError
+    from washlab.machine.loop_machine_housing import FEET, CornerFoot
+
+    laws = [getattr(spec.components.get(f"foot_{s}"), "law", None) for s in FEET]
+    corners = {(float(law.k_c), float(law.c_c)) for law in laws if isinstance(law, CornerFoot)}
+    if not corners:
+        return None
+    if len(corners) > 1 or not all(isinstance(law, CornerFoot) for law in laws):
+        raise MachineInputError(f"machine '{spec.name}': its feet carry different housing corners; the "
+                                "sensitivity rebuilds one corner (k_c, c_c) under all four")
+    return corners.pop()
+
+
+def _without_corners(spec):
+    """`spec` with each corner foot back to its own law (the registry's model and parameters)."""
+    import dataclasses
+
+    from washlab.machine.geometry import ComponentChoice
+    from washlab.machine.loop_machine_housing import FEET
+
+    comps = dict(spec.components)
+    for s in FEET:
+        c = comps[f"foot_{s}"]
+        comps[f"foot_{s}"] = ComponentChoice(c.family, c.model.removesuffix("+housing_corner"),
+                                             {k: v for k, v in c.params.items() if k not in ("k_c", "c_c")},
+                                             c.source)
+    return dataclasses.replace(spec, components=comps)
+
+
+# tub and housing motion per mode, rotations weighted by 0.3 m (as mode_label weighs them)
+_MOTION_WEIGHTS = np.array([1.0] * 3 + [0.3] * 3 + [1.0] * 3 + [0.3] * 3)
+
+
+def _row(lin, name: str, what: str) -> tuple[dict, np.ndarray]:
+    f, Phi = undamped_modes(lin)
+    m = mismatch(f)
+    row = {"candidate": name, "changes": what, "f_hz": f.tolist(),
+           "shapes": [mode_label(lin, Phi[:, i]) for i in range(len(f))],
+           "rms_suspension": float(np.sqrt(np.mean(m[:6] ** 2))),
+           "rms_housing": float(np.sqrt(np.mean(m[6:] ** 2)))}
+    return row, _MOTION_WEIGHTS[:, None] * (lin.T @ Phi)
+
+
+def _paired(u0: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For each mode of shapes u0 (columns: tub and housing motion), the mode of u it is
+    (the assignment of largest total MAC), and that MAC: modes that swap order when a
+    parameter changes are followed, not paired by rank."""
+    from scipy.optimize import linear_sum_assignment
+
+    mac = (u0.T @ u) ** 2 / np.outer(np.sum(u0 ** 2, axis=0), np.sum(u ** 2, axis=0))
+    rows, cols = linear_sum_assignment(-mac)
+    j = cols[np.argsort(rows)]
+    return j, mac[np.arange(len(j)), j]
+
+
+def assumption_sensitivity(spec, candidates=CANDIDATES) -> list[dict]:
     """How each candidate change moves the standstill frequencies relative to Appendix A:
-    per candidate the frequencies, the RMS log-mismatch of the suspension modes (1-6) and
-    of the housing modes (7-12), sorted by the total mismatch."""
-    f0, _ = undamped_modes(linearise(spec))
-    base = mismatch(f0)
-    rows = [{"candidate": "as assumed", "changes": "", "f_hz": f0.tolist(),
-             "rms_suspension": float(np.sqrt(np.mean(base[:6] ** 2))),
-             "rms_housing": float(np.sqrt(np.mean(base[6:] ** 2)))}]
-    for name, what, change in CANDIDATES:
-        f, _ = undamped_modes(linearise(change(spec)))
-        m = mismatch(f)
-        rows.append({"candidate": name, "changes": what, "f_hz": f.tolist(),
-                     "rms_suspension": float(np.sqrt(np.mean(m[:6] ** 2))),
-                     "rms_housing": float(np.sqrt(np.mean(m[6:] ** 2)))})
+    per candidate the frequencies (ascending) and mode shapes, the RMS log-mismatch of
+    modes 1-6 (the suspension) and 7-12 (the housing); against the machine as assumed,
+    `paired_hz` (the frequency of each of its modes, followed by mode shape, with the MAC
+    in `paired_mac`) and the mode moved most (`largest_change`).
+
+    A machine whose feet carry the housing through flexible corners (a machine-level
+    loop's housing_mode) is changed under its corners: the perturbed feet get the same
+    corners in series again (`with_housing_corners`, as resolving the variant applies the
+    effect), so a perturbation acts on the variant, not on the paper's rigid housing. Its
+    mismatch to Appendix A (the paper's model, rigid corners) then measures the corners
+    as much as the assumptions (washlab eigen says so)."""
+    from washlab.machine.loop_machine_housing import with_housing_corners
+
+    corners = housing_corners(spec)
+    plain = spec if corners is None else _without_corners(spec)
+
+    def rebuilt(changed):
+        return changed if corners is None else with_housing_corners(changed, *corners, name=spec.name)
+
+    first, u0 = _row(linearise(spec), "as assumed", "")
+    rows = [first]
+    f0 = np.asarray(first["f_hz"])
+    for name, what, change in candidates:
+        row, u = _row(linearise(rebuilt(change(plain))), name, what)
+        j, mac = _paired(u0, u)
+        f = np.asarray(row["f_hz"])[j]
+        i = int(np.argmax(np.abs(np.log(f / f0))))
+        row.update(paired_hz=f.tolist(), paired_mac=mac.tolist(),
+                   largest_change={"mode": i + 1, "from_hz": float(f0[i]), "to_hz": float(f[i]),
+                                   "shape": first["shapes"][i], "mac": float(mac[i])})
+        rows.append(row)
     return rows

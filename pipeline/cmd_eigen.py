@@ -39,16 +39,18 @@ def _rpm_list(text: str) -> list[float]:
 @stage
 def eigen(variant, db_path, machine_file, rpm_text, zeta, out_dir, as_json) -> None:
     """Natural frequencies and modes at standstill and against spin speed."""
-    from washlab.machine.linearise import assumption_sensitivity, eigen_summary
-
-    from washlab.machine.loop_machine_variant import effects_of
+    from washlab.machine.linearise import assumption_sensitivity, eigen_summary, housing_corners
 
     spec = load_spec(variant, db_path, machine_file)
     s = eigen_summary(spec, _rpm_list(rpm_text), zeta=zeta)
-    # its perturbed machines rebuild the feet from the model registry, which has no
-    # housing corner (a machine-level loop's housing_mode): not computed for such a variant
-    corners = any(e.effect == "housing_mode" for e in effects_of(spec))
-    s["sensitivity"] = [] if corners else assumption_sensitivity(spec)
+    s["sensitivity"] = assumption_sensitivity(spec)
+    corners = housing_corners(spec)
+    s["housing_corners"] = None if corners is None else {"k_c": corners[0], "c_c": corners[1]}
+    s["sensitivity_note"] = None if corners is None else (
+        f"the feet carry the housing through flexible corners (k_c {corners[0]:.4g} N/m, c_c {corners[1]:.4g} "
+        "N s/m, a machine-level loop's housing_mode); every perturbed foot keeps them in series. Appendix A "
+        "is the paper's model on rigid corners, so the mismatch to it measures the corners as much as "
+        "these assumptions; shown instead: the mode each assumption moves most")
     if out_dir is not None:
         from washlab.pipeline.machine_figures import eigen_vs_speed_figure
         from washlab.rigs.fileio import write_json_atomic
@@ -73,11 +75,15 @@ def _eigen_text(s) -> str:
     lines.append(f"Rayleigh C = {r['alpha']:.3g} M + {r['beta']:.3g} K (zeta {r['zeta_target']:.2f} at "
                  f"{r['f1_hz']:.2f} and {r['f2_hz']:.2f} Hz)")
     sens = s["sensitivity"]
-    if not sens:
-        lines.append("mismatch to Appendix A: not computed (a variant with housing corners of the "
-                     "machine-level loop)")
-        return "\n".join(lines)
     base = sens[0]
+    if s.get("sensitivity_note"):
+        lines.append(f"mismatch to Appendix A (RMS of log f/f_A): modes 1-6 {base['rms_suspension']:.2f}, "
+                     f"modes 7-12 {base['rms_housing']:.2f}; but {s['sensitivity_note']}:")
+        for r in sens[1:]:
+            c = r["largest_change"]
+            lines.append(f"  {r['candidate']}: mode {c['mode']} ({c['shape']}) {c['from_hz']:.2f} -> "
+                         f"{c['to_hz']:.2f} Hz ({c['to_hz'] / c['from_hz'] - 1:+.1%})")
+        return "\n".join(lines)
     lines.append(f"mismatch to Appendix A (RMS of log f/f_A): suspension modes {base['rms_suspension']:.2f}, "
                  f"housing modes {base['rms_housing']:.2f}; what moves it (likely causes first):")
     for key, label in (("rms_suspension", "suspension 1-6"), ("rms_housing", "housing 7-12")):

@@ -87,11 +87,13 @@ def test_written_variant_validates_as_the_loop_said(lab, tmp_path):
     from washlab.machine.geometry import load_machine_toml
 
     archive = effect_run("unbalance", lab)["archive"]
+    check = effect_run("unbalance_b", lab)["archive"]          # the check run (docs/loop.md)
     db = _db(tmp_path)
     with open_db(db) as conn:
         slots = assignments(conn, "paper")
     runner = CliRunner()
-    s = _json(runner.invoke(cli, ["loop", "--recording", str(archive), "--variant", "paper", "--db", str(db),
+    s = _json(runner.invoke(cli, ["loop", "--recording", str(archive), "--recording", str(check),
+                                  "--variant", "paper", "--db", str(db),
                                   "--out", str(tmp_path / "build"), "--write-variant", "--no-figures",
                                   "--json"]))
     assert [e["effect"] for e in s["accepted"]] == ["extra_unbalance"], s["message"]
@@ -116,7 +118,8 @@ def test_written_variant_validates_as_the_loop_said(lab, tmp_path):
     # the loop's own summary says which variant it wrote; the human text too
     doc = json.loads((tmp_path / "build" / "loop" / "machine" / "machine_loop.json").read_text())
     assert doc["variant_written"]["variant"] == new
-    r = runner.invoke(cli, ["loop", "--recording", str(archive), "--variant", "paper", "--db", str(db),
+    r = runner.invoke(cli, ["loop", "--recording", str(archive), "--recording", str(check),
+                            "--variant", "paper", "--db", str(db),
                             "--out", str(tmp_path / "again"), "--write-variant", "--no-figures"])
     assert r.exit_code == 0, r.output
     assert f"variant {new} (from paper)" in r.stdout and "unchanged" in r.stdout
@@ -208,7 +211,7 @@ def test_eigen_of_a_housing_variant_has_the_housing_modes_in_the_spin_range(tmp_
     assert in_spin_range[new] >= in_spin_range["paper"] + 3, f
     assert f[new][-1] < 0.85 * f["paper"][-1], f
     r = runner.invoke(cli, ["eigen", "--variant", new, "--db", str(db), "--rpm", "0"])
-    assert r.exit_code == 0 and "not computed" in r.stdout, r.output
+    assert r.exit_code == 0 and "flexible corners" in r.stdout, r.output      # the sensitivity keeps them
 
 
 def test_simulate_of_an_unbalance_variant_runs_the_resultant_unbalance(tmp_path):
