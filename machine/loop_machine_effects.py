@@ -58,6 +58,10 @@ class MachineCandidate:
     # simulations) or "least_squares" (Levenberg-Marquardt on the simulations themselves,
     # washlab.machine.loop_machine_lsq, started from the surrogate's estimate)
     fit_by: str = "space_mapping"
+    # (ctx of the run fitted, ctx of another run of the machine, params) -> the same
+    # physical effect's params in the other run (washlab.machine.loop_machine_checks);
+    # None: the params as they are
+    transfer: Callable = None
     # (ctx) -> (lower, upper) box of the internal coordinates for a least-squares fit
     # (None: the parameters' own bounds mapped through `internal`)
     bounds: Callable = None
@@ -238,7 +242,20 @@ def _ub_internal(ctx, params):
 
 
 def _ub_external(ctx, x):
-    return _from_q(complex(x[0], x[1]), ctx.scenario.unbalance_mass)
+    """The extra mass of internal coordinates x = q; the box of `_ub_bounds` reaches past
+    the mass bound at its corners (sqrt 2 of it), so the mass is held to its bound."""
+    params = _from_q(complex(x[0], x[1]), ctx.scenario.unbalance_mass)
+    params["mass"] = _clip(UNBALANCE[0], params["mass"])
+    return params
+
+
+def _ub_transfer(ctx, ctx_to, params):
+    """The same mass on the drum in another run: its angle is counted from that run's
+    declared unbalance, its mass at that run's declared radius (the same moment)."""
+    from washlab.machine.loop_machine_checks import unbalance_rotation
+    theta, ratio = unbalance_rotation(ctx.scenario, ctx_to.scenario, ctx.spec.bodies["drum"].com)
+    angle = (params["angle"] - theta + math.pi) % (2.0 * math.pi) - math.pi
+    return {"mass": params["mass"] / ratio, "angle": angle}
 
 
 def _ub_bounds(ctx):
@@ -339,7 +356,7 @@ CANDIDATES: dict[str, MachineCandidate] = {c.name: c for c in (
         "unbalance becomes their resultant)",
         UNBALANCE, lambda ctx: [{}], _ub_fit, _ub_apply, _ub_internal, _ub_external, _ub_local,
         predict=lambda ctx, params, target: _ub_surrogate(ctx, _q(params, ctx.scenario.unbalance_mass)),
-        fit_by="least_squares", bounds=_ub_bounds),
+        fit_by="least_squares", bounds=_ub_bounds, transfer=_ub_transfer),
     MachineCandidate(
         "sensor_gain", "sensor",
         "one channel's residual is proportional to its own simulated signal",

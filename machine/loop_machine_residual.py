@@ -180,6 +180,12 @@ def window_errors(p: Pair, sim: dict, mask: np.ndarray, off: dict | None = None)
     return envelope_errors(s_c, m_c, settings=s), s_c, m_c
 
 
+def error_measures(p: Pair, sim: dict, mask: np.ndarray) -> dict:
+    """E_D, E_F, E_M of `window_errors` as a JSON-ready dict (SI, and mm beside)."""
+    e, _, _ = window_errors(p, sim, mask)
+    return {"E_D": e.E_D, "E_F": e.E_F, "E_M": e.E_M, "E_D_mm": e.E_D * 1e3, "E_M_mm": e.E_M * 1e3}
+
+
 # -- orders ------------------------------------------------------------------------------
 
 def demodulate(x: np.ndarray, angle: np.ndarray, order: float = 1.0, revs: float = 1.0) -> np.ndarray:

@@ -29,7 +29,8 @@
    positive (it explains residual it was not fitted to) and nothing objects to it
    (`_objection`): none of its held-out E_D, E_F, E_M (Eq. 23-25, contours of the held-out
    part, as the validate stage measures) grows by more than `E_M_growth`, no parameter
-   sits at the edge of its range, and a sensor fault is specific to its channel. The
+   sits at the edge of its range, a sensor fault is specific to its channel, and a sensor
+   fault or an extra unbalance is the same on the slower and the faster half of the run. The
    error measures do not rank, being envelope measures that a delay hardly changes.
    Otherwise the status is "unexplained", with the signature.
 6. After an acceptance the augmented model is the new base and the steps repeat, up to
@@ -97,10 +98,17 @@ class LoopMachineOptions:
     # ... and it explains its channel: refused when it removes less than this share of its
     # own channel's held-out residual (the rest would be model error it only trims)
     sensor_own_share: float = 0.5
-    # ... and it is the same at low and high speed: refused when its parameter fitted on the
-    # slower and the faster half of the training run differ by more than this share of its
-    # departure from the null value (gain 1, delay 0, coefficient 0)
-    sensor_band_spread: float = 0.5
+    # a sensor fault, or an extra unbalance, is the same at low and high speed: refused when
+    # its parameter fitted on the slower and the faster half of the training run differ by
+    # more than this share of its departure from the null value (gain 1, delay 0,
+    # coefficient 0; for the unbalance the extra mass's vector against its length). The
+    # unbalance's test was added after the fitted variant of `washlab run` (no extra mass in
+    # its truth, model error only) had an extra unbalance accepted on one run
+    band_spread: float = 0.5
+    # an extra unbalance is accepted only with a check run (another recording) whose declared
+    # unbalance differs (washlab.machine.loop_machine_checks): on one run an extra mass and
+    # a model error scaling with the declared unbalance ask for the same resultant
+    unbalance_needs_second_run: bool = True
     step: float = 1e-3             # s, solver step
     end: float | None = None       # s, cut the run (None: the whole recording)
     candidates: tuple = tuple(CANDIDATES)
@@ -174,17 +182,45 @@ def _channel_share(pair, base: dict, sig: dict, channel: str) -> float:
     return 1.0 - sse(sig) / before if before > 0 else 0.0
 
 
-def _band_fits(ctx, cand, target, pair) -> dict | None:
-    """The sensor candidate fitted again on the slower and on the faster half of the
-    training samples (split at their median speed): a sensor's gain, delay or crosstalk is
-    the same at every speed, a model error it stands in for need not be."""
+def _band_fits(ctx, b, pair) -> dict | None:
+    """The candidate fitted again on the slower and on the faster half of the training
+    samples (split at their median speed): a sensor's gain, delay or crosstalk, or a mass
+    on the drum, is the same at every speed; a model error it stands in for need not be.
+    A sensor candidate is refitted exactly; a machine candidate fitted by simulation is
+    corrected by what each half asks of the fitted simulation (its surrogate linearised
+    about that simulation, the candidate's `local_update`)."""
+    cand = b["cand"]
     speed = np.abs(pair.speed)
     moving = pair.train & (speed > 0)
     if np.count_nonzero(moving) < 20:
         return None
     split = float(np.median(speed[moving]))
     low, high = moving & (speed < split), moving & (speed >= split)
-    return {"split_rad_s": split, "low": cand.fit(ctx, target, low)[0], "high": cand.fit(ctx, target, high)[0]}
+    if cand.level == "sensor":
+        fit = lambda mask: cand.fit(ctx, b["target"], mask)[0]          # noqa: E731
+    elif cand.local_update is not None:
+        fit = lambda mask: cand.external(ctx, cand.local_update(ctx, b["params"], b["signals"], mask))  # noqa: E731
+    else:
+        return None
+    return {"split_rad_s": split, "low": fit(low), "high": fit(high)}
+
+
+def _band_spread(cand, bands: dict, params: dict) -> tuple[float, float, str]:
+    """(spread between the two halves, departure of the fitted value from the null
+    effect, description) of a band refit. The unbalance is compared as the extra mass's
+    vector in the drum plane (its angle alone means nothing for a small mass)."""
+    lo, hi = bands["low"], bands["high"]
+    if cand.name == "extra_unbalance":
+        z = lambda p: p["mass"] * complex(math.cos(p["angle"]), math.sin(p["angle"]))  # noqa: E731
+        text = (f"extra mass {lo['mass']:.4g} kg at {math.degrees(lo['angle']):.0f} deg below and "
+                f"{hi['mass']:.4g} kg at {math.degrees(hi['angle']):.0f} deg above")
+        return abs(z(lo) - z(hi)), abs(z(params)), text
+    worst = None
+    for p in cand.params:
+        spread, dep = abs(lo[p.name] - hi[p.name]), abs(params[p.name] - p.default)
+        if worst is None or spread - dep > worst[0] - worst[1]:
+            worst = (spread, dep, f"{p.name} {lo[p.name]:.4g} below and {hi[p.name]:.4g} above")
+    return worst
 
 
 def _objection(b: dict, base_err: dict, options) -> str | None:
@@ -201,24 +237,26 @@ def _objection(b: dict, base_err: dict, options) -> str | None:
     for p in cand.params:
         if p.name == "angle":                  # periodic
             continue
-        v, lo, hi = b["params"][p.name], p.lower, p.upper
+        value = v = b["params"][p.name]
+        lo, hi = p.lower, p.upper
         if lo > 0 and v > 0:                   # a positive range: its share in log terms
             v, lo, hi = math.log(v), math.log(lo), math.log(hi)
         if min(v - lo, hi - v) <= options.bound_margin * (hi - lo):
-            return f"{p.name} = {v:.4g} {p.unit} at the edge of its range [{p.lower:g}, {p.upper:g}]"
+            return f"{p.name} = {value:.4g} {p.unit} at the edge of its range [{p.lower:g}, {p.upper:g}]"
     own = b.get("own_channel_gain")
     if own is not None and own < options.sensor_own_share:
         return (f"not a sensor fault: it removes {own:.0%} of {b['target']['channel']}'s own held-out "
                 f"residual, the rest is left to the model")
     bands = b.get("band_params")
     if bands is not None:
-        for p in cand.params:
-            lo, hi, v = bands["low"][p.name], bands["high"][p.name], b["params"][p.name]
-            if abs(lo - hi) > options.sensor_band_spread * abs(v - p.default):
-                return (f"not the same at every speed: {p.name} {lo:.4g} below and {hi:.4g} above "
-                        f"{bands['split_rad_s'] * 30 / np.pi:.0f} rpm (a sensor's would be)")
-    # (a crosstalk's other targets share its channel, with sources that move alike: no test)
-    runner = b.get("runner_up_gain") if set(b["target"]) == {"channel"} else None
+        spread, departure, text = _band_spread(cand, bands, b["params"])
+        if spread > options.band_spread * departure:
+            what = "a sensor's" if cand.level == "sensor" else "a mass's"
+            return (f"not the same at every speed: {text} {bands['split_rad_s'] * 30 / np.pi:.0f} rpm "
+                    f"({what} would be)")
+    # (for a crosstalk: the best pair on another channel; the pairs on its own channel have
+    # sources that move alike)
+    runner = b.get("runner_up_gain")
     if cand.level == "sensor" and runner is not None and b["screening_gain"] > 0 \
             and runner > options.sensor_specificity * b["screening_gain"]:
         return (f"not one channel's: the same correction on another channel removes "
@@ -227,11 +265,8 @@ def _objection(b: dict, base_err: dict, options) -> str | None:
 
 
 def _errors(pair, sig):
-    out = {}
-    for label, mask in (("training", pair.train), ("held_out", pair.hold)):
-        e, _, _ = lr.window_errors(pair, sig, mask)
-        out[label] = {"E_D": e.E_D, "E_F": e.E_F, "E_M": e.E_M, "E_D_mm": e.E_D * 1e3, "E_M_mm": e.E_M * 1e3}
-    return out
+    return {"training": lr.error_measures(pair, sig, pair.train),
+            "held_out": lr.error_measures(pair, sig, pair.hold)}
 
 
 def _stderr(a: dict, b: dict, params) -> dict:
@@ -276,9 +311,13 @@ def _gn_stderr(ctx, cand, target, est: dict, final: dict, mask) -> dict:
     return external_stderr(cand, ctx, cand.to_internal(ctx, final), cov)
 
 
-def run(archive, spec, scenario, options: LoopMachineOptions | None = None, *, progress=None) -> dict:
+def run(archive, spec, scenario, options: LoopMachineOptions | None = None, *, progress=None,
+        checks=()) -> dict:
     """The machine-level loop on one recording (module docstring); JSON-ready result plus
-    the arrays the plots need under the key "_arrays"."""
+    the arrays the plots need under the key "_arrays". `checks`: (archive, scenario) of
+    other runs of the machine, which an accepted candidate must carry over to
+    (washlab.machine.loop_machine_checks)."""
+    from washlab.machine.loop_machine_checks import CheckRuns
     from washlab.machine.loop_machine_sim import run_cached
     from washlab.machine.simulate import SolverOptions
 
@@ -287,9 +326,9 @@ def run(archive, spec, scenario, options: LoopMachineOptions | None = None, *, p
     sims = {"count": 0, "cached": 0, "wall_s": 0.0, "cpu_s": 0.0, "training_window_runs": 0}
     pair_holder = {}
 
-    def simulate(spec_, scenario_, end=None):
-        """The signals of a simulation on the pair's grid; `end` (s) cuts the run short
-        (a training-window run: its arrays end there)."""
+    def simulate(spec_, scenario_, end=None, raw=False):
+        """The signals of a simulation on the pair's grid (`raw`: its recording); `end` (s)
+        cuts the run short (a training-window run: its arrays end there)."""
         t, c = time.perf_counter(), time.process_time()
         stop = options.end if end is None else (end if options.end is None else min(end, options.end))
         rec, info, cached = run_cached(spec_, scenario_, SolverOptions(step=options.step),
@@ -299,7 +338,7 @@ def run(archive, spec, scenario, options: LoopMachineOptions | None = None, *, p
         sims["wall_s"] += time.perf_counter() - t
         sims["cpu_s"] += time.process_time() - c
         sims["training_window_runs"] += int(end is not None)
-        if "pair" not in pair_holder:
+        if raw or "pair" not in pair_holder:
             return rec
         p = pair_holder["pair"]
         return {c: np.asarray(rec[c].values, float)[:p.t.size] for c in p.channels}
@@ -309,6 +348,7 @@ def run(archive, spec, scenario, options: LoopMachineOptions | None = None, *, p
     pair_holder["pair"] = pair
     base = dict(pair.sim)
     model = Model(spec, scenario)
+    check_runs = CheckRuns(checks, spec, options, simulate)
     before_sig = base
     before = _errors(pair, base)
     res0 = lr.residual(pair, base)
@@ -333,12 +373,13 @@ def run(archive, spec, scenario, options: LoopMachineOptions | None = None, *, p
                 params, pred = cand.fit(ctx, target, pair.train)
                 gain = 1.0 - _sse(pair, pred, pair.hold, pair.train) / base_ho
                 expl = 1.0 - _sse(pair, pred, pair.train, pair.train) / base_tr
-                gains.append(gain)
+                gains.append((gain, target.get("channel")))
                 if best is None or gain > best["screening_gain"]:
                     best = {"cand": cand, "target": target, "estimate": params, "pred": pred,
                             "screening_gain": gain, "explained_training": expl}
-            others = sorted(gains)[:-1]
-            best["runner_up_gain"] = others[-1] if others else None
+            # the best target on another channel (a crosstalk's other sources share its channel)
+            others = [g for g, ch in gains if ch is None or ch != best["target"].get("channel")]
+            best["runner_up_gain"] = max(others) if others and "channel" in best["target"] else None
             best["screening_score"] = best["screening_gain"] - options.penalty * cand.n_params
             screened.append(best)
         screened.sort(key=lambda b: -b["screening_score"])
@@ -378,13 +419,20 @@ def run(archive, spec, scenario, options: LoopMachineOptions | None = None, *, p
             b["rank_score"] = b["held_out_gain"] - options.penalty * cand.n_params
             if cand.level == "sensor":
                 b["own_channel_gain"] = _channel_share(pair, base, b["signals"], b["target"]["channel"])
-                b["band_params"] = _band_fits(ctx, cand, b["target"], pair)
+            bands = _band_fits(ctx, b, pair)
+            if bands is not None:
+                b["band_params"] = bands
             fitted.append(b)
         fitted.sort(key=lambda b: -b["rank_score"])
         for b in fitted:
             b["objection"] = _objection(b, base_err, options)
-        ok = [b for b in fitted if b["rank_score"] > 0 and b["objection"] is None]
-        winner = ok[0] if ok else None
+        winner = None
+        for b in fitted:                  # the check runs, in rank order until one carries over
+            if b["rank_score"] > 0 and b["objection"] is None:
+                b["objection"] = check_runs.objection(b, ctx)
+                if b["objection"] is None:
+                    winner = b
+                    break
         for b in fitted:
             gains = (f"held-out residual {b['held_out_gain']:+.1%}, held-out E_M {b['held_out_E_M_gain']:+.1%}")
             if b is winner:
@@ -412,7 +460,10 @@ def run(archive, spec, scenario, options: LoopMachineOptions | None = None, *, p
             effect["housing_frequencies_hz"] = {
                 "rigid_corners": ctx.housing().frequencies(),
                 "fitted": ctx.housing().frequencies(winner["params"]["k_c"])}
+        if "check_runs" in winner:
+            effect["check_runs"] = winner["check_runs"]
         accepted.append(effect)
+        check_runs.accept(winner, ctx)
         if cand.level == "machine":
             spec_, scenario_ = cand.apply(ctx, winner["params"], winner["target"])
             model = Model(spec_, scenario_, list(model.sensors), list(model.effects))
@@ -434,8 +485,13 @@ def run(archive, spec, scenario, options: LoopMachineOptions | None = None, *, p
                    "nothing to explain")
     else:
         message = "unexplained: no candidate explains held-out residual; signature: " + "; ".join(sig0["features"])
+        best = max((c for c in candidates_out if c.get("objection") and (c.get("rank_score") or 0) > 0),
+                   key=lambda c: c["rank_score"], default=None)
+        if best is not None:
+            message += (f". Best candidate {best['label']} (held-out residual {best['held_out_gain']:+.1%}) "
+                        f"refused: {best['objection']}")
     return {"status": status, "message": message, "holdout": pair.holdout,
-            "noise_ratio": noise_ratio, "before": before, "after": after, "accepted": accepted,
+            "noise_ratio": noise_ratio, "check_runs": check_runs.summary(), "before": before, "after": after, "accepted": accepted,
             "candidates": candidates_out, "signature_before": sig0, "signature_after": sig1,
             "simulations": {**sims, "loop_wall_s": time.perf_counter() - t0},
             "options": {k: v for k, v in options.__dict__.items()},
@@ -540,7 +596,7 @@ def _public(b: dict, pair) -> dict:
            "reason": b.get("reason", "")}
     for k in ("params", "stderr", "stderr_fit", "stderr_split", "held_out_estimate", "held_out_gain",
               "held_out_E_M_gain", "rank_score", "errors", "fit_history", "least_squares",
-              "runner_up_gain", "own_channel_gain", "band_params", "objection"):
+              "runner_up_gain", "own_channel_gain", "band_params", "objection", "check_runs"):
         if k in b:
             out[k] = b[k]
     return out

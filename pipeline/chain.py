@@ -367,7 +367,7 @@ def _validate_stage(out_dir: Path, settings: dict, progress: bool) -> StageSpec:
 
 def _loop_machine_stage(out_dir: Path, settings: dict, progress: bool) -> StageSpec:
     """The machine-level loop (pipeline/loop_machine_stage.py) of the run's variant on the
-    first ingested machine-rig recording; results in loop/machine/, and an accepted
+    first ingested machine-rig recording, the others its check runs; results in loop/machine/, and an accepted
     effect's augmented model as a variant of params.db (`<variant>+loop:<effect>`)."""
     source, target = out_dir / "recordings" / "machine", out_dir / "loop" / "machine"
     machine_toml, chain_json = out_dir / "db" / "machine.toml", out_dir / "db" / "chain.json"
@@ -383,7 +383,7 @@ def _loop_machine_stage(out_dir: Path, settings: dict, progress: bool) -> StageS
         if not recordings:
             raise PipelineInputError(f"{source}: no machine-rig recording was ingested")
         _fresh(target)
-        r = run_loop_machine(recording=recordings[0], out_dir=out_dir,
+        r = run_loop_machine(recording=recordings[0], checks=recordings[1:], out_dir=out_dir,
                              variant=json.loads(chain_json.read_text())["variant"],
                              db_path=out_dir / "params.db", step=params["step"], end=params["end"],
                              max_sims=params["max_sims"], max_effects=params["max_effects"],

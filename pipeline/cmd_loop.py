@@ -19,8 +19,11 @@ from washlab.pipeline.cli import emit, json_option, stage
               type=click.Path(file_okay=False, path_type=Path),
               help="Output folder; the loop writes OUT/loop/component_<component>.json.")
 @click.option("--no-figures", is_flag=True, help="Do not draw the residual figures.")
-@click.option("--recording", type=click.Path(dir_okay=False, path_type=Path), default=None,
-              help="Machine level: a machine-rig recording (archive .mcap or raw file) instead of FIT_FILE.")
+@click.option("--recording", "recordings", multiple=True, type=click.Path(dir_okay=False, path_type=Path),
+              help="Machine level: a machine-rig recording (archive .mcap or raw file) instead of FIT_FILE. "
+                   "Repeated: the first is fitted, every further run of the same machine is a check run "
+                   "that an accepted effect must carry over to (an extra unbalance needs one with the "
+                   "unbalance elsewhere).")
 @click.option("--variant", default=None, help="Machine level: database variant to start from (with --db).")
 @click.option("--db", "db_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Machine level: parameter database holding --variant.")
@@ -42,7 +45,7 @@ from washlab.pipeline.cli import emit, json_option, stage
 @json_option
 @stage
 def loop(fit_file: Path | None, cycles: tuple[Path, ...], model: str | None, out_dir: Path,
-         no_figures: bool, recording: Path | None, variant: str | None, db_path: Path | None,
+         no_figures: bool, recordings: tuple[Path, ...], variant: str | None, db_path: Path | None,
          machine_file: Path | None, scenario_file: Path | None, step: float, end: float | None,
          max_effects: int, max_sims: int, write_variant: bool, variant_name: str | None,
          as_json: bool) -> None:
@@ -54,6 +57,8 @@ def loop(fit_file: Path | None, cycles: tuple[Path, ...], model: str | None, out
     residual), machine and sensor candidates, held out on the run-down."""
     from washlab.pipeline.errors import PipelineInputError
 
+    recording = recordings[0] if recordings else None
+
     if recording is None and (write_variant or variant_name is not None):
         raise PipelineInputError("--write-variant and --variant-name belong to the machine level (--recording)")
     if recording is not None:
@@ -61,7 +66,7 @@ def loop(fit_file: Path | None, cycles: tuple[Path, ...], model: str | None, out
             raise PipelineInputError("give FIT_FILE (component level) or --recording (machine level), not both")
         from washlab.pipeline.loop_machine_stage import run_loop_machine
 
-        summary = run_loop_machine(recording=recording, out_dir=out_dir, variant=variant, db_path=db_path,
+        summary = run_loop_machine(recording=recording, checks=list(recordings[1:]), out_dir=out_dir, variant=variant, db_path=db_path,
                                    machine_file=machine_file, scenario_file=scenario_file, step=step,
                                    end=end, max_effects=max_effects, max_sims=max_sims,
                                    plots=not no_figures, progress=not as_json,
@@ -112,8 +117,11 @@ def _mm(e: dict | None, part: str, key: str) -> str:
 def _machine_text(s: dict[str, Any]) -> str:
     b, a = s["before"], s["after"]
     lines = [f"machine-level loop on {s['variant']} against {s['recording']}: {s['status']}",
-             s["message"], f"held out: {s['holdout']}",
-             f"{'':<24}{'before':>10}{'after':>10}"]
+             s["message"], f"held out: {s['holdout']}"]
+    for c in s.get("check_runs") or []:
+        lines.append(f"check run: {Path(c['recording']).name} ({c['scenario']}, "
+                     f"{c['declared_unbalance_kg']:g} kg declared)")
+    lines.append(f"{'':<24}{'before':>10}{'after':>10}")
     whole = s.get("whole_run") or {}
     wb, wa = {"whole": whole.get("before")}, {"whole": whole.get("after")} if whole.get("after") else None
     for part in ("training", "held_out", "whole"):

@@ -70,13 +70,14 @@ def _check_write(write_variant: str, db_path, variant, machine_file, variant_nam
     check_new_variant(db_path, variant, variant_name)
 
 
-def run_loop_machine(*, recording: Path, out_dir: Path, variant: str | None = None,
+def run_loop_machine(*, recording: Path, out_dir: Path, checks=(), variant: str | None = None,
                      db_path: Path | None = None, machine_file: Path | None = None,
                      scenario_file: Path | None = None, step: float = 1e-3, end: float | None = None,
                      max_effects: int = 1, max_sims: int = 3, plots: bool = True,
                      progress: bool = False, write_variant: str = "no",
                      variant_name: str | None = None) -> dict[str, Any]:
-    """Run the machine-level loop; returns its summary (JSON-ready)."""
+    """Run the machine-level loop; returns its summary (JSON-ready). `checks`: further
+    recordings of the same machine, the loop's check runs (washlab.machine.loop_machine_checks)."""
     from washlab.machine import loop_machine_residual as lr
     from washlab.machine.envelope_errors import load_validation_settings
     from washlab.machine.loop_machine_search import LoopMachineOptions, run
@@ -89,20 +90,28 @@ def run_loop_machine(*, recording: Path, out_dir: Path, variant: str | None = No
         raise PipelineInputError("--step and --end must be positive, --max-effects and --max-sims at least 1")
     _check_write(write_variant, db_path, variant, machine_file, variant_name)
     spec = _spec(db_path, variant, machine_file)
-    archive = _archive(Path(recording), out_dir)
     settings = load_validation_settings()
-    # the channels the comparison needs, and the tachometer: refused before any simulation
-    lr.read_measured(archive, tuple(settings.displacement_channels + settings.force_channels))
-    rec = read_recording(archive, signals=["force_LF"])
-    # a base variant that a loop augmented before: its extra unbalance joins the declared one
-    scenario = scenario_with_effects(spec, scenario_of(rec, archive, scenario_file))
+
+    def load(path, scenario_file=None):
+        archive = _archive(Path(path), out_dir)
+        # the channels the comparison needs, and the tachometer: refused before any simulation
+        lr.read_measured(archive, tuple(settings.displacement_channels + settings.force_channels))
+        rec = read_recording(archive, signals=["force_LF"])
+        # a base variant that a loop augmented before: its extra unbalance joins the declared one
+        return archive, scenario_with_effects(spec, scenario_of(rec, archive, scenario_file))
+
+    archive, scenario = load(recording, scenario_file)       # check runs name their own scenario
+    check_runs = [load(path) for path in checks]
+    if any(Path(a).resolve() == Path(archive).resolve() for a, _ in check_runs):
+        raise PipelineInputError(f"{recording}: given as the loop's run and as a check run")
     options = LoopMachineOptions(step=step, end=end, max_effects=max_effects, max_sims=max_sims)
     bar = None
     if progress:
         from tqdm import tqdm
         bar = tqdm(unit="s sim", desc="loop (machine)", leave=False)
     try:
-        result = run(archive, spec, scenario, options, progress=None if bar is None else bar.update)
+        result = run(archive, spec, scenario, options, progress=None if bar is None else bar.update,
+                     checks=check_runs)
     finally:
         if bar is not None:
             bar.close()
@@ -174,8 +183,7 @@ def _window(pair, signals: dict, mask) -> dict:
     """E_D, E_F, E_M of `signals` on the samples `mask` of the loop's pair (the loop's own
     measure: offsets removed, contours on the pair's grid)."""
     from washlab.machine import loop_machine_residual as lr
-    e, _, _ = lr.window_errors(pair, signals, mask)
-    return {"E_D": e.E_D, "E_F": e.E_F, "E_M": e.E_M, "E_D_mm": e.E_D * 1e3, "E_M_mm": e.E_M * 1e3}
+    return lr.error_measures(pair, signals, mask)
 
 
 def _trim(doc: dict) -> None:

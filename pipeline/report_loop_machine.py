@@ -95,6 +95,19 @@ def machine_loop_blocks(doc: dict, path: Path, build: Path) -> list[str]:
                          "held-out gain [%]", "held-out E_M gain [%]", "rank score", "decision"), crow,
                         "Candidates: accepted or rejected, with their scores (penalty per parameter "
                         f"{_get(doc, 'options', 'penalty', default='?')})"))
+    checks = doc.get("check_runs") or []
+    if checks:
+        blocks.append(para("Check runs (the same machine, each with its own declared unbalance; an accepted "
+                           "effect must remove residual there too): " + "; ".join(
+                               f"{Path(str(c.get('recording', '?'))).name} ({c.get('scenario', '?')}, "
+                               f"{c.get('declared_unbalance_kg', '?')} kg declared)" for c in checks), "note"))
+        krow = [(c.get("label"), Path(str(r.get("recording", "?"))).name, _pct(r.get("gain")),
+                 _value(_get(r, "errors_before", "E_M"), 1e3, path, "check_runs.errors_before.E_M"),
+                 _value(_get(r, "errors_after", "E_M"), 1e3, path, "check_runs.errors_after.E_M"))
+                for c in doc["candidates"] for r in c.get("check_runs") or []]
+        if krow:
+            blocks.append(table(("candidate", "check run", "residual removed [%]", "E_M before [mm]",
+                                 "E_M after [mm]"), krow, "Candidates on the check runs"))
     for when in ("before", "after"):
         features = _get(doc, f"signature_{when}", "features")
         if features:

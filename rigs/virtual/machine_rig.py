@@ -19,6 +19,12 @@ machine is then the machine file's own component models, the model the loop star
 and switch on undeclared effects in `[effects.<name>]` (rigs/virtual/machine_effects.py:
 flexible housing corners, an extra unbalance, sensor gain/delay/crosstalk, a hall-sensor
 pickup); the raw file and its conditions still declare only the scenario's unbalance.
+
+A campaign may move the declared unbalance (`[declared_unbalance]`: `mass` in kg and
+`angle_deg`, the scenario's unbalance turned about the drum axis in the direction of
+rotation, as the extra_unbalance effect's angle) and number its run (`run`, default 1:
+`machine_<run>_<scenario>.tdms`): a second run of the same machine with the unbalance
+elsewhere, which tells an extra unbalance from a model error (docs/loop.md).
 Identical truth simulations (e.g. effect runs that differ only in the sensors) run once
 per process (washlab.machine.loop_machine_sim).
 
@@ -46,7 +52,8 @@ DATA = Path(__file__).resolve().parents[2] / "data"
 SIGNALS = ("force_LF", "force_LB", "force_RF", "force_RB", "acc_a1z", "acc_a2y", "acc_a3x",
            "acc_a3y", "acc_a3z", "disp_x", "disp_y", "disp_z")
 KEYS = {"name", "seed", "start_time", "scenario", "specimen", "machine", "step", "xi_factors",
-        "truth", "effects"}
+        "truth", "effects", "run", "declared_unbalance"}
+DECLARED_KEYS = {"mass", "angle_deg"}
 # the truth machine: "virtual_lab" (the truth laws of machine_truth.py with the xi factors)
 # or "machine" (the machine file's own component models: the model a loop test starts from)
 TRUTHS = ("virtual_lab", "machine")
@@ -74,7 +81,30 @@ def load_machine_campaign(campaign: str | Path) -> tuple[Path, dict]:
     if raw.get("truth", "virtual_lab") not in TRUTHS:
         raise RecordingError(path, f"truth '{raw['truth']}'; valid: {', '.join(TRUTHS)}")
     machine_effects.check(path, raw.get("effects", {}))
+    run = raw.get("run", 1)
+    if not (isinstance(run, int) and not isinstance(run, bool) and 1 <= run <= 99):
+        raise RecordingError(path, f"run = {run!r}: an integer from 1 to 99 (the file's number)")
+    declared = raw.get("declared_unbalance", {})
+    if not isinstance(declared, dict) or set(declared) - DECLARED_KEYS:
+        raise RecordingError(path, f"[declared_unbalance]: only {', '.join(sorted(DECLARED_KEYS))}")
+    if any(not isinstance(v, (int, float)) or isinstance(v, bool) for v in declared.values()) \
+            or declared.get("mass", 1.0) <= 0:
+        raise RecordingError(path, "[declared_unbalance]: mass (kg, > 0) and angle_deg are numbers")
     return path, raw
+
+
+def declared_scenario(scenario, cmp: dict, drum_centre):
+    """The scenario with the campaign's declared unbalance (`[declared_unbalance]`)."""
+    from washlab.machine.spinning import rotation_about
+
+    d = cmp.get("declared_unbalance", {})
+    if not d:
+        return scenario
+    R = np.array(rotation_about(scenario.axis, np.radians(float(d.get("angle_deg", 0.0)))))
+    centre = np.asarray(drum_centre, float)
+    pos = centre + R @ (np.asarray(scenario.unbalance_position, float) - centre)
+    return dataclasses.replace(scenario, unbalance_mass=float(d.get("mass", scenario.unbalance_mass)),
+                               unbalance_position=pos)
 
 
 def generate(campaign: str | Path, out_dir: str | Path, *, truth_path: str | Path | None = None,
@@ -96,6 +126,7 @@ def generate(campaign: str | Path, out_dir: str | Path, *, truth_path: str | Pat
     rate = RATES["machine"]
     scenario = load_scenario(DATA / "scenarios" / f"{cmp['scenario']}.toml")
     scenario = dataclasses.replace(scenario, rate=rate, tacho_rate=rate)
+    scenario = declared_scenario(scenario, cmp, base.bodies["drum"].com)
     kind = cmp.get("truth", "virtual_lab")
     effects = dict(cmp.get("effects", {}))
     xi = truth_xi(base, dict(cmp.get("xi_factors", {}))) if kind == "virtual_lab" else paper_xi(base)
@@ -118,7 +149,7 @@ def generate(campaign: str | Path, out_dir: str | Path, *, truth_path: str | Pat
                                 scenario=scenario.name, unbalance_mass=scenario.unbalance_mass,
                                 unbalance_position=tuple(scenario.unbalance_position),
                                 specimen=str(cmp.get("specimen", "")), rng=rng, tachometer=tacho)
-    name = f"machine_01_{scenario.name}"
+    name = f"machine_{int(cmp.get('run', 1)):02d}_{scenario.name}"
     target = out_dir / "machine" / f"{name}.tdms"
     try:
         written = write_tdms(target, group=benches.GROUP, channels=bench.channels, start_time=start,

@@ -34,19 +34,24 @@ def paper_spec():
     return load_machine_toml(ROOT / "data" / "machines" / "paper.toml")
 
 
-def loop_result(name: str, folder: Path) -> dict:
-    """The machine-level loop (default options) on campaign `name`, with the paper machine."""
-    if name not in _LOOPS:
+def loop_result(name: str, folder: Path, checks: tuple = ()) -> dict:
+    """The machine-level loop (default options) on campaign `name`, with the paper machine;
+    `checks`: campaigns whose runs are the loop's check runs."""
+    key = (name, *checks)
+    if key not in _LOOPS:
         from washlab.machine.loop_machine_search import run
         from washlab.machine.validation import scenario_of
         from washlab.rigs.archive import read_recording
 
-        arch = effect_run(name, folder)["archive"]
-        scenario = scenario_of(read_recording(arch, signals=["force_LF"]), arch)
-        _LOOPS[name] = run(arch, paper_spec(), scenario)
+        def loaded(campaign):
+            arch = effect_run(campaign, folder)["archive"]
+            return arch, scenario_of(read_recording(arch, signals=["force_LF"]), arch)
+
+        arch, scenario = loaded(name)
+        _LOOPS[key] = run(arch, paper_spec(), scenario, checks=[loaded(c) for c in checks])
         dump = os.environ.get("WASHLAB_LOOP_DUMP")       # to read the numbers a run gave
         if dump:
-            doc = {k: v for k, v in _LOOPS[name].items() if k not in ("_arrays", "model")}
+            doc = {k: v for k, v in _LOOPS[key].items() if k not in ("_arrays", "model")}
             Path(dump).mkdir(parents=True, exist_ok=True)
-            (Path(dump) / f"{name}.json").write_text(json.dumps(doc, indent=1, default=str))
-    return _LOOPS[name]
+            (Path(dump) / f"{'+'.join(key)}.json").write_text(json.dumps(doc, indent=1, default=str))
+    return _LOOPS[key]

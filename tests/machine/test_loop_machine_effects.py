@@ -90,9 +90,28 @@ def test_outside_the_registry_is_unexplained_with_its_signature(lab):
 
 
 @pytest.mark.slow
-def test_extra_unbalance_named_and_recovered(lab):
+def test_extra_unbalance_on_one_run_is_not_accepted(lab):
+    """One declared unbalance: an extra mass cannot be told from a model error that scales
+    with the declared unbalance, so the loop names the candidate and asks for a second run
+    instead of accepting it (washlab.machine.loop_machine_checks)."""
     r = loop_result("unbalance", lab)
+    assert r["status"] == "unexplained" and r["accepted"] == [], r["message"]
+    c = next(c for c in r["candidates"] if c["effect"] == "extra_unbalance")
+    assert c["held_out_gain"] > 0.9                       # it would explain the run ...
+    assert "second run" in c["objection"] and "second run" in r["message"]   # ... but is not identified
+
+
+@pytest.mark.slow
+def test_extra_unbalance_named_and_recovered(lab):
+    """Two runs, the declared test mass turned half a revolution in the second: the extra
+    mass fitted on the first carries over to the second (the check run)."""
+    r = loop_result("unbalance", lab, checks=("unbalance_b",))
     e = _only(r, "extra_unbalance")
+    (check,) = e["check_runs"]
+    assert check["gain"] > 0.9, check
+    # the same place on the drum, counted from the second run's declared mass
+    assert math.degrees(abs(check["params"]["angle"] - math.radians(-60.0))) < 1.0
+    assert check["params"]["mass"] == pytest.approx(e["params"]["mass"]["value"], rel=1e-9)
     truth = _truth("unbalance", lab)["extra_unbalance"]
     declared = 0.3
     t = declared + truth["mass"] * np.exp(1j * math.radians(truth["angle_deg"]))

@@ -63,6 +63,16 @@ def test_loop_machine_cli_bad_input(tmp_path):
     assert r.exit_code == 2 and "--variant" in r.output
     r = runner.invoke(cli, ["loop", "--out", str(tmp_path)])
     assert r.exit_code == 2 and "--recording" in r.output
+    # a check run (a second --recording) is read and refused like the first, before any simulation
+    good = ROOT / "data" / "raw" / "machine" / "machine_01_validation_short.tdms"
+    paper = str(ROOT / "data" / "machines" / "paper.toml")
+    r = runner.invoke(cli, ["loop", "--recording", str(good), "--recording", str(bad), "--machine-file",
+                            paper, "--out", str(tmp_path / "check")])
+    assert r.exit_code == 2 and "bad.mcap" in r.output
+    mcap = next((tmp_path / "check").rglob("machine_01_validation_short.mcap"))
+    r = runner.invoke(cli, ["loop", "--recording", str(mcap), "--recording", str(mcap), "--machine-file",
+                            paper, "--out", str(tmp_path / "twice")])
+    assert r.exit_code == 2 and "as a check run" in r.output
 
 
 def test_washlab_run_plans_the_machine_loop_by_default_after_validate(tmp_path):

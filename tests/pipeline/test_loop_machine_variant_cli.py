@@ -87,11 +87,13 @@ def test_written_variant_validates_as_the_loop_said(lab, tmp_path):
     from washlab.machine.geometry import load_machine_toml
 
     archive = effect_run("unbalance", lab)["archive"]
+    check = effect_run("unbalance_b", lab)["archive"]          # the check run (docs/loop.md)
     db = _db(tmp_path)
     with open_db(db) as conn:
         slots = assignments(conn, "paper")
     runner = CliRunner()
-    s = _json(runner.invoke(cli, ["loop", "--recording", str(archive), "--variant", "paper", "--db", str(db),
+    s = _json(runner.invoke(cli, ["loop", "--recording", str(archive), "--recording", str(check),
+                                  "--variant", "paper", "--db", str(db),
                                   "--out", str(tmp_path / "build"), "--write-variant", "--no-figures",
                                   "--json"]))
     assert [e["effect"] for e in s["accepted"]] == ["extra_unbalance"], s["message"]
@@ -116,10 +118,12 @@ def test_written_variant_validates_as_the_loop_said(lab, tmp_path):
     # the loop's own summary says which variant it wrote; the human text too
     doc = json.loads((tmp_path / "build" / "loop" / "machine" / "machine_loop.json").read_text())
     assert doc["variant_written"]["variant"] == new
-    r = runner.invoke(cli, ["loop", "--recording", str(archive), "--variant", "paper", "--db", str(db),
+    r = runner.invoke(cli, ["loop", "--recording", str(archive), "--recording", str(check),
+                            "--variant", "paper", "--db", str(db),
                             "--out", str(tmp_path / "again"), "--write-variant", "--no-figures"])
     assert r.exit_code == 0, r.output
     assert f"variant {new} (from paper)" in r.stdout and "unchanged" in r.stdout
+    assert f"check run: {check.name} (effect_ramp, 0.3 kg declared)" in r.stdout
     assert _state(db)[1] == ["paper", new]
 
 

@@ -95,6 +95,21 @@ def test_report_says_so_when_nothing_was_accepted(tmp_path):
     sec = _loop_section((build / "report.html").read_text())
     assert "unexplained" in sec and "No effect accepted: no augmented model, no new variant." in sec
     assert sec.count("<img ") == 2
+    assert "Check runs" not in sec
+
+
+def test_report_shows_the_check_runs(tmp_path):
+    doc = _doc(accepted=False)
+    doc["check_runs"] = [{"recording": "/x/machine_02_validation_short.mcap", "scenario": "validation_short",
+                          "declared_unbalance_kg": 0.3}]
+    doc["candidates"][0]["check_runs"] = [{"recording": "/x/machine_02_validation_short.mcap", "gain": -1.96,
+                                           "errors_before": _errors(1.1), "errors_after": _errors(2.05)}]
+    build = _build(tmp_path, doc)
+    r = CliRunner().invoke(cli, ["report", str(build)])
+    assert r.exit_code == 0, r.output
+    sec = _loop_section((build / "report.html").read_text())
+    assert "Check runs" in sec and "machine_02_validation_short.mcap" in sec
+    assert "-196" in sec and "22.5" in sec and "42" in sec          # gain %, E_M before / after in mm
 
 
 @pytest.mark.parametrize("broken", ["candidates", "status"])
