@@ -202,3 +202,23 @@ def test_an_edited_extra_unbalance_mass_is_refused(source, tmp_path):
     bad.write_text(out.read_text().replace("params.mass = { value = 0.13", "params.mass = { value = 0.2"))
     with pytest.raises(MachineInputError, match=r"loop_effect\[0\] \(extra_unbalance\): extra.extra_mass_kg"):
         load_machine_toml(bad)
+
+
+def test_a_loop_on_a_loop_variant_keeps_each_effect_under_its_own_run(source, tmp_path):
+    from washlab.machine.loop_machine_variant import write_loop_variant
+
+    db, rec = source
+    first = tv._write(db, rec, HOUSING)["variant"]
+    rec2 = tmp_path / "second.mcap"
+    rec2.write_bytes(b"another recording")
+    second = write_loop_variant(db, base=first, summary=tv._summary(GAIN), scenario=tv._scenario(),
+                                spec=resolve_variant(db, first), recording=rec2)["variant"]
+    out = tmp_path / "second.toml"
+    export_variant(db, second, out)
+    import_machine(_fresh(tmp_path / "fresh.db"), out)
+    with dbm.open_db(tmp_path / "fresh.db") as conn:
+        effects = variant_effects(conn, second)
+        shas = [get_run(conn, r.run_id)["source_sha256"] for r in effects]
+    assert [r.model for r in effects] == ["housing_mode", "sensor_gain"]
+    assert shas == [sha256_file(rec), sha256_file(rec2)]
+    assert _machine(resolve_variant(tmp_path / "fresh.db", second)) == _machine(resolve_variant(db, second))
