@@ -10,9 +10,10 @@ malformed) raises RecordingError naming it; a reader never returns part of a fil
   wf_start_offset and unit_string; file and group properties. npTDMS reads a truncated
   or damaged file as far as it can and only logs a warning, so warnings count as errors.
   npTDMS reads the metadata and the segment index; in the plain case LabVIEW writes
-  (contiguous little-endian numbers, unscaled) the samples are then read straight into
-  each channel's array, otherwise npTDMS decodes them. The sha256 is taken in a thread
-  meanwhile.
+  (contiguous little-endian numbers, unscaled; rigs/ingest_tdms.py) the samples are then
+  read straight into each channel's array, or for the ingest (`map_samples=True`) left
+  in a memory map of the file; otherwise npTDMS decodes them. The sha256 is taken in a
+  thread meanwhile.
 - CSV: one header row of channel names, then one row per sample. The sidecar
   `<file>.toml` (e.g. run3.csv.toml) gives `sample_rate` (Hz) or `time_column`, the
   units in `[units]`, the file's properties in `[conditions]`, and for files written
@@ -142,8 +143,9 @@ class _Hasher(threading.Thread):
 
     hashlib and file reads release the GIL, so on a second core the hash costs the parse
     no time. The hash reads a memory map of the file (no copy of it; measured 10 % less
-    time than reading it in blocks), or where the file cannot be mapped, reads it in
-    blocks into one reused buffer.
+    time than reading it in blocks): the reader's own when it has mapped the file for
+    its samples, so that the file's pages are mapped once. Where the file cannot be
+    mapped, it is read in blocks into one reused buffer.
     """
     BLOCK = 1 << 20
 
