@@ -8,7 +8,6 @@ integrator convergence study of Fig. 19).
 """
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import click
