@@ -352,12 +352,12 @@ def _validate_stage(out_dir: Path, settings: dict, progress: bool) -> StageSpec:
         variant = json.loads(chain_json.read_text())["variant"]
         _fresh(target)
         results = []
-        for rec in recordings:   # one recording each: the last one's errors.json stays
+        for i, rec in enumerate(recordings):   # the first in validation/, the others in validation/<name>/
             results.append(validate(variant=variant, recording=rec, out_dir=out_dir,
                                     db_path=out_dir / "params.db", step=params["step"],
                                     end=params["end"], identify=params["identify"],
                                     max_sims=params["max_sims"], workers=params["workers"],
-                                    progress=progress))
+                                    progress=progress, subfolder=None if i == 0 else rec.stem))
         return {"validated": [{k: r.get(k) for k in ("variant", "recording", "scenario", "before",
                                                      "after", "xi_after")} for r in results]}
 

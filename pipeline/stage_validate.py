@@ -98,13 +98,14 @@ def validate(*, variant: str | None, recording: Path, out_dir: Path, db_path: Pa
              machine_file: Path | None = None, scenario_file: Path | None = None,
              step: float = 1e-3, end: float | None = None, identify: bool = False,
              max_sims: int = 60, workers: int = 2, scheduler: str | None = None,
-             progress: bool = True) -> dict[str, Any]:
-    """Run the validate stage; returns its summary (JSON-ready)."""
+             progress: bool = True, subfolder: str | None = None) -> dict[str, Any]:
+    """Run the validate stage; returns its summary (JSON-ready). Its files go to
+    <out>/validation/, or <out>/validation/<subfolder>/ (a further recording of a run)."""
     from washlab.machine.envelope_errors import load_validation_settings, save_envelope_errors
     from washlab.machine.validation import compare, xi_of
 
     out_dir = Path(out_dir)
-    folder = out_dir / "validation"
+    folder = out_dir / "validation" if subfolder is None else out_dir / "validation" / subfolder
     folder.mkdir(parents=True, exist_ok=True)
     archive = _archive(Path(recording), out_dir)
     spec = _spec(db_path, variant, machine_file)
