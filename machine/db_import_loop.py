@@ -169,7 +169,12 @@ class _EntryReader:
             restore_nulls(doc, nulls)
         except (KeyError, IndexError, TypeError):
             self.fail("nulls names a place that errors/extra/run do not have")
-        extra = {"label": label, "level": level, "target": dict(target), **doc["extra"]}
+        own = {"label": label, "level": level, "target": dict(target)}
+        other = [k for k in own if k in doc["extra"] and doc["extra"][k] != own[k]]
+        if other:       # resolve reads them from the record's extra: one value each
+            self.fail(f"extra.{other[0]} = {doc['extra'][other[0]]!r} differs from the effect's {other[0]} "
+                      f"{own[other[0]]!r}")
+        extra = {**own, **doc["extra"]}
         if effect == "extra_unbalance":
             self._unbalance(extra, params)
         source = e.get("source", "")
