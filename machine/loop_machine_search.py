@@ -27,12 +27,16 @@
    machine candidate) removes; rank score = held-out gain - `penalty` x parameters. The
    best candidate is accepted when its rank score and its screening score are both
    positive (it explains residual it was not fitted to) and nothing objects to it
-   (`_objection`): none of its held-out E_D, E_F, E_M (Eq. 23-25, contours of the held-out
-   part, as the validate stage measures) grows by more than `E_M_growth`, no parameter
-   sits at the edge of its range, a sensor fault is specific to its channel, and a sensor
-   fault or an extra unbalance is the same on the slower and the faster half of the run. The
-   error measures do not rank, being envelope measures that a delay hardly changes.
-   Otherwise the status is "unexplained", with the signature.
+   (washlab.machine.loop_machine_objections): none of its held-out E_D, E_F, E_M (Eq.
+   23-25, contours of the held-out part, as the validate stage measures) grows by more
+   than `E_M_growth`, no parameter sits at the edge of its range, a housing mode lies
+   within the run's speeds, a sensor fault is specific to its channel (fitted on the
+   other channels of its kind it stays near its null value), a sensor fault or
+   an extra unbalance is the same on the slower and the faster half of the run, and it
+   carries over to every check run (washlab.machine.loop_machine_checks; an extra
+   unbalance needs one with another declared unbalance). The error measures do not
+   rank, being envelope measures that a delay hardly changes. Otherwise the status is
+   "unexplained", with the signature.
 6. After an acceptance the augmented model is the new base and the steps repeat, up to
    `max_effects` effects.
 
@@ -56,6 +60,7 @@ import numpy as np
 from washlab.machine import loop_machine_residual as lr
 from washlab.machine.loop_machine_effects import CANDIDATES, target_label
 from washlab.machine.loop_machine_lsq import autocorrelation_time, external_stderr
+from washlab.machine.loop_machine_objections import band_fits, channel_share, objection
 
 
 @dataclass
@@ -109,6 +114,14 @@ class LoopMachineOptions:
     # unbalance differs (washlab.machine.loop_machine_checks): on one run an extra mass and
     # a model error scaling with the declared unbalance ask for the same resultant
     unbalance_needs_second_run: bool = True
+    # a housing mode is one the run passes through: refused when the fitted housing's lowest
+    # mode (the housing surrogate's bounce, roll, pitch on feet and corners) lies above the
+    # run's top drum frequency by more than this factor. At 1/1.25 = 0.8 of a mode's
+    # frequency an undamped order-1 response is amplified 2.8x: the run sees the mode rise.
+    # Further off, stiff corners act as a compliance in series with the feet, which a foot
+    # law could give as well (the xi* variant of docs/loop.md took corners of 734 kN/m,
+    # modes at 26-46 Hz, on a run to 10 Hz)
+    housing_mode_margin: float = 1.25
     step: float = 1e-3             # s, solver step
     end: float | None = None       # s, cut the run (None: the whole recording)
     candidates: tuple = tuple(CANDIDATES)
@@ -169,99 +182,6 @@ def _sse(pair, sig, mask, train):
     off = lr.offsets(pair, sig) if train is None else {c: float(np.mean((pair.meas[c] - sig[c])[train]))
                                                        for c in pair.channels}
     return lr.weighted_sse(pair, lr.residual(pair, sig, off), mask)
-
-
-def _channel_share(pair, base: dict, sig: dict, channel: str) -> float:
-    """Share of `channel`'s own held-out residual (offsets from the training part, as
-    `_sse`) that the signals `sig` remove against `base`."""
-    def sse(x):
-        r = pair.meas[channel] - x[channel]
-        r = r - float(np.mean(r[pair.train]))
-        return float(np.sum((pair.weights[channel] * r[pair.hold]) ** 2))
-    before = sse(base)
-    return 1.0 - sse(sig) / before if before > 0 else 0.0
-
-
-def _band_fits(ctx, b, pair) -> dict | None:
-    """The candidate fitted again on the slower and on the faster half of the training
-    samples (split at their median speed): a sensor's gain, delay or crosstalk, or a mass
-    on the drum, is the same at every speed; a model error it stands in for need not be.
-    A sensor candidate is refitted exactly; a machine candidate fitted by simulation is
-    corrected by what each half asks of the fitted simulation (its surrogate linearised
-    about that simulation, the candidate's `local_update`)."""
-    cand = b["cand"]
-    speed = np.abs(pair.speed)
-    moving = pair.train & (speed > 0)
-    if np.count_nonzero(moving) < 20:
-        return None
-    split = float(np.median(speed[moving]))
-    low, high = moving & (speed < split), moving & (speed >= split)
-    if cand.level == "sensor":
-        fit = lambda mask: cand.fit(ctx, b["target"], mask)[0]          # noqa: E731
-    elif cand.local_update is not None:
-        fit = lambda mask: cand.external(ctx, cand.local_update(ctx, b["params"], b["signals"], mask))  # noqa: E731
-    else:
-        return None
-    return {"split_rad_s": split, "low": fit(low), "high": fit(high)}
-
-
-def _band_spread(cand, bands: dict, params: dict) -> tuple[float, float, str]:
-    """(spread between the two halves, departure of the fitted value from the null
-    effect, description) of a band refit. The unbalance is compared as the extra mass's
-    vector in the drum plane (its angle alone means nothing for a small mass)."""
-    lo, hi = bands["low"], bands["high"]
-    if cand.name == "extra_unbalance":
-        z = lambda p: p["mass"] * complex(math.cos(p["angle"]), math.sin(p["angle"]))  # noqa: E731
-        text = (f"extra mass {lo['mass']:.4g} kg at {math.degrees(lo['angle']):.0f} deg below and "
-                f"{hi['mass']:.4g} kg at {math.degrees(hi['angle']):.0f} deg above")
-        return abs(z(lo) - z(hi)), abs(z(params)), text
-    worst = None
-    for p in cand.params:
-        spread, dep = abs(lo[p.name] - hi[p.name]), abs(params[p.name] - p.default)
-        if worst is None or spread - dep > worst[0] - worst[1]:
-            worst = (spread, dep, f"{p.name} {lo[p.name]:.4g} below and {hi[p.name]:.4g} above")
-    return worst
-
-
-def _objection(b: dict, base_err: dict, options) -> str | None:
-    """Why a fitted candidate that pays for its parameters is still not an explanation, or
-    None. An effect the machine has lowers every error measure on held-out data; a
-    compensation of model error trades one for another, or needs a parameter at the edge
-    of its range, or (a sensor fault being one channel's) leaves most of its own channel's
-    residual, or corrects another channel about as well."""
-    cand = b["cand"]
-    for m in ("E_D", "E_F", "E_M"):
-        e_b, e_a = base_err["held_out"][m], b["errors"]["held_out"][m]
-        if e_b > 0 and e_a > e_b * (1.0 + options.E_M_growth):
-            return f"the held-out {m} grows by {e_a / e_b - 1.0:.0%} (a trade between error measures)"
-    for p in cand.params:
-        if p.name == "angle":                  # periodic
-            continue
-        value = v = b["params"][p.name]
-        lo, hi = p.lower, p.upper
-        if lo > 0 and v > 0:                   # a positive range: its share in log terms
-            v, lo, hi = math.log(v), math.log(lo), math.log(hi)
-        if min(v - lo, hi - v) <= options.bound_margin * (hi - lo):
-            return f"{p.name} = {value:.4g} {p.unit} at the edge of its range [{p.lower:g}, {p.upper:g}]"
-    own = b.get("own_channel_gain")
-    if own is not None and own < options.sensor_own_share:
-        return (f"not a sensor fault: it removes {own:.0%} of {b['target']['channel']}'s own held-out "
-                f"residual, the rest is left to the model")
-    bands = b.get("band_params")
-    if bands is not None:
-        spread, departure, text = _band_spread(cand, bands, b["params"])
-        if spread > options.band_spread * departure:
-            what = "a sensor's" if cand.level == "sensor" else "a mass's"
-            return (f"not the same at every speed: {text} {bands['split_rad_s'] * 30 / np.pi:.0f} rpm "
-                    f"({what} would be)")
-    # (for a crosstalk: the best pair on another channel; the pairs on its own channel have
-    # sources that move alike)
-    runner = b.get("runner_up_gain")
-    if cand.level == "sensor" and runner is not None and b["screening_gain"] > 0 \
-            and runner > options.sensor_specificity * b["screening_gain"]:
-        return (f"not one channel's: the same correction on another channel removes "
-                f"{runner:+.1%} of the held-out residual against {b['screening_gain']:+.1%}")
-    return None
 
 
 def _errors(pair, sig):
@@ -368,9 +288,10 @@ def run(archive, spec, scenario, options: LoopMachineOptions | None = None, *, p
             cand = CANDIDATES[name]
             if any(e["effect"] == name for e in accepted) and cand.level == "machine":
                 continue
-            best, gains = None, []
+            best, gains, fits = None, [], []
             for target in cand.targets(ctx):
                 params, pred = cand.fit(ctx, target, pair.train)
+                fits.append((target, params))
                 gain = 1.0 - _sse(pair, pred, pair.hold, pair.train) / base_ho
                 expl = 1.0 - _sse(pair, pred, pair.train, pair.train) / base_tr
                 gains.append((gain, target.get("channel")))
@@ -381,6 +302,11 @@ def run(archive, spec, scenario, options: LoopMachineOptions | None = None, *, p
             others = [g for g, ch in gains if ch is None or ch != best["target"].get("channel")]
             best["runner_up_gain"] = max(others) if others and "channel" in best["target"] else None
             best["screening_score"] = best["screening_gain"] - options.penalty * cand.n_params
+            own = best["target"].get("channel")
+            if cand.level == "sensor" and set(best["target"]) == {"channel"}:
+                # the same fault fitted on the other channels of its kind (one channel's: at null there)
+                best["same_kind_params"] = {t["channel"]: prm for t, prm in fits if t["channel"] != own
+                                            and pair.kinds[t["channel"]] == pair.kinds[own]}
             screened.append(best)
         screened.sort(key=lambda b: -b["screening_score"])
         fitted = []
@@ -418,14 +344,17 @@ def run(archive, spec, scenario, options: LoopMachineOptions | None = None, *, p
             b["held_out_gain"] = 1.0 - _sse(pair, b["signals"], pair.hold, pair.train) / base_ho
             b["rank_score"] = b["held_out_gain"] - options.penalty * cand.n_params
             if cand.level == "sensor":
-                b["own_channel_gain"] = _channel_share(pair, base, b["signals"], b["target"]["channel"])
-            bands = _band_fits(ctx, b, pair)
+                b["own_channel_gain"] = channel_share(pair, base, b["signals"], b["target"]["channel"])
+            if cand.name == "housing_mode":
+                b["housing_frequencies_hz"] = ctx.housing().frequencies(b["params"]["k_c"])
+                b["top_drum_hz"] = float(np.max(np.abs(pair.speed))) / (2.0 * math.pi)
+            bands = band_fits(ctx, b, pair)
             if bands is not None:
                 b["band_params"] = bands
             fitted.append(b)
         fitted.sort(key=lambda b: -b["rank_score"])
         for b in fitted:
-            b["objection"] = _objection(b, base_err, options)
+            b["objection"] = objection(b, base_err, options)
         winner = None
         for b in fitted:                  # the check runs, in rank order until one carries over
             if b["rank_score"] > 0 and b["objection"] is None:
@@ -596,7 +525,8 @@ def _public(b: dict, pair) -> dict:
            "reason": b.get("reason", "")}
     for k in ("params", "stderr", "stderr_fit", "stderr_split", "held_out_estimate", "held_out_gain",
               "held_out_E_M_gain", "rank_score", "errors", "fit_history", "least_squares",
-              "runner_up_gain", "own_channel_gain", "band_params", "objection", "check_runs"):
+              "runner_up_gain", "own_channel_gain", "band_params", "objection", "check_runs",
+              "housing_frequencies_hz", "top_drum_hz", "same_kind_params"):
         if k in b:
             out[k] = b[k]
     return out

@@ -10,7 +10,8 @@ import pytest
 
 from washlab.machine.loop_machine_checks import CheckRuns, declared_moment, unbalance_rotation
 from washlab.machine.loop_machine_effects import CANDIDATES
-from washlab.machine.loop_machine_search import Context, LoopMachineOptions, Model, _band_spread, _objection
+from washlab.machine.loop_machine_objections import band_spread, objection
+from washlab.machine.loop_machine_search import Context, LoopMachineOptions, Model
 from washlab.machine.scenarios import load_scenario
 from washlab.machine.spinning import rotation_about
 
@@ -94,15 +95,15 @@ def test_band_test_compares_the_extra_mass_as_a_vector():
     cand = CANDIDATES["extra_unbalance"]
     bands = {"split_rad_s": 30.0, "low": {"mass": 0.10, "angle": math.radians(170.0)},
              "high": {"mass": 0.10, "angle": math.radians(-170.0)}}
-    spread, departure, _ = _band_spread(cand, bands, {"mass": 0.1, "angle": math.pi})
+    spread, departure, _ = band_spread(cand, bands, {"mass": 0.1, "angle": math.pi})
     assert spread == pytest.approx(2 * 0.10 * math.sin(math.radians(10.0)), rel=1e-9)
     assert departure == pytest.approx(0.1)
     base = {"held_out": {"E_D": 1.0, "E_F": 1.0, "E_M": 1.0}}
     b = {"cand": cand, "params": {"mass": 0.1, "angle": math.pi}, "errors": base, "target": {},
          "band_params": bands, "screening_gain": 0.5}
-    assert _objection(b, base, LoopMachineOptions()) is None
+    assert objection(b, base, LoopMachineOptions()) is None
     b["band_params"] = dict(bands, high={"mass": 0.02, "angle": math.pi})       # 0.10 below, 0.02 above
-    assert "not the same at every speed" in _objection(b, base, LoopMachineOptions())
+    assert "not the same at every speed" in objection(b, base, LoopMachineOptions())
 
 
 def test_second_run_campaign_keys(tmp_path):
@@ -122,3 +123,31 @@ def test_second_run_campaign_keys(tmp_path):
         path.write_text(text.replace(bad, message, 1))
         with pytest.raises(RecordingError, match="bad.toml"):
             load_machine_campaign(path)
+
+
+def test_a_housing_mode_above_the_run_is_no_mode_of_the_run():
+    """Corners so stiff that the housing's lowest mode lies far above the run's top drum
+    frequency act as a compliance in series with the feet: refused. A mode the run nearly
+    reaches passes (the housing truths of the effect runs: modes below their 15 Hz top)."""
+    cand = CANDIDATES["housing_mode"]
+    base = {"held_out": {"E_D": 1.0, "E_F": 1.0, "E_M": 1.0}}
+    b = {"cand": cand, "params": {"k_c": 7.3e5, "c_c": 8.0e3}, "errors": base, "target": {},
+         "screening_gain": 0.3, "housing_frequencies_hz": [25.9, 33.6, 45.7], "top_drum_hz": 10.0}
+    assert "no mode of this run" in objection(b, base, LoopMachineOptions())
+    b.update(housing_frequencies_hz=[13.5, 17.0, 22.0], top_drum_hz=15.0)
+    assert objection(b, base, LoopMachineOptions()) is None
+    b.update(top_drum_hz=10.0)                                  # 13.5 Hz: within 1.25 x 10 Hz? no
+    assert "no mode of this run" in objection(b, base, LoopMachineOptions())
+    assert objection(b, base, LoopMachineOptions(housing_mode_margin=1.5)) is None
+
+
+def test_a_delay_its_kind_shares_is_not_one_channels():
+    """The xi* variant's case (docs/loop.md): a 4.6 ms delay fits force_RB, but fitted on
+    force_LF the same fault gives 3.3 ms: a phase error of the model's foot forces."""
+    cand = CANDIDATES["sensor_delay"]
+    base = {"held_out": {"E_D": 1.0, "E_F": 1.0, "E_M": 1.0}}
+    b = {"cand": cand, "params": {"delay": 4.6e-3}, "errors": base, "target": {"channel": "force_RB"},
+         "screening_gain": 0.24, "same_kind_params": {"force_LF": {"delay": 3.3e-3}, "force_RF": {"delay": 4e-4}}}
+    assert "fitted on force_LF" in objection(b, base, LoopMachineOptions())
+    b["same_kind_params"] = {"force_LF": {"delay": 2e-4}, "force_RF": {"delay": -1e-4}}
+    assert objection(b, base, LoopMachineOptions()) is None

@@ -4,7 +4,7 @@ The shipped validation run (data/raw/machine/machine_01_validation_short.tdms) c
 a truth machine with the declared 0.3 kg unbalance, exact sensors and a rigid housing; its
 strut, foot and bushing laws differ from the paper variant's (docs/validation.md), so the
 paper variant leaves a residual 100x the sensor noise that no candidate is the cause of.
-Before the objections of `loop_machine_search._objection`, the loop "accepted" an extra
+Before the objections of `loop_machine_objections.objection`, the loop "accepted" an extra
 unbalance there (E_F -32 %, E_D +63 %), and each sensor candidate paid for its parameter.
 """
 import json
