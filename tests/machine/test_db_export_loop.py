@@ -30,12 +30,7 @@ DELAY = tv._effect("sensor_delay", {"delay": 4e-3}, {"channel": "disp_z"}, level
 @pytest.fixture()
 def source(tmp_path):
     """A database with the paper variant and a stand-in recording."""
-    db = tmp_path / "source.db"
-    dbm.init_db(db)
-    import_machine(db, tv.PAPER, variant="paper")
-    rec = tmp_path / "run.mcap"
-    rec.write_bytes(b"a machine-rig archive stands in here: only its sha256 is read")
-    return db, rec
+    return tv.paper_db_and_recording(tmp_path, "source.db")
 
 
 def _fresh(path: Path) -> Path:

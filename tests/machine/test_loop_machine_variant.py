@@ -27,17 +27,12 @@ PAPER = ROOT / "data" / "machines" / "paper.toml"
 
 @pytest.fixture()
 def paper_db(tmp_path):
-    path = tmp_path / "params.db"
-    dbm.init_db(path)
-    import_machine(path, PAPER, variant="paper")
-    return path
+    return paper_db_and_recording(tmp_path)[0]
 
 
 @pytest.fixture()
-def recording(tmp_path):
-    path = tmp_path / "run.mcap"
-    path.write_bytes(b"a machine-rig archive stands in here: only its sha256 is read")
-    return path
+def recording(tmp_path, paper_db):
+    return tmp_path / "run.mcap"          # written with the database by paper_db_and_recording
 
 
 def _scenario():
@@ -66,6 +61,16 @@ def _summary(*effects):
                             "rank_score": 0.8, "reason": "accepted"} for e in effects]
             + [{"label": "sensor_delay[disp_z]", "round": 1, "screening_gain": -0.01,
                 "screening_score": -0.06, "reason": "rejected: does not pay"}]}
+
+
+def paper_db_and_recording(folder: Path, name: str = "params.db"):
+    """(database with the paper variant, a stand-in recording: only its sha256 is read)."""
+    db = folder / name
+    dbm.init_db(db)
+    import_machine(db, PAPER, variant="paper")
+    rec = folder / "run.mcap"
+    rec.write_bytes(b"a machine-rig archive stands in here: only its sha256 is read")
+    return db, rec
 
 
 def _write(db, recording, *effects, **kw):

@@ -14,18 +14,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "machine"))
 
 import test_loop_machine_variant as tv  # noqa: E402
 
-from washlab.machine import db as dbm  # noqa: E402
-from washlab.machine.db_variants import import_machine  # noqa: E402
 from washlab.machine.linearise import CANDIDATES  # noqa: E402
 from washlab.pipeline.cli import main  # noqa: E402
 
 
 def test_eigen_of_an_exported_housing_variant_computes_the_sensitivity_under_the_corners(tmp_path):
-    db = tmp_path / "params.db"
-    dbm.init_db(db)
-    import_machine(db, tv.PAPER, variant="paper")
-    rec = tmp_path / "run.mcap"
-    rec.write_bytes(b"stand-in recording")
+    db, rec = tv.paper_db_and_recording(tmp_path)
     name = tv._write(db, rec, tv._effect("housing_mode", {"k_c": 45e3, "c_c": 150.0}))["variant"]
     out = tmp_path / "housing.toml"
     runner = CliRunner()
