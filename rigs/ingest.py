@@ -2,6 +2,8 @@
 
 `build_recording` maps one raw file onto the rig's canonical signals with a channel map
 (names, units, scale and offset, timing, conditions) and checks every sample;
+`stream_recording` does the same for a TDMS file whose samples stay in a memory map,
+converted only on their way into the archive (rigs/ingest_stream.py);
 `run_ingest` does that for files and folders and writes `<out_dir>/<stem>.mcap`. A file
 that fails is reported with its reason and leaves no output; the others are ingested.
 """
@@ -18,8 +20,8 @@ from .archive import TACHO_SIGNAL, ZSTD_LEVEL, write_recording
 from .channel_map import ChannelMap, load_channel_map
 from .errors import NonFiniteSamples, RecordingError
 from .ingest_stream import SampleStream, conversion_steps
-from .phases import phase
 from .ingest_tdms import MappedSamples
+from .phases import phase
 from .raw_formats import FORMATS, RawChannel, RawFile, read_raw, sidecar_path
 from .recording import Recording, Signal
 from .signals import RIGS

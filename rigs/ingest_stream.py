@@ -166,6 +166,10 @@ class SampleStream:
     def si(self, name: str) -> np.ndarray:
         return self._streams[name].si()
 
+    def previews(self) -> dict[str, dict[str, np.ndarray]]:
+        """Every signal's preview windows, once all its samples are written."""
+        return {name: s.previews() for name, s in self._streams.items()}
+
     def overview(self, recording: Recording, ppr: int | None, path: Path,
                  helper: Executor) -> "_Overview":
         """What `archive._overview` gives, once the samples are written: the drum speed
@@ -189,7 +193,7 @@ class _Overview:
         self._stream, self._recording, self._speed, self._path = stream, recording, speed, path
 
     def result(self) -> tuple[dict[str, Any], Any]:
-        previews = {name: s.previews() for name, s in self._stream._streams.items()}
+        previews = self._stream.previews()
         for name, preview in previews.items():
             if not all(np.isfinite(preview[k]).all() for k in ("min", "mean", "max")):
                 sig = self._recording[name]
