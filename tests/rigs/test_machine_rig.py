@@ -104,3 +104,20 @@ def test_shipped_run_matches_manifest_and_hides_the_truth(tmp_path):
     s = run_ingest([SHIPPED], "machine", MAP, tmp_path)
     assert not s["failed"] and s["ingested"][0]["duration"] == pytest.approx(13.0, abs=1e-3)
     assert manifest["xi_truth"] != manifest["xi_paper"]
+
+
+def test_second_shipped_run_declares_the_turned_test_mass(tmp_path):
+    """data/raw/machine/machine_02_validation_short.tdms (campaign machine_validation_b):
+    the same truth machine as the first run, the 0.3 kg test mass turned half a revolution
+    about the drum axis (y, through the drum's centre at y 0.079, z 0.438 m); its raw
+    file declares the moved mass, and it matches its manifest."""
+    raw = SHIPPED.with_name("machine_02_validation_short.tdms")
+    second = json.loads(MANIFEST.with_name("machine_b.json").read_text())
+    assert hashlib.sha256(raw.read_bytes()).hexdigest() == second["recordings"][0]["sha256"]
+    assert second["xi_truth"] == json.loads(MANIFEST.read_text())["xi_truth"]
+    s = run_ingest([raw], "machine", MAP, tmp_path)
+    assert not s["failed"]
+    cond = s["ingested"][0]["conditions"]
+    assert cond["unbalance_mass"] == pytest.approx(0.3)
+    assert (cond["unbalance_x"], cond["unbalance_y"]) == pytest.approx((0.0, -0.167), abs=1e-12)
+    assert cond["unbalance_z"] == pytest.approx(0.438 + (0.438 - 0.215), abs=1e-12)

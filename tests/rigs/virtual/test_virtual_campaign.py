@@ -124,7 +124,7 @@ def test_unknown_campaign_name_lists_the_known_ones():
 # ---------------------------------------------------------------- the shipped data
 SHIPPED = ROOT / "data" / "raw"
 MANIFEST = ROOT / "data" / "truth" / "default.json"
-MACHINE_MANIFEST = ROOT / "data" / "truth" / "machine.json"
+MACHINE_MANIFESTS = (ROOT / "data" / "truth" / "machine.json", ROOT / "data" / "truth" / "machine_b.json")
 DEFAULT_RIGS = ("foot", "strut", "bushing")   # raw/machine comes from machine_validation.toml
 
 
@@ -167,8 +167,9 @@ def test_shipped_raw_data_is_what_the_manifest_describes():
 
 def test_every_shipped_raw_file_belongs_to_a_manifest():
     listed = {r["file"] for r in json.loads(MANIFEST.read_text())["recordings"]}
-    machine = json.loads(MACHINE_MANIFEST.read_text())
-    listed |= {r["file"] if "/" in r["file"] else f"machine/{r['file']}" for r in machine["recordings"]}
+    for path in MACHINE_MANIFESTS:           # the machine rig's runs: one manifest each
+        machine = json.loads(path.read_text())
+        listed |= {r["file"] if "/" in r["file"] else f"machine/{r['file']}" for r in machine["recordings"]}
     shipped = {p.relative_to(SHIPPED).as_posix() for p in SHIPPED.rglob("*") if p.is_file()}
     assert shipped <= listed, shipped - listed
 
