@@ -351,16 +351,22 @@ def preview_windows(sig: Signal) -> dict[str, np.ndarray]:
             np.minimum.reduce(tile, axis=1, out=mins[lo:hi])
             np.add.reduce(tile, axis=1, out=sums[lo:hi])
             np.maximum.reduce(tile, axis=1, out=maxs[lo:hi])
+    return preview_table(sig.t0, sig.rate, width, mins, sums, maxs, sig.values[n_full * width:])
+
+
+def preview_table(t0: float, rate: float, width: int, mins: np.ndarray, sums: np.ndarray,
+                  maxs: np.ndarray, tail: np.ndarray) -> dict[str, np.ndarray]:
+    """The preview columns from the full windows' minima, sums and maxima and the samples
+    of the last, partial window (`tail`, possibly empty)."""
+    with np.errstate(over="ignore", invalid="ignore"):     # non-finite samples are refused later
         means = sums / width                                # as ndarray.mean computes it
-        counts = np.full(n_full, width)
-        tail = sig.values[n_full * width:]
+        counts = np.full(mins.size, width)
         if tail.size:
             mins, means, maxs = (np.append(mins, tail.min()), np.append(means, tail.mean()),
                                  np.append(maxs, tail.max()))
             counts = np.append(counts, tail.size)
-    start = sig.t0 + np.arange(counts.size) * width / sig.rate
-    return {"start_time": start, "duration": counts / sig.rate, "min": mins, "mean": means,
-            "max": maxs}
+    start = t0 + np.arange(counts.size) * width / rate
+    return {"start_time": start, "duration": counts / rate, "min": mins, "mean": means, "max": maxs}
 
 
 def _fixed_table(columns: dict[str, np.ndarray], names: list[str], log: np.ndarray) -> np.ndarray:

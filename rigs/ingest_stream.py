@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from .archive import PREVIEW_RATE, TACHO_SIGNAL, _check_finite
+from .archive import PREVIEW_RATE, TACHO_SIGNAL, _check_finite, preview_table
 from .ingest_tdms import MappedSamples
 from .phases import phase
 from .recording import Recording, Signal
@@ -111,18 +111,8 @@ class _SignalStream:
         """The preview windows, as `archive.preview_windows` of the SI signal gives them."""
         if self.next != self.raw.size:
             raise RuntimeError(f"{self.name}: samples {self.next}.. were never written")
-        width, mins, maxs = self.width, self.mins, self.maxs
-        with np.errstate(over="ignore", invalid="ignore"):
-            means = self.sums / width
-            counts = np.full(self.n_full, width)
-            tail = self.buffer[:self.kept]
-            if tail.size:
-                mins, means, maxs = (np.append(mins, tail.min()), np.append(means, tail.mean()),
-                                     np.append(maxs, tail.max()))
-                counts = np.append(counts, tail.size)
-        start = self.t0 + np.arange(counts.size) * width / self.rate
-        return {"start_time": start, "duration": counts / self.rate, "min": mins, "mean": means,
-                "max": maxs}
+        return preview_table(self.t0, self.rate, self.width, self.mins, self.sums, self.maxs,
+                             self.buffer[:self.kept])
 
     def si(self) -> np.ndarray:
         """All samples in SI, as a new array."""
