@@ -82,13 +82,19 @@ class CheckRuns:
         d0 = declared_moment(scenario, centre)
         scale = max(float(np.linalg.norm(d0)), 1e-12)
         return any(float(np.linalg.norm(declared_moment(r["scenario"], centre, scenario.axis) - d0))
-                   > DIFFERENT_UNBALANCE * scale for r in self.runs)
+                   > DIFFERENT_UNBALANCE * scale for r in self.runs if r["scenario"].unbalance_mass > 0)
 
     def evaluate(self, b: dict, ctx) -> list[dict]:
         """Candidate `b` (fitted on the first run, context `ctx`) on every check run."""
         cand, out = b["cand"], []
         b["_check_signals"] = []
         for run in self.runs:
+            if not _applies(cand, run["scenario"]):
+                b["_check_signals"].append(None)
+                out.append({"recording": str(run["archive"]), "scenario": run["scenario"].name,
+                            "declared_unbalance_kg": float(run["scenario"].unbalance_mass),
+                            "skipped": "no declared unbalance: an extra mass is fitted as a share of it"})
+                continue
             ctx_k = self._context(run)
             params = cand.transfer(ctx, ctx_k, b["params"]) if cand.transfer else dict(b["params"])
             if cand.level == "machine":
@@ -122,6 +128,8 @@ class CheckRuns:
             return None
         b["check_runs"] = self.evaluate(b, ctx)
         for r in b["check_runs"]:
+            if "skipped" in r:
+                continue
             name = r["scenario"] + " (" + r["recording"].rsplit("/", 1)[-1] + ")"
             if r["gain"] <= 0:
                 return f"does not carry over to the run {name}: its residual {-r['gain']:+.1%}"
@@ -136,6 +144,8 @@ class CheckRuns:
         from washlab.machine.loop_machine_search import Model
         cand = b["cand"]
         for i, run in enumerate(self.runs):
+            if not _applies(cand, run["scenario"]):    # (only a check run it does not apply to)
+                continue
             ctx_k = self._context(run)
             params = cand.transfer(ctx, ctx_k, b["params"]) if cand.transfer else dict(b["params"])
             m = run["model"]
@@ -153,6 +163,12 @@ class CheckRuns:
                  "declared_unbalance_kg": float(r["scenario"].unbalance_mass),
                  "declared_unbalance_position_m": [float(x) for x in r["scenario"].unbalance_position]}
                 for r in self.runs]
+
+
+def _applies(cand, scenario) -> bool:
+    """Whether candidate `cand` can be carried to a run under `scenario`: an extra mass is
+    counted in shares of the declared one, so not to a run without a test mass."""
+    return cand.name != "extra_unbalance" or scenario.unbalance_mass > 0
 
 
 def unbalance_rotation(scenario_from, scenario_to, centre) -> tuple[float, float]:

@@ -249,6 +249,12 @@ def _ub_external(ctx, x):
     return params
 
 
+def _ub_targets(ctx):
+    """The machine as a whole, when the run declares an unbalance: the extra mass is
+    fitted as a factor of the declared one's order-1 response (none to scale without it)."""
+    return [{}] if ctx.scenario.unbalance_mass > 0 else []
+
+
 def _ub_transfer(ctx, ctx_to, params):
     """The same mass on the drum in another run: its angle is counted from that run's
     declared unbalance, its mass at that run's declared radius (the same moment)."""
@@ -354,7 +360,7 @@ CANDIDATES: dict[str, MachineCandidate] = {c.name: c for c in (
         "response (all channels scaled and phase-shifted alike, at every speed)",
         "a second unbalance mass in the declared unbalance's plane, at its radius (the scenario's "
         "unbalance becomes their resultant)",
-        UNBALANCE, lambda ctx: [{}], _ub_fit, _ub_apply, _ub_internal, _ub_external, _ub_local,
+        UNBALANCE, _ub_targets, _ub_fit, _ub_apply, _ub_internal, _ub_external, _ub_local,
         predict=lambda ctx, params, target: _ub_surrogate(ctx, _q(params, ctx.scenario.unbalance_mass)),
         fit_by="least_squares", bounds=_ub_bounds, transfer=_ub_transfer),
     MachineCandidate(

@@ -298,6 +298,8 @@ def run(archive, spec, scenario, options: LoopMachineOptions | None = None, *, p
                 if best is None or gain > best["screening_gain"]:
                     best = {"cand": cand, "target": target, "estimate": params, "pred": pred,
                             "screening_gain": gain, "explained_training": expl}
+            if best is None:                 # nothing it can act on (no declared unbalance to scale)
+                continue
             # the best target on another channel (a crosstalk's other sources share its channel)
             others = [g for g, ch in gains if ch is None or ch != best["target"].get("channel")]
             best["runner_up_gain"] = max(others) if others and "channel" in best["target"] else None

@@ -151,3 +151,19 @@ def test_a_delay_its_kind_shares_is_not_one_channels():
     assert "fitted on force_LF" in objection(b, base, LoopMachineOptions())
     b["same_kind_params"] = {"force_LF": {"delay": 2e-4}, "force_RF": {"delay": -1e-4}}
     assert objection(b, base, LoopMachineOptions()) is None
+
+
+def test_a_run_without_a_test_mass_is_no_second_unbalance_run():
+    """The extra mass is fitted in shares of the declared one: on a run without a test
+    mass the candidate has nothing to act on, and such a check run does not count as the
+    second run it needs (nor can it be carried there)."""
+    spec, a, _ = _scenarios(0.0)
+    empty = dataclasses.replace(a, unbalance_mass=0.0)
+    assert CANDIDATES["extra_unbalance"].targets(_ctx(spec, empty)) == []
+    assert CANDIDATES["extra_unbalance"].targets(_ctx(spec, a)) == [{}]
+    runs = CheckRuns([(None, empty)], spec, LoopMachineOptions(), None)
+    assert not runs.moves_unbalance(a, spec.bodies["drum"].com)
+    ub = {"cand": CANDIDATES["extra_unbalance"], "params": {"mass": 0.1, "angle": 1.0}, "target": {}}
+    assert "second run" in runs.objection(ub, _ctx(spec, a))
+    (skipped,) = runs.evaluate(ub, _ctx(spec, a))
+    assert "no declared unbalance" in skipped["skipped"]
