@@ -1,14 +1,14 @@
 """The ingest's samples streamed from the raw file into the archive's chunks.
 
-`read_raw(map_samples=True)` leaves a plain-case TDMS file's samples in a memory map of
-the file (rigs/ingest_tdms.py). `SampleStream` hands them to the archive writer
+`read_raw(map_samples=True)` leaves a plain-case TDMS file's samples in the file
+(rigs/ingest_tdms.py: read on demand). `SampleStream` hands them to the archive writer
 (`write_recording(samples=...)`) as row sources: when the writer assembles a chunk, each
-run of a signal's blocks is converted from the map into a small buffer (the channel map's
-steps, as `ChannelMap.to_si` takes them), the buffer's preview windows are reduced while
-it is in the CPU cache, and the buffer is copied into the chunk. So the samples are read
-from the file once and never copied into whole-signal arrays, and the previews take no
-second pass over memory. The drum speed needs the whole pulse train: the writer's helper
-thread computes it from a converted copy of the tacho signal alone.
+run of a signal's blocks is read from the file into a small buffer and converted there
+(the channel map's steps, as `ChannelMap.to_si` takes them), the buffer's preview windows
+are reduced while it is in the CPU cache, and the buffer is copied into the chunk. So the
+samples are read from the file once and never copied into whole-signal arrays, and the
+previews take no second pass over memory. The drum speed needs the whole pulse train: the
+writer's helper thread computes it from a converted copy of the tacho signal alone.
 
 The archive is the one the copying path writes, byte for byte: the conversion is the same
 element-wise steps, and each complete preview window is reduced from its samples lying
@@ -49,19 +49,14 @@ def conversion_steps(mapping, unit: str) -> Steps:
 def convert(raw: MappedSamples, lo: int, hi: int, steps: Steps, out: np.ndarray) -> None:
     """Raw samples lo..hi-1 in SI, into `out` (float64, hi - lo samples): the values of
     `np.asarray(raw, float64)` then `steps`, each step as one ufunc call."""
-    at = 0
-    for view in raw.views(lo, hi):
-        part = out[at:at + view.size]
-        rest = steps
-        if steps and view.dtype == np.float64 and view.flags.aligned:
-            ufunc, operand = steps[0]
-            ufunc(view, operand, out=part)
-            rest = steps[1:]
-        else:                                  # other types (and unaligned runs) cast first
-            np.copyto(part, view, casting="unsafe")
-        for ufunc, operand in rest:
-            ufunc(part, operand, out=part)
-        at += view.size
+    if raw.dtype == np.float64:
+        raw.read(lo, hi, out)                  # read straight into the buffer
+    else:                                      # other types cast
+        values = np.empty(hi - lo, raw.dtype)
+        raw.read(lo, hi, values)
+        np.copyto(out, values, casting="unsafe")
+    for ufunc, operand in steps:
+        ufunc(out, operand, out=out)
 
 
 class _SignalStream:
@@ -136,7 +131,7 @@ class _Rows:
 
 
 class SampleStream:
-    """The SI samples of a recording's signals, still raw in a memory map of the file.
+    """The SI samples of a recording's signals, still raw in the file.
 
     sources: {signal name: (raw samples, conversion steps)} for every signal of the
     recording (whose arrays are placeholders; rate and t0 are taken from it).

@@ -4,16 +4,15 @@ In the plain case (little-endian, contiguous (not interleaved) numbers, no DAQmx
 no scaling, no truncated segment) every data chunk of a segment holds, channel after
 channel, a run of consecutive samples of each channel, at offsets that npTDMS's segment
 index gives. Such samples need no decoding: `segment_runs` locates them, and the readers
-in raw_formats either copy them into arrays (preadv) or, for the ingest, leave them in a
-memory map of the file (`MappedSamples`), from which they are converted to SI on their way
-into the archive's chunks (rigs/ingest_stream.py). Anything else gives None, and the file
+in raw_formats either copy them into arrays (preadv) or, for the ingest, leave them in the
+file (`MappedSamples`), from which they are read run by run and converted to SI on their
+way into the archive's chunks (rigs/ingest_stream.py). Anything else gives None, and the file
 is read through npTDMS's public `data_chunks`.
 """
 from __future__ import annotations
 
 import bisect
-from typing import Iterator
-
+import os
 import numpy as np
 
 # per data chunk: (file offset, length in bytes, [(channel path, first sample, count)])
@@ -68,32 +67,75 @@ def sample_dtype(channel) -> np.dtype:
     return np.dtype(channel.data_type.nptype).newbyteorder("<")
 
 
+class FileBytes:
+    """A file's bytes read on demand (`pread`), from a descriptor kept open: unlike a
+    memory map, a file cut short while it is read gives a RecordingError here, not a
+    SIGBUS that kills the process."""
+
+    def __init__(self, path) -> None:
+        from .errors import RecordingError
+        self.path = path
+        try:
+            self._fd = os.open(path, os.O_RDONLY)
+        except OSError as exc:
+            raise RecordingError(path, f"cannot read: {exc.strerror or exc}") from None
+        self.size = os.fstat(self._fd).st_size
+
+    def read_into(self, offset: int, out: np.ndarray) -> None:
+        """out (uint8) <- the file's bytes from `offset`."""
+        from .errors import RecordingError
+        done, view = 0, memoryview(out).cast("B")
+        while done < out.size:
+            n = os.preadv(self._fd, [view[done:]], offset + done)
+            if n == 0:
+                raise RecordingError(self.path, f"the file changed while it was read: {out.size - done} "
+                                                f"bytes missing at offset {offset + done} of {self.size}")
+            done += n
+
+    def close(self) -> None:
+        if getattr(self, "_fd", -1) >= 0:
+            os.close(self._fd)
+            self._fd = -1
+
+    __del__ = close
+
+
+class MemoryBytes:
+    """Bytes already in memory (an array of uint8), read like FileBytes."""
+
+    def __init__(self, data: np.ndarray) -> None:
+        self.data, self.size = data, data.size
+
+    def read_into(self, offset: int, out: np.ndarray) -> None:
+        out[:] = self.data[offset:offset + out.size]
+
+
 class MappedSamples:
-    """One channel's samples in a memory map of its file, as runs of consecutive samples
+    """One channel's samples where they lie in its file, as runs of consecutive samples
     (one per data chunk of a segment); nothing is read until asked for.
 
-    `views(lo, hi)` gives samples lo..hi-1 as read-only arrays onto the map, run by run;
-    `array()` (and `np.asarray`) copies them all into one array.
+    `read(lo, hi, out)` puts samples lo..hi-1 into `out` (an array of their dtype) run by
+    run; `array()` (and `np.asarray`) reads them all into one array.
     """
 
     ndim = 1
 
-    def __init__(self, data: np.ndarray, dtype: np.dtype, firsts: list[int],
-                 offsets: list[int], size: int) -> None:
-        """data: the file's bytes (a memory map); firsts, offsets: the first sample and the
-        byte offset of each run; size: samples in all."""
+    def __init__(self, source, dtype: np.dtype, firsts: list[int], offsets: list[int], size: int) -> None:
+        """source: FileBytes, MemoryBytes or an array of the file's bytes; firsts, offsets:
+        the first sample and the byte offset of each run; size: samples in all."""
+        self.source = MemoryBytes(source) if isinstance(source, np.ndarray) else source
         self.dtype, self.size, self.shape = dtype, size, (size,)
-        self._firsts = firsts + [size]
-        item = dtype.itemsize
-        self._runs = [data[at:at + (end - first) * item].view(dtype)
-                      for at, first, end in zip(offsets, firsts, self._firsts[1:])]
+        self._firsts, self._offsets = firsts + [size], offsets
 
-    def views(self, lo: int, hi: int) -> Iterator[np.ndarray]:
-        k = bisect.bisect_right(self._firsts, lo) - 1
+    def read(self, lo: int, hi: int, out: np.ndarray) -> None:
+        item = self.dtype.itemsize
+        raw = out.view(np.uint8)
+        k, at = bisect.bisect_right(self._firsts, lo) - 1, 0
         while lo < hi:
             first, end = self._firsts[k], self._firsts[k + 1]
             stop = min(hi, end)
-            yield self._runs[k][lo - first:stop - first]
+            self.source.read_into(self._offsets[k] + (lo - first) * item, raw[at:at + (stop - lo) * item])
+            at += (stop - lo) * item
             lo, k = stop, k + 1
 
     def __array__(self, dtype=None, copy=None) -> np.ndarray:
@@ -102,16 +144,13 @@ class MappedSamples:
 
     def array(self) -> np.ndarray:
         out = np.empty(self.size, dtype=self.dtype)
-        at = 0
-        for view in self.views(0, self.size):
-            out[at:at + view.size] = view
-            at += view.size
+        self.read(0, self.size, out)
         return out
 
 
-def mapped_channel_data(tdms, data: np.ndarray) -> dict[str, MappedSamples] | None:
-    """Every channel's samples in `data` (the file's bytes, a memory map) as MappedSamples,
-    or None if the file is not the plain case or shorter than its index says."""
+def mapped_channel_data(tdms, data) -> dict[str, MappedSamples] | None:
+    """Every channel's samples in `data` (the file's bytes: FileBytes, MemoryBytes) as
+    MappedSamples, or None if the file is not the plain case or shorter than its index says."""
     found = segment_runs(tdms)
     if found is None:
         return None

@@ -12,7 +12,7 @@ malformed) raises RecordingError naming it; a reader never returns part of a fil
   npTDMS reads the metadata and the segment index; in the plain case LabVIEW writes
   (contiguous little-endian numbers, unscaled; rigs/ingest_tdms.py) the samples are then
   read straight into each channel's array, or for the ingest (`map_samples=True`) left
-  in a memory map of the file; otherwise npTDMS decodes them. The sha256 is taken in a
+  in the file, read on demand; otherwise npTDMS decodes them. The sha256 is taken in a
   thread meanwhile.
 - CSV: one header row of channel names, then one row per sample. The sidecar
   `<file>.toml` (e.g. run3.csv.toml) gives `sample_rate` (Hz) or `time_column`, the
@@ -29,7 +29,6 @@ import hashlib
 import io
 import logging
 import math
-import mmap
 import os
 import threading
 import tomllib
@@ -41,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from .errors import RecordingError
-from .ingest_tdms import MappedSamples, mapped_channel_data, sample_dtype, segment_runs
+from .ingest_tdms import FileBytes, MappedSamples, mapped_channel_data, sample_dtype, segment_runs
 from .phases import phase
 
 FORMATS = {".tdms": "tdms", ".csv": "csv", ".lvm": "lvm"}
@@ -80,7 +79,7 @@ class RawFile:
 
     @property
     def mapped(self) -> bool:
-        """Whether the samples were left in a memory map of the file (MappedSamples)."""
+        """Whether the samples were left in the file, read on demand (MappedSamples)."""
         return any(isinstance(c.values, MappedSamples) for c in self.channels)
 
     def source_facts(self) -> dict[str, Any]:
@@ -114,10 +113,10 @@ def read_raw(path: str | Path, *, wait_for_hash: bool = True,
     whatever comes next (the ingest writes the archive meanwhile).
 
     map_samples: in a plain-case TDMS file (rigs/ingest_tdms.py) the channels' values are
-    `MappedSamples`, left in a memory map of the file (which the hash reads too) rather
-    than copied into arrays; `np.asarray` of one copies it, the ingest streams it. The
-    file must not change while it is read (a file cut short under a memory map kills the
-    process). Other files are read as without it.
+    `MappedSamples`, left in the file and read on demand (pread) rather than copied into
+    arrays; `np.asarray` of one reads it, the ingest streams it. A file that changes
+    while it is read gives a RecordingError (a sample read short, or the hash of another
+    size). Other files are read as without it.
     """
     path = Path(path)
     kind = FORMATS.get(path.suffix.lower())
@@ -142,17 +141,16 @@ class _Hasher(threading.Thread):
     """The sha256 and size of a file, read in a thread beside the parsing of the same file.
 
     hashlib and file reads release the GIL, so on a second core the hash costs the parse
-    no time. The hash reads a memory map of the file (no copy of it; measured 10 % less
-    time than reading it in blocks): the reader's own when it has mapped the file for
-    its samples, so that the file's pages are mapped once. Where the file cannot be
-    mapped, it is read in blocks into one reused buffer.
+    little time. The file is read in blocks into one reused buffer (not memory-mapped: a
+    file cut short under a map kills the process with SIGBUS). `expected`: the size the
+    reader found when it opened the file; another size read means the file changed while
+    it was read.
     """
     BLOCK = 1 << 20
 
-    def __init__(self, path: Path, data: np.ndarray | None = None) -> None:
-        """data: the file's bytes, if the caller has mapped it already (then hashed)."""
+    def __init__(self, path: Path, expected: int | None = None) -> None:
         super().__init__(daemon=True)
-        self._path, self._data = path, data
+        self._path, self._expected = path, expected
         self.sha256, self.size, self.error = "", 0, None
 
     def run(self) -> None:
@@ -160,18 +158,6 @@ class _Hasher(threading.Thread):
             self._hash()
 
     def _hash(self) -> None:
-        if self._data is not None:
-            self.sha256, self.size = hashlib.sha256(self._data).hexdigest(), self._data.size
-            return
-        try:
-            with open(self._path, "rb") as handle:
-                mapped = mmap.mmap(handle.fileno(), 0, access=mmap.ACCESS_READ)
-        except (OSError, ValueError):          # an empty file, or one that cannot be mapped
-            mapped = None
-        if mapped is not None:
-            with mapped:
-                self.sha256, self.size = hashlib.sha256(mapped).hexdigest(), len(mapped)
-            return
         try:
             digest, buffer = hashlib.sha256(), bytearray(self.BLOCK)
             view = memoryview(buffer)
@@ -182,6 +168,10 @@ class _Hasher(threading.Thread):
             self.sha256 = digest.hexdigest()
         except OSError as exc:
             self.error = exc
+            return
+        if self._expected is not None and self.size != self._expected:
+            self.error = OSError(f"the file changed while it was read ({self._expected} bytes when "
+                                 f"opened, {self.size} hashed)")
 
 
 # ---------------------------------------------------------------------------- TDMS
@@ -235,26 +225,17 @@ def _short_channels(groups) -> str:
     return ", ".join(short)
 
 
-def _map_file(handle) -> np.ndarray | None:
-    """The file's bytes as a read-only array onto a memory map of it, or None if it
-    cannot be mapped (an empty file, a pipe)."""
-    try:
-        return np.frombuffer(mmap.mmap(handle.fileno(), 0, access=mmap.ACCESS_READ), dtype=np.uint8)
-    except (OSError, ValueError):
-        return None
-
-
 def _read_tdms(path: Path, map_samples: bool = False) -> RawFile:
     """A TDMS file, its sha256 beside it: the samples read straight into arrays or left
-    in a memory map (the plain case, see `read_raw`), else streamed chunk by chunk
+    in the file (the plain case, see `read_raw`), else streamed chunk by chunk
     (npTDMS `data_chunks`), each channel's chunks joined once into its array.
     """
     try:
         handle = open(path, "rb")
     except OSError as exc:
         raise RecordingError(path, f"cannot read: {exc.strerror or exc}") from None
-    data = _map_file(handle) if map_samples else None
-    hasher = _Hasher(path, data)
+    data = FileBytes(path) if map_samples and hasattr(os, "preadv") else None
+    hasher = _Hasher(path, None if data is None else data.size)
     hasher.start()
     try:
         with handle:
@@ -350,7 +331,7 @@ class _Filling:
         return self._data[:self._filled]
 
 
-def _parse_tdms(path: Path, handle, data: np.ndarray | None = None):
+def _parse_tdms(path: Path, handle, data: FileBytes | None = None):
     """(TdmsFile with its metadata, [(group, [(channel, values)])]); RecordingError if damaged.
 
     npTDMS is given the open file rather than its path, so that it reads the file itself

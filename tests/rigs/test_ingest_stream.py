@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import io
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -178,7 +179,7 @@ def test_overflow_in_the_conversion_is_refused_and_leaves_nothing(tmp_path):
     assert "infinite" in message and list((tmp_path / "out").iterdir()) == []
 
 
-def test_mapped_read_hashes_the_same_map(tmp_path):
+def test_mapped_read_hashes_the_file(tmp_path):
     raw, src = _machine_file(tmp_path, n=9_000, segments=3)
     got = read_raw(src, map_samples=True, wait_for_hash=False)
     assert got.mapped and got.source_facts() == {
@@ -193,6 +194,32 @@ def test_mapped_read_hashes_the_same_map(tmp_path):
     empty.write_bytes(b"")
     failed = run_ingest([empty], "strut", MAPS / "strut.toml", tmp_path / "o")["failed"]
     assert len(failed) == 1 and str(empty) in failed[0]["error"]
+
+
+def test_a_file_cut_short_during_its_ingest_is_reported_and_leaves_nothing(tmp_path, monkeypatch):
+    """The file truncated after its index was read and before its samples are streamed
+    (another program overwriting it): a RecordingError naming the file, the next file of
+    the folder ingested, no archive or temporary file left behind."""
+    import os
+
+    _, src = _machine_file(tmp_path, n=9_000, segments=3)
+    other = tmp_path / "b" / "m2.tdms"
+    other.parent.mkdir()
+    other.write_bytes(src.read_bytes())
+    real = ingest.read_raw
+
+    def then_cut(path, **kw):
+        got = real(path, **kw)
+        if path == src:
+            got.source_facts()                  # (the hash is not the part under test)
+            os.truncate(src, src.stat().st_size // 3)
+        return got
+    monkeypatch.setattr(ingest, "read_raw", then_cut)
+    summary = run_ingest([src, other], "machine", MAPS / "machine.toml", tmp_path / "out")
+    (failed,) = summary["failed"]
+    assert str(src) in failed["error"] and "changed while it was read" in failed["error"]
+    assert [Path(i["output"]).name for i in summary["ingested"]] == ["m2.mcap"]
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["m2.mcap"]
 
 
 def test_build_recording_of_a_mapped_file_copies_the_samples(tmp_path):

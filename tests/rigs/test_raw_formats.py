@@ -308,14 +308,22 @@ def test_samples_read_right_after_short_reads(tmp_path, monkeypatch):
         assert np.array_equal(got.find(name, None)[0].values, values)
 
 
-def test_sha256_without_a_memory_map_reads_the_file(tmp_path, monkeypatch):
+def test_a_file_cut_short_while_it_is_read_is_refused_not_a_crash(tmp_path):
+    """The ingest's samples are read from the file on demand (pread), not from a memory
+    map, where a file cut short kills the process with SIGBUS; the hash checks the size."""
+    import os
+
     from washlab.rigs import raw_formats
+    from washlab.rigs.errors import RecordingError
 
     src = write_rig_tdms(tmp_path / "s.tdms", "strut", rig_channels("strut", n=20_000))
-
-    def no_map(*args, **kwargs):
-        raise OSError("no mmap here")
-    monkeypatch.setattr(raw_formats.mmap, "mmap", no_map)
-    got = read_raw(src)
-    assert got.sha256 == hashlib.sha256(src.read_bytes()).hexdigest()
-    assert got.size == src.stat().st_size
+    raw = read_raw(src, map_samples=True)
+    assert raw.mapped and raw.sha256 == hashlib.sha256(src.read_bytes()).hexdigest()
+    size = src.stat().st_size
+    os.truncate(src, size // 2)
+    with pytest.raises(RecordingError, match="s.tdms.*changed while it was read"):
+        for chan in raw.channels:
+            np.asarray(chan.values)
+    hasher = raw_formats._Hasher(src, expected=size)
+    hasher.run()
+    assert "changed while it was read" in str(hasher.error) and hasher.size == size // 2
