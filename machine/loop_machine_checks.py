@@ -58,9 +58,6 @@ class CheckRuns:
         self.runs = [{"archive": a, "scenario": s, "model": Model(spec, s), "pair": None, "base": None}
                      for a, s in runs]
 
-    def __bool__(self) -> bool:
-        return bool(self.runs)
-
     def _signals(self, run, spec, scenario) -> dict:
         rec = self._simulate(spec, scenario, raw=True)
         if run["pair"] is None:
@@ -132,7 +129,7 @@ class CheckRuns:
                 continue
             name = r["scenario"] + " (" + r["recording"].rsplit("/", 1)[-1] + ")"
             if r["gain"] <= 0:
-                return f"does not carry over to the run {name}: its residual {-r['gain']:+.1%}"
+                return f"does not carry over to the run {name}: its residual grows by {-r['gain']:.1%}"
             for m in ("E_D", "E_F", "E_M"):
                 e_b, e_a = r["errors_before"][m], r["errors_after"][m]
                 if e_b > 0 and e_a > e_b * (1.0 + options.E_M_growth):
