@@ -21,6 +21,17 @@ def spec():
     return load_balancer_toml(DATA / "balancer.toml")
 
 
+
+def _solve(mbs, *, end: float, steps: int) -> None:
+    """Exudyn's dynamic solver, quiet and writing no solution file (in the test's cwd)."""
+    import exudyn as exu
+    s = exu.SimulationSettings()
+    s.timeIntegration.endTime = end
+    s.timeIntegration.numberOfSteps = steps
+    s.timeIntegration.verboseMode = 0
+    s.solution.file.write = False
+    mbs.SolveDynamic(s)
+
 def test_paper_values_and_ball_radius_assumption(spec):
     # Section 5.2: m_BB = 0.1 kg, I_BB = 9 kg mm^2, R_BB = 300 mm, d_RB = 150 mm, 5 balls
     assert spec.ball_mass == 0.1 and spec.ball_inertia == pytest.approx(9e-6)
@@ -73,12 +84,7 @@ def test_drive_torque_eq30_spins_a_ball_up_with_its_time_constant(spec):
     sensor = mbs.AddSensor(ei.SensorBody(bodyNumber=att.ball_bodies[0][0], storeInternal=True,
                                          outputVariableType=exu.OutputVariableType.AngularVelocity))
     mbs.Assemble()
-    s = exu.SimulationSettings()
-    s.timeIntegration.endTime = 0.6
-    s.timeIntegration.numberOfSteps = 6000
-    s.timeIntegration.verboseMode = 0
-    s.solution.file.write = False
-    mbs.SolveDynamic(s)
+    _solve(mbs, end=0.6, steps=6000)
     data = mbs.GetSensorStoredData(sensor)
     t, w = data[:, 0], data[:, 1:4] @ np.array([0, -1.0, 0])  # spin about the drum axis
     j = one.ball_inertia + one.ball_mass * one.track_radius**2
@@ -171,10 +177,5 @@ def test_attach_keeps_the_systems_own_step_functions(spec):
     attach_balancer(mbs, one, carrier_body=ground, carrier_position=[0, 0, 0], carrier_rotation=np.eye(3),
                     drum_centre=[0, 0, 0], drum_axis=[0, -1, 0], drum_speed=lambda t: 1.0, step_size=1e-3)
     mbs.Assemble()
-    s = exu.SimulationSettings()
-    s.timeIntegration.endTime = 0.02
-    s.timeIntegration.numberOfSteps = 20
-    s.timeIntegration.verboseMode = 0
-    s.solution.file.write = False
-    mbs.SolveDynamic(s)
+    _solve(mbs, end=0.02, steps=20)
     assert calls["post"] >= 20 and calls["pre"] >= 20
