@@ -7,6 +7,8 @@ run (wall clock, median of the repeats):
 - plain copy: `shutil.copyfile` (on Linux a kernel `sendfile`, page cache to page cache;
   the copy is not on disk when it returns);
 - durable copy: the same, then `os.fsync` of the copy (the copy is on disk);
+- floor: the bulk work of an ingest alone (benchmarks/ingest_floor.py: read, sha256,
+  previews, CRCs, zstd, durable write, nothing else), a lower bound on any ingest's time;
 - ingest: `run_ingest` of the file, as shipped (default zstd level, the archive fsync'ed
   before its rename, so it is on disk when ingest returns).
 
@@ -149,6 +151,8 @@ def main() -> None:
     from washlab.rigs.archive import ZSTD_LEVEL
     from washlab.rigs.ingest import run_ingest
     from washlab.rigs.phases import recording_phases
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from ingest_floor import floor_pipeline
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--mb", type=float, default=100.0)
@@ -185,13 +189,14 @@ def main() -> None:
             if summary["failed"]:
                 sys.exit(f"ingest failed: {summary['failed']}")
 
-        times: dict[str, list[float]] = {"plain": [], "durable": [], "ingest": []}
-        cpu: dict[str, list[float]] = {"plain": [], "durable": [], "ingest": []}
+        times: dict[str, list[float]] = {"plain": [], "durable": [], "floor": [], "ingest": []}
+        cpu: dict[str, list[float]] = {"plain": [], "durable": [], "floor": [], "ingest": []}
         ingest(level)                                    # warm-up: imports, first-use costs
         archive.unlink()
         for _ in range(args.repeats):
             for key, func in (("plain", lambda: shutil.copyfile(src, copy)),
                               ("durable", lambda: durable_copy(src, copy)),
+                              ("floor", lambda: floor_pipeline(src, copy, level)),
                               ("ingest", lambda: ingest(level))):
                 wall, used = _timed(func)
                 times[key].append(wall)
@@ -212,7 +217,8 @@ def main() -> None:
             survey.append({"level": at, "archive_mb": round(mb, 2), "ratio": round(size_mb / mb, 3),
                            "saved_percent": round(100 * (1 - mb / size_mb), 1),
                            "ingest_s": round(wall, 4), "ingest_cpu_s": round(used, 4)})
-    plain, durable, ing = (statistics.median(times[k]) for k in ("plain", "durable", "ingest"))
+    plain, durable, floor, ing = (statistics.median(times[k])
+                                  for k in ("plain", "durable", "floor", "ingest"))
     phases = {name: {"wall_s": round(v["wall_s"], 4), "cpu_s": round(v["cpu_s"], 4),
                      "calls": v["calls"]}
               for name, v in sorted(table.items(), key=lambda kv: -kv[1]["cpu_s"])}
@@ -221,6 +227,9 @@ def main() -> None:
           f"ingest {ing:.3f} s (CPU {statistics.median(cpu['ingest']):.3f} s); ingest / plain "
           f"copy {ing / plain:.2f} (target {TARGET_RATIO:g}), ingest / durable copy "
           f"{ing / durable:.2f}; load {load_before:.2f} -> {os.getloadavg()[0]:.2f}", file=sys.stderr)
+    print(f"the bulk work alone (benchmarks/ingest_floor.py) {floor:.3f} s (CPU "
+          f"{statistics.median(cpu['floor']):.3f} s): {floor / plain:.2f} plain copies; the "
+          f"ingest takes {ing / floor:.2f} times the bulk work", file=sys.stderr)
     print(f"{'phase':20s} {'wall s':>8s} {'CPU s':>8s} {'calls':>6s}  (one ingest: "
           f"{ingest_wall:.3f} s wall, {ingest_cpu:.3f} s CPU)", file=sys.stderr)
     for name, v in phases.items():
@@ -242,6 +251,10 @@ def main() -> None:
         "durable_copy_cpu_s": round(statistics.median(cpu["durable"]), 4),
         "ingest_cpu_s": round(statistics.median(cpu["ingest"]), 4),
         "ingest_durable": True,
+        # the work no ingest can leave out, alone (benchmarks/ingest_floor.py)
+        "floor_s": round(floor, 4), "floor_cpu_s": round(statistics.median(cpu["floor"]), 4),
+        "floor_ratio_vs_plain_copy": round(floor / plain, 2),
+        "ratio_vs_floor": round(ing / floor, 2),
         "ratio_vs_plain_copy": round(ing / plain, 2),
         "ratio_vs_durable_copy": round(ing / durable, 2),
         "target_ratio": TARGET_RATIO,
