@@ -29,6 +29,21 @@ MIN_SPAN_IN_NOISE = 10.0
 # rest of the detection without changing the levels.
 ESTIMATE_SAMPLES = 200_000
 
+# Repair of the pulse list (`repair_pulses`). A spurious edge (a contact bounce, a pickup
+# spike) splits one pulse interval in two; a missed tooth merges two. Both are told from
+# the intervals around them where those agree (the drum turns steadily there): the two
+# neighbouring intervals lie within NEIGHBOUR_RATIO of each other, and against their
+# geometric mean (the local pitch) two intervals that sum to EXTRA_SUM (about 1 pitch
+# instead of 2) share a spurious edge, one interval of about n pitches (n up to MAX_MISSING
+# + 1, within MISSING_TOLERANCE of n) has n - 1 pulses missing. Uneven teeth (a few per
+# cent of a pitch) and the steepest run-up (the interval ratio 0.41 of the second pulse
+# after standstill) lie far from these bands; where the neighbours disagree nothing is
+# changed.
+NEIGHBOUR_RATIO = 1.4
+EXTRA_SUM = (0.7, 1.4)
+MISSING_TOLERANCE = 0.2
+MAX_MISSING = 2
+
 
 def thresholds(values: np.ndarray) -> tuple[float, float] | None:
     """(low, high) switching levels for a pulse train, or None if it carries no pulses."""
@@ -112,13 +127,72 @@ def speed_from_pulses(times: np.ndarray, *, pulses_per_rev: int) -> tuple[np.nda
     return 0.5 * (times[ppr:] + times[:-ppr]), 2.0 * np.pi / period
 
 
+def repair_pulses(times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pulse times with spurious edges removed and missed pulses filled in:
+    (times, removed, inserted), see the module constants for the criteria. A missed pulse
+    is put where the neighbouring intervals' trend puts it (`_fill`)."""
+    times = np.asarray(times, dtype=np.float64)
+    removed: list[np.ndarray] = []
+    # spurious edges: edge j splits intervals d[j-1], d[j] whose sum is one local pitch
+    for _ in range(8):           # a pass removes every isolated one; neighbours need another
+        d = np.diff(times)
+        if d.size < 4:
+            break
+        left, a, b, right = d[:-3], d[1:-2], d[2:-1], d[3:]
+        pitch = np.sqrt(left * right)
+        steady = np.maximum(left, right) < NEIGHBOUR_RATIO * np.minimum(left, right)
+        split = steady & ((a + b) > EXTRA_SUM[0] * pitch) & ((a + b) < EXTRA_SUM[1] * pitch)
+        flagged = np.flatnonzero(split)
+        if flagged.size == 0:
+            break
+        # a bounce flags both of its edges (either removal leaves about one pitch): of
+        # neighbouring flagged edges the one whose removal leaves the interval nearest
+        # the local pitch goes, the other stays
+        misfit = np.abs(np.log((a + b)[flagged] / pitch[flagged]))
+        taken: set[int] = set()
+        for k in flagged[np.argsort(misfit, kind="stable")]:
+            if k - 1 not in taken and k + 1 not in taken:
+                taken.add(int(k))
+        edge = np.array(sorted(taken), dtype=np.int64) + 2   # the edge between a and b
+        removed.append(times[edge])
+        times = np.delete(times, edge)
+    d = np.diff(times)
+    inserted = np.empty(0)
+    if d.size >= 3:
+        left, mid, right = d[:-2], d[1:-1], d[2:]
+        pitch = np.sqrt(left * right)
+        steady = np.maximum(left, right) < NEIGHBOUR_RATIO * np.minimum(left, right)
+        ratio = mid / pitch
+        n = np.rint(ratio)
+        gap = np.flatnonzero(steady & (n >= 2) & (n <= MAX_MISSING + 1)
+                             & (np.abs(ratio / np.maximum(n, 1.0) - 1.0) < MISSING_TOLERANCE)) + 1
+        if gap.size:
+            inserted = np.concatenate([_fill(times[i], d[i], int(n[i - 1]), d[i - 1], d[i + 1])
+                                       for i in gap])
+            times = np.sort(np.concatenate((times, inserted)))
+    return times, (np.concatenate(removed) if removed else np.empty(0)), inserted
+
+
+def _fill(start: float, gap: float, n: int, left: float, right: float) -> np.ndarray:
+    """The n - 1 pulses missing from an interval of n pitches: the sub-intervals grow
+    geometrically from the left neighbour's length to the right one's (a drum speeding up
+    or slowing down), scaled to fill the interval."""
+    k = np.arange(n)
+    parts = left ** ((n - k) / (n + 1)) * right ** ((k + 1) / (n + 1))
+    return start + gap * np.cumsum(parts)[:-1] / parts.sum()
+
+
 def revolution_speed(values: np.ndarray, rate: float, *, pulses_per_rev: int,
                      t0: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Speed once per revolution from a pulse train: (time s, rad/s).
 
-    Every pulses_per_rev-th full-revolution estimate is kept, so successive values do not
-    share pulses (one speed value per drum revolution).
+    The pulse times are repaired first (`repair_pulses`: a bounced or spurious edge
+    removed, a missed pulse filled in), as one wrong pulse shifts every revolution that
+    spans it by a pitch: with one pulse per revolution, a double pulse had read as a speed
+    many times the drum's. Every pulses_per_rev-th full-revolution estimate is kept, so
+    successive values do not share pulses (one speed value per drum revolution).
     """
-    t, omega = speed_from_pulses(pulse_times(values, rate, t0=t0), pulses_per_rev=pulses_per_rev)
+    times, _, _ = repair_pulses(pulse_times(values, rate, t0=t0))
+    t, omega = speed_from_pulses(times, pulses_per_rev=pulses_per_rev)
     step = int(pulses_per_rev)
     return t[::step], omega[::step]
