@@ -365,9 +365,12 @@ def _settle_edges(periods: Blocks, halves: Blocks, i: int, j: int,
     period that is partly ramp. Growing never takes the log amplitudes of displacement
     and force beyond the detection `bands` (their widths). `noise`: sample noise of
     displacement and force."""
-    whole = _Matcher(periods, range(i, j), noise)
-    first = _Matcher(halves, range(2 * i, 2 * j, 2), noise)
-    second = _Matcher(halves, range(2 * i + 1, 2 * j, 2), noise)
+    # a run too short to show its own scatter takes it from all periods at its level
+    level = np.median(periods.amp_x[i:j])
+    at_level = np.flatnonzero(periods.amp_x >= PLATEAU_FRACTION * level)
+    whole = _Matcher(periods, range(i, j), noise, at_level)
+    first = _Matcher(halves, range(2 * i, 2 * j, 2), noise, 2 * at_level)
+    second = _Matcher(halves, range(2 * i + 1, 2 * j, 2), noise, 2 * at_level + 1)
 
     def ok(k: int, inner: range) -> bool:
         return (whole.ok(k, list(inner)) and first.ok(2 * k, [2 * m for m in inner])
@@ -400,7 +403,8 @@ class _Matcher:
     jitter. A steady drift of the run (its robust Theil-Sen slope, which a ramp's tail at
     one end does not move) is allowed for over the distance to the neighbours."""
 
-    def __init__(self, blocks: Blocks, run: range, noise: tuple[float, float]):
+    def __init__(self, blocks: Blocks, run: range, noise: tuple[float, float],
+                 at_level: np.ndarray | None = None):
         tiny = np.finfo(float).tiny
         amp_x, amp_f = np.maximum(blocks.amp_x, tiny), np.maximum(blocks.amp_f, tiny)
         self.series = [np.log(amp_x), np.log(amp_f), blocks.phase]
@@ -414,8 +418,16 @@ class _Matcher:
         widen = np.sqrt(1 + 1.2533 ** 2 / EDGE_NEIGHBOURS)
         # the run's end blocks are the ones under test: leave them out of its scatter
         core = idx[1:-1] if idx.size >= 7 else idx
-        self.limits = [max(floor, EDGE_SIGMAS * widen * max(sigma, _noise(s[core])))
-                       for s, sigma, floor in zip(self.series, from_samples, floors)]
+        cores = [core, core, core]
+        # A short run cannot show its own scatter, and the sub-sample placement of a
+        # sharp force feature (a friction reversal) moves a half period's force fit by
+        # a percent, far beyond the sample noise: the force amplitude's scatter is then
+        # read over all blocks at the run's displacement level too. (Not the displacement's
+        # and phase's, which are smooth on a kinematic rig and catch the ramps.)
+        if core.size < 7 and at_level is not None:
+            cores[1] = np.union1d(idx, at_level[at_level < self.series[0].size])
+        self.limits = [max(floor, EDGE_SIGMAS * widen * max(sigma, _noise(s[c])))
+                       for s, sigma, floor, c in zip(self.series, from_samples, floors, cores)]
         self.slopes = [_theil_sen(idx, s[idx]) for s in self.series]
 
     def ok(self, k: int, inner: list[int]) -> bool:
