@@ -102,6 +102,8 @@ class Candidate:
     gain: float | None = None          # relative reduction of the held-out E_M
     rank_score: float | None = None    # gain less the parameter penalty
     improved_share: float | None = None
+    # the gain without the experiment it improves most (see _gain_without_best)
+    gain_without_best: tuple[str, float] | None = None
     loo_spread: dict[str, float] = field(default_factory=dict)   # see _spread
     correlation: tuple[str, str, float] | None = None   # strongest with another parameter
     duplicate: tuple[str, float] | None = None   # an effect parameter the base's linear terms span
@@ -406,6 +408,25 @@ def _unstable(c: Candidate, opts: LoopOptions) -> tuple[str, float] | None:
     return worst if worst is not None and worst[1] > opts.max_shape_spread else None
 
 
+def _gain_without_best(loo: Mapping[str, float], ref: Mapping[str, float]
+                       ) -> tuple[str, float] | None:
+    """(the experiment whose held-out error the effect lowers most, the relative gain of
+    the mean held-out E_M over the other experiments), or None for fewer than 3.
+
+    A mechanism the model lacks acts in every experiment that excites it, so its gain
+    survives leaving out any one of them. A gain carried by one experiment is most often
+    that experiment's extrapolation: the only one at the highest frequency or amplitude,
+    which the base model predicts worst when it is held out, and which any term growing
+    with frequency or amplitude improves, whatever the mechanism."""
+    if len(loo) < 3:
+        return None
+    best = max(loo, key=lambda n: ref[n] - loo[n])
+    rest = [n for n in loo if n != best]
+    before = float(np.mean([ref[n] for n in rest]))
+    after = float(np.mean([loo[n] for n in rest]))
+    return best, (before - after) / before if before > 0 else 0.0
+
+
 def _significant(c: Candidate, name: str) -> bool:
     err = c.stderr.get(name)
     return err is not None and abs(c.values[name]) > 2.0 * err
@@ -441,6 +462,7 @@ def _round(component, base, current, values, vary, cycles, order, opts, effects,
         c.gain = (loo_ref - loo) / loo_ref
         c.rank_score = c.gain - opts.min_gain_per_param * k
         c.improved_share = float(np.mean([c.loo_E_j[n] < ref_loo[n] for n in c.loo_E_j]))
+        c.gain_without_best = _gain_without_best(c.loo_E_j, ref_loo)
         if c.duplicate:
             c.reason = (f"not identifiable: the model's own linear terms already span "
                         f"{c.duplicate[0]} (R^2 = {c.duplicate[1]:.6f})")
@@ -453,6 +475,13 @@ def _round(component, base, current, values, vary, cycles, order, opts, effects,
                         f"when one experiment is left out (more than "
                         f"{100 * opts.max_shape_spread:.0f} %): it adapts to each experiment "
                         f"rather than describing one mechanism")
+        elif (c.gain_without_best is not None
+              and c.gain_without_best[1] - opts.min_gain_per_param * k <= 0):
+            name, rest = c.gain_without_best
+            c.reason = (f"its held-out gain rests on one experiment: {name} (held-out E_M "
+                        f"{100 * ref_loo[name]:.2f} -> {100 * c.loo_E_j[name]:.2f} %); without it "
+                        f"the gain is {100 * rest:.1f} %, below {100 * opts.min_gain_per_param * k:.0f} % "
+                        f"for {k} parameter(s)")
         elif c.improved_share <= 0.5:
             c.reason = (f"held-out error falls in only {100 * c.improved_share:.0f} % of the "
                         f"experiments: does not generalise")

@@ -208,6 +208,9 @@ def _summary(component, key, fit_path, res, sig_before, sig_after) -> dict[str, 
                         "E_M": _mean(c.E_j), "held_out_E_M": _mean(c.loo_E_j),
                         "held_out_gain": c.gain, "rank_score": c.rank_score,
                         "improved_share": c.improved_share, "held_out_E_j": c.loo_E_j,
+                        "held_out_gain_without_best": (None if c.gain_without_best is None else
+                                                       {"experiment": c.gain_without_best[0],
+                                                        "gain": c.gain_without_best[1]}),
                         "held_out_param_spread": c.loo_spread})
         cands.append(row)
     after = None
