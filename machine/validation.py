@@ -3,7 +3,10 @@
 The recording (an archive written by `washlab ingest` with data/maps/machine.toml) names
 its scenario in its conditions (`scenario`, a file data/scenarios/<name>.toml) and carries
 the unbalance it was run with (`unbalance_mass`, `unbalance_x/y/z`, SI); those replace the
-scenario file's unbalance. The variant is simulated under that scenario; both runs are
+scenario file's unbalance. The recording is put on the scenario's time base first
+(`align`): a lab's recording may start before the motor, and its tacho speed tells when
+the motor started; one whose speed does not follow the scenario is refused. The variant
+is simulated under that scenario (as far as the recording goes); both runs are
 reduced to their upper and lower contours by the Fig. 20 function, the measurement with
 the drum speed from its tachometer (`rigs.archive.read_speed`), the simulation with the
 speed from its own (ideal) pulse train through the same once-per-revolution estimate
@@ -19,6 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 import time
 from pathlib import Path
 
@@ -97,10 +101,75 @@ def _channels(settings):
     return settings.displacement_channels + settings.force_channels
 
 
+# Lining the recording up with the scenario (`align`). A lab's recording need not start
+# with the motor: its time base is moved so that the drum speed from its tachometer
+# follows the scenario's profile best (least squares over a grid of shifts, then refined).
+SHIFT_GRID = 0.01          # s: the coarse search step (1 rpm of a 100 rpm/s ramp)
+SHIFT_RESOLUTION = 0.01    # s: a smaller shift is not applied: the estimate's own scatter is
+                           # below 1 ms on the shipped runs, and a contour point (one per
+                           # revolution, 0.1-0.6 s apart) does not move by it
+MAX_SPEED_MISMATCH = 0.05  # RMS (tacho speed - scenario speed) after the shift, as a fraction
+                           # of the scenario's top speed: beyond it the recording did not run
+                           # this scenario (the clean runs: 0.15 %), and contours compared on
+                           # the time axis would pair different speeds
+MIN_OVERLAP = 0.5          # of the recording's speed values must fall within the scenario
+MIN_ALIGN_VALUES = 5       # speed values (revolutions) needed to find a shift; with fewer the
+                           # file's time base is kept (and its speed still checked)
+
+
+def align(t_w: np.ndarray, w: np.ndarray, scenario, archive_path) -> dict:
+    """The time shift (s) with recording time = scenario time + shift, from the
+    recording's tachometer speed (t_w, w) and the scenario's profile; MachineInputError if
+    the speed does not follow the scenario at any shift. Before the motor starts the
+    scenario's speed is 0; tacho values after the scenario's end are not compared."""
+    from scipy.optimize import minimize_scalar
+
+    t_w, w = np.asarray(t_w, float), np.abs(np.asarray(w, float))
+    top = float(np.max(np.abs(scenario.omega)))
+
+    def mismatch(shift: float, need: float = max(MIN_ALIGN_VALUES, MIN_OVERLAP * t_w.size)) -> float:
+        ts = t_w - shift
+        keep = ts <= scenario.duration
+        if np.count_nonzero(keep) < need:
+            return np.inf
+        e = w[keep] - np.interp(ts[keep], scenario.time, np.abs(scenario.omega), left=0.0)
+        return float(np.mean(e * e))
+
+    rpm = 60.0 / (2.0 * math.pi)
+    if t_w.size < MIN_ALIGN_VALUES:
+        # too few revolutions to find a shift: the file's own time base, if the speed fits it
+        shift, aligned, rms = 0.0, False, math.sqrt(mismatch(0.0, need=1))
+    else:
+        grid = np.arange(t_w[0] - scenario.duration, t_w[-1] + SHIFT_GRID, SHIFT_GRID)
+        costs = np.array([mismatch(g) for g in grid])
+        g = float(grid[int(np.argmin(costs))])
+        best = minimize_scalar(mismatch, bounds=(g - SHIFT_GRID, g + SHIFT_GRID), method="bounded",
+                               options={"xatol": 1e-4})
+        shift = float(best.x) if best.fun <= costs.min() else g
+        if abs(shift) < SHIFT_RESOLUTION:
+            shift = 0.0
+        aligned, rms = True, math.sqrt(mismatch(shift))
+    if not rms <= MAX_SPEED_MISMATCH * top:
+        where = (f"at the best time shift ({shift:+.3f} s)" if aligned else
+                 f"on the file's own time base ({t_w.size} speed values: too few revolutions to "
+                 "find a shift)")
+        raise MachineInputError(
+            f"{archive_path}: its drum speed (tachometer) does not follow scenario {scenario.name} "
+            f"({scenario.source or 'conditions'}): {rms * rpm:.3g} rpm RMS apart {where}, more than "
+            f"{100 * MAX_SPEED_MISMATCH:.0f} % of its top speed {top * rpm:.4g} rpm; give the "
+            "scenario the rig ran (--scenario FILE), or check the condition tacho_pulses_per_rev")
+    return {"time_shift_s": shift, "aligned": aligned, "speed_values": int(t_w.size),
+            "speed_rms_mismatch_rpm": rms * rpm,
+            "speed_rms_mismatch_at_file_origin_rpm": math.sqrt(mismatch(0.0, need=1)) * rpm}
+
+
 @functools.lru_cache(maxsize=4)
-def measured(archive_path: str, end: float | None = None, settings_path: str | None = None):
-    """(recording conditions, scenario duration-independent contours) of a machine-rig
-    archive: {channel: ChannelContours}, the signals cut at `end` (s) if given."""
+def measured(archive_path: str, end: float | None = None, settings_path: str | None = None,
+             scenario_file: str | None = None):
+    """(recording, {channel: ChannelContours}) of a machine-rig archive, on the time base of
+    its scenario (`align`: the recording's time minus the shift, which goes into
+    recording.metadata["alignment"]); samples before the motor start and after `end` (s,
+    scenario time) are left out."""
     from washlab.rigs.archive import read_recording, read_speed
     from washlab.rigs.errors import RecordingError
 
@@ -116,12 +185,18 @@ def measured(archive_path: str, end: float | None = None, settings_path: str | N
         raise MachineInputError(f"{archive_path}: the recording lacks {', '.join(missing)}")
     if t_w.size < 2:
         raise MachineInputError(f"{archive_path}: no tachometer speed in the archive (signal tacho)")
+    alignment = align(t_w, w, scenario_of(rec, archive_path, scenario_file), archive_path)
+    shift = alignment["time_shift_s"]
+    alignment["recording_end_s"] = max(rec[c].t0 + rec[c].duration for c in wanted) - shift
+    rec.metadata["alignment"] = alignment
     out = {}
     for c in wanted:
         sig = rec[c]
-        t = sig.t0 + np.arange(sig.values.size) / sig.rate
-        keep = t <= end + 1e-9 if end is not None else slice(None)
-        out[c] = channel_contours(c, t[keep], sig.values[keep], w, omega_t=t_w, settings=settings)
+        t = sig.t0 + np.arange(sig.values.size) / sig.rate - shift
+        keep = t >= -1e-9
+        if end is not None:
+            keep &= t <= end + 1e-9
+        out[c] = channel_contours(c, t[keep], sig.values[keep], w, omega_t=t_w - shift, settings=settings)
     return rec, out
 
 
@@ -156,11 +231,16 @@ def compare(spec, archive_path, *, scenario_file=None, step: float = 1e-3, end: 
     """Simulate `spec` under the recording's scenario and compare: {"errors", "sim",
     "meas", "scenario", "info"}."""
     settings = load_validation_settings(settings_path)
-    rec, meas = measured(str(archive_path), end, None if settings_path is None else str(settings_path))
+    rec, meas = measured(str(archive_path), end, None if settings_path is None else str(settings_path),
+                         None if scenario_file is None else str(scenario_file))
     scenario = scenario_of(rec, archive_path, scenario_file)
-    sim, info = simulated(spec, scenario, step=step, end=end, settings=settings, progress=progress)
+    alignment = rec.metadata["alignment"]
+    # a recording that stops before the scenario's end is simulated only as far as it goes
+    stop = min(end if end is not None else scenario.duration, alignment["recording_end_s"])
+    sim_end = None if stop >= scenario.duration else stop
+    sim, info = simulated(spec, scenario, step=step, end=sim_end, settings=settings, progress=progress)
     return {"errors": envelope_errors(sim, meas, settings=settings), "sim": sim, "meas": meas,
-            "scenario": scenario, "info": info}
+            "scenario": scenario, "info": info, "alignment": alignment}
 
 
 RESIDUAL_DT = 5e-3     # s: spacing of the residual grid (a contour has one point per revolution,

@@ -65,6 +65,11 @@ def _text(s: dict) -> str:
     worst = max(s["before"]["peak_to_peak_relative"].items(), key=lambda kv: abs(kv[1] or 0.0))
     lines = [f"validated {s['variant']} against {s['recording']} ({s['scenario']}): {errs(s['before'])}; "
              f"largest peak-to-peak error {worst[0]} {100 * (worst[1] or 0.0):+.0f} %"]
+    a = s.get("alignment") or {}
+    if a.get("time_shift_s"):
+        lines.append(f"the motor starts {a['time_shift_s']:+.3f} s into the recording: compared on the "
+                     f"scenario's time base (tacho speed {a['speed_rms_mismatch_rpm']:.2g} rpm RMS from the "
+                     "scenario's)")
     if "after" in s:
         i = s["identification"]
         lines.append(f"identified xi in {i['simulations']} simulations ({i['wall_s']:.0f} s wall, "

@@ -117,8 +117,10 @@ def validate(*, variant: str | None, recording: Path, out_dir: Path, db_path: Pa
         "variant": spec.name, "recording": str(archive), "scenario": before["scenario"].name,
         "step_s": step, "end_s": end, "out": str(folder),
         "before": _brief(before["errors"]), "xi_before": xi_of(spec), "simulation_s": sim_before,
+        "alignment": before["alignment"],
         "figures": _plots(before, settings, folder, "", f"{spec.name} vs measurement")}
-    entries = {"variant": spec.name, "recording": str(archive), "scenario": before["scenario"].name}
+    entries = {"variant": spec.name, "recording": str(archive), "scenario": before["scenario"].name,
+               "alignment": before["alignment"]}
     if not identify:
         save_envelope_errors(before["errors"], folder / "errors.json", extra=entries)
         summary["errors_file"] = str(folder / "errors.json")
@@ -180,7 +182,8 @@ def identify_xi(spec, archive: Path, *, db_path, variant, machine_file, scenario
     lo = {n: v - math.log(BOUND_FACTOR) for n, v in x0.items()}
     hi = {n: v + math.log(BOUND_FACTOR) for n, v in x0.items()}
     settings = load_validation_settings()
-    grid, n_eff = residual_grid(measured(str(archive), end)[1])
+    grid, n_eff = residual_grid(measured(str(archive), end, None,
+                                         None if scenario_file is None else str(scenario_file))[1])
     n_blocks = 2 * len(settings.displacement_channels + settings.force_channels)
     context = {"db": None if db_path is None else str(db_path), "variant": variant,
                "machine_file": None if machine_file is None else str(machine_file),

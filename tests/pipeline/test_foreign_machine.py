@@ -1,0 +1,113 @@
+"""The machine-rig chain on a foreign lab's file: `washlab ingest --rig machine --map` of
+its TDMS (other names, units, signs, rate, tachometer), then `washlab validate` of the
+archive (tests/machine/foreign_machine_data.py writes the file)."""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "machine"))
+from foreign_machine_data import Chain, foreign_map, write_foreign_tdms  # noqa: E402
+
+from washlab.pipeline.cli import main  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[2]
+PAPER = ROOT / "data" / "machines" / "paper.toml"
+# a short spin of its own: 10 revolutions in 2.4 s, a plateau between two ramps
+SCENARIO = """
+[scenario]
+name = "foreign_short"
+[profile]
+time = [0.0, 0.6, 1.2, 2.4]
+rpm = [0.0, 240.0, 240.0, 480.0]
+[unbalance]
+mass = 0.3
+position = [0.0, -167.0, 215.0]
+[output]
+rate = 2000.0
+tacho_rate = 5000.0
+tacho_pulses_per_rev = 24
+"""
+
+
+@pytest.fixture(scope="module")
+def truth(tmp_path_factory):
+    """The paper machine's simulated response (the "true machine") and its scenario file."""
+    from washlab.machine.geometry import load_machine_toml
+    from washlab.machine.scenarios import load_scenario
+    from washlab.machine.simulate import run
+
+    folder = tmp_path_factory.mktemp("truth")
+    path = folder / "foreign_short.toml"
+    path.write_text(SCENARIO, encoding="utf-8")
+    sc = load_scenario(path)
+    rec, _ = run(load_machine_toml(PAPER), sc)
+    return rec, sc, path
+
+
+def _chain(tmp_path, truth, chain: Chain, name: str):
+    rec, sc, _ = truth
+    raw = write_foreign_tdms(tmp_path / f"{name}.tdms", rec, sc, chain)
+    cmap = foreign_map(tmp_path / "lab_b.toml", chain)
+    r = CliRunner().invoke(main, ["ingest", str(raw), "--rig", "machine", "--map", str(cmap),
+                                  "--out", str(tmp_path / "rec"), "--json"])
+    assert r.exit_code == 0, r.output
+    return tmp_path / "rec" / f"{name}.mcap"
+
+
+def _validate(archive, out, scenario):
+    return CliRunner().invoke(main, ["validate", "--machine", str(PAPER), "--recording", str(archive),
+                                     "--scenario", str(scenario), "--out", str(out), "--quiet", "--json"])
+
+
+def test_ingest_converts_the_foreign_units_and_signs(tmp_path, truth):
+    from washlab.rigs.archive import read_recording
+    rec, _, _ = truth
+    got = read_recording(_chain(tmp_path, truth, Chain(rate=2048.0), "b01"))
+    for name in ("force_LF", "acc_a2y", "disp_x", "disp_z", "motor_speed"):
+        g, want = got[name], rec[name]
+        assert g.rate == 2048.0
+        ref = np.interp(g.time, want.time, want.values)
+        assert np.max(np.abs(g.values - ref)) <= 1e-9 * max(1.0, np.max(np.abs(ref))), name
+
+
+def test_a_recording_started_before_the_motor_is_lined_up(tmp_path, truth):
+    """A lab starts its DAQ 1.7 s before the motor: validate finds the motor start from the
+    tachometer and compares on the scenario's time base. Before, the contours were
+    compared 1.7 s apart: E_M 27 mm against 0.9 mm for the same data recorded from the
+    motor start."""
+    scenario = truth[2]
+    base = _json(_validate(_chain(tmp_path, truth, Chain(), "b02"), tmp_path / "v0", scenario))
+    late = _validate(_chain(tmp_path, truth, Chain(lead_in=1.7), "b03"), tmp_path / "v1", scenario)
+    s = _json(late)
+    # the same data: E_M as from the motor start, within the scatter of sampling the run at
+    # another phase of the 2048 Hz grid (13 % here; both about 1 mm)
+    assert s["before"]["E_M"] == pytest.approx(base["before"]["E_M"], rel=0.25)
+    assert s["alignment"]["time_shift_s"] == pytest.approx(1.7, abs=2e-3)
+    text = CliRunner().invoke(main, ["validate", "--machine", str(PAPER), "--recording",
+                                     str(tmp_path / "rec" / "b03.mcap"), "--scenario", str(scenario),
+                                     "--out", str(tmp_path / "v2"), "--quiet"])
+    assert text.exit_code == 0 and "motor starts +1.70" in text.output
+
+
+def test_a_recording_of_another_speed_profile_is_refused(tmp_path, truth):
+    """The file names a scenario it did not run (here: its ramps twice as steep)."""
+    other = tmp_path / "steeper.toml"
+    other.write_text(SCENARIO.replace("time = [0.0, 0.6, 1.2, 2.4]", "time = [0.0, 0.3, 0.9, 1.5]"),
+                     encoding="utf-8")
+    archive = _chain(tmp_path, truth, Chain(lead_in=0.5), "b04")
+    r = _validate(archive, tmp_path / "v", other)
+    assert r.exit_code == 2
+    assert "b04.mcap" in r.output and "does not follow scenario foreign_short" in r.output
+    assert "--scenario" in r.output
+    assert not (tmp_path / "v" / "validation" / "errors.json").exists()
+
+
+def _json(r):
+    assert r.exit_code == 0, r.output
+    return json.loads(r.output.strip().splitlines()[-1])
