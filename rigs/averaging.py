@@ -39,8 +39,9 @@ from washlab.rigs.cycles import Cycle, cycle_path, save_cycle
 from washlab.rigs.errors import RecordingError
 from washlab.rigs.recording import Recording
 from washlab.rigs.fileio import sha256_file, washlab_version
+from washlab.rigs.glitches import Glitches, find_glitches, repair
 from washlab.rigs.steady import (AMPLITUDE_TOL, FREQUENCY_TOL, SteadyStateError, SteadyWindow,
-                                 find_steady)
+                                 coarse_frequency, find_steady, sample_noise)
 
 # The canonical (displacement, force) pair each periodically excited rig averages.
 RIG_SIGNALS: dict[str, tuple[str, str]] = {
@@ -75,10 +76,12 @@ def average_recording(recording: Recording, *, source: str | Path | None = None,
                       n_phase: int = N_PHASE, drift_order: int = DRIFT_ORDER,
                       outlier_sigmas: float | None = OUTLIER_SIGMAS,
                       amplitude_tol: float = AMPLITUDE_TOL,
-                      frequency_tol: float = FREQUENCY_TOL) -> Averaged:
+                      frequency_tol: float = FREQUENCY_TOL,
+                      repair_glitches: bool = True) -> Averaged:
     """Average the steady periods of one component-rig recording into a `Cycle`.
 
     `source` is the recording's file (named in errors and provenance); `sha256` its hash.
+    `repair_glitches`: repair spikes and held stretches first (rigs/glitches.py).
     """
     where = Path(source) if source is not None else Path(recording.name or "<recording>")
     if min_periods < 1:
@@ -91,6 +94,7 @@ def average_recording(recording: Recording, *, source: str | Path | None = None,
     t, x, force = _common_base(recording, where)
     declared = _declared_frequency(recording.conditions)
     try:
+        x, force, glitches = _repair_glitches(t, x, force, declared, repair_glitches)
         win = find_steady(t, x, force, declared, amplitude_tol=amplitude_tol,
                           frequency_tol=frequency_tol)
     except SteadyStateError as exc:
@@ -101,9 +105,18 @@ def average_recording(recording: Recording, *, source: str | Path | None = None,
             where, f"only {n_periods} complete steady period(s) (steady from "
                    f"{win.start:.4g} to {win.stop:.4g} s at {f:.5g} Hz), fewer than the "
                    f"minimum of {min_periods}: the recording has no usable steady part")
+    # periods touching a held stretch hold made-up samples: they are left out
+    keep = _clear_periods(t, win, n_periods, glitches)
+    if keep.sum() < min_periods:
+        raise RecordingError(
+            where, f"only {int(keep.sum())} of the {n_periods} complete steady periods (from "
+                   f"{win.start:.4g} to {win.stop:.4g} s at {f:.5g} Hz) are free of held "
+                   f"samples (a data dropout), fewer than the minimum of {min_periods}")
+    dropped = int(n_periods - keep.sum())
+    n_periods = int(keep.sum())
 
     phase = np.arange(n_phase) / n_phase
-    grid_t = win.start + (np.arange(n_periods)[:, None] + phase[None, :]) / f
+    grid_t = win.start + (np.flatnonzero(keep)[:, None] + phase[None, :]) / f
     rate = 1.0 / (t[1] - t[0])
     i0 = max(0, int(np.floor((grid_t[0, 0] - t[0]) * rate)) - 3)
     i1 = min(t.size, int(np.ceil((grid_t[-1, -1] - t[0]) * rate)) + 4)
@@ -143,6 +156,10 @@ def average_recording(recording: Recording, *, source: str | Path | None = None,
         "drift": drift,
         "min_periods": min_periods,
         "outliers": {"sigmas": outlier_sigmas, "displacement": out_x, "force": out_f},
+        "glitches": {"displacement": glitches[0].summary(), "force": glitches[1].summary(),
+                     "repair": "spikes interpolated from their neighbours; held stretches "
+                               "filled from the adjacent period for the steady detection",
+                     "periods_left_out": dropped},
     }
     cycle = Cycle(
         name=name, rig=recording.rig, frequency=float(f),
@@ -245,6 +262,35 @@ def _common_base(recording: Recording, where: Path) -> tuple[np.ndarray, np.ndar
         raise RecordingError(where, f"signals '{names[0]}' and '{names[1]}' do not overlap in time")
     t = t[keep]
     return t, xs.values[keep], make_interp_spline(tf, fs.values, k=3)(t)
+
+
+def _repair_glitches(t: np.ndarray, x: np.ndarray, force: np.ndarray, declared: float | None,
+                     enabled: bool = True):
+    """Displacement and force with spikes and held stretches repaired (rigs/glitches.py),
+    and the glitches found in each (none when not `enabled`)."""
+    if not enabled:
+        none = Glitches(np.zeros(0, dtype=int), [])
+        return x, force, (none, none)
+    found = (find_glitches(x, sample_noise(x)), find_glitches(force, sample_noise(force)))
+    if not any(g.spikes.size or g.held for g in found):
+        return x, force, found
+    period = None
+    if any(g.held for g in found):
+        plain = [repair(t, y, g, None) for y, g in zip((x, force), found)]
+        period = 1.0 / coarse_frequency(t, plain[0], declared)
+    return repair(t, x, found[0], period), repair(t, force, found[1], period), found
+
+
+def _clear_periods(t: np.ndarray, win: SteadyWindow, n_periods: int, glitches) -> np.ndarray:
+    """Which steady periods hold no held sample (within the spline's reach of 3 samples)."""
+    keep = np.ones(n_periods, dtype=bool)
+    reach = 3.0 * (t[1] - t[0])
+    for g in glitches:
+        for a, b in g.held:
+            lo = int(np.floor((t[a] - reach - win.start) * win.frequency))
+            hi = int(np.floor((t[b - 1] + reach - win.start) * win.frequency))
+            keep[max(lo, 0):max(hi + 1, 0)] = False
+    return keep
 
 
 def _declared_frequency(conditions: dict[str, Any]) -> float | None:

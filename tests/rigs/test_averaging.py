@@ -149,11 +149,17 @@ def test_glitches_are_left_out_of_the_average():
     rec["force"].values[spikes] += 400.0                              # 800 noise sigmas
     glitched = average_recording(rec).cycle
     assert glitched.n_periods == clean.n_periods
-    assert glitched.provenance["outliers"]["force"] >= 6
+    # single-sample spikes are found and repaired before averaging (rigs/glitches.py)
+    assert glitched.provenance["glitches"]["force"]["spikes"] == 6
+    assert clean.provenance["glitches"]["force"]["spikes"] == 0
+    assert np.max(np.abs(glitched.force - clean.force)) < 0.3
+    # without the repair, the robust average at each phase point leaves them out
+    guarded = average_recording(rec, repair_glitches=False).cycle
+    assert guarded.provenance["outliers"]["force"] >= 6
     assert clean.provenance["outliers"]["force"] == 0
-    assert np.max(np.abs(glitched.force - clean.force)) < 0.3         # 400 N / 37 unguarded
-    assert glitched.force_std.max() < 2 * clean.force_std.max()
-    kept = average_recording(rec, outlier_sigmas=None).cycle
+    assert np.max(np.abs(guarded.force - clean.force)) < 0.3          # 400 N / 37 unguarded
+    assert guarded.force_std.max() < 2 * clean.force_std.max()
+    kept = average_recording(rec, outlier_sigmas=None, repair_glitches=False).cycle
     assert np.max(np.abs(kept.force - clean.force)) > 5.0
 
 
