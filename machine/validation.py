@@ -31,6 +31,7 @@ import numpy as np
 from washlab.machine.envelope_errors import (ChannelContours, channel_contours, envelope_errors,
                                              load_validation_settings)
 from washlab.machine.errors import MachineInputError
+from washlab.machine.validation_glitches import remove_glitches
 
 SCENARIO_DIR = Path(__file__).resolve().parents[1] / "data" / "scenarios"
 STRUTS = ("LF", "LB", "RF", "RB")
@@ -169,7 +170,8 @@ def measured(archive_path: str, end: float | None = None, settings_path: str | N
     """(recording, {channel: ChannelContours}) of a machine-rig archive, on the time base of
     its scenario (`align`: the recording's time minus the shift, which goes into
     recording.metadata["alignment"]); samples before the motor start and after `end` (s,
-    scenario time) are left out."""
+    scenario time) are left out, and single-sample glitches (`validation_glitches`; their
+    scenario times in recording.metadata["glitches"], by channel)."""
     from washlab.rigs.archive import read_recording, read_speed
     from washlab.rigs.errors import RecordingError
 
@@ -189,14 +191,18 @@ def measured(archive_path: str, end: float | None = None, settings_path: str | N
     shift = alignment["time_shift_s"]
     alignment["recording_end_s"] = max(rec[c].t0 + rec[c].duration for c in wanted) - shift
     rec.metadata["alignment"] = alignment
-    out = {}
+    out, glitches = {}, {}
     for c in wanted:
         sig = rec[c]
         t = sig.t0 + np.arange(sig.values.size) / sig.rate - shift
         keep = t >= -1e-9
         if end is not None:
             keep &= t <= end + 1e-9
-        out[c] = channel_contours(c, t[keep], sig.values[keep], w, omega_t=t_w - shift, settings=settings)
+        values, where = remove_glitches(sig.values[keep])
+        if where.size:
+            glitches[c] = [round(float(v), 6) for v in t[keep][where]]
+        out[c] = channel_contours(c, t[keep], values, w, omega_t=t_w - shift, settings=settings)
+    rec.metadata["glitches"] = glitches
     return rec, out
 
 
@@ -240,7 +246,8 @@ def compare(spec, archive_path, *, scenario_file=None, step: float = 1e-3, end: 
     sim_end = None if stop >= scenario.duration else stop
     sim, info = simulated(spec, scenario, step=step, end=sim_end, settings=settings, progress=progress)
     return {"errors": envelope_errors(sim, meas, settings=settings), "sim": sim, "meas": meas,
-            "scenario": scenario, "info": info, "alignment": alignment}
+            "scenario": scenario, "info": info, "alignment": alignment,
+            "glitches": rec.metadata["glitches"]}
 
 
 RESIDUAL_DT = 5e-3     # s: spacing of the residual grid (a contour has one point per revolution,

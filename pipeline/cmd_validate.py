@@ -70,6 +70,10 @@ def _text(s: dict) -> str:
         lines.append(f"the motor starts {a['time_shift_s']:+.3f} s into the recording: compared on the "
                      f"scenario's time base (tacho speed {a['speed_rms_mismatch_rpm']:.2g} rpm RMS from the "
                      "scenario's)")
+    if s.get("glitches"):
+        lines.append("left out single-sample glitches: " + ", ".join(
+            f"{c} {len(ts)} (at {', '.join(f'{t:.3f}' for t in ts[:3])}{', ...' if len(ts) > 3 else ''} s)"
+            for c, ts in s["glitches"].items()))
     if "after" in s:
         i = s["identification"]
         lines.append(f"identified xi in {i['simulations']} simulations ({i['wall_s']:.0f} s wall, "

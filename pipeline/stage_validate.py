@@ -117,10 +117,10 @@ def validate(*, variant: str | None, recording: Path, out_dir: Path, db_path: Pa
         "variant": spec.name, "recording": str(archive), "scenario": before["scenario"].name,
         "step_s": step, "end_s": end, "out": str(folder),
         "before": _brief(before["errors"]), "xi_before": xi_of(spec), "simulation_s": sim_before,
-        "alignment": before["alignment"],
+        "alignment": before["alignment"], "glitches": before["glitches"],
         "figures": _plots(before, settings, folder, "", f"{spec.name} vs measurement")}
     entries = {"variant": spec.name, "recording": str(archive), "scenario": before["scenario"].name,
-               "alignment": before["alignment"]}
+               "alignment": before["alignment"], "glitches": before["glitches"]}
     if not identify:
         save_envelope_errors(before["errors"], folder / "errors.json", extra=entries)
         summary["errors_file"] = str(folder / "errors.json")
