@@ -67,9 +67,11 @@ def _text(s: dict) -> str:
              f"largest peak-to-peak error {worst[0]} {100 * (worst[1] or 0.0):+.0f} %"]
     a = s.get("alignment") or {}
     if a.get("time_shift_s"):
-        lines.append(f"the motor starts {a['time_shift_s']:+.3f} s into the recording: compared on the "
-                     f"scenario's time base (tacho speed {a['speed_rms_mismatch_rpm']:.2g} rpm RMS from the "
-                     "scenario's)")
+        shift = a["time_shift_s"]
+        when = (f"the motor starts {shift:.3f} s into the recording" if shift > 0 else
+                f"the recording starts {-shift:.3f} s after the motor")
+        lines.append(f"{when}: compared on the scenario's time base (tacho speed "
+                     f"{a['speed_rms_mismatch_rpm']:.2g} rpm RMS from the scenario's)")
     if s.get("glitches"):
         lines.append("left out single-sample glitches: " + ", ".join(
             f"{c} {len(ts)} (at {', '.join(f'{t:.3f}' for t in ts[:3])}{', ...' if len(ts) > 3 else ''} s)"

@@ -106,12 +106,12 @@ def validate(*, variant: str | None, recording: Path, out_dir: Path, db_path: Pa
 
     out_dir = Path(out_dir)
     folder = out_dir / "validation" if subfolder is None else out_dir / "validation" / subfolder
-    folder.mkdir(parents=True, exist_ok=True)
     archive = _archive(Path(recording), out_dir)
     spec = _spec(db_path, variant, machine_file)
     settings = load_validation_settings()
     t0 = time.perf_counter()
     before = compare(spec, archive, scenario_file=scenario_file, step=step, end=end)
+    folder.mkdir(parents=True, exist_ok=True)      # after the checks: a refusal leaves no folder
     sim_before = time.perf_counter() - t0
     summary: dict[str, Any] = {
         "variant": spec.name, "recording": str(archive), "scenario": before["scenario"].name,

@@ -68,6 +68,7 @@ class Chain:
     spikes: dict = field(default_factory=dict)      # signal -> [(motor time s, SI size)]
     units: dict = field(default_factory=dict)       # signal -> (unit, factor SI->unit)
     seed: int = 0
+    vr_volts_per_rad_s: float | None = None   # a variable-reluctance pickup instead (V per rad/s)
     scenario_name: str | None = None     # the file's "Versuch" property (default: the archive's)
 
 
@@ -92,7 +93,11 @@ def foreign_values(truth, scenario, chain: Chain) -> tuple[dict[str, np.ndarray]
             si[int(round((when + chain.lead_in) * chain.rate))] += size
         unit, factor = chain.units.get(name, (unit, factor))
         out[name] = sign * si * factor
-    out["tacho"] = tacho_train(t_motor, scenario, chain, rng)
+    if chain.vr_volts_per_rad_s:
+        out["tacho"] = variable_reluctance_train(t_motor, scenario, chain.ppr, noise=chain.tacho_noise,
+                                                 volts_per_rad_s=chain.vr_volts_per_rad_s, seed=chain.seed)
+    else:
+        out["tacho"] = tacho_train(t_motor, scenario, chain, rng)
     return out, t_rec
 
 
@@ -182,3 +187,15 @@ def foreign_map(path: Path, chain: Chain | None = None) -> Path:
 def true_speed(scenario, t_motor: np.ndarray) -> np.ndarray:
     """The drum speed (rad/s) the scenario prescribes at motor times `t_motor`."""
     return np.where(t_motor > 0.0, scenario.speed(np.clip(t_motor, 0.0, None)), 0.0)
+
+
+def variable_reluctance_train(t_motor: np.ndarray, scenario, ppr: int, *, volts_per_rad_s: float,
+                              noise: float = 0.0, seed: int = 0) -> np.ndarray:
+    """A passive variable-reluctance pickup: per tooth one full sine period whose amplitude
+    grows with the drum speed (about 0.2 V at 30 rpm to some volts at speed)."""
+    phi = np.where(t_motor > 0.0, scenario.angle(np.clip(t_motor, 0.0, None)), 0.0)
+    w = true_speed(scenario, t_motor)
+    v = volts_per_rad_s * w * np.sin(ppr * phi)
+    if noise:
+        v = v + noise * np.random.default_rng(seed).normal(size=v.size)
+    return v

@@ -92,7 +92,7 @@ def test_a_recording_started_before_the_motor_is_lined_up(tmp_path, truth):
     text = CliRunner().invoke(main, ["validate", "--machine", str(PAPER), "--recording",
                                      str(tmp_path / "rec" / "b03.mcap"), "--scenario", str(scenario),
                                      "--out", str(tmp_path / "v2"), "--quiet"])
-    assert text.exit_code == 0 and "motor starts +1.70" in text.output
+    assert text.exit_code == 0 and "motor starts 1.70" in text.output
 
 
 def test_a_recording_of_another_speed_profile_is_refused(tmp_path, truth):
@@ -105,7 +105,7 @@ def test_a_recording_of_another_speed_profile_is_refused(tmp_path, truth):
     assert r.exit_code == 2
     assert "b04.mcap" in r.output and "does not follow scenario foreign_short" in r.output
     assert "--scenario" in r.output
-    assert not (tmp_path / "v" / "validation" / "errors.json").exists()
+    assert not (tmp_path / "v" / "validation").exists()
 
 
 def _json(r):
