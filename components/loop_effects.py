@@ -173,6 +173,23 @@ def _elastic_backlash(damper, values, g, aux):
     return _behind_play(damper, values, g, "elastic_play", dead_zone)
 
 
+def _rubber_friction(damper, values, g, aux):
+    """A Jenkins element (a spring to a slip contact) in parallel with the law: its force
+    F_s (z - P(z)) / delta, with P the play operator of half-width delta = F_s / k_j (the
+    slip travel), in its periodic steady state: k_j z while it sticks, +-F_s once it slips."""
+    force = _p(values, "slip_force")
+    travel = np.asarray(values["slip_travel"], dtype=float)
+    out = None
+    for u in np.unique(travel):
+        idx = np.flatnonzero(travel == u)
+        y, _ = play_operator(g.z, u)
+        shape = (g.z - y) / max(u, 1e-12)               # -1..1: the contact's force share
+        if out is None:
+            out = np.empty((travel.size,) + g.z.shape)
+        out[idx] = shape[None]
+    return damper(g) + force * out
+
+
 def _inertia(damper, values, g, aux):
     return damper(g) + _p(values, "moving_mass") * aux["acc"][None]
 
@@ -238,6 +255,21 @@ EFFECTS: dict[str, Effect] = {e.name: e for e in (
            grid=_grid("elastic_play", lambda s: np.geomspace(0.01, 0.5, 12) * s["amp_min"]),
            families=("bushing",), neutral={"elastic_play": 0.0},
            notes=("centred on the rig's zero angle",)),
+    Effect("rubber_friction",
+           "rate-independent friction in the rubber (filler friction, the Berg and Jenkins "
+           "elements of rubber-isolator models): a spring to a slip contact in parallel with "
+           "the law, stiff until the force reaches slip_force, which it then holds",
+           "a hysteresis the same at every frequency: a force step of 2 slip_force at each "
+           "reversal rounded over the slip travel, largest relative to the elastic force in "
+           "the smallest strokes (the loop's area grows with the stroke, not the rate)",
+           (Param("slip_force", "N", 0.0, 0.0, 1e4, doc="force at which the contact slips"),
+            Param("slip_travel", "m", 1e-5, 1e-8, 5e-3,
+                  doc="travel from reversal to slip (slip_force over the contact stiffness)")),
+           _rubber_friction, linear=("slip_force",),
+           grid=_grid("slip_travel", lambda s: np.geomspace(0.005, 0.8, 12) * s["amp_min"]),
+           families=("foot",), neutral={"slip_force": 0.0},
+           notes=("foot only: the strut laws are friction laws already, and the bushing rig "
+                  "sweeps at one rate, where friction and the laws' own hysteresis are one",)),
     Effect("inertia",
            "moving-mass inertia: a mass on the load cell's sensing side, F + m zddot",
            "a residual in phase with the acceleration (minus the displacement at a "

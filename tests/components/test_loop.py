@@ -74,7 +74,8 @@ def test_registry_lookup_and_machine_candidates_listed():
     assert {e.name for e in effects_for("bushing")} == {"elastic_backlash",
                                                         "missing_stiffness", "warmup"}
     assert {e.name for e in effects_for("foot")} == {"inertia", "missing_stiffness",
-                                                     "missing_viscous", "warmup"}
+                                                     "missing_viscous", "rubber_friction",
+                                                     "warmup"}
     assert len(effects_for("strut_damper")) == 7
     assert set(MACHINE_CANDIDATES) == {"housing_mode", "unbalance", "sensor_error"}
 

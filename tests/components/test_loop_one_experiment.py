@@ -1,12 +1,13 @@
-"""The component loop does not accept an effect whose held-out gain rests on one experiment.
+"""Foot recordings with a friction hysteresis that no foot law has, written here (not by
+the virtual lab): K(z) cubic, a viscous term, one Maxwell branch, and a Jenkins element
+(a spring to a slip contact, 4e6 N/m, slipping at 8 N).
 
-Foot recordings written here, not by the virtual lab: K(z) cubic, a viscous term, one
-Maxwell branch, and a rate-independent friction hysteresis (a Jenkins element: spring
-plus slip force) that no foot law or candidate has. Of ten experiments one is at 100 Hz,
-the highest frequency; held out, the base model predicts it worst (45 %), and a moving
-mass (a term growing with f^2) lowers that one to 14 % while leaving the other nine at
-26.9 -> 26.4 %. The old loop accepted "inertia" (0.52 kg) on that; with a true plate mass
-and no friction the same chain still names the inertia and recovers its mass.
+Of ten experiments one is at 100 Hz, the highest frequency; held out, the base model
+predicts it worst (45 %), and a moving mass (a term growing with f^2) lowers that one to
+14 % while leaving the other nine at 26.9 -> 26.4 %. The loop once accepted "inertia"
+(0.52 kg) on that. Now an effect whose held-out gain rests on one experiment is refused,
+and the foot has a friction candidate (rubber_friction), which names the element and
+recovers it; with a true plate mass beside the friction both are named, in turn.
 """
 import json
 
@@ -92,19 +93,26 @@ def test_gain_without_best_drops_the_most_improved_experiment():
     assert _gain_without_best({"a": 0.1, "b": 0.1}, {"a": 0.2, "b": 0.2}) is None
 
 
-def test_friction_hysteresis_is_not_taken_for_a_plate_mass(tmp_path):
+def _params(summary: dict, effect: str) -> dict[str, float]:
+    return {n: p["value"] for n, p in summary["accepted_params"][effect].items()}
+
+
+def test_friction_hysteresis_is_named_and_not_taken_for_a_plate_mass(tmp_path):
     s = _loop(tmp_path, slip=8.0, mass=0.0)
-    assert s["accepted"] == [], s["message"]
-    inertia = next(c for c in s["candidates"] if c["effect"] == "inertia")
+    assert s["accepted"] == ["rubber_friction"], s["message"]
+    got = _params(s, "rubber_friction")
+    assert got["slip_force"] == pytest.approx(8.0, rel=0.05)
+    assert got["slip_travel"] == pytest.approx(8.0 / 4e6, rel=0.15)
+    assert s["after"]["held_out_E_M"] < 0.1 * s["before"]["held_out_E_M"]
+    inertia = next(c for c in s["candidates"] if c["effect"] == "inertia" and c["round"] == 1)
     assert inertia["fitted"] and inertia["held_out_gain"] > 0.10      # it did look good
     assert "rests on one experiment: f09_0.1mm_100Hz" in inertia["reason"]
     rest = inertia["held_out_gain_without_best"]
     assert rest["experiment"] == "f09_0.1mm_100Hz" and rest["gain"] < 0.05
 
 
-def test_a_true_plate_mass_is_still_named(tmp_path):
-    s = _loop(tmp_path, slip=1e-3, mass=MASS)
-    assert s["accepted"] == ["inertia"], s["message"]
-    inertia = next(c for c in s["candidates"] if c["effect"] == "inertia")
-    assert inertia["params"]["moving_mass"]["value"] == pytest.approx(MASS, rel=0.05)
-    assert inertia["held_out_gain_without_best"]["gain"] > 0.5
+def test_friction_and_a_true_plate_mass_are_both_named(tmp_path):
+    s = _loop(tmp_path, slip=8.0, mass=MASS)
+    assert s["accepted"] == ["rubber_friction", "inertia"], s["message"]
+    assert _params(s, "inertia")["moving_mass"] == pytest.approx(MASS, rel=0.05)
+    assert _params(s, "rubber_friction")["slip_force"] == pytest.approx(8.0, rel=0.05)

@@ -146,7 +146,7 @@ def test_clean_foot_campaign_accepts_no_effect(foot_clean):
     _check_nothing_accepted(summary)
     # the candidates that the foot law already carries are never what explains it
     assert {c["effect"] for c in summary["candidates"]} == {
-        "inertia", "missing_stiffness", "missing_viscous", "warmup"}
+        "inertia", "missing_stiffness", "missing_viscous", "rubber_friction", "warmup"}
 
 
 @pytest.fixture(scope="session")
