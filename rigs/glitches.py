@@ -8,8 +8,9 @@ sharp step such as a friction reversal (it does not come back) are not spikes.
 
 A held stretch is `HOLD_MIN` or more identical samples (a data acquisition that repeated
 its last value) while the signal went on moving: it jumps back at the end of the stretch,
-by more than `HOLD_FACTOR` times the larger of the sample noise and the signal's quantum
-(its smallest step), and by `SPIKE_CONTRAST` times its own steps after the stretch. A
+by more than `SPIKE_SIGMAS` deviations of a difference of sample noise and `HOLD_FACTOR`
+times the signal's quantum (its smallest step), and by `SPIKE_CONTRAST` times its own
+steps after the stretch. A
 quantised signal resting at an extreme, or a rig at rest before its excitation, repeats
 values because it does not move (it was at rest before, or creeps out of them): it is
 left alone.
@@ -101,7 +102,8 @@ def _held(y: np.ndarray, noise: float) -> list[tuple[int, int]]:
         return []
     moving = steps[steps > 0]
     quantum = float(moving.min()) if moving.size else 0.0
-    floor = HOLD_FACTOR * max(noise, quantum)
+    # a jump back that noise alone gives once in 10^15 differences, and several quanta
+    floor = max(SPIKE_SIGMAS * np.sqrt(2.0) * noise, HOLD_FACTOR * quantum)
     edges = np.diff(np.concatenate([[0], same.astype(np.int8), [0]]))
     starts, stops = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
     out = []

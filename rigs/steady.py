@@ -51,11 +51,6 @@ PLATEAU_FRACTION = 0.5
 EDGE_SIGMAS = 4.0
 EDGE_TOL = 0.001
 EDGE_NEIGHBOURS = 5           # inner periods an end period is compared with
-# The blocks the steady part is found in are fitted again at the local frequency of the
-# working level (see `_plateau_blocks`) at most this many times, until it moves less
-# than COARSE_SETTLED (relative, a small fraction of FREQUENCY_TOL).
-COARSE_PASSES = 4
-COARSE_SETTLED = 1e-5
 # Fewer samples per period than this cannot resolve a loop shape.
 MIN_SAMPLES_PER_PERIOD = 8
 
@@ -257,12 +252,15 @@ def find_steady(t: np.ndarray, x: np.ndarray, force: np.ndarray,
     if rate / f0 < MIN_SAMPLES_PER_PERIOD:
         raise SteadyStateError(f"only {rate / f0:.3g} samples per period at {f0:.4g} Hz "
                                f"(at least {MIN_SAMPLES_PER_PERIOD} needed)")
-    blocks, valid, size = _plateau_blocks(t, x, force, f0)
+    blocks = fit_blocks(t, x, force, f0, t[0], t[-1] + 1 / rate)
     k = blocks.amp_x.size
+    size = min(5, k if k % 2 else k - 1)
     tiny = np.finfo(float).tiny
     log_ax = np.log(np.maximum(blocks.amp_x, tiny))
     log_af = np.log(np.maximum(blocks.amp_f, tiny))
-    rel_f = blocks.local_frequency / blocks.frequency
+    rel_f = blocks.local_frequency / f0
+    level = np.max(median_filter(blocks.amp_x, size, mode="nearest"))
+    valid = blocks.amp_x >= PLATEAU_FRACTION * level
     raw = [log_ax, log_af, rel_f]
     tols = [amplitude_tol, amplitude_tol, frequency_tol]
     names = ["displacement amplitude", "force amplitude", "frequency"]
@@ -302,34 +300,6 @@ def find_steady(t: np.ndarray, x: np.ndarray, force: np.ndarray,
     mask[i:j] = True
     return SteadyWindow(float(first), float(first + (j - i) / f), j - i, f, stderr, f0,
                         blocks, steady, periods, mask, used)
-
-
-def _plateau_blocks(t, x, force, f0: float) -> tuple[Blocks, np.ndarray, int]:
-    """One-period blocks over the whole recording, at the working level's frequency;
-    which of them are at the working level; the median-filter size for their series.
-
-    The spectral estimate `f0` of a short record is off by about a tenth of a percent.
-    Block fits of a force rich in harmonics (the sharp reversals of a friction damper)
-    at a slightly wrong frequency drift in amplitude from block to block, like a ramp,
-    so the blocks are fitted again at the median local frequency (the slope of the
-    block phases) of the blocks at the working level, until it no longer moves."""
-    rate = 1.0 / (t[1] - t[0])
-    f = f0
-    for _ in range(COARSE_PASSES):
-        blocks = fit_blocks(t, x, force, f, t[0], t[-1] + 1 / rate)
-        k = blocks.amp_x.size
-        size = min(5, k if k % 2 else k - 1)
-        level = np.max(median_filter(blocks.amp_x, size, mode="nearest"))
-        valid = blocks.amp_x >= PLATEAU_FRACTION * level
-        if valid.sum() < 3:
-            break
-        better = float(np.median(blocks.local_frequency[valid]))
-        if not (abs(better - f) <= 0.5 * DECLARED_SEARCH * f):   # not a plausible correction
-            break
-        if abs(better - f) <= COARSE_SETTLED * f:
-            break
-        f = better
-    return blocks, valid, size
 
 
 def _aligned_periods(t, x, force, f: float, t_ref: float) -> tuple[int, Blocks, Blocks]:

@@ -21,7 +21,10 @@ def test_no_glitch_in_clean_signals(samples_per_period):
         assert g.spikes.size == 0 and not g.held
     noisy = Defects(on={"taper", "noise"}, steady_periods=12, noise_x=5e-6, noise_f=0.3)
     rec = record(Strut(), rate / samples_per_period, 5e-3, rate, noisy, seed=2)
-    for y in (rec["z"], rec["f"]):
+    quantum = 0.9155e-6          # a 16-bit laser over 60 mm, noise of about one step
+    for y in (rec["z"], rec["f"], np.round((rec["z"] + 0.7e-6 * np.sin(7.3 * rec["t"] ** 2)
+                                            + 0.75e-6 * np.random.default_rng(3).standard_normal(
+                                                rec["t"].size)) / quantum) * quantum):
         g = find_glitches(y, sample_noise(y))
         assert g.spikes.size == 0 and not g.held
 
