@@ -111,3 +111,21 @@ def test_a_recording_of_another_speed_profile_is_refused(tmp_path, truth):
 def _json(r):
     assert r.exit_code == 0, r.output
     return json.loads(r.output.strip().splitlines()[-1])
+
+
+def test_ingested_speed_of_a_bouncing_once_per_revolution_mark(tmp_path, truth):
+    """One pulse per revolution at 2048 Hz, 8 % duty, the 5th pulse bouncing and the 8th
+    missed: the archive's /speed still follows the drum (before: the bounce read as a
+    speed many times the drum's, the missed pulse as half of it)."""
+    from foreign_machine_data import true_speed
+    from washlab.rigs.archive import read_speed
+
+    archive = _chain(tmp_path, truth, Chain(ppr=1, duty=0.08, bounce_pulses=(5,), missing_pulses=(8,),
+                                            lead_in=0.4, tacho_noise=0.5), "b05")
+    t, w = read_speed(archive)
+    want = true_speed(truth[1], t - 0.4)
+    assert t.size >= 7
+    # a revolution's mean speed against the speed at its middle: 4 % off across the knee of
+    # the first ramp, within 0.3 % elsewhere
+    err = np.abs(w / want - 1.0)
+    assert np.max(err) < 0.05 and np.median(err) < 3e-3
