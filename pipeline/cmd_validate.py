@@ -3,6 +3,7 @@
 
     washlab validate --variant paper --db build/params.db --recording recordings/machine/run.mcap --out build
     washlab validate --variant paper --recording data/raw/machine/machine_01_validation_short.tdms --identify
+    washlab validate --machine data/machines/paper.toml --recording other_lab/run7.tdms --map other_lab/map.toml
 """
 from __future__ import annotations
 
@@ -21,7 +22,10 @@ from washlab.pipeline.machine_options import DEFAULT_DB
 @click.option("--machine", "machine_file", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Read the machine from a machine TOML file instead (nothing is stored).")
 @click.option("--recording", required=True, type=click.Path(dir_okay=False, path_type=Path),
-              help="Machine-rig recording: an archive (.mcap) or a raw file (ingested with data/maps/machine.toml).")
+              help="Machine-rig recording: an archive (.mcap) or a raw file (ingested with --map, "
+                   "default data/maps/machine.toml).")
+@click.option("--map", "channel_map", type=click.Path(exists=True, dir_okay=False, path_type=Path), default=None,
+              help="Channel map (TOML) of a raw recording from another rig; default data/maps/machine.toml.")
 @click.option("--out", "out_dir", default=Path("build"), show_default=True,
               type=click.Path(file_okay=False, path_type=Path), help="Results go to OUT/validation/.")
 @click.option("--scenario", "scenario_file", type=click.Path(dir_okay=False, path_type=Path), default=None,
@@ -39,7 +43,7 @@ from washlab.pipeline.machine_options import DEFAULT_DB
 @click.option("--quiet", is_flag=True, help="No progress bars.")
 @json_option
 @stage
-def validate(variant, db_path, machine_file, recording, out_dir, scenario_file, identify, step, end_time,
+def validate(variant, db_path, machine_file, recording, channel_map, out_dir, scenario_file, identify, step, end_time,
              max_sims, workers, scheduler, quiet, as_json) -> None:
     """Validate a machine variant against a machine-rig RECORDING (E_D, E_F, E_M)."""
     from washlab.pipeline.errors import PipelineInputError
@@ -55,7 +59,8 @@ def validate(variant, db_path, machine_file, recording, out_dir, scenario_file, 
     s = run(variant=variant, recording=recording, out_dir=out_dir,
             db_path=db_path if variant is not None else None, machine_file=machine_file,
             scenario_file=scenario_file, step=step, end=end_time, identify=identify,
-            max_sims=max_sims, workers=workers, scheduler=scheduler, progress=not quiet)
+            max_sims=max_sims, workers=workers, scheduler=scheduler, progress=not quiet,
+            channel_map=channel_map)
     emit(s, as_json, _text)
 
 

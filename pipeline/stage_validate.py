@@ -71,26 +71,31 @@ def _spec(db_path, variant, machine_file):
                       None if machine_file is None else str(machine_file))
 
 
-def _archive(recording: Path, out_dir: Path) -> Path:
+def _archive(recording: Path, out_dir: Path, channel_map: Path | None = None) -> Path:
     """The recording as an archive: an .mcap as it is, a raw machine-rig file ingested
-    (data/maps/machine.toml) into <out>/validate_work/recording/."""
-    return archive_of(recording, out_dir / WORK / "recording")
+    (data/maps/machine.toml, or `channel_map`) into <out>/validate_work/recording/."""
+    return archive_of(recording, out_dir / WORK / "recording", channel_map=channel_map)
 
 
-def archive_of(recording: Path, work_dir: Path) -> Path:
+def archive_of(recording: Path, work_dir: Path, channel_map: Path | None = None) -> Path:
     """A machine-rig recording as an archive: an .mcap as it is, a raw file ingested with
-    data/maps/machine.toml into `work_dir`."""
+    `channel_map` (default data/maps/machine.toml, the project's own rig) into `work_dir`."""
     if not recording.exists():
         raise PipelineInputError(f"recording {recording} does not exist")
     if recording.suffix.lower() == ".mcap":
+        if channel_map is not None:
+            raise PipelineInputError(f"recording {recording} is an archive, already ingested: "
+                                     "--map applies to raw files only")
         return recording
-    from washlab.rigs.errors import RecordingError
     from washlab.rigs.ingest import run_ingest
 
-    maps = Path(__file__).resolve().parents[1] / "data" / "maps" / "machine.toml"
+    maps = channel_map or Path(__file__).resolve().parents[1] / "data" / "maps" / "machine.toml"
     s = run_ingest([recording], "machine", maps, work_dir)
     if s["failed"]:
-        raise RecordingError(recording, s["failed"][0]["error"])
+        hint = "" if channel_map is not None else (
+            " (read with the project rig's map data/maps/machine.toml; a file of another lab's "
+            "layout needs its own channel map: --map FILE, see docs/raw-data.md)")
+        raise PipelineInputError(f"{s['failed'][0]['error']}{hint}")
     return Path(s["ingested"][0]["output"])
 
 
@@ -98,7 +103,8 @@ def validate(*, variant: str | None, recording: Path, out_dir: Path, db_path: Pa
              machine_file: Path | None = None, scenario_file: Path | None = None,
              step: float = 1e-3, end: float | None = None, identify: bool = False,
              max_sims: int = 60, workers: int = 2, scheduler: str | None = None,
-             progress: bool = True, subfolder: str | None = None) -> dict[str, Any]:
+             progress: bool = True, subfolder: str | None = None,
+             channel_map: Path | None = None) -> dict[str, Any]:
     """Run the validate stage; returns its summary (JSON-ready). Its files go to
     <out>/validation/, or <out>/validation/<subfolder>/ (a further recording of a run)."""
     from washlab.machine.envelope_errors import load_validation_settings, save_envelope_errors
@@ -106,7 +112,7 @@ def validate(*, variant: str | None, recording: Path, out_dir: Path, db_path: Pa
 
     out_dir = Path(out_dir)
     folder = out_dir / "validation" if subfolder is None else out_dir / "validation" / subfolder
-    archive = _archive(Path(recording), out_dir)
+    archive = _archive(Path(recording), out_dir, None if channel_map is None else Path(channel_map))
     spec = _spec(db_path, variant, machine_file)
     settings = load_validation_settings()
     t0 = time.perf_counter()

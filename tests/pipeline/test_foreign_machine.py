@@ -129,3 +129,19 @@ def test_ingested_speed_of_a_bouncing_once_per_revolution_mark(tmp_path, truth):
     # the first ramp, within 0.3 % elsewhere
     err = np.abs(w / want - 1.0)
     assert np.max(err) < 0.05 and np.median(err) < 3e-3
+
+
+def test_validate_takes_a_foreign_raw_file_with_its_map(tmp_path, truth):
+    rec, sc, scenario = truth
+    chain = Chain(lead_in=0.8)
+    raw = write_foreign_tdms(tmp_path / "b06.tdms", rec, sc, chain)
+    cmap = foreign_map(tmp_path / "lab_b.toml", chain)
+    args = ["validate", "--machine", str(PAPER), "--recording", str(raw), "--scenario", str(scenario),
+            "--quiet", "--json"]
+    s = _json(CliRunner().invoke(main, args + ["--map", str(cmap), "--out", str(tmp_path / "a")]))
+    assert s["alignment"]["time_shift_s"] == pytest.approx(0.8, abs=2e-3)
+    # without the map: the project rig's map does not fit; the refusal says what to do
+    r = CliRunner().invoke(main, args + ["--out", str(tmp_path / "b")])
+    assert r.exit_code == 2 and "b06.tdms" in r.output and "--map FILE" in r.output
+    assert r.output.count(str(raw)) == 1
+    assert not (tmp_path / "b" / "validation").exists()
