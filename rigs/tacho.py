@@ -62,6 +62,52 @@ def thresholds(values: np.ndarray) -> tuple[float, float] | None:
     return lo + LOW_FRACTION * span, lo + HIGH_FRACTION * span
 
 
+# A passive (variable-reluctance) pickup's pulses grow with the drum speed: thresholds at
+# fractions of the whole train's range then lie above every pulse at low speed, which
+# goes missing. Where the pulse height varies by more than LEVELS_VARY (95th against 5th
+# percentile of the local span, over the stretches that carry pulses) the levels are
+# taken locally: from the range over LEVELS_WINDOW seconds around each sample (in blocks
+# of a quarter of it). A switching sensor's steady levels keep the global thresholds.
+LEVELS_WINDOW = 0.2        # s: holds a pulse period down to 12 pulses/s (30 rpm at 24/rev);
+                           # a longer period still has its own pulse within the window
+LEVELS_VARY = 2.0
+
+
+def local_thresholds(values: np.ndarray, rate: float
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """(low, high, middle) switching levels per sample for a train whose pulse height
+    varies (low, high = -inf, +inf where the local range is within the noise: no edge
+    there), or None if its levels are steady (use `thresholds`)."""
+    from scipy.ndimage import maximum_filter1d, minimum_filter1d
+
+    values = np.asarray(values, dtype=np.float64)
+    block = max(2, int(round(LEVELS_WINDOW * rate / 4)))
+    n_blocks = values.size // block
+    if n_blocks < 8:
+        return None
+    body = values[:n_blocks * block].reshape(n_blocks, block)
+    # the noise from the quietest blocks (at rest or slowest): RMS of sample differences
+    rms_step = np.sqrt(np.mean(np.diff(body, axis=1) ** 2, axis=1))
+    noise = float(np.percentile(rms_step, 5)) / np.sqrt(2.0)
+    hi = maximum_filter1d(body.max(axis=1), 5, mode="nearest")
+    lo = minimum_filter1d(body.min(axis=1), 5, mode="nearest")
+    span = hi - lo
+    active = (span > 0) & (span >= MIN_SPAN_IN_NOISE * noise)
+    if np.count_nonzero(active) < 4:
+        return None
+    p5, p95 = np.percentile(span[active], [5, 95])
+    if p95 < LEVELS_VARY * p5:
+        return None
+    tail = values.size - n_blocks * block      # samples after the last whole block: its levels
+
+    def per_sample(level):
+        return np.concatenate((np.repeat(level, block), np.full(tail, level[-1])))
+
+    return (per_sample(np.where(active, lo + LOW_FRACTION * span, -np.inf)),
+            per_sample(np.where(active, lo + HIGH_FRACTION * span, np.inf)),
+            per_sample(lo + 0.5 * (LOW_FRACTION + HIGH_FRACTION) * span))
+
+
 def _median(x: np.ndarray) -> float:
     """np.median of finite samples (the same value), from one single-pivot partition:
     np.median partitions around both middle elements and checks for NaN, which here took
@@ -83,7 +129,10 @@ def pulse_times(values: np.ndarray, rate: float, *, t0: float = 0.0,
     signal passes the middle of the band, so the resolution is finer than one sample.
     """
     values = np.asarray(values, dtype=np.float64)
-    if low is None or high is None:
+    local = local_thresholds(values, rate) if low is None and high is None else None
+    if local is not None:
+        low, high, middle = local
+    elif low is None or high is None:
         found = thresholds(values)
         if found is None:
             return np.empty(0)
@@ -103,6 +152,12 @@ def pulse_times(values: np.ndarray, rate: float, *, t0: float = 0.0,
     last_below = below_ends[np.searchsorted(below_ends, starts) - 1]
     last_above = above_ends[np.searchsorted(above_ends, starts) - 1]
     lows = last_below[last_below > last_above]      # also excludes "no below" (-1)
+    if local is not None:
+        # the first sample at or above the local middle after each edge's last low sample
+        d = values - middle
+        up = np.flatnonzero((d[1:] >= 0.0) & (d[:-1] < 0.0)) + 1
+        j = up[np.searchsorted(up, lows, side="right")]
+        return t0 + (j - 1 - d[j - 1] / (d[j] - d[j - 1])) / rate
     middle = 0.5 * (low + high)
     # the first sample at or above `middle` after each edge's last low sample
     up = np.flatnonzero((values[1:] >= middle) & (values[:-1] < middle)) + 1

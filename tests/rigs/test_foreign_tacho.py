@@ -85,3 +85,20 @@ def test_a_narrow_duty_cycle_is_still_seen():
     times = pulse_times(x, rate)
     revs = 2.0 * times + 0.75 * times ** 2 + 0.3       # the pitch count at each edge
     assert times.size == 39 and np.allclose(revs, np.rint(revs), atol=0.02)
+
+
+def test_a_passive_pickup_whose_pulses_grow_with_speed():
+    """A variable-reluctance pickup (24 teeth, 0.05 V per rad/s, 10 mV noise) from
+    standstill: at 30 rpm its pulses are a twentieth of those at 600 rpm. Before, the
+    thresholds at 30/70 % of the whole train's range lay above every pulse below about
+    240 rpm: no speed for the first 3.5 s of a run-up."""
+    rate, ppr = 5120.0, 24
+    t = np.arange(int(6.0 * rate)) / rate
+    alpha = 2.0                                            # rev/s^2 from rest: 0-720 rpm
+    revs = 0.5 * alpha * t ** 2
+    w = 2 * np.pi * alpha * t
+    x = 0.05 * w * np.sin(2 * np.pi * ppr * revs) + 0.01 * np.random.default_rng(2).normal(size=t.size)
+    tt, omega = revolution_speed(x, rate, pulses_per_rev=ppr)
+    assert tt[0] < 1.3                                     # the first revolution ends at 1 s
+    assert tt.size >= int(0.5 * alpha * 6.0 ** 2) - 2      # one value per revolution turned
+    assert np.max(np.abs(omega / (2 * np.pi * alpha * tt) - 1.0)) < 5e-3
