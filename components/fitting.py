@@ -172,6 +172,18 @@ class Problem:
             out[:, g.index] = np.where(np.isfinite(e), e, np.inf)
         return out
 
+    def probes(self, names: Sequence[str]) -> np.ndarray:
+        """A value per linear parameter at which its effect on the force is measured: the
+        magnitude of its widest bound (1 if unbounded). A unit value would not do: the
+        foot's k3 (N/m^4) times z^4 at a compression of 0.3 mm is 1e-14 N, below the
+        rounding of a force of a hundred newtons, and looked like no effect at all."""
+        out = []
+        for n in names:
+            p = next(p for _, name, p in self.rows if name == n)
+            mag = max(abs(p.lower), abs(p.upper))
+            out.append(mag if np.isfinite(mag) and mag > 0 else 1.0)
+        return np.array(out, dtype=float)
+
     def scales(self) -> dict[str, float]:
         amps = np.array([0.5 * np.ptp(c.z) for c in self.cycles])
         vmax = np.array([np.max(np.abs(c.v)) for c in self.cycles])
@@ -218,7 +230,9 @@ def _linear_starts(problem: Problem) -> list[tuple[float, dict[str, float]]]:
     grid = [gp for gp in grid if all(problem.vary.get(k, True) for k in gp)] or [{}]
     lin = [n for n in problem.linear if problem.vary[n]]
     bounds = {n: (p.lower, p.upper) for _, n, p in problem.rows}
-    # batch: per grid point, the constant part (all varying linear = 0), then unit columns
+    probe = problem.probes(lin)
+    # batch: per grid point, the constant part (all varying linear = 0), then one column
+    # per linear parameter at its probe value
     batch_vals = []
     for gp in grid:
         base = dict(problem.values)
@@ -226,15 +240,15 @@ def _linear_starts(problem: Problem) -> list[tuple[float, dict[str, float]]]:
         for j in range(len(lin) + 1):
             vals = dict(base)
             for k, name in enumerate(lin):
-                vals[name] = 1.0 if k + 1 == j else 0.0
+                vals[name] = probe[k] if k + 1 == j else 0.0
             if derive:
                 vals = derive(vals, gp)
             batch_vals.append(vals)
     r = problem.residuals(problem.batch_of(batch_vals))
     r = r.reshape(len(grid), len(lin) + 1, -1)
     results = []
-    lo = np.array([bounds[n][0] for n in lin])
-    hi = np.array([bounds[n][1] for n in lin])
+    lo = np.array([bounds[n][0] for n in lin]) / probe
+    hi = np.array([bounds[n][1] for n in lin]) / probe
     for gi, gp in enumerate(grid):
         const, cols = r[gi, 0], (r[gi, 1:] - r[gi, 0]).T       # residual = const + cols @ theta
         values = dict(problem.values)
@@ -247,7 +261,7 @@ def _linear_starts(problem: Problem) -> list[tuple[float, dict[str, float]]]:
                 sol = lsq_linear(cols[:, live] / colnorm[live], -const,
                                  bounds=(lo[live] * colnorm[live], hi[live] * colnorm[live]))
                 theta[live] = sol.x / colnorm[live]
-            values.update({n: float(t) for n, t in zip(lin, theta)})
+            values.update({n: float(t * p) for n, t, p in zip(lin, theta, probe)})
             if derive:
                 values = derive(values, gp)
         for _, n, p in problem.rows:                 # derived values into their bounds
@@ -262,12 +276,13 @@ def unidentifiable(problem: Problem) -> list[str]:
     """Varying linear parameters whose column is zero: the cycles carry no information on
     them (e.g. a bushing stiffness about an axis no cycle turns about)."""
     lin = [n for n in problem.linear if problem.vary[n]]
+    probe = problem.probes(lin)
     base = dict(problem.values)
     batch = []
     for j in range(len(lin) + 1):
         v = dict(base)
         for k, name in enumerate(lin):
-            v[name] = 1.0 if k + 1 == j else 0.0
+            v[name] = probe[k] if k + 1 == j else 0.0
         batch.append(v)
     r = problem.residuals(problem.batch_of(batch))
     # exactly no effect: parameter scales differ by many decades, so no relative threshold

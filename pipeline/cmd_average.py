@@ -11,6 +11,10 @@ from washlab.pipeline.cli import EXIT_BAD_INPUT, emit, json_option, stage
 from washlab.rigs.averaging import MIN_PERIODS, N_PHASE, run_average
 
 _SCALE = {"bushing": (180 / 3.141592653589793, "deg")}   # display units; SI elsewhere
+# A removed displacement drift above this fraction of the stroke is pointed out: sensor
+# drift (a laser's) and creep of the specimen cannot be told apart, and the mean level
+# kept is the window's (display only; the numbers are in the cycle's provenance).
+DRIFT_NOTE = 0.01
 
 
 @click.command("average")
@@ -54,6 +58,17 @@ def _text(summary: dict[str, Any]) -> str:
         lines.append(f"  {c['name']}: {c['frequency']:.6g} Hz{said}, amplitude "
                      f"{c['amplitude'] * scale:.4g} {unit}, {c['n_periods']} periods from "
                      f"{c['window'][0]:.4g} to {c['window'][1]:.4g} s")
+        if c.get("spikes") or c.get("periods_left_out"):
+            lines.append(f"    glitches: {c['spikes']} spike(s) repaired, {c['periods_left_out']} "
+                         f"period(s) with a data dropout left out")
+        drift = c.get("displacement_drift") or 0.0
+        if drift > DRIFT_NOTE * 2 * c["amplitude"]:
+            lines.append(f"    note: the {('angle' if c['rig'] == 'bushing' else 'displacement')} "
+                         f"drifted {drift * scale:.3g} {unit} ({drift / (2 * c['amplitude']):.0%} "
+                         f"of the stroke) over the window: sensor drift and creep of the "
+                         f"specimen look alike, and the cycle keeps the window's mean level, so "
+                         f"its absolute value (the foot law's compression) is uncertain by at "
+                         f"least half that")
     if summary["failed"]:
         lines.append(f"refused {summary['n_failed']}:")
         lines.extend(f"  {bad['error']}" for bad in summary["failed"])

@@ -167,6 +167,7 @@ def average_recording(recording: Recording, *, source: str | Path | None = None,
         phase=phase, time=phase / f, displacement=mean_x, force=mean_f,
         displacement_std=std_x, force_std=std_f, n_periods=int(n_periods),
         conditions=dict(recording.conditions), provenance=provenance)
+    _check_passive(cycle, where)
     return Averaged(cycle, periods_x, periods_f, win)
 
 
@@ -215,6 +216,9 @@ def run_average(recording_paths: Iterable[str | Path], out_dir: str | Path, *,
             "amplitude": cycle.amplitude, "n_periods": cycle.n_periods,
             "window": [cycle.provenance["window_start"], cycle.provenance["window_stop"]],
             "force_std_max": float(cycle.force_std.max()),
+            "displacement_drift": cycle.provenance["drift"]["displacement"]["removed_peak_to_peak"],
+            "periods_left_out": cycle.provenance["glitches"]["periods_left_out"],
+            "spikes": sum(cycle.provenance["glitches"][k]["spikes"] for k in ("displacement", "force")),
         })
     return {"stage": "average", "out_dir": str(out_dir), "min_periods": min_periods,
             "n_phase": n_phase, "n_ok": len(cycles), "n_failed": len(failed),
@@ -262,6 +266,29 @@ def _common_base(recording: Recording, where: Path) -> tuple[np.ndarray, np.ndar
         raise RecordingError(where, f"signals '{names[0]}' and '{names[1]}' do not overlap in time")
     t = t[keep]
     return t, xs.values[keep], make_interp_spline(tf, fs.values, k=3)(t)
+
+
+def _check_passive(cycle: Cycle, where: Path) -> None:
+    """Refuse a cycle whose specimen would give out energy and stiffen negatively.
+
+    Both signals are positive in compression (rigs/signals.py), so a passive specimen
+    absorbs work over a cycle (the closed integral of F dz is positive) and its force
+    rises with its compression (the in-phase part: positive covariance of F and z). A
+    single wrong sign (a tension-positive load cell, an extension-positive transducer)
+    turns both negative. A near-pure spring or damper may scatter one of them about zero,
+    never both."""
+    z = cycle.displacement - cycle.displacement.mean()
+    f = cycle.force - cycle.force.mean()
+    work = float(np.sum(0.5 * (f + np.roll(f, -1)) * (np.roll(z, -1) - z)))
+    stiffness = float(np.mean(f * z))
+    if work < 0 and stiffness < 0:
+        names = RIG_SIGNALS[cycle.rig]
+        raise RecordingError(where, f"the {names[1]} falls as the {names[0]} grows and the specimen "
+                                    f"gives out {-work:.3g} J a cycle, which no passive specimen "
+                                    f"does: the {names[1]} or the {names[0]} has the wrong sign "
+                                    f"(both are positive in compression, or about the bushing's "
+                                    f"axis); a sensor that reads the other way needs scale = -1 "
+                                    f"in the channel map")
 
 
 def _repair_glitches(t: np.ndarray, x: np.ndarray, force: np.ndarray, declared: float | None,
