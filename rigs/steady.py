@@ -116,7 +116,10 @@ def coarse_frequency(t: np.ndarray, x: np.ndarray, declared: float | None) -> fl
                                f"resolve a periodic excitation between {lo:.4g} and {hi:.4g} Hz")
     i = band[np.argmax(spec[band])]
     floor = np.median(spec[1:])
-    if spec[i] < PEAK_PROMINENCE * floor:
+    # in a clean record a sidelobe of the true line stands out from the median too: the
+    # line found near a declared frequency must also not be dwarfed by one elsewhere
+    dwarfed = declared is not None and spec[1:].max() > PEAK_PROMINENCE * spec[i]
+    if spec[i] < PEAK_PROMINENCE * floor or dwarfed:
         where = (f"within {DECLARED_SEARCH:.0%} of the declared excitation frequency "
                  f"{declared:.6g} Hz" if declared is not None else "anywhere")
         strongest = freqs[1 + np.argmax(spec[1:])]

@@ -14,8 +14,9 @@ recordings, each switchable on its own:
 - "midcycle": the record starts in mid-cycle (an arbitrary phase of the excitation).
 
 A specimen is a foot (rubber: stiffness, viscous damping and a little friction around a
-preload) or a strut (spring + friction damper, a Coulomb force with a smooth tanh
-transition plus viscous damping, plus the load cell's offset). Everything is SI inside;
+preload), a strut (spring + friction damper, a Coulomb force with a smooth tanh
+transition plus viscous damping, plus the load cell's offset) or a bushing (rotational
+stiffness with a little friction, swept slowly about one axis). Everything is SI inside;
 the raw channels are converted to the lab's units at the end (`LAB_UNITS`).
 
 `truth_cycle(spec, freq, amp, n)` is the noise-free steady cycle on washlab's phase grid
@@ -70,6 +71,23 @@ class Strut:
 
 
 @dataclass
+class Bushing:
+    """A rubber bushing on a static rig: T = K theta + Tf tanh(omega / w0), a little
+    hysteresis (the rig sweeps slowly), about one axis (`axis`, x' or y')."""
+    K: float = 95.0              # N m/rad
+    friction: float = 0.03       # N m
+    w0: float = 2e-3             # rad/s
+    axis: str = "x'"
+    kind: str = "upper"
+
+    def force(self, z, v):
+        return self.K * z + self.friction * np.tanh(v / self.w0)
+
+    def mean_z(self, amp: float) -> float:
+        return 0.0
+
+
+@dataclass
 class Defects:
     on: set = field(default_factory=set)
     taper_periods: float = 3.0
@@ -99,7 +117,7 @@ def excitation(freq: float, amp: float, rate: float, d: Defects, rng):
     s = (t - lead) * freq + phase0                    # excitation periods since its start
     w = 2 * np.pi * freq
     total = 2 * ramp + steady + phase0
-    env = np.clip(s, 0.0, None) * 0.0 + 1.0
+    env = np.ones_like(t)
     denv = np.zeros_like(t)
     if ramp > 0:
         up = np.clip(s / ramp, 0.0, 1.0)
@@ -171,31 +189,39 @@ FOOT_LAB = {"group": "Pruefstand 3",
 STRUT_LAB = {"group": "Daempfer",
              "displacement": ("Hub", "inch", -1.0, 0.0),           # extension positive
              "force": ("Kraft", "kN", 1.0, 0.0)}
-_FACTOR = {"um": 1e-6, "inch": INCH, "in": INCH, "lbf": LBF, "kN": 1e3, "mm": 1e-3, "N": 1.0}
+BUSHING_LAB = {"group": "Torsion",
+               "displacement": ("Winkel", "deg", 1.0, 0.02),        # encoder zero 0.02 deg off
+               "force": ("Moment", "N mm", -1.0, 0.0)}             # the other way round
+_FACTOR = {"um": 1e-6, "inch": INCH, "in": INCH, "lbf": LBF, "kN": 1e3, "mm": 1e-3, "N": 1.0,
+           "deg": np.pi / 180, "N mm": 1e-3}
+_LABS = {"foot": FOOT_LAB, "strut": STRUT_LAB, "bushing": BUSHING_LAB}
+_SIGNALS = {"bushing": ("angle", "torque")}
 
 
 def lab_map(rig: str, *, fmt: str = "tdms") -> str:
     """The foreign lab's channel map (TOML) for `rig` ("foot" or "strut")."""
-    lab = FOOT_LAB if rig == "foot" else STRUT_LAB
+    lab = _LABS[rig]
     lines = [f'rig = "{rig}"']
     if fmt == "tdms":
         lines.append(f'group = "{lab["group"]}"')
-    for sig in ("displacement", "force"):
+    for sig, canonical in zip(("displacement", "force"), _SIGNALS.get(rig, ("displacement", "force"))):
         name, unit, sign, zero = lab[sig]
         # raw = si / factor * sign - zero  ->  si = (raw * sign + zero * sign) * factor
-        lines += ["", f"[signals.{sig}]", f'channel = "{name}"', f'unit = "{unit}"',
+        lines += ["", f"[signals.{canonical}]", f'channel = "{name}"', f'unit = "{unit}"',
                   f"scale = {sign}", f"offset = {zero * sign}"]
-    lines += ["", "[conditions]",
-              'excitation_frequency = { property = "Frequenz", unit = "Hz" }',
-              'excitation_amplitude = { property = "Amplitude", unit = "mm" }',
-              'specimen = { property = "Probe", default = "unknown" }']
+    lines += ["", "[conditions]", 'specimen = { property = "Probe", default = "unknown" }']
+    if rig == "bushing":
+        lines += ['bushing_type = { property = "Lager" }', 'bushing_axis = { property = "Achse" }']
+    else:
+        lines += ['excitation_frequency = { property = "Frequenz", unit = "Hz" }',
+                  'excitation_amplitude = { property = "Amplitude", unit = "mm" }']
     if rig == "foot":
         lines.append('preload = { property = "Vorlast", unit = "N" }')
     return "\n".join(lines) + "\n"
 
 
 def _raw(rig: str, rec: dict) -> dict[str, tuple[str, np.ndarray]]:
-    lab = FOOT_LAB if rig == "foot" else STRUT_LAB
+    lab = _LABS[rig]
     out = {}
     for sig, key in (("displacement", "z"), ("force", "f")):
         name, unit, sign, zero = lab[sig]
@@ -204,6 +230,8 @@ def _raw(rig: str, rec: dict) -> dict[str, tuple[str, np.ndarray]]:
 
 
 def _properties(rec: dict, spec) -> dict:
+    if isinstance(spec, Bushing):
+        return {"Probe": "B-2", "Lager": spec.kind, "Achse": spec.axis}
     props = {"Frequenz": float(rec["freq"]), "Amplitude": float(rec["amp"] * 1e3),
              "Probe": "F-17" if isinstance(spec, Foot) else "D-4"}
     if isinstance(spec, Foot):
@@ -213,7 +241,7 @@ def _properties(rec: dict, spec) -> dict:
 
 def write_tdms(path: Path, rig: str, rec: dict, spec) -> Path:
     """The recording as the foreign lab's TDMS file."""
-    lab = FOOT_LAB if rig == "foot" else STRUT_LAB
+    lab = _LABS[rig]
     channels = []
     for name, unit, values in _raw(rig, rec).values():
         channels.append(ChannelObject(lab["group"], name, values.astype(np.float64), properties={
