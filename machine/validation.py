@@ -187,7 +187,8 @@ def measured(archive_path: str, end: float | None = None, settings_path: str | N
         raise MachineInputError(f"{archive_path}: the recording lacks {', '.join(missing)}")
     if t_w.size < 2:
         raise MachineInputError(f"{archive_path}: no tachometer speed in the archive (signal tacho)")
-    alignment = align(t_w, w, scenario_of(rec, archive_path, scenario_file), archive_path)
+    scenario = scenario_of(rec, archive_path, scenario_file)
+    alignment = align(t_w, w, scenario, archive_path)
     shift = alignment["time_shift_s"]
     alignment["recording_end_s"] = max(rec[c].t0 + rec[c].duration for c in wanted) - shift
     rec.metadata["alignment"] = alignment
@@ -201,9 +202,22 @@ def measured(archive_path: str, end: float | None = None, settings_path: str | N
         values, where = remove_glitches(sig.values[keep])
         if where.size:
             glitches[c] = [round(float(v), 6) for v in t[keep][where]]
-        out[c] = channel_contours(c, t[keep], values, w, omega_t=t_w - shift, settings=settings)
+        w_c, t_c = _from_start(t_w - shift, w, scenario)
+        out[c] = channel_contours(c, t[keep], values, w_c, omega_t=t_c, settings=settings)
     rec.metadata["glitches"] = glitches
     return rec, out
+
+
+def _from_start(t_w: np.ndarray, w: np.ndarray, scenario) -> tuple[np.ndarray, np.ndarray]:
+    """The tacho speed (once per revolution, the first value at the end of the first
+    revolution) with the scenario's speed at its start (t = 0) in front: the contours'
+    segments count revolutions from t = 0, and a speed held at its first value back to
+    t = 0 would count revolutions the drum did not turn, more or fewer depending on the
+    angle at which the tacho's first pulse sits: (omega, omega_t) for the contours."""
+    if t_w.size and t_w[0] > 0.0:
+        t_w = np.concatenate(([0.0], t_w))
+        w = np.concatenate(([abs(float(scenario.speed(0.0)))], np.abs(w)))
+    return w, t_w
 
 
 def simulated(spec, scenario, *, step: float = 1e-3, end: float | None = None, settings=None,
@@ -228,7 +242,8 @@ def simulated(spec, scenario, *, step: float = 1e-3, end: float | None = None, s
     for c in _channels(settings):
         sig = rec[c]
         t = np.arange(sig.values.size) / sig.rate
-        out[c] = channel_contours(c, t, sig.values, w, omega_t=t_w, settings=settings)
+        w_c, t_c = _from_start(t_w, w, scenario)
+        out[c] = channel_contours(c, t, sig.values, w_c, omega_t=t_c, settings=settings)
     return out, info
 
 

@@ -85,9 +85,9 @@ def test_a_recording_started_before_the_motor_is_lined_up(tmp_path, truth):
     base = _json(_validate(_chain(tmp_path, truth, Chain(), "b02"), tmp_path / "v0", scenario))
     late = _validate(_chain(tmp_path, truth, Chain(lead_in=1.7), "b03"), tmp_path / "v1", scenario)
     s = _json(late)
-    # the same data: E_M as from the motor start, within the scatter of sampling the run at
-    # another phase of the 2048 Hz grid (13 % here; both about 1 mm)
-    assert s["before"]["E_M"] == pytest.approx(base["before"]["E_M"], rel=0.25)
+    # the same data: E_M as from the motor start (both near zero: the paper machine's own
+    # response), up to sampling the run at another phase of the 2048 Hz grid
+    assert s["before"]["E_M"] < 2.0 * base["before"]["E_M"] + 2e-5
     assert s["alignment"]["time_shift_s"] == pytest.approx(1.7, abs=2e-3)
     text = CliRunner().invoke(main, ["validate", "--machine", str(PAPER), "--recording",
                                      str(tmp_path / "rec" / "b03.mcap"), "--scenario", str(scenario),
@@ -145,3 +145,16 @@ def test_validate_takes_a_foreign_raw_file_with_its_map(tmp_path, truth):
     assert r.exit_code == 2 and "b06.tdms" in r.output and "--map FILE" in r.output
     assert r.output.count(str(raw)) == 1
     assert not (tmp_path / "b" / "validation").exists()
+
+
+@pytest.mark.parametrize("ppr", [1, 6, 24])
+def test_the_machines_own_response_validates_to_near_zero(tmp_path, truth, ppr):
+    """The paper machine's simulated response through lab B's chain (2048 Hz, its own
+    tacho with its teeth 0.37 pitch off the simulation's) against the paper machine:
+    E_M 0.02-0.04 mm. Before, the contours' revolutions were counted from a speed held
+    at its first value (the end of the first revolution, which depends on where the teeth
+    sit) back to t = 0: E_M 2.1, 0.90, 0.35 mm with 1, 6, 24 pulses per revolution."""
+    s = _json(_validate(_chain(tmp_path, truth, Chain(ppr=ppr, duty=0.2), f"own{ppr}"), tmp_path / "v",
+                        truth[2]))
+    assert s["before"]["E_D_mm"] < 0.05 and s["before"]["E_F"] < 0.5
+    assert s["before"]["E_M_mm"] < 0.1
