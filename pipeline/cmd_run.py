@@ -90,7 +90,7 @@ def _brief(s: dict[str, Any]) -> str:
 @click.option("--out", "out_dir", type=click.Path(path_type=Path, file_okay=False),
               default=Path("build"), show_default=True, help="Folder for every stage's outputs.")
 @click.option("--data", "data_dir", type=click.Path(path_type=Path, file_okay=False), default=None,
-              help="Project data folder (default: the checkout's data/).")
+              help="Data folder: raw/<rig>/, maps/<rig>.toml, pipeline.toml (default: the checkout's data/).")
 @click.option("--force", is_flag=True, help="Rerun every stage, changed or not.")
 @click.option("--quiet", is_flag=True, help="No progress output on stderr.")
 @json_option
@@ -98,7 +98,7 @@ def _brief(s: dict[str, Any]) -> str:
 def run(pipeline_file: Path | None, out_dir: Path, data_dir: Path | None, force: bool, quiet: bool,
         as_json: bool) -> None:
     """Run the whole chain: ingest, average, fit, db, loop, eigen, verify, simulate, validate,
-    report."""
+    the machine-level loop, study, report."""
     summary = run_pipeline(pipeline_file, out_dir, data_dir or PROJECT_ROOT / "data", force=force,
                            progress=not quiet)
     emit(summary, as_json, summary_text)
