@@ -96,12 +96,25 @@ class SignalMapping:
             raise RecordingError(path, f"unit '{unit}' is a {si_unit(unit)} unit, but signal "
                                        f"'{self.signal}' is in {expected_unit}", channel=self.channel)
         if (self.unit is not None and file_unit is not None and file_unit in UNITS
-                and not self.override_file_unit and self.scale == 1.0 and self.offset == 0.0
-                and si_unit(file_unit) == si_unit(unit) and UNITS[file_unit] != UNITS[unit.strip()]):
+                and not self.override_file_unit and si_unit(file_unit) == si_unit(unit)
+                and UNITS[file_unit] != UNITS[unit.strip()] and not self._converts(file_unit, unit)):
+            scaled = "" if self.scale == 1.0 and self.offset == 0.0 else (
+                f" (the map's unit is that of raw x scale + offset; scale {self.scale:g} does not "
+                f"convert '{file_unit}' to '{unit}', which takes "
+                f"{UNITS[file_unit][1] / UNITS[unit.strip()][1]:g})")
             raise RecordingError(path, f"the file says unit '{file_unit}' but the channel map "
-                                       f"says '{unit}'; fix one of them (or set "
+                                       f"says '{unit}'{scaled}; fix one of them (or set "
                                        "override_file_unit = true in the map)", channel=self.channel)
         return unit
+
+    def _converts(self, file_unit: str, unit: str) -> bool:
+        """Whether the map's scale is a conversion from the file's unit to the map's: nearer
+        (by ratio) to their factor than to 1. A scale near 1 (a sign flip, a calibration of a
+        few per cent) leaves the file's unit as it is, so a map unit of another size would
+        read the samples that many times too large or small."""
+        ratio = UNITS[file_unit][1] / UNITS[unit.strip()][1]
+        size = abs(self.scale)
+        return abs(math.log(size / ratio)) < abs(math.log(size))
 
 
 @dataclass(frozen=True)

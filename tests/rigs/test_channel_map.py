@@ -70,6 +70,30 @@ def test_map_and_file_disagreeing_on_the_unit_is_an_error():
     assert unit == "in" and values[0] == 0.0254
 
 
+def test_a_sign_flip_or_calibration_scale_does_not_hide_a_unit_the_file_contradicts():
+    # the file's load cell channel is in kN; the map flips its sign (scale -1) but names
+    # N: the samples would be read 1000 times too small (a new user's foreign strut)
+    flipped = parse_channel_map(FOREIGN.replace('unit = "kip"', 'unit = "N"'))
+    with pytest.raises(RecordingError, match="file says unit 'kN' but the channel map says 'N' "
+                                             r"\(the map's unit is that of raw x scale \+ offset; "
+                                             "scale -1 does not convert 'kN' to 'N', which takes 1000"):
+        flipped.signals["force"].to_si(np.array([2.0]), "kN", path="f.tdms", expected_unit="N")
+    calibrated = parse_channel_map(FOREIGN.replace('scale = -1.0', 'scale = 1.02').replace(
+        'unit = "kip"', 'unit = "N"'))
+    with pytest.raises(RecordingError, match="scale 1.02 does not convert"):
+        calibrated.signals["force"].to_si(np.array([2.0]), "kN", path="f.tdms", expected_unit="N")
+    # a scale that is the conversion (here with the sign flip and a 2 % calibration) is one
+    converted = parse_channel_map(FOREIGN.replace('scale = -1.0', 'scale = -1020.0').replace(
+        'unit = "kip"', 'unit = "N"'))
+    force, unit = converted.signals["force"].to_si(np.array([2.0]), "kN", path="f.tdms",
+                                                   expected_unit="N")
+    assert unit == "N" and force[0] == pytest.approx(-2040.0)
+    # a voltage channel scaled to newtons: the file's unit is another quantity, no check
+    volts = parse_channel_map(FOREIGN.replace('scale = -1.0', 'scale = 250.0').replace(
+        'unit = "kip"', 'unit = "N"'))
+    assert volts.signals["force"].to_si(np.array([2.0]), "V", expected_unit="N")[0][0] == 500.0
+
+
 @pytest.mark.parametrize("edit, message", [
     (('unit = "kip"', 'unit = "kips"'), "unknown unit 'kips'"),
     (('unit = "kip"', 'unit = "mm"'), "unit 'mm' is a m unit, but 'force' is in N"),
