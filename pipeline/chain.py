@@ -416,7 +416,9 @@ def _study_stage(machine_toml: Path, spec: Path, out_dir: Path, settings: dict,
     def run():
         from washlab.pipeline.study import run_study
         from washlab.pipeline.study_spec import load_study
-        base = {"machine": str(machine_toml)}
+        # absolute: a spec's own relative paths are taken from the spec's folder, the
+        # build folder's from where the run started
+        base = {"machine": str(machine_toml.resolve())}
         load_study(spec, base_override=base)      # a bad spec fails before anything is removed
         result = run_study(spec, _fresh(target), work_dir=work, workers=params["workers"],
                            base_override=base, progress=progress)
