@@ -27,9 +27,12 @@ from washlab.pipeline.cli import emit, json_option, stage
 @click.option("--variant", default=None, help="Machine level: database variant to start from (with --db).")
 @click.option("--db", "db_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Machine level: parameter database holding --variant.")
-@click.option("--machine-file", type=click.Path(dir_okay=False, path_type=Path), default=None,
-              help="Machine level: a machine TOML (e.g. data/machines/paper.toml) instead of a variant.")
-@click.option("--scenario-file", type=click.Path(dir_okay=False, path_type=Path), default=None,
+@click.option("--machine", "--machine-file", "machine_file",
+              type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Machine level: a machine TOML (e.g. data/machines/paper.toml) instead of a "
+                   "variant (--machine as for validate, eigen and simulate).")
+@click.option("--scenario", "--scenario-file", "scenario_file",
+              type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Machine level: the scenario (default: the one the recording names).")
 @click.option("--step", type=float, default=1e-3, show_default=True, help="Machine level: solver step, s.")
 @click.option("--end", type=float, default=None, help="Machine level: compare the first END seconds only.")
@@ -52,7 +55,7 @@ def loop(fit_file: Path | None, cycles: tuple[Path, ...], model: str | None, out
     """Analyse the residual of FIT_FILE (fits/<component>.fit.json), rank the candidate
     effects on held-out experiments, accept one only where it generalises.
 
-    With --recording (and --variant/--db or --machine-file) the machine level: the
+    With --recording (and --variant/--db or --machine) the machine level: the
     residual of a validation run (envelopes against spin speed, orders of the raw
     residual), machine and sensor candidates, held out on the run-down."""
     from washlab.pipeline.errors import PipelineInputError

@@ -90,3 +90,13 @@ def test_washlab_run_plans_the_machine_loop_by_default_after_validate(tmp_path):
     stages, left_out = plan_run(settings, ROOT / "data", tmp_path, progress=False)
     assert "loop:machine" not in [s.name for s in stages]
     assert any(item.startswith("loop machine") for item in left_out)
+
+
+def test_loop_takes_the_machine_as_validate_does(tmp_path):
+    # --machine, as validate, eigen and simulate name it (--machine-file still works): the
+    # file given is the machine read, so a missing one is refused by name
+    raw = ROOT / "data" / "raw" / "machine" / "machine_02_validation_short.tdms"
+    for flag in ("--machine", "--machine-file"):
+        r = CliRunner().invoke(cli, ["loop", "--recording", str(raw), flag,
+                                     str(tmp_path / "nomachine.toml"), "--out", str(tmp_path)])
+        assert r.exit_code == 2 and "nomachine.toml" in r.output, r.output
