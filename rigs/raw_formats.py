@@ -415,6 +415,13 @@ def _read_csv(path: Path, data: bytes) -> RawFile:
     header = [h.strip() for h in header]
     if not header or not any(header):
         raise RecordingError(path, "no header row of channel names")
+    if len(header) == 1:
+        for sep, name in ((";", "';'"), ("\t", "a tab"), ("|", "'|'")):
+            if sep in header[0] and sep != side.get("delimiter", ","):
+                raise RecordingError(path, f"one column, named {header[0]!r}: the columns look "
+                                           f"separated by {name}; say so in the sidecar "
+                                           f"{sidecar_path(path).name} (delimiter = {sep!r}, "
+                                           "above its [units] table)")
     seen = set()
     for name in header:
         if not name:
@@ -430,6 +437,14 @@ def _read_csv(path: Path, data: bytes) -> RawFile:
     if frame.empty:
         raise RecordingError(path, "no data rows below the header")
     units = side.get("units", {})
+    strays = [k for k in units if k not in seen]
+    if strays:
+        misplaced = [k for k in strays if k in _SIDECAR_KEYS]
+        hint = (f"; {', '.join(misplaced)} belong(s) above [units] (TOML puts every key after a "
+                "[table] line into that table)" if misplaced else "")
+        raise RecordingError(sidecar_path(path), f"[units] names {', '.join(map(repr, strays))}, "
+                                                  f"not a column of {path.name} (columns: "
+                                                  f"{', '.join(header)}){hint}")
     inc = side.get("sample_rate")
     channels = []
     for name in header:

@@ -85,6 +85,30 @@ def test_csv_with_european_delimiter_and_decimal_comma(tmp_path):
         read_raw(src)
 
 
+def test_csv_sidecar_keys_below_units_and_a_missing_delimiter_are_named(tmp_path):
+    # a new user's sidecar: delimiter and decimal written below [units], where TOML makes
+    # them column units; before, they were ignored and the file read as one column
+    rows = _rows(n=50)
+    src = tmp_path / "eu.csv"
+    lines = ["Time_s;Stroke;Axial Load"] + [";".join(repr(float(v)).replace(".", ",") for v in r)
+                                            for r in rows]
+    src.write_text("\n".join(lines) + "\n")
+    side = tmp_path / "eu.csv.toml"
+    side.write_text('sample_rate = 250.0\n[units]\nStroke = "mm"\ndelimiter = ";"\ndecimal = ","\n')
+    with pytest.raises(RecordingError, match=r"eu.csv: one column, named 'Time_s;Stroke;Axial "
+                                             r"Load': the columns look separated by ';'; say so "
+                                             r"in the sidecar eu.csv.toml \(delimiter = ';'"):
+        read_raw(src)
+    src.write_text("\n".join(line.replace(";", "\t") for line in lines) + "\n")
+    side.write_text('sample_rate = 250.0\ndelimiter = "\\t"\n[units]\nStroke = "mm"\ndecimal = ","\n')
+    with pytest.raises(RecordingError, match=r"eu.csv.toml: \[units\] names 'decimal', not a "
+                                             r"column of eu.csv \(columns: Time_s, Stroke, Axial "
+                                             r"Load\); decimal belong\(s\) above \[units\]"):
+        read_raw(src)
+    side.write_text('sample_rate = 250.0\ndelimiter = "\\t"\ndecimal = ","\n[units]\nStroke = "mm"\n')
+    assert [c.name for c in read_raw(src).channels] == ["Time_s", "Stroke", "Axial Load"]
+
+
 def test_csv_time_column_gives_the_rate(tmp_path):
     rows = _rows()
     src = _csv(tmp_path, rows, sidecar='time_column = "Time_s"\n')
