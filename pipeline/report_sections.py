@@ -171,8 +171,9 @@ def cycles(build: Path) -> Section:
                  float(np.ptp(c.force)), float(np.max(c.force_std)),
                  str(c.provenance.get("source", c.provenance.get("recording", "")))) for c in items]
         sec.blocks.append(heading(f"Rig: {rig}"))
+        fname = "torque" if angle else "force"
         sec.blocks.append(table(("cycle", "frequency [Hz]", f"amplitude [{xu}]", "periods",
-                                 f"force p-p [{fu}]", f"max force std [{fu}]", "source"),
+                                 f"{fname} p-p [{fu}]", f"max {fname} std [{fu}]", "source"),
                                 rows, f"{len(items)} averaged cycles, rig {rig}"))
         xname, fname = ("angle", "torque") if angle else ("displacement", "force")
         sec.blocks.append(figure(_loops_png(items, xs, xu, f"{xname} [{xu}]", f"{fname} [{fu}]"),

@@ -84,7 +84,12 @@ def render_json(doc: Any, caption: str, depth: int = 0) -> list[str]:
             continue
         sub = f"{caption} / {k}"
         if isinstance(v, dict) and v and all(isinstance(x, dict) for x in v.values()):
-            blocks.append(_records_table([{"name": n, **x} for n, x in v.items()], sub))
+            if all(x and all(isinstance(y, dict) for y in x.values()) for x in v.values()):
+                for n, x in v.items():         # a table per entry (db variants: slot rows)
+                    blocks.append(_records_table([{"name": m, **y} for m, y in x.items()],
+                                                 f"{sub} / {n}"))
+            else:
+                blocks.append(_records_table([{"name": n, **x} for n, x in v.items()], sub))
         elif isinstance(v, list) and v and all(isinstance(x, dict) for x in v):
             blocks.append(_records_table(v, sub))
         elif isinstance(v, dict) and depth < MAX_DEPTH:
@@ -104,8 +109,10 @@ def _summary(v: Any) -> Any:
         if len(v) <= 8:
             return ", ".join(f"{x:.5g}" for x in v)
         return f"{len(v)} values from {min(v):.5g} to {max(v):.5g}"
-    if isinstance(v, (dict, list)):
-        return repr(v)
+    if isinstance(v, dict):
+        return "; ".join(f"{k} = {_summary(x)}" for k, x in v.items())
+    if isinstance(v, list):
+        return ", ".join(str(_summary(x)) for x in v)
     return v
 
 
@@ -139,6 +146,8 @@ _db_json = _stage_section("database", "Database variant", ("db",), "Database fig
 def database(build: Path) -> Section:
     sec = _db_json(build)
     db = build / "params.db"
+    if sec.not_run and not db.is_file():
+        sec.not_run = "no db/ folder and no params.db in the build folder"
     if db.is_file():
         if sec.not_run:
             sec.not_run, sec.blocks = "", []
@@ -350,8 +359,9 @@ def _validation_special(doc: dict, path: Path, build: Path) -> list[str]:
                              "p-p measured", "p-p error [%]"), crow,
                             f"Per-channel contour errors ({name}; abscissa "
                             f"{r.get('abscissa', '?')}, combined by {r.get('combine', '?')})"))
-    extra = {k: v for k, v in doc.items() if k not in ("before", "after", "channels", "E_D", "E_F",
-                                                        "E_M", "E_M_mm", "units")}
+    units = doc.get("units") if isinstance(doc.get("units"), dict) else {}
+    extra = {(f"{k} [{units[k]}]" if k in units else k): v for k, v in doc.items()
+             if k not in ("before", "after", "channels", "E_D", "E_F", "E_M", "E_M_mm", "units")}
     if extra:
         blocks += render_json(extra, rel(path, build))
     return blocks

@@ -345,3 +345,23 @@ def test_paper_tables_agree_with_the_machine_file():
 def test_provenance_says_what_the_run_left_out(report_text):
     assert "Left out" in report_text
     assert "validate --identify: off in the pipeline file &lt;script&gt;" in report_text
+
+
+def test_nested_summaries_are_tables_not_python_dicts(tmp_path):
+    # db/summary.json's variants (variant -> slot -> record) and a validation summary's
+    # k_d: drawn as a table per variant and with their unit, not as raw dicts (a new
+    # user's walkthrough); a bushing's cycle columns are a torque's
+    from washlab.pipeline.report_stages import database, validation
+    (tmp_path / "db").mkdir()
+    (tmp_path / "db" / "summary.json").write_text(json.dumps({"variant": "paper", "variants": {
+        "paper": {"strut_LF.spring": {"record": 14, "model": "strut_spring/strut_spring"},
+                  "strut_LF.damper": {"record": 16, "model": "strut_damper/haversine"}}}}))
+    html = "".join(database(tmp_path).blocks)
+    assert "{&#x27;" not in html and "{'" not in html
+    assert "strut_damper/haversine" in html and "summary.json / variants / paper" in html
+    (tmp_path / "validation").mkdir()
+    (tmp_path / "validation" / "errors.json").write_text(json.dumps(
+        {"E_D": 0.01, "E_F": 5.0, "E_M": 0.0105, "k_d": 1e-4, "units": {"k_d": "m/N"}}))
+    assert "k_d [m/N]" in "".join(validation(tmp_path).blocks)
+    assert database(tmp_path / "nothing").not_run == ("no db/ folder and no params.db in the "
+                                                      "build folder")
