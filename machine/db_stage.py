@@ -26,16 +26,7 @@ def run_db(db_path, out_dir, *, machine_file=PAPER_MACHINE, fit_files=(), varian
     init = init_db(db_path)
     imported = import_machine(db_path, machine_file, variant=variant)
     fits = [add_fit(db_path, f) for f in fit_files]
-    variants = list_variants(db_path)
-    tables, exported = {}, []
-    for v in variants:
-        t = variant_table(db_path, v["name"])
-        tables[v["name"]] = {slot: None if r is None else
-                             {"record": r["id"], "model": f"{r['family']}/{r['model']}",
-                              "provenance": r["provenance"], "E_M": r["E_M"]}
-                             for slot, r in t["slots"].items()}
-        if v["empty_slots"] == 0 and v["has_geometry"]:
-            exported.append(export_variant(db_path, v["name"], out_dir / f"{v['name']}.toml")["out"])
+    tables, exported = _variants(db_path, out_dir)
     summary = {"db": str(db_path), "schema_version": init["schema_version"],
                "machine_file": str(machine_file), "variant": imported["variant"],
                "imported": not imported["unchanged"],
@@ -44,3 +35,28 @@ def run_db(db_path, out_dir, *, machine_file=PAPER_MACHINE, fit_files=(), varian
                "variants": tables, "exported": exported}
     write_text_atomic(out_dir / "summary.json", json.dumps(summary, indent=1) + "\n")
     return summary
+
+
+def refresh_variants(db_path, out_dir, summary: dict[str, Any]) -> dict[str, Any]:
+    """`summary` (run_db's) with the variants as the database holds them now, each complete
+    one exported again and summary.json rewritten: after a variant was made from the fits
+    (washlab run's fitted-<hash>), which run_db, run before, could not list."""
+    tables, exported = _variants(Path(db_path), Path(out_dir))
+    summary = {**summary, "variants": tables, "exported": exported}
+    write_text_atomic(Path(out_dir) / "summary.json", json.dumps(summary, indent=1) + "\n")
+    return summary
+
+
+def _variants(db_path: Path, out_dir: Path) -> tuple[dict[str, Any], list[str]]:
+    """Every variant's slots (record, model, provenance, E_M) and the machine files of the
+    complete ones, exported into out_dir as <variant>.toml."""
+    tables, exported = {}, []
+    for v in list_variants(db_path):
+        t = variant_table(db_path, v["name"])
+        tables[v["name"]] = {slot: None if r is None else
+                             {"record": r["id"], "model": f"{r['family']}/{r['model']}",
+                              "provenance": r["provenance"], "E_M": r["E_M"]}
+                             for slot, r in t["slots"].items()}
+        if v["empty_slots"] == 0 and v["has_geometry"]:
+            exported.append(export_variant(db_path, v["name"], out_dir / f"{v['name']}.toml")["out"])
+    return tables, exported

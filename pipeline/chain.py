@@ -180,7 +180,7 @@ def _db_stage(components: list[str], machine_file: Path, out_dir: Path, settings
     def run():
         from washlab.machine.db_export import export_variant
         from washlab.machine.db_merge import fitted_variant
-        from washlab.machine.db_stage import run_db
+        from washlab.machine.db_stage import refresh_variants, run_db
         summary = run_db(db_path, _fresh(target), machine_file=machine_file, fit_files=fits)
         slots = _fitted_slots(summary["fits"], db_path, params)
         chosen = params["base_variant"]
@@ -188,6 +188,7 @@ def _db_stage(components: list[str], machine_file: Path, out_dir: Path, settings
         if slots:
             made = fitted_variant(db_path, base=params["base_variant"], fitted=slots)
             chosen = made["variant"]
+            refresh_variants(db_path, target, summary)     # db/ lists and exports it too
         export_variant(db_path, chosen, target / "machine.toml")
         info = {"variant": chosen, "base_variant": params["base_variant"],
                 "fitted_slots": sorted(slots), "created": bool(made and made["created"])}

@@ -82,6 +82,10 @@ def test_run_chains_the_stages_then_skips_them_when_nothing_changed(tiny_data, t
     assert any("ingest machine" in item for item in s["left_out"])
     db = next(st for st in s["stages"] if st["stage"] == "db")["summary"]
     assert db["variant"].startswith("fitted-") and "strut_LF.damper" in db["fitted_slots"]
+    # db/ lists and exports the variant the run made from the fits, not only the ones the
+    # database held before it (a new user's walkthrough saw the previous run's there)
+    listed = json.loads((out / "db" / "summary.json").read_text())
+    assert db["variant"] in listed["variants"] and (out / "db" / f"{db['variant']}.toml").is_file()
     assert (out / "report.html").is_file() and (out / "fits" / "strut.fit.json").is_file()
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["left_out"] == s["left_out"] and "exudyn" in manifest["versions"]
