@@ -27,6 +27,7 @@ def run_pipeline(pipeline_file: Path | None, out_dir: Path, data_dir: Path, *, f
     pipeline_file = pipeline_file or data_dir / "pipeline.toml"
     settings = load_settings(pipeline_file)
     stages, left_out = plan_run(settings, data_dir, out_dir, progress=progress)
+    _check_inputs(stages, out_dir, pipeline_file)
 
     def say(name: str, state: str) -> None:
         if progress and state != "done":
@@ -42,6 +43,23 @@ def run_pipeline(pipeline_file: Path | None, out_dir: Path, data_dir: Path, *, f
             "left_out": left_out, "missing_stages": missing,
             "report": str(out_dir / "report.html"),
             "failed_inputs": [f for r in results for f in r.summary.get("failed", [])]}
+
+
+def _check_inputs(stages, out_dir: Path, pipeline_file: Path) -> None:
+    """Refuse a run, before any stage runs, whose stages read files that neither exist nor
+    are made by the run (under out_dir): a machine, scenario or study file that a copied
+    pipeline file names relative to another data folder, found missing only when its stage
+    was reached, after the stages before it had run."""
+    out = out_dir.resolve()
+    missing = []
+    for stage in stages:
+        for path in map(Path, stage.inputs):
+            if not path.resolve().is_relative_to(out) and not path.exists():
+                missing.append(f"{stage.name}: {path}")
+    if missing:
+        raise PipelineInputError(f"{pipeline_file}: {len(missing)} input file(s) missing, nothing "
+                                 f"run (paths in a pipeline file are relative to its --data "
+                                 f"folder): {'; '.join(missing)}")
 
 
 def summary_text(summary: dict[str, Any]) -> str:

@@ -139,3 +139,18 @@ def test_bad_pipeline_file_is_bad_input(tiny_data, tmp_path):
     bad.write_text("[db\nstrut_damper = ")
     result = CliRunner().invoke(main, ["run", str(bad), "--data", str(tiny_data), "--out", str(tmp_path / "b")])
     assert result.exit_code == 2 and "p.toml" in result.stderr
+
+
+def test_a_pipeline_file_naming_missing_inputs_is_refused_before_any_stage(tiny_data, tmp_path):
+    # a copied pipeline file whose verify scenario is not in this data folder: before, the
+    # run went through ingest, average, fit, db and eigen and stopped at verify
+    pipeline = tmp_path / "p.toml"
+    pipeline.write_text(PIPELINE + '\n[verify]\nscenario = "scenarios/ramp_1000rpm.toml"\n'
+                                   'steps_ms = [2, 1]\nend = 0.5\n')
+    out = tmp_path / "b"
+    result = CliRunner().invoke(main, ["run", str(pipeline), "--data", str(tiny_data), "--out",
+                                       str(out), "--quiet"])
+    assert result.exit_code == 2, result.output
+    assert "input file(s) missing, nothing run" in result.stderr
+    assert "scenarios/ramp_1000rpm.toml" in result.stderr and "verify" in result.stderr
+    assert not (out / "recordings").exists() and not (out / "manifest.json").exists()
