@@ -472,6 +472,12 @@ def _read_lvm(path: Path, data: bytes) -> RawFile:
         lvm = lvm_read.read_str(data.decode("utf-8", errors="strict"))
     except UnicodeDecodeError as exc:
         raise RecordingError(path, f"not LVM text (byte {exc.start})") from None
+    except KeyError as exc:
+        if exc.args == ("data",):
+            raise RecordingError(path, "no data rows the LVM reader can find: below a segment's "
+                                       "***End_of_Header*** LabVIEW writes the line of column "
+                                       "names (X_Value, then the channels), then the rows") from None
+        raise RecordingError(path, f"damaged or not an LVM file (KeyError: {exc})") from None
     except Exception as exc:
         raise RecordingError(path, f"damaged or not an LVM file ({type(exc).__name__}: "
                                    f"{str(exc)[:200]})") from None

@@ -223,6 +223,16 @@ def test_lvm_corrupted_value_is_named(tmp_path):
         build_recording(read_raw(src), load_channel_map(MAPS / "strut.toml"))
 
 
+def test_lvm_without_its_column_name_line_says_what_is_missing(tmp_path):
+    cols = {"LVDT": np.zeros(20), "Load_Cell": np.ones(20)}
+    src = _lvm(tmp_path / "s.lvm", cols, {"LVDT": "mm", "Load_Cell": "N"}, 0.002)
+    src.write_text("\n".join(line for line in src.read_text().splitlines()
+                             if not line.startswith("X_Value")) + "\n")
+    with pytest.raises(RecordingError, match="s.lvm: no data rows the LVM reader can find: .*"
+                                             "line of column names \\(X_Value"):
+        read_raw(src)
+
+
 def test_unknown_suffix_and_missing_file(tmp_path):
     with pytest.raises(RecordingError, match=r"x.dat: unknown raw format '.dat'"):
         read_raw(tmp_path / "x.dat")
