@@ -9,6 +9,12 @@ import click
 from washlab.pipeline.cli import emit, json_option, stage
 
 
+# A best E_M above this (the model's error beyond half the spread of the measured force)
+# is pointed out in the printed summary: no law of the family describes the cycles, which
+# on foreign data most often means a channel map problem (display only).
+POOR_FIT = 0.5
+
+
 @click.command("fit")
 @click.argument("cycles", nargs=-1, required=True, type=click.Path(path_type=Path))
 @click.option("--component", required=True, type=click.Choice(["strut", "foot", "bushing"]),
@@ -52,6 +58,12 @@ def _text(s: dict[str, Any]) -> str:
     failed = [r["model"] for r in rows if not r["success"]]
     lines.append(f"best by E_M: {s['best_model']}"
                  + (f"; solver did not report convergence for {', '.join(failed)}" if failed else ""))
+    best = min((r["E_M"] for r in rows), default=None)
+    if best is not None and best > POOR_FIT:
+        lines.append(f"note: every model misses the measured force by more than {POOR_FIT:.0%} of its "
+                     f"spread (best E_M {100 * best:.0f} %): the cycles may not be what the laws "
+                     f"take; check the channel map's signs, units and zero (a foot's displacement "
+                     f"is its compression from the unloaded foot, docs/raw-data.md)")
     for model, notes in s.get("notes", {}).items():
         lines += [f"note ({model}): {n}" for n in notes]
     return "\n".join(lines)

@@ -67,3 +67,24 @@ def test_a_map_without_the_sign_flip_is_refused_by_name(lab, tmp_path):
     assert "foot_15hz.mcap: the force falls as the displacement grows" in r.output
     assert "scale = -1" in r.output
     assert not list((tmp_path / "cyc").glob("*.cycle.json"))
+
+
+def test_a_foot_laser_zeroed_under_the_preload_is_pointed_out(lab, tmp_path):
+    """The lab zeroed its laser with the foot under its 180 N preload (the map's offset
+    lacks the 0.21 mm preload compression): every foot law misses the force (E_M far
+    above 100 %) and the fit exits 0 as before, but now says what to check."""
+    root, spec = lab
+    zeroed = lab_map("foot").replace("offset = -350.0",
+                                     f"offset = {-350.0 - spec.preload / spec.k * 1e6:.3f}")
+    (tmp_path / "map.toml").write_text(zeroed)
+    run = CliRunner().invoke
+    r = run(main, ["ingest", str(root / "raw" / "foot_15hz.tdms"), str(root / "raw" / "foot_5hz.tdms"),
+                   "--rig", "foot", "--map", str(tmp_path / "map.toml"), "--out", str(tmp_path / "rec")])
+    assert r.exit_code == 0, r.output
+    r = run(main, ["average", str(tmp_path / "rec"), "--out", str(tmp_path / "cyc"), "--no-figures"])
+    assert r.exit_code == 0, r.output
+    r = run(main, ["fit", str(tmp_path / "cyc"), "--component", "foot", "--models", "foot_linear",
+                   "--out", str(tmp_path / "fits"), "--no-figures", "--no-loo"])
+    assert r.exit_code == 0, r.output
+    assert "note: every model misses the measured force" in r.output
+    assert "compression from the unloaded foot" in r.output
