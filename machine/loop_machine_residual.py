@@ -119,7 +119,16 @@ def pair(archive, sim_recording, scenario, settings=None) -> Pair:
 
     settings = settings or load_validation_settings()
     chans = tuple(settings.displacement_channels + settings.force_channels)
+    from washlab.machine.validation import align
+    from washlab.machine.validation_glitches import remove_glitches
+
     _, meas, (t_w, w) = read_measured(archive, chans)
+    # on the scenario's time base, as validate compares (a recording started before the
+    # motor would be compared off by its lead-in), single-sample glitches replaced
+    alignment = align(t_w, w, scenario, archive)
+    shift = alignment["time_shift_s"]
+    t_w = t_w - shift
+    meas = {c: (tm - shift, remove_glitches(xm)[0], rate) for c, (tm, xm, rate) in meas.items()}
     sig0 = sim_recording[chans[0]]
     t_sim = np.arange(sig0.values.size) / sig0.rate
     t_end = min(t_sim[-1], min(m[0][-1] for m in meas.values()))
@@ -141,7 +150,8 @@ def pair(archive, sim_recording, scenario, settings=None) -> Pair:
     weights = {c: (1.0 if kinds[c] == "displacement" else settings.k_d) for c in chans}
     train, hold, how = holdout(t, speed)
     return Pair(t, chans, kinds, m_out, s_out, speed, angle, noise, weights, train, hold, how, settings,
-                {"archive": str(archive), "grid_rate_hz": grid_rate, "duration_s": float(t[-1])})
+                {"archive": str(archive), "grid_rate_hz": grid_rate, "duration_s": float(t[-1]),
+                 "time_shift_s": shift})
 
 
 # -- comparisons -------------------------------------------------------------------------

@@ -95,6 +95,23 @@ def test_a_recording_started_before_the_motor_is_lined_up(tmp_path, truth):
     assert text.exit_code == 0 and "motor starts 1.70" in text.output
 
 
+def test_the_machine_level_loop_lines_up_a_recording_started_before_the_motor(tmp_path, truth):
+    """The machine-level loop pairs the recording with the simulation on the scenario's time
+    base, as validate does: with a 1.7 s lead-in the pair of the machine's own response and
+    its simulation leaves no residual beyond the sampling (before, the pair was 1.7 s
+    apart)."""
+    from washlab.machine.loop_machine_residual import pair, residual
+
+    rec, sc, _ = truth
+    archive = _chain(tmp_path, truth, Chain(lead_in=1.7), "b07")
+    p = pair(archive, rec, sc)
+    assert p.info["time_shift_s"] == pytest.approx(1.7, abs=2e-3)
+    res = residual(p, p.sim)
+    for c in p.channels:
+        spread = np.std(p.sim[c])
+        assert np.sqrt(np.mean(res[c] ** 2)) < 0.1 * spread, c
+
+
 def test_a_recording_of_another_speed_profile_is_refused(tmp_path, truth):
     """The file names a scenario it did not run (here: its ramps twice as steep)."""
     other = tmp_path / "steeper.toml"
