@@ -93,8 +93,11 @@ class SignalMapping:
                                        f"{', '.join(sorted(k for k in UNITS if k))})",
                                  channel=self.channel)
         if expected_unit is not None and si_unit(unit) != expected_unit:
+            hint = ("; a speed in revolutions per second is 'rev/s' (Hz is kept for frequencies)"
+                    if si_unit(unit) == "Hz" and expected_unit == "rad/s" else "")
             raise RecordingError(path, f"unit '{unit}' is a {si_unit(unit)} unit, but signal "
-                                       f"'{self.signal}' is in {expected_unit}", channel=self.channel)
+                                       f"'{self.signal}' is in {expected_unit}{hint}",
+                                 channel=self.channel)
         if (self.unit is not None and file_unit is not None and file_unit in UNITS
                 and not self.override_file_unit and si_unit(file_unit) == si_unit(unit)
                 and UNITS[file_unit] != UNITS[unit.strip()] and not self._converts(file_unit, unit)):

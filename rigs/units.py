@@ -51,6 +51,12 @@ UNITS: dict[str, tuple[str, float, float]] = {
     # angular velocity
     "rad/s": ("rad/s", 1.0, 0.0),
     "rpm": ("rad/s", 2.0 * math.pi / 60.0, 0.0),
+    "rev/min": ("rad/s", 2.0 * math.pi / 60.0, 0.0),
+    "r/min": ("rad/s", 2.0 * math.pi / 60.0, 0.0),
+    # revolutions per second (a motor controller's speed; "Hz" stays a frequency, which a
+    # speed signal refuses, so that a map saying Hz for a speed is asked what it means)
+    "rev/s": ("rad/s", 2.0 * math.pi, 0.0),
+    "rps": ("rad/s", 2.0 * math.pi, 0.0),
     "Hz": ("Hz", 1.0, 0.0),
     # velocity
     "m/s": ("m/s", 1.0, 0.0),

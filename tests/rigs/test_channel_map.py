@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from washlab.rigs.channel_map import load_channel_map, parse_channel_map
+from washlab.rigs.channel_map import SignalMapping, load_channel_map, parse_channel_map
 from washlab.rigs.errors import RecordingError
 from washlab.rigs.signals import RIGS
 
@@ -92,6 +92,17 @@ def test_a_sign_flip_or_calibration_scale_does_not_hide_a_unit_the_file_contradi
     volts = parse_channel_map(FOREIGN.replace('scale = -1.0', 'scale = 250.0').replace(
         'unit = "kip"', 'unit = "N"'))
     assert volts.signals["force"].to_si(np.array([2.0]), "V", expected_unit="N")[0][0] == 500.0
+
+
+def test_a_motor_speed_in_revolutions_per_second():
+    # a motor controller's speed in rev/s (a foreign machine rig gave it as Hz, refused)
+    mapping = SignalMapping("motor_speed", "n", "rev/s")
+    values, unit = mapping.to_si(np.array([10.0]), None, expected_unit="rad/s")
+    assert unit == "rev/s" and values[0] == pytest.approx(20 * np.pi, rel=1e-15)
+    as_hz = SignalMapping("motor_speed", "n", "Hz")
+    with pytest.raises(RecordingError, match="is in rad/s; a speed in revolutions per second is "
+                                             "'rev/s'"):
+        as_hz.to_si(np.array([10.0]), None, path="m.tdms", expected_unit="rad/s")
 
 
 @pytest.mark.parametrize("edit, message", [
