@@ -226,7 +226,7 @@ def simulated(spec, scenario, *, step: float = 1e-3, end: float | None = None, s
     from washlab.machine.simulate import SolverOptions, run
 
     settings = settings or load_validation_settings()
-    from washlab.rigs.tacho import revolution_speed
+    from washlab.rigs.tacho import TachoSampling, revolution_speed
 
     from washlab.machine.loop_machine_variant import recording_with_sensors, scenario_with_effects
     # a variant the machine-level loop augmented: its extra unbalance joins the scenario's,
@@ -235,7 +235,12 @@ def simulated(spec, scenario, *, step: float = 1e-3, end: float | None = None, s
                     progress=progress)
     rec = recording_with_sensors(spec, rec)
     tacho = rec["tacho"]
-    t_w, w = revolution_speed(tacho.values, tacho.rate, pulses_per_rev=scenario.tacho_pulses_per_rev)
+    try:
+        t_w, w = revolution_speed(tacho.values, tacho.rate,
+                                  pulses_per_rev=scenario.tacho_pulses_per_rev)
+    except TachoSampling as exc:
+        raise MachineInputError(f"scenario {scenario.name}: its simulated tachometer: {exc} "
+                                "([output] tacho_rate)") from None
     if t_w.size < 2:
         raise MachineInputError(f"scenario {scenario.name}: fewer than two drum revolutions simulated")
     out = {}

@@ -44,7 +44,7 @@ from .mcap_writer import BlockWriter, MessageRows, message_table
 from .phases import phase
 from .recording import Recording, Signal
 from .signals import CONDITIONS, RIGS
-from .tacho import revolution_speed
+from .tacho import TachoSampling, revolution_speed
 
 BLOCK_SAMPLES = 1024          # samples per SampleBlock message (contract: about 1024)
 PREVIEW_RATE = 10.0           # preview windows per second: enough to see a spin-up envelope
@@ -148,8 +148,17 @@ def _overview(recording: Recording, ppr: int | None, path: Path) -> tuple[dict, 
     if ppr is not None:
         tacho = recording.signals[TACHO_SIGNAL]
         with phase("speed"):
-            speed = revolution_speed(tacho.values, tacho.rate, pulses_per_rev=ppr, t0=tacho.t0)
+            speed = tacho_speed(tacho.values, tacho.rate, ppr, tacho.t0, path)
     return previews, speed
+
+
+def tacho_speed(values: np.ndarray, rate: float, ppr: int, t0: float, path: Path):
+    """The drum speed of the tachometer signal (tacho.revolution_speed), a train sampled
+    too coarsely to count its pulses refused naming the file."""
+    try:
+        return revolution_speed(values, rate, pulses_per_rev=ppr, t0=t0)
+    except TachoSampling as exc:
+        raise RecordingError(path, str(exc), channel=TACHO_SIGNAL) from None
 
 
 def _check_recording(recording: Recording, path: Path) -> None:

@@ -23,11 +23,10 @@ from typing import Any
 
 import numpy as np
 
-from .archive import PREVIEW_RATE, TACHO_SIGNAL, _check_finite, preview_table
+from .archive import PREVIEW_RATE, TACHO_SIGNAL, _check_finite, preview_table, tacho_speed
 from .ingest_tdms import MappedSamples
 from .phases import phase
 from .recording import Recording, Signal
-from .tacho import revolution_speed
 from .units import UNITS
 
 # samples converted at a time: 256 kB, so that the buffer stays in a core's L2 cache
@@ -162,12 +161,12 @@ class SampleStream:
         speed = None
         if ppr is not None:
             tacho = recording[TACHO_SIGNAL]
-            speed = helper.submit(self._speed, tacho.rate, tacho.t0, ppr)
+            speed = helper.submit(self._speed, tacho.rate, tacho.t0, ppr, path)
         return _Overview(self, recording, speed, path)
 
-    def _speed(self, rate: float, t0: float, ppr: int) -> tuple[np.ndarray, np.ndarray]:
+    def _speed(self, rate: float, t0: float, ppr: int, path: Path) -> tuple[np.ndarray, np.ndarray]:
         with phase("speed"):
-            return revolution_speed(self.si(TACHO_SIGNAL), rate, pulses_per_rev=ppr, t0=t0)
+            return tacho_speed(self.si(TACHO_SIGNAL), rate, ppr, t0, path)
 
 
 class _Overview:

@@ -40,9 +40,23 @@ ESTIMATE_SAMPLES = 200_000
 # after standstill) lie far from these bands; where the neighbours disagree nothing is
 # changed.
 NEIGHBOUR_RATIO = 1.4
+# A pulse one sample wide (at or above the high level) is at the edge of being lost: one
+# a little narrower falls between two samples. Where more than MAX_NARROW_SHARE of the
+# pulses (of at least MIN_PULSES_JUDGED) are that narrow and more than MAX_MISSED_SHARE of
+# them had to be filled in as missed, the train is undersampled: missed pulses come in
+# runs that cannot be filled in (a 60-tooth wheel at 2048 Hz with 20 % duty: 3.4 samples
+# per pulse period at 600 rpm; its speed had come out up to 229 rpm wrong). A train of
+# pulses 1.25 samples wide loses none and is kept.
+MAX_NARROW_SHARE = 0.02
+MAX_MISSED_SHARE = 0.01
+MIN_PULSES_JUDGED = 50
 EXTRA_SUM = (0.7, 1.4)
 MISSING_TOLERANCE = 0.2
 MAX_MISSING = 2
+
+
+class TachoSampling(ValueError):
+    """A pulse train sampled too coarsely for its pulses to be counted."""
 
 
 def thresholds(values: np.ndarray) -> tuple[float, float] | None:
@@ -120,13 +134,16 @@ def _median(x: np.ndarray) -> float:
 
 
 def pulse_times(values: np.ndarray, rate: float, *, t0: float = 0.0,
-                low: float | None = None, high: float | None = None) -> np.ndarray:
+                low: float | None = None, high: float | None = None,
+                widths: list | None = None) -> np.ndarray:
     """Times (s) of the rising edges of a pulse train, with hysteresis.
 
     values: the pulse train (any unit); rate: samples per second; t0: time of the first
     sample. An edge is a crossing from below `low` to above `high` (defaults from the
     train's own range, see `thresholds`); its time is interpolated linearly where the
     signal passes the middle of the band, so the resolution is finer than one sample.
+    widths: a list to extend with each edge's pulse width in samples (the samples at or
+    above `high` from the edge on), or None.
     """
     values = np.asarray(values, dtype=np.float64)
     local = local_thresholds(values, rate) if low is None and high is None else None
@@ -151,7 +168,12 @@ def pulse_times(values: np.ndarray, rate: float, *, t0: float = 0.0,
     above_ends = np.concatenate(([-1], np.flatnonzero(above[:-1] & ~above[1:])))
     last_below = below_ends[np.searchsorted(below_ends, starts) - 1]
     last_above = above_ends[np.searchsorted(above_ends, starts) - 1]
-    lows = last_below[last_below > last_above]      # also excludes "no below" (-1)
+    counted = last_below > last_above               # also excludes "no below" (-1)
+    lows = last_below[counted]
+    if widths is not None:      # samples at or above `high` from each counted edge on
+        run_ends = np.concatenate((np.flatnonzero(above[:-1] & ~above[1:]), [values.size - 1]))
+        first = starts[counted]
+        widths.extend((run_ends[np.searchsorted(run_ends, first)] - first + 1).tolist())
     if local is not None:
         # the first sample at or above the local middle after each edge's last low sample
         d = values - middle
@@ -247,7 +269,17 @@ def revolution_speed(values: np.ndarray, rate: float, *, pulses_per_rev: int,
     many times the drum's. Every pulses_per_rev-th full-revolution estimate is kept, so
     successive values do not share pulses (one speed value per drum revolution).
     """
-    times, _, _ = repair_pulses(pulse_times(values, rate, t0=t0))
+    widths: list[int] = []
+    times, _, inserted = repair_pulses(pulse_times(values, rate, t0=t0, widths=widths))
+    narrow = int(np.count_nonzero(np.asarray(widths) <= 1))
+    if (len(widths) >= MIN_PULSES_JUDGED and narrow > MAX_NARROW_SHARE * len(widths)
+            and inserted.size > MAX_MISSED_SHARE * len(widths)):
+        raise TachoSampling(
+            f"{narrow} of its {len(widths)} pulses are one sample wide at {rate:g} Hz and "
+            f"{inserted.size} were missed: pulses narrower than a sample fall between samples, "
+            "each missed one putting a revolution's speed off by a pitch where it cannot be "
+            "filled in; record the tachometer at a higher rate (a pulse wants 2 samples or more "
+            "at the top speed) or with fewer pulses per revolution")
     t, omega = speed_from_pulses(times, pulses_per_rev=pulses_per_rev)
     step = int(pulses_per_rev)
     return t[::step], omega[::step]

@@ -175,3 +175,24 @@ def test_the_machines_own_response_validates_to_near_zero(tmp_path, truth, ppr):
                         truth[2]))
     assert s["before"]["E_D_mm"] < 0.05 and s["before"]["E_F"] < 0.5
     assert s["before"]["E_M_mm"] < 0.1
+
+
+def test_an_undersampled_tachometer_is_refused_at_ingest(tmp_path, truth):
+    """60 teeth recorded at 2048 Hz with a 20 % duty cycle: at 480 rpm a pulse is 0.68
+    samples wide and many fall between samples. Before, ingest wrote a /speed up to
+    hundreds of rpm wrong without a word; now the file is refused, naming the rate."""
+    rec, sc, _ = truth
+    chain = Chain(ppr=60, rate=2048.0, duty=0.2)
+    raw = write_foreign_tdms(tmp_path / "b08.tdms", rec, sc, chain)
+    cmap = foreign_map(tmp_path / "lab_b.toml", chain)
+    r = CliRunner().invoke(main, ["ingest", str(raw), "--rig", "machine", "--map", str(cmap),
+                                  "--out", str(tmp_path / "rec")])
+    assert r.exit_code == 2, r.output
+    assert "b08.tdms" in r.output and "one sample wide at 2048 Hz and" in r.output
+    assert not list((tmp_path / "rec").glob("*"))
+    fine = Chain(ppr=60, rate=5120.0, duty=0.2)          # the same wheel at 5120 Hz: kept
+    raw = write_foreign_tdms(tmp_path / "b09.tdms", rec, sc, fine)
+    r = CliRunner().invoke(main, ["ingest", str(raw), "--rig", "machine", "--map",
+                                  str(foreign_map(tmp_path / "lab_b2.toml", fine)),
+                                  "--out", str(tmp_path / "rec")])
+    assert r.exit_code == 0, r.output
