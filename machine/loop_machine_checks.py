@@ -63,7 +63,7 @@ class CheckRuns:
         if run["pair"] is None:
             run["pair"] = lr.pair(run["archive"], rec, run["scenario"])
         p = run["pair"]
-        return {c: np.asarray(rec[c].values, float)[:p.t.size] for c in p.channels}
+        return {c: p.on_grid(rec[c].values) for c in p.channels}
 
     def _context(self, run):
         from washlab.machine.loop_machine_search import Context

@@ -52,10 +52,16 @@ class Pair:
     holdout: str                       # how the data were held out
     settings: object = None
     info: dict = field(default_factory=dict)
+    first: int = 0                     # the simulation's sample at the grid's start
 
     @property
     def dt(self) -> float:
         return float(self.t[1] - self.t[0])
+
+    def on_grid(self, values) -> np.ndarray:
+        """A simulated channel (sampled from t = 0, as the simulation runs) on the grid;
+        shorter where the simulation stopped early (a training-window run)."""
+        return np.asarray(values, float)[self.first:self.first + self.t.size]
 
 
 def read_measured(archive, channels):
@@ -124,18 +130,27 @@ def pair(archive, sim_recording, scenario, settings=None) -> Pair:
 
     _, meas, (t_w, w) = read_measured(archive, chans)
     # on the scenario's time base, as validate compares (a recording started before the
-    # motor would be compared off by its lead-in), single-sample glitches replaced
+    # motor would be compared off by its lead-in): the samples from the motor start on,
+    # single-sample glitches replaced; the grid is the overlap with the simulation (a
+    # recording started after the motor begins later)
     alignment = align(t_w, w, scenario, archive)
     shift = alignment["time_shift_s"]
     t_w = t_w - shift
-    meas = {c: (tm - shift, remove_glitches(xm)[0], rate) for c, (tm, xm, rate) in meas.items()}
+    aligned = {}
+    for c, (tm, xm, rate) in meas.items():
+        ts = tm - shift
+        after = ts >= -1e-9
+        aligned[c] = (ts[after], remove_glitches(xm[after])[0], rate)
+    meas = aligned
     sig0 = sim_recording[chans[0]]
     t_sim = np.arange(sig0.values.size) / sig0.rate
-    t_end = min(t_sim[-1], min(m[0][-1] for m in meas.values()))
-    keep = t_sim <= t_end + 1e-12
+    t_start = max(0.0, max(m[0][0] for m in meas.values() if m[0].size))
+    t_end = min(t_sim[-1], min(m[0][-1] for m in meas.values() if m[0].size))
+    keep = (t_sim >= t_start - 1e-12) & (t_sim <= t_end + 1e-12)
     t = t_sim[keep]
-    if t.size < 100:
-        raise MachineInputError(f"{archive}: the recording and the simulation overlap by {t_end:.3f} s only")
+    if t.size < 100 or any(m[0].size == 0 for m in meas.values()):
+        raise MachineInputError(f"{archive}: the recording and the simulation overlap by "
+                                f"{max(0.0, t_end - t_start):.3f} s only")
     grid_rate = sig0.rate
     m_out, s_out, noise = {}, {}, {}
     for c in chans:
@@ -151,7 +166,7 @@ def pair(archive, sim_recording, scenario, settings=None) -> Pair:
     train, hold, how = holdout(t, speed)
     return Pair(t, chans, kinds, m_out, s_out, speed, angle, noise, weights, train, hold, how, settings,
                 {"archive": str(archive), "grid_rate_hz": grid_rate, "duration_s": float(t[-1]),
-                 "time_shift_s": shift})
+                 "time_shift_s": shift}, int(np.flatnonzero(keep)[0]))
 
 
 # -- comparisons -------------------------------------------------------------------------

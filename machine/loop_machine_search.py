@@ -261,7 +261,7 @@ def run(archive, spec, scenario, options: LoopMachineOptions | None = None, *, p
         if raw or "pair" not in pair_holder:
             return rec
         p = pair_holder["pair"]
-        return {c: np.asarray(rec[c].values, float)[:p.t.size] for c in p.channels}
+        return {c: p.on_grid(rec[c].values) for c in p.channels}
 
     rec = simulate(spec, scenario)
     pair = lr.pair(archive, rec, scenario)

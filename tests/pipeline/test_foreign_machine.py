@@ -103,13 +103,17 @@ def test_the_machine_level_loop_lines_up_a_recording_started_before_the_motor(tm
     from washlab.machine.loop_machine_residual import pair, residual
 
     rec, sc, _ = truth
-    archive = _chain(tmp_path, truth, Chain(lead_in=1.7), "b07")
-    p = pair(archive, rec, sc)
-    assert p.info["time_shift_s"] == pytest.approx(1.7, abs=2e-3)
-    res = residual(p, p.sim)
-    for c in p.channels:
-        spread = np.std(p.sim[c])
-        assert np.sqrt(np.mean(res[c] ** 2)) < 0.1 * spread, c
+    for lead, name in ((1.7, "b07"), (-0.5, "b10")):     # -0.5: started after the motor
+        archive = _chain(tmp_path, truth, Chain(lead_in=lead), name)
+        p = pair(archive, rec, sc)
+        assert p.info["time_shift_s"] == pytest.approx(lead, abs=2e-3)
+        assert p.t[0] == pytest.approx(max(0.0, -lead), abs=1e-3)
+        res = residual(p, p.sim)
+        for c in p.channels:
+            spread = np.std(p.sim[c])
+            assert np.sqrt(np.mean(res[c] ** 2)) < 0.1 * spread, (lead, c)
+            # a candidate's simulation (from t = 0) is taken onto the same grid
+            np.testing.assert_array_equal(p.on_grid(rec[c].values), p.sim[c])
 
 
 def test_a_recording_of_another_speed_profile_is_refused(tmp_path, truth):
