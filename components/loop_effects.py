@@ -176,7 +176,8 @@ def _elastic_backlash(damper, values, g, aux):
 def _rubber_friction(damper, values, g, aux):
     """A Jenkins element (a spring to a slip contact) in parallel with the law: its force
     F_s (z - P(z)) / delta, with P the play operator of half-width delta = F_s / k_j (the
-    slip travel), in its periodic steady state: k_j z while it sticks, +-F_s once it slips."""
+    slip travel), in its periodic steady state: k_j (z - y) while it sticks (y the contact's
+    position), +-F_s once it slips."""
     force = _p(values, "slip_force")
     travel = np.asarray(values["slip_travel"], dtype=float)
     out = None
@@ -264,7 +265,8 @@ EFFECTS: dict[str, Effect] = {e.name: e for e in (
            "the smallest strokes (the loop's area grows with the stroke, not the rate)",
            (Param("slip_force", "N", 0.0, 0.0, 1e4, doc="force at which the contact slips"),
             Param("slip_travel", "m", 1e-5, 1e-8, 5e-3,
-                  doc="travel from reversal to slip (slip_force over the contact stiffness)")),
+                  doc="slip_force over the contact stiffness (half the travel from a "
+                      "reversal to slipping the other way)")),
            _rubber_friction, linear=("slip_force",),
            grid=_grid("slip_travel", lambda s: np.geomspace(0.005, 0.8, 12) * s["amp_min"]),
            families=("foot",), neutral={"slip_force": 0.0},

@@ -84,10 +84,11 @@ def render_json(doc: Any, caption: str, depth: int = 0) -> list[str]:
             continue
         sub = f"{caption} / {k}"
         if isinstance(v, dict) and v and all(isinstance(x, dict) for x in v.values()):
-            if all(x and all(isinstance(y, dict) for y in x.values()) for x in v.values()):
-                for n, x in v.items():         # a table per entry (db variants: slot rows)
-                    blocks.append(_records_table([{"name": m, **y} for m, y in x.items()],
-                                                 f"{sub} / {n}"))
+            if all(x and all(isinstance(y, dict) or y is None for y in x.values())
+                   and any(isinstance(y, dict) for y in x.values()) for x in v.values()):
+                for n, x in v.items():         # a table per entry (db variants: slot rows,
+                    blocks.append(_records_table(  # an empty slot a row of its name only)
+                        [{"name": m, **(y or {})} for m, y in x.items()], f"{sub} / {n}"))
             else:
                 blocks.append(_records_table([{"name": n, **x} for n, x in v.items()], sub))
         elif isinstance(v, list) and v and all(isinstance(x, dict) for x in v):

@@ -474,9 +474,13 @@ def _read_lvm(path: Path, data: bytes) -> RawFile:
         raise RecordingError(path, f"not LVM text (byte {exc.start})") from None
     except KeyError as exc:
         if exc.args == ("data",):
-            raise RecordingError(path, "no data rows the LVM reader can find: below a segment's "
-                                       "***End_of_Header*** LabVIEW writes the line of column "
-                                       "names (X_Value, then the channels), then the rows") from None
+            text = data.decode("utf-8", errors="replace")
+            cause = ("below a segment's ***End_of_Header*** LabVIEW writes the line of column "
+                     "names (X_Value, then the channels), then the rows"
+                     if "\nX_Value" not in text else
+                     "two empty lines in a row (at the end of the file too) start a segment "
+                     "without rows for the LVM reader; remove them")
+            raise RecordingError(path, f"a segment without data rows: {cause}") from None
         raise RecordingError(path, f"damaged or not an LVM file (KeyError: {exc})") from None
     except Exception as exc:
         raise RecordingError(path, f"damaged or not an LVM file ({type(exc).__name__}: "

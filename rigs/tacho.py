@@ -43,12 +43,14 @@ NEIGHBOUR_RATIO = 1.4
 # A pulse one sample wide (at or above the high level) is at the edge of being lost: one
 # a little narrower falls between two samples. Where more than MAX_NARROW_SHARE of the
 # pulses (of at least MIN_PULSES_JUDGED) are that narrow and more than MAX_MISSED_SHARE of
-# them had to be filled in as missed, the train is undersampled: missed pulses come in
-# runs that cannot be filled in (a 60-tooth wheel at 2048 Hz with 20 % duty: 3.4 samples
-# per pulse period at 600 rpm; its speed had come out up to 229 rpm wrong). A train of
-# pulses 1.25 samples wide loses none and is kept.
+# them (and at least MIN_MISSED) had to be filled in as missed, the train is undersampled:
+# missed pulses come in runs that cannot be filled in (a 60-tooth wheel at 2048 Hz with
+# 20 % duty: 3.4 samples per pulse period at 600 rpm; its speed had come out up to 229 rpm
+# wrong). A train of pulses 1.25 samples wide loses none and is kept; so is a narrow
+# once-per-revolution mark that misses a pulse or two.
 MAX_NARROW_SHARE = 0.02
 MAX_MISSED_SHARE = 0.01
+MIN_MISSED = 5          # a dirty mark that misses one or two pulses is repaired, not refused
 MIN_PULSES_JUDGED = 50
 EXTRA_SUM = (0.7, 1.4)
 MISSING_TOLERANCE = 0.2
@@ -273,13 +275,14 @@ def revolution_speed(values: np.ndarray, rate: float, *, pulses_per_rev: int,
     times, _, inserted = repair_pulses(pulse_times(values, rate, t0=t0, widths=widths))
     narrow = int(np.count_nonzero(np.asarray(widths) <= 1))
     if (len(widths) >= MIN_PULSES_JUDGED and narrow > MAX_NARROW_SHARE * len(widths)
-            and inserted.size > MAX_MISSED_SHARE * len(widths)):
+            and inserted.size >= max(MIN_MISSED, MAX_MISSED_SHARE * len(widths))):
+        fewer = " or with fewer pulses per revolution" if pulses_per_rev > 1 else ""
         raise TachoSampling(
             f"{narrow} of its {len(widths)} pulses are one sample wide at {rate:g} Hz and "
             f"{inserted.size} were missed: pulses narrower than a sample fall between samples, "
             "each missed one putting a revolution's speed off by a pitch where it cannot be "
             "filled in; record the tachometer at a higher rate (a pulse wants 2 samples or more "
-            "at the top speed) or with fewer pulses per revolution")
+            f"at the top speed){fewer}")
     t, omega = speed_from_pulses(times, pulses_per_rev=pulses_per_rev)
     step = int(pulses_per_rev)
     return t[::step], omega[::step]

@@ -355,10 +355,13 @@ def test_nested_summaries_are_tables_not_python_dicts(tmp_path):
     (tmp_path / "db").mkdir()
     (tmp_path / "db" / "summary.json").write_text(json.dumps({"variant": "paper", "variants": {
         "paper": {"strut_LF.spring": {"record": 14, "model": "strut_spring/strut_spring"},
-                  "strut_LF.damper": {"record": 16, "model": "strut_damper/haversine"}}}}))
+                  "strut_LF.damper": {"record": 16, "model": "strut_damper/haversine"}},
+        "draft": {"strut_LF.spring": None,                    # an empty slot
+                  "strut_LF.damper": {"record": 17, "model": "strut_damper/bingham"}}}}))
     html = "".join(database(tmp_path).blocks)
     assert "{&#x27;" not in html and "{'" not in html
     assert "strut_damper/haversine" in html and "summary.json / variants / paper" in html
+    assert "summary.json / variants / draft" in html and "record = " not in html
     (tmp_path / "validation").mkdir()
     (tmp_path / "validation" / "errors.json").write_text(json.dumps(
         {"E_D": 0.01, "E_F": 5.0, "E_M": 0.0105, "k_d": 1e-4, "units": {"k_d": "m/N"}}))

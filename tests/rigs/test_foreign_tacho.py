@@ -102,3 +102,15 @@ def test_a_passive_pickup_whose_pulses_grow_with_speed():
     assert tt[0] < 1.3                                     # the first revolution ends at 1 s
     assert tt.size >= int(0.5 * alpha * 6.0 ** 2) - 2      # one value per revolution turned
     assert np.max(np.abs(omega / (2 * np.pi * alpha * tt) - 1.0)) < 5e-3
+
+
+def test_a_narrow_once_per_revolution_mark_that_misses_one_pulse_is_repaired_not_refused():
+    # one sample wide at every speed (1 % duty) is the mark's shape, not undersampling: a
+    # single missed pulse is filled in as on any train (found in review: it was refused)
+    from washlab.rigs.tacho import revolution_speed
+    rate = 2048.0
+    x, rev_per_s = _ramp_train(1, rate, duty=0.01, seconds=3.0, w0=20.0, alpha=0.0,
+                               missing=(30,))
+    t, omega = revolution_speed(x, rate, pulses_per_rev=1)
+    err = np.max(np.abs(omega / (2 * np.pi) / rev_per_s(t) - 1.0))
+    assert err < 0.01

@@ -228,8 +228,14 @@ def test_lvm_without_its_column_name_line_says_what_is_missing(tmp_path):
     src = _lvm(tmp_path / "s.lvm", cols, {"LVDT": "mm", "Load_Cell": "N"}, 0.002)
     src.write_text("\n".join(line for line in src.read_text().splitlines()
                              if not line.startswith("X_Value")) + "\n")
-    with pytest.raises(RecordingError, match="s.lvm: no data rows the LVM reader can find: .*"
+    with pytest.raises(RecordingError, match="s.lvm: a segment without data rows: .*"
                                              "line of column names \\(X_Value"):
+        read_raw(src)
+    # with the line there, two empty lines at the end are what the reader trips on
+    src = _lvm(tmp_path / "s.lvm", cols, {"LVDT": "mm", "Load_Cell": "N"}, 0.002)
+    src.write_text(src.read_text() + "\n\n")
+    with pytest.raises(RecordingError, match="s.lvm: a segment without data rows: two empty "
+                                             "lines in a row"):
         read_raw(src)
 
 
