@@ -71,12 +71,17 @@ def test_csv_with_sidecar_round_trip(tmp_path):
     assert rec.metadata["format"] == "csv" and rec.metadata["sidecar"] == "run.csv.toml"
 
 
+def _european_csv(path, rows, sep=";"):
+    """A CSV written with European settings: `sep` between columns, a decimal comma."""
+    lines = [sep.join(("Time_s", "Stroke", "Axial Load"))] + [
+        sep.join(repr(float(v)).replace(".", ",") for v in r) for r in rows]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
 def test_csv_with_european_delimiter_and_decimal_comma(tmp_path):
     rows = _rows(n=50)
-    src = tmp_path / "eu.csv"
-    lines = ["Time_s;Stroke;Axial Load"] + [";".join(repr(float(v)).replace(".", ",") for v in r)
-                                            for r in rows]
-    src.write_text("\n".join(lines) + "\n")
+    src = _european_csv(tmp_path / "eu.csv", rows)
     (tmp_path / "eu.csv.toml").write_text('sample_rate = 250.0\ndelimiter = ";"\ndecimal = ","\n')
     rec = build_recording(read_raw(src), parse_channel_map(CSV_MAP))
     assert np.array_equal(rec["displacement"].values, rows[:, 1] * 1e-3)
@@ -89,17 +94,14 @@ def test_csv_sidecar_keys_below_units_and_a_missing_delimiter_are_named(tmp_path
     # a new user's sidecar: delimiter and decimal written below [units], where TOML makes
     # them column units; before, they were ignored and the file read as one column
     rows = _rows(n=50)
-    src = tmp_path / "eu.csv"
-    lines = ["Time_s;Stroke;Axial Load"] + [";".join(repr(float(v)).replace(".", ",") for v in r)
-                                            for r in rows]
-    src.write_text("\n".join(lines) + "\n")
+    src = _european_csv(tmp_path / "eu.csv", rows)
     side = tmp_path / "eu.csv.toml"
     side.write_text('sample_rate = 250.0\n[units]\nStroke = "mm"\ndelimiter = ";"\ndecimal = ","\n')
     with pytest.raises(RecordingError, match=r"eu.csv: one column, named 'Time_s;Stroke;Axial "
                                              r"Load': the columns look separated by ';'; say so "
                                              r"in the sidecar eu.csv.toml \(delimiter = ';'"):
         read_raw(src)
-    src.write_text("\n".join(line.replace(";", "\t") for line in lines) + "\n")
+    _european_csv(src, rows, sep="\t")
     side.write_text('sample_rate = 250.0\ndelimiter = "\\t"\n[units]\nStroke = "mm"\ndecimal = ","\n')
     with pytest.raises(RecordingError, match=r"eu.csv.toml: \[units\] names 'decimal', not a "
                                              r"column of eu.csv \(columns: Time_s, Stroke, Axial "
