@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from washlab.pipeline.balancer_sweep import compare_studies, describe_carrier, parse_spec, run_balancer_study
+from washlab.pipeline.study.balancer import compare_studies, describe_carrier, parse_spec, run_balancer_study
 
 STUDIES = Path(__file__).resolve().parents[1] / "data" / "studies"
 SPEC = STUDIES / "balancer_cb.toml"

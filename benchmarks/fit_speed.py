@@ -5,7 +5,7 @@ Target: all six damper models on a 10-experiment strut campaign and both foot mo
 
 Campaigns:
 - synthetic (always): cycles generated from the paper's own parameters plus noise
-  (`washlab.components.synthetic`): the strut from the Section 4.2 Iwan damper with the
+  (`washlab.components.fitting.synthetic`): the strut from the Section 4.2 Iwan damper with the
   Table 5 spring (10 experiments), the foot from the Table 7 Maxwell foot (12);
 - shipped (when data/raw/strut and data/raw/foot hold the virtual lab's default
   campaign): the raw files go through ingest and average (not timed), then every model is
@@ -35,11 +35,11 @@ import tempfile  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
-from washlab.components.assembly import CycleData, make_groups  # noqa: E402
-from washlab.components.fitting import FitOptions, fit_model  # noqa: E402
+from washlab.components.fitting.forward import CycleData, make_groups  # noqa: E402
+from washlab.components.fitting.fit import FitOptions, fit_model  # noqa: E402
 from washlab.components.published import published  # noqa: E402
 from washlab.components.registry import DAMPERS, FEET, get_model  # noqa: E402
-from washlab.components.synthetic import (FOOT_CAMPAIGN, STRUT_CAMPAIGN,  # noqa: E402
+from washlab.components.fitting.synthetic import (FOOT_CAMPAIGN, STRUT_CAMPAIGN,  # noqa: E402
                                           synthetic_cycles)
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -58,9 +58,9 @@ def synthetic_campaigns():
 def shipped_campaigns(work: Path):
     if not all((ROOT / "data" / "raw" / r).is_dir() for r in ("strut", "foot")):
         return None
-    from washlab.rigs.averaging import run_average
-    from washlab.rigs.cycles import load_cycle
-    from washlab.rigs.ingest import run_ingest
+    from washlab.rigs.signals.averaging import run_average
+    from washlab.rigs.signals.cycles import load_cycle
+    from washlab.rigs.ingest.stage import run_ingest
 
     out = {}
     for rig in ("strut", "foot"):

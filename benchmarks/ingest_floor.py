@@ -50,9 +50,9 @@ def floor_pipeline(src: Path, dst: Path, level: int) -> str:
     """The bulk work of an ingest of `src` (a plain-case TDMS file), written to `dst`
     (durable); returns the sha256 of `src`."""
     from nptdms import TdmsFile
-    from washlab.rigs.archive import WRITE_BEHIND
-    from washlab.rigs.ingest_tdms import segment_runs
-    from washlab.rigs.mcap_writer import _START_WRITEBACK, _SYNC_FILE_RANGE_WRITE
+    from washlab.rigs.archive.recording_file import WRITE_BEHIND
+    from washlab.rigs.formats.tdms_samples import segment_runs
+    from washlab.rigs.archive.mcap_writer import _START_WRITEBACK, _SYNC_FILE_RANGE_WRITE
 
     with TdmsFile.open(src) as tdms:     # the segment index: where the samples lie
         found = segment_runs(tdms)
@@ -116,7 +116,7 @@ def floor_pipeline(src: Path, dst: Path, level: int) -> str:
 def main() -> None:
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     from ingest_throughput import write_machine_tdms
-    from washlab.rigs.archive import ZSTD_LEVEL
+    from washlab.rigs.archive.recording_file import ZSTD_LEVEL
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--mb", type=float, default=100.0)

@@ -26,7 +26,7 @@ held between updates, as a DAQ samples a slow digital value.
 Also printed: the CPU time of each (this process, all threads, user + system), the load
 average before and after (the machine is shared: the wall clock of a multi-threaded
 ingest suffers far more from other jobs than that of a copy), the per-phase wall and CPU
-time of one extra ingest (washlab.rigs.phases; phases in different threads overlap in
+time of one extra ingest (washlab.rigs.ingest.timing; phases in different threads overlap in
 wall time), and for each zstd level in --levels one ingest's archive size, compression
 ratio and time. The last line is one JSON object.
 
@@ -148,9 +148,9 @@ def _timed(func) -> tuple[float, float]:
 
 
 def main() -> None:
-    from washlab.rigs.archive import ZSTD_LEVEL
-    from washlab.rigs.ingest import run_ingest
-    from washlab.rigs.phases import recording_phases
+    from washlab.rigs.archive.recording_file import ZSTD_LEVEL
+    from washlab.rigs.ingest.stage import run_ingest
+    from washlab.rigs.ingest.timing import recording_phases
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     from ingest_floor import floor_pipeline
 

@@ -3,7 +3,7 @@
 
     python benchmarks/machine_speed.py [--quick] [--no-validation] [--convergence]
 
-Reference: forces="native" with the spin loads compiled (washlab.machine.native_spin),
+Reference: forces="native" with the spin loads compiled (washlab.machine.native.spin),
 0.25 ms steps, Newton tolerances 1e-8. Why (the step-size study, `--convergence`, first
 12.5 s of the ramp, which hold the largest errors; envelope measure, largest over the four
 foot forces / the three P_TC displacements, against native at 0.125 ms; measured
@@ -20,7 +20,7 @@ other; the compiled spin loads and the Python loads give the same discrete equat
 agree to 0.00 %). The 1-2 % that earlier runs showed between the native path at 1 ms and
 the implicit path at 0.5 ms is the 1 ms step's integration error (second order: 1.40,
 0.37, 0.07 % at 1, 0.5, 0.25 ms), plus, in P_TC z, a jump of the Fig. 20 contour
-(`washlab.machine.native_accuracy`): 2.2 % by the contour, 0.4 % by the envelope. The
+(`washlab.machine.solve.accuracy`): 2.2 % by the contour, 0.4 % by the envelope. The
 0.25 ms run is within about 0.1 % of the converged solution, well inside the 1 % target.
 
 Candidates (full ramp, each with its CPU time (process_time) and wall time, Newton
@@ -37,7 +37,7 @@ iterations per step and Jacobian updates):
   bodies, implicit loads, 1 ms step, over the first 4 s (its speed only).
 Accuracy: the largest difference of the candidate's upper/lower envelopes of the four
 foot forces and the three P_TC displacements from the reference's, relative to the
-reference's dynamic range, by both measures of `washlab.machine.native_accuracy`
+reference's dynamic range, by both measures of `washlab.machine.solve.accuracy`
 ("envelope": running extremum over one revolution; "contour": Fig. 20). The target is
 >= 2x real time (CPU) with every envelope within 1 % (by the envelope measure; the contour
 measure is reported beside it). Unless --no-validation, the fastest candidate within 1 % is
@@ -65,8 +65,8 @@ REFERENCE_STEP = 2.5e-4
 
 
 def simulate(spec, scenario, options, end, spin_parts="compiled"):
-    from washlab.machine import native
-    from washlab.machine.simulate import run
+    from washlab.machine.native import forces as native
+    from washlab.machine.solve.simulate import run
 
     old = native.SPIN_PARTS
     native.SPIN_PARTS = spin_parts
@@ -82,7 +82,7 @@ def simulate(spec, scenario, options, end, spin_parts="compiled"):
 
 
 def accuracy(test, ref, scenario) -> dict:
-    from washlab.machine.native_accuracy import MEASURES, envelope_errors
+    from washlab.machine.solve.accuracy import MEASURES, envelope_errors
 
     out = {}
     for measure in MEASURES:
@@ -96,7 +96,7 @@ def accuracy(test, ref, scenario) -> dict:
 
 def convergence(spec, scenario) -> dict:
     """The step-size study of the docstring (first 12.5 s, tight Newton tolerances)."""
-    from washlab.machine.simulate import SolverOptions
+    from washlab.machine.solve.simulate import SolverOptions
 
     end = 12.5
     runs = {}
@@ -120,9 +120,9 @@ def convergence(spec, scenario) -> dict:
 
 def main(argv):
     warnings.simplefilter("ignore")
-    from washlab.machine.geometry import PAPER_MACHINE, load_machine_toml
-    from washlab.machine.scenarios import load_scenario
-    from washlab.machine.simulate import SolverOptions
+    from washlab.machine.model.spec import PAPER_MACHINE, load_machine_toml
+    from washlab.machine.solve.scenarios import load_scenario
+    from washlab.machine.solve.simulate import SolverOptions
 
     load = os.getloadavg()
     spec = load_machine_toml(PAPER_MACHINE)

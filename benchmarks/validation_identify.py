@@ -30,9 +30,9 @@ RAW = ROOT / "data" / "raw" / "machine" / "machine_01_validation_short.tdms"
 
 
 def one(workers: int, end: float, max_sims: int, folder: Path) -> dict:
-    from washlab.machine.db import init_db
-    from washlab.machine.db_variants import import_machine
-    from washlab.pipeline.stage_validate import _archive, _spec, identify_xi
+    from washlab.machine.database.connection import init_db
+    from washlab.machine.database.variants import import_machine
+    from washlab.pipeline.stages.validate import _archive, _spec, identify_xi
 
     db = folder / "params.db"
     init_db(db)

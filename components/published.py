@@ -16,8 +16,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from washlab.components.errors import ModelInputError
+from washlab.data import shipped
 
-PAPER_TOML = Path(__file__).resolve().parents[1] / "data" / "published" / "paper.toml"
+PAPER_TOML = shipped("published", "paper.toml")
 
 # unit as written in the data file -> (SI unit as in the parameter tables, factor)
 UNITS: dict[str, tuple[str, float]] = {

@@ -11,7 +11,11 @@ the others fixed), `grid` and `derive` (the global start, see `starts.py`).
 """
 from __future__ import annotations
 
-from washlab.components import bushings, dampers, feet, springs, starts
+from washlab.components.laws import bushings
+from washlab.components.laws import dampers
+from washlab.components.laws import feet
+from washlab.components.laws import springs
+from washlab.components.fitting import starts
 from washlab.components.params import ModelSpec, Param, lookup
 
 INF = float("inf")

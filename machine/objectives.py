@@ -21,8 +21,9 @@ from pathlib import Path
 import numpy as np
 
 from washlab.machine.errors import MachineInputError
+from washlab.data import shipped
 
-SETTINGS_FILE = Path(__file__).resolve().parents[1] / "data" / "objectives.toml"
+SETTINGS_FILE = shipped("objectives.toml")
 AXES = ("x", "y", "z")
 
 

@@ -25,19 +25,19 @@ from washlab.rigs.fileio import json_default
 
 # stage name -> "module:attribute" of its click command, in the order of the data flow
 STAGES: dict[str, str] = {
-    "ingest": "washlab.pipeline.cmd_ingest:ingest",
-    "average": "washlab.pipeline.cmd_average:average",
-    "fit": "washlab.pipeline.cmd_fit:fit",
-    "db": "washlab.pipeline.cmd_db:db",
-    "simulate": "washlab.pipeline.cmd_simulate:simulate",
-    "eigen": "washlab.pipeline.cmd_eigen:eigen",
-    "verify": "washlab.pipeline.cmd_eigen:verify",
-    "validate": "washlab.pipeline.cmd_validate:validate",
-    "report": "washlab.pipeline.cmd_report:report",
-    "loop": "washlab.pipeline.cmd_loop:loop",
-    "study": "washlab.pipeline.cmd_study:study",
-    "lab": "washlab.pipeline.cmd_lab:lab",
-    "run": "washlab.pipeline.cmd_run:run",
+    "ingest": "washlab.pipeline.commands.ingest:ingest",
+    "average": "washlab.pipeline.commands.average:average",
+    "fit": "washlab.pipeline.commands.fit:fit",
+    "db": "washlab.pipeline.commands.db:db",
+    "simulate": "washlab.pipeline.commands.simulate:simulate",
+    "eigen": "washlab.pipeline.commands.eigen:eigen",
+    "verify": "washlab.pipeline.commands.eigen:verify",
+    "validate": "washlab.pipeline.commands.validate:validate",
+    "report": "washlab.pipeline.commands.report:report",
+    "loop": "washlab.pipeline.commands.loop:loop",
+    "study": "washlab.pipeline.commands.study:study",
+    "lab": "washlab.pipeline.commands.lab:lab",
+    "run": "washlab.pipeline.commands.run:run",
 }
 
 EXIT_OK, EXIT_INTERNAL, EXIT_BAD_INPUT = 0, 1, 2

@@ -29,7 +29,7 @@ from typing import Any
 
 from tqdm import tqdm
 
-from .errors import PipelineInputError
+from washlab.pipeline.errors import PipelineInputError
 
 POINTS_DIR = "points"
 

@@ -2,7 +2,7 @@
 
 A `Recording` holds the canonical signals of one experiment (SI units, float64, each on
 its own uniform time base), the experiment conditions and the metadata that say where it
-came from. It is what `washlab.rigs.archive.read_recording` returns for a whole MCAP file
+came from. It is what `washlab.rigs.archive.recording_file.read_recording` returns for a whole MCAP file
 or a time window of one, and what the virtual rigs and the simulate stage produce.
 """
 from __future__ import annotations
@@ -20,7 +20,7 @@ class Signal:
     name: str
     values: np.ndarray           # float64, SI
     rate: float                  # samples per second
-    unit: str                    # SI unit (washlab.rigs.units)
+    unit: str                    # SI unit (washlab.rigs.formats.units)
     t0: float = 0.0              # time of the first sample, s
     source_channel: str = ""     # the raw channel it came from
     sensor: str = ""             # sensor model / serial, as declared

@@ -217,7 +217,7 @@ def run_machine(*, signals: dict[str, np.ndarray], drum_angle: np.ndarray, rate:
                 tachometer: Tachometer | None = None) -> BenchRun:
     """The machine rig's raw channels for true SI signals of one spin run.
 
-    signals: canonical machine signals (rigs/signals.py, e.g. from the truth machine's
+    signals: canonical machine signals (rigs/canonical.py, e.g. from the truth machine's
     simulation), each sampled at `rate`; drum_angle (rad) drives the tachometer;
     unbalance_position (m, global axes at rest). Optional signals may be left out."""
     tacho = tachometer or Tachometer()

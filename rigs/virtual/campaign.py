@@ -32,8 +32,9 @@ from washlab.rigs.virtual.excitation import Periodic, Sweep
 from washlab.rigs.virtual.sensors import RATES
 from washlab.rigs.virtual.truth import DEG, FootTruth, StrutTruth, bushing_truth
 from washlab.rigs.virtual.writers import write_tdms
+from washlab.data import shipped
 
-CAMPAIGN_DIR = Path(__file__).resolve().parents[2] / "data" / "campaigns"
+CAMPAIGN_DIR = shipped("campaigns")
 RIG_ORDER = ("strut", "foot", "bushing")
 TOP_KEYS = {"name", "seed", "start_time", "gap", "description", "effects", *RIG_ORDER}
 RIG_KEYS = {

@@ -29,7 +29,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from washlab.rigs import units
+from washlab.rigs.formats import units
 from washlab.rigs.errors import RecordingError
 
 

@@ -18,10 +18,11 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from nptdms import TdmsFile  # noqa: E402
 
-from washlab.rigs import units  # noqa: E402
+from washlab.rigs.formats import units
 from washlab.rigs.errors import RecordingError  # noqa: E402
+from washlab.data import shipped
 
-MAPS = Path(__file__).resolve().parents[2] / "data" / "maps"
+MAPS = shipped("maps")
 
 
 def read_raw(path: Path, rig: str) -> dict[str, np.ndarray]:

@@ -29,7 +29,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from washlab.rigs import units
+from washlab.rigs.formats import units
 
 RATES = {"foot": 10_000.0, "strut": 2_000.0, "bushing": 100.0, "machine": 5_000.0}
 
@@ -39,7 +39,7 @@ class Sensor:
     """One measuring chain (sensor, conditioning, ADC channel). SI parameters."""
 
     channel: str                 # raw channel name in the TDMS file
-    unit: str                    # the channel's unit_string (washlab.rigs.units)
+    unit: str                    # the channel's unit_string (washlab.rigs.formats.units)
     full_scale: float            # SI, the ADC range is +-full_scale
     adc_bits: int = 16
     resolution: float = 0.0      # SI, the sensor's own output step (0: none)

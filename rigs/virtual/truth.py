@@ -16,7 +16,7 @@ exactly:
 - `BushingTruth`: a progressive sinh angle-torque curve whose slope at zero is the Table 7
   value, a little rubber hysteresis (Masing elements) and the Table 7 viscous term.
 
-All laws take SI units and the rig's conventions (rigs/signals.py): displacement positive
+All laws take SI units and the rig's conventions (rigs/canonical.py): displacement positive
 in compression of the specimen, force positive pushing on it. States are integrated per
 sample (vectorised over elements / branches); the rig is kinematic, so every law maps an
 imposed displacement history onto a force history.

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from washlab.components.error_measures import (energy_error, energy_errors, force_error,
+from washlab.components.fitting.measures import (energy_error, energy_errors, force_error,
                                                loop_area, mean_force_error)
 from washlab.components.errors import ModelInputError
 

@@ -4,11 +4,11 @@ import types
 import numpy as np
 import pytest
 
-from washlab.components.assembly import CycleData, denoised_velocity
+from washlab.components.fitting.forward import CycleData, denoised_velocity
 from washlab.components.errors import ModelInputError
-from washlab.components.fitting import FitOptions, fit_model
+from washlab.components.fitting.fit import FitOptions, fit_model
 from washlab.components.published import published
-from washlab.components.synthetic import BUSHING_CAMPAIGN, STRUT_CAMPAIGN, synthetic_cycles
+from washlab.components.fitting.synthetic import BUSHING_CAMPAIGN, STRUT_CAMPAIGN, synthetic_cycles
 
 
 def _strut(model="haversine", seed=2, campaign=STRUT_CAMPAIGN):
@@ -19,8 +19,8 @@ def _strut(model="haversine", seed=2, campaign=STRUT_CAMPAIGN):
 def test_the_fit_minimises_eq_19_not_its_square():
     """Least squares minimises sum E_j^2; the re-weighted passes reach a (local) minimum
     of sum E_j = M E_M (Eq. 19): no small step of any parameter lowers E_M there."""
-    from washlab.components.assembly import get_component
-    from washlab.components.fitting import Problem
+    from washlab.components.fitting.forward import get_component
+    from washlab.components.fitting.fit import Problem
     from washlab.components.registry import get_model
 
     _, cycles = _strut()

@@ -3,12 +3,12 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from washlab.components.dampers import (BoucWenDamper, IwanDamper, coulomb_damper,
+from washlab.components.laws.dampers import (BoucWenDamper, IwanDamper, coulomb_damper,
                                         haversine_sign, play_operator_periodic)
-from washlab.components.error_measures import loop_area
-from washlab.components.feet import MaxwellFoot, foot_stiffness
+from washlab.components.fitting.measures import loop_area
+from washlab.components.laws.feet import MaxwellFoot, foot_stiffness
 from washlab.components.published import published
-from washlab.components.springs import strut_spring, top_spring
+from washlab.components.laws.springs import strut_spring, top_spring
 
 N = 512
 PHASE = np.arange(N) / N

@@ -5,15 +5,15 @@ nothing."""
 import numpy as np
 import pytest
 
-from washlab.components.assembly import CycleData, evaluate_law, make_groups
-from washlab.components.fitting import FitOptions, fit_model
-from washlab.components.loop_effects import (EFFECTS, MACHINE_CANDIDATES, effects_for,
+from washlab.components.fitting.forward import CycleData, evaluate_law, make_groups
+from washlab.components.fitting.fit import FitOptions, fit_model
+from washlab.components.loop.effects import (EFFECTS, MACHINE_CANDIDATES, effects_for,
                                              get_effect, play_operator, prepare, acceleration)
 from washlab.components.errors import ModelInputError
-from washlab.components.loop_residual import describe, signature
-from washlab.components.loop_search import Candidate, LoopOptions, fit_candidate, run_loop
+from washlab.components.loop.signature import describe, signature
+from washlab.components.loop.search import Candidate, LoopOptions, fit_candidate, run_loop
 from washlab.components.registry import FAMILIES, get_model
-from washlab.components.synthetic import STRUT_CAMPAIGN, synthetic_cycles
+from washlab.components.fitting.synthetic import STRUT_CAMPAIGN, synthetic_cycles
 
 CAMPAIGN = [STRUT_CAMPAIGN[i] for i in (1, 3, 6, 8)]     # 3-12 mm, 2-13 Hz
 TRUTH = {"F0": 20.0, "C": 300.0, "k_s": 2900.0, "force_offset": 5.0}

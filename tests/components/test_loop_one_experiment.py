@@ -16,7 +16,7 @@ import pytest
 from click.testing import CliRunner
 from nptdms import ChannelObject, GroupObject, RootObject, TdmsWriter
 
-from washlab.components.loop_search import _gain_without_best
+from washlab.components.loop.search import _gain_without_best
 from washlab.pipeline.cli import main as cli
 
 ROOT = __import__("pathlib").Path(__file__).resolve().parents[2]

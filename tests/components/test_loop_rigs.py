@@ -5,13 +5,13 @@ the shape-stability rule, and an acceleration that keeps no noise on short perio
 import numpy as np
 import pytest
 
-from washlab.components.assembly import CycleData, get_component
-from washlab.components.fitting import FitOptions, fit_model
-from washlab.components.loop_effects import acceleration, dead_zone, get_effect
-from washlab.components.loop_search import (AugmentedProblem, Candidate, LoopOptions,
+from washlab.components.fitting.forward import CycleData, get_component
+from washlab.components.fitting.fit import FitOptions, fit_model
+from washlab.components.loop.effects import acceleration, dead_zone, get_effect
+from washlab.components.loop.search import (AugmentedProblem, Candidate, LoopOptions,
                                             _duplicate, _unstable, run_loop)
 from washlab.components.registry import get_model
-from washlab.components.synthetic import FOOT_CAMPAIGN, synthetic_cycles
+from washlab.components.fitting.synthetic import FOOT_CAMPAIGN, synthetic_cycles
 
 DEG = np.pi / 180
 

@@ -11,10 +11,10 @@ determine (the force over the cycles, sums, curves).
 import numpy as np
 import pytest
 
-from washlab.components.fitting import FitOptions, fit_model
+from washlab.components.fitting.fit import FitOptions, fit_model
 from washlab.components.published import published
 from washlab.components.registry import get_model
-from washlab.components.synthetic import (BUSHING_CAMPAIGN, FOOT_CAMPAIGN, STRUT_CAMPAIGN,
+from washlab.components.fitting.synthetic import (BUSHING_CAMPAIGN, FOOT_CAMPAIGN, STRUT_CAMPAIGN,
                                           synthetic_cycles, true_forces)
 
 FAST = FitOptions(loo=False)

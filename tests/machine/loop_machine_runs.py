@@ -17,8 +17,8 @@ _LOOPS: dict = {}
 def effect_run(name: str, folder: Path) -> dict:
     """{"archive": ingested .mcap, "raw": raw .tdms, "truth": manifest dict} of one campaign."""
     if name not in _RUNS:
-        from washlab.rigs.ingest import run_ingest
-        from washlab.rigs.virtual.machine_rig import generate
+        from washlab.rigs.ingest.stage import run_ingest
+        from washlab.rigs.virtual.machine.rig import generate
 
         out = Path(folder) / name
         s = generate(f"machine_effect_{name}", out, truth_path=out / "truth.json")
@@ -30,7 +30,7 @@ def effect_run(name: str, folder: Path) -> dict:
 
 
 def paper_spec():
-    from washlab.machine.geometry import load_machine_toml
+    from washlab.machine.model.spec import load_machine_toml
     return load_machine_toml(ROOT / "data" / "machines" / "paper.toml")
 
 
@@ -39,9 +39,9 @@ def loop_result(name: str, folder: Path, checks: tuple = ()) -> dict:
     `checks`: campaigns whose runs are the loop's check runs."""
     key = (name, *checks)
     if key not in _LOOPS:
-        from washlab.machine.loop_machine_search import run
-        from washlab.machine.validation import scenario_of
-        from washlab.rigs.archive import read_recording
+        from washlab.machine.loop.search import run
+        from washlab.machine.validation.compare import scenario_of
+        from washlab.rigs.archive.recording_file import read_recording
 
         def loaded(campaign):
             arch = effect_run(campaign, folder)["archive"]

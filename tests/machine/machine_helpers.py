@@ -6,8 +6,8 @@ import warnings
 
 import numpy as np
 
-from washlab.machine.geometry import ComponentChoice, PAPER_MACHINE, load_machine_toml, read_machine_file
-from washlab.machine.scenarios import RPM, Scenario
+from washlab.machine.model.spec import ComponentChoice, PAPER_MACHINE, load_machine_toml, read_machine_file
+from washlab.machine.solve.scenarios import RPM, Scenario
 
 
 def paper_spec():
@@ -46,7 +46,7 @@ def free_run(machine, end: float, step: float, v0=None):
     import exudyn as exu
     from exudyn.itemInterface import SensorNode
 
-    from washlab.machine.simulate import SolverOptions, dynamic_settings
+    from washlab.machine.solve.simulate import SolverOptions, dynamic_settings
 
     mbs = machine.mbs
     sens = {}
@@ -56,7 +56,7 @@ def free_run(machine, end: float, step: float, v0=None):
                 nodeNumber=machine.nodes[name], storeInternal=True,
                 outputVariableType=getattr(exu.OutputVariableType, kind)))
     mbs.Assemble()
-    from washlab.machine.equilibrium import solve_equilibrium
+    from washlab.machine.assembly.equilibrium import solve_equilibrium
     solve_equilibrium(machine)
     if v0 is not None:
         mbs.systemData.SetODE2Coordinates_t(np.asarray(v0, float), configuration=exu.ConfigurationType.Initial)

@@ -2,8 +2,8 @@
 import numpy as np
 import pytest
 
-from washlab.machine.assembly import assemble, degrees_of_freedom
-from washlab.machine.equilibrium import solve_equilibrium
+from washlab.machine.assembly.build import assemble, degrees_of_freedom
+from washlab.machine.assembly.equilibrium import solve_equilibrium
 from washlab.machine.errors import MachineInputError
 
 from machine_helpers import paper_spec, with_dampers

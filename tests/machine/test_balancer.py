@@ -7,9 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from washlab.machine.balancer import (attach_balancer, contact_time, hertz_force,
+from washlab.machine.balancer.balls import (attach_balancer, contact_time, hertz_force,
                                       load_balancer_toml)
-from washlab.machine.balancer_rig import (load_carrier_toml, load_scenario_toml, peak_to_peak,
+from washlab.machine.balancer.carrier import (load_carrier_toml, load_scenario_toml, peak_to_peak,
                                           run_balancer_case)
 from washlab.machine.errors import MachineInputError
 
@@ -117,16 +117,16 @@ def test_balls_settle_opposite_an_in_plane_unbalance_and_cut_the_motion(spec):
 
 
 def test_attach_to_the_assembled_machine_keeps_its_equilibrium(spec):
-    """The hook onto machine/assembly.py: after the machine's static equilibrium, the balls
+    """The hook onto machine/assembly/build.py: after the machine's static equilibrium, the balls
     sit on the tub at their lowest points and the tub starts from its equilibrium (not from
     the reference pose); at standstill the extra 1 kg settles by 2 mm at most."""
     import exudyn as exu
 
-    from washlab.machine.assembly import assemble
-    from washlab.machine.balancer import attach_to_machine
-    from washlab.machine.equilibrium import solve_equilibrium
-    from washlab.machine.geometry import load_machine_toml
-    from washlab.machine.simulate import SolverOptions, dynamic_settings
+    from washlab.machine.assembly.build import assemble
+    from washlab.machine.balancer.balls import attach_to_machine
+    from washlab.machine.assembly.equilibrium import solve_equilibrium
+    from washlab.machine.model.spec import load_machine_toml
+    from washlab.machine.solve.simulate import SolverOptions, dynamic_settings
 
     machine = assemble(load_machine_toml(DATA / "machines" / "paper.toml"), formulation="fast")
     solve_equilibrium(machine)

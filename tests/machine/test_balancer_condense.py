@@ -1,4 +1,4 @@
-"""The balancer carrier condensed from a machine variant (machine/balancer_condense.py): its
+"""The balancer carrier condensed from a machine variant (machine/balancer/condense.py): its
 frequencies against the machine's, its damping, its file and the tree that reads it."""
 import dataclasses
 import math
@@ -7,11 +7,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from washlab.machine.balancer_condense import (carrier_text, condense_machine, equivalent_dampers,
+from washlab.machine.balancer.condense import (carrier_text, condense_machine, equivalent_dampers,
                                                rigid_mass)
-from washlab.machine.balancer_rig import load_carrier_toml, load_scenario_toml
+from washlab.machine.balancer.carrier import load_carrier_toml, load_scenario_toml
 from washlab.machine.errors import MachineInputError
-from washlab.machine.geometry import load_machine_toml
+from washlab.machine.model.spec import load_machine_toml
 
 DATA = Path(__file__).resolve().parents[2] / "data"
 SHIPPED = DATA / "carriers" / "paper_condensed.toml"
@@ -112,7 +112,7 @@ def test_tree_on_the_condensed_suspension_vibrates_at_its_frequencies(condensed)
     import exudyn as exu
     import scipy.linalg
 
-    from washlab.machine.balancer_tree import add_suspension, build_tree
+    from washlab.machine.balancer.tree import add_suspension, build_tree
 
     carrier = load_carrier_toml(SHIPPED)
     scenario = load_scenario_toml(DATA / "scenarios" / "balancer.toml")
@@ -132,8 +132,8 @@ def test_tree_on_the_condensed_suspension_vibrates_at_its_frequencies(condensed)
 
 
 def test_coupled_carrier_refuses_the_bodies_formulation(tmp_path):
-    from washlab.machine.balancer import load_balancer_toml
-    from washlab.machine.balancer_rig import run_balancer_case
+    from washlab.machine.balancer.balls import load_balancer_toml
+    from washlab.machine.balancer.carrier import run_balancer_case
 
     carrier = load_carrier_toml(SHIPPED)
     scenario = dataclasses.replace(load_scenario_toml(DATA / "scenarios" / "balancer.toml"), hold=0.0)

@@ -1,4 +1,4 @@
-"""The Section 5.2 balancer on the full machine model (machine/balancer_machine.py)."""
+"""The Section 5.2 balancer on the full machine model (machine/balancer/machine_case.py)."""
 import dataclasses
 import math
 from pathlib import Path
@@ -6,10 +6,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from washlab.machine.balancer import load_balancer_toml
-from washlab.machine.balancer_machine import run_machine_case, spin_scenario
-from washlab.machine.balancer_rig import load_scenario_toml, peak_to_peak
-from washlab.machine.geometry import load_machine_toml
+from washlab.machine.balancer.balls import load_balancer_toml
+from washlab.machine.balancer.machine_case import run_machine_case, spin_scenario
+from washlab.machine.balancer.carrier import load_scenario_toml, peak_to_peak
+from washlab.machine.model.spec import load_machine_toml
 
 DATA = Path(__file__).resolve().parents[2] / "data"
 

@@ -1,5 +1,5 @@
-"""The balancer carrier in minimal coordinates (machine/balancer_tree.py) against Eq. 28-29
-and against the rigid-body formulation (balls on revolute joints, machine/balancer.py)."""
+"""The balancer carrier in minimal coordinates (machine/balancer/tree.py) against Eq. 28-29
+and against the rigid-body formulation (balls on revolute joints, machine/balancer/balls.py)."""
 import dataclasses
 import math
 from pathlib import Path
@@ -7,10 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from washlab.machine.balancer import hertz_force, hertz_stiffness, load_balancer_toml
-from washlab.machine.balancer_rig import (load_carrier_toml, load_scenario_toml, peak_to_peak,
+from washlab.machine.balancer.balls import hertz_force, hertz_stiffness, load_balancer_toml
+from washlab.machine.balancer.carrier import (load_carrier_toml, load_scenario_toml, peak_to_peak,
                                           run_balancer_case)
-from washlab.machine.balancer_tree import _python_contact, _symbolic_contact
+from washlab.machine.balancer.tree import _python_contact, _symbolic_contact
 from washlab.machine.errors import MachineInputError
 
 DATA = Path(__file__).resolve().parents[2] / "data"

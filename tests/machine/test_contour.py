@@ -2,8 +2,8 @@
 import numpy as np
 import pytest
 
-from washlab.machine.contour import MAX_PASSES, PERIODS_PER_SEGMENT, TOL, contour
-from washlab.machine.envelope_errors import load_validation_settings
+from washlab.machine.validation.contour import MAX_PASSES, PERIODS_PER_SEGMENT, TOL, contour
+from washlab.machine.validation.envelope import load_validation_settings
 from washlab.machine.errors import MachineInputError
 
 
@@ -168,7 +168,7 @@ def test_bad_input_is_refused(bad, match):
 
 from hypothesis import given, settings, strategies as st  # noqa: E402
 
-from washlab.machine.contour import segment_starts  # noqa: E402
+from washlab.machine.validation.contour import segment_starts  # noqa: E402
 
 
 @settings(max_examples=60, deadline=None)

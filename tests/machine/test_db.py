@@ -14,12 +14,12 @@ from pathlib import Path
 import pytest
 
 from washlab.components.registry import get_model
-from washlab.machine import db as dbm
-from washlab.machine.db_export import export_variant
-from washlab.machine.db_records import add_fit, add_record, get_record, list_records, sha256_file
-from washlab.machine.db_variants import (create_variant, diff_variants, import_machine, resolve_variant)
+from washlab.machine.database import connection as dbm
+from washlab.machine.database.export import export_variant
+from washlab.machine.database.records import add_fit, add_record, get_record, list_records, sha256_file
+from washlab.machine.database.variants import (create_variant, diff_variants, import_machine, resolve_variant)
 from washlab.machine.errors import MachineInputError
-from washlab.machine.geometry import BODY_NAMES, SLOT_FAMILIES, load_machine_toml
+from washlab.machine.model.spec import BODY_NAMES, SLOT_FAMILIES, load_machine_toml
 
 PAPER = Path(__file__).resolve().parents[2] / "data" / "machines" / "paper.toml"
 
@@ -375,7 +375,7 @@ def test_variant_with_empty_slots_cannot_be_assembled(paper_db):
 
 WORKER = textwrap.dedent("""
     import sys, time, pathlib
-    from washlab.machine.db_records import add_fit
+    from washlab.machine.database.records import add_fit
     db, fit, go, n = sys.argv[1], sys.argv[2], pathlib.Path(sys.argv[3]), int(sys.argv[4])
     text = pathlib.Path(fit).read_text()
     copies = []
@@ -419,7 +419,7 @@ def test_two_processes_adding_records_lose_nothing(paper_db, tmp_path):
 # ---------------------------------------------------------------- the db stage of the chain
 
 def test_db_stage_is_idempotent_and_writes_its_outputs(tmp_path):
-    from washlab.machine.db_stage import run_db
+    from washlab.machine.database.stage import run_db
 
     db, out = tmp_path / "params.db", tmp_path / "db"
     fit = write_fit(tmp_path / "strut.fit.json", fit_doc())

@@ -1,8 +1,8 @@
-"""A loop-augmented variant through a machine file (machine/db_export.py, machine/db_import_loop.py):
+"""A loop-augmented variant through a machine file (machine/database/export.py, machine/database/loop_effects.py):
 `db export` writes its loop effects as [[loop_effect]] entries, `db import` stores them
 again as loop_effect records of the imported variant, and `load_machine_toml` gives the
 AugmentedSpec the database resolves. The variants are written through the database API
-(washlab.machine.loop_machine_variant.write_loop_variant), no loop is run."""
+(washlab.machine.loop.variant.write_loop_variant), no loop is run."""
 from __future__ import annotations
 
 import dataclasses
@@ -13,13 +13,13 @@ from pathlib import Path
 import pytest
 
 import test_loop_machine_variant as tv
-from washlab.machine import db as dbm
-from washlab.machine.db_export import export_variant
-from washlab.machine.db_records import get_record, get_run
-from washlab.machine.db_variants import import_machine, resolve_variant, variant_effects
+from washlab.machine.database import connection as dbm
+from washlab.machine.database.export import export_variant
+from washlab.machine.database.records import get_record, get_run
+from washlab.machine.database.variants import import_machine, resolve_variant, variant_effects
 from washlab.machine.errors import MachineInputError
-from washlab.machine.geometry import load_machine_toml
-from washlab.machine.loop_machine_variant import AugmentedSpec
+from washlab.machine.model.spec import load_machine_toml
+from washlab.machine.loop.variant import AugmentedSpec
 from washlab.rigs.fileio import sha256_file
 
 HOUSING = tv._effect("housing_mode", {"k_c": 45e3, "c_c": 150.0})
@@ -200,7 +200,7 @@ def test_an_edited_extra_unbalance_mass_is_refused(source, tmp_path):
 
 
 def test_a_loop_on_a_loop_variant_keeps_each_effect_under_its_own_run(source, tmp_path):
-    from washlab.machine.loop_machine_variant import write_loop_variant
+    from washlab.machine.loop.variant import write_loop_variant
 
     db, rec = source
     first = tv._write(db, rec, HOUSING)["variant"]

@@ -1,4 +1,4 @@
-"""Fitted records completed from a base variant (machine/db_merge.py), and migrations 4 and 5."""
+"""Fitted records completed from a base variant (machine/database/merge.py), and migrations 4 and 5."""
 from __future__ import annotations
 
 import json
@@ -6,12 +6,12 @@ import sqlite3
 
 import pytest
 
-from washlab.machine import db as dbm
-from washlab.machine.db_merge import fitted_variant
-from washlab.machine.db_records import add_fit
-from washlab.machine.db_variants import import_machine, list_variants, resolve_variant
+from washlab.machine.database import connection as dbm
+from washlab.machine.database.merge import fitted_variant
+from washlab.machine.database.records import add_fit
+from washlab.machine.database.variants import import_machine, list_variants, resolve_variant
 from washlab.machine.errors import MachineInputError
-from washlab.machine.geometry import PAPER_MACHINE, load_machine_toml
+from washlab.machine.model.spec import PAPER_MACHINE, load_machine_toml
 
 
 def bushing_fit(path, K_x=1500.0, K_y=160.0):

@@ -3,9 +3,9 @@ and the fast formulation against the full one."""
 import numpy as np
 import pytest
 
-from washlab.machine.assembly import Spin, assemble
-from washlab.machine.linearise import linearise, undamped_modes
-from washlab.machine.simulate import SolverOptions, run
+from washlab.machine.assembly.build import Spin, assemble
+from washlab.machine.linear.linearise import linearise, undamped_modes
+from washlab.machine.solve.simulate import SolverOptions, run
 
 from machine_helpers import free_run, paper_spec, spin_scenario, with_dampers
 

@@ -1,4 +1,4 @@
-"""The assumption sensitivity of `washlab eigen` (machine/linearise.py assumption_sensitivity)
+"""The assumption sensitivity of `washlab eigen` (machine/linear/linearise.py assumption_sensitivity)
 on a variant with a machine-level loop's housing_mode: the perturbed machines keep the
 variant's flexible housing corners in series with their feet. The variant is written
 through the database API (no loop is run)."""
@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 import test_loop_machine_variant as tv
-from washlab.machine import db as dbm
-from washlab.machine.db_variants import import_machine, resolve_variant
-from washlab.machine.forces import Foot, preload_compression
-from washlab.machine.linearise import _scaled, assumption_sensitivity, housing_corners
+from washlab.machine.database import connection as dbm
+from washlab.machine.database.variants import import_machine, resolve_variant
+from washlab.machine.forces.elements import Foot, preload_compression
+from washlab.machine.linear.linearise import _scaled, assumption_sensitivity, housing_corners
 
 K_C = 45e3        # N/m, the housing run the loop recovers (docs/loop.md)
 VERTICAL = ("k0", "k1", "k2", "k3", "k_z")

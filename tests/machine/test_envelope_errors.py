@@ -6,8 +6,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from washlab.machine.contour import Contour
-from washlab.machine.envelope_errors import (
+from washlab.machine.validation.contour import Contour
+from washlab.machine.validation.envelope import (
     ChannelContours, channel_contours, channel_error, envelope_errors, load_validation_settings,
     plot_contours, save_envelope_errors, speed_branches)
 from washlab.machine.errors import MachineInputError

@@ -1,4 +1,4 @@
-"""Single-sample glitches in a measured machine-rig channel (machine/validation_glitches.py)
+"""Single-sample glitches in a measured machine-rig channel (machine/validation/glitches.py)
 and their effect on the measured contours (machine/validation.measured)."""
 from __future__ import annotations
 
@@ -7,10 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from washlab.machine.scenarios import load_scenario
-from washlab.machine.validation import measured
-from washlab.machine.validation_glitches import remove_glitches
-from washlab.rigs.archive import write_recording
+from washlab.machine.solve.scenarios import load_scenario
+from washlab.machine.validation.compare import measured
+from washlab.machine.validation.glitches import remove_glitches
+from washlab.rigs.archive.recording_file import write_recording
 from washlab.rigs.recording import Recording, Signal
 
 ROOT = Path(__file__).resolve().parents[2]

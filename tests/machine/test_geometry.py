@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from washlab.machine.errors import MachineInputError
-from washlab.machine.geometry import (BODY_NAMES, SLOT_FAMILIES, axis_angles, load_machine_toml,
+from washlab.machine.model.spec import (BODY_NAMES, SLOT_FAMILIES, axis_angles, load_machine_toml,
                                       rotation_zxz)
 
 PAPER = Path(__file__).resolve().parents[2] / "data" / "machines" / "paper.toml"

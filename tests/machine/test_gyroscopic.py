@@ -6,9 +6,9 @@ tilting springs k whirls at w = sqrt(k / I_t + (I_p omega / 2 I_t)^2) +- I_p ome
 import numpy as np
 import pytest
 
-from washlab.machine.bodies import RigidPart
-from washlab.machine.linearise import Linear, natural_frequencies
-from washlab.machine.spinning import Rotor, SpinLoads, gyroscopic_matrix
+from washlab.machine.parts.bodies import RigidPart
+from washlab.machine.linear.linearise import Linear, natural_frequencies
+from washlab.machine.parts.spinning import Rotor, SpinLoads, gyroscopic_matrix
 
 I_T, I_P, K_TILT, OMEGA = 0.1, 0.15, 40.0, 20.0
 E_SPIN = np.array([0.0, -1.0, 0.0])      # anticlockwise seen from the front
@@ -31,7 +31,7 @@ def test_gyroscopic_matrix_gives_the_whirl_frequencies():
 
 
 def test_spin_loads_make_a_rotor_whirl_at_the_analytic_frequencies():
-    # time domain: the exact loads of washlab.machine.spinning on a body that carries the
+    # time domain: the exact loads of washlab.machine.parts.spinning on a body that carries the
     # rotor's spin-averaged inertia, on tilting springs, kicked about x
     import exudyn as exu
     from exudyn.itemInterface import (LoadTorqueVector, MarkerBodyRigid, NodeRigidBodyRxyz,
@@ -87,9 +87,9 @@ def test_machine_gyroscopic_matrix_matches_the_loads_it_is_derived_for():
     # the velocities at constant spin, must give the derived G (drum and motor rotor)
     import exudyn as exu
 
-    from washlab.machine.assembly import Spin, assemble
-    from washlab.machine.equilibrium import solve_equilibrium
-    from washlab.machine.linearise import angular_momentum_per_speed, linearise
+    from washlab.machine.assembly.build import Spin, assemble
+    from washlab.machine.assembly.equilibrium import solve_equilibrium
+    from washlab.machine.linear.linearise import angular_momentum_per_speed, linearise
 
     from machine_helpers import paper_spec
 

@@ -1,11 +1,11 @@
-"""Sensitivities and the Gauss-Newton approximation of identifiability (machine/identifiability.py)."""
+"""Sensitivities and the Gauss-Newton approximation of identifiability (machine/validation/identifiability.py)."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
 from washlab.machine.errors import MachineInputError
-from washlab.machine.identifiability import block_weights, gauss_newton
+from washlab.machine.validation.identifiability import block_weights, gauss_newton
 
 NAMES = ("a", "b")
 

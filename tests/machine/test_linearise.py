@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from washlab.machine.linearise import (APPENDIX_A_HZ, linearise, modal_damping, natural_frequencies,
+from washlab.machine.linear.linearise import (APPENDIX_A_HZ, linearise, modal_damping, natural_frequencies,
                                        rayleigh_damping, undamped_modes)
 
 from machine_helpers import paper_spec

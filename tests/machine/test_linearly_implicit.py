@@ -4,11 +4,11 @@ foot laws once per step instead of at every Newton residual."""
 import numpy as np
 import pytest
 
-from washlab.machine.assembly import Spin, assemble
-from washlab.machine.equilibrium import solve_equilibrium
+from washlab.machine.assembly.build import Spin, assemble
+from washlab.machine.assembly.equilibrium import solve_equilibrium
 from washlab.machine.errors import MachineInputError
-from washlab.machine.linearly_implicit import LinearlyImplicitForces
-from washlab.machine.simulate import SolverOptions, run
+from washlab.machine.forces.linearly_implicit import LinearlyImplicitForces
+from washlab.machine.solve.simulate import SolverOptions, run
 
 from machine_helpers import paper_spec, spin_scenario, with_dampers
 
@@ -39,7 +39,8 @@ def test_connectors_carry_the_laws_forces_at_the_predicted_state(spec, damper):
 
 
 def test_agrees_with_the_implicit_loads_evaluating_the_laws_once_per_step(spec, monkeypatch):
-    from washlab.machine import batch, linearly_implicit
+    from washlab.machine.forces import batch
+    from washlab.machine.forces import linearly_implicit
 
     calls = {"implicit": 0, "linearised": 0}
 

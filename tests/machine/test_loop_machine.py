@@ -6,12 +6,12 @@ import math
 import numpy as np
 import pytest
 
-from washlab.machine.geometry import ComponentChoice, load_machine_toml
-from washlab.machine import loop_machine_residual as lr
-from washlab.machine.loop_machine_effects import CANDIDATES, get_candidate
-from washlab.machine.loop_machine_housing import CornerFoot, HousingSurrogate, with_housing_corners
-from washlab.machine.loop_machine_lsq import autocorrelation_time as _tau
-from washlab.machine.loop_machine_search import Context, LoopMachineOptions, Model
+from washlab.machine.model.spec import ComponentChoice, load_machine_toml
+from washlab.machine.loop import residual as lr
+from washlab.machine.loop.candidates import CANDIDATES, get_candidate
+from washlab.machine.loop.housing import CornerFoot, HousingSurrogate, with_housing_corners
+from washlab.machine.loop.lsq import autocorrelation_time as _tau
+from washlab.machine.loop.search import Context, LoopMachineOptions, Model
 
 from machine_helpers import paper_spec
 
@@ -147,7 +147,7 @@ def _synthetic_pair(meas_of, seed=2):
     meas = {c: meas[c] + rng.normal(0, noise[c], t.size) for c in chans}
     kinds = {c: ("displacement" if c.startswith("disp") else "force") for c in chans}
     train, hold, how = lr.holdout(t, speed)
-    from washlab.machine.envelope_errors import load_validation_settings
+    from washlab.machine.validation.envelope import load_validation_settings
     s = load_validation_settings()
     weights = {c: (1.0 if kinds[c] == "displacement" else s.k_d) for c in chans}
     p = lr.Pair(t, chans, kinds, meas, sim, speed, angle, noise, weights, train, hold, how, s)
@@ -194,7 +194,7 @@ def test_unbalance_surrogate_recovers_a_synthetic_factor():
 
 def test_truth_effects_on_signals_and_a_bad_campaign(tmp_path):
     from washlab.rigs.errors import RecordingError
-    from washlab.rigs.virtual import machine_effects as me
+    from washlab.rigs.virtual.machine import effects as me
 
     t = np.arange(0, 1, 1e-3)
     x = np.sin(2 * np.pi * 5 * t)
@@ -215,8 +215,8 @@ def test_extra_unbalance_truth_and_candidate_agree():
     unbalance, at the declared radius from the drum axis."""
     from pathlib import Path
 
-    from washlab.machine.scenarios import load_scenario
-    from washlab.rigs.virtual import machine_effects as me
+    from washlab.machine.solve.scenarios import load_scenario
+    from washlab.rigs.virtual.machine import effects as me
 
     spec = paper_spec()
     sc = load_scenario(Path(__file__).resolve().parents[2] / "data" / "scenarios" / "effect_ramp.toml")
@@ -236,7 +236,7 @@ def test_extra_unbalance_truth_and_candidate_agree():
     assert not np.allclose(truth.unbalance_position, sc.unbalance_position)
 
 
-# -- least squares by simulation (washlab.machine.loop_machine_lsq), on synthetic residuals
+# -- least squares by simulation (washlab.machine.loop.lsq), on synthetic residuals
 
 def _resonance(x, w):
     """Complex response of a unit mass on k = e^x0, c = e^x1 over frequencies w, as reals."""
@@ -246,7 +246,7 @@ def _resonance(x, w):
 
 
 def test_levenberg_marquardt_finds_a_resonance_from_far():
-    from washlab.machine.loop_machine_lsq import levenberg_marquardt
+    from washlab.machine.loop.lsq import levenberg_marquardt
     w = np.linspace(20.0, 120.0, 400)
     truth = np.log([60.0 ** 2, 12.0])                      # 60 rad/s, damping ratio 0.1
     meas = _resonance(truth, w)
@@ -260,7 +260,7 @@ def test_levenberg_marquardt_finds_a_resonance_from_far():
 def test_levenberg_marquardt_moves_a_start_that_cannot_be_simulated():
     """A start where the model does not run (e.g. corners too soft to carry the housing)
     moves halfway to the fallback until it runs; a step into that region is rejected."""
-    from washlab.machine.loop_machine_lsq import levenberg_marquardt
+    from washlab.machine.loop.lsq import levenberg_marquardt
     w = np.linspace(20.0, 120.0, 400)
     truth = np.log([60.0 ** 2, 12.0])
     meas = _resonance(truth, w)
@@ -274,7 +274,7 @@ def test_levenberg_marquardt_moves_a_start_that_cannot_be_simulated():
 
 
 def test_covariance_matches_the_linear_theory():
-    from washlab.machine.loop_machine_lsq import covariance
+    from washlab.machine.loop.lsq import covariance
     rng = np.random.default_rng(4)
     n = 7 * 3000
     A = np.stack([np.sin(np.linspace(0, 40, n)), np.linspace(-1, 1, n)], axis=1)
@@ -291,7 +291,7 @@ def test_covariance_matches_the_linear_theory():
 
 
 def test_training_window_end():
-    from washlab.machine.loop_machine_lsq import training_end
+    from washlab.machine.loop.lsq import training_end
     p, _ = _synthetic_pair(lambda t, s: s)
     end = training_end(p)
     assert end is not None and float(p.t[p.train][-1]) < end < float(p.t[p.hold][0]) + 0.05

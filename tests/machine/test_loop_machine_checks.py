@@ -8,12 +8,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from washlab.machine.loop_machine_checks import CheckRuns, declared_moment, unbalance_rotation
-from washlab.machine.loop_machine_effects import CANDIDATES
-from washlab.machine.loop_machine_objections import band_spread, objection
-from washlab.machine.loop_machine_search import Context, LoopMachineOptions, Model
-from washlab.machine.scenarios import load_scenario
-from washlab.machine.spinning import rotation_about
+from washlab.machine.loop.checks import CheckRuns, declared_moment, unbalance_rotation
+from washlab.machine.loop.candidates import CANDIDATES
+from washlab.machine.loop.objections import band_spread, objection
+from washlab.machine.loop.search import Context, LoopMachineOptions, Model
+from washlab.machine.solve.scenarios import load_scenario
+from washlab.machine.parts.spinning import rotation_about
 
 from machine_helpers import paper_spec
 
@@ -108,7 +108,7 @@ def test_band_test_compares_the_extra_mass_as_a_vector():
 
 def test_second_run_campaign_keys(tmp_path):
     from washlab.rigs.errors import RecordingError
-    from washlab.rigs.virtual.machine_rig import declared_scenario, load_machine_campaign
+    from washlab.rigs.virtual.machine.rig import declared_scenario, load_machine_campaign
 
     _, cmp = load_machine_campaign("machine_validation_b")
     assert cmp["run"] == 2 and cmp["declared_unbalance"]["angle_deg"] == 180.0

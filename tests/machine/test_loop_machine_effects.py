@@ -1,6 +1,6 @@
 """The machine-level loop on virtual machine-rig runs with one undeclared effect.
 
-The virtual rig (rigs/virtual/machine_rig.py with data/campaigns/machine_effect_<name>.toml)
+The virtual rig (rigs/virtual/machine/rig.py with data/campaigns/machine_effect_<name>.toml)
 runs the paper machine's own component models, so the loop's model lacks only what the
 campaign switches on; the loop gets only the ingested recording, never the truth manifest
 (loop_machine_runs.py). Held out: the run-down of the short effect_ramp scenario.
@@ -93,7 +93,7 @@ def test_outside_the_registry_is_unexplained_with_its_signature(lab):
 def test_extra_unbalance_on_one_run_is_not_accepted(lab):
     """One declared unbalance: an extra mass cannot be told from a model error that scales
     with the declared unbalance, so the loop names the candidate and asks for a second run
-    instead of accepting it (washlab.machine.loop_machine_checks)."""
+    instead of accepting it (washlab.machine.loop.checks)."""
     r = loop_result("unbalance", lab)
     assert r["status"] == "unexplained" and r["accepted"] == [], r["message"]
     c = next(c for c in r["candidates"] if c["effect"] == "extra_unbalance")
@@ -174,11 +174,11 @@ HOUSING2_TOL = {"k_c": 2.3e-3, "c_c": 2.5e-3}
 @pytest.mark.slow
 def test_second_housing_truth_named_and_recovered(lab):
     from loop_machine_runs import ROOT, paper_spec
-    from washlab.machine.loop_machine_search import run
-    from washlab.machine.validation import scenario_of
-    from washlab.rigs.archive import read_recording
-    from washlab.rigs.ingest import run_ingest
-    from washlab.rigs.virtual.machine_rig import generate
+    from washlab.machine.loop.search import run
+    from washlab.machine.validation.compare import scenario_of
+    from washlab.rigs.archive.recording_file import read_recording
+    from washlab.rigs.ingest.stage import run_ingest
+    from washlab.rigs.virtual.machine.rig import generate
 
     text = (ROOT / "data" / "campaigns" / "machine_effect_housing.toml").read_text()
     lines = []

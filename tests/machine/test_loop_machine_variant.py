@@ -1,4 +1,4 @@
-"""The machine-level loop's augmented model as a database variant (machine/loop_machine_variant.py,
+"""The machine-level loop's augmented model as a database variant (machine/loop/variant.py,
 schema migration 6): records of family "loop_effect", the derived variant, what resolve
 makes of it, and the refusals. No simulation here (tests/pipeline/test_loop_machine_variant_cli.py
 runs the loop and validates the variant it wrote)."""
@@ -12,13 +12,13 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from washlab.machine import db as dbm
-from washlab.machine.db_records import get_record
-from washlab.machine.db_variants import (assignments, create_variant, diff_variants, import_machine,
+from washlab.machine.database import connection as dbm
+from washlab.machine.database.records import get_record
+from washlab.machine.database.variants import (assignments, create_variant, diff_variants, import_machine,
                                          list_variants, resolve_variant, variant_table)
 from washlab.machine.errors import MachineInputError
-from washlab.machine.loop_machine_effects import CANDIDATES
-from washlab.machine.loop_machine_variant import (AugmentedSpec, recording_with_sensors, scenario_with_effects,
+from washlab.machine.loop.candidates import CANDIDATES
+from washlab.machine.loop.variant import (AugmentedSpec, recording_with_sensors, scenario_with_effects,
                                                   write_loop_variant)
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -36,7 +36,7 @@ def recording(tmp_path, paper_db):
 
 
 def _scenario():
-    from washlab.machine.scenarios import load_scenario
+    from washlab.machine.solve.scenarios import load_scenario
     return load_scenario(ROOT / "data" / "scenarios" / "validation_short.toml")
 
 
@@ -252,11 +252,11 @@ def test_a_variant_derived_from_an_augmented_one_keeps_its_effects(paper_db, rec
 def test_housing_variant_lowers_the_housing_modes_at_standstill(paper_db, recording):
     """`washlab eigen --variant NEW` runs the flexible housing: the bounce and rocking of
     the housing on its feet (the rigid corners' 53-94 Hz, docs/loop.md) come down."""
-    from washlab.machine.loop_machine_housing import HousingSurrogate
+    from washlab.machine.loop.housing import HousingSurrogate
 
     w = _write(paper_db, recording, _effect("housing_mode", {"k_c": 45e3, "c_c": 150.0}))
     spec = resolve_variant(paper_db, w["variant"])
-    from washlab.machine.forces import Foot, preload_compression
+    from washlab.machine.forces.elements import Foot, preload_compression
     base = resolve_variant(paper_db, "paper")
     load = sum(b.mass for b in base.bodies.values()) * 9.80665 / 4
     k_base = Foot(base.components["foot_LF"], preload_compression(base.components["foot_LF"], load)).tangent()[0][2]

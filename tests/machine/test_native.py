@@ -5,15 +5,15 @@ import itertools
 import numpy as np
 import pytest
 
-from washlab.components.dampers import arctan_damper, haversine_damper
-from washlab.components.feet import MaxwellFoot, foot_lateral, foot_linear
-from washlab.components.springs import strut_spring
-from washlab.machine import native_laws as nl
-from washlab.machine.assembly import Spin, assemble
-from washlab.machine.equilibrium import solve_equilibrium
+from washlab.components.laws.dampers import arctan_damper, haversine_damper
+from washlab.components.laws.feet import MaxwellFoot, foot_lateral, foot_linear
+from washlab.components.laws.springs import strut_spring
+from washlab.machine.native import laws as nl
+from washlab.machine.assembly.build import Spin, assemble
+from washlab.machine.assembly.equilibrium import solve_equilibrium
 from washlab.machine.errors import MachineInputError
-from washlab.machine.native import unsupported
-from washlab.machine.simulate import SolverOptions, run
+from washlab.machine.native.forces import unsupported
+from washlab.machine.solve.simulate import SolverOptions, run
 
 from machine_helpers import library_record, paper_spec, spin_scenario, with_dampers
 
@@ -139,7 +139,7 @@ def test_stateful_dampers_are_left_to_the_batch_path(spec):
 
 @pytest.mark.parametrize("spin_parts", ["compiled", "unbalance_body", "drum_body", "loads"])
 def test_native_equilibrium_is_the_batch_equilibrium(spec, spin_parts, monkeypatch):
-    from washlab.machine import native
+    from washlab.machine.native import forces as native
 
     monkeypatch.setattr(native, "SPIN_PARTS", spin_parts)
     out = {}
@@ -155,7 +155,7 @@ def test_native_equilibrium_is_the_batch_equilibrium(spec, spin_parts, monkeypat
 
 
 def test_native_simulates_the_batch_machine_without_python_laws_in_newton(spec, monkeypatch):
-    from washlab.machine import batch
+    from washlab.machine.forces import batch
 
     calls = [0]
     fn = batch.ForceBatch._evaluate

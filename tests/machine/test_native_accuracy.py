@@ -2,7 +2,7 @@
 signals differ; the Fig. 20 contour can jump for a tiny change (why both are reported)."""
 import numpy as np
 
-from washlab.machine.native_accuracy import envelope_errors, running_envelope
+from washlab.machine.solve.accuracy import envelope_errors, running_envelope
 
 RATE = 1000.0
 

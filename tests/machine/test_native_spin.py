@@ -1,14 +1,14 @@
 """The spinning parts in C++ (SPIN_PARTS="compiled"): the tub body's per-step inertia plus
-the compiled spin connector are the Python spin loads (washlab.machine.spinning) exactly,
+the compiled spin connector are the Python spin loads (washlab.machine.parts.spinning) exactly,
 on any state, and they run the same discrete solution with fewer Newton iterations."""
 import warnings
 
 import numpy as np
 import pytest
 
-from washlab.machine import native
-from washlab.machine.assembly import Spin, assemble
-from washlab.machine.simulate import SolverOptions, run
+from washlab.machine.native import forces as native
+from washlab.machine.assembly.build import Spin, assemble
+from washlab.machine.solve.simulate import SolverOptions, run
 
 from machine_helpers import paper_spec, spin_scenario
 
@@ -86,7 +86,7 @@ def test_connector_and_tub_inertia_are_the_python_spin_loads(spec, scenario):
 
 
 def test_fourier_terms_are_the_model_terms(spec, scenario):
-    from washlab.machine.native_spin import FourierTerms
+    from washlab.machine.native.spin import FourierTerms
 
     model = machine(spec, scenario, "compiled").batch.spin_tub.model
     fast = FourierTerms(model)

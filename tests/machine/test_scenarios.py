@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from washlab.machine.errors import MachineInputError
-from washlab.machine.scenarios import RPM, load_scenario
+from washlab.machine.solve.scenarios import RPM, load_scenario
 
 from pathlib import Path
 

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from washlab.machine.errors import MachineInputError
-from washlab.machine.geometry import load_machine_toml
-from washlab.machine.scenarios import load_scenario
-from washlab.machine.simulate import SolverOptions, run
+from washlab.machine.model.spec import load_machine_toml
+from washlab.machine.solve.scenarios import load_scenario
+from washlab.machine.solve.simulate import SolverOptions, run
 
 DATA = Path(__file__).resolve().parents[2] / "data"
 

@@ -1,4 +1,4 @@
-"""Validation of a variant against a machine-rig recording (washlab.machine.validation)."""
+"""Validation of a variant against a machine-rig recording (washlab.machine.validation.compare)."""
 from __future__ import annotations
 
 import dataclasses
@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 
 from washlab.machine.errors import MachineInputError
-from washlab.machine.geometry import load_machine_toml
-from washlab.machine.scenarios import load_scenario
-from washlab.machine.simulate import run
-from washlab.machine.validation import (XI_NAMES, compare, evaluate_point, scenario_of, with_xi,
+from washlab.machine.model.spec import load_machine_toml
+from washlab.machine.solve.scenarios import load_scenario
+from washlab.machine.solve.simulate import run
+from washlab.machine.validation.compare import (XI_NAMES, compare, evaluate_point, scenario_of, with_xi,
                                         xi_of)
-from washlab.rigs.archive import read_recording, write_recording
+from washlab.rigs.archive.recording_file import read_recording, write_recording
 
 ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "data" / "machines" / "paper.toml"

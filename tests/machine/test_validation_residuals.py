@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from washlab.machine.contour import Contour
-from washlab.machine.envelope_errors import (ChannelContours, envelope_errors, load_validation_settings,
+from washlab.machine.validation.contour import Contour
+from washlab.machine.validation.envelope import (ChannelContours, envelope_errors, load_validation_settings,
                                              residual_vector)
 from washlab.machine.errors import MachineInputError
-from washlab.machine.validation import residual_grid
+from washlab.machine.validation.compare import residual_grid
 
 DISP = ("disp_x", "disp_y", "disp_z")
 FORCE = ("force_LF", "force_LB", "force_RF", "force_RB")

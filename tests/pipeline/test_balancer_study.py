@@ -8,8 +8,8 @@ import pandas as pd
 import pytest
 from click.testing import CliRunner
 
-from washlab.pipeline import balancer_sweep
-from washlab.pipeline.balancer_sweep import parse_spec, run_balancer_study
+from washlab.pipeline.study import balancer as balancer_sweep
+from washlab.pipeline.study.balancer import parse_spec, run_balancer_study
 from washlab.pipeline.errors import PipelineInputError
 
 STUDIES = Path(__file__).resolve().parents[2] / "data" / "studies"

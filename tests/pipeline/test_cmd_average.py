@@ -8,8 +8,8 @@ import pytest
 from click.testing import CliRunner
 
 from washlab.pipeline.cli import main
-from washlab.rigs.archive import write_recording
-from washlab.rigs.cycles import load_cycle
+from washlab.rigs.archive.recording_file import write_recording
+from washlab.rigs.signals.cycles import load_cycle
 from washlab.rigs.recording import Recording, Signal
 
 RATE = 2_000.0

@@ -5,14 +5,14 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from washlab.components.assembly import CycleData, get_component
-from washlab.components.error_measures import energy_errors
-from washlab.components.fitting import Problem
+from washlab.components.fitting.forward import CycleData, get_component
+from washlab.components.fitting.measures import energy_errors
+from washlab.components.fitting.fit import Problem
 from washlab.components.published import published
 from washlab.components.registry import get_model
-from washlab.components.synthetic import BUSHING_CAMPAIGN, STRUT_CAMPAIGN, synthetic_cycles
+from washlab.components.fitting.synthetic import BUSHING_CAMPAIGN, STRUT_CAMPAIGN, synthetic_cycles
 from washlab.pipeline.cli import main
-from washlab.rigs.cycles import Cycle, load_cycle, save_cycle
+from washlab.rigs.signals.cycles import Cycle, load_cycle, save_cycle
 
 
 def _save(cycles, rig, folder):

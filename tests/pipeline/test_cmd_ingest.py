@@ -11,9 +11,10 @@ from click.testing import CliRunner
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "rigs"))
 from labview import rig_channels, write_rig_tdms  # noqa: E402
 
-from washlab.pipeline import cmd_ingest  # noqa: E402
+from washlab.pipeline.commands import ingest as cmd_ingest
+from washlab.data import shipped
 from washlab.pipeline.cli import main  # noqa: E402
-from washlab.rigs.archive import read_attachment, read_recording  # noqa: E402
+from washlab.rigs.archive.recording_file import read_attachment, read_recording  # noqa: E402
 
 
 def test_ingest_with_the_shipped_map(tmp_path):
@@ -53,13 +54,13 @@ def test_bad_file_in_a_folder_exits_2_naming_it(tmp_path):
 def test_foreign_map_option_and_missing_default_map(tmp_path, monkeypatch):
     src = write_rig_tdms(tmp_path / "b.tdms", "bushing", rig_channels("bushing", n=800))
     cmap = tmp_path / "mine.toml"
-    cmap.write_text((Path(cmd_ingest.PROJECT_ROOT) / "data/maps/bushing.toml").read_text()
+    cmap.write_text(shipped("maps", "bushing.toml").read_text()
                     .replace('unit = "deg"', 'unit = "rad"'))
     result = CliRunner().invoke(main, ["ingest", str(src), "--rig", "bushing", "--map", str(cmap),
                                        "--out", str(tmp_path / "o1")])
     # the file says deg, the given map says rad: refused rather than guessed
     assert result.exit_code == 2 and "channel 'Angle'" in result.stderr
-    monkeypatch.setattr(cmd_ingest, "PROJECT_ROOT", tmp_path / "elsewhere")
+    monkeypatch.setattr(cmd_ingest, "shipped", lambda *parts: tmp_path.joinpath("elsewhere", *parts))
     result = CliRunner().invoke(main, ["ingest", str(src), "--rig", "bushing", "--out", str(tmp_path / "o2")])
     assert result.exit_code == 2
     assert "bushing.toml" in result.stderr and "--map" in result.stderr

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from washlab.components.synthetic import STRUT_CAMPAIGN, synthetic_cycles
+from washlab.components.fitting.synthetic import STRUT_CAMPAIGN, synthetic_cycles
 from washlab.pipeline.cli import main as cli
-from washlab.rigs.cycles import Cycle, save_cycle
+from washlab.rigs.signals.cycles import Cycle, save_cycle
 
 MASS = 0.6          # kg
 

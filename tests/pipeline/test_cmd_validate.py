@@ -52,8 +52,8 @@ def test_validate_bad_input_exits_2(tmp_path):
 
 @pytest.mark.slow
 def test_identify_tiny_on_two_dask_workers_stores_a_variant(tmp_path):
-    from washlab.machine.db_variants import resolve_variant
-    from washlab.machine.validation import xi_of
+    from washlab.machine.database.variants import resolve_variant
+    from washlab.machine.validation.compare import xi_of
 
     db = tmp_path / "params.db"
     assert CliRunner().invoke(main, ["db", "import", "--db", str(db)]).exit_code == 0
@@ -64,13 +64,13 @@ def test_identify_tiny_on_two_dask_workers_stores_a_variant(tmp_path):
     ident = json.loads((tmp_path / "validation" / "identification.json").read_text())
     assert s["identification"]["simulations"] == 3 == len(ident["history"])
     assert s["identification"]["workers"] == 2 and all(h["seconds"] > 0 for h in ident["history"])
-    from washlab.pipeline.stage_validate import MIN_GAIN
+    from washlab.pipeline.stages.validate import MIN_GAIN
     at_xi = [h["E_M"] for h in ident["history"] if h["xi"] == s["xi_after"]]
     assert at_xi and s["after"]["E_M"] == pytest.approx(at_xi[0], rel=1e-9)   # the workers' run of xi* is reproduced
     # xi* is the best simulated point, up to the gain a move must buy
     assert s["after"]["E_M"] <= min(h["E_M"] for h in ident["history"]) / (1.0 - MIN_GAIN)
     assert s["after"]["E_M"] <= s["before"]["E_M"] * (1 + 1e-6)
-    from washlab.machine.db import open_db
+    from washlab.machine.database.connection import open_db
     with open_db(db) as conn:                         # xi* records come from a run of their own kind
         kinds = [row[0] for row in conn.execute(
             "SELECT DISTINCT runs.kind FROM records JOIN runs ON runs.id = records.run_id "

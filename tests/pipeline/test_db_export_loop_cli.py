@@ -13,8 +13,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "machine"))
 
 import test_loop_machine_variant as tv  # noqa: E402
 
-from washlab.machine import db as dbm  # noqa: E402
-from washlab.machine.db_variants import import_machine, variant_table  # noqa: E402
+from washlab.machine.database import connection as dbm
+from washlab.machine.database.variants import import_machine, variant_table  # noqa: E402
 from washlab.pipeline.cli import main  # noqa: E402
 
 

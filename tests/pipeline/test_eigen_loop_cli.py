@@ -14,7 +14,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "machine"))
 
 import test_loop_machine_variant as tv  # noqa: E402
 
-from washlab.machine.linearise import CANDIDATES  # noqa: E402
+from washlab.machine.linear.linearise import CANDIDATES  # noqa: E402
 from washlab.pipeline.cli import main  # noqa: E402
 
 

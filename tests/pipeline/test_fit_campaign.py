@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from washlab.pipeline.stage_fit import run_fit
-from washlab.rigs.averaging import run_average
-from washlab.rigs.ingest import run_ingest
+from washlab.pipeline.stages.fit import run_fit
+from washlab.rigs.signals.averaging import run_average
+from washlab.rigs.ingest.stage import run_ingest
 
 ROOT = Path(__file__).resolve().parents[2]
 RAW = ROOT / "data" / "raw"

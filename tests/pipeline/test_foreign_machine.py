@@ -38,9 +38,9 @@ tacho_pulses_per_rev = 24
 @pytest.fixture(scope="module")
 def truth(tmp_path_factory):
     """The paper machine's simulated response (the "true machine") and its scenario file."""
-    from washlab.machine.geometry import load_machine_toml
-    from washlab.machine.scenarios import load_scenario
-    from washlab.machine.simulate import run
+    from washlab.machine.model.spec import load_machine_toml
+    from washlab.machine.solve.scenarios import load_scenario
+    from washlab.machine.solve.simulate import run
 
     folder = tmp_path_factory.mktemp("truth")
     path = folder / "foreign_short.toml"
@@ -66,7 +66,7 @@ def _validate(archive, out, scenario):
 
 
 def test_ingest_converts_the_foreign_units_and_signs(tmp_path, truth):
-    from washlab.rigs.archive import read_recording
+    from washlab.rigs.archive.recording_file import read_recording
     rec, _, _ = truth
     got = read_recording(_chain(tmp_path, truth, Chain(rate=2048.0), "b01"))
     for name in ("force_LF", "acc_a2y", "disp_x", "disp_z", "motor_speed"):
@@ -100,7 +100,7 @@ def test_the_machine_level_loop_lines_up_a_recording_started_before_the_motor(tm
     base, as validate does: with a 1.7 s lead-in the pair of the machine's own response and
     its simulation leaves no residual beyond the sampling (before, the pair was 1.7 s
     apart)."""
-    from washlab.machine.loop_machine_residual import pair, residual
+    from washlab.machine.loop.residual import pair, residual
 
     rec, sc, _ = truth
     for lead, name in ((1.7, "b07"), (-0.5, "b10")):     # -0.5: started after the motor
@@ -139,7 +139,7 @@ def test_ingested_speed_of_a_bouncing_once_per_revolution_mark(tmp_path, truth):
     missed: the archive's /speed still follows the drum (before: the bounce read as a
     speed many times the drum's, the missed pulse as half of it)."""
     from foreign_machine_data import true_speed
-    from washlab.rigs.archive import read_speed
+    from washlab.rigs.archive.recording_file import read_speed
 
     archive = _chain(tmp_path, truth, Chain(ppr=1, duty=0.08, bounce_pulses=(5,), missing_pulses=(8,),
                                             lead_in=0.4, tacho_noise=0.5), "b05")

@@ -19,10 +19,10 @@ import numpy as np
 import pytest
 from nptdms import TdmsFile
 
-from washlab.pipeline.loop_stage import run_loop_component
-from washlab.pipeline.stage_fit import run_fit
-from washlab.rigs.averaging import run_average
-from washlab.rigs.ingest import run_ingest
+from washlab.pipeline.stages.loop_component import run_loop_component
+from washlab.pipeline.stages.fit import run_fit
+from washlab.rigs.signals.averaging import run_average
+from washlab.rigs.ingest.stage import run_ingest
 from washlab.rigs.virtual.campaign import generate
 from washlab.rigs.virtual.writers import RawChannel, write_tdms
 

@@ -9,7 +9,7 @@ hysteresis-free bushing), as the strut tests make the grease linear, so that the
 lacks nothing but the effect switched on. Clean campaigns are the same files with their
 [[effects]] table removed.
 
-Candidates per rig (components/loop_effects.py): foot: inertia, warm-up, missing stiffness
+Candidates per rig (components/loop/effects.py): foot: inertia, warm-up, missing stiffness
 and viscous term (structurally not identifiable beside the foot law's own k0 z and c0 zdot);
 bushing: elastic backlash, warm-up, missing stiffness (not identifiable beside K).
 
@@ -32,10 +32,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from washlab.pipeline.loop_stage import run_loop_component
-from washlab.pipeline.stage_fit import run_fit
-from washlab.rigs.averaging import run_average
-from washlab.rigs.ingest import run_ingest
+from washlab.pipeline.stages.loop_component import run_loop_component
+from washlab.pipeline.stages.fit import run_fit
+from washlab.rigs.signals.averaging import run_average
+from washlab.rigs.ingest.stage import run_ingest
 from washlab.rigs.virtual.campaign import generate
 
 ROOT = Path(__file__).resolve().parents[2]

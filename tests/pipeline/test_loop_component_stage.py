@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from washlab.components.loop_effects import dead_zone
+from washlab.components.loop.effects import dead_zone
 from washlab.pipeline.cli import main as cli
-from washlab.pipeline.loop_stage import TooFewExperiments, run_loop_component
-from washlab.rigs.cycles import Cycle, save_cycle
+from washlab.pipeline.stages.loop_component import TooFewExperiments, run_loop_component
+from washlab.rigs.signals.cycles import Cycle, save_cycle
 
 DEG = np.pi / 180
 PLAY = 0.6 * DEG
@@ -96,7 +96,7 @@ def test_run_chain_records_the_bushing_loop_as_not_run(tmp_path):
 
 def test_recording_sequence_reads_running_numbers_as_numbers():
     """The warm-up's sequence: a lab's unpadded running numbers (run_9 before run_10)."""
-    from washlab.pipeline.loop_stage import _running
+    from washlab.pipeline.stages.loop_component import _running
 
     names = ["/lab/day2/run_10.tdms", "/lab/day2/run_9.tdms", "/lab/day2/run_1.tdms",
              "/lab/day2/run_100.tdms"]

@@ -45,8 +45,8 @@ def lab(tmp_path_factory):
 
 
 def _db(folder: Path) -> Path:
-    from washlab.machine.db import init_db
-    from washlab.machine.db_variants import import_machine
+    from washlab.machine.database.connection import init_db
+    from washlab.machine.database.variants import import_machine
     db = folder / "params.db"
     init_db(db)
     import_machine(db, PAPER, variant="paper")
@@ -59,19 +59,19 @@ def _json(r):
 
 
 def _state(db):
-    from washlab.machine import db as dbm
+    from washlab.machine.database import connection as dbm
     with dbm.open_db(db) as conn:
         return dbm.table_counts(conn), [r[0] for r in conn.execute("SELECT name FROM variants ORDER BY id")]
 
 
 def _loop_measure(db, variant, archive) -> float:
     """Whole-run E_M, the loop's measure, of `variant` simulated as washlab validate does."""
-    from washlab.machine import loop_machine_residual as lr
-    from washlab.machine.db_variants import resolve_variant
-    from washlab.machine.loop_machine_variant import recording_with_sensors, scenario_with_effects
-    from washlab.machine.simulate import SolverOptions, run
-    from washlab.machine.validation import scenario_of
-    from washlab.rigs.archive import read_recording
+    from washlab.machine.loop import residual as lr
+    from washlab.machine.database.variants import resolve_variant
+    from washlab.machine.loop.variant import recording_with_sensors, scenario_with_effects
+    from washlab.machine.solve.simulate import SolverOptions, run
+    from washlab.machine.validation.compare import scenario_of
+    from washlab.rigs.archive.recording_file import read_recording
 
     scenario = scenario_of(read_recording(archive, signals=["force_LF"]), archive)
     spec = resolve_variant(db, variant)
@@ -82,9 +82,9 @@ def _loop_measure(db, variant, archive) -> float:
 
 @pytest.mark.slow
 def test_written_variant_validates_as_the_loop_said(lab, tmp_path):
-    from washlab.machine.db import open_db
-    from washlab.machine.db_variants import assignments, resolve_variant, variant_effects
-    from washlab.machine.geometry import load_machine_toml
+    from washlab.machine.database.connection import open_db
+    from washlab.machine.database.variants import assignments, resolve_variant, variant_effects
+    from washlab.machine.model.spec import load_machine_toml
 
     archive = effect_run("unbalance", lab)["archive"]
     check = effect_run("unbalance_b", lab)["archive"]          # the check run (docs/loop.md)
@@ -143,7 +143,7 @@ def test_write_variant_with_nothing_accepted_exits_2_and_writes_no_variant(lab, 
 
 
 def _archive_without(folder: Path, drop: str | None) -> Path:
-    from washlab.rigs.archive import write_recording
+    from washlab.rigs.archive.recording_file import write_recording
     from washlab.rigs.recording import Recording, Signal
 
     t = np.arange(2000) / 1000.0
@@ -216,10 +216,10 @@ def test_eigen_of_a_housing_variant_has_the_housing_modes_in_the_spin_range(tmp_
 
 
 def test_simulate_of_an_unbalance_variant_runs_the_resultant_unbalance(tmp_path):
-    from washlab.machine.db_variants import resolve_variant
-    from washlab.machine.loop_machine_variant import scenario_with_effects
-    from washlab.machine.scenarios import load_scenario
-    from washlab.rigs.archive import read_recording
+    from washlab.machine.database.variants import resolve_variant
+    from washlab.machine.loop.variant import scenario_with_effects
+    from washlab.machine.solve.scenarios import load_scenario
+    from washlab.rigs.archive.recording_file import read_recording
 
     db, new = _fabricated(tmp_path, "extra_unbalance", {"mass": 0.13, "angle": 2.09})
     scenario = ROOT / "data" / "scenarios" / "validation_short.toml"

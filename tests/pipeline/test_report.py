@@ -10,15 +10,15 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from washlab.machine.contour import Contour
-from washlab.machine.envelope_errors import (
+from washlab.machine.validation.contour import Contour
+from washlab.machine.validation.envelope import (
     ChannelContours, envelope_errors, plot_contours, save_envelope_errors)
 from washlab.pipeline.cli import main
-from washlab.pipeline.report import SECTIONS, build_report, run_report
-from washlab.pipeline.report_html import new_figure, png_of
-from washlab.pipeline.report_sections import paper_results
-from washlab.rigs.archive import write_recording
-from washlab.rigs.cycles import Cycle, save_cycle
+from washlab.pipeline.report.build import SECTIONS, build_report, run_report
+from washlab.pipeline.report.html import new_figure, png_of
+from washlab.pipeline.report.sections import paper_results
+from washlab.rigs.archive.recording_file import write_recording
+from washlab.rigs.signals.cycles import Cycle, save_cycle
 from washlab.rigs.recording import Recording, Signal
 
 PAPER_MACHINE = Path(__file__).resolve().parents[2] / "data" / "machines" / "paper.toml"
@@ -89,8 +89,8 @@ def _fits(build: Path) -> None:
 
 
 def _database(build: Path) -> None:
-    from washlab.machine.db import init_db
-    from washlab.machine.db_variants import import_machine
+    from washlab.machine.database.connection import init_db
+    from washlab.machine.database.variants import import_machine
 
     init_db(build / "params.db")
     import_machine(build / "params.db", PAPER_MACHINE)
@@ -351,7 +351,7 @@ def test_nested_summaries_are_tables_not_python_dicts(tmp_path):
     # db/summary.json's variants (variant -> slot -> record) and a validation summary's
     # k_d: drawn as a table per variant and with their unit, not as raw dicts (a new
     # user's walkthrough); a bushing's cycle columns are a torque's
-    from washlab.pipeline.report_stages import database, validation
+    from washlab.pipeline.report.summaries import database, validation
     (tmp_path / "db").mkdir()
     (tmp_path / "db" / "summary.json").write_text(json.dumps({"variant": "paper", "variants": {
         "paper": {"strut_LF.spring": {"record": 14, "model": "strut_spring/strut_spring"},

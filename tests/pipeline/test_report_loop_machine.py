@@ -1,4 +1,4 @@
-"""The report's machine-level loop part (pipeline/report_loop_machine.py), through
+"""The report's machine-level loop part (pipeline/report/loop_machine.py), through
 `washlab report` (CliRunner): the outcome, the error table before/after on training,
 held-out data and the whole run, the candidates with their scores, the accepted
 effect's parameters, the new variant's name, the residual figures before and after

@@ -13,11 +13,11 @@ import pandas as pd
 import pytest
 from click.testing import CliRunner
 
-from washlab.machine.geometry import PAPER_MACHINE
-from washlab.pipeline import study_responses
+from washlab.machine.model.spec import PAPER_MACHINE
+from washlab.pipeline.study import responses as study_responses
 from washlab.pipeline.cli import main
 from washlab.pipeline.cluster import load_results
-from washlab.pipeline.study import run_study
+from washlab.pipeline.study.run import run_study
 
 EVALUATE_POINT = study_responses.evaluate_point
 SHORT_SCENARIO = """
@@ -213,7 +213,7 @@ def test_cli_bad_spec_exits_2_and_writes_nothing(tmp_path):
 
 
 def test_balancer_kind_goes_to_the_balancer_sweep(tmp_path, monkeypatch):
-    from washlab.pipeline import balancer_sweep
+    from washlab.pipeline.study import balancer as balancer_sweep
 
     spec = tmp_path / "b.toml"
     spec.write_text('[study]\nkind = "balancer"\nname = "bb"\n[sweep]\nc_b = [1.0, 2.0]\n')
@@ -234,7 +234,7 @@ def test_balancer_kind_goes_to_the_balancer_sweep(tmp_path, monkeypatch):
 
 
 def test_balancer_kind_without_the_sweep_is_bad_input(tmp_path, monkeypatch):
-    from washlab.pipeline import balancer_sweep
+    from washlab.pipeline.study import balancer as balancer_sweep
 
     monkeypatch.delattr(balancer_sweep, "run_balancer_study", raising=False)
     spec = tmp_path / "b.toml"
@@ -245,7 +245,7 @@ def test_balancer_kind_without_the_sweep_is_bad_input(tmp_path, monkeypatch):
 
 def test_chain_study_stage_and_its_report_section(tmp_path):
     from washlab.pipeline.chain import _study_stage
-    from washlab.pipeline.report_stages import studies
+    from washlab.pipeline.report.summaries import studies
 
     build = tmp_path / "build"
     (build / "db").mkdir(parents=True)

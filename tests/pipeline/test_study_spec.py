@@ -5,9 +5,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from washlab.machine.geometry import PAPER_MACHINE, load_machine_toml
+from washlab.machine.model.spec import PAPER_MACHINE, load_machine_toml
 from washlab.pipeline.errors import PipelineInputError
-from washlab.pipeline.study_spec import expand, load_study, read_toml, study_kind
+from washlab.pipeline.study.spec import expand, load_study, read_toml, study_kind
 
 SCENARIO = PAPER_MACHINE.parents[1] / "scenarios" / "ramp_1000rpm.toml"
 HEAD = f"""
@@ -203,7 +203,7 @@ def test_a_grid_too_large_is_refused_before_it_is_expanded(tmp_path):
 
 def test_iwan_damper_units_follow_its_own_element_count():
     from washlab.components.errors import ModelInputError
-    from washlab.pipeline.study_spec import _unit
+    from washlab.pipeline.study.spec import _unit
 
     three = {f"F_f{k}": 10.0 for k in (1, 2, 3)} | {f"k_{k}": 1e5 for k in (1, 2, 3)} | {"c0": 5.0}
     assert _unit("strut_damper", "iwan", "F_f3", three) == "N"
@@ -220,7 +220,7 @@ def test_iwan_damper_units_follow_its_own_element_count():
     ("N mm/deg", 1000.0, (180.0 / math.pi, "N m/rad")), ("N mm s/rad", 80.0, (0.08, "N m s/rad")),
 ])
 def test_parameter_units_of_lab_sheets(unit, value, si):
-    from washlab.machine.quantities import to_si
+    from washlab.machine.model.quantities import to_si
 
     got, name = to_si(value, unit)
     assert name == si[1] and got == pytest.approx(si[0], rel=1e-12)

@@ -7,7 +7,7 @@ refused in this process; the truth manifest is read only afterwards.
 Stated tolerances on |log(xi*/truth)|, per parameter, fixed from the identifiability of the
 run before the identification was run with them (docs/validation.md, "What the run
 determines"): the Jacobian of the contour residual vector at the truth xi (13 simulations,
-`python -m washlab.pipeline.validate_identifiability`) gives for each log-parameter the
+`python -m washlab.pipeline.stages.identifiability`) gives for each log-parameter the
 Gauss-Newton offset b of the minimum of E_M from the truth (the paper variant's strut and
 foot models differ from the truth machine's, and xi absorbs part of that) and the
 Gauss-Newton standard deviation s (contour points as the independent residuals). The

@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import washlab.machine.validation as validation
-from washlab.machine.geometry import load_machine_toml
-from washlab.pipeline.stage_validate import identify_xi
+import washlab.machine.validation.compare as validation
+from washlab.machine.model.spec import load_machine_toml
+from washlab.pipeline.stages.validate import identify_xi
 
 ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "data" / "machines" / "paper.toml"

@@ -10,7 +10,7 @@ from click.testing import CliRunner
 
 from washlab.pipeline.chain import _validate_stage
 from washlab.pipeline.cli import main
-from washlab.rigs.ingest import run_ingest
+from washlab.rigs.ingest.stage import run_ingest
 
 ROOT = Path(__file__).resolve().parents[2]
 RAW = ROOT / "data" / "raw" / "machine"

@@ -10,8 +10,8 @@ import pytest
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from mcap.reader import NonSeekingReader, make_reader
 
-from washlab.rigs import archive_schema
-from washlab.rigs.archive import (BLOCK_SAMPLES, PREVIEW_RATE, read_attachment, read_preview,
+from washlab.rigs.archive import schema as archive_schema
+from washlab.rigs.archive.recording_file import (BLOCK_SAMPLES, PREVIEW_RATE, read_attachment, read_preview,
                                   read_recording, read_speed, write_recording)
 from washlab.rigs.errors import RecordingError
 from washlab.rigs.recording import Recording, Signal
@@ -255,7 +255,7 @@ def test_block_writer_matches_the_mcap_library_writer(tmp_path):
     """Our lean writer and mcap's own Writer, given the same content, read back the same."""
     from mcap.writer import Writer
 
-    from washlab.rigs.mcap_writer import BlockWriter, message_table
+    from washlab.rigs.archive.mcap_writer import BlockWriter, message_table
 
     rng = np.random.default_rng(7)
     payloads = {1: [archive_schema.encode_block(i * 0.1, 10.0, "N", rng.normal(size=16))
@@ -325,7 +325,7 @@ def test_message_indexes_point_at_their_messages(tmp_path):
 
 def test_message_rows_give_the_bytes_of_the_full_table():
     """A head table plus its tail array writes exactly what one table with both writes."""
-    from washlab.rigs.mcap_writer import BlockWriter, MessageRows, message_table
+    from washlab.rigs.archive.mcap_writer import BlockWriter, MessageRows, message_table
 
     rng = np.random.default_rng(3)
     values = {1: rng.normal(size=(37, 16)), 2: rng.normal(size=(11, 5))}
@@ -401,7 +401,7 @@ def test_chunk_crcs_are_real_and_a_corrupted_chunk_is_detected(tmp_path):
 def test_archive_is_on_disk_before_it_is_renamed(tmp_path, monkeypatch):
     import os
 
-    from washlab.rigs import archive
+    from washlab.rigs.archive import recording_file as archive
 
     events = []
     real_fsync, real_replace = os.fsync, os.replace
@@ -428,8 +428,8 @@ def test_huge_finite_samples_are_archived_and_inf_minus_inf_refused(tmp_path):
 
 
 def test_write_behind_starts_writeback_and_changes_no_byte(tmp_path, monkeypatch):
-    from washlab.rigs import mcap_writer
-    from washlab.rigs.mcap_writer import BlockWriter, message_table
+    from washlab.rigs.archive import mcap_writer
+    from washlab.rigs.archive.mcap_writer import BlockWriter, message_table
 
     calls = []
     monkeypatch.setattr(mcap_writer, "_START_WRITEBACK", lambda fd, offset, n, flags: calls.append(
@@ -457,7 +457,7 @@ def test_write_behind_starts_writeback_and_changes_no_byte(tmp_path, monkeypatch
 
 @pytest.mark.parametrize("level", [None, -7, 3])
 def test_compression_levels_round_trip_and_compress_what_repeats(tmp_path, level):
-    from washlab.rigs.archive import ZSTD_LEVEL
+    from washlab.rigs.archive.recording_file import ZSTD_LEVEL
     rec = _strut(n=40_000)
     # a held controller value next to noisy samples: only the held one compresses
     rec.signals["displacement"].values[:] = np.repeat(np.round(rec["displacement"].values[::100], 4), 100)
@@ -480,7 +480,7 @@ def test_compression_levels_round_trip_and_compress_what_repeats(tmp_path, level
 def test_phases_are_recorded_across_threads_only_when_asked():
     import threading
 
-    from washlab.rigs.phases import phase, recording_phases
+    from washlab.rigs.ingest.timing import phase, recording_phases
 
     def work():
         with phase("work"):

@@ -10,10 +10,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from washlab.rigs.averaging import MIN_PERIODS, average_recording
+from washlab.rigs.signals.averaging import MIN_PERIODS, average_recording
 from washlab.rigs.errors import RecordingError
 from washlab.rigs.recording import Recording, Signal
-from washlab.rigs.steady import AMPLITUDE_TOL, longest_run
+from washlab.rigs.signals.steady import AMPLITUDE_TOL, longest_run
 
 K, C, F0 = 2900.0, 40.0, 25.0          # N/m, N s/m, N: strut-like magnitudes
 PHI = 0.7                              # phase of the excitation at t = 0, rad
@@ -149,7 +149,7 @@ def test_glitches_are_left_out_of_the_average():
     rec["force"].values[spikes] += 400.0                              # 800 noise sigmas
     glitched = average_recording(rec).cycle
     assert glitched.n_periods == clean.n_periods
-    # single-sample spikes are found and repaired before averaging (rigs/glitches.py)
+    # single-sample spikes are found and repaired before averaging (rigs/signals/glitches.py)
     assert glitched.provenance["glitches"]["force"]["spikes"] == 6
     assert clean.provenance["glitches"]["force"]["spikes"] == 0
     assert np.max(np.abs(glitched.force - clean.force)) < 0.3

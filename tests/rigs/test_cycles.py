@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from washlab.rigs.cycles import Cycle, cycle_path, load_cycle, save_cycle
+from washlab.rigs.signals.cycles import Cycle, cycle_path, load_cycle, save_cycle
 from washlab.rigs.errors import RecordingError
 
 

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from foreign_data import Defects, Foot, record, truth_cycle
-from washlab.rigs.averaging import average_recording
+from washlab.rigs.signals.averaging import average_recording
 from washlab.rigs.errors import RecordingError
 from washlab.rigs.recording import Recording, Signal
 

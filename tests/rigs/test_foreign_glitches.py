@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from foreign_data import Defects, Foot, Strut, record
-from washlab.rigs.glitches import find_glitches, repair
-from washlab.rigs.steady import sample_noise
+from washlab.rigs.signals.glitches import find_glitches, repair
+from washlab.rigs.signals.steady import sample_noise
 
 
 @pytest.mark.parametrize("samples_per_period", [8.3, 12.7, 25.0, 341.3])

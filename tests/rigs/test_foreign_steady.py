@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from foreign_data import Defects, Foot, Strut, record
-from washlab.rigs.steady import SteadyStateError, find_steady
+from washlab.rigs.signals.steady import SteadyStateError, find_steady
 
 
 @pytest.mark.parametrize("seed", range(6))

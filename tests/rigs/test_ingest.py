@@ -9,13 +9,13 @@ import pytest
 from labview import MAPS, rig_channels, rig_map, rig_properties, write_rig_tdms
 from mcap.reader import NonSeekingReader
 
-from washlab.rigs.archive import read_recording, read_speed
-from washlab.rigs.channel_map import load_channel_map
+from washlab.rigs.archive.recording_file import read_recording, read_speed
+from washlab.rigs.formats.channel_map import load_channel_map
 from washlab.rigs.errors import RecordingError
-from washlab.rigs.ingest import build_recording, run_ingest
-from washlab.rigs.raw_formats import read_raw
-from washlab.rigs.signals import RIGS
-from washlab.rigs.units import to_si
+from washlab.rigs.ingest.stage import build_recording, run_ingest
+from washlab.rigs.formats.raw import read_raw
+from washlab.rigs.canonical import RIGS
+from washlab.rigs.formats.units import to_si
 
 
 @pytest.mark.parametrize("rig", list(RIGS))

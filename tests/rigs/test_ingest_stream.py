@@ -11,13 +11,13 @@ import pytest
 from labview import MAPS, rig_channels, write_rig_tdms
 from mcap.reader import make_reader
 
-from washlab.rigs import ingest
-from washlab.rigs.archive import preview_windows, read_preview, read_recording, read_speed
-from washlab.rigs.channel_map import load_channel_map, parse_channel_map
-from washlab.rigs.ingest import run_ingest
-from washlab.rigs.ingest_stream import SampleStream, conversion_steps, convert
-from washlab.rigs.ingest_tdms import MappedSamples
-from washlab.rigs.raw_formats import read_raw
+from washlab.rigs.ingest import stage as ingest
+from washlab.rigs.archive.recording_file import preview_windows, read_preview, read_recording, read_speed
+from washlab.rigs.formats.channel_map import load_channel_map, parse_channel_map
+from washlab.rigs.ingest.stage import run_ingest
+from washlab.rigs.ingest.stream import SampleStream, conversion_steps, convert
+from washlab.rigs.formats.tdms_samples import MappedSamples
+from washlab.rigs.formats.raw import read_raw
 from washlab.rigs.recording import Recording, Signal
 
 # a foreign version of the machine map: a scale and an offset on top of the unit factors

@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 from nptdms import TdmsFile
 
-from washlab.machine import forces
-from washlab.machine.geometry import load_machine_toml
-from washlab.rigs.ingest import run_ingest
-from washlab.rigs.virtual.machine_rig import generate
-from washlab.rigs.virtual.machine_truth import (FootLaw, StrutDamperLaw, TruthChoice, paper_xi,
+from washlab.machine.forces import elements as forces
+from washlab.machine.model.spec import load_machine_toml
+from washlab.rigs.ingest.stage import run_ingest
+from washlab.rigs.virtual.machine.rig import generate
+from washlab.rigs.virtual.machine.truth import (FootLaw, StrutDamperLaw, TruthChoice, paper_xi,
                                                 truth_spec, truth_xi)
 from washlab.rigs.virtual.truth import FootTruth, StrutTruth
 

@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 from labview import MAPS, START, rig_channels, write_rig_tdms
 
-from washlab.rigs.archive import read_recording
-from washlab.rigs.channel_map import load_channel_map, parse_channel_map
+from washlab.rigs.archive.recording_file import read_recording
+from washlab.rigs.formats.channel_map import load_channel_map, parse_channel_map
 from washlab.rigs.errors import RecordingError
-from washlab.rigs.ingest import build_recording, run_ingest
-from washlab.rigs.raw_formats import read_raw
+from washlab.rigs.ingest.stage import build_recording, run_ingest
+from washlab.rigs.formats.raw import read_raw
 
 
 def test_tdms_channels_waveform_and_properties(tmp_path):
@@ -281,7 +281,7 @@ def test_tdms_ignores_a_stale_index_file_beside_it(tmp_path):
 
 def test_tdms_direct_copy_equals_nptdms_data_chunks(tmp_path, monkeypatch):
     """The plain-case fast path (copies from a memory map) gives npTDMS's values exactly."""
-    from washlab.rigs import raw_formats
+    from washlab.rigs.formats import raw as raw_formats
 
     raw = rig_channels("machine", n=25_000)
     raw["Fz_LF"] = raw["Fz_LF"].astype(np.float32)          # another width, same file
@@ -315,7 +315,7 @@ def test_tdms_with_a_timestamp_channel_falls_back_and_reads_exactly(tmp_path):
                                   ChannelObject("G", "Force", force[lo:lo + 1500])])
     from nptdms import TdmsFile
 
-    from washlab.rigs.raw_formats import _direct_channel_data
+    from washlab.rigs.formats.raw import _direct_channel_data
     with open(src, "rb") as handle, TdmsFile.open(handle) as tdms:
         assert _direct_channel_data(tdms, handle) is None      # timestamps need npTDMS
     got = read_raw(src)
@@ -327,7 +327,7 @@ def test_samples_read_right_after_short_reads(tmp_path, monkeypatch):
     """preadv may return fewer bytes than asked: the rest is read, into the right places."""
     import os
 
-    from washlab.rigs import raw_formats
+    from washlab.rigs.formats import raw as raw_formats
 
     raw = rig_channels("machine", n=9000)
     src = write_rig_tdms(tmp_path / "m.tdms", "machine", raw, segments=3)
@@ -355,7 +355,7 @@ def test_a_file_cut_short_while_it_is_read_is_refused_not_a_crash(tmp_path):
     map, where a file cut short kills the process with SIGBUS; the hash checks the size."""
     import os
 
-    from washlab.rigs import raw_formats
+    from washlab.rigs.formats import raw as raw_formats
     from washlab.rigs.errors import RecordingError
 
     src = write_rig_tdms(tmp_path / "s.tdms", "strut", rig_channels("strut", n=20_000))

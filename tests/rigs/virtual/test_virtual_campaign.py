@@ -11,7 +11,7 @@ from nptdms import TdmsFile
 
 from virtual_lab_fixtures import tiny_campaign
 from washlab.rigs.errors import RecordingError
-from washlab.rigs.ingest import run_ingest
+from washlab.rigs.ingest.stage import run_ingest
 from washlab.rigs.virtual.campaign import generate, load_campaign
 from washlab.rigs.virtual.effects import EFFECTS
 from washlab.rigs.virtual.sensors import RATES

@@ -9,8 +9,8 @@ output, fitted again from the default start, comes back to (almost) zero error.
 import numpy as np
 import pytest
 
-from washlab.components.assembly import CycleData
-from washlab.components.fitting import FitOptions, fit_model
+from washlab.components.fitting.forward import CycleData
+from washlab.components.fitting.fit import FitOptions, fit_model
 from washlab.components.registry import FAMILIES
 from washlab.rigs.virtual.benches import SENSORS
 from washlab.rigs.virtual.truth import DEG, FootTruth, StrutTruth, bushing_truth

@@ -4,7 +4,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from washlab.rigs.tacho import pulse_times, speed_from_pulses
+from washlab.rigs.signals.tacho import pulse_times, speed_from_pulses
 from washlab.rigs.virtual.sensors import RATES, Sensor, Tachometer
 
 
@@ -69,7 +69,7 @@ def test_every_sensor_chain_writes_what_its_channel_map_reads():
     import tomllib
     from pathlib import Path
 
-    from washlab.rigs.signals import RIGS
+    from washlab.rigs.canonical import RIGS
     from washlab.rigs.virtual.benches import SENSORS
 
     maps = Path(__file__).resolve().parents[3] / "data" / "maps"
@@ -88,8 +88,8 @@ def test_every_sensor_chain_writes_what_its_channel_map_reads():
 
 def test_machine_rig_raw_file_ingests_with_its_map(tmp_path):
     # the sensor and writer side of the virtual machine rig: a steady spin at 600 rpm
-    from washlab.rigs.archive import read_recording
-    from washlab.rigs.ingest import run_ingest
+    from washlab.rigs.archive.recording_file import read_recording
+    from washlab.rigs.ingest.stage import run_ingest
     from washlab.rigs.virtual.benches import GROUP, run_machine
     from washlab.rigs.virtual.writers import write_tdms
 

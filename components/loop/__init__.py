@@ -1,0 +1,1 @@
+"""The component-level loop: candidate effects, the residual's signature, the search."""

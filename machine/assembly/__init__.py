@@ -1,0 +1,1 @@
+"""A machine description assembled into an Exudyn system, and its static equilibrium."""

@@ -1,0 +1,1 @@
+"""The SQLite parameter database: records with provenance, machine variants, import and export."""

@@ -1,0 +1,297 @@
+"""The parameter database: SQLite through the standard library, schema under migrations.
+
+Every connection turns foreign keys on, uses WAL journalling (readers never block the one
+writer) and waits on a busy database instead of failing. Every change runs inside
+`transaction(conn)`, a `BEGIN IMMEDIATE` ... `COMMIT` block: the write lock is taken up
+front, so two processes adding records at the same time queue rather than lose or
+interleave work, and a failure anywhere rolls the whole change back.
+
+The schema is an ordered list of migrations; `schema_version` records which ran. Opening a
+database applies the missing ones in one transaction. Records, runs, variants, their slot
+assignments and the geometry are append-only: triggers refuse UPDATE and DELETE, so a new
+fit is a new record and the history stays.
+"""
+from __future__ import annotations
+
+import contextlib
+import sqlite3
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+
+from washlab.machine.errors import MachineInputError
+from washlab.machine.model.spec import BODY_NAMES, SLOT_FAMILIES
+
+DEFAULT_DB = Path("build/params.db")
+BUSY_TIMEOUT_S = 60.0
+
+
+@dataclass(frozen=True)
+class Migration:
+    version: int
+    description: str
+    statements: tuple[str, ...]
+    apply: Callable[[sqlite3.Connection], None] | None = None   # after the statements
+
+
+def _widen_run_kinds(before: tuple[str, ...], added: str, version: int) -> Callable[[sqlite3.Connection], None]:
+    """A migration step that widens the CHECK on runs.kind from the kinds `before` to admit
+    `added` as well. SQLite cannot ALTER a CHECK constraint, and rebuilding `runs` would
+    break the foreign keys of every record; this is the in-place schema edit the SQLite
+    documentation gives for changes that leave the stored data valid (section "Making Other
+    Kinds Of Table Schema Changes" of its ALTER TABLE page)."""
+    def quoted(kinds):
+        return ", ".join(f"'{k}'" for k in kinds)
+    old = f"CHECK (kind IN ({quoted(before)}))"
+    new = f"CHECK (kind IN ({quoted(before + (added,))}))"
+
+    def apply(conn: sqlite3.Connection) -> None:
+        sql = conn.execute("SELECT sql FROM sqlite_master WHERE type = 'table' AND name = 'runs'").fetchone()[0]
+        if old not in sql:
+            raise MachineInputError(f"schema migration {version}: the runs table does not have the "
+                                    f"expected {old}")
+        schema = conn.execute("PRAGMA schema_version").fetchone()[0]
+        conn.execute("PRAGMA writable_schema = ON")
+        try:
+            conn.execute("UPDATE sqlite_master SET sql = replace(sql, ?, ?) "
+                         "WHERE type = 'table' AND name = 'runs'", (old, new))
+            conn.execute(f"PRAGMA schema_version = {int(schema) + 1}")
+        finally:
+            conn.execute("PRAGMA writable_schema = OFF")
+        if conn.execute("PRAGMA integrity_check").fetchone()[0] != "ok":
+            raise MachineInputError(f"schema migration {version} left the database inconsistent")
+    return apply
+
+
+# 4: records completed from a base variant (machine/database/merge.py)
+_allow_merge_runs = _widen_run_kinds(("machine_file", "fit"), "merge", 4)
+# 5: xi (Eq. 23) identified by validation against a machine-rig run (washlab validate --identify)
+_allow_validation_runs = _widen_run_kinds(("machine_file", "fit", "merge"), "validation", 5)
+# 6: effects the machine-level loop accepted (washlab loop --recording --write-variant)
+_allow_loop_runs = _widen_run_kinds(("machine_file", "fit", "merge", "validation"), "loop", 6)
+
+
+def _append_only(table: str) -> tuple[str, str]:
+    return (
+        f"CREATE TRIGGER {table}_no_update BEFORE UPDATE ON {table} "
+        f"BEGIN SELECT RAISE(ABORT, '{table} are append-only: add a new row instead'); END",
+        f"CREATE TRIGGER {table}_no_delete BEFORE DELETE ON {table} "
+        f"BEGIN SELECT RAISE(ABORT, '{table} are append-only: rows cannot be deleted'); END",
+    )
+
+
+_COMPONENT_SLOTS = tuple(
+    f"INSERT INTO slots (name, kind, family) VALUES ('{slot}', 'component', '{family}')"
+    for slot, family in SLOT_FAMILIES.items())
+_BODY_SLOTS = tuple(
+    f"INSERT INTO slots (name, kind, family) VALUES ('{body}', 'body', 'body')" for body in BODY_NAMES)
+
+APPEND_ONLY_TABLES = ("slots", "runs", "records", "record_params", "variants", "assignments",
+                      "geometry_sets", "points", "assumptions")
+
+# 6: a variant's machine-level loop effects, in the order the loop accepted them (each a
+# record of family "loop_effect"; washlab.machine.loop.variant applies them)
+_VARIANT_EFFECTS = (
+    """CREATE TABLE variant_effects (
+        variant_id INTEGER NOT NULL REFERENCES variants(id),
+        position INTEGER NOT NULL,
+        record_id INTEGER NOT NULL REFERENCES records(id),
+        PRIMARY KEY (variant_id, position))""",
+) + _append_only("variant_effects")
+
+MIGRATIONS: tuple[Migration, ...] = (
+    Migration(1, "slots, runs, model records with parameters, variants and slot assignments", (
+        """CREATE TABLE slots (
+            name TEXT PRIMARY KEY,
+            kind TEXT NOT NULL CHECK (kind IN ('component', 'body')),
+            family TEXT NOT NULL)""",
+        """CREATE TABLE runs (
+            id INTEGER PRIMARY KEY,
+            kind TEXT NOT NULL CHECK (kind IN ('machine_file', 'fit')),
+            source TEXT NOT NULL,
+            source_sha256 TEXT NOT NULL,
+            created TEXT NOT NULL,
+            washlab_version TEXT NOT NULL,
+            inputs TEXT NOT NULL DEFAULT '[]',
+            added TEXT NOT NULL,
+            added_by TEXT NOT NULL)""",
+        """CREATE TABLE records (
+            id INTEGER PRIMARY KEY,
+            run_id INTEGER NOT NULL REFERENCES runs(id),
+            family TEXT NOT NULL,
+            model TEXT NOT NULL,
+            label TEXT NOT NULL DEFAULT '',
+            provenance TEXT NOT NULL,
+            errors TEXT NOT NULL DEFAULT '{}',
+            extra TEXT NOT NULL DEFAULT '{}',
+            created TEXT NOT NULL)""",
+        "CREATE INDEX records_by_model ON records (family, model)",
+        """CREATE TABLE record_params (
+            record_id INTEGER NOT NULL REFERENCES records(id),
+            position INTEGER NOT NULL,
+            name TEXT NOT NULL,
+            value REAL NOT NULL,
+            unit TEXT NOT NULL,
+            stderr REAL,
+            vary INTEGER,
+            PRIMARY KEY (record_id, name))""",
+        """CREATE TABLE variants (
+            id INTEGER PRIMARY KEY,
+            name TEXT NOT NULL UNIQUE,
+            parent TEXT,
+            note TEXT NOT NULL DEFAULT '',
+            created TEXT NOT NULL)""",
+        """CREATE TABLE assignments (
+            variant_id INTEGER NOT NULL REFERENCES variants(id),
+            slot TEXT NOT NULL REFERENCES slots(name),
+            record_id INTEGER REFERENCES records(id),
+            PRIMARY KEY (variant_id, slot))""",
+    ) + _COMPONENT_SLOTS),
+    Migration(2, "geometry (points of Table 8, assumptions) per variant; Table 4 bodies as slots", (
+        """CREATE TABLE geometry_sets (
+            id INTEGER PRIMARY KEY,
+            run_id INTEGER NOT NULL REFERENCES runs(id),
+            name TEXT NOT NULL,
+            source TEXT NOT NULL DEFAULT '',
+            created TEXT NOT NULL)""",
+        """CREATE TABLE points (
+            geometry_id INTEGER NOT NULL REFERENCES geometry_sets(id),
+            position INTEGER NOT NULL,
+            name TEXT NOT NULL,
+            x REAL NOT NULL, y REAL NOT NULL, z REAL NOT NULL,
+            PRIMARY KEY (geometry_id, name))""",
+        """CREATE TABLE assumptions (
+            geometry_id INTEGER NOT NULL REFERENCES geometry_sets(id),
+            position INTEGER NOT NULL,
+            name TEXT NOT NULL,
+            value TEXT NOT NULL,
+            unit TEXT NOT NULL,
+            note TEXT NOT NULL,
+            source TEXT NOT NULL,
+            PRIMARY KEY (geometry_id, name))""",
+        "ALTER TABLE variants ADD COLUMN geometry_id INTEGER REFERENCES geometry_sets(id)",
+    ) + _BODY_SLOTS),
+    Migration(3, "append-only: triggers refuse UPDATE and DELETE of history",
+              tuple(s for table in APPEND_ONLY_TABLES for s in _append_only(table))),
+    Migration(4, "runs of kind 'merge': fitted records completed from a base variant", (),
+              apply=_allow_merge_runs),
+    Migration(5, "runs of kind 'validation': xi (Eq. 23) identified against a machine-rig run", (),
+              apply=_allow_validation_runs),
+    Migration(6, "machine-level loop effects of variants (table variant_effects); runs of kind 'loop'",
+              _VARIANT_EFFECTS, apply=_allow_loop_runs),
+)
+SCHEMA_VERSION = MIGRATIONS[-1].version
+
+
+def now_utc() -> str:
+    return datetime.now(timezone.utc).isoformat(timespec="seconds")
+
+
+
+def connect(db_path, *, create: bool = False, upto: int | None = None) -> sqlite3.Connection:
+    """Open the database (creating it if `create`), migrated to the current schema (or to
+    version `upto`, which the tests use to build an older database)."""
+    db_path = Path(db_path)
+    if not db_path.exists():
+        if not create:
+            raise MachineInputError(f"{db_path}: no parameter database here; create it with "
+                                    f"`washlab db init --db {db_path}`")
+        db_path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        conn = sqlite3.connect(db_path, timeout=BUSY_TIMEOUT_S, isolation_level=None)
+        conn.row_factory = sqlite3.Row
+        conn.execute(f"PRAGMA busy_timeout = {int(BUSY_TIMEOUT_S * 1000)}")
+        conn.execute("PRAGMA foreign_keys = ON")
+        conn.execute("PRAGMA journal_mode = WAL")
+        migrate(conn, upto=upto)
+    except sqlite3.DatabaseError as exc:
+        raise MachineInputError(f"{db_path}: not a usable washlab parameter database: {exc}") from None
+    return conn
+
+
+@contextlib.contextmanager
+def open_db(db_path, *, create: bool = False) -> Iterator[sqlite3.Connection]:
+    conn = connect(db_path, create=create)
+    try:
+        yield conn
+    finally:
+        conn.close()
+
+
+@contextlib.contextmanager
+def transaction(conn: sqlite3.Connection) -> Iterator[sqlite3.Connection]:
+    """One atomic change: BEGIN IMMEDIATE (take the write lock now), COMMIT, or ROLLBACK on
+    any exception."""
+    conn.execute("BEGIN IMMEDIATE")
+    try:
+        yield conn
+    except BaseException:
+        conn.execute("ROLLBACK")
+        raise
+    conn.execute("COMMIT")
+
+
+def schema_version(conn: sqlite3.Connection) -> int:
+    has = conn.execute("SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = 'schema_version'").fetchone()
+    if not has:
+        return 0
+    row = conn.execute("SELECT MAX(version) FROM schema_version").fetchone()
+    return int(row[0] or 0)
+
+
+def migrate(conn: sqlite3.Connection, upto: int | None = None) -> list[int]:
+    """Apply the migrations the database lacks (up to `upto`), in one transaction; return the
+    versions applied."""
+    target = SCHEMA_VERSION if upto is None else upto
+    if schema_version(conn) >= target:  # fast path, no write lock
+        _refuse_newer(conn)
+        return []
+    applied = []
+    with transaction(conn):
+        conn.execute("""CREATE TABLE IF NOT EXISTS schema_version (
+            version INTEGER PRIMARY KEY, description TEXT NOT NULL, applied TEXT NOT NULL)""")
+        current = schema_version(conn)  # again, under the lock: another process may have migrated
+        for m in MIGRATIONS:
+            if current < m.version <= target:
+                for statement in m.statements:
+                    conn.execute(statement)
+                if m.apply is not None:
+                    m.apply(conn)
+                conn.execute("INSERT INTO schema_version (version, description, applied) VALUES (?, ?, ?)",
+                             (m.version, m.description, now_utc()))
+                applied.append(m.version)
+    return applied
+
+
+def _refuse_newer(conn: sqlite3.Connection) -> None:
+    version = schema_version(conn)
+    if version > SCHEMA_VERSION:
+        raise MachineInputError(f"database schema version {version} is newer than this washlab "
+                                f"understands ({SCHEMA_VERSION}); upgrade washlab")
+
+
+def init_db(db_path) -> dict:
+    """Create the database, or migrate an existing one; the summary says which."""
+    db_path = Path(db_path)
+    existed = db_path.exists()
+    before = 0
+    if existed:
+        try:
+            probe = sqlite3.connect(db_path, timeout=BUSY_TIMEOUT_S)
+            try:
+                before = schema_version(probe)
+            finally:
+                probe.close()
+        except sqlite3.DatabaseError as exc:
+            raise MachineInputError(f"{db_path}: not a usable washlab parameter database: {exc}") from None
+    with open_db(db_path, create=True) as conn:
+        version = schema_version(conn)
+        counts = table_counts(conn)
+    return {"db": str(db_path), "created": not existed, "schema_version_before": before,
+            "schema_version": version, "counts": counts}
+
+
+def table_counts(conn: sqlite3.Connection) -> dict[str, int]:
+    return {t: int(conn.execute(f"SELECT COUNT(*) FROM {t}").fetchone()[0])
+            for t in ("records", "runs", "variants")}

@@ -1,0 +1,1 @@
+"""Linearisation at the static equilibrium: natural frequencies, modes, Campbell data."""

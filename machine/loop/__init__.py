@@ -1,0 +1,1 @@
+"""The machine-level loop: candidate effects, residual, search, and the augmented variant."""

@@ -1,0 +1,1 @@
+"""The machine description: bodies, points, assumptions, component choices and effect records (no Exudyn)."""

@@ -1,0 +1,1 @@
+"""Building blocks of the Exudyn machine: rigid bodies, joints, the spinning parts' loads."""

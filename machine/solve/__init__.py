@@ -1,0 +1,1 @@
+"""Spin scenarios and simulations of the assembled machine."""

@@ -1,0 +1,350 @@
+"""Simulate a spin scenario and produce the machine-rig signals as a Recording.
+
+The machine starts from its static equilibrium (`washlab.machine.assembly.equilibrium`) and is
+integrated with Exudyn's generalised-alpha solver at a fixed step. The outputs are what
+the machine rig records (washlab.rigs.canonical "machine"): the four vertical foot forces,
+the accelerometers at their positions (data/scenarios/machine_rig_sensors.toml), the
+P_TC displacement as the hall sensor sees it, the tachometer pulse train and the motor
+controller's drum speed. The recording goes through `washlab.rigs.archive.recording_file.write_recording`
+so that it reads exactly like an ingested machine-rig recording.
+"""
+from __future__ import annotations
+
+import time
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from washlab.machine.assembly.build import Spin, assemble, degrees_of_freedom
+from washlab.machine.assembly.equilibrium import solve_equilibrium
+from washlab.machine.errors import MachineInputError
+from washlab.machine.native import forces as native
+from washlab.machine.forces.linearly_implicit import LinearlyImplicitForces
+from washlab.data import shipped
+
+SENSORS_FILE = shipped("scenarios", "machine_rig_sensors.toml")
+AXES = {"x": 0, "y": 1, "z": 2}
+
+
+@dataclass
+class SolverOptions:
+    # s: on the 1000 rpm ramp the envelopes at 1 ms are 1.4 % (foot forces) and 0.4 %
+    # (P_TC) off the converged solution, for every force treatment (the step's integration
+    # error, second order); 0.75 ms is within 1 % (0.8 %, 0.2 %): benchmarks/machine_speed.py.
+    # The default stays 1 ms: the stages pass their own step, and runs with the default
+    # options are compared with runs at 1 ms (validation)
+    step: float = 1e-3
+    spectral_radius: float = 0.8       # numerical damping of the highest frequencies (0.95: 1.35 %
+    #                                    instead of 1.40 % at 1 ms, 0.6: 1.51 %)
+    # Newton tolerances: 1e-4 relative / 0.1 N absolute move the ramp's P_TC envelopes by
+    # 0.2 % against 1e-8 (0.75 ms, as much as 1e-5 / 1e-3 does); 1e-3 relative by 0.6 %
+    newton_relative_tolerance: float = 1e-4
+    newton_absolute_tolerance: float = 1e-1
+    formulation: str = "fast"
+    # "implicit": the laws as Python loads inside every Newton iteration (washlab.machine.forces.batch);
+    # "linearly_implicit": every strut and foot law evaluated once per step, the native
+    # connectors carrying its affine model over the step (washlab.machine.forces.linearly_implicit).
+    # The latter ran the 1000 rpm ramp ~20-30 % faster at 1 ms but further off the 0.5 ms
+    # reference (P_TC z envelope 2.1 % against 1.5 %; benchmarks/machine_speed.py), so it
+    # is not the default
+    # "native": every strut and foot law compiled into its Exudyn connector, the spinning
+    # parts' inertia in the tub body and the rest of their loads a compiled connector
+    # (washlab.machine.native.forces, native_spin): no Python inside Newton. The same discrete
+    # equations as "implicit", ~3-4x faster. "auto" (the default): "native" where every law
+    # of the variant has a native expression (washlab.machine.native.laws), else "implicit"
+    forces: str = "auto"
+    # a fresh Newton matrix at every step: the linearly implicit models' slopes change from
+    # step to step, and with the matrix they define Newton converges in one iteration
+    jacobian_every_step: bool = False
+    # modified Newton keeps its matrix while each iteration reduces the residual by this
+    # factor (Exudyn's default 0.5). 0.1 renews it when the struts' damper slopes have moved
+    # far from it (2.5 instead of 3.4 iterations per step on the 1000 rpm ramp at 1 ms, with
+    # the linearly implicit forces), but its renewals left spikes in the P_TC z envelope
+    # (4.8 % against 2.1 % off the 0.5 ms reference; benchmarks/machine_speed.py)
+    newton_contractivity: float = 0.5
+    # modified Newton keeps its matrix from step to step while it contracts; the spin
+    # loads' share of it (gyroscopic and Coriolis terms, proportional to the drum speed)
+    # grows along a ramp, so a fresh matrix every `jacobian_interval` steps (None: only
+    # when Newton asks for one) saves iterations: 2.2 instead of 3.4 per step at speed
+    # (1 ms, native); a matrix costs ~0.5 ms, ~1-2 Newton iterations
+    jacobian_interval: int | None = 100
+    # spinning parts' loads with the linearly implicit forces: "implicit" (evaluated at
+    # every Newton residual, exact at convergence) or "per_step" (once per step, for the
+    # predicted tub state: cheaper, but ~2 % off in the P_TC envelopes at 1 ms)
+    spin_loads: str = "implicit"
+
+
+FORCE_TREATMENTS = ("auto", "native", "implicit", "linearly_implicit")
+
+
+def force_treatment(spec, options: SolverOptions) -> str:
+    """The force treatment `options.forces` resolves to for machine `spec`."""
+    if options.forces not in FORCE_TREATMENTS:
+        raise MachineInputError(f"unknown force treatment '{options.forces}'; "
+                                f"valid: {', '.join(FORCE_TREATMENTS)}")
+    if options.forces == "auto":
+        return "implicit" if native.unsupported(spec) else "native"
+    return options.forces
+
+
+def load_sensors(path=SENSORS_FILE) -> dict:
+    path = Path(path)
+    try:
+        return tomllib.loads(path.read_text())
+    except (OSError, tomllib.TOMLDecodeError) as exc:
+        raise MachineInputError(f"sensor positions file {path}: {exc}") from None
+
+
+def dynamic_settings(end_time: float, options: SolverOptions, output_period: float):
+    import exudyn as exu
+
+    s = exu.SimulationSettings()
+    ti = s.timeIntegration
+    ti.endTime = end_time
+    ti.numberOfSteps = max(1, int(round(end_time / options.step)))
+    ti.generalizedAlpha.spectralRadius = options.spectral_radius
+    ti.generalizedAlpha.computeInitialAccelerations = True
+    ti.newton.relativeTolerance = options.newton_relative_tolerance
+    ti.newton.absoluteTolerance = options.newton_absolute_tolerance
+    ti.newton.useModifiedNewton = True
+    ti.newton.modifiedNewtonJacUpdatePerStep = bool(options.jacobian_every_step)
+    ti.newton.modifiedNewtonContractivity = float(options.newton_contractivity)
+    ti.adaptiveStep = True
+    ti.verboseMode = 0
+    s.linearSolverType = exu.LinearSolverType.EigenSparse
+    s.solutionSettings.writeSolutionToFile = False
+    s.solutionSettings.sensorsWritePeriod = output_period
+    return s
+
+
+def solver_statistics(mbs) -> dict:
+    """Steps, Newton iterations and Jacobian updates of the last dynamic solve."""
+    solver = mbs.sys.get("dynamicSolver") if hasattr(mbs, "sys") else None
+    if solver is None:
+        return {}
+    it = solver.it
+    steps = max(1, int(it.currentStepIndex))
+    return {"steps": steps, "newton_iterations": int(it.newtonStepsCount),
+            "newton_iterations_per_step": int(it.newtonStepsCount) / steps,
+            "jacobian_updates": int(it.newtonJacobiCount)}
+
+
+def add_rig_sensors(machine, sensors: dict) -> dict:
+    """Exudyn sensors for the machine-rig signals: name -> (sensor, how to read it)."""
+    import exudyn as exu
+    from exudyn.itemInterface import SensorBody
+
+    mbs, out = machine.mbs, exu.OutputVariableType
+    found = {}
+
+    def body_sensor(body, point, kind):
+        local = (np.asarray(point, float) - machine.com[body]).tolist()
+        return mbs.AddSensor(SensorBody(bodyNumber=machine.bodies[body], localPosition=local,
+                                        outputVariableType=kind, storeInternal=True))
+
+    for name, acc in sensors.get("accelerometers", {}).items():
+        if acc.get("body") not in machine.bodies:
+            raise MachineInputError(f"sensor file: accelerometer {name} on unknown body {acc.get('body')}")
+        # positions, differentiated twice on the output grid: the accelerations Newton solves
+        # for carry its tolerance, the positions hardly
+        sid = body_sensor(acc["body"], np.asarray(acc["position"], float) * 1e-3, out.Position)
+        for signal, axis in acc["signals"].items():
+            found[signal] = (sid, AXES[axis], "acceleration")
+    hall = sensors.get("hall_sensor", {})
+    P = machine.spec.point(hall.get("point", "P_TC"))
+    s_tub = body_sensor("tub", P, out.Position)
+    s_mount = body_sensor(hall.get("mount", "housing"), P, out.Position)
+    for axis, i in AXES.items():
+        found[f"disp_{axis}"] = ((s_tub, s_mount), i, 1.0)
+    return found
+
+
+def progress_hook(progress, end: float, every: float = 0.1):
+    """A step hook that reports simulated time to `progress(dt)` every `every` s and at `end`."""
+    last = [0.0]
+
+    def tick(t: float) -> None:
+        if t - last[0] >= every or t >= end - 1e-9:
+            progress(t - last[0])
+            last[0] = t
+    return tick
+
+
+def jacobian_renewal(mbs, interval: int):
+    """A step hook that asks the running solver for a fresh Newton matrix every
+    `interval` accepted steps."""
+    count = [0]
+
+    def renew(t: float) -> None:
+        count[0] += 1
+        if count[0] % interval == 0:
+            solver = mbs.sys.get("dynamicSolver")
+            if solver is not None:
+                solver.conv.jacobianUpdateRequested = True
+    return renew
+
+
+def start_on_paths(machine) -> None:
+    """A spin profile that starts at speed: the bodies held on prescribed paths (the native
+    path's unbalance) start with their path's velocity, not at rest, which the constraints
+    would otherwise correct by an impulse at t = 0. The drum as a spinning body (the full
+    formulation) is only built to start from standstill."""
+    import exudyn as exu
+
+    if machine.spin(0.0)[1] == 0.0:
+        return
+    if "drum" in machine.bodies:
+        raise MachineInputError("the spin profile starts at speed: the formulation with the drum "
+                                "as a spinning body starts only from standstill; use the fast one")
+    mbs, cfg = machine.mbs, exu.ConfigurationType.Initial
+    A = np.asarray(mbs.GetNodeOutput(machine.nodes["tub"], exu.OutputVariableType.RotationMatrix,
+                                     configuration=cfg)).reshape(3, 3)
+    qt = np.array(mbs.systemData.GetODE2Coordinates_t(configuration=cfg))
+    for node, velocity in machine.path_velocities:
+        i = mbs.GetNodeODE2Index(node)
+        qt[i:i + 3] = A @ velocity(0.0)
+    mbs.systemData.SetODE2Coordinates_t(qt, configuration=cfg)
+
+
+def run(spec, scenario, options: SolverOptions | None = None, *, progress=None,
+        sensors_file=SENSORS_FILE, end_time: float | None = None, equilibrium: bool = True,
+        on_assembled=None):
+    """Simulate `scenario` on machine `spec`. Returns (Recording, info).
+
+    progress: called with the simulated seconds advanced since its last call (about every
+    0.1 s of simulated time), e.g. a tqdm bar's update.
+    on_assembled: called with the assembled `Machine` before its final Assemble(), so that
+    a caller can add sensors of its own (the parameter studies' tub point and feet) and
+    read them from `machine.mbs` after the run."""
+    from washlab.rigs.recording import Recording, Signal
+
+    options = options or SolverOptions()
+    sensors = load_sensors(sensors_file)
+    spin = Spin(scenario.spin, scenario.axis, scenario.unbalance_mass, scenario.unbalance_position,
+                profile=(scenario.time, scenario.omega))
+    t_build = time.perf_counter()
+    treatment = force_treatment(spec, options)
+    machine = assemble(spec, spin, formulation=options.formulation,
+                       forces="native" if treatment == "native" else "batch")
+    found = add_rig_sensors(machine, sensors)
+    if on_assembled is not None:
+        on_assembled(machine)
+    machine.mbs.Assemble()
+    dof = degrees_of_freedom(machine)
+    if dof["mechanical"] != 12 or dof["redundant_constraints"]:
+        raise MachineInputError(f"machine '{spec.name}' assembles with {dof['mechanical']} degrees of "
+                                f"freedom and {dof['redundant_constraints']} redundant constraints, not 12 and 0")
+    eq = solve_equilibrium(machine) if equilibrium else None
+    start_on_paths(machine)
+    end = scenario.duration if end_time is None else float(end_time)
+    period = 1.0 / scenario.rate
+    settings = dynamic_settings(end, options, period)
+    if progress is not None:
+        machine.hooks.append(progress_hook(progress, end))
+    if options.jacobian_interval:
+        machine.hooks.append(jacobian_renewal(machine.mbs, int(options.jacobian_interval)))
+    machine.batch.reset(0.0)
+    machine.batch.step = options.step
+    if treatment == "linearly_implicit":
+        forces = LinearlyImplicitForces(machine, options.step, options.spin_loads)
+        forces.install(0.0)
+    else:
+        forces = machine.batch
+    forces.log = [(0.0, forces.last["foot_force"].copy())]
+    t0 = time.perf_counter()
+    c0 = time.process_time()
+    try:
+        machine.mbs.SolveDynamic(settings)
+    except Exception as exc:
+        raise RuntimeError(f"Exudyn's dynamic solver failed ({exc}); try a smaller --step") from exc
+    wall = time.perf_counter() - t0
+    cpu = time.process_time() - c0
+    stats = {"wall_s": wall, "cpu_s": cpu, "build_s": t0 - t_build, "simulated_s": end,
+             "real_time_factor": end / cpu if cpu > 0 else float("inf"),
+             "forces": treatment, **solver_statistics(machine.mbs)}
+
+    grid = np.arange(int(np.floor(end * scenario.rate + 1e-9)) + 1) / scenario.rate
+    signals = {}
+    mbs = machine.mbs
+    from washlab.rigs.canonical import rig as rig_spec
+    machine_rig = rig_spec("machine")
+    for name, (sid, i, sign) in found.items():
+        if isinstance(sid, tuple):
+            a, b = (mbs.GetSensorStoredData(x) for x in sid)
+            t, vals = a[:, 0], (a[:, 1 + i] - a[0, 1 + i]) - (b[:, 1 + i] - b[0, 1 + i])
+        elif sign == "acceleration":
+            d = mbs.GetSensorStoredData(sid)
+            t, vals = d[:, 0], d[:, 1 + i]
+            signals[name] = Signal(name, _resample(t, vals, grid, derivative=2), scenario.rate,
+                                   machine_rig.signal(name).unit, source_channel=f"exudyn:{name}",
+                                   sensor="simulated")
+            continue
+        else:
+            d = mbs.GetSensorStoredData(sid)
+            t, vals = d[:, 0], sign * d[:, 1 + i]
+        signals[name] = Signal(name, _resample(t, vals, grid), scenario.rate,
+                               machine_rig.signal(name).unit, source_channel=f"exudyn:{name}",
+                               sensor="simulated")
+    log = forces.log
+    if log[-1][0] < end - 1e-9:
+        log.append((end, forces.last["foot_force"].copy()))   # the final state
+    t_log = np.array([t for t, _ in log])
+    f_log = np.array([f for _, f in log])
+    for j, s in enumerate(machine.feet):
+        signals[f"force_{s}"] = Signal(f"force_{s}", _resample(t_log, f_log[:, j], grid), scenario.rate,
+                                       "N", source_channel=f"exudyn:force_{s}", sensor="simulated")
+    tacho = sensors.get("tacho", {})
+    tgrid = np.arange(int(np.floor(end * scenario.tacho_rate + 1e-9)) + 1) / scenario.tacho_rate
+    teeth = scenario.angle(tgrid) * scenario.tacho_pulses_per_rev / (2.0 * np.pi)
+    high = float(tacho.get("high", 10.0))
+    low = float(tacho.get("low", 0.0))
+    train = np.where(np.mod(teeth, 1.0) < float(tacho.get("duty", 0.5)), high, low)
+    signals["tacho"] = Signal("tacho", train, scenario.tacho_rate, "V", source_channel="exudyn:tacho",
+                              sensor="simulated")
+    signals["motor_speed"] = Signal("motor_speed", scenario.speed(grid), scenario.rate, "rad/s",
+                                    source_channel="scenario:omega", sensor="simulated")
+    info = {"machine": spec.name, "scenario": scenario.name, "formulation": options.formulation,
+            "step_s": options.step, "equilibrium": eq, "stats": stats,
+            "internal_states": machine.n_internal_states, "dof": dof}
+    rec = Recording("machine", signals, scenario.conditions(),
+                    {"simulated": True, "machine": spec.name, "scenario_file": scenario.source,
+                     "formulation": options.formulation, "solver_step_s": options.step,
+                     "source_file": "", "source_size": 0, "source_sha256": ""},
+                    name=f"{spec.name}__{scenario.name}")
+    return rec, info
+
+
+def simulate_to_archive(spec, scenario, out_dir, options: SolverOptions | None = None, *,
+                        progress=None, end_time: float | None = None) -> dict:
+    """Simulate and write `<out_dir>/<machine>__<scenario>.mcap`; returns a summary dict."""
+    from washlab.rigs.archive.recording_file import write_recording
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    rec, info = run(spec, scenario, options, progress=progress, end_time=end_time)
+    path = write_recording(rec, out_dir / f"{rec.name}.mcap")
+    peaks = {n: float(np.max(np.abs(rec[n].values - rec[n].values[0])))
+             for n in ("force_LF", "force_LB", "force_RF", "force_RB", "disp_x", "disp_y", "disp_z")}
+    return {"path": str(path), "machine": info["machine"], "scenario": info["scenario"],
+            "formulation": info["formulation"], "step_s": info["step_s"],
+            "simulated_s": info["stats"]["simulated_s"], "wall_s": info["stats"]["wall_s"],
+            "cpu_s": info["stats"]["cpu_s"],
+            "real_time_factor": info["stats"]["real_time_factor"],
+            "dof": info["dof"],
+            "equilibrium_offset_mm": info["equilibrium"]["max_translation_mm"],
+            "equilibrium_rotation_deg": info["equilibrium"]["max_rotation_deg"],
+            "peak_dynamic": peaks, "signals": sorted(rec.signals)}
+
+
+def _resample(t, values, grid, derivative: int = 0):
+    """Values at the solver's steps as a cubic spline on the output grid (or its
+    `derivative`-th derivative)."""
+    from scipy.interpolate import CubicSpline
+
+    t, keep = np.unique(np.asarray(t, float), return_index=True)
+    values = np.asarray(values, float)[keep]
+    if t.size < 4:
+        return np.interp(grid, t, values) if derivative == 0 else np.zeros(len(grid))
+    return CubicSpline(t, values)(np.clip(grid, t[0], t[-1]), derivative)

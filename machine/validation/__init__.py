@@ -1,0 +1,1 @@
+"""Validation against a machine-rig recording: contours, envelope errors, identification of xi."""

@@ -1,0 +1,27 @@
+"""`washlab report [BUILD_DIR] [--out FILE] [--json]`: one self-contained HTML report."""
+from __future__ import annotations
+
+import click
+
+from washlab.pipeline.cli import emit, json_option, stage
+
+
+def _text(summary: dict) -> str:
+    lines = [f"report: {summary['report']} ({summary['bytes'] / 1e6:.2f} MB, "
+             f"{summary['figures']} figures, {summary['sections_run']} of "
+             f"{summary['sections_total']} sections with results)"]
+    lines += [f"  {key}: {status}" for key, status in summary["sections"].items()]
+    return "\n".join(lines)
+
+
+@click.command()
+@click.argument("build_dir", default="build", type=click.Path(file_okay=False))
+@click.option("--out", "out", type=click.Path(dir_okay=False), default=None,
+              help="Where to write the report (default: BUILD_DIR/report.html).")
+@json_option
+@stage
+def report(build_dir: str, out: str | None, as_json: bool) -> None:
+    """Write the HTML report of BUILD_DIR (default: build)."""
+    from washlab.pipeline.report.build import run_report
+
+    emit(run_report(build_dir, out), as_json, _text)

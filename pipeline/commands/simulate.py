@@ -1,0 +1,57 @@
+"""`washlab simulate`: a spin scenario on one machine variant, written as a machine-rig MCAP.
+
+    washlab simulate --variant paper --scenario data/scenarios/ramp_1000rpm.toml --out simulations/
+    washlab simulate --machine data/machines/paper.toml --scenario data/scenarios/validation.toml --out sim/
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from washlab.pipeline.cli import emit, json_option, stage
+from washlab.pipeline.commands.machine_options import load_spec, machine_options
+
+
+@click.command()
+@machine_options
+@click.option("--scenario", "scenario_file", required=True, type=click.Path(dir_okay=False, path_type=Path),
+              help="Scenario TOML (data/scenarios/*.toml).")
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False, path_type=Path),
+              help="Output folder for <machine>__<scenario>.mcap.")
+@click.option("--step", default=1e-3, show_default=True, type=click.FloatRange(min=1e-5, max=0.02),
+              help="Solver time step, s (1 ms: ramp envelopes within about 1 %; 5 ms: 1.8x faster, about 20 %).")
+@click.option("--formulation", type=click.Choice(["fast", "full"]), default="fast", show_default=True,
+              help="fast: spinning parts as exact loads; full: drum and motor rotor as spinning bodies.")
+@click.option("--end", "end_time", default=None, type=click.FloatRange(min=0.0, min_open=True),
+              help="Stop at this time (s) instead of the scenario's end.")
+@json_option
+@stage
+def simulate(variant, db_path, machine_file, scenario_file, out_dir, step, formulation, end_time,
+             as_json) -> None:
+    """Simulate a spin scenario and write the machine-rig signals (MCAP)."""
+    from tqdm import tqdm
+
+    from washlab.machine.solve.scenarios import load_scenario
+    from washlab.machine.solve.simulate import SolverOptions, simulate_to_archive
+
+    from washlab.machine.loop.variant import scenario_with_effects
+
+    spec = load_spec(variant, db_path, machine_file)
+    # a variant with a machine-level loop's extra unbalance carries it into every scenario
+    scenario = scenario_with_effects(spec, load_scenario(scenario_file))
+    total = scenario.duration if end_time is None else end_time
+    with tqdm(total=round(total, 3), unit="s", desc=f"simulate {scenario.name}", leave=False,
+              bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} s simulated [{elapsed}<{remaining}]") as bar:
+        def advance(dt):
+            bar.update(max(0.0, min(round(dt, 6), bar.total - bar.n)))
+        s = simulate_to_archive(spec, scenario, out_dir, SolverOptions(step=step, formulation=formulation),
+                                progress=advance, end_time=end_time)
+    emit(s, as_json, lambda s: (
+        f"simulated {s['scenario']} on {s['machine']} ({s['formulation']}, step {s['step_s'] * 1e3:g} ms): "
+        f"{s['simulated_s']:.1f} s simulated in {s['wall_s']:.1f} s wall, {s['cpu_s']:.1f} s CPU "
+        f"({s['real_time_factor']:.2f}x real time); {s['dof']['mechanical']} DOF + "
+        f"{s['dof']['internal_states']} internal states; "
+        f"equilibrium within {s['equilibrium_offset_mm']:.2f} mm / {s['equilibrium_rotation_deg']:.2f} deg "
+        f"of Table 4; peak foot force change {max(v for k, v in s['peak_dynamic'].items() if k.startswith('force')):.0f} N; "
+        f"wrote {s['path']}"))

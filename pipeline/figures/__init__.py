@@ -1,0 +1,1 @@
+"""Figures the stages write (matplotlib, written atomically)."""

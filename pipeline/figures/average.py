@@ -1,0 +1,92 @@
+"""The averaging figure of one cycle (after Fig. 10a of the paper).
+
+Four panels: (a) force against displacement, every steady period unaveraged (thin) and the
+averaged loop (thick); (b) force and (c) displacement over the phase, with the periods,
+the average and a +-2 standard deviation band; (d) the displacement amplitude of every
+period-long block of the whole recording, with the steady window that was averaged.
+"""
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib.collections import LineCollection  # noqa: E402
+import numpy as np  # noqa: E402
+
+from washlab.rigs.signals.averaging import Averaged  # noqa: E402
+
+MAX_PERIODS_DRAWN = 40      # more thin lines only blacken the panel
+# (SI unit, display unit, factor) per rig signal: the figure is for people
+_DISPLAY = {"m": ("mm", 1e3), "N": ("N", 1.0), "rad": ("deg", 180 / np.pi), "N m": ("N m", 1.0)}
+
+
+def plot_averaging(averaged: Averaged, path: str | Path) -> Path:
+    """Write the averaging figure of `averaged` as a PNG (atomically); returns the path."""
+    path = Path(path)
+    cycle = averaged.cycle
+    bushing = cycle.rig == "bushing"
+    xu, xs = _DISPLAY["rad" if bushing else "m"]
+    fu, fs = _DISPLAY["N m" if bushing else "N"]
+    xlabel = f"{'angle' if bushing else 'displacement'} [{xu}]"
+    flabel = f"{'torque' if bushing else 'force'} [{fu}]"
+    n = averaged.periods_x.shape[0]
+    drawn = np.unique(np.linspace(0, n - 1, min(n, MAX_PERIODS_DRAWN)).round().astype(int))
+    phase = np.append(cycle.phase, 1.0)
+
+    def closed(a: np.ndarray) -> np.ndarray:
+        return np.append(a, a[..., :1], axis=-1)
+
+    fig, axes = plt.subplots(2, 2, figsize=(11, 8))
+    ax = axes[0, 0]
+    ax.add_collection(LineCollection(
+        np.stack([closed(averaged.periods_x[drawn]) * xs, closed(averaged.periods_f[drawn]) * fs],
+                 axis=-1), colors="0.7", linewidths=0.5))
+    ax.plot(closed(cycle.displacement) * xs, closed(cycle.force) * fs, color="C3", lw=2,
+            label=f"averaged over {n} periods")
+    ax.set(xlabel=xlabel, ylabel=flabel, title="(a) unaveraged and averaged")
+    ax.legend(loc="best", fontsize=8)
+    for ax, mean, std, periods, scale, label, title in (
+            (axes[0, 1], cycle.force, cycle.force_std, averaged.periods_f, fs, flabel,
+             "(b) force over the phase, band +-2 std"),
+            (axes[1, 0], cycle.displacement, cycle.displacement_std, averaged.periods_x, xs,
+             xlabel, "(c) displacement over the phase, band +-2 std")):
+        lines = closed(periods[drawn]) * scale
+        ax.add_collection(LineCollection(
+            np.stack([np.broadcast_to(phase, lines.shape), lines], axis=-1),
+            colors="0.75", linewidths=0.5))
+        ax.fill_between(phase, closed(mean - 2 * std) * scale, closed(mean + 2 * std) * scale,
+                        color="C0", alpha=0.35, lw=0, zorder=3, label="+-2 std")
+        ax.plot(phase, closed(mean) * scale, color="C3", lw=1.5, zorder=4, label="average")
+        ax.legend(loc="best", fontsize=8)
+        ax.set(xlabel="phase [-]", ylabel=label, title=title, xlim=(0, 1))
+    ax = axes[1, 1]
+    blocks, steady = averaged.window.periods, averaged.window.steady_periods
+    ax.plot(blocks.mid, blocks.amp_x * xs, ".", ms=3, color="0.4", label="period amplitude")
+    ax.plot(blocks.mid[steady], blocks.amp_x[steady] * xs, ".", ms=3, color="C2",
+            label="steady periods")
+    prov = cycle.provenance
+    ax.axvspan(prov["window_start"], prov["window_stop"], color="C2", alpha=0.15,
+               label="averaged window")
+    ax.set(xlabel="time [s]", ylabel=f"amplitude [{xu}]",
+           title=f"(d) steady window, f = {cycle.frequency:.5g} Hz")
+    ax.legend(loc="best", fontsize=8)
+    fig.suptitle(f"{cycle.name} ({cycle.rig} rig): {n} periods, amplitude "
+                 f"{cycle.amplitude * xs:.4g} {xu}")
+    fig.tight_layout()
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".png", dir=path.parent)
+    os.close(fd)
+    try:
+        fig.savefig(tmp, dpi=110, format="png")
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    finally:
+        plt.close(fig)
+    return path

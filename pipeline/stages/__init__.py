@@ -1,0 +1,1 @@
+"""Stage functions: files in, files out, one module per stage."""

@@ -1,0 +1,1 @@
+"""Parameter studies and the balancer sweep, run point by point through Dask."""

@@ -1,0 +1,1 @@
+"""The MCAP archive of one recording: its schema, writer, reader and previews."""

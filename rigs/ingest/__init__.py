@@ -1,0 +1,1 @@
+"""The ingest stage: raw recordings -> one MCAP archive each, streamed."""

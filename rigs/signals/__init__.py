@@ -1,0 +1,1 @@
+"""Processing of sampled rig signals: tachometer, glitches, steady state, period averaging, cycles."""

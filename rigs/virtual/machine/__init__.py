@@ -1,0 +1,1 @@
+"""The virtual machine rig: a truth machine's spin run written as raw machine-rig files."""
