@@ -17,6 +17,7 @@ from pathlib import Path
 
 from washlab.components.errors import ModelInputError
 from washlab.data import shipped
+from washlab.components.registry import get_model
 
 PAPER_TOML = shipped("published", "paper.toml")
 
@@ -50,7 +51,6 @@ class PublishedModel:
 
 def published(set_name: str, entry: str, path: str | Path = PAPER_TOML) -> PublishedModel:
     """The entry `entry` of the published set `set_name`, in SI units."""
-    from washlab.components.registry import get_model   # late: registry imports the laws
 
     path = Path(path)
     try:

@@ -32,6 +32,30 @@ from typing import Any
 from washlab.pipeline.errors import PipelineInputError
 from washlab.pipeline.orchestrator import StageSpec
 from washlab.rigs.fileio import write_json_atomic
+from washlab.rigs.ingest.stage import expand_paths, run_ingest
+from washlab.pipeline.figures.average import plot_averaging
+from washlab.rigs.signals.averaging import run_average
+from washlab.pipeline.stages.fit import run_fit
+from washlab.machine.database.export import export_variant
+from washlab.machine.database.merge import fitted_variant
+from washlab.machine.database.stage import refresh_variants, run_db
+from washlab.machine.database.connection import open_db
+from washlab.machine.database.records import get_record
+from washlab.machine.assembly.build import assemble
+from washlab.machine.assembly.equilibrium import solve_equilibrium
+from washlab.machine.model.spec import load_machine_toml
+from washlab.machine.linear.linearise import eigen_summary
+from washlab.pipeline.figures.machine import eigen_vs_speed_figure
+from washlab.pipeline.stages.loop_component import TooFewExperiments, run_loop_component
+from washlab.machine.solve.scenarios import load_scenario
+from washlab.pipeline.stages.verify import run_verify
+from washlab.machine.solve.simulate import SolverOptions, simulate_to_archive
+from washlab.pipeline.stages.validate import validate
+from washlab.pipeline.stages.loop_machine import run_loop_machine
+from washlab.machine.objectives import SETTINGS_FILE
+from washlab.pipeline.study.run import run_study
+from washlab.pipeline.study.spec import load_study
+from washlab.pipeline.report.build import run_report
 
 RIG_COMPONENT = {"strut": "strut", "foot": "foot", "bushing": "bushing"}   # rig -> fitted component
 STRUTS = ("LF", "LB", "RF", "RB")
@@ -64,7 +88,6 @@ def _fresh(folder: Path) -> Path:
 def plan_run(settings: dict[str, Any], data_dir: Path, out_dir: Path, *,
              progress: bool = True) -> tuple[list[StageSpec], list[str]]:
     """The stages of a run, and what it leaves out (with the reason)."""
-    from washlab.rigs.ingest.stage import expand_paths
 
     stages: list[StageSpec] = []
     left_out: list[str] = []
@@ -124,7 +147,6 @@ def _ingest_stage(rig: str, raw: Path, map_path: Path, out_dir: Path, attach_raw
     target = out_dir / "recordings" / rig
 
     def run():
-        from washlab.rigs.ingest.stage import run_ingest
         result = run_ingest([raw], rig, map_path, _fresh(target), attach_raw=attach_raw)
         return {"ingested": len(result["ingested"]), "failed": result["failed"]}
 
@@ -139,8 +161,6 @@ def _average_stage(rig: str, out_dir: Path, settings: dict, progress: bool) -> S
               "n_phase": int(settings.get("n_phase", 256))}
 
     def run():
-        from washlab.pipeline.figures.average import plot_averaging
-        from washlab.rigs.signals.averaging import run_average
         result = run_average([source], _fresh(target), figure=plot_averaging, progress=progress,
                              **params)
         return {k: v for k, v in result.items() if k in ("averaged", "failed", "out_dir")}
@@ -159,7 +179,6 @@ def _fit_stage(component: str, rig: str, out_dir: Path, settings: dict, progress
         return sorted(target.glob(f"{component}.*"))
 
     def run():
-        from washlab.pipeline.stages.fit import run_fit
         for old in outputs():
             old.unlink()
         result = run_fit(sorted(source.glob("*.cycle.json")), component, models, target,
@@ -178,9 +197,6 @@ def _db_stage(components: list[str], machine_file: Path, out_dir: Path, settings
               "foot": settings.get("foot", "best")}
 
     def run():
-        from washlab.machine.database.export import export_variant
-        from washlab.machine.database.merge import fitted_variant
-        from washlab.machine.database.stage import refresh_variants, run_db
         summary = run_db(db_path, _fresh(target), machine_file=machine_file, fit_files=fits)
         slots = _fitted_slots(summary["fits"], db_path, params)
         chosen = params["base_variant"]
@@ -202,8 +218,6 @@ def _db_stage(components: list[str], machine_file: Path, out_dir: Path, settings
 
 def _fitted_slots(fit_summaries: list[dict], db_path: Path, params: dict) -> dict[str, int]:
     """slot -> record id: the chosen strut damper and its spring, the chosen foot, bushings."""
-    from washlab.machine.database.connection import open_db
-    from washlab.machine.database.records import get_record
 
     slots: dict[str, int] = {}
     for entry in fit_summaries:
@@ -244,11 +258,6 @@ def _eigen_stage(machine_toml: Path, out_dir: Path, settings: dict) -> StageSpec
     rpms = [float(r) for r in settings.get("eigen_rpm", [0, 250, 500, 750, 1000])]
 
     def run():
-        from washlab.machine.assembly.build import assemble
-        from washlab.machine.assembly.equilibrium import solve_equilibrium
-        from washlab.machine.model.spec import load_machine_toml
-        from washlab.machine.linear.linearise import eigen_summary
-        from washlab.pipeline.figures.machine import eigen_vs_speed_figure
         spec = load_machine_toml(machine_toml)
         summary = eigen_summary(spec, rpms)
         eq = solve_equilibrium(assemble(spec))     # how close the preloads put it to Table 4
@@ -271,7 +280,6 @@ def _loop_stage(component: str, out_dir: Path, progress: bool) -> StageSpec:
         return sorted(target.glob(f"*{component}*"))
 
     def run():
-        from washlab.pipeline.stages.loop_component import TooFewExperiments, run_loop_component
         for old in outputs():
             old.unlink()
         try:
@@ -296,9 +304,6 @@ def _verify_stage(machine_toml: Path, scenario: Path, out_dir: Path, settings: d
               "end": settings.get("end"), "signal": settings.get("signal", "force_LF")}
 
     def run():
-        from washlab.machine.model.spec import load_machine_toml
-        from washlab.machine.solve.scenarios import load_scenario
-        from washlab.pipeline.stages.verify import run_verify
         result = run_verify(load_machine_toml(machine_toml), load_scenario(scenario),
                             [h * 1e-3 for h in params["steps_ms"]], _fresh(target),
                             end_time=params["end"], signal=params["signal"], progress=progress)
@@ -316,9 +321,6 @@ def _simulate_stage(machine_toml: Path, scenario: Path, out_dir: Path, settings:
               "formulation": settings.get("formulation", "fast")}
 
     def run():
-        from washlab.machine.model.spec import load_machine_toml
-        from washlab.machine.solve.scenarios import load_scenario
-        from washlab.machine.solve.simulate import SolverOptions, simulate_to_archive
         spec, sc = load_machine_toml(machine_toml), load_scenario(scenario)
         options = SolverOptions(step=params["step"], formulation=params["formulation"])
         bar = _time_bar(sc.duration, f"simulate {scenario.stem}") if progress else None
@@ -346,7 +348,6 @@ def _validate_stage(out_dir: Path, settings: dict, progress: bool) -> StageSpec:
     def run():
         import json
 
-        from washlab.pipeline.stages.validate import validate
         recordings = sorted(source.glob("*.mcap"))
         if not recordings:
             raise PipelineInputError(f"{source}: no machine-rig recording was ingested")
@@ -379,7 +380,6 @@ def _loop_machine_stage(out_dir: Path, settings: dict, progress: bool) -> StageS
     def run():
         import json
 
-        from washlab.pipeline.stages.loop_machine import run_loop_machine
         recordings = sorted(source.glob("*.mcap"))
         if not recordings:
             raise PipelineInputError(f"{source}: no machine-rig recording was ingested")
@@ -410,13 +410,10 @@ def _study_stage(machine_toml: Path, spec: Path, out_dir: Path, settings: dict,
     except PipelineInputError:
         responses = None                  # the stage itself reports the bad spec
     if isinstance(responses, dict) and isinstance(responses.get("scenario"), str):
-        from washlab.machine.objectives import SETTINGS_FILE
         # the F_Kp point and the default friction coefficient of the scenario responses
         inputs += [(spec.parent / responses["scenario"]).resolve(), SETTINGS_FILE]
 
     def run():
-        from washlab.pipeline.study.run import run_study
-        from washlab.pipeline.study.spec import load_study
         # absolute: a spec's own relative paths are taken from the spec's folder, the
         # build folder's from where the run started
         base = {"machine": str(machine_toml.resolve())}
@@ -435,7 +432,6 @@ def _report_stage(out_dir: Path) -> StageSpec:
                                     "simulations", "validation", "loop", "studies")]
 
     def run():
-        from washlab.pipeline.report.build import run_report
         return run_report(out_dir, report)
 
     return StageSpec("report", run, inputs=inputs, outputs=[report], code=("pipeline",))

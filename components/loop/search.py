@@ -39,6 +39,7 @@ from washlab.components.fitting.measures import energy_errors, force_error
 from washlab.components.fitting.fit import Problem, _irls, _linear_starts, polish
 from washlab.components.loop.effects import Effect, compose, effects_for, prepare
 from washlab.components.params import ModelSpec
+from washlab.components.errors import ModelInputError
 
 
 @dataclass
@@ -319,7 +320,6 @@ def run_loop(component: str, base: ModelSpec, values: Mapping[str, float],
     at_noise = noise is not None and np.mean(base_E_j) <= opts.noise_factor * noise
 
     if len(cycles) < 3:
-        from washlab.components.errors import ModelInputError
         raise ModelInputError("the loop needs at least 3 experiments to hold one out")
 
     def make_base(cs, idx, start_values):

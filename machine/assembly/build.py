@@ -31,7 +31,7 @@ import numpy as np
 from washlab.machine.forces import elements as fe
 from washlab.machine.native import forces as native
 from washlab.machine.forces.batch import ForceBatch
-from washlab.machine.parts.bodies import RigidPart, add_point_mass, add_rigid_body, axisymmetrised, combine
+from washlab.machine.parts.bodies import RigidPart, add_point_mass, add_rigid_body, combine
 from washlab.machine.errors import MachineInputError
 from washlab.machine.parts.joints import (CYLINDRICAL, HOOKE, LOCKED, axis_frame, generic_joint,
                                     position_marker, rigid_marker, spherical_joint, strut_frame)

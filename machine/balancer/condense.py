@@ -37,6 +37,11 @@ from pathlib import Path
 import numpy as np
 
 from washlab.machine.errors import MachineInputError
+from washlab.machine.model.spec import ComponentChoice
+from washlab.machine.parts.bodies import RigidPart, combine
+from washlab.machine.assembly.build import Spin, assemble
+from washlab.machine.linear.linearise import linearise, undamped_modes
+from washlab.rigs.fileio import washlab_version, write_text_atomic
 
 STRUTS = ("LF", "LB", "RF", "RB")
 # the friction part of each damper law that has one (N), and its viscous part (N s/m)
@@ -65,7 +70,6 @@ class Condensed:
 def equivalent_dampers(spec, friction_speed: float):
     """`spec` with each strut damper replaced by its harmonic-balance viscous equivalent at
     stroke speed amplitude `friction_speed` (m/s); returns (spec, {strut: c N s/m})."""
-    from washlab.machine.model.spec import ComponentChoice
 
     if not friction_speed > 0:
         raise MachineInputError(f"friction_speed must be positive, got {friction_speed}")
@@ -102,7 +106,6 @@ def _physical(lin, name: str) -> np.ndarray:
 def carrier_parts(spec) -> dict:
     """The carrier's rigid parts from Table 4: tub with the pistons, drum, motor rotor
     (and the Table 4 unbalance, for the comparison with the machine's frequencies only)."""
-    from washlab.machine.parts.bodies import RigidPart, combine
 
     part = {n: RigidPart.from_body(spec.bodies[n]) for n in ("tub", "drum", "motor_rotor", "unbalance")}
     pistons = [RigidPart.from_body(spec.bodies[f"piston_{s}"]) for s in STRUTS]
@@ -115,8 +118,6 @@ def condense_machine(spec, *, friction_speed: float, direction=(0.0, -1.0, 0.0))
     direction: the drum's spin axis (anticlockwise seen from the front: -y, Section 5.2)."""
     import scipy.linalg
 
-    from washlab.machine.assembly.build import Spin, assemble
-    from washlab.machine.linear.linearise import linearise, undamped_modes
 
     axis = np.asarray(direction, float) / np.linalg.norm(direction)
     lin = linearise(spec, damping=False, direction=tuple(axis))
@@ -164,7 +165,6 @@ def _mat(a, indent: str = "  ") -> str:
 
 def carrier_text(cond: Condensed, *, variant: str, source: str, created: str | None = None) -> str:
     """The carrier file (load_carrier_toml format) of `cond`, its provenance in comments."""
-    from washlab.rigs.fileio import washlab_version
 
     created = created or _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
     p = cond.parts
@@ -240,7 +240,6 @@ def carrier_text(cond: Condensed, *, variant: str, source: str, created: str | N
 def write_condensed_carrier(spec, path, *, variant: str, source: str, friction_speed: float,
                             direction=(0.0, -1.0, 0.0)) -> Condensed:
     """Condense `spec` and write the carrier file `path` atomically; returns the condensation."""
-    from washlab.rigs.fileio import write_text_atomic
 
     cond = condense_machine(spec, friction_speed=friction_speed, direction=direction)
     write_text_atomic(Path(path), carrier_text(cond, variant=variant, source=source))

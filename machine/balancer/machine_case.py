@@ -23,6 +23,12 @@ import numpy as np
 from washlab.machine.balancer.balls import BalancerSpec, attach_to_machine, ball_moments_and_angles
 from washlab.machine.balancer.carrier import BalancerRun, BalancerScenario
 from washlab.machine.errors import MachineInputError
+from washlab.machine.solve.scenarios import Scenario
+from washlab.machine.assembly.build import Spin, assemble
+from washlab.machine.assembly.equilibrium import solve_equilibrium
+from washlab.machine.solve.simulate import SolverOptions, dynamic_settings, force_treatment, progress_hook, solver_statistics
+from washlab.machine.database.variants import resolve_variant
+from washlab.machine.model.spec import load_machine_toml
 
 STRUTS = ("LF", "LB", "RF", "RB")
 AXIS = (0.0, -1.0, 0.0)  # anticlockwise seen from the front (Section 5.2: "counterclockwise")
@@ -32,7 +38,6 @@ def spin_scenario(spec, scenario: BalancerScenario, *, unbalance_offset: float, 
                   end_time: float):
     """The machine's spin scenario (machine/scenarios.Scenario) of the balancer scenario: the
     speed profile, and the unbalance at its lowest point at drum angle 0."""
-    from washlab.machine.solve.scenarios import Scenario
 
     t_ramp = scenario.top_speed / scenario.ramp_rate
     if end_time > t_ramp:
@@ -60,9 +65,6 @@ def run_machine_case(spec, scenario: BalancerScenario, balancer: BalancerSpec | 
     import exudyn as exu
     from exudyn.itemInterface import SensorBody
 
-    from washlab.machine.assembly.build import Spin, assemble
-    from washlab.machine.assembly.equilibrium import solve_equilibrium
-    from washlab.machine.solve.simulate import SolverOptions, dynamic_settings, force_treatment, progress_hook, solver_statistics
 
     if balancer is not None and c_b is not None:
         balancer = balancer.with_drive_damping(c_b)
@@ -164,13 +166,11 @@ def load_machine(source: dict):
     from pathlib import Path
 
     if "machine" in source:
-        from washlab.machine.model.spec import load_machine_toml
 
         path = Path(source["machine"])
         if not path.is_file():
             raise MachineInputError(f"machine file {path} does not exist")
         return load_machine_toml(path)
-    from washlab.machine.database.variants import resolve_variant
 
     db = Path(source["db"])
     if not db.is_file():

@@ -26,10 +26,11 @@ from collections.abc import Mapping
 import numpy as np
 
 from washlab.machine.errors import MachineInputError
+from washlab.components import registry
+from washlab.components.laws.feet import foot_lateral
 
 
 def _registry():
-    from washlab.components import registry
     return registry
 
 
@@ -200,7 +201,6 @@ class Foot:
     the ground plane at the preload compression (evaluated by washlab.machine.forces.batch)."""
 
     def __init__(self, choice, preload_compression: float, damping: bool = True):
-        from washlab.components.laws.feet import foot_lateral
 
         self.vertical = Element(choice, preload_compression, damping)
         self.lateral = foot_lateral

@@ -25,6 +25,11 @@ import numpy as np
 from washlab.machine.assembly.build import Spin, assemble
 from washlab.machine.assembly.equilibrium import solve_equilibrium
 from washlab.machine.parts.spinning import gyroscopic_matrix
+from washlab.machine.parts.bodies import RigidPart
+from washlab.machine.parts.spinning import Rotor, SpinLoads, Unbalance
+from washlab.machine.model.spec import ComponentChoice
+from washlab.machine.errors import MachineInputError
+from washlab.machine.loop.housing import FEET, CornerFoot, with_housing_corners
 
 RPM = 2.0 * np.pi / 60.0
 # Appendix A fingerprint (READING-NOTES): undamped natural frequencies of the paper's model, Hz
@@ -107,8 +112,6 @@ def _angular_velocity_map(machine, body: str) -> np.ndarray:
 def angular_momentum_per_speed(spec, axis=(0.0, -1.0, 0.0)) -> float:
     """H / omega of the spinning parts (N m s per rad/s): drum and motor rotor polar
     moments (the rotor at the belt ratio) and the unbalance as a ring at its radius."""
-    from washlab.machine.parts.bodies import RigidPart
-    from washlab.machine.parts.spinning import Rotor, SpinLoads, Unbalance
 
     e = np.asarray(axis, float) / np.linalg.norm(axis)
     belt = float(spec.assumption("belt_ratio"))
@@ -220,7 +223,6 @@ def eigen_summary(spec, rpms=(0.0, 250.0, 500.0, 750.0, 1000.0), *, zeta: float 
 def _scaled(spec, slots_prefix: tuple[str, ...], params: tuple[str, ...], factor: float):
     import copy
 
-    from washlab.machine.model.spec import ComponentChoice
 
     out = copy.deepcopy(spec)
     for slot, c in spec.components.items():
@@ -265,8 +267,6 @@ def mismatch(f) -> np.ndarray:
 def housing_corners(spec) -> tuple[float, float] | None:
     """(k_c, c_c) of the flexible housing corners the feet carry the housing through (a
     machine-level loop's housing_mode, washlab.machine.loop.housing), or None."""
-    from washlab.machine.errors import MachineInputError
-    from washlab.machine.loop.housing import FEET, CornerFoot
 
     laws = [getattr(spec.components.get(f"foot_{s}"), "law", None) for s in FEET]
     corners = {(float(law.k_c), float(law.c_c)) for law in laws if isinstance(law, CornerFoot)}
@@ -282,8 +282,6 @@ def _without_corners(spec):
     """`spec` with each corner foot back to its own law (the registry's model and parameters)."""
     import dataclasses
 
-    from washlab.machine.model.spec import ComponentChoice
-    from washlab.machine.loop.housing import FEET
 
     comps = dict(spec.components)
     for s in FEET:
@@ -333,7 +331,6 @@ def assumption_sensitivity(spec, candidates=CANDIDATES) -> list[dict]:
     effect), so a perturbation acts on the variant, not on the paper's rigid housing. Its
     mismatch to Appendix A (the paper's model, rigid corners) then measures the corners
     as much as the assumptions (washlab eigen says so)."""
-    from washlab.machine.loop.housing import with_housing_corners
 
     corners = housing_corners(spec)
     plain = spec if corners is None else _without_corners(spec)

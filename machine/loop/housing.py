@@ -33,6 +33,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from washlab.machine.errors import MachineInputError
+from washlab.machine.forces.elements import make_law, Foot, preload_compression
+from washlab.components.laws.feet import MaxwellFoot
 
 FEET = ("LF", "LB", "RF", "RB")
 GRAVITY = 9.80665
@@ -68,14 +70,12 @@ class CornerFoot:
     """
 
     def __init__(self, base_choice, *, k_c: float, c_c: float):
-        from washlab.machine.forces.elements import make_law
 
         if not (k_c > 0 and c_c >= 0):
             raise MachineInputError(f"housing corner: k_c must be > 0 and c_c >= 0 (got {k_c}, {c_c})")
         self.base, self.stateful = make_law(base_choice)
         self.params = dict(base_choice.params)
         self.k_c, self.c_c = float(k_c), float(c_c)
-        from washlab.components.laws.feet import MaxwellFoot
         # the paper's Maxwell foot (Eq. 12-14) gets a closed-form Newton step in plain floats:
         # this law runs inside every residual evaluation of the solver
         self.maxwell = isinstance(self.base, MaxwellFoot)
@@ -204,7 +204,6 @@ class HousingSurrogate:
 
     @classmethod
     def from_spec(cls, spec, mount_point: str = "P_TC") -> "HousingSurrogate":
-        from washlab.machine.forces.elements import Foot, preload_compression
 
         h = spec.bodies["housing"]
         c = np.asarray(h.com, float)

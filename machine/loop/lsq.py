@@ -38,6 +38,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from washlab.machine.errors import MachineInputError
 
 
 def residual_vector(pair, sig: dict, mask: np.ndarray) -> np.ndarray:
@@ -235,7 +236,6 @@ def fit_candidate(ctx, b: dict, options) -> bool:
     fills b as washlab.machine.loop.search._fit_machine does (params, signals,
     fit_history) plus stderr_fit (the simulations' Jacobian) and "least_squares" (the
     optimiser's record). False when no simulation of the candidate ran."""
-    from washlab.machine.errors import MachineInputError
 
     cand, target, pair = b["cand"], b["target"], ctx.pair
     # training-window runs only when no accepted sensor effect needs the whole grid

@@ -51,6 +51,8 @@ import numpy as np
 from washlab.machine.native import laws as nl
 from washlab.machine.forces.batch import ForceBatch
 from washlab.machine.errors import MachineInputError
+from washlab.machine.parts.bodies import RigidPart
+from washlab.machine.native import spin as ns
 
 
 # how the native fast formulation carries the spinning parts: "compiled" (their inertia in
@@ -143,7 +145,6 @@ def add_drum_drive(mbs, m_tub, m_drum, frame, profile, spin, name="drive_drum") 
 def spinning_tub(tub, spin_loads):
     """The tub body of SPIN_PARTS="compiled": tub + axisymmetrised rotors, with the turning
     unbalance's mass (its centre of mass and inertia are set per step: `TubInertia`)."""
-    from washlab.machine.parts.bodies import RigidPart
 
     m_u = spin_loads.unbalance.mass if spin_loads.unbalance is not None else 0.0
     return RigidPart(tub.name, tub.mass + m_u, tub.com.copy(), tub.inertia.copy())
@@ -154,7 +155,6 @@ def add_compiled_spin(mbs, ground, tub_body, tub, spin_loads, spin):
     and of the tub body (`washlab.machine.native.spin`); returns the `SpinParameters`."""
     from exudyn.itemInterface import MarkerBodyRigid
 
-    from washlab.machine.native import spin as ns
 
     model = ns.SpinModel(spin_loads, tub)
     m_t = mbs.AddMarker(MarkerBodyRigid(bodyNumber=tub_body, localPosition=[0.0, 0.0, 0.0]))

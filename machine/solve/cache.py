@@ -10,6 +10,7 @@ from __future__ import annotations
 import hashlib
 import pickle
 from collections import OrderedDict
+from washlab.machine.solve.simulate import SolverOptions, run
 
 _CACHE: OrderedDict = OrderedDict()
 MAX_RUNS = 12          # recordings at 1-5 kHz of a few seconds: a few MB each
@@ -22,7 +23,6 @@ def key(spec, scenario, options, end_time) -> str:
 def run_cached(spec, scenario, options=None, *, end_time=None, progress=None):
     """`washlab.machine.solve.simulate.run(spec, scenario, options, end_time=...)`, cached.
     Returns (recording, info, cached: bool)."""
-    from washlab.machine.solve.simulate import SolverOptions, run
 
     options = options or SolverOptions()
     k = key(spec, scenario, options, end_time)

@@ -23,6 +23,9 @@ from washlab.machine.errors import MachineInputError
 from washlab.machine.native import forces as native
 from washlab.machine.forces.linearly_implicit import LinearlyImplicitForces
 from washlab.data import shipped
+from washlab.rigs.recording import Recording, Signal
+from washlab.rigs.canonical import rig as rig_spec
+from washlab.rigs.archive.recording_file import write_recording
 
 SENSORS_FILE = shipped("scenarios", "machine_rig_sensors.toml")
 AXES = {"x": 0, "y": 1, "z": 2}
@@ -218,7 +221,6 @@ def run(spec, scenario, options: SolverOptions | None = None, *, progress=None,
     on_assembled: called with the assembled `Machine` before its final Assemble(), so that
     a caller can add sensors of its own (the parameter studies' tub point and feet) and
     read them from `machine.mbs` after the run."""
-    from washlab.rigs.recording import Recording, Signal
 
     options = options or SolverOptions()
     sensors = load_sensors(sensors_file)
@@ -268,7 +270,6 @@ def run(spec, scenario, options: SolverOptions | None = None, *, progress=None,
     grid = np.arange(int(np.floor(end * scenario.rate + 1e-9)) + 1) / scenario.rate
     signals = {}
     mbs = machine.mbs
-    from washlab.rigs.canonical import rig as rig_spec
     machine_rig = rig_spec("machine")
     for name, (sid, i, sign) in found.items():
         if isinstance(sid, tuple):
@@ -319,7 +320,6 @@ def run(spec, scenario, options: SolverOptions | None = None, *, progress=None,
 def simulate_to_archive(spec, scenario, out_dir, options: SolverOptions | None = None, *,
                         progress=None, end_time: float | None = None) -> dict:
     """Simulate and write `<out_dir>/<machine>__<scenario>.mcap`; returns a summary dict."""
-    from washlab.rigs.archive.recording_file import write_recording
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

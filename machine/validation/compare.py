@@ -24,7 +24,6 @@ import dataclasses
 import functools
 import math
 import time
-from pathlib import Path
 
 import numpy as np
 

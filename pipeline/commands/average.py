@@ -9,6 +9,7 @@ import click
 
 from washlab.pipeline.cli import EXIT_BAD_INPUT, emit, json_option, stage
 from washlab.rigs.signals.averaging import MIN_PERIODS, N_PHASE, run_average
+from washlab.pipeline.figures.average import plot_averaging
 
 _SCALE = {"bushing": (180 / 3.141592653589793, "deg")}   # display units; SI elsewhere
 # A removed displacement drift above this fraction of the stroke is pointed out: sensor
@@ -37,7 +38,6 @@ def average(recordings: tuple[Path, ...], out_dir: Path, min_periods: int, n_pha
     """
     figure = None
     if not no_figures:
-        from washlab.pipeline.figures.average import plot_averaging
         figure = plot_averaging
     summary = run_average(recordings, out_dir, min_periods=min_periods, n_phase=n_phase,
                           figure=figure, progress=True)

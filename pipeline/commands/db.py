@@ -18,6 +18,12 @@ from pathlib import Path
 import click
 
 from washlab.pipeline.cli import emit, json_option, stage
+from washlab.machine.database.connection import init_db
+from washlab.machine.database.variants import import_machine, list_variants, variant_table, diff_variants, create_variant
+from washlab.machine.model.spec import PAPER_MACHINE
+from washlab.machine.database.records import add_fit, get_record, get_run, list_records
+from washlab.machine.database import connection as dbm
+from washlab.machine.database.export import export_variant
 
 
 
@@ -38,7 +44,6 @@ def db() -> None:
 @stage
 def init(db_path: Path, as_json: bool) -> None:
     """Create the database, or migrate an existing one to the current schema."""
-    from washlab.machine.database.connection import init_db
 
     s = init_db(db_path)
     emit(s, as_json, lambda s: (f"{'created' if s['created'] else 'opened'} {s['db']}: schema version "
@@ -54,9 +59,6 @@ def init(db_path: Path, as_json: bool) -> None:
 @stage
 def import_(machine_file: Path | None, variant: str | None, db_path: Path, as_json: bool) -> None:
     """Load a machine file (default: the paper's, data/machines/paper.toml) as a variant."""
-    from washlab.machine.database.connection import init_db
-    from washlab.machine.database.variants import import_machine
-    from washlab.machine.model.spec import PAPER_MACHINE
 
     init_db(db_path)
     s = import_machine(db_path, machine_file or PAPER_MACHINE, variant=variant)
@@ -78,7 +80,6 @@ def import_(machine_file: Path | None, variant: str | None, db_path: Path, as_js
 @stage
 def add_fit_cmd(fit_files: tuple[Path, ...], db_path: Path, as_json: bool) -> None:
     """Add the models of fit-stage results (fits/<component>.fit.json) as new records."""
-    from washlab.machine.database.records import add_fit
 
     runs = [add_fit(db_path, f) for f in fit_files]
     s = {"db": str(db_path), "runs": runs,
@@ -104,9 +105,6 @@ def add_fit_cmd(fit_files: tuple[Path, ...], db_path: Path, as_json: bool) -> No
 @stage
 def show(variant: str | None, record_id: int | None, db_path: Path, as_json: bool) -> None:
     """The database in brief, one variant's slots, or one record with its provenance."""
-    from washlab.machine.database import connection as dbm
-    from washlab.machine.database.records import get_record, get_run, list_records
-    from washlab.machine.database.variants import list_variants, variant_table
 
     if record_id is not None:
         with dbm.open_db(db_path) as conn:
@@ -171,7 +169,6 @@ def _record_text(s) -> str:
 @stage
 def diff(variant_a: str, variant_b: str, show_all: bool, db_path: Path, as_json: bool) -> None:
     """Two variants side by side, slot by slot."""
-    from washlab.machine.database.variants import diff_variants
 
     s = diff_variants(db_path, variant_a, variant_b)
 
@@ -204,7 +201,6 @@ def diff(variant_a: str, variant_b: str, show_all: bool, db_path: Path, as_json:
 @stage
 def export(variant: str, out_path: Path, fmt: str | None, db_path: Path, as_json: bool) -> None:
     """Write a variant as a machine file (TOML, SI) or as JSON with full provenance."""
-    from washlab.machine.database.export import export_variant
 
     s = export_variant(db_path, variant, out_path, fmt)
     emit(s, as_json, lambda s: f"wrote variant '{s['variant']}' to {s['out']} ({s['format']}, "
@@ -241,7 +237,6 @@ def _parse_sets(sets: tuple[str, ...]) -> dict[str, int]:
 def variant_create(name: str, from_variant: str | None, sets: tuple[str, ...], note: str,
                    db_path: Path, as_json: bool) -> None:
     """Create variant NAME (variants never change; make a new one to change a machine)."""
-    from washlab.machine.database.variants import create_variant
 
     s = create_variant(db_path, name, from_variant=from_variant, sets=_parse_sets(sets), note=note)
 
@@ -260,7 +255,6 @@ def variant_create(name: str, from_variant: str | None, sets: tuple[str, ...], n
 @stage
 def variant_list(db_path: Path, as_json: bool) -> None:
     """The variants with their parents and empty slots."""
-    from washlab.machine.database.variants import list_variants
 
     s = {"db": str(db_path), "variants": list_variants(db_path)}
     emit(s, as_json, lambda s: "\n".join(

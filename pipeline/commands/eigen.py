@@ -15,6 +15,11 @@ import click
 from washlab.pipeline.cli import emit, json_option, stage
 from washlab.pipeline.errors import PipelineInputError
 from washlab.pipeline.commands.machine_options import load_spec, machine_options
+from washlab.machine.linear.linearise import assumption_sensitivity, eigen_summary, housing_corners
+from washlab.pipeline.figures.machine import eigen_vs_speed_figure
+from washlab.rigs.fileio import write_json_atomic
+from washlab.machine.solve.scenarios import load_scenario
+from washlab.pipeline.stages.verify import run_verify
 
 def _rpm_list(text: str) -> list[float]:
     try:
@@ -38,7 +43,6 @@ def _rpm_list(text: str) -> list[float]:
 @stage
 def eigen(variant, db_path, machine_file, rpm_text, zeta, out_dir, as_json) -> None:
     """Natural frequencies and modes at standstill and against spin speed."""
-    from washlab.machine.linear.linearise import assumption_sensitivity, eigen_summary, housing_corners
 
     spec = load_spec(variant, db_path, machine_file)
     s = eigen_summary(spec, _rpm_list(rpm_text), zeta=zeta)
@@ -51,8 +55,6 @@ def eigen(variant, db_path, machine_file, rpm_text, zeta, out_dir, as_json) -> N
         "is the paper's model on rigid corners, so the mismatch to it measures the corners as much as "
         "these assumptions; shown instead: the mode each assumption moves most")
     if out_dir is not None:
-        from washlab.pipeline.figures.machine import eigen_vs_speed_figure
-        from washlab.rigs.fileio import write_json_atomic
         out_dir.mkdir(parents=True, exist_ok=True)
         write_json_atomic(out_dir / "eigen.json", s)
         s["figure"] = str(eigen_vs_speed_figure(s, out_dir / "eigen_vs_speed.png"))
@@ -107,8 +109,6 @@ def _eigen_text(s) -> str:
 def verify(variant, db_path, machine_file, scenario_file, steps_text, end_time, signal, out_dir,
            as_json) -> None:
     """Integrator convergence study as in Fig 19: a foot force at decreasing step size."""
-    from washlab.machine.solve.scenarios import load_scenario
-    from washlab.pipeline.stages.verify import run_verify
 
     try:
         steps = [float(x) * 1e-3 for x in steps_text.split(",") if x.strip()]

@@ -7,6 +7,7 @@ from typing import Any
 import click
 
 from washlab.pipeline.cli import emit, json_option, stage
+from washlab.pipeline.stages.fit import run_fit
 
 
 # A best E_M above this (the model's error beyond half the spread of the measured force)
@@ -34,7 +35,6 @@ def fit(cycles: tuple[Path, ...], component: str, models: str, out_dir: Path,
         iwan_elements: int, no_loo: bool, no_figures: bool, as_json: bool) -> None:
     """Fit every requested model to the CYCLES (<name>.cycle.json files or folders) of one
     component, minimising Eq. (19) over all of them; write OUT/<component>.fit.json."""
-    from washlab.pipeline.stages.fit import run_fit
 
     summary = run_fit(cycles, component, models, out_dir, iwan_elements=iwan_elements,
                       loo=not no_loo, plots=not no_figures)

@@ -6,6 +6,8 @@ from pathlib import Path
 import click
 
 from washlab.pipeline.cli import emit, json_option, stage
+from washlab.rigs.virtual.effects import EFFECTS
+from washlab.rigs.virtual import figures as fig
 
 
 @click.group()
@@ -45,7 +47,6 @@ def _generate_text(s: dict) -> str:
 @stage
 def effects(as_json: bool) -> None:
     """List the optional effects a campaign can switch on, with their parameters."""
-    from washlab.rigs.virtual.effects import EFFECTS
 
     summary = {"effects": {
         name: {"rigs": list(spec.rigs), "doc": spec.doc,
@@ -80,7 +81,6 @@ def _effects_text(s: dict) -> str:
 def figures(raw_dir: Path, truth_path: Path, out_dir: Path, with_effects: bool,
             as_json: bool) -> None:
     """Draw the strut and foot loops of a generated campaign (cf. Fig. 10, 12, 16-18)."""
-    from washlab.rigs.virtual import figures as fig
 
     written = [str(p) for p in fig.loop_figures(raw_dir, truth_path, out_dir)]
     if with_effects:

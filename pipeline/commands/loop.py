@@ -7,6 +7,9 @@ from typing import Any
 import click
 
 from washlab.pipeline.cli import emit, json_option, stage
+from washlab.pipeline.errors import PipelineInputError
+from washlab.pipeline.stages.loop_component import run_loop_component
+from washlab.pipeline.stages.loop_machine import run_loop_machine
 
 
 @click.command("loop")
@@ -58,7 +61,6 @@ def loop(fit_file: Path | None, cycles: tuple[Path, ...], model: str | None, out
     With --recording (and --variant/--db or --machine) the machine level: the
     residual of a validation run (envelopes against spin speed, orders of the raw
     residual), machine and sensor candidates, held out on the run-down."""
-    from washlab.pipeline.errors import PipelineInputError
 
     recording = recordings[0] if recordings else None
 
@@ -67,7 +69,6 @@ def loop(fit_file: Path | None, cycles: tuple[Path, ...], model: str | None, out
     if recording is not None:
         if fit_file is not None:
             raise PipelineInputError("give FIT_FILE (component level) or --recording (machine level), not both")
-        from washlab.pipeline.stages.loop_machine import run_loop_machine
 
         summary = run_loop_machine(recording=recording, checks=list(recordings[1:]), out_dir=out_dir, variant=variant, db_path=db_path,
                                    machine_file=machine_file, scenario_file=scenario_file, step=step,
@@ -79,7 +80,6 @@ def loop(fit_file: Path | None, cycles: tuple[Path, ...], model: str | None, out
         return
     if fit_file is None:
         raise PipelineInputError("give FIT_FILE (component level) or --recording (machine level)")
-    from washlab.pipeline.stages.loop_component import run_loop_component
 
     summary = run_loop_component(fit_file, out_dir, cycle_paths=list(cycles) or None,
                                  model=model, plots=not no_figures)

@@ -11,6 +11,8 @@ from pathlib import Path
 import click
 
 from washlab.pipeline.errors import PipelineInputError
+from washlab.machine.database.variants import resolve_variant
+from washlab.machine.model.spec import load_machine_toml
 
 DEFAULT_DB = Path("build/params.db")
 
@@ -29,11 +31,9 @@ def load_spec(variant: str | None, db_path: Path, machine_file: Path | None):
     if (variant is None) == (machine_file is None):
         raise PipelineInputError("give exactly one of --variant NAME (with --db) or --machine FILE")
     if machine_file is not None:
-        from washlab.machine.model.spec import load_machine_toml
         if not machine_file.exists():
             raise PipelineInputError(f"machine file {machine_file} does not exist")
         return load_machine_toml(machine_file)
-    from washlab.machine.database.variants import resolve_variant
     if not db_path.exists():
         raise PipelineInputError(f"parameter database {db_path} does not exist "
                                  "(create it with `washlab db import`)")

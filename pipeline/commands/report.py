@@ -4,6 +4,7 @@ from __future__ import annotations
 import click
 
 from washlab.pipeline.cli import emit, json_option, stage
+from washlab.pipeline.report.build import run_report
 
 
 def _text(summary: dict) -> str:
@@ -22,6 +23,5 @@ def _text(summary: dict) -> str:
 @stage
 def report(build_dir: str, out: str | None, as_json: bool) -> None:
     """Write the HTML report of BUILD_DIR (default: build)."""
-    from washlab.pipeline.report.build import run_report
 
     emit(run_report(build_dir, out), as_json, _text)

@@ -15,12 +15,12 @@ import click
 from washlab.pipeline.cli import available_stages, emit, json_option, stage
 from washlab.pipeline.errors import PipelineInputError
 from washlab.data import shipped
+from washlab.pipeline.chain import load_settings, plan_run
+from washlab.pipeline.orchestrator import run_stages
 
 
 def run_pipeline(pipeline_file: Path | None, out_dir: Path, data_dir: Path, *, force: bool = False,
                  progress: bool = True) -> dict[str, Any]:
-    from washlab.pipeline.chain import load_settings, plan_run
-    from washlab.pipeline.orchestrator import run_stages
 
     if not (data_dir / "raw").is_dir():
         raise PipelineInputError(f"{data_dir}: no raw/ folder of recordings in this data folder")

@@ -11,6 +11,9 @@ import click
 
 from washlab.pipeline.cli import emit, json_option, stage
 from washlab.pipeline.commands.machine_options import load_spec, machine_options
+from washlab.machine.solve.scenarios import load_scenario
+from washlab.machine.solve.simulate import SolverOptions, simulate_to_archive
+from washlab.machine.loop.variant import scenario_with_effects
 
 
 @click.command()
@@ -32,10 +35,7 @@ def simulate(variant, db_path, machine_file, scenario_file, out_dir, step, formu
     """Simulate a spin scenario and write the machine-rig signals (MCAP)."""
     from tqdm import tqdm
 
-    from washlab.machine.solve.scenarios import load_scenario
-    from washlab.machine.solve.simulate import SolverOptions, simulate_to_archive
 
-    from washlab.machine.loop.variant import scenario_with_effects
 
     spec = load_spec(variant, db_path, machine_file)
     # a variant with a machine-level loop's extra unbalance carries it into every scenario

@@ -14,6 +14,7 @@ from pathlib import Path
 import click
 
 from washlab.pipeline.cli import emit, json_option, stage
+from washlab.pipeline.study.run import run_study
 
 
 @click.command()
@@ -29,7 +30,6 @@ from washlab.pipeline.cli import emit, json_option, stage
 @stage
 def study(spec, out_dir, work_dir, workers, scheduler, as_json) -> None:
     """Run a parameter study: responses of a machine variant against its parameters."""
-    from washlab.pipeline.study.run import run_study
 
     summary = run_study(spec, out_dir, work_dir=work_dir, workers=workers, scheduler=scheduler,
                         progress=True)

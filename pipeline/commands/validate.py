@@ -13,6 +13,8 @@ import click
 
 from washlab.pipeline.cli import emit, json_option, stage
 from washlab.pipeline.commands.machine_options import DEFAULT_DB
+from washlab.pipeline.errors import PipelineInputError
+from washlab.pipeline.stages.validate import validate as run
 
 
 @click.command()
@@ -46,8 +48,6 @@ from washlab.pipeline.commands.machine_options import DEFAULT_DB
 def validate(variant, db_path, machine_file, recording, channel_map, out_dir, scenario_file, identify, step, end_time,
              max_sims, workers, scheduler, quiet, as_json) -> None:
     """Validate a machine variant against a machine-rig RECORDING (E_D, E_F, E_M)."""
-    from washlab.pipeline.errors import PipelineInputError
-    from washlab.pipeline.stages.validate import validate as run
 
     if (variant is None) == (machine_file is None):
         raise PipelineInputError("give exactly one of --variant NAME (with --db) or --machine FILE")

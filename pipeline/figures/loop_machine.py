@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from washlab.pipeline.figures.loop import _save
+from washlab.machine.loop import residual as lr
 
 RPM = 60.0 / (2.0 * math.pi)
 
@@ -17,7 +18,6 @@ def envelope_residual_plot(pair, sim: dict, path: Path, title: str) -> Path:
     speed, one panel per channel; run-up (training) solid, run-down (held out) dashed."""
     import matplotlib.pyplot as plt
 
-    from washlab.machine.loop import residual as lr
 
     n = len(pair.channels)
     fig, axes = plt.subplots(n, 1, figsize=(7.5, 1.7 * n + 0.8), sharex=True, squeeze=False)
@@ -48,7 +48,6 @@ def order_plot(pair, sim: dict, path: Path, title: str) -> Path:
     amplitude of each channel's residual against speed."""
     import matplotlib.pyplot as plt
 
-    from washlab.machine.loop import residual as lr
 
     res = lr.residual(pair, sim)
     fig, axes = plt.subplots(1, 3, figsize=(12, 3.8))

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from washlab.rigs.fileio import write_bytes_atomic
+from washlab.pipeline.study.responses import signal_unit
 
 # response column -> (axis label, scale from SI)
 SCALES = {"F_D_N": ("F_D, Eq. 26 [N]", 1.0), "F_Kp_m": ("F_Kp, Eq. 27 [mm]", 1e3),
@@ -64,7 +65,6 @@ def label_of(column: str, study) -> tuple[str, float]:
     """(axis label, scale from SI) of a response column; lengths in mm."""
     if column in SCALES:
         return SCALES[column]
-    from washlab.pipeline.study.responses import signal_unit
 
     for o in study.responses.outputs:
         if o.name == column:

@@ -19,6 +19,7 @@ from typing import Any
 
 from washlab.pipeline.errors import PipelineInputError
 from washlab.pipeline.report.html import figure, heading, para, table
+from washlab.pipeline.report.sections import display
 
 FIGURES = (("envelope_residual", "Envelope residual against spin speed (displacements, foot forces)"),
            ("residual_orders", "Orders of the raw residual, and its order-1 amplitude against speed"))
@@ -48,7 +49,6 @@ def _pct(v: Any) -> float | None:
 
 
 def _display(value: float, unit: str) -> tuple[float, str]:
-    from washlab.pipeline.report.sections import display
     v, u = display(value, unit)
     return (value, unit) if v is None else (v, u)
 

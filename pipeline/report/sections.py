@@ -26,6 +26,10 @@ from washlab.pipeline.errors import PipelineInputError
 from washlab.pipeline.report.html import (
     Section, details, figure, heading, kv, new_figure, para, png_of, table)
 from washlab.data import shipped
+from washlab.rigs.archive import recording_file as archive
+from washlab.rigs.errors import RecordingError
+from washlab.rigs.canonical import CONDITIONS
+from washlab.rigs.signals.cycles import load_cycle
 
 PAPER_RESULTS = shipped("paper_results.toml")
 MAX_FIGURES = 40          # PNGs embedded per section; the rest are listed by name
@@ -88,8 +92,6 @@ def inventory(build: Path) -> Section:
     if not files:
         sec.not_run = "no recordings in recordings/ (<rig>/*.mcap)"
         return sec
-    from washlab.rigs.archive import recording_file as archive
-    from washlab.rigs.errors import RecordingError
 
     rows, conditions = [], []
     for path in files:
@@ -115,7 +117,6 @@ def inventory(build: Path) -> Section:
 
 def _condition(name: str, value: Any) -> str:
     """`name = value unit`, in the paper's units where the condition has an SI unit."""
-    from washlab.rigs.canonical import CONDITIONS
 
     unit = CONDITIONS.get(name, "")
     if isinstance(value, (int, float)) and not isinstance(value, bool) and unit not in ("", "1"):
@@ -155,8 +156,6 @@ def cycles(build: Path) -> Section:
     if not files:
         sec.not_run = "no averaged cycles in cycles/ (<rig>/*.cycle.json)"
         return sec
-    from washlab.rigs.signals.cycles import load_cycle
-    from washlab.rigs.errors import RecordingError
 
     by_rig: dict[str, list] = {}
     for path in files:

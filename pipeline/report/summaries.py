@@ -33,6 +33,9 @@ import numpy as np
 from washlab.pipeline.errors import PipelineInputError
 from washlab.pipeline.report.html import Section, figure, heading, kv, new_figure, para, png_of, table
 from washlab.pipeline.report.sections import paper_results, png_blocks, read_json, rel
+from washlab.pipeline.report.sections import display
+from washlab.pipeline.report.loop_machine import machine_loop_blocks
+from washlab.machine.validation.envelope import load_validation_settings
 
 MAX_DEPTH = 3
 
@@ -166,7 +169,6 @@ def _variant_blocks(db: Path, build: Path) -> list[str]:
         from washlab.machine.database.variants import list_variants, variant_table
     except ImportError:
         return []
-    from washlab.pipeline.report.sections import display
 
     variants = list_variants(db)
     blocks = [table(("variant", "parent", "note", "created", "empty slots"),
@@ -304,7 +306,6 @@ def _loop_special(doc: dict, path: Path, build: Path) -> list[str]:
     """The machine-level loop's summary drawn by pipeline/report/loop_machine.py (its figures
     with it, before beside after); everything else generically."""
     if doc.get("level") == "machine" and path.name == "machine_loop.json":
-        from washlab.pipeline.report.loop_machine import machine_loop_blocks
         return machine_loop_blocks(doc, path, build)
     return render_json(doc, rel(path, build))
 
@@ -324,7 +325,6 @@ def _is_errors(doc: Any) -> bool:
 
 
 def _validation_special(doc: dict, path: Path, build: Path) -> list[str]:
-    from washlab.machine.validation.envelope import load_validation_settings
 
     runs = {k: doc[k] for k in ("before", "after") if _is_errors(doc.get(k))}
     if not runs and _is_errors(doc):

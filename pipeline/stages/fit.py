@@ -22,13 +22,14 @@ from washlab.components.fitting.fit import FitOptions, ModelFit, fit_model
 from washlab.components.registry import FAMILIES, get_model, iwan_spec
 from washlab.pipeline.errors import PipelineInputError
 from washlab.rigs.fileio import sha256_file, washlab_version, write_text_atomic
+from washlab.rigs.signals.cycles import load_cycle
+from washlab.pipeline.figures.fit import plot_fits
 
 
 def run_fit(cycle_paths: Sequence[str | Path], component: str, models: str | Sequence[str],
             out_dir: str | Path, *, iwan_elements: int = 5, loo: bool = True,
             plots: bool = True, progress: bool = True) -> dict[str, Any]:
     """Fit `models` ("all" or names of the component family) to the cycles; see module."""
-    from washlab.rigs.signals.cycles import load_cycle
 
     comp = get_component(component)
     paths = expand_cycle_paths(cycle_paths)
@@ -65,7 +66,6 @@ def run_fit(cycle_paths: Sequence[str | Path], component: str, models: str | Seq
     write_text_atomic(fit_path, json.dumps(doc, indent=1, allow_nan=False))
     figures = []
     if plots:
-        from washlab.pipeline.figures.fit import plot_fits
         figures = [str(p) for p in plot_fits(component, fits, data, out_dir)]
     table = [{"model": key, "equation": f.spec.equation, "E_M": f.E_M,
               "E_E": _finite(f.E_E), "loo_E_M": f.loo_E_M, "n_varied": sum(f.vary.values()),

@@ -20,6 +20,12 @@ import math
 from pathlib import Path
 
 import numpy as np
+from washlab.machine.validation.envelope import load_validation_settings
+from washlab.machine.model.spec import load_machine_toml
+from washlab.machine.validation.identifiability import gauss_newton
+from washlab.machine.validation.compare import XI_NAMES, evaluate_point, measured, xi_of
+from washlab.pipeline.cluster import resumable_map
+from washlab.pipeline.stages.validate import _archive, _write
 
 GRID_DT = 2e-3      # s: spacing of the residual grid (finer than any contour's point spacing)
 
@@ -27,12 +33,6 @@ GRID_DT = 2e-3      # s: spacing of the residual grid (finer than any contour's 
 def run_identifiability(*, recording: Path, machine_file: Path, xi: dict[str, float] | None, out_dir: Path,
                         h: float = math.log(1.2), workers: int = 2, windows: tuple[float, ...] = (8.0,),
                         step: float = 1e-3, progress: bool = True) -> dict:
-    from washlab.machine.validation.envelope import load_validation_settings
-    from washlab.machine.model.spec import load_machine_toml
-    from washlab.machine.validation.identifiability import gauss_newton
-    from washlab.machine.validation.compare import XI_NAMES, evaluate_point, measured, xi_of
-    from washlab.pipeline.cluster import resumable_map
-    from washlab.pipeline.stages.validate import _archive, _write
 
     out_dir = Path(out_dir)
     archive = _archive(Path(recording), out_dir)

@@ -40,6 +40,8 @@ from washlab.components.registry import get_model, iwan_spec
 from washlab.pipeline.errors import PipelineInputError
 from washlab.pipeline.stages.fit import expand_cycle_paths
 from washlab.rigs.fileio import washlab_version, write_text_atomic
+from washlab.rigs.signals.cycles import load_cycle
+from washlab.pipeline.figures.loop import plot_residuals, plot_signature
 
 
 
@@ -107,7 +109,6 @@ def run_loop_component(fit_path: str | Path, out_dir: str | Path, *,
                        cycle_paths: Sequence[str | Path] | None = None, model: str | None = None,
                        options: LoopOptions | None = None, plots: bool = True,
                        progress: bool = True) -> dict[str, Any]:
-    from washlab.rigs.signals.cycles import load_cycle
 
     fit_path = Path(fit_path)
     doc = _load_fit(fit_path)
@@ -159,7 +160,6 @@ def run_loop_component(fit_path: str | Path, out_dir: str | Path, *,
         summary["augmented_model"] = str(rec_path)
     figures = []
     if plots:
-        from washlab.pipeline.figures.loop import plot_residuals, plot_signature
         figures.append(str(plot_residuals(component, key, cycles, res, loop_dir)))
         figures.append(str(plot_signature(component, sig_before, sig_after, loop_dir)))
     summary["figures"] = figures

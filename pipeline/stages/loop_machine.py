@@ -34,20 +34,28 @@ from typing import Any
 import numpy as np
 
 from washlab.pipeline.errors import PipelineInputError
+from washlab.pipeline.stages.validate import archive_of
+from washlab.machine.validation.compare import _base_spec, scenario_of
+from washlab.machine.loop.variant import check_new_variant, effects_of, scenario_with_effects, write_loop_variant
+from washlab.machine.loop import residual as lr
+from washlab.machine.validation.envelope import load_validation_settings, _finite_or_none
+from washlab.machine.loop.search import LoopMachineOptions, run
+from washlab.rigs.archive.recording_file import read_recording
+from washlab.machine.errors import MachineInputError
+from washlab.pipeline.figures.loop_machine import envelope_residual_plot, order_plot
+from washlab.rigs.fileio import write_json_atomic
 
 WORK = "loop_machine_work"
 RPM = 60.0 / (2.0 * math.pi)
 
 
 def _archive(recording: Path, out_dir: Path) -> Path:
-    from washlab.pipeline.stages.validate import archive_of
     return archive_of(recording, out_dir / WORK / "recording")
 
 
 def _spec(db_path, variant, machine_file):
     if machine_file is None and (db_path is None or variant is None):
         raise PipelineInputError("the machine-level loop needs --variant with --db, or --machine-file")
-    from washlab.machine.validation.compare import _base_spec
     return _base_spec(None if db_path is None else str(db_path), variant,
                       None if machine_file is None else str(machine_file))
 
@@ -66,7 +74,6 @@ def _check_write(write_variant: str, db_path, variant, machine_file, variant_nam
     if machine_file is not None or db_path is None or variant is None:
         raise PipelineInputError("--write-variant stores the augmented model in the parameter database: "
                                  "it needs --variant with --db (not --machine-file)")
-    from washlab.machine.loop.variant import check_new_variant
     check_new_variant(db_path, variant, variant_name)
 
 
@@ -78,12 +85,6 @@ def run_loop_machine(*, recording: Path, out_dir: Path, checks=(), variant: str 
                      variant_name: str | None = None) -> dict[str, Any]:
     """Run the machine-level loop; returns its summary (JSON-ready). `checks`: further
     recordings of the same machine, the loop's check runs (washlab.machine.loop.checks)."""
-    from washlab.machine.loop import residual as lr
-    from washlab.machine.validation.envelope import load_validation_settings
-    from washlab.machine.loop.search import LoopMachineOptions, run
-    from washlab.machine.loop.variant import effects_of, scenario_with_effects
-    from washlab.machine.validation.compare import scenario_of
-    from washlab.rigs.archive.recording_file import read_recording
 
     out_dir = Path(out_dir)
     if step <= 0 or (end is not None and end <= 0) or max_effects < 1 or max_sims < 1:
@@ -132,7 +133,6 @@ def run_loop_machine(*, recording: Path, out_dir: Path, checks=(), variant: str 
     _trim(summary)
     figures = []
     if plots:
-        from washlab.pipeline.figures.loop_machine import envelope_residual_plot, order_plot
         pair = arrays["pair"]
         figures.append(str(envelope_residual_plot(pair, arrays["before"], folder / "envelope_residual.png",
                                                   f"{spec.name}: envelope residual")))
@@ -165,8 +165,6 @@ def run_loop_machine(*, recording: Path, out_dir: Path, checks=(), variant: str 
     if not result["accepted"]:
         raise PipelineInputError(f"{archive}: the machine-level loop accepted no effect ({summary['status']}); "
                                  f"no variant written. Its results are in {folder}")
-    from washlab.machine.errors import MachineInputError
-    from washlab.machine.loop.variant import write_loop_variant
     try:
         written = write_loop_variant(db_path, base=variant, summary=summary, scenario=scenario, spec=spec,
                                      recording=archive, name=variant_name,
@@ -182,7 +180,6 @@ def run_loop_machine(*, recording: Path, out_dir: Path, checks=(), variant: str 
 def _window(pair, signals: dict, mask) -> dict:
     """E_D, E_F, E_M of `signals` on the samples `mask` of the loop's pair (the loop's own
     measure: offsets removed, contours on the pair's grid)."""
-    from washlab.machine.loop import residual as lr
     return lr.error_measures(pair, signals, mask)
 
 
@@ -195,8 +192,6 @@ def _trim(doc: dict) -> None:
 
 
 def _write(path: Path, doc: dict) -> Path:
-    from washlab.machine.validation.envelope import _finite_or_none
-    from washlab.rigs.fileio import write_json_atomic
     write_json_atomic(path, _finite_or_none(_plain(doc)), sort_keys=True)
     return path
 

@@ -41,6 +41,15 @@ import numpy as np
 
 from washlab.pipeline.errors import PipelineInputError
 from washlab.data import shipped
+from washlab.machine.validation.envelope import plot_contours, load_validation_settings, save_envelope_errors, _finite_or_none
+from washlab.machine.validation.compare import _base_spec, compare, xi_of, with_xi, XI_UNITS, XI_NAMES, evaluate_point, measured, residual_grid, STRUTS
+from washlab.rigs.ingest.stage import run_ingest
+from washlab.rigs.fileio import write_json_atomic, sha256_file, washlab_version
+from washlab.pipeline.cluster import dask_client, resumable_map
+from washlab.machine.validation.identifiability import gauss_newton
+from washlab.machine.database.connection import now_utc, open_db, transaction
+from washlab.machine.database.records import add_record, add_run
+from washlab.machine.database.variants import create_variant, list_variants
 
 # log-parameter bounds: xi may move by at most this factor from the variant's value (both
 # ways): the bushings are rubber parts of known type, not free parameters
@@ -55,7 +64,6 @@ WORK = "validate_work"          # <out>/validate_work/: the ingested recording, 
 
 
 def _plots(contours: dict, settings, folder: Path, suffix: str, title: str) -> list[str]:
-    from washlab.machine.validation.envelope import plot_contours
 
     sim, meas = contours["sim"], contours["meas"]
     disp = {c: (sim[c], meas[c]) for c in settings.displacement_channels}
@@ -67,7 +75,6 @@ def _plots(contours: dict, settings, folder: Path, suffix: str, title: str) -> l
 
 
 def _spec(db_path, variant, machine_file):
-    from washlab.machine.validation.compare import _base_spec
     return _base_spec(None if db_path is None else str(db_path), variant,
                       None if machine_file is None else str(machine_file))
 
@@ -88,7 +95,6 @@ def archive_of(recording: Path, work_dir: Path, channel_map: Path | None = None)
             raise PipelineInputError(f"recording {recording} is an archive, already ingested: "
                                      "--map applies to raw files only")
         return recording
-    from washlab.rigs.ingest.stage import run_ingest
 
     maps = channel_map or shipped("maps", "machine.toml")
     s = run_ingest([recording], "machine", maps, work_dir)
@@ -108,8 +114,6 @@ def validate(*, variant: str | None, recording: Path, out_dir: Path, db_path: Pa
              channel_map: Path | None = None) -> dict[str, Any]:
     """Run the validate stage; returns its summary (JSON-ready). Its files go to
     <out>/validation/, or <out>/validation/<subfolder>/ (a further recording of a run)."""
-    from washlab.machine.validation.envelope import load_validation_settings, save_envelope_errors
-    from washlab.machine.validation.compare import compare, xi_of
 
     out_dir = Path(out_dir)
     folder = out_dir / "validation" if subfolder is None else out_dir / "validation" / subfolder
@@ -136,7 +140,6 @@ def validate(*, variant: str | None, recording: Path, out_dir: Path, db_path: Pa
                         scenario_file=scenario_file, step=step, end=end, max_sims=max_sims,
                         workers=workers, scheduler=scheduler, out_dir=out_dir / WORK / "identify",
                         progress=progress)
-    from washlab.machine.validation.compare import with_xi
     after = compare(with_xi(spec, ident["xi"], name=f"{spec.name} + xi*"), archive,
                     scenario_file=scenario_file, step=step, end=end)
     summary["figures"] += _plots(after, settings, folder, "_after", f"{spec.name} + xi* vs measurement")
@@ -157,13 +160,10 @@ def validate(*, variant: str | None, recording: Path, out_dir: Path, db_path: Pa
 
 
 def _units():
-    from washlab.machine.validation.compare import XI_UNITS
     return XI_UNITS
 
 
 def _write(path: Path, doc: dict) -> None:
-    from washlab.machine.validation.envelope import _finite_or_none
-    from washlab.rigs.fileio import write_json_atomic
     write_json_atomic(path, _finite_or_none(doc), sort_keys=True)
 
 
@@ -177,9 +177,6 @@ def identify_xi(spec, archive: Path, *, db_path, variant, machine_file, scenario
                 max_sims: int, workers: int, scheduler: str | None, out_dir: Path,
                 progress: bool = True, client=None) -> dict[str, Any]:
     """Find xi minimising E_M by repeated simulation (the optimiser of the module docstring)."""
-    from washlab.machine.validation.envelope import load_validation_settings
-    from washlab.machine.validation.compare import XI_NAMES, evaluate_point, measured, residual_grid, xi_of
-    from washlab.pipeline.cluster import dask_client, resumable_map
 
     if max_sims < 1:
         raise PipelineInputError(f"--max-sims must be at least 1, got {max_sims}")
@@ -275,8 +272,6 @@ def _gauss_newton(x, rx, poll, r_poll, n_blocks, n_eff, combine) -> dict:
     step, the covariance of the log-parameters, the correlations. The poll points must be
     x +- h e_i in XI_NAMES order; a point clipped at a bound falls back to a one-sided
     difference (the residual at x stands in for the clipped side)."""
-    from washlab.machine.validation.identifiability import gauss_newton
-    from washlab.machine.validation.compare import XI_NAMES
 
     plus, minus, spans = [], [], []
     for i, n in enumerate(XI_NAMES):
@@ -303,7 +298,6 @@ def _lm_steps(g: dict) -> list[dict]:
     model for each lambda of LM_DAMPING (0: the Gauss-Newton step; large: towards steepest
     descent, shorter), evaluated side by side: the model is linear in the log-parameters
     and E_M is not, so which damping gets furthest is found by simulation."""
-    from washlab.machine.validation.compare import XI_NAMES
 
     H, grad = np.asarray(g["hessian"]), np.asarray(g["gradient"])
     out = []
@@ -323,7 +317,6 @@ def _limited(x: dict, step: dict, radius: float) -> dict:
 def _parabolas(x: dict, fx: float, f_poll: list[float], h: float) -> dict:
     """Each coordinate's parabola minimum through f(x - h e_i), f(x), f(x + h e_i), clipped
     to +-h (downhill by h where the parabola opens downwards)."""
-    from washlab.machine.validation.compare import XI_NAMES
 
     model = dict(x)
     for i, n in enumerate(XI_NAMES):
@@ -352,11 +345,6 @@ class _maybe_client:
 def store_xi(db_path: Path, variant: str, xi: dict[str, float], archive: Path, summary: dict) -> dict:
     """xi* as two bushing records (lower, upper; held parameters from the variant) in one
     run, and the variant `<variant>-xi-<hash>` with them in all eight bushing slots."""
-    from washlab.machine.database.connection import now_utc, open_db, transaction
-    from washlab.machine.database.records import add_record, add_run
-    from washlab.rigs.fileio import sha256_file, washlab_version
-    from washlab.machine.database.variants import create_variant, list_variants
-    from washlab.machine.validation.compare import STRUTS, with_xi
 
     spec = with_xi(_spec(db_path, variant, None), xi)
     digest = hashlib.sha256(json.dumps({"variant": variant, "xi": xi}, sort_keys=True).encode()).hexdigest()[:10]

@@ -10,16 +10,16 @@ from pathlib import Path
 from typing import Any
 
 from washlab.pipeline.errors import PipelineInputError
+from washlab.machine.solve.verification import convergence_study
+from washlab.pipeline.figures.machine import convergence_figure
+from washlab.rigs.fileio import write_json_atomic
+from washlab.rigs.canonical import rig
 
 
 def run_verify(spec, scenario, steps, out_dir: Path, *, end_time: float | None = None,
                signal: str = "force_LF", progress: bool = True) -> dict[str, Any]:
     from tqdm import tqdm
 
-    from washlab.machine.solve.verification import convergence_study
-    from washlab.pipeline.figures.machine import convergence_figure
-    from washlab.rigs.fileio import write_json_atomic
-    from washlab.rigs.canonical import rig
 
     steps = [float(h) for h in steps]
     if len(steps) < 2 or any(h <= 0 or h > 0.05 for h in steps):

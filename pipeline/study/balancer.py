@@ -34,6 +34,11 @@ import numpy as np
 from washlab.pipeline.cluster import resumable_map, write_json_atomic
 from washlab.pipeline.errors import PipelineInputError
 from washlab.data import shipped
+from washlab.machine.balancer.balls import load_balancer_toml
+from washlab.machine.balancer.carrier import load_carrier_toml, load_scenario_toml, peak_to_peak, run_balancer_case
+from washlab.machine.balancer.machine_case import load_machine, run_machine_case
+from washlab.rigs.fileio import sha256_file, write_text_atomic
+from washlab.pipeline.figures.balancer import plot_history, plot_sweep, write_table
 
 DATA = shipped()
 DEFAULT_FILES = {
@@ -53,8 +58,6 @@ _KEYS = {"study": {"kind", "name", "title"}, "files": set(DEFAULT_FILES),
 
 
 def _specs(files: dict[str, str] | None = None, overrides: dict[str, float] | None = None):
-    from washlab.machine.balancer.balls import load_balancer_toml
-    from washlab.machine.balancer.carrier import load_carrier_toml, load_scenario_toml
 
     f = {**DEFAULT_FILES, **(files or {})}
     scenario = load_scenario_toml(f["scenario"])
@@ -75,14 +78,12 @@ def balancer_point(point: dict[str, Any]) -> dict[str, Any]:
     plane's ball mass centre from the unbalance at the end (180 = opposite); series: the CoM
     history at SERIES_RATE (Fig. 32a-c) when asked for.
     """
-    from washlab.machine.balancer.carrier import peak_to_peak, run_balancer_case
 
     balancer, carrier, scenario = _specs(point.get("files"), point.get("scenario"))
     c_b = point.get("c_b")
     source = point.get("carrier", {"kind": "file"})
     cpu = time.process_time()
     if source["kind"] == "machine":
-        from washlab.machine.balancer.machine_case import load_machine, run_machine_case
 
         run = run_machine_case(load_machine(source), scenario, None if c_b is None else balancer,
                                c_b=None if c_b is None else float(c_b))
@@ -160,7 +161,6 @@ def parse_spec(spec: dict, spec_path: Path) -> dict[str, Any]:
 def _carrier(table: dict, spec_path: Path, files: dict) -> dict[str, Any]:
     """The carrier a spec names, as stored in every point (with the content hash of its
     file, so that a regenerated carrier or an edited machine is a new point)."""
-    from washlab.rigs.fileio import sha256_file
 
     kind = table.get("kind", "file")
     if kind not in CARRIER_KINDS:
@@ -227,7 +227,6 @@ def run_balancer_study(spec: dict, spec_path: Path, out_dir: Path, *, workers: i
                                                 "cpu_seconds", "solver_seconds")},
                            **{f"balls_vs_unbalance_deg_{i}": a for i, a in enumerate(r.get("balls_vs_unbalance_deg", []))}}
                           for r in points]).sort_values("c_b")
-    from washlab.pipeline.figures.balancer import plot_history, plot_sweep, write_table
 
     out_dir.mkdir(parents=True, exist_ok=True)
     write_table(table, out_dir / "balancer_sweep.csv")
@@ -298,7 +297,6 @@ def compare_studies(studies: dict[str, Path], out_dir: Path) -> "Any":
     out = pd.DataFrame(rows)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    from washlab.rigs.fileio import write_text_atomic
 
     write_text_atomic(out_dir / "carrier_comparison.csv", out.to_csv(index=False, float_format="%.5g"))
     _plot_comparison(out, out_dir / "carrier_comparison.png")

@@ -30,6 +30,13 @@ import numpy as np
 
 from washlab.pipeline.errors import PipelineInputError
 from washlab.pipeline.study.spec import PlannedPoint, Study, expand, load_study, read_toml, study_kind
+from washlab.pipeline.cluster import load_results, point_key, resumable_map
+from washlab.pipeline.study.responses import evaluate_point
+from washlab.rigs.fileio import write_json_atomic, sha256_file, write_bytes_atomic, write_text_atomic
+from washlab.machine.objectives import load_objective_settings
+from washlab.pipeline.study import responses as study_responses
+from washlab.pipeline.orchestrator import code_hash
+from washlab.pipeline.figures.study import curves, eigen_figure, scenario_figure
 
 DEFAULT_OUT = Path("build/studies")
 
@@ -54,8 +61,6 @@ def run_study(spec_path: str | Path, out_dir: str | Path | None = None, *,
     planned = expand(study)
     context = point_context(study)
     points = [{**context, "setting": p.setting} for p in planned]
-    from washlab.pipeline.cluster import load_results, point_key, resumable_map
-    from washlab.pipeline.study.responses import evaluate_point
 
     stored = set(load_results(work))
     keys = [point_key(p) for p in points]
@@ -77,7 +82,6 @@ def run_study(spec_path: str | Path, out_dir: str | Path | None = None, *,
         "responses": response_columns(study, table),
         "effects": effects(study, table) if study.design == "one_at_a_time" else [],
         **files}
-    from washlab.rigs.fileio import write_json_atomic
     # a response undefined at the base (a walking margin after a lift-off) is None, as in
     # the file: NaN is no JSON (`--json`) and the text summary says "undefined" for None
     summary = _finite(summary)
@@ -95,10 +99,6 @@ def point_context(study: Study) -> dict[str, Any]:
     """What every point of the study shares: the base machine (with the machine file's
     sha256, so an edited file is a new base), the resolved responses and the hash of the
     code that computes them (a point stored before a change of that code is recomputed)."""
-    from washlab.machine.objectives import load_objective_settings
-    from washlab.pipeline.study import responses as study_responses
-    from washlab.pipeline.orchestrator import code_hash
-    from washlab.rigs.fileio import sha256_file
 
     base = dict(study.base)
     if "machine" in base:
@@ -159,7 +159,6 @@ def response_columns(study: Study, table) -> list[str]:
 def effects(study: Study, table) -> list[dict[str, Any]]:
     """Per parameter and headline response: the response at base and its range over the
     parameter's values (one-at-a-time), and that range relative to the base response."""
-    from washlab.pipeline.figures.study import curves
 
     out = []
     base_row = table[table["varied"] == "base"].iloc[0]
@@ -179,8 +178,6 @@ def effects(study: Study, table) -> list[dict[str, Any]]:
 
 def write_outputs(study: Study, table, out: Path) -> dict[str, Any]:
     """The table (CSV, Parquet when pyarrow is there) and the figures, each atomically."""
-    from washlab.pipeline.figures.study import eigen_figure, scenario_figure
-    from washlab.rigs.fileio import write_bytes_atomic, write_text_atomic
 
     out.mkdir(parents=True, exist_ok=True)
     name = study.name

@@ -14,6 +14,7 @@ from __future__ import annotations
 import bisect
 import os
 import numpy as np
+from washlab.rigs.errors import RecordingError
 
 # per data chunk: (file offset, length in bytes, [(channel path, first sample, count)])
 Runs = list[tuple[int, int, list[tuple[str, int, int]]]]
@@ -73,7 +74,6 @@ class FileBytes:
     SIGBUS that kills the process."""
 
     def __init__(self, path) -> None:
-        from washlab.rigs.errors import RecordingError
         self.path = path
         try:
             self._fd = os.open(path, os.O_RDONLY)
@@ -83,7 +83,6 @@ class FileBytes:
 
     def read_into(self, offset: int, out: np.ndarray) -> None:
         """out (uint8) <- the file's bytes from `offset`."""
-        from washlab.rigs.errors import RecordingError
         done, view = 0, memoryview(out).cast("B")
         while done < out.size:
             n = os.preadv(self._fd, [view[done:]], offset + done)

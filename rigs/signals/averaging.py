@@ -42,6 +42,7 @@ from washlab.rigs.fileio import sha256_file, washlab_version
 from washlab.rigs.signals.glitches import Glitches, find_glitches, repair
 from washlab.rigs.signals.steady import (AMPLITUDE_TOL, FREQUENCY_TOL, SteadyStateError, SteadyWindow,
                                  coarse_frequency, find_steady, sample_noise)
+from washlab.rigs.archive.recording_file import read_recording
 
 # The canonical (displacement, force) pair each periodically excited rig averages.
 RIG_SIGNALS: dict[str, tuple[str, str]] = {
@@ -181,7 +182,6 @@ def run_average(recording_paths: Iterable[str | Path], out_dir: str | Path, *,
     A bad recording does not stop the others: it is listed under "failed" with its message.
     Returns the summary dict.
     """
-    from washlab.rigs.archive.recording_file import read_recording   # the ingest engineer's module
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

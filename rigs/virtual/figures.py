@@ -21,6 +21,9 @@ from nptdms import TdmsFile  # noqa: E402
 from washlab.rigs.formats import units
 from washlab.rigs.errors import RecordingError  # noqa: E402
 from washlab.data import shipped
+from washlab.rigs.virtual import benches
+from washlab.rigs.virtual.effects import EFFECTS
+from washlab.rigs.virtual.truth import FootTruth, StrutTruth
 
 MAPS = shipped("maps")
 
@@ -165,9 +168,6 @@ EFFECT_CASES = (
 
 def effects_figure(out: Path) -> Path:
     """Each optional effect against the clean rig, same experiment and same random draws."""
-    from washlab.rigs.virtual import benches
-    from washlab.rigs.virtual.effects import EFFECTS
-    from washlab.rigs.virtual.truth import FootTruth, StrutTruth
 
     fig, axes = plt.subplots(2, 3, figsize=(13, 7.5))
     for ax, (name, rig, freq, amp, params) in zip(axes.ravel(), EFFECT_CASES):

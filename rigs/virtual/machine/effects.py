@@ -27,6 +27,8 @@ from typing import Callable
 import numpy as np
 
 from washlab.rigs.errors import RecordingError
+from washlab.machine.loop.housing import with_housing_corners
+from washlab.machine.parts.spinning import rotation_about
 
 
 @dataclass(frozen=True)
@@ -39,14 +41,12 @@ class TruthEffect:
 
 
 def _housing(spec, scenario, p, drum_centre):
-    from washlab.machine.loop.housing import with_housing_corners
     return with_housing_corners(spec, float(p["k_c"]), float(p["c_c"]), name=spec.name), scenario
 
 
 def _extra_unbalance(spec, scenario, p, drum_centre):
     """The declared unbalance plus a second mass in its plane and at its radius: one
     resultant mass at the resultant angle (they spin together)."""
-    from washlab.machine.parts.spinning import rotation_about
 
     m1, m2 = scenario.unbalance_mass, float(p["mass"])
     phasor = m1 + m2 * complex(math.cos(math.radians(p["angle_deg"])), math.sin(math.radians(p["angle_deg"])))

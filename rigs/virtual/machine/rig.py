@@ -49,6 +49,11 @@ from washlab.rigs.virtual.machine.truth import XI_NAMES, paper_xi, truth_spec, t
 from washlab.rigs.virtual.sensors import RATES, Tachometer
 from washlab.rigs.virtual.writers import write_tdms
 from washlab.data import shipped
+from washlab.machine.parts.spinning import rotation_about
+from washlab.machine.model.spec import load_machine_toml
+from washlab.machine.solve.scenarios import load_scenario
+from washlab.machine.solve.cache import run_cached
+from washlab.machine.solve.simulate import SolverOptions
 
 DATA = shipped()
 SIGNALS = ("force_LF", "force_LB", "force_RF", "force_RB", "acc_a1z", "acc_a2y", "acc_a3x",
@@ -97,7 +102,6 @@ def load_machine_campaign(campaign: str | Path) -> tuple[Path, dict]:
 
 def declared_scenario(scenario, cmp: dict, drum_centre):
     """The scenario with the campaign's declared unbalance (`[declared_unbalance]`)."""
-    from washlab.machine.parts.spinning import rotation_about
 
     d = cmp.get("declared_unbalance", {})
     if not d:
@@ -112,10 +116,6 @@ def declared_scenario(scenario, cmp: dict, drum_centre):
 def generate(campaign: str | Path, out_dir: str | Path, *, truth_path: str | Path | None = None,
              end_time: float | None = None, progress=None) -> dict:
     """Simulate the truth machine and write its raw run; returns the summary."""
-    from washlab.machine.model.spec import load_machine_toml
-    from washlab.machine.solve.scenarios import load_scenario
-    from washlab.machine.solve.cache import run_cached
-    from washlab.machine.solve.simulate import SolverOptions
 
     path, cmp = load_machine_campaign(campaign)
     out_dir = Path(out_dir)

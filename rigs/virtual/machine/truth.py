@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from washlab.rigs.virtual.truth import DEG, TABLE7_BUSHINGS, FootTruth, StrutTruth
+from washlab.machine.model.spec import ComponentChoice
 
 STRUTS = ("LF", "LB", "RF", "RB")
 # the six parameters of Eq. (23): (bushing type, parameter of the Eq. 15 law)
@@ -132,7 +133,6 @@ class TruthMachine:
 def truth_spec(base, xi: dict[str, float], *, strut: StrutTruth | None = None,
                foot: FootTruth | None = None) -> TruthMachine:
     """The truth machine built on `base` (a MachineSpec) with the truth xi (SI)."""
-    from washlab.machine.model.spec import ComponentChoice
 
     strut, foot = strut or StrutTruth(), foot or FootTruth()
     comps = dict(base.components)
