@@ -29,7 +29,7 @@ from washlab.machine.parts.bodies import RigidPart
 from washlab.machine.parts.spinning import Rotor, SpinLoads, Unbalance
 from washlab.machine.model.spec import ComponentChoice
 from washlab.machine.errors import MachineInputError
-from washlab.machine.loop.housing import FEET, CornerFoot, with_housing_corners
+from washlab.machine.forces.corner import FEET, CornerFoot, with_housing_corners
 
 RPM = 2.0 * np.pi / 60.0
 # Appendix A fingerprint (READING-NOTES): undamped natural frequencies of the paper's model, Hz
@@ -266,7 +266,7 @@ def mismatch(f) -> np.ndarray:
 
 def housing_corners(spec) -> tuple[float, float] | None:
     """(k_c, c_c) of the flexible housing corners the feet carry the housing through (a
-    machine-level loop's housing_mode, washlab.machine.loop.housing), or None."""
+    machine-level loop's housing_mode, washlab.machine.forces.corner), or None."""
 
     laws = [getattr(spec.components.get(f"foot_{s}"), "law", None) for s in FEET]
     corners = {(float(law.k_c), float(law.c_c)) for law in laws if isinstance(law, CornerFoot)}

@@ -20,7 +20,7 @@ whole for the others. `ctx` is a `washlab.machine.loop.search.Context`.
 
 Candidates:
 - housing_mode: the housing carried by flexible corners in series with its feet
-  (washlab.machine.loop.housing; Section 4.3's suspected cause of the foot-force
+  (washlab.machine.forces.corner; Section 4.3's suspected cause of the foot-force
   resonance near 800 rpm);
 - extra_unbalance: a second mass in the declared unbalance's plane and at its radius
   (mass, angle from the declared one in the direction of rotation); a misplaced
@@ -321,7 +321,7 @@ def _housing_fit(ctx, target, mask, meas=None, base=None):
 
 
 def _housing_apply(ctx, params, target):
-    from washlab.machine.loop.housing import with_housing_corners
+    from washlab.machine.forces.corner import with_housing_corners
     return with_housing_corners(ctx.spec, params["k_c"], params["c_c"], name=ctx.spec.name), ctx.scenario
 
 

@@ -25,7 +25,7 @@ database is given, `write_loop_variant` stores, in one transaction:
 `AugmentedSpec` (a MachineSpec with `loop_effects`), the machine effects applied:
 
 - housing_mode: every foot carries the housing through a flexible corner
-  (washlab.machine.loop.housing.with_housing_corners), so simulate, validate
+  (washlab.machine.forces.corner.with_housing_corners), so simulate, validate
   and eigen all run the flexible housing;
 - extra_unbalance: a point mass on the drum. Stored as the loop fitted it (mass, angle
   from the recording's declared unbalance in its direction of rotation) and as an
@@ -130,7 +130,7 @@ def _extra_masses(spec) -> list[tuple[float, np.ndarray]]:
 
 def augment(spec: MachineSpec, effects: list[LoopEffect]) -> AugmentedSpec:
     """`spec` with the machine effects of `effects` applied (module docstring)."""
-    from washlab.machine.loop.housing import with_housing_corners
+    from washlab.machine.forces.corner import with_housing_corners
 
     out = AugmentedSpec(**{f.name: getattr(spec, f.name) for f in dataclasses.fields(MachineSpec)},
                         loop_effects=tuple(effects))

@@ -7,7 +7,7 @@ hooks:
 
 - on the truth machine and its spin (`machine(spec, scenario, params, drum_centre)`):
   `housing_corner` (the housing carried by flexible corners, k_c N/m and c_c N s/m in
-  series with each foot, washlab.machine.loop.housing) and `extra_unbalance` (a
+  series with each foot, washlab.machine.forces.corner) and `extra_unbalance` (a
   second mass, kg, at `angle_deg` from the declared unbalance about the drum axis, in
   the direction of rotation, at the same radius and axial position; the recording still
   declares only the first);
@@ -27,7 +27,7 @@ from typing import Callable
 import numpy as np
 
 from washlab.rigs.errors import RecordingError
-from washlab.machine.loop.housing import with_housing_corners
+from washlab.machine.forces.corner import with_housing_corners
 from washlab.machine.parts.spinning import rotation_about
 
 
