@@ -20,7 +20,7 @@ printed beside it. Prints the figures as ONE JSON object on its last line.
 times only the three carriers over the same 7 C_B values + the run without balancers
 (data/studies/balancer_compare_{machine,condensed,hand}.toml, docs/balancer/README.md):
 wall time, CPU per point (mean, max) per carrier, and the comparison table and figure
-(pipeline.balancer_sweep.compare_studies) in --out/compare.
+(washlab.pipeline.study.balancer.compare_studies) in --out/compare.
 """
 from __future__ import annotations
 

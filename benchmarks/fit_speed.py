@@ -41,6 +41,9 @@ from washlab.components.published import published  # noqa: E402
 from washlab.components.registry import DAMPERS, FEET, get_model  # noqa: E402
 from washlab.components.fitting.synthetic import (FOOT_CAMPAIGN, STRUT_CAMPAIGN,  # noqa: E402
                                           synthetic_cycles)
+from washlab.rigs.ingest.stage import run_ingest  # noqa: E402
+from washlab.rigs.average import run_average  # noqa: E402
+from washlab.rigs.signals.cycles import load_cycle  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 TARGET_S = 60.0
@@ -58,10 +61,6 @@ def synthetic_campaigns():
 def shipped_campaigns(work: Path):
     if not all((ROOT / "data" / "raw" / r).is_dir() for r in ("strut", "foot")):
         return None
-    from washlab.rigs.signals.averaging import run_average
-    from washlab.rigs.signals.cycles import load_cycle
-    from washlab.rigs.ingest.stage import run_ingest
-
     out = {}
     for rig in ("strut", "foot"):
         run_ingest([ROOT / "data" / "raw" / rig], rig, ROOT / "data" / "maps" / f"{rig}.toml",

@@ -42,6 +42,10 @@ import numpy as np
 import zstandard
 from isal.isal_zlib import crc32
 
+from washlab.rigs.archive.mcap_writer import START_WRITEBACK, SYNC_FILE_RANGE_WRITE
+from washlab.rigs.archive.write import WRITE_BEHIND, ZSTD_LEVEL
+from washlab.rigs.formats.tdms_samples import segment_runs
+
 WINDOW = 1000          # samples per preview window (0.1 s at 10 kHz)
 RING = 8               # blocks in flight
 
@@ -49,10 +53,7 @@ RING = 8               # blocks in flight
 def floor_pipeline(src: Path, dst: Path, level: int) -> str:
     """The bulk work of an ingest of `src` (a plain-case TDMS file), written to `dst`
     (durable); returns the sha256 of `src`."""
-    from nptdms import TdmsFile
-    from washlab.rigs.archive.recording_file import WRITE_BEHIND
-    from washlab.rigs.formats.tdms_samples import segment_runs
-    from washlab.rigs.archive.mcap_writer import _START_WRITEBACK, _SYNC_FILE_RANGE_WRITE
+    from nptdms import TdmsFile      # as the ingest: npTDMS only where a TDMS file is read
 
     with TdmsFile.open(src) as tdms:     # the segment index: where the samples lie
         found = segment_runs(tdms)
@@ -76,10 +77,10 @@ def floor_pipeline(src: Path, dst: Path, level: int) -> str:
                 state["crc"] = crc32(data, state["crc"])
                 out.write(data)
                 state["pos"] += len(data)
-                if _START_WRITEBACK is not None and state["pos"] - state["synced"] >= WRITE_BEHIND:
+                if START_WRITEBACK is not None and state["pos"] - state["synced"] >= WRITE_BEHIND:
                     out.flush()
-                    _START_WRITEBACK(out_fd, state["synced"], state["pos"] - state["synced"],
-                                     _SYNC_FILE_RANGE_WRITE)
+                    START_WRITEBACK(out_fd, state["synced"], state["pos"] - state["synced"],
+                                    SYNC_FILE_RANGE_WRITE)
                     state["synced"] = state["pos"]
 
             hashed, written, at = [], [], 0
@@ -114,9 +115,9 @@ def floor_pipeline(src: Path, dst: Path, level: int) -> str:
 
 
 def main() -> None:
+    # the benchmark file of its sibling script, which imports this one (not a washlab module)
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     from ingest_throughput import write_machine_tdms
-    from washlab.rigs.archive.recording_file import ZSTD_LEVEL
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--mb", type=float, default=100.0)

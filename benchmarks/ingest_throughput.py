@@ -26,7 +26,7 @@ held between updates, as a DAQ samples a slow digital value.
 Also printed: the CPU time of each (this process, all threads, user + system), the load
 average before and after (the machine is shared: the wall clock of a multi-threaded
 ingest suffers far more from other jobs than that of a copy), the per-phase wall and CPU
-time of one extra ingest (washlab.rigs.ingest.timing; phases in different threads overlap in
+time of one extra ingest (washlab.rigs.timing; phases in different threads overlap in
 wall time), and for each zstd level in --levels one ingest's archive size, compression
 ratio and time. The last line is one JSON object.
 
@@ -49,6 +49,10 @@ from pathlib import Path
 
 import numpy as np
 from nptdms import ChannelObject, GroupObject, RootObject, TdmsWriter
+
+from washlab.rigs.archive.write import ZSTD_LEVEL
+from washlab.rigs.ingest.stage import run_ingest
+from washlab.rigs.timing import recording_phases
 
 ROOT = Path(__file__).resolve().parents[1]
 MAP = ROOT / "data" / "maps" / "machine.toml"
@@ -103,7 +107,7 @@ def write_machine_tdms(path: Path, megabytes: float) -> int:
 
 def kind_survey(levels: list[int]) -> list[dict]:
     """zstd ratio and speed per level on 8 MiB of each kind of signal a rig records, in
-    1 MiB chunks as the archive compresses them (the figures behind archive.ZSTD_LEVEL)."""
+    1 MiB chunks as the archive compresses them (the figures behind archive.write.ZSTD_LEVEL)."""
     import zstandard
 
     rng = np.random.default_rng(1)
@@ -148,22 +152,7 @@ def _timed(func) -> tuple[float, float]:
 
 
 def main() -> None:
-    from washlab.rigs.archive.recording_file import ZSTD_LEVEL
-    from washlab.rigs.ingest.stage import run_ingest
-    from washlab.rigs.ingest.timing import recording_phases
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
-    from ingest_floor import floor_pipeline
-
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--mb", type=float, default=100.0)
-    parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--compression-level", type=int, default=ZSTD_LEVEL,
-                        help=f"zstd level of the timed ingests (default: the archive's, {ZSTD_LEVEL})")
-    parser.add_argument("--levels", default="-5,-1,1,3",
-                        help="zstd levels to survey (size and time), comma-separated; '' for none")
-    parser.add_argument("--kind-survey", action="store_true",
-                        help="only print zstd ratio and speed per level and kind of signal")
-    args = parser.parse_args()
+    args = _arguments()
     if args.kind_survey:
         rows = kind_survey([-1000, -50, -10, -5, -3, -1, 1, 3])
         for row in rows:
@@ -175,10 +164,35 @@ def main() -> None:
     levels = [int(v) for v in args.levels.split(",") if v.strip()]
 
     load_before = os.getloadavg()[0]
+    run = _measure(args.mb, args.repeats, level, levels)
+    _report(run, args.repeats, level, load_before)
+
+
+def _arguments() -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--mb", type=float, default=100.0)
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--compression-level", type=int, default=ZSTD_LEVEL,
+                        help=f"zstd level of the timed ingests (default: the archive's, {ZSTD_LEVEL})")
+    parser.add_argument("--levels", default="-5,-1,1,3",
+                        help="zstd levels to survey (size and time), comma-separated; '' for none")
+    parser.add_argument("--kind-survey", action="store_true",
+                        help="only print zstd ratio and speed per level and kind of signal")
+    return parser.parse_args()
+
+
+def _measure(megabytes: float, repeats: int, level: int, levels: list[int]) -> dict:
+    """The timings on a benchmark file of `megabytes` MB: the copies, the floor and the
+    ingest at `level`, alternating, `repeats` times; one more ingest with its phases
+    recorded; one ingest at each of `levels`."""
+    # the floor of its sibling script, which imports this one (not a washlab module)
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from ingest_floor import floor_pipeline
+
     with tempfile.TemporaryDirectory(dir=ROOT / "benchmarks") as tmp:
         tmp = Path(tmp)
         src = tmp / "machine_bench.tdms"
-        samples = write_machine_tdms(src, args.mb)
+        samples = write_machine_tdms(src, megabytes)
         size_mb = src.stat().st_size / 1e6
         copy = tmp / "copy.tdms"
         out = tmp / "out"
@@ -193,7 +207,7 @@ def main() -> None:
         cpu: dict[str, list[float]] = {"plain": [], "durable": [], "floor": [], "ingest": []}
         ingest(level)                                    # warm-up: imports, first-use costs
         archive.unlink()
-        for _ in range(args.repeats):
+        for _ in range(repeats):
             for key, func in (("plain", lambda: shutil.copyfile(src, copy)),
                               ("durable", lambda: durable_copy(src, copy)),
                               ("floor", lambda: floor_pipeline(src, copy, level)),
@@ -217,6 +231,15 @@ def main() -> None:
             survey.append({"level": at, "archive_mb": round(mb, 2), "ratio": round(size_mb / mb, 3),
                            "saved_percent": round(100 * (1 - mb / size_mb), 1),
                            "ingest_s": round(wall, 4), "ingest_cpu_s": round(used, 4)})
+    return {"samples": samples, "size_mb": size_mb, "out_mb": out_mb, "times": times, "cpu": cpu,
+            "table": table, "ingest_wall": ingest_wall, "ingest_cpu": ingest_cpu, "survey": survey}
+
+
+def _report(run: dict, repeats: int, level: int, load_before: float) -> None:
+    """The figures of `_measure` on stderr, then one JSON object on stdout."""
+    times, cpu, table, survey = run["times"], run["cpu"], run["table"], run["survey"]
+    size_mb, out_mb, samples = run["size_mb"], run["out_mb"], run["samples"]
+    ingest_wall, ingest_cpu = run["ingest_wall"], run["ingest_cpu"]
     plain, durable, floor, ing = (statistics.median(times[k])
                                   for k in ("plain", "durable", "floor", "ingest"))
     phases = {name: {"wall_s": round(v["wall_s"], 4), "cpu_s": round(v["cpu_s"], 4),
@@ -239,7 +262,7 @@ def main() -> None:
               f"(ratio {row['ratio']:.3f}, {row['saved_percent']:.1f} % saved), ingest "
               f"{row['ingest_s']:.3f} s, CPU {row['ingest_cpu_s']:.3f} s", file=sys.stderr)
     print(json.dumps({
-        "file_mb": round(size_mb, 2), "archive_mb": round(out_mb, 2), "repeats": args.repeats,
+        "file_mb": round(size_mb, 2), "archive_mb": round(out_mb, 2), "repeats": repeats,
         "compression_level": level, "compression_ratio": round(size_mb / out_mb, 3),
         "plain_copy_s": round(plain, 4), "plain_copy_mb_s": round(size_mb / plain, 1),
         "durable_copy_s": round(durable, 4), "durable_copy_mb_s": round(size_mb / durable, 1),

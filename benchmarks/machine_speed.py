@@ -20,7 +20,7 @@ other; the compiled spin loads and the Python loads give the same discrete equat
 agree to 0.00 %). The 1-2 % that earlier runs showed between the native path at 1 ms and
 the implicit path at 0.5 ms is the 1 ms step's integration error (second order: 1.40,
 0.37, 0.07 % at 1, 0.5, 0.25 ms), plus, in P_TC z, a jump of the Fig. 20 contour
-(`washlab.machine.solve.accuracy`): 2.2 % by the contour, 0.4 % by the envelope. The
+(`washlab.machine.validation.accuracy`): 2.2 % by the contour, 0.4 % by the envelope. The
 0.25 ms run is within about 0.1 % of the converged solution, well inside the 1 % target.
 
 Candidates (full ramp, each with its CPU time (process_time) and wall time, Newton
@@ -37,7 +37,7 @@ iterations per step and Jacobian updates):
   bodies, implicit loads, 1 ms step, over the first 4 s (its speed only).
 Accuracy: the largest difference of the candidate's upper/lower envelopes of the four
 foot forces and the three P_TC displacements from the reference's, relative to the
-reference's dynamic range, by both measures of `washlab.machine.solve.accuracy`
+reference's dynamic range, by both measures of `washlab.machine.validation.accuracy`
 ("envelope": running extremum over one revolution; "contour": Fig. 20). The target is
 >= 2x real time (CPU) with every envelope within 1 % (by the envelope measure; the contour
 measure is reported beside it). Unless --no-validation, the fastest candidate within 1 % is
@@ -50,13 +50,18 @@ from __future__ import annotations
 import json
 import os
 import sys
-import time
 import warnings
 from pathlib import Path
 
-import numpy as np
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
+# washlab (and with it Exudyn) loaded after the thread setting above
+from washlab.machine.model.machine_file import load_machine_toml  # noqa: E402
+from washlab.machine.model.spec import PAPER_MACHINE  # noqa: E402
+from washlab.machine.validation.accuracy import MEASURES, envelope_deviations  # noqa: E402
+from washlab.machine.solve.scenarios import load_scenario  # noqa: E402
+from washlab.machine.solve.simulate import SolverOptions, run  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[1]
 TOL = {"newton_relative_tolerance": 1e-4, "newton_absolute_tolerance": 1e-1, "jacobian_interval": 100}
 OLD_TOL = {"newton_relative_tolerance": 1e-3, "newton_absolute_tolerance": 1e-1, "jacobian_interval": None}
@@ -64,16 +69,8 @@ TIGHT = {"newton_relative_tolerance": 1e-8, "newton_absolute_tolerance": 1e-8}
 REFERENCE_STEP = 2.5e-4
 
 
-def simulate(spec, scenario, options, end, spin_parts="compiled"):
-    from washlab.machine.native import forces as native
-    from washlab.machine.solve.simulate import run
-
-    old = native.SPIN_PARTS
-    native.SPIN_PARTS = spin_parts
-    try:
-        rec, info = run(spec, scenario, options, end_time=end)
-    finally:
-        native.SPIN_PARTS = old
+def simulate(spec, scenario, options, end):
+    rec, info = run(spec, scenario, options, end_time=end)
     st = info["stats"]
     stats = {"cpu_s": st["cpu_s"], "wall_s": st["wall_s"],
              "real_time_factor_cpu": end / st["cpu_s"], "real_time_factor_wall": end / st["wall_s"],
@@ -82,11 +79,9 @@ def simulate(spec, scenario, options, end, spin_parts="compiled"):
 
 
 def accuracy(test, ref, scenario) -> dict:
-    from washlab.machine.solve.accuracy import MEASURES, envelope_errors
-
     out = {}
     for measure in MEASURES:
-        err = envelope_errors(test, ref, scenario.rate, scenario.speed, measure=measure)
+        err = envelope_deviations(test, ref, scenario.rate, scenario.speed, measure=measure)
         out[measure] = {k: round(100.0 * e, 3) for k, (e, _) in err.items()}
         worst = max(err, key=lambda k: err[k][0])
         out[f"max_{measure}_pct"] = round(100.0 * err[worst][0], 3)
@@ -96,8 +91,6 @@ def accuracy(test, ref, scenario) -> dict:
 
 def convergence(spec, scenario) -> dict:
     """The step-size study of the docstring (first 12.5 s, tight Newton tolerances)."""
-    from washlab.machine.solve.simulate import SolverOptions
-
     end = 12.5
     runs = {}
     for label, forces, spin, h in (("native_compiled", "native", "compiled", 1.25e-4),
@@ -108,7 +101,7 @@ def convergence(spec, scenario) -> dict:
                                    ("native_unbalance_body", "native", "unbalance_body", 5e-4),
                                    ("native_unbalance_body", "native", "unbalance_body", 1e-3),
                                    ("implicit", "implicit", "compiled", 5e-4)):
-        sig, st = simulate(spec, scenario, SolverOptions(step=h, forces=forces, **TIGHT), end, spin)
+        sig, st = simulate(spec, scenario, SolverOptions(step=h, forces=forces, spin_parts=spin, **TIGHT), end)
         runs[(label, h)] = (sig, st)
         print(f"convergence {label} {h * 1e3:g} ms: {st}", file=sys.stderr, flush=True)
     finest = runs[("native_compiled", 1.25e-4)][0]
@@ -120,10 +113,6 @@ def convergence(spec, scenario) -> dict:
 
 def main(argv):
     warnings.simplefilter("ignore")
-    from washlab.machine.model.spec import PAPER_MACHINE, load_machine_toml
-    from washlab.machine.solve.scenarios import load_scenario
-    from washlab.machine.solve.simulate import SolverOptions
-
     load = os.getloadavg()
     spec = load_machine_toml(PAPER_MACHINE)
     scenario = load_scenario(ROOT / "data" / "scenarios" / "ramp_1000rpm.toml")
@@ -142,7 +131,7 @@ def main(argv):
             ("native, compiled spin", "native", "compiled", 1e-3, OLD_TOL),
             ("native, unbalance body (previous default)", "native", "unbalance_body", 1e-3, OLD_TOL),
             ("implicit Python loads", "implicit", "compiled", 1e-3, OLD_TOL)):
-        sig, st = simulate(spec, scenario, SolverOptions(step=h, forces=forces, **newton), end, spin)
+        sig, st = simulate(spec, scenario, SolverOptions(step=h, forces=forces, spin_parts=spin, **newton), end)
         c = {"treatment": label, "forces": forces, "spin_parts": spin, "step_s": h, **newton, **st,
              **accuracy(sig, ref, scenario)}
         candidates.append(c)
@@ -157,8 +146,8 @@ def main(argv):
         val = load_scenario(ROOT / "data" / "scenarios" / "validation.toml")
         vref, vref_stats = simulate(spec, val, SolverOptions(step=REFERENCE_STEP, **TIGHT), val.duration)
         newton = {k: best[k] for k in TOL}
-        vsig, vst = simulate(spec, val, SolverOptions(step=best["step_s"], forces=best["forces"], **newton),
-                             val.duration, best["spin_parts"])
+        vsig, vst = simulate(spec, val, SolverOptions(step=best["step_s"], forces=best["forces"],
+                                                      spin_parts=best["spin_parts"], **newton), val.duration)
         validation = {"scenario": val.name, "simulated_s": val.duration, "reference": vref_stats,
                       "step_s": best["step_s"], **vst, **accuracy(vsig, vref, val)}
         print(f"validation scenario: {validation}", file=sys.stderr, flush=True)

@@ -25,25 +25,27 @@ import tempfile
 import time
 from pathlib import Path
 
+from washlab.machine.database.connection import init_db
+from washlab.machine.database.variants import import_machine
+from washlab.pipeline.machines import load_machine
+from washlab.pipeline.stages.identify_xi import run_identify_xi
+from washlab.pipeline.stages.validate import validation_archive
+
 ROOT = Path(__file__).resolve().parents[1]
 RAW = ROOT / "data" / "raw" / "machine" / "machine_01_validation_short.tdms"
 
 
 def one(workers: int, end: float, max_sims: int, folder: Path) -> dict:
-    from washlab.machine.database.connection import init_db
-    from washlab.machine.database.variants import import_machine
-    from washlab.pipeline.stages.validate import _archive, _spec, identify_xi
-
     db = folder / "params.db"
     init_db(db)
     import_machine(db, ROOT / "data" / "machines" / "paper.toml")
-    archive = _archive(RAW, folder)
-    spec = _spec(db, "paper", None)
+    archive = validation_archive(RAW, folder)
+    spec = load_machine(db=str(db), variant="paper")
     load0 = os.getloadavg()
     t0 = time.perf_counter()
-    r = identify_xi(spec, archive, db_path=db, variant="paper", machine_file=None, scenario_file=None,
-                    step=1e-3, end=end, max_sims=max_sims, workers=workers, scheduler=None,
-                    out_dir=folder / "identify", progress=False)
+    r = run_identify_xi(spec, archive, db_path=db, variant="paper", machine_file=None,
+                        scenario_file=None, step=1e-3, end=end, max_sims=max_sims, workers=workers,
+                        scheduler=None, out_dir=folder / "identify", progress=False)
     wall = time.perf_counter() - t0
     cpu = [h["cpu_s"] for h in r["history"]]
     return {"workers": workers, "wall_s": wall, "simulations": r["simulations"],

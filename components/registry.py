@@ -7,18 +7,30 @@ line and in the parameter database.
 Each entry is a `ModelSpec`: its law, equation number and parameter table (SI units,
 default, bounds, vary). `extra` carries what the fitter needs to know about a law:
 `inputs` (what the law is called with), `linear` (parameters the force is affine in, with
-the others fixed), `grid` and `derive` (the global start, see `starts.py`).
+the others fixed), `grid` and `derive` (the global start, see `starts.py`); and what the
+machine's compiled path needs, `native`: the law written over an `ops` namespace from
+which `washlab.machine.native.laws` builds the compiled connector (state first, the
+model's parameters keyword-only, `ops=`), or `PER_STEP` for a law the native machine
+evaluates once per accepted step. A model without `native` keeps the Python batch path.
+
+    >>> get_model("foot", "foot_maxwell").extra["native"].__name__
+    'foot_maxwell_unloaded'
 """
 from __future__ import annotations
 
 from washlab.components.laws import bushings
-from washlab.components.laws import dampers
 from washlab.components.laws import feet
+from washlab.components.laws import friction
+from washlab.components.laws import hysteresis
 from washlab.components.laws import springs
-from washlab.components.fitting import starts
+from washlab.components import starts
 from washlab.components.params import ModelSpec, Param, lookup
 
 INF = float("inf")
+
+# a law with a jump at v = 0 (Coulomb, Bingham) has no Newton solution while sticking: the
+# native machine evaluates it, as the batch path does, at the last accepted step's velocity
+PER_STEP = "per_step"
 
 # ---------------------------------------------------------------- strut dampers
 _F0 = Param("F0", "N", 10.0, 0.0, 2000.0, doc="dry friction force")
@@ -27,7 +39,7 @@ _C = Param("C", "N s/m", 10.0, 0.0, 1e4, doc="viscous damping coefficient")
 
 def iwan_spec(n: int = 5) -> ModelSpec:
     """The Iwan damper with n Jenkins elements (the registry holds n = 5)."""
-    law = dampers.IwanDamper(n)
+    law = hysteresis.IwanDamper(n)
     params = tuple(Param(f"F_f{k}", "N", 10.0, 0.0, 2000.0,
                          doc=f"slip force of Jenkins element {k}") for k in range(1, n + 1))
     # defaults spread over decades so that the elements are distinct
@@ -48,22 +60,25 @@ def iwan_spec(n: int = 5) -> ModelSpec:
 DAMPERS: dict[str, ModelSpec] = {
     "coulomb": ModelSpec(
         "coulomb", "strut_damper", "Eq. (4)", "Coulomb dry friction", (_F0,),
-        dampers.coulomb_damper, extra={"inputs": "v", "linear": ("F0",)}),
+        friction.coulomb_damper, extra={"inputs": "v", "linear": ("F0",), "native": PER_STEP}),
     "bingham": ModelSpec(
         "bingham", "strut_damper", "Eq. (5)", "Bingham plastic: dry friction and a dashpot",
-        (_F0, _C), dampers.bingham_damper, extra={"inputs": "v", "linear": ("F0", "C")}),
+        (_F0, _C), friction.bingham_damper,
+        extra={"inputs": "v", "linear": ("F0", "C"), "native": PER_STEP}),
     "arctan": ModelSpec(
         "arctan", "strut_damper", "Eq. (6)", "arctan-smoothed friction and a dashpot",
         (Param("A", "N", 10.0, 0.0, 2000.0, doc="friction force amplitude (x pi/2)"),
          Param("B", "s/m", 50.0, 1e-2, 1e6, doc="sharpness of the smoothed sign"), _C),
-        dampers.arctan_damper,
-        extra={"inputs": "v", "linear": ("A", "C"), "grid": starts.arctan_grid}),
+        friction.arctan_damper,
+        extra={"inputs": "v", "linear": ("A", "C"), "grid": starts.arctan_grid,
+               "native": friction.arctan_damper}),
     "haversine": ModelSpec(
         "haversine", "strut_damper", "Eq. (7)",
-        "haversine-smoothed friction and a dashpot (saturation as in READING-NOTES)",
+        "haversine-smoothed friction and a dashpot (saturation as in docs/paper-readings.md)",
         (_F0, _C, Param("v_sat", "m/s", 0.02, 1e-6, 10.0, doc="saturation velocity")),
-        dampers.haversine_damper,
-        extra={"inputs": "v", "linear": ("F0", "C"), "grid": starts.haversine_grid}),
+        friction.haversine_damper,
+        extra={"inputs": "v", "linear": ("F0", "C"), "grid": starts.haversine_grid,
+               "native": friction.haversine_damper}),
     "bouc_wen": ModelSpec(
         "bouc_wen", "strut_damper", "Eq. (8)", "Bouc-Wen hysteresis and a dashpot",
         (Param("c", "N s/m", 10.0, 0.0, 1e4, doc="parallel dashpot"),
@@ -73,7 +88,7 @@ DAMPERS: dict[str, ModelSpec] = {
          Param("gamma", "1/m", 0.0, -1e7, 1e7, doc="Wen's gamma (v |x|^n term), 1/m^n"),
          Param("beta", "1/m", 5e3, 0.0, 1e7, doc="Wen's beta (|v| x |x|^(n-1) term), 1/m^n"),
          Param("n", "1", 1.0, 1.0, 4.0, vary=False, doc="exponent; units of beta, gamma 1/m^n")),
-        dampers.BoucWenDamper(), stateful=True,
+        hysteresis.BoucWenDamper(), stateful=True,
         extra={"inputs": "z,v,dt", "linear": ("c", "alpha"), "grid": starts.bouc_wen_grid}),
     "iwan": iwan_spec(5),
 }
@@ -85,7 +100,8 @@ STRUT_SPRINGS: dict[str, ModelSpec] = {
          Param("z0", "m", 0.110, 0.0, 1.0, vary=False,
                doc="unloaded spring length (the strut rig cannot separate it from its "
                    "mid-position length: held)")),
-        springs.strut_spring, extra={"inputs": "length", "linear": ("k_s",)}),
+        springs.strut_spring,
+        extra={"inputs": "length", "linear": ("k_s",), "native": springs.strut_spring}),
 }
 
 TOP_SPRINGS: dict[str, ModelSpec] = {
@@ -106,7 +122,8 @@ FEET: dict[str, ModelSpec] = {
         "foot_linear", "foot", "Eq. (11)", "linear spring-dashpot foot",
         (Param("k_z", "N/m", 1e6, 0.0, 1e10, doc="vertical stiffness"),
          Param("c_z", "N s/m", 2500.0, 0.0, 1e6, doc="vertical damping")) + _LATERAL,
-        feet.foot_linear, extra={"inputs": "z,v", "linear": ("k_z", "c_z")}),
+        feet.foot_linear,
+        extra={"inputs": "z,v", "linear": ("k_z", "c_z"), "native": feet.foot_linear}),
     "foot_maxwell": ModelSpec(
         "foot_maxwell", "foot", "Eq. (12-14)",
         "cubic-stiffness foot with a Maxwell element and a parallel dashpot",
@@ -119,7 +136,9 @@ FEET: dict[str, ModelSpec] = {
          Param("c0", "N s/m", 1000.0, 0.0, 1e7, doc="parallel dashpot")) + _LATERAL,
         feet.MaxwellFoot(), stateful=True,
         extra={"inputs": "z,v,dt", "linear": ("k0", "k1", "k2", "k3", "k4", "c0"),
-               "grid": starts.maxwell_grid, "derive": starts.maxwell_derive}),
+               "grid": starts.maxwell_grid, "derive": starts.maxwell_derive,
+               # the branch is a connector of its own (feet.maxwell_branch_deflection)
+               "native": feet.foot_maxwell_unloaded}),
 }
 
 BUSHINGS: dict[str, ModelSpec] = {

@@ -9,7 +9,7 @@ orchestrator's stages, each reading only what an earlier stage wrote under `out_
     fits/                 <component>.fit.json and loop figures
     params.db, db/        the database: the machine file as its variant, the fits as records,
                           and the variant `fitted-<hash>` (the base variant with the fitted
-                          records) exported as db/machine.toml
+                          records) exported as db/machine.toml (pipeline/stages/db.py)
     loop/                 the component-level loop on the chosen fits
     machine/              eigen.json and the Campbell diagram of that variant
     verification/         the Fig. 19 convergence study on the start of a scenario
@@ -24,41 +24,39 @@ validate against) is left out, and the manifest and summary say so.
 """
 from __future__ import annotations
 
+import json
 import shutil
 import tomllib
 from pathlib import Path
 from typing import Any
+
+from tqdm import tqdm
 
 from washlab.pipeline.errors import PipelineInputError
 from washlab.pipeline.orchestrator import StageSpec
 from washlab.rigs.fileio import write_json_atomic
 from washlab.rigs.ingest.stage import expand_paths, run_ingest
 from washlab.pipeline.figures.average import plot_averaging
-from washlab.rigs.signals.averaging import run_average
+from washlab.rigs.average import run_average
 from washlab.pipeline.stages.fit import run_fit
-from washlab.machine.database.export import export_variant
-from washlab.machine.database.merge import fitted_variant
-from washlab.machine.database.stage import refresh_variants, run_db
-from washlab.machine.database.connection import open_db
-from washlab.machine.database.records import get_record
+from washlab.pipeline.stages.db import run_db
 from washlab.machine.assembly.build import assemble
 from washlab.machine.assembly.equilibrium import solve_equilibrium
-from washlab.machine.model.spec import load_machine_toml
+from washlab.pipeline.machines import load_machine
 from washlab.machine.linear.linearise import eigen_summary
 from washlab.pipeline.figures.machine import eigen_vs_speed_figure
 from washlab.pipeline.stages.loop_component import TooFewExperiments, run_loop_component
 from washlab.machine.solve.scenarios import load_scenario
 from washlab.pipeline.stages.verify import run_verify
 from washlab.machine.solve.simulate import SolverOptions, simulate_to_archive
-from washlab.pipeline.stages.validate import validate
-from washlab.pipeline.stages.loop_machine import run_loop_machine
+from washlab.pipeline.stages.validate import run_validate
+from washlab.pipeline.stages.loop_machine import MachineLoopRequest, MachineSource, run_loop_machine
 from washlab.machine.objectives import SETTINGS_FILE
 from washlab.pipeline.study.run import run_study
 from washlab.pipeline.study.spec import load_study
 from washlab.pipeline.report.build import run_report
 
 RIG_COMPONENT = {"strut": "strut", "foot": "foot", "bushing": "bushing"}   # rig -> fitted component
-STRUTS = ("LF", "LB", "RF", "RB")
 
 
 def load_settings(path: Path) -> dict[str, Any]:
@@ -197,60 +195,11 @@ def _db_stage(components: list[str], machine_file: Path, out_dir: Path, settings
               "foot": settings.get("foot", "best")}
 
     def run():
-        summary = run_db(db_path, _fresh(target), machine_file=machine_file, fit_files=fits)
-        slots = _fitted_slots(summary["fits"], db_path, params)
-        chosen = params["base_variant"]
-        made = None
-        if slots:
-            made = fitted_variant(db_path, base=params["base_variant"], fitted=slots)
-            chosen = made["variant"]
-            refresh_variants(db_path, target, summary)     # db/ lists and exports it too
-        export_variant(db_path, chosen, target / "machine.toml")
-        info = {"variant": chosen, "base_variant": params["base_variant"],
-                "fitted_slots": sorted(slots), "created": bool(made and made["created"])}
-        write_json_atomic(target / "chain.json", info)
-        return info
+        return run_db(db_path, _fresh(target), machine_file=machine_file, fit_files=fits, **params)
 
     return StageSpec("db", run, inputs=fits + [machine_file], params=params,
                      outputs=[target / "machine.toml", target / "chain.json", target / "summary.json"],
                      code=("machine", "components", "pipeline"))
-
-
-def _fitted_slots(fit_summaries: list[dict], db_path: Path, params: dict) -> dict[str, int]:
-    """slot -> record id: the chosen strut damper and its spring, the chosen foot, bushings."""
-
-    slots: dict[str, int] = {}
-    for entry in fit_summaries:
-        with open_db(db_path) as conn:
-            records = [get_record(conn, rid) for rid in entry["records"]]
-        main = [r for r in records if "companion_of" not in r.extra]
-        if not main:
-            continue
-        family = main[0].family
-        if family == "strut_damper":
-            damper = _choose(main, params["strut_damper"], "strut damper")
-            spring = next(r for r in records if r.extra.get("companion_of") == damper.id)
-            for s in STRUTS:
-                slots[f"strut_{s}.damper"], slots[f"strut_{s}.spring"] = damper.id, spring.id
-        elif family == "foot":
-            foot = _choose(main, params["foot"], "foot")
-            slots.update({f"foot_{s}": foot.id for s in STRUTS})
-        elif family == "bushing":
-            for r in main:
-                where = r.label.removeprefix("bushing_")     # bushing_upper / bushing_lower
-                if where in ("upper", "lower"):
-                    slots.update({f"strut_{s}.bushing_{where}": r.id for s in STRUTS})
-    return slots
-
-
-def _choose(records, wanted: str, what: str):
-    if wanted == "best":
-        return min(records, key=lambda r: r.errors.get("E_M", float("inf")))
-    for r in records:
-        if r.label == wanted or r.model == wanted:
-            return r
-    raise PipelineInputError(f"pipeline file: [db] {what} model '{wanted}' was not fitted; "
-                             f"fitted: {', '.join(r.label for r in records)}")
 
 
 def _eigen_stage(machine_toml: Path, out_dir: Path, settings: dict) -> StageSpec:
@@ -258,7 +207,7 @@ def _eigen_stage(machine_toml: Path, out_dir: Path, settings: dict) -> StageSpec
     rpms = [float(r) for r in settings.get("eigen_rpm", [0, 250, 500, 750, 1000])]
 
     def run():
-        spec = load_machine_toml(machine_toml)
+        spec = load_machine(str(machine_toml))
         summary = eigen_summary(spec, rpms)
         eq = solve_equilibrium(assemble(spec))     # how close the preloads put it to Table 4
         summary["equilibrium"] = {k: eq[k] for k in ("max_translation_mm", "max_rotation_deg",
@@ -304,7 +253,7 @@ def _verify_stage(machine_toml: Path, scenario: Path, out_dir: Path, settings: d
               "end": settings.get("end"), "signal": settings.get("signal", "force_LF")}
 
     def run():
-        result = run_verify(load_machine_toml(machine_toml), load_scenario(scenario),
+        result = run_verify(load_machine(str(machine_toml)), load_scenario(scenario),
                             [h * 1e-3 for h in params["steps_ms"]], _fresh(target),
                             end_time=params["end"], signal=params["signal"], progress=progress)
         return {"converged_step_s": result["converged_step_s"],
@@ -321,7 +270,8 @@ def _simulate_stage(machine_toml: Path, scenario: Path, out_dir: Path, settings:
               "formulation": settings.get("formulation", "fast")}
 
     def run():
-        spec, sc = load_machine_toml(machine_toml), load_scenario(scenario)
+        spec = load_machine(str(machine_toml))
+        sc = spec.scenario_with_effects(load_scenario(scenario))
         options = SolverOptions(step=params["step"], formulation=params["formulation"])
         bar = _time_bar(sc.duration, f"simulate {scenario.stem}") if progress else None
         try:
@@ -346,8 +296,6 @@ def _validate_stage(out_dir: Path, settings: dict, progress: bool) -> StageSpec:
               "max_sims": int(settings.get("max_sims", 60)), "workers": int(settings.get("workers", 2))}
 
     def run():
-        import json
-
         recordings = sorted(source.glob("*.mcap"))
         if not recordings:
             raise PipelineInputError(f"{source}: no machine-rig recording was ingested")
@@ -355,11 +303,11 @@ def _validate_stage(out_dir: Path, settings: dict, progress: bool) -> StageSpec:
         _fresh(target)
         results = []
         for i, rec in enumerate(recordings):   # the first in validation/, the others in validation/<name>/
-            results.append(validate(variant=variant, recording=rec, out_dir=out_dir,
-                                    db_path=out_dir / "params.db", step=params["step"],
-                                    end=params["end"], identify=params["identify"],
-                                    max_sims=params["max_sims"], workers=params["workers"],
-                                    progress=progress, subfolder=None if i == 0 else rec.stem))
+            results.append(run_validate(variant=variant, recording=rec, out_dir=out_dir,
+                                        db_path=out_dir / "params.db", step=params["step"],
+                                        end=params["end"], identify=params["identify"],
+                                        max_sims=params["max_sims"], workers=params["workers"],
+                                        progress=progress, subfolder=None if i == 0 else rec.stem))
         return {"validated": [{k: r.get(k) for k in ("variant", "recording", "scenario", "before",
                                                      "after", "xi_after")} for r in results]}
 
@@ -378,17 +326,16 @@ def _loop_machine_stage(out_dir: Path, settings: dict, progress: bool) -> StageS
               "max_effects": int(settings.get("machine_max_effects", 1))}
 
     def run():
-        import json
-
         recordings = sorted(source.glob("*.mcap"))
         if not recordings:
             raise PipelineInputError(f"{source}: no machine-rig recording was ingested")
         _fresh(target)
-        r = run_loop_machine(recording=recordings[0], checks=recordings[1:], out_dir=out_dir,
-                             variant=json.loads(chain_json.read_text())["variant"],
-                             db_path=out_dir / "params.db", step=params["step"], end=params["end"],
-                             max_sims=params["max_sims"], max_effects=params["max_effects"],
-                             progress=progress, write_variant="if_accepted")
+        machine = MachineSource(variant=json.loads(chain_json.read_text())["variant"],
+                                db_path=out_dir / "params.db")
+        r = run_loop_machine(MachineLoopRequest(recordings[0], machine, checks=tuple(recordings[1:]),
+                                                step=params["step"], end=params["end"],
+                                                max_sims=params["max_sims"], max_effects=params["max_effects"],
+                                                progress=progress, write_variant="if_accepted"), out_dir)
         out = {k: r.get(k) for k in ("status", "message", "recording")}
         out["variant_written"] = (r.get("variant_written") or {}).get("variant")
         return out
@@ -438,8 +385,6 @@ def _report_stage(out_dir: Path) -> StageSpec:
 
 
 def _time_bar(total: float, label: str):
-    from tqdm import tqdm
-
     return tqdm(total=total, desc=label, unit="s", leave=False,
                 bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} s simulated "
                            "[{elapsed}<{remaining}]")

@@ -1,9 +1,10 @@
 """The `washlab` command: a click group whose stages are loaded on first use.
 
-Each stage lives in its own module (`washlab.pipeline.cmd_<stage>`) so that `washlab
---help` stays fast (Exudyn is imported only by the stages that need it) and a stage that
-has not been built yet is simply absent. Commands parse options, call a stage function
-and print its summary; they hold no numerics.
+Each stage lives in its own module (`washlab.pipeline.commands.<stage>`), imported only
+when that stage runs or its own --help is asked for; `washlab --help` lists the stages
+with the summaries kept in STAGES, so it imports none of them (Exudyn and matplotlib
+cost 2.7 s). A stage that has not been built yet is simply absent. Commands parse
+options, call a stage function and print its summary; they hold no numerics.
 
 Exit status: 0 on success, 2 on bad input (a file, option or record washlab cannot
 accept), 1 on an internal error.
@@ -18,26 +19,59 @@ import json
 import sys
 import traceback
 from collections.abc import Callable
-from typing import Any
+from typing import Any, NamedTuple
 
 import click
+from click.utils import make_default_short_help
 from washlab.rigs.fileio import json_default
 
-# stage name -> "module:attribute" of its click command, in the order of the data flow
-STAGES: dict[str, str] = {
-    "ingest": "washlab.pipeline.commands.ingest:ingest",
-    "average": "washlab.pipeline.commands.average:average",
-    "fit": "washlab.pipeline.commands.fit:fit",
-    "db": "washlab.pipeline.commands.db:db",
-    "simulate": "washlab.pipeline.commands.simulate:simulate",
-    "eigen": "washlab.pipeline.commands.eigen:eigen",
-    "verify": "washlab.pipeline.commands.eigen:verify",
-    "validate": "washlab.pipeline.commands.validate:validate",
-    "report": "washlab.pipeline.commands.report:report",
-    "loop": "washlab.pipeline.commands.loop:loop",
-    "study": "washlab.pipeline.commands.study:study",
-    "lab": "washlab.pipeline.commands.lab:lab",
-    "run": "washlab.pipeline.commands.run:run",
+
+class Stage(NamedTuple):
+    """Where a stage's click command lives, and the start of its help."""
+
+    target: str    # "module:attribute" of the click command
+    summary: str   # the first sentence of the command's help (a test keeps them equal)
+
+
+# stage name -> its command, in the order of the data flow
+STAGES: dict[str, Stage] = {
+    "ingest": Stage("washlab.pipeline.commands.ingest:ingest",
+                    "Ingest raw recordings (TDMS, CSV + sidecar, LVM; folders expand to their "
+                    "files)."),
+    "average": Stage("washlab.pipeline.commands.average:average",
+                     "Average the steady periods of each RECORDING (MCAP file, or a folder of "
+                     "them)."),
+    "fit": Stage("washlab.pipeline.commands.fit:fit",
+                 "Fit every requested model to the CYCLES (<name>.cycle.json files or folders) "
+                 "of one component, minimising Eq. (19) over all of them; write "
+                 "OUT/<component>.fit.json."),
+    "db": Stage("washlab.pipeline.commands.db:db",
+                "Parameter database: model records with provenance, machine variants."),
+    "simulate": Stage("washlab.pipeline.commands.simulate:simulate",
+                      "Simulate a spin scenario and write the machine-rig signals (MCAP)."),
+    "eigen": Stage("washlab.pipeline.commands.eigen:eigen",
+                   "Natural frequencies and modes at standstill and against spin speed."),
+    "verify": Stage("washlab.pipeline.commands.eigen:verify",
+                    "Integrator convergence study as in Fig 19: a foot force at decreasing step "
+                    "size."),
+    "validate": Stage("washlab.pipeline.commands.validate:validate",
+                      "Validate a machine variant against a machine-rig RECORDING (E_D, E_F, "
+                      "E_M)."),
+    "report": Stage("washlab.pipeline.commands.report:report",
+                    "Write the HTML report of BUILD_DIR (default: build)."),
+    "loop": Stage("washlab.pipeline.commands.loop:loop",
+                  "Analyse the residual of FIT_FILE (fits/<component>.fit.json), rank the "
+                  "candidate effects on held-out experiments, accept one only where it "
+                  "generalises."),
+    "study": Stage("washlab.pipeline.commands.study:study",
+                   "Run a parameter study: responses of a machine variant against its "
+                   "parameters."),
+    "lab": Stage("washlab.pipeline.commands.lab:lab",
+                 "Virtual test rigs: raw TDMS recordings from truth models, as a real rig "
+                 "writes them."),
+    "run": Stage("washlab.pipeline.commands.run:run",
+                 "Run the whole chain: ingest, average, fit, db, loop, eigen, verify, simulate, "
+                 "validate, the machine-level loop, study, report."),
 }
 
 EXIT_OK, EXIT_INTERNAL, EXIT_BAD_INPUT = 0, 1, 2
@@ -62,8 +96,8 @@ def input_errors() -> tuple[type[BaseException], ...]:
 def available_stages() -> dict[str, bool]:
     """Which stages of STAGES exist in this installation."""
     present = {}
-    for name, target in STAGES.items():
-        module = target.split(":")[0]
+    for name, entry in STAGES.items():
+        module = entry.target.split(":")[0]
         present[name] = importlib.util.find_spec(module) is not None
     return present
 
@@ -75,10 +109,10 @@ class StageGroup(click.Group):
         return [name for name, ok in available_stages().items() if ok]
 
     def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
-        target = STAGES.get(cmd_name)
-        if target is None:
+        entry = STAGES.get(cmd_name)
+        if entry is None:
             return None
-        module, attr = target.split(":")
+        module, attr = entry.target.split(":")
         try:
             return getattr(importlib.import_module(module), attr)
         except ModuleNotFoundError as exc:
@@ -86,15 +120,27 @@ class StageGroup(click.Group):
                 return None
             raise
 
+    def format_commands(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
+        """The command list from the summaries in STAGES: click's own asks every command
+        for its short help and so imports them all."""
+        names = self.list_commands(ctx)
+        if not names:
+            return
+        limit = formatter.width - 6 - max(len(name) for name in names)   # as click's own
+        with formatter.section("Commands"):
+            formatter.write_dl([(name, make_default_short_help(STAGES[name].summary, limit))
+                                for name in names])
+
 
 @click.group(cls=StageGroup)
 @click.version_option(package_name="washlab")
 def main() -> None:
     """washlab: from washing-machine rig recordings to a validated multibody model.
 
-    Stages follow the data flow: ingest -> average -> fit -> db -> simulate -> validate
-    -> report; `run` does the whole chain. Every stage takes --json to print its summary
-    as one JSON object.
+    Stages follow the data flow: ingest -> average -> fit -> db -> eigen -> verify ->
+    simulate -> validate -> loop -> study -> report. lab makes raw recordings on virtual
+    rigs for ingest, loop looks at the residuals of fit and validate, and run does the
+    whole chain. Every stage takes --json to print its summary as one JSON object.
     """
 
 

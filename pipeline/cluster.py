@@ -46,6 +46,7 @@ def point_key(point: dict[str, Any]) -> str:
 @contextlib.contextmanager
 def dask_client(workers: int = 2, scheduler: str | None = None) -> Iterator[Any]:
     """A Dask client: LocalCluster of `workers` single-thread processes, or `scheduler`."""
+    # Dask is heavy and optional (the "cluster" extra): imported when a cluster is asked for
     from distributed import Client, LocalCluster
 
     if scheduler:
@@ -151,7 +152,7 @@ def resumable_map(fn: Callable[[dict], Any], points: Sequence[dict[str, Any]],
 
 
 def _map_dask(client: Any, fn: Callable, todo: list[tuple[str, dict]], store: Callable) -> None:
-    from distributed import as_completed
+    from distributed import as_completed     # Dask: heavy and optional, as in dask_client
 
     # a fresh task key per submission: a key of an earlier, failed attempt would hand back
     # that attempt's error

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import importlib.metadata
+import importlib.util
 import json
 import platform
 import time
@@ -22,7 +23,6 @@ from typing import Any
 from washlab.rigs.fileio import sha256_file, write_json_atomic
 
 PACKAGES = ("numpy", "scipy", "pandas", "lmfit", "exudyn", "mcap", "nptdms", "click")
-_SOURCE_ROOT = Path(__file__).resolve().parent.parent   # the checkout holding pipeline/, rigs/, ...
 
 
 @dataclass
@@ -62,12 +62,28 @@ def hash_paths(paths: Iterable[Path]) -> dict[str, str]:
     return hashes
 
 
+def package_folder(package: str) -> Path:
+    """The folder Python imports `washlab.<package>` from, without importing it.
+
+    That is the checkout for an editable install and site-packages for a wheel.
+    """
+    spec = importlib.util.find_spec(f"washlab.{package}")
+    if spec is None or not spec.submodule_search_locations:
+        raise ValueError(f"washlab.{package} is not an installed washlab package")
+    return Path(next(iter(spec.submodule_search_locations)))
+
+
 def code_hash(packages: Iterable[str]) -> str:
-    """sha256 over the Python source of the named washlab packages."""
+    """sha256 over the Python source of the named washlab packages (e.g. "machine").
+
+    Files are named relative to their package ("machine/solve/simulate.py"), so the same
+    source hashes the same from a checkout and from an installed wheel.
+    """
     digest = hashlib.sha256()
     for package in sorted(packages):
-        for file in sorted((_SOURCE_ROOT / package).rglob("*.py")):
-            digest.update(str(file.relative_to(_SOURCE_ROOT)).encode())
+        folder = package_folder(package)
+        for file in sorted(folder.rglob("*.py")):
+            digest.update(f"{package}/{file.relative_to(folder).as_posix()}".encode())
             digest.update(file.read_bytes())
     return digest.hexdigest()
 

@@ -2,7 +2,7 @@
 
 Everything downstream of ingest speaks these names. A lab's own channel names and units
 are mapped onto them by a channel map (see `washlab.rigs.formats.channel_map` and
-docs/raw-data.md). Conventions (global frame of READING-NOTES: origin at the centre of the
+docs/raw-data.md). Conventions (global frame of docs/paper-readings.md: origin at the centre of the
 housing bottom plate, z up, drum axis along y, the door at negative y):
 
 - Component rigs measure a deformation and the force the specimen resists it with. Both

@@ -1,8 +1,9 @@
-"""The one error type for bad input to the rig layer.
+"""The error types of the rig layer.
 
 A `RecordingError` always names the file (and, where it applies, the channel), so a
 user with a folder of recordings learns which file to look at. The command line turns
-it into exit status 2.
+it into exit status 2. A `SteadyStateError` comes from the signal processing, which knows
+no file; its caller (the averaging) names the file.
 """
 from __future__ import annotations
 
@@ -30,3 +31,7 @@ class NonFiniteSamples(RecordingError):
         self.signal, self.count, self.first, self.kind, self.time = signal, count, first, kind, time
         super().__init__(path, f"{count} non-finite samples ({kind} first), the first at index "
                                f"{first} (t = {time:.6g} s)", channel=signal)
+
+
+class SteadyStateError(ValueError):
+    """The data have no steady part or period that can be measured (no file known here)."""

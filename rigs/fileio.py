@@ -1,10 +1,11 @@
-"""Writing outputs safely, and naming what they came from: shared by every stage.
+"""Writing outputs safely, naming what they came from, and reading TOML inputs: shared by
+every stage.
 
 Every file washlab writes goes through `write_text_atomic` / `write_json_atomic`: a
 temporary file in the target folder, flushed to disk, then renamed over the target, so an
 interrupted run leaves the last good file or none, never half a file. Written files get
 the usual permissions (0666 less the umask), not mkstemp's private 0600: outputs are for
-sharing.
+sharing. A TOML input that does not parse is refused naming the file (`read_toml`).
 """
 from __future__ import annotations
 
@@ -12,10 +13,14 @@ import hashlib
 import json
 import os
 import tempfile
+import tomllib
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from washlab.rigs.errors import RecordingError
 
 
 def write_bytes_atomic(path: str | Path, data: bytes) -> Path:
@@ -67,8 +72,19 @@ def sha256_file(path: str | Path, chunk: int = 1 << 20) -> str:
 
 
 def washlab_version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
     try:
         return version("washlab")
     except PackageNotFoundError:   # running from a checkout that is not installed
         return "unknown"
+
+
+def read_toml(path: Path, problem: str, data: bytes | None = None) -> dict[str, Any]:
+    """The TOML document in the file `path` (or in `data`, its bytes already read).
+
+    Not UTF-8 or not valid TOML: a RecordingError naming the file, saying `problem` and
+    the parser's message."""
+    try:
+        text = path.read_text(encoding="utf-8") if data is None else data.decode("utf-8")
+        return tomllib.loads(text)
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise RecordingError(path, f"{problem}: {exc}") from None

@@ -2,7 +2,7 @@
 
 A `Recording` holds the canonical signals of one experiment (SI units, float64, each on
 its own uniform time base), the experiment conditions and the metadata that say where it
-came from. It is what `washlab.rigs.archive.recording_file.read_recording` returns for a whole MCAP file
+came from. It is what `washlab.rigs.archive.read.read_recording` returns for a whole MCAP file
 or a time window of one, and what the virtual rigs and the simulate stage produce.
 """
 from __future__ import annotations

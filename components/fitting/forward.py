@@ -141,10 +141,9 @@ def evaluate_law(spec: ModelSpec, values: Mapping[str, np.ndarray], g: Group) ->
         return spec.law.periodic_force(g.z, g.v, g.dt, **p)
     if inputs == "axis":   # a bushing cycle turns about one axis (its conditions say which)
         p = {k: np.asarray(values[k], dtype=float)[:, None, None] for k in spec.param_names}
-        ax = g.axis_x[None, :, None]
-        K = np.where(ax, p["K_x"], p["K_y"])
-        C = np.where(ax, p["C_x"], p["C_y"])
-        return K * g.z[None] + C * g.v[None]
+        # Eq. (15) is uncoupled: a cycle about x' is the law's x' torque, one about y' its y'
+        t_x, t_y = spec.law(g.z[None], g.z[None], g.v[None], g.v[None], **p)
+        return np.where(g.axis_x[None, :, None], t_x, t_y)
     raise ModelInputError(f"model '{spec.name}': unknown law inputs '{inputs}'")
 
 
@@ -157,6 +156,9 @@ class Component:
     companions: tuple[tuple[str, str], ...]     # (family, model) fitted jointly
     rig_params: tuple[Param, ...]
     description: str
+    # the rig parameter holding a companion's length at the rig's mid position (z = 0),
+    # for a companion whose law takes a length (inputs "length"); z shortens it
+    companion_length: str = ""
 
     def companion_specs(self) -> list[ModelSpec]:
         return [get_model(f, m) for f, m in self.companions]
@@ -166,17 +168,20 @@ class Component:
         B = len(np.atleast_1d(values[self.rig_params[0].name])) if self.rig_params else 1
         out = np.zeros((B,) + g.z.shape)
         for spec in self.companion_specs():
-            if spec.name == "strut_spring":
-                length = values["spring_length_mid"][:, None, None] - g.z[None]
-                out = out + spec.law(length, k_s=values["k_s"][:, None, None],
-                                     z0=values["z0"][:, None, None])
-            else:
-                raise ModelInputError(f"component '{self.name}': no rule for companion "
-                                      f"'{spec.name}'")
+            out = out + self.companion_force(spec, values, g)
         for p in self.rig_params:
             if p.name.endswith("_offset"):
                 out = out + values[p.name][:, None, None]
         return out
+
+    def companion_force(self, spec: ModelSpec, values: Mapping[str, np.ndarray],
+                        g: Group) -> np.ndarray:
+        """One companion's force at the rig's kinematics, (B, M, N), by its law's inputs."""
+        if spec.extra["inputs"] == "length" and self.companion_length:
+            length = values[self.companion_length][:, None, None] - g.z[None]
+            return spec.law(length, **{k: values[k][:, None, None] for k in spec.param_names})
+        raise ModelInputError(f"component '{self.name}': no rule for companion '{spec.name}' "
+                              f"(its law takes '{spec.extra['inputs']}')")
 
     def linear_extra(self) -> tuple[str, ...]:
         """Companion and rig parameters the measured force is affine in."""
@@ -191,7 +196,8 @@ COMPONENTS: dict[str, Component] = {
                doc="load-cell offset plus the spring preload not explained by k_s"),
          Param("spring_length_mid", "m", 0.072, 0.0, 1.0, vary=False,
                doc="strut spring length at the rig's mid position (data/fit/rigs.toml)")),
-        "strut rig: damper + strut spring (Eq. 2) + force offset"),
+        "strut rig: damper + strut spring (Eq. 2) + force offset",
+        companion_length="spring_length_mid"),
     "foot": Component(
         "foot", "foot", (), (),
         "foot rig: vertical foot force from the foot compression"),

@@ -6,7 +6,7 @@
 - `energy_error` (Eq. 20): E_E, the mean over the experiments of the relative error of the
   energy dissipated per cycle, the area enclosed by the force-displacement loop. The
   areas are absolute closed-contour integrals, so the direction in which the loop is
-  traversed does not matter (READING-NOTES).
+  traversed does not matter (docs/paper-readings.md).
 
 All take plain arrays in SI; a result is a fraction (multiply by 100 for the paper's %).
 """

@@ -1,7 +1,7 @@
 """Synthetic averaged cycles from known parameters: round trips, benchmarks, demos.
 
 `synthetic_cycles(component, model, truth, campaign)` evaluates the component's forward
-model (`assembly.COMPONENTS`, e.g. damper + strut spring + force offset) with the true
+model (`forward.COMPONENTS`, e.g. damper + strut spring + force offset) with the true
 parameters over sinusoidal strokes, then adds white noise to force and displacement, as
 an averaged rig cycle would carry. The campaigns mimic the paper's rigs: 10 strut
 excitations (0-30 Hz, strokes up to 25 mm; Fig. 16-17 are at 7.5 and 13 Hz) and 12 foot
@@ -15,7 +15,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from washlab.components.fitting.forward import CycleData, get_component
-from washlab.components.fitting.fit import Problem
+from washlab.components.fitting.problem import Problem
 from washlab.components.registry import get_model
 
 # (half stroke m, frequency Hz, mean displacement m)

@@ -4,6 +4,11 @@ Vertical laws take the foot compression z (m, positive compressing the foot, mea
 the unloaded foot) and its rate v (m/s) and return the vertical force (N, positive pushing
 the machine up). The lateral part, Eq. (11), is linear in both models; the foot rig loads
 only vertically, so a rig fit holds the lateral parameters.
+
+The stateless parts are written over an `ops` namespace (numpy by default; see
+`washlab.components.laws.ops`): the machine's compiled feet (`washlab.machine.native.laws`)
+and the flexible housing corner's Newton step (`washlab.machine.forces.corner`) are made
+from the same bodies.
 """
 from __future__ import annotations
 
@@ -11,10 +16,12 @@ from collections.abc import Mapping
 
 import numpy as np
 
+from washlab.components.laws.ops import FLOAT, NUMPY
+
 _LATERAL = ("k_x", "k_y", "c_x", "c_y")
 
 
-def foot_lateral(x, y, vx, vy, *, k_x, k_y, c_x, c_y):
+def foot_lateral(x, y, vx, vy, *, k_x, k_y, c_x, c_y, ops=NUMPY):
     """Lateral foot force, Eq. (11): (F_x, F_y) = (k_x x + c_x vx, k_y y + c_y vy).
 
     x, y: lateral deflections, m; vx, vy: m/s; k_x, k_y: N/m; c_x, c_y: N s/m. Returns N,
@@ -24,11 +31,11 @@ def foot_lateral(x, y, vx, vy, *, k_x, k_y, c_x, c_y):
     ...                                  c_x=1680.0, c_y=1680.0)]
     [658.0, 16.8]
     """
-    return (k_x * np.asarray(x, dtype=float) + c_x * np.asarray(vx, dtype=float),
-            k_y * np.asarray(y, dtype=float) + c_y * np.asarray(vy, dtype=float))
+    return (k_x * ops.array(x) + c_x * ops.array(vx),
+            k_y * ops.array(y) + c_y * ops.array(vy))
 
 
-def foot_linear(z, v, *, k_z, c_z, k_x, k_y, c_x, c_y):
+def foot_linear(z, v, *, k_z, c_z, k_x, k_y, c_x, c_y, ops=NUMPY):
     """Linear foot, vertical part of Eq. (11): F = k_z z + c_z v.
 
     z: compression, m; v: m/s; k_z: N/m; c_z: N s/m. The lateral parameters belong to the
@@ -37,13 +44,69 @@ def foot_linear(z, v, *, k_z, c_z, k_x, k_y, c_x, c_y):
     >>> float(foot_linear(2e-4, 0.01, k_z=9.87e5, c_z=2520.0, k_x=0, k_y=0, c_x=0, c_y=0))
     222.6
     """
-    return k_z * np.asarray(z, dtype=float) + c_z * np.asarray(v, dtype=float)
+    return k_z * ops.array(z) + c_z * ops.array(v)
 
 
-def foot_stiffness(z, *, k0, k1, k2, k3):
+def foot_stiffness(z, *, k0, k1, k2, k3, ops=NUMPY):
     """K(z) = k0 + k1 z + k2 z^2 + k3 z^3 of Eq. (14) (z in m; N/m, N/m^2, N/m^3, N/m^4)."""
-    z = np.asarray(z, dtype=float)
+    z = ops.array(z)
     return k0 + z * (k1 + z * (k2 + z * k3))
+
+
+def foot_elastic(z, *, k0, k1, k2, k3, ops=NUMPY):
+    """The elastic force z K(z) of Eq. (14), N (z: compression, m; K as `foot_stiffness`).
+
+    >>> round(float(foot_elastic(2e-4, k0=1.68e5, k1=1e9, k2=0.0, k3=0.0)), 6)
+    73.6
+    """
+    z = ops.array(z)
+    return z * foot_stiffness(z, k0=k0, k1=k1, k2=k2, k3=k3, ops=ops)
+
+
+def foot_elastic_tangent(z, *, k0, k1, k2, k3, ops=NUMPY):
+    """d (z K(z)) / dz = k0 + 2 k1 z + 3 k2 z^2 + 4 k3 z^3, N/m: the tangent stiffness of
+    `foot_elastic` (what a Newton step on the foot compression needs).
+
+    >>> round(float(foot_elastic_tangent(2e-4, k0=1.68e5, k1=1e9, k2=0.0, k3=0.0)), 6)
+    568000.0
+    """
+    z = ops.array(z)
+    return k0 + z * (2.0 * k1 + z * (3.0 * k2 + 4.0 * k3 * z))
+
+
+def foot_maxwell_unloaded(z, v, *, k0, k1, k2, k3, k4, c1, c0, k_x=0.0, k_y=0.0, c_x=0.0,
+                          c_y=0.0, ops=NUMPY):
+    """The Maxwell foot's vertical force with its branch unloaded (u = z), Eq. (14):
+    F = z K(z) + c0 v.
+
+    z: compression, m; v: its rate, m/s; k0..k3 as `foot_stiffness`; c0: N s/m. The
+    branch (k4, N/m; c1, N s/m) and the lateral parameters belong to the same model and do
+    not enter here: `MaxwellFoot.force` adds the branch force k4 (z - u), the machine's
+    compiled feet carry it as a connector of its own (`maxwell_branch_deflection`).
+    Returns N.
+
+    >>> float(foot_maxwell_unloaded(1e-4, 0.01, k0=1.68e5, k1=0.0, k2=0.0, k3=0.0,
+    ...                             k4=1.16e6, c1=2180.0, c0=100.0))
+    17.8
+    """
+    return foot_elastic(z, k0=k0, k1=k1, k2=k2, k3=k3, ops=ops) + c0 * ops.array(v)
+
+
+def maxwell_branch_deflection(w, dz, dt, *, k4, c1, ops=NUMPY):
+    """The Maxwell branch's deflection w = z - u (m) after a step of dt (s) over which the
+    compression z changes linearly by dz (m), exactly, Eq. (13): dw/dt = dz/dt - w / tau
+    with tau = c1 / k4 (N s/m over N/m).
+
+    For no elapsed time (dt <= 1e-12 s) the dashpot has not moved: w + dz. The branch
+    force is k4 w. A 10 um ramp over 1 ms with tau = 1.9 ms leaves 7.75 um in the branch:
+
+    >>> round(float(maxwell_branch_deflection(0.0, 1e-5, 1e-3, k4=1.16e6, c1=2180.0)) * 1e6, 4)
+    7.7547
+    """
+    tau = c1 / k4
+    a = ops.exp(-dt / tau)
+    moved = a * w + dz / ops.max(dt, 1e-12) * tau * (1.0 - a)
+    return ops.ite(dt > 1e-12, moved, w + dz)
 
 
 class MaxwellFoot:
@@ -51,8 +114,9 @@ class MaxwellFoot:
 
         F = z K(z) + c0 v + c1 du/dt,   du/dt = (k4 / c1) (z - u)
 
-    K(z) the cubic of `foot_stiffness`; a Maxwell element (spring k4, N/m, in series with
-    a dashpot c1, N s/m) whose internal displacement is u; c0 (N s/m) a parallel dashpot.
+    K(z) the cubic of `foot_stiffness` (z K(z): `foot_elastic`); a Maxwell element (spring
+    k4, N/m, in series with a dashpot c1, N s/m) whose internal displacement is u; c0
+    (N s/m) a parallel dashpot.
     The branch force is k4 (z - u) = c1 du/dt. At low frequency the branch relaxes and
     F tends to the elastic curve z K(z); at high frequency it stiffens by k4.
 
@@ -75,18 +139,17 @@ class MaxwellFoot:
         return np.array([float(z)])
 
     def force(self, state, z, v, params: Mapping[str, float]):
-        elastic = z * foot_stiffness(z, k0=params["k0"], k1=params["k1"], k2=params["k2"],
-                                     k3=params["k3"])
-        return float(elastic + params["c0"] * v + params["k4"] * (z - state[0]))
+        return float(foot_maxwell_unloaded(z, v, **params) + params["k4"] * (z - state[0]))
 
     def state_derivative(self, state, z, v, params: Mapping[str, float]):
         return np.array([params["k4"] / params["c1"] * (z - state[0])])
 
     def exact_update(self, state, z_old, z_new, dt, params: Mapping[str, float]):
         """u after a step dt over which z goes linearly from z_old to z_new."""
-        tau = params["c1"] / params["k4"]
-        a = np.exp(-dt / tau)
-        w = a * (z_old - state[0]) + (z_new - z_old) / dt * tau * (1.0 - a)
+        # plain floats: a time stepper calls this on scalars per residual, where the numpy
+        # ops cost 12 us a call against 2 us
+        w = maxwell_branch_deflection(z_old - state[0], z_new - z_old, dt, k4=params["k4"],
+                                      c1=params["c1"], ops=FLOAT)
         return np.array([z_new - w])
 
     # -- periodic steady state over one period
@@ -112,7 +175,7 @@ class MaxwellFoot:
         slope = (np.roll(z, -1, axis=-1) - z) / h
         b = slope * tau * (1.0 - a)
         w = maxwell_branch_periodic(np.broadcast_to(a, z.shape), b)
-        elastic = z * foot_stiffness(z, k0=_col(k0), k1=_col(k1), k2=_col(k2), k3=_col(k3))
+        elastic = foot_elastic(z, k0=_col(k0), k1=_col(k1), k2=_col(k2), k3=_col(k3))
         return elastic + _col(c0) * np.asarray(v, dtype=float) + _col(k4) * w
 
     __call__ = periodic_force

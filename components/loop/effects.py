@@ -3,7 +3,7 @@
 Each `Effect` states how it augments a base law (`apply`), its parameters (a `Param`
 table with bounds; names unique against every registry model), which of them the force is
 affine in (`linear`, used for the first estimate), and a small grid over the others
-(`grid`). The signature an effect leaves in a residual is scored in `loop_search.py` as the
+(`grid`). The signature an effect leaves in a residual is scored in `scoring.py` as the
 fraction of the residual the effect's first-order force change explains (the base
 parameters held at their fit, the effect's linear parameters solved, the grid searched):
 one rule for every candidate, so their scores compare.

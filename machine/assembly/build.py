@@ -1,6 +1,6 @@
-"""A MachineSpec as an Exudyn multibody system (Sections 2-3, Fig. 3).
+"""A MachineSpec as an Exudyn multibody system (Sections 2-3, Fig. 3), in short steps.
 
-Two formulations of the same machine:
+Two formulations of the same machine (`AssemblyOptions.formulation`):
 
 - "full": 13 bodies as in Table 4. The drum and the motor rotor are Euler-parameter
   bodies on fully locked generic joints to the tub whose rotation about the spin axis is
@@ -17,28 +17,32 @@ the tub at Q) and a cylinder (Hooke joint to the housing at P) on a cylindrical 
 top springs and bushings are native linear connectors built from their laws.
 
 forces="native" (`washlab.machine.native.forces`) builds the struts and feet as connectors whose
-laws are compiled expressions (`washlab.machine.native.laws`, tested equal to the
-components/ laws) and, in the fast formulation, the unbalance as a body on its compiled
-path relative to the tub (6 more coordinates, 6 more constraints: still 12 DOF); the
-drum's and motor rotor's loads stay exact Python loads.
+laws are compiled expressions (`washlab.machine.native.laws`, made from the
+components/ laws themselves) and, in the fast formulation, the spinning parts as `AssemblyOptions.spin_parts`
+says (by default their inertia in the tub body and the rest a compiled connector).
+
+`assemble` runs the steps in the order Exudyn numbers the items: the tub with the spinning
+parts (`washlab.machine.assembly.spin_parts`), the housing, the struts and the feet
+(`washlab.machine.assembly.suspension`), the force path's evaluation and loads
+(`washlab.machine.assembly.force_paths`), the top springs, then the per-step commit.
+Each step takes the `Build` that `start` returns, so that it can be run and tested alone.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import exudyn as exu
 import numpy as np
+from exudyn.itemInterface import ObjectGround
 
-from washlab.machine.forces import elements as fe
-from washlab.machine.native import forces as native
-from washlab.machine.forces.batch import ForceBatch
-from washlab.machine.parts.bodies import RigidPart, add_point_mass, add_rigid_body, combine
+from washlab.machine.assembly import force_paths, spin_parts, suspension
 from washlab.machine.errors import MachineInputError
-from washlab.machine.parts.joints import (CYLINDRICAL, HOOKE, LOCKED, axis_frame, generic_joint,
-                                    position_marker, rigid_marker, spherical_joint, strut_frame)
-from washlab.machine.parts.spinning import Rotor, SpinLoads, Unbalance
+from washlab.machine.parts.bodies import RigidPart, add_rigid_body
+from washlab.machine.parts.joints import position_marker, rigid_marker
+from washlab.machine.parts.spinning import SpinLoads
 
-STRUTS = ("LF", "LB", "RF", "RB")
 FORMULATIONS = ("fast", "full")
+UNBALANCE = ("turning", "rigid", "none")
 
 
 @dataclass
@@ -56,6 +60,30 @@ class Spin:
 
     def __call__(self, t: float):
         return (0.0, 0.0, 0.0) if self.spin is None else self.spin(t)
+
+
+@dataclass(frozen=True)
+class AssemblyOptions:
+    """How `assemble` builds the machine.
+
+    formulation: "fast" or "full" (the module docstring).
+    damping: False removes every damping term (Section 5.1's undamped linearisation: the
+    dashpots, the friction dampers and the Maxwell branch of the feet).
+    unbalance: "turning" (with the drum), "rigid" (fixed to the tub at its drum-angle-0
+    position, for the linearisation at standstill) or "none".
+    forces: "batch" (struts and feet as Python loads with native tangent connectors,
+    `washlab.machine.forces.batch`) or "native" (compiled connectors:
+    `washlab.machine.native.forces`; every law must have a native expression).
+    spin_parts: how the native fast formulation carries the spinning parts (a key of
+    `washlab.machine.assembly.spin_parts.SPIN_PARTS`: "compiled", "unbalance_body",
+    "drum_body", "loads"; their speed and accuracy: `washlab.machine.native.forces`).
+    """
+
+    formulation: str = "fast"
+    damping: bool = True
+    unbalance: str = "turning"
+    forces: str = "batch"
+    spin_parts: str = "compiled"
 
 
 @dataclass
@@ -107,235 +135,129 @@ class Machine:
                    if e.history is not None and e.stateful_branch)
 
 
-def assemble(spec, spin: Spin | None = None, *, formulation: str = "fast", damping: bool = True,
-             unbalance: str = "turning", forces: str = "batch") -> Machine:
-    """Build the Exudyn system of machine `spec` (a MachineSpec).
+@dataclass
+class Build:
+    """A machine under construction: what the steps of `assemble` share."""
 
-    damping=False removes every damping term (Section 5.1's undamped linearisation: the
-    dashpots, the friction dampers and the Maxwell branch of the feet).
-    unbalance: "turning" (with the drum), "rigid" (fixed to the tub at its drum-angle-0
-    position, for the linearisation at standstill) or "none".
-    forces: "batch" (struts and feet as Python loads with native tangent connectors,
-    `washlab.machine.forces.batch`) or "native" (compiled connectors, the unbalance as a body on
-    its path: `washlab.machine.native.forces`; every law must have a native expression).
-    """
-    import exudyn as exu
-    from exudyn.itemInterface import (LoadForceVector, LoadTorqueVector, MarkerBodyRigid,
-                                      ObjectConnectorCartesianSpringDamper,
-                                      ObjectConnectorRigidBodySpringDamper,
-                                      ObjectConnectorSpringDamper, ObjectGround)
+    machine: Machine
+    options: AssemblyOptions
+    force_path: force_paths.ForcePath
+    ground: int
+    parts: dict                  # name -> RigidPart: Table 4, the spin's unbalance if it gives one
+    gravity: np.ndarray
+    axis: np.ndarray             # the unit spin direction
+    belt: float                  # motor-rotor turns per drum turn
+    unbalance: str               # "turning", "rigid" or "none" (also for a massless unbalance)
+    drives: list = field(default_factory=list)   # joints whose offset is the drum angle
+    spin_tub: object = None      # washlab.machine.native.spin.SpinParameters ("compiled")
+    foot_tangents: list = field(default_factory=list)  # (K, C) of each foot at its preload
+    maxwell: dict = field(default_factory=dict)  # foot -> its Maxwell branch connector (native)
 
-    if formulation not in FORMULATIONS:
-        raise MachineInputError(f"unknown formulation '{formulation}'; valid: {', '.join(FORMULATIONS)}")
+    @property
+    def mbs(self):
+        return self.machine.mbs
+
+    @property
+    def spec(self):
+        return self.machine.spec
+
+    def add_body(self, name: str, part: RigidPart, spinning: bool = False) -> None:
+        m = self.machine
+        m.nodes[name], m.bodies[name] = add_rigid_body(self.mbs, part, self.gravity, spinning=spinning)
+        m.com[name] = part.com
+
+    def rigid_marker(self, body: str, point) -> int:
+        """A rigid marker on `body` at the global reference `point`."""
+        m = self.machine
+        return rigid_marker(self.mbs, m.bodies[body], m.com[body], point)
+
+    def position_marker(self, body: str, point) -> int:
+        m = self.machine
+        return position_marker(self.mbs, m.bodies[body], m.com[body], point)
+
+
+def assemble(spec, spin: Spin | None = None, options: AssemblyOptions = AssemblyOptions()) -> Machine:
+    """Build the Exudyn system of machine `spec` (a MachineSpec) turning as `spin` says."""
+    b = start(spec, spin or Spin(), options)
+    spinning_step(options)(b)
+    b.add_body("housing", b.parts["housing"])
+    suspension.add_struts(b)
+    suspension.add_feet(b)
+    b.force_path.evaluation(b)
+    suspension.add_top_springs(b)
+    finish(b)
+    return b.machine
+
+
+def lookup(registry: dict, name: str, what: str):
+    """registry[name], or MachineInputError listing the valid names."""
+    try:
+        return registry[name]
+    except KeyError:
+        raise MachineInputError(f"unknown {what} '{name}'; valid: {', '.join(registry)}") from None
+
+
+def spinning_step(options: AssemblyOptions):
+    """The step that adds the tub with the spinning parts (`washlab.machine.assembly.spin_parts`)."""
+    step = lookup(spin_parts.SPIN_PARTS, options.spin_parts, "spin-part treatment")
+    if options.formulation == "full":
+        return spin_parts.full_rotors
+    return step if options.forces == "native" else spin_parts.merged_loads
+
+
+def check(spec, spin: Spin, options: AssemblyOptions) -> force_paths.ForcePath:
+    """Refuse options and machines that cannot be built; returns the force path."""
+    if options.formulation not in FORMULATIONS:
+        raise MachineInputError(f"unknown formulation '{options.formulation}'; valid: {', '.join(FORMULATIONS)}")
     missing = spec.missing()
     if missing:
         raise MachineInputError(f"machine '{spec.name}' lacks {', '.join(missing)}")
-    if forces not in ("batch", "native"):
-        raise MachineInputError(f"unknown force path '{forces}'; valid: batch, native")
-    if forces == "native" and native.unsupported(spec):
+    spec.check_applied()             # loop effects as records only would silently be left out
+    path = lookup(force_paths.FORCE_PATHS, options.forces, "force path")
+    unsupported = path.unsupported(spec)
+    if unsupported:
         raise MachineInputError(f"machine '{spec.name}': no native law for "
-                                f"{', '.join(native.unsupported(spec))}; use forces='batch'")
-    spin = spin or Spin()
-    g = np.asarray(spec.assumption("gravity"), float)
-    belt = float(spec.assumption("belt_ratio"))
+                                f"{', '.join(unsupported)}; use forces='batch'")
+    if options.unbalance not in UNBALANCE:
+        raise MachineInputError(f"unbalance mode '{options.unbalance}'; valid: {', '.join(UNBALANCE)}")
+    spinning_step(options)           # an unknown spin-part treatment: refused before any item
     e = np.asarray(spin.axis, float) / np.linalg.norm(spin.axis)
     axis_line = np.asarray(spec.assumption("drum_spin_axis"), float)
     if abs(abs(axis_line @ e) - np.linalg.norm(axis_line)) > 1e-9:
         raise MachineInputError("the spin direction must lie along the drum axis "
                                 f"{axis_line.tolist()} of machine '{spec.name}'")
+    return path
 
-    SC = exu.SystemContainer()
-    mbs = SC.AddSystem()
-    ground = mbs.AddObject(ObjectGround())
-    parts = {name: RigidPart.from_body(b) for name, b in spec.bodies.items()}
+
+def rigid_parts(spec, spin: Spin) -> dict:
+    """The machine's rigid parts (Table 4), with the spin's unbalance where it gives one."""
+    parts = {name: RigidPart.from_body(body) for name, body in spec.bodies.items()}
     if spin.unbalance_mass is not None:
         parts["unbalance"] = RigidPart("unbalance", float(spin.unbalance_mass),
                                        np.asarray(spin.unbalance_position, float), np.zeros((3, 3)))
-    if unbalance not in ("turning", "rigid", "none"):
-        raise MachineInputError(f"unbalance mode '{unbalance}'; valid: turning, rigid, none")
-    has_unbalance = unbalance != "none" and parts["unbalance"].mass > 0.0
-    rigid_unbalance = has_unbalance and unbalance == "rigid"
-    drum_axis_point = parts["drum"].com
-    nodes, bodies, com = {}, {}, {}
+    return parts
 
-    def add(name, part, spinning=False):
-        nodes[name], bodies[name] = add_rigid_body(mbs, part, g, spinning=spinning)
-        com[name] = part.com
 
-    machine = Machine(SC, mbs, spec, formulation, nodes, bodies, com, {}, {}, {}, None, spin,
-                      forces=forces)
-    drives = []
-    spin_tub = None
-    spin_parts = native.SPIN_PARTS if forces == "native" and formulation == "fast" else None
-    turning = has_unbalance and not rigid_unbalance
+def start(spec, spin: Spin, options: AssemblyOptions) -> Build:
+    """A new Exudyn system with its ground, and the `Build` the steps share."""
+    path = check(spec, spin, options)
+    SC = exu.SystemContainer()
+    mbs = SC.AddSystem()
+    ground = mbs.AddObject(ObjectGround())
+    parts = rigid_parts(spec, spin)
+    unbalance = options.unbalance if parts["unbalance"].mass > 0.0 else "none"
+    machine = Machine(SC, mbs, spec, options.formulation, {}, {}, {}, {}, {}, {}, None, spin,
+                      forces=options.forces)
+    return Build(machine, options, path, ground, parts,
+                 gravity=np.asarray(spec.assumption("gravity"), float),
+                 axis=np.asarray(spin.axis, float) / np.linalg.norm(spin.axis),
+                 belt=float(spec.assumption("belt_ratio")), unbalance=unbalance)
 
-    # -- tub with the spinning parts
-    if spin_parts == "drum_body":
-        # the drum (with the unbalance) a body turning on the tub, the motor rotor merged
-        motor = Rotor(parts["motor_rotor"], e, belt)
-        tub = combine("tub", [parts["tub"], motor.merged] + ([parts["unbalance"]] if rigid_unbalance else []))
-        add("tub", tub)
-        add("drum", combine("drum", [parts["drum"]] + ([parts["unbalance"]] if turning else [])),
-            spinning=True)
-        machine.spin_loads = SpinLoads([motor], None, tub.com, g, machine.spin_now)
-        drives.append(native.add_drum_drive(
-            mbs, rigid_marker(mbs, bodies["tub"], com["tub"], drum_axis_point),
-            rigid_marker(mbs, bodies["drum"], com["drum"], drum_axis_point), axis_frame(e),
-            spin.profile, machine.spin_now))
-    elif spin_parts == "compiled":
-        # drum, motor rotor and unbalance: their inertia carried by the tub body (updated
-        # once per step), the rest a compiled connector (washlab.machine.native.spin)
-        rotors = [Rotor(parts["drum"], e, 1.0), Rotor(parts["motor_rotor"], e, belt)]
-        tub = combine("tub", [parts["tub"]] + [r.merged for r in rotors]
-                      + ([parts["unbalance"]] if rigid_unbalance else []))
-        ub = Unbalance(parts["unbalance"].mass, parts["unbalance"].com, drum_axis_point, e) \
-            if turning else None
-        machine.spin_loads = SpinLoads(rotors, ub, tub.com, g, machine.spin_now)
-        add("tub", native.spinning_tub(tub, machine.spin_loads))
-        spin_tub = native.add_compiled_spin(mbs, ground, bodies["tub"], tub, machine.spin_loads,
-                                            machine.spin_now)
-    elif spin_parts == "unbalance_body" and turning:
-        # drum and motor rotor merged with their exact loads; the unbalance a body on its path
-        rotors = [Rotor(parts["drum"], e, 1.0), Rotor(parts["motor_rotor"], e, belt)]
-        tub = combine("tub", [parts["tub"]] + [r.merged for r in rotors])
-        add("tub", tub)
-        machine.spin_loads = SpinLoads(rotors, None, tub.com, g, machine.spin_now)
-        u = parts["unbalance"]
-        add("unbalance", RigidPart("unbalance", u.mass, u.com, np.zeros((3, 3))))
-        drives += native.add_unbalance_joints(
-            mbs, rigid_marker(mbs, bodies["tub"], com["tub"], u.com),
-            rigid_marker(mbs, bodies["unbalance"], com["unbalance"], u.com), spin.profile,
-            machine.spin_now, e, u.com - drum_axis_point)
-        machine.path_velocities.append(
-            (nodes["unbalance"], native.unbalance_path_velocity(machine.spin_now, e,
-                                                                u.com - drum_axis_point)))
-    elif formulation == "fast":
-        rotors = [Rotor(parts["drum"], e, 1.0), Rotor(parts["motor_rotor"], e, belt)]
-        tub = combine("tub", [parts["tub"]] + [r.merged for r in rotors]
-                      + ([parts["unbalance"]] if rigid_unbalance else []))
-        add("tub", tub)
-        ub = Unbalance(parts["unbalance"].mass, parts["unbalance"].com, drum_axis_point, e) \
-            if has_unbalance and not rigid_unbalance else None
-        loads = SpinLoads(rotors, ub, tub.com, g, machine.spin_now)
-        machine.spin_loads = loads
-    else:
-        if rigid_unbalance:
-            raise MachineInputError("the full formulation carries the unbalance on the drum")
-        add("tub", parts["tub"])
-        add("drum", parts["drum"], spinning=True)
-        add("motor_rotor", parts["motor_rotor"], spinning=True)
-        for name, ratio in (("drum", 1.0), ("motor_rotor", belt)):
-            frame = axis_frame(e)
-            m_tub = rigid_marker(mbs, bodies["tub"], com["tub"], com[name])
-            m_rot = rigid_marker(mbs, bodies[name], com[name], com[name])
-            generic_joint(mbs, m_tub, m_rot, frame, LOCKED, name=f"drive_{name}",
-                          offset=lambda t, r=ratio: r * machine.spin_now(t)[0])
-        if has_unbalance:
-            nodes["unbalance"], bodies["unbalance"] = add_point_mass(mbs, parts["unbalance"], g)
-            com["unbalance"] = parts["unbalance"].com
-            spherical_joint(mbs, position_marker(mbs, bodies["drum"], com["drum"], com["unbalance"]),
-                            position_marker(mbs, bodies["unbalance"], com["unbalance"], com["unbalance"]))
-    add("housing", parts["housing"])
 
-    # -- struts: piston (Hooke to tub at Q), cylinder (Hooke to housing at P), cylindrical
-    offset = float(spec.assumption("strut_spring_length_offset"))
-    for s in STRUTS:
-        P, Q = spec.point(f"P_{s}"), spec.point(f"Q_{s}")
-        frame = strut_frame(P, Q)
-        add(f"piston_{s}", parts[f"piston_{s}"])
-        add(f"cylinder_{s}", parts[f"cylinder_{s}"])
-        pis, cyl = f"piston_{s}", f"cylinder_{s}"
-        mQ_tub = rigid_marker(mbs, bodies["tub"], com["tub"], Q)
-        mQ_pis = rigid_marker(mbs, bodies[pis], com[pis], Q)
-        mP_hou = rigid_marker(mbs, bodies["housing"], com["housing"], P)
-        mP_cyl = rigid_marker(mbs, bodies[cyl], com[cyl], P)
-        generic_joint(mbs, mQ_tub, mQ_pis, frame, HOOKE, name=f"hooke_upper_{s}")
-        generic_joint(mbs, mP_hou, mP_cyl, frame, HOOKE, name=f"hooke_lower_{s}")
-        mid = com[pis]
-        generic_joint(mbs, rigid_marker(mbs, bodies[cyl], com[cyl], mid),
-                      rigid_marker(mbs, bodies[pis], com[pis], mid), frame, CYLINDRICAL,
-                      name=f"cylindrical_{s}")
-        for slot, m0, m1 in ((f"strut_{s}.bushing_upper", mQ_tub, mQ_pis),
-                             (f"strut_{s}.bushing_lower", mP_hou, mP_cyl)):
-            K, C = fe.bushing_constants(spec.components[slot])
-            if not damping:
-                C = [0.0, 0.0]
-            stiff = np.diag([0.0, 0.0, 0.0, K[0], K[1], 0.0]).tolist()
-            damp = np.diag([0.0, 0.0, 0.0, C[0], C[1], 0.0]).tolist()
-            R = frame.tolist()
-            mbs.AddObject(ObjectConnectorRigidBodySpringDamper(
-                name=slot, markerNumbers=[m0, m1], stiffness=stiff, damping=damp,
-                rotationMarker0=R, rotationMarker1=R))
-        length_ref = float(np.linalg.norm(Q - P))
-        strut = fe.Strut(spec.components[f"strut_{s}.spring"], spec.components[f"strut_{s}.damper"],
-                         length_ref, offset, damping)
-        machine.struts[s] = strut
-        m_P = position_marker(mbs, bodies["housing"], com["housing"], P)
-        m_Q = position_marker(mbs, bodies["tub"], com["tub"], Q)
-        if forces == "native":
-            machine.strut_connectors[s] = native.add_strut(mbs, strut, m_P, m_Q, f"strut_{s}")
-            continue
-        machine.strut_connectors[s] = mbs.AddObject(ObjectConnectorSpringDamper(
-            name=f"strut_{s}_tangent", markerNumbers=[m_P, m_Q],
-            stiffness=strut.tangent(), referenceLength=length_ref, damping=0.0))
-
-    # -- feet: ground plane at the preload compression under the mean foot load
-    total_mass = sum(p.mass for p in parts.values()) if has_unbalance else \
-        sum(p.mass for n, p in parts.items() if n != "unbalance")
-    foot_load = total_mass * float(np.linalg.norm(g)) / 4.0
-    natives, maxwell = [], {}
-    for s in STRUTS:
-        R = spec.point(f"R_{s}")
-        choice = spec.components[f"foot_{s}"]
-        foot = fe.Foot(choice, fe.preload_compression(choice, foot_load), damping)
-        K, C = foot.tangent()
-        natives.append((K, C))
-        m_g = mbs.AddMarker(MarkerBodyRigid(bodyNumber=ground, localPosition=R.tolist()))
-        m_h = position_marker(mbs, bodies["housing"], com["housing"], R)
-        machine.feet[s] = foot
-        if forces == "native":
-            machine.foot_connectors[s], maxwell[s] = native.add_foot(mbs, foot, m_g, m_h, f"foot_{s}")
-            continue
-        machine.foot_connectors[s] = mbs.AddObject(ObjectConnectorCartesianSpringDamper(
-            name=f"foot_{s}_tangent", markerNumbers=[m_g, m_h], stiffness=K, damping=C))
-
-    # -- struts and feet evaluated together as loads (washlab.machine.forces.batch)
-    if forces == "native":
-        batch = native.NativeForces(machine, machine.struts, machine.feet, natives, maxwell,
-                                    drives, spin_tub)
-        batch.add_force_sensors()
-        machine.batch = batch
-        if machine.spin_loads is not None and spin_tub is None:
-            # the spinning parts' loads on the tub (a force only with the unbalance among them)
-            marker = mbs.AddMarker(MarkerBodyRigid(bodyNumber=bodies["tub"], localPosition=[0.0, 0.0, 0.0]))
-            machine.batch_loads.append(mbs.AddLoad(LoadTorqueVector(
-                markerNumber=marker, bodyFixed=False,
-                loadVectorUserFunction=lambda m, t, v: batch.spin_load(t)[1])))
-            if machine.spin_loads.unbalance is not None:
-                machine.batch_loads.insert(0, mbs.AddLoad(LoadForceVector(
-                    markerNumber=marker, bodyFixed=False,
-                    loadVectorUserFunction=lambda m, t, v: batch.spin_load(t)[0])))
-    else:
-        batch = ForceBatch(machine, machine.struts, machine.feet, natives)
-        machine.batch = batch
-    for body in ("tub", "housing") if forces == "batch" else ():
-        marker = mbs.AddMarker(MarkerBodyRigid(bodyNumber=bodies[body], localPosition=[0.0, 0.0, 0.0]))
-        k = 0 if body == "tub" else 2
-        machine.batch_loads.append(mbs.AddLoad(LoadForceVector(
-            markerNumber=marker, bodyFixed=False,
-            loadVectorUserFunction=lambda m, t, v, k=k: batch.evaluate(t)[k])))
-        machine.batch_loads.append(mbs.AddLoad(LoadTorqueVector(
-            markerNumber=marker, bodyFixed=False,
-            loadVectorUserFunction=lambda m, t, v, k=k: batch.evaluate(t)[k + 1])))
-
-    # -- top springs (Eq. 3) between the housing (S) and the tub (T)
-    for s, slot in (("F", "top_spring_front"), ("B", "top_spring_back")):
-        S, T = spec.point(f"S_{s}"), spec.point(f"T_{s}")
-        k, x0 = fe.top_spring_constants(spec.components[slot], float(np.linalg.norm(T - S)))
-        mbs.AddObject(ObjectConnectorSpringDamper(
-            name=slot, markerNumbers=[position_marker(mbs, bodies["housing"], com["housing"], S),
-                                      position_marker(mbs, bodies["tub"], com["tub"], T)],
-            stiffness=k, referenceLength=x0, damping=0.0))
+def finish(b: Build) -> None:
+    """The per-step commit of the stateful laws and the step hooks; Assemble; the laws'
+    states at t = 0."""
+    machine, batch = b.machine, b.machine.batch
 
     def post_newton(mbs_, t):
         # called once Newton has converged on a step, with t its end time: the state is
@@ -347,10 +269,9 @@ def assemble(spec, spin: Spin | None = None, *, formulation: str = "fast", dampi
             for hook in machine.hooks:
                 hook(t)
         return [0.0, -1.0]
-    mbs.SetPostNewtonUserFunction(post_newton)
-    mbs.Assemble()
+    b.mbs.SetPostNewtonUserFunction(post_newton)
+    b.mbs.Assemble()
     batch.reset(0.0)
-    return machine
 
 
 def degrees_of_freedom(machine: Machine) -> dict:

@@ -8,14 +8,13 @@ state of the system and reports the displacement of each body from its Table 4 p
 """
 from __future__ import annotations
 
+import exudyn as exu
 import numpy as np
 
 from washlab.machine.errors import MachineInputError
 
 
 def static_settings():
-    import exudyn as exu
-
     s = exu.SimulationSettings()
     s.staticSolver.numberOfLoadSteps = 4
     s.staticSolver.newton.relativeTolerance = 1e-10
@@ -32,8 +31,6 @@ def solve_equilibrium(machine) -> dict:
     """Solve, store as the initial state, and return the report:
     {"bodies": {name: {"dx_mm": [...], "rotation_deg": [...]}}, "max_translation_mm",
      "max_rotation_deg", "foot_forces_N": {...}, "strut_forces_N": {...}}."""
-    import exudyn as exu
-
     mbs = machine.mbs
     machine.set_static(True)
     try:
@@ -60,8 +57,6 @@ def solve_equilibrium(machine) -> dict:
 
 
 def equilibrium_report(machine) -> dict:
-    import exudyn as exu
-
     mbs = machine.mbs
     out = exu.OutputVariableType
     bodies = {}

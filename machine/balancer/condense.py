@@ -35,11 +35,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import scipy.linalg
 
 from washlab.machine.errors import MachineInputError
 from washlab.machine.model.spec import ComponentChoice
 from washlab.machine.parts.bodies import RigidPart, combine
-from washlab.machine.assembly.build import Spin, assemble
+from washlab.machine.assembly.build import AssemblyOptions, Spin, assemble
 from washlab.machine.linear.linearise import linearise, undamped_modes
 from washlab.rigs.fileio import washlab_version, write_text_atomic
 
@@ -116,16 +117,13 @@ def carrier_parts(spec) -> dict:
 def condense_machine(spec, *, friction_speed: float, direction=(0.0, -1.0, 0.0)) -> Condensed:
     """Condense machine `spec` (a MachineSpec) onto its tub: see the module docstring.
     direction: the drum's spin axis (anticlockwise seen from the front: -y, Section 5.2)."""
-    import scipy.linalg
-
-
     axis = np.asarray(direction, float) / np.linalg.norm(direction)
     lin = linearise(spec, damping=False, direction=tuple(axis))
     machine_hz = undamped_modes(lin)[0][:6]
     damped_spec, c_eq = equivalent_dampers(spec, friction_speed)
     lin_d = linearise(damped_spec, damping=True, direction=tuple(axis))
-    point = np.asarray(assemble(spec, Spin(None, tuple(axis)), formulation="fast",
-                                unbalance="rigid").com["tub"], float)
+    point = np.asarray(assemble(spec, Spin(None, tuple(axis)),
+                                AssemblyOptions(formulation="fast", unbalance="rigid")).com["tub"], float)
     K, M, C = _physical(lin, "K"), _physical(lin, "M"), _physical(lin_d, "D")
     t, h = slice(0, 6), slice(6, 12)
     G = np.vstack([np.eye(6), -np.linalg.solve(K[h, h], K[h, t])])

@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from washlab.machine.database.connection import open_db
-from washlab.machine.database.loop_effects import RUN_FIELDS, RUN_INFO, strip_nulls
+from washlab.machine.model.effect_entries import RUN_FIELDS, RUN_INFO, strip_nulls
 from washlab.machine.database.records import get_record, get_run
 from washlab.machine.database.variants import assignments, resolve, variant_effects
 from washlab.machine.errors import MachineInputError
@@ -95,7 +95,7 @@ def machine_toml(spec: MachineSpec, chosen: dict[str, int | None], records: dict
                  effects=(), runs=None) -> str:
     """The machine-file text of a resolved variant (SI units throughout): its records and
     geometry, and its loop effects (records of family loop_effect, with their runs) as
-    [[loop_effect]] entries (washlab.machine.database.loop_effects). The bodies are the records'
+    [[loop_effect]] entries (washlab.machine.model.effect_entries). The bodies are the records'
     own: an extra unbalance is the effect's, not folded into the unbalance body."""
     out = ["# washlab machine file, exported from the parameter database (SI units).",
            f"# variant: {spec.name}", "",
@@ -139,7 +139,7 @@ def machine_toml(spec: MachineSpec, chosen: dict[str, int | None], records: dict
 
 def loop_effect_toml(r, run: dict | None) -> list[str]:
     """One loop_effect record as a [[loop_effect]] entry (the format of
-    washlab.machine.database.loop_effects): the effect, its parameters with units and standard
+    washlab.machine.model.effect_entries): the effect, its parameters with units and standard
     errors, its provenance, its loop run, its errors and extra data; the nulls listed."""
     level, target = r.extra.get("level", ""), r.extra.get("target") or {}
     extra = {k: v for k, v in r.extra.items()

@@ -18,8 +18,10 @@ from typing import Any
 
 from washlab.machine.database.connection import now_utc, transaction
 from washlab.machine.errors import MachineInputError
+from washlab.machine.model.effects import checked_params
 from washlab.machine.model.spec import BODY_PARAMS, check_body_params, checked_component
 from washlab.rigs.fileio import sha256_file, washlab_version
+from washlab.machine.database.connection import open_db
 
 
 @dataclass(frozen=True)
@@ -77,16 +79,16 @@ def add_record(conn: sqlite3.Connection, *, run_id: int, family: str, model: str
 
     A component record must name a registered model and give exactly its parameters, in
     its units; a body record (family "body", model = the body's name) the parameters of
-    BODY_PARAMS; a machine-level loop effect (family "loop_effect", model = a candidate of
-    washlab.machine.loop.candidates.CANDIDATES) exactly that candidate's parameters,
-    in its units and within its bounds. Anything else is refused with MachineInputError.
+    BODY_PARAMS; a machine-level loop effect (family "loop_effect", model = an effect kind
+    of washlab.machine.model.effects) exactly that kind's parameters, in its units and
+    within its bounds. Anything else is refused with MachineInputError.
     """
     where = f"record {family}/{model}" + (f" ({label})" if label else "")
     if not provenance:
         raise MachineInputError(f"{where}: a record needs its provenance")
     try:
         if family == LOOP_EFFECT_FAMILY:
-            values, si_units = checked_loop_effect(model, params, units)
+            values, si_units = checked_params(model, params, units)
         elif family == "body":
             values, si_units = check_body_params(model, params), dict(BODY_PARAMS)
             if units:
@@ -118,36 +120,6 @@ def add_record(conn: sqlite3.Connection, *, run_id: int, family: str, model: str
 
 
 LOOP_EFFECT_FAMILY = "loop_effect"
-
-
-def checked_loop_effect(model: str, params: Mapping[str, float],
-                        units: Mapping[str, str] | None = None) -> tuple[dict, dict]:
-    """(values, SI units) of a machine-level loop effect's parameters, checked against
-    its candidate's table (names, units, finite, within the bounds)."""
-    from washlab.machine.loop.candidates import CANDIDATES
-
-    cand = CANDIDATES.get(model)
-    if cand is None:
-        raise MachineInputError(f"unknown machine-level loop effect '{model}'; the effects are: "
-                                f"{', '.join(CANDIDATES)}")
-    table = {p.name: p for p in cand.params}
-    unknown, missing = sorted(set(params) - set(table)), [n for n in table if n not in params]
-    if unknown or missing:
-        raise MachineInputError("; ".join(([f"unknown parameter(s) {', '.join(unknown)}"] if unknown else [])
-                                          + ([f"lacks parameter(s) {', '.join(missing)}"] if missing else []))
-                                + f" (its parameters are: {', '.join(table)})")
-    values = {}
-    for name, p in table.items():
-        v = params[name]
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise MachineInputError(f"parameter {name}: {v!r} is not a finite number")
-        if not p.lower <= float(v) <= p.upper:
-            raise MachineInputError(f"parameter {name} = {v} {p.unit} outside its bounds "
-                                    f"[{p.lower}, {p.upper}]")
-        if units and name in units and units[name] != p.unit:
-            raise MachineInputError(f"parameter {name} in '{units[name]}', not in its SI unit '{p.unit}'")
-        values[name] = float(v)
-    return values, {n: p.unit for n, p in table.items()}
 
 
 def _dumps(obj: Any, where: str) -> str:
@@ -243,7 +215,6 @@ def add_fit(db_path, fit_path) -> dict[str, Any]:
     """Add every model of a fit file (and the models fitted with it, such as the strut
     spring) as records, in one transaction; the summary lists the new record ids. A fit
     file already added (same sha256) adds nothing and names the records it gave."""
-    from washlab.machine.database.connection import open_db
 
     fit_path = Path(fit_path)
     doc = read_fit_json(fit_path)

@@ -17,14 +17,16 @@ from washlab.machine.database.connection import now_utc, open_db, transaction
 from washlab.rigs.fileio import washlab_version
 from washlab.machine.database.records import (LOOP_EFFECT_FAMILY, Record, add_record, add_run, get_record,
                                         sha256_file)
+from washlab.machine.database.effect_records import add_loop_effects
 from washlab.machine.errors import MachineInputError
-from washlab.machine.model.spec import (BODY_NAMES, SLOT_FAMILIES, Assumption, Body, ComponentChoice,
-                                      MachineSpec, read_machine_file)
+from washlab.machine.model.effects import EffectRecord
+from washlab.machine.model.machine_file import read_machine_file
+from washlab.machine.model.spec import BODY_NAMES, SLOT_FAMILIES, Assumption, Body, ComponentChoice, MachineSpec
 
 ALL_SLOTS = tuple(SLOT_FAMILIES) + BODY_NAMES
 
 
-def _variant_row(conn: sqlite3.Connection, name: str) -> sqlite3.Row:
+def variant_row(conn: sqlite3.Connection, name: str) -> sqlite3.Row:
     row = conn.execute("SELECT * FROM variants WHERE name = ?", (name,)).fetchone()
     if row is None:
         known = [r[0] for r in conn.execute("SELECT name FROM variants ORDER BY id")]
@@ -34,7 +36,7 @@ def _variant_row(conn: sqlite3.Connection, name: str) -> sqlite3.Row:
 
 def assignments(conn: sqlite3.Connection, name: str) -> dict[str, int | None]:
     """slot -> record id (None for an empty slot), for every slot, in slot order."""
-    row = _variant_row(conn, name)
+    row = variant_row(conn, name)
     got = {r["slot"]: r["record_id"] for r in
            conn.execute("SELECT slot, record_id FROM assignments WHERE variant_id = ?", (row["id"],))}
     return {slot: got.get(slot) for slot in ALL_SLOTS}
@@ -56,13 +58,13 @@ def _check_assignment(conn: sqlite3.Connection, slot: str, record_id: int) -> Re
 
 def variant_effects(conn: sqlite3.Connection, name: str) -> list[Record]:
     """The machine-level loop effect records of variant `name`, in the order accepted
-    (washlab.machine.loop.variant); [] for a plain variant."""
-    row = _variant_row(conn, name)
+    (washlab.machine.loop.variant writes them); [] for a plain variant."""
+    row = variant_row(conn, name)
     return [get_record(conn, r["record_id"]) for r in conn.execute(
         "SELECT record_id FROM variant_effects WHERE variant_id = ? ORDER BY position", (row["id"],))]
 
 
-def _insert_variant(conn, name: str, parent: str | None, note: str, geometry_id: int | None,
+def insert_variant(conn, name: str, parent: str | None, note: str, geometry_id: int | None,
                     chosen: Mapping[str, int | None], effects: list[int] = ()) -> int:
     if conn.execute("SELECT 1 FROM variants WHERE name = ?", (name,)).fetchone():
         raise MachineInputError(f"variant '{name}' exists already; variants never change: create "
@@ -103,10 +105,10 @@ def create_variant(db_path, name: str, *, from_variant: str | None = None,
         effects: list[int] = []
         if from_variant is not None:
             chosen.update(assignments(conn, from_variant))
-            geometry_id = _variant_row(conn, from_variant)["geometry_id"]
+            geometry_id = variant_row(conn, from_variant)["geometry_id"]
             effects = [r.id for r in variant_effects(conn, from_variant)]   # a loop's effects stay
         chosen.update(sets)
-        vid = _insert_variant(conn, name, from_variant, note, geometry_id, chosen, effects)
+        vid = insert_variant(conn, name, from_variant, note, geometry_id, chosen, effects)
     empty = [s for s, r in chosen.items() if r is None]
     return {"db": str(db_path), "variant": name, "id": vid, "from": from_variant,
             "set": sets, "empty_slots": empty, "has_geometry": geometry_id is not None,
@@ -142,7 +144,7 @@ def _geometry(conn: sqlite3.Connection, geometry_id: int):
 
 
 def resolve(conn: sqlite3.Connection, name: str) -> MachineSpec:
-    row = _variant_row(conn, name)
+    row = variant_row(conn, name)
     chosen = assignments(conn, name)
     empty = [s for s, r in chosen.items() if r is None]
     problems = []
@@ -161,17 +163,14 @@ def resolve(conn: sqlite3.Connection, name: str) -> MachineSpec:
             components[slot] = ComponentChoice(record.family, record.model, record.values(), record.provenance)
         else:
             bodies[slot] = Body.from_params(slot, record.values(), record.provenance)
-    spec = MachineSpec(name, bodies, points, assumptions, components, g["source"])
-    effects = variant_effects(conn, name)
-    if not effects:
-        return spec
-    from washlab.machine.loop.variant import LoopEffect, augment
-    return augment(spec, [LoopEffect(r.model, r.extra.get("level", ""), dict(r.extra.get("target") or {}),
-                                     r.values(), r.id, r.label, r.extra) for r in effects])
+    effects = tuple(EffectRecord(r.model, r.extra.get("level", ""), dict(r.extra.get("target") or {}),
+                                 r.values(), r.id, r.label, r.extra) for r in variant_effects(conn, name))
+    return MachineSpec(name, bodies, points, assumptions, components, g["source"], effects=effects)
 
 
 def resolve_variant(db_path, name: str) -> MachineSpec:
-    """The variant `name` as a MachineSpec (SI); MachineInputError naming its empty slots."""
+    """The variant `name` as a MachineSpec (SI), its loop effects as records (not applied:
+    washlab.machine.loop.apply does that); MachineInputError naming its empty slots."""
     with open_db(db_path) as conn:
         return resolve(conn, name)
 
@@ -189,10 +188,8 @@ def import_machine(db_path, toml_path, *, variant: str | None = None) -> dict[st
     """Load a machine file (data/machines/paper.toml) as a variant, in one transaction: a
     run, one record per body, per distinct component entry and per library entry, the
     geometry set, the variant's assignments, and its [[loop_effect]] entries as loop_effect
-    records (washlab.machine.database.loop_effects). Importing the same machine again under the
-    same name changes nothing."""
-    from washlab.machine.database.loop_effects import add_loop_effects, machine_content, machine_of
-
+    records (washlab.machine.database.effect_records). Importing the same machine again under
+    the same name changes nothing."""
     toml_path = Path(toml_path)
     mf = read_machine_file(toml_path)
     spec = mf.spec
@@ -201,7 +198,7 @@ def import_machine(db_path, toml_path, *, variant: str | None = None) -> dict[st
     with open_db(db_path) as conn, transaction(conn):
         if conn.execute("SELECT 1 FROM variants WHERE name = ?", (name,)).fetchone():
             existing = _spec_of(conn, name)
-            if existing is not None and machine_content(existing) == machine_content(machine_of(toml_path, mf)):
+            if existing is not None and existing.content() == spec.content():
                 return {"db": str(db_path), "file": str(toml_path), "variant": name, "unchanged": True,
                         "records": 0, "library": 0}
             raise MachineInputError(f"{toml_path}: variant '{name}' exists already with a different "
@@ -229,7 +226,7 @@ def import_machine(db_path, toml_path, *, variant: str | None = None) -> dict[st
             "VALUES (?, ?, ?, ?, ?, ?, ?)",
             [(gid, i, a.name, json.dumps(a.value), a.unit, a.note, a.source)
              for i, a in enumerate(spec.assumptions.values())])
-        _insert_variant(conn, name, None, f"imported from {toml_path.name}", gid, chosen, effects)
+        insert_variant(conn, name, None, f"imported from {toml_path.name}", gid, chosen, effects)
     empty = [s for s in ALL_SLOTS if s not in chosen]
     return {"db": str(db_path), "file": str(toml_path), "sha256": sha, "variant": name,
             "unchanged": False, "run": run_id, "records": len(spec.bodies) + len(mf.slot_records),
@@ -252,7 +249,7 @@ def _add_entry(conn, run_id: int, entry, toml_path: Path, label: str) -> int:
 def variant_table(db_path, name: str) -> dict[str, Any]:
     """Every slot of a variant with its record (id, model, provenance, values)."""
     with open_db(db_path) as conn:
-        row = _variant_row(conn, name)
+        row = variant_row(conn, name)
         slots = {}
         for slot, rid in assignments(conn, name).items():
             slots[slot] = None if rid is None else _brief(get_record(conn, rid))
@@ -283,7 +280,7 @@ def diff_variants(db_path, a: str, b: str) -> dict[str, Any]:
         rows.append({"slot": slot, "same": same, "a": ra, "b": rb, "other_model": other_model,
                      "changed_params": changed})
     with open_db(db_path) as conn:
-        ga, gb = (_variant_row(conn, v)["geometry_id"] for v in (a, b))
+        ga, gb = (variant_row(conn, v)["geometry_id"] for v in (a, b))
     ea = [e["id"] for e in ta["loop_effects"]]
     eb = [e["id"] for e in tb["loop_effects"]]
     return {"a": a, "b": b, "rows": rows, "differing_slots": [r["slot"] for r in rows if not r["same"]],

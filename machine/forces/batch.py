@@ -18,17 +18,10 @@ from __future__ import annotations
 
 import math
 
+import exudyn as exu
 import numpy as np
 
-
-def _cross3(a, b):
-    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-
-
-def _mv(M, x):
-    return [M[0][0] * x[0] + M[0][1] * x[1] + M[0][2] * x[2],
-            M[1][0] * x[0] + M[1][1] * x[1] + M[1][2] * x[2],
-            M[2][0] * x[0] + M[2][1] * x[1] + M[2][2] * x[2]]
+from washlab.machine.parts.vec3 import cross, mv
 
 
 class LawGroup:
@@ -131,8 +124,6 @@ class ForceBatch:
 
     # -- kinematics
     def _node(self, node, accelerations=False):
-        import exudyn as exu
-
         out, get = exu.OutputVariableType, self.mbs.GetNodeOutput
         x = get(node, out.Position)
         A = get(node, out.RotationMatrix).reshape(3, 3)
@@ -166,12 +157,12 @@ class ForceBatch:
         xh_, vh_, wh_ = xh.tolist(), vh.tolist(), wh.tolist()
         At_, Ah_ = At.tolist(), Ah.tolist()
         # struts: Q on the tub, P on the housing
-        rQ = [_mv(At_, q) for q in self.Q_]
-        rP = [_mv(Ah_, p) for p in self.P_]
+        rQ = [mv(At_, q) for q in self.Q_]
+        rP = [mv(Ah_, p) for p in self.P_]
         n_, L, Ldot = [], [], []
         for q, p in zip(rQ, rP):
             d = [xt_[k] + q[k] - xh_[k] - p[k] for k in range(3)]
-            vq, vp = _cross3(wt_, q), _cross3(wh_, p)
+            vq, vp = cross(wt_, q), cross(wh_, p)
             dv = [vt_[k] + vq[k] - vh_[k] - vp[k] for k in range(3)]
             ell = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
             nn = [d[0] / ell, d[1] / ell, d[2] / ell]
@@ -190,17 +181,17 @@ class ForceBatch:
         tub_F, tub_T, hou_F, hou_T = [0.0] * 3, [0.0] * 3, [0.0] * 3, [0.0] * 3
         for nn, f, q, p in zip(n_, Fn, rQ, rP):
             fv = [nn[0] * f, nn[1] * f, nn[2] * f]
-            tq, tp = _cross3(q, fv), _cross3(p, fv)
+            tq, tp = cross(q, fv), cross(p, fv)
             for k in range(3):
                 tub_F[k] += fv[k]
                 hou_F[k] -= fv[k]
                 tub_T[k] += tq[k]
                 hou_T[k] -= tp[k]
         # feet: the law's force minus the native tangent connector's
-        rR = [_mv(Ah_, r) for r in self.R_]
+        rR = [mv(Ah_, r) for r in self.R_]
         dR, vR = [], []
         for r, r0 in zip(rR, self.R_ref_):
-            vr = _cross3(wh_, r)
+            vr = cross(wh_, r)
             dR.append([xh_[k] + r[k] - r0[k] for k in range(3)])
             vR.append([vh_[k] + vr[k] for k in range(3)])
         dR, vR = np.array(dR).T, np.array(vR).T
@@ -212,7 +203,7 @@ class ForceBatch:
         native = self.K_native * dR + (0.0 if static else self.C_native * vR)
         f_h = (np.array([-Fx, -Fy, Fz]) + native).T.tolist()
         for r, fv in zip(rR, f_h):
-            tr = _cross3(r, fv)
+            tr = cross(r, fv)
             for k in range(3):
                 hou_F[k] += fv[k]
                 hou_T[k] += tr[k]

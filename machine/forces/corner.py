@@ -28,7 +28,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import brentq
 
-from washlab.components.laws.feet import MaxwellFoot
+from washlab.components.laws.feet import MaxwellFoot, foot_elastic, foot_elastic_tangent
+from washlab.components.laws.ops import FLOAT
 from washlab.machine.errors import MachineInputError
 from washlab.machine.forces.elements import make_law
 
@@ -71,12 +72,14 @@ class CornerFoot:
         self.base, self.stateful = make_law(base_choice)
         self.params = dict(base_choice.params)
         self.k_c, self.c_c = float(k_c), float(c_c)
-        # the paper's Maxwell foot (Eq. 12-14) gets a closed-form Newton step in plain floats:
-        # this law runs inside every residual evaluation of the solver
+        # the paper's Maxwell foot (Eq. 12-14) gets a closed-form Newton step in plain floats
+        # (its z K(z) and tangent from components/ over FLOAT ops): this law runs inside
+        # every residual evaluation of the solver
         self.maxwell = isinstance(self.base, MaxwellFoot)
         if self.maxwell:
             q = self.params
-            self._k = tuple(float(q[n]) for n in ("k0", "k1", "k2", "k3", "k4", "c1", "c0"))
+            self._K = {n: float(q[n]) for n in ("k0", "k1", "k2", "k3")}
+            self._k = tuple(float(q[n]) for n in ("k4", "c1", "c0"))
 
     # -- the base foot
     def _base_state(self, z):
@@ -116,7 +119,7 @@ class CornerFoot:
         return np.concatenate(([zm, 0.0], self._base_state(zm)))
 
     def _maxwell_update(self, state, z_old, z_new, dt):
-        k0, k1, k2, k3, k4, c1, c0 = self._k
+        k4, c1, c0 = self._k
         zm_old, u_old = float(state[0]), float(state[2])
         kc, cc = self.k_c, self.c_c
         tau = c1 / k4
@@ -127,9 +130,9 @@ class CornerFoot:
         zm = zm_old + 0.5 * (z_new - z_old)
         for _ in range(20):
             d = zm - zm_old
-            el = zm * (k0 + zm * (k1 + zm * (k2 + zm * k3)))
+            el = foot_elastic(zm, **self._K, ops=FLOAT)
             g = rhs - kc * zm - cc * d / dt - el - c0 * d / dt - k4 * (w0 + b * d)
-            dg = -kc - (cc + c0) / dt - (k0 + zm * (2 * k1 + zm * (3 * k2 + 4 * k3 * zm))) - k4 * b
+            dg = -kc - (cc + c0) / dt - foot_elastic_tangent(zm, **self._K, ops=FLOAT) - k4 * b
             step = -g / dg
             zm += step
             if abs(step) < 1e-15:
@@ -163,8 +166,8 @@ class CornerFoot:
     def force(self, state, z, v, params=None):
         zm, vm = float(state[0]), float(state[1])
         if self.maxwell:
-            k0, k1, k2, k3, k4, c1, c0 = self._k
-            return zm * (k0 + zm * (k1 + zm * (k2 + zm * k3))) + c0 * vm + k4 * (zm - float(state[2]))
+            k4, _, c0 = self._k
+            return foot_elastic(zm, **self._K, ops=FLOAT) + c0 * vm + k4 * (zm - float(state[2]))
         if not self.stateful:
             return float(self.base(zm, vm, **self.params))
         return float(self.base.force(np.asarray(state[2:], float), zm, vm, self.params))

@@ -44,10 +44,11 @@ from __future__ import annotations
 
 import math
 
+import exudyn as exu
 import numpy as np
 
-from washlab.machine.forces.batch import _cross3, _mv
 from washlab.machine.parts.spinning import rotation_about
+from washlab.machine.parts.vec3 import cross, mv
 
 DZ, DV = 1e-7, 1e-4          # finite-difference steps of the slopes (m, m/s)
 _DZ3 = np.array([[0.0], [DZ], [0.0]])     # rows: the point, +dz, +dv
@@ -117,8 +118,6 @@ class LinearlyImplicitForces:
     def spin_now(self, t: float):
         """The spinning parts' loads at the current iterate (implicit mode), one
         evaluation per residual shared by the force and the torque load."""
-        import exudyn as exu
-
         mbs = self.mbs
         key = (t, mbs.systemData.GetODE2Coordinates().tobytes(),
                mbs.systemData.GetODE2Coordinates_tt().tobytes())
@@ -156,8 +155,6 @@ class LinearlyImplicitForces:
 
     # -- kinematics of the converged state
     def kinematics(self) -> dict:
-        import exudyn as exu
-
         b, get, out = self.b, self.mbs.GetNodeOutput, exu.OutputVariableType
         tub, hou = b.tub, b.hou
         xt, vt, wt = get(tub, out.Position).tolist(), get(tub, out.Velocity).tolist(), \
@@ -170,16 +167,16 @@ class LinearlyImplicitForces:
         At_ = At.tolist()
         L, Ld = [], []
         for q, p in zip(b.Q_, b.P_):
-            rq, rp = _mv(At_, q), _mv(Ah, p)
+            rq, rp = mv(At_, q), mv(Ah, p)
             d = [xt[k] + rq[k] - xh[k] - rp[k] for k in range(3)]
-            vq, vp = _cross3(wt, rq), _cross3(wh, rp)
+            vq, vp = cross(wt, rq), cross(wh, rp)
             dv = [vt[k] + vq[k] - vh[k] - vp[k] for k in range(3)]
             ell = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
             L.append(ell)
             Ld.append((d[0] * dv[0] + d[1] * dv[1] + d[2] * dv[2]) / ell)
         dz, vz = [], []
         for r, r0 in zip(b.R_, b.R_ref_):
-            rr = _mv(Ah, r)
+            rr = mv(Ah, r)
             dz.append(xh[2] + rr[2] - r0[2])
             vz.append(vh[2] + wh[0] * rr[1] - wh[1] * rr[0])
         L, Ld, dz, vz = np.array(L), np.array(Ld), np.array(dz), np.array(vz)

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from washlab.machine.assembly.build import Spin, assemble
+from washlab.machine.assembly.build import AssemblyOptions, Spin, assemble
 from washlab.machine.assembly.equilibrium import solve_equilibrium
 from washlab.machine.parts.spinning import gyroscopic_matrix
 from washlab.machine.parts.bodies import RigidPart
@@ -32,7 +32,7 @@ from washlab.machine.errors import MachineInputError
 from washlab.machine.forces.corner import FEET, CornerFoot, with_housing_corners
 
 RPM = 2.0 * np.pi / 60.0
-# Appendix A fingerprint (READING-NOTES): undamped natural frequencies of the paper's model, Hz
+# Appendix A fingerprint (docs/paper-readings.md): undamped natural frequencies of the paper's model, Hz
 APPENDIX_A_HZ = (2.16, 2.25, 2.65, 3.75, 4.46, 6.35, 19.57, 24.00, 55.30, 67.65, 96.64, 97.71)
 DOF_LABELS = ("tub x", "tub y", "tub z", "tub rot x", "tub rot y", "tub rot z",
               "housing x", "housing y", "housing z", "housing rot x", "housing rot y", "housing rot z")
@@ -56,8 +56,8 @@ def linearise(spec, *, damping: bool = False, direction=(0.0, -1.0, 0.0)) -> Lin
     """Linearise machine `spec` at its static equilibrium."""
     import exudyn as exu
 
-    machine = assemble(spec, Spin(None, direction), formulation="fast", damping=damping,
-                       unbalance="rigid")
+    machine = assemble(spec, Spin(None, direction),
+                       AssemblyOptions(formulation="fast", damping=damping, unbalance="rigid"))
     solve_equilibrium(machine)
     machine.batch.update_tangents(0.0, threshold=0.0)
     s = exu.SimulationSettings()

@@ -27,24 +27,16 @@ candidate checked. Candidates are checked in rank order until one carries over.
 """
 from __future__ import annotations
 
-import math
 
 import numpy as np
 
 from washlab.machine.loop import residual as lr
+from washlab.machine.loop.unbalance import declared_moment
+from washlab.machine.loop.context import Context, Model
 
 # runs whose declared unbalance moments (mass x radius, a vector in the drum plane) differ
 # by less than this share of the first run's are one load case for the unbalance test
 DIFFERENT_UNBALANCE = 0.05
-
-
-def declared_moment(scenario, centre, axis=None) -> np.ndarray:
-    """The declared unbalance's moment about the drum axis (kg m), as a 3-vector in the
-    plane normal to the axis."""
-    a = np.asarray(scenario.axis if axis is None else axis, float)
-    a = a / np.linalg.norm(a)
-    r = np.asarray(scenario.unbalance_position, float) - np.asarray(centre, float)
-    return float(scenario.unbalance_mass) * (r - (r @ a) * a)
 
 
 class CheckRuns:
@@ -53,7 +45,6 @@ class CheckRuns:
     def __init__(self, runs, spec, options, simulate):
         """`runs`: (archive, scenario) pairs; `simulate(spec, scenario, end=None)`
         returns the loop's simulation recording (washlab.machine.loop.search)."""
-        from washlab.machine.loop.search import Model
         self.options, self._simulate = options, simulate
         self.runs = [{"archive": a, "scenario": s, "model": Model(spec, s), "pair": None, "base": None}
                      for a, s in runs]
@@ -66,7 +57,6 @@ class CheckRuns:
         return {c: p.on_grid(rec[c].values) for c in p.channels}
 
     def _context(self, run):
-        from washlab.machine.loop.search import Context
         if run["base"] is None:
             m = run["model"]
             sig = self._signals(run, m.spec, m.scenario)
@@ -116,7 +106,7 @@ class CheckRuns:
         docstring). Records the check runs' results in b["check_runs"]."""
         cand, options = b["cand"], self.options
         centre = ctx.spec.bodies["drum"].com
-        if cand.name == "extra_unbalance" and options.unbalance_needs_second_run \
+        if cand.scales_with_declared_unbalance and options.unbalance_needs_second_run \
                 and not self.moves_unbalance(ctx.scenario, centre):
             return ("one declared unbalance only: an extra mass and a model error that scales with the "
                     "declared unbalance ask for the same resultant; give a second run with the unbalance "
@@ -138,7 +128,6 @@ class CheckRuns:
 
     def accept(self, b: dict, ctx) -> None:
         """The accepted candidate `b` becomes part of every check run's model."""
-        from washlab.machine.loop.search import Model
         cand = b["cand"]
         for i, run in enumerate(self.runs):
             if not _applies(cand, run["scenario"]):    # (only a check run it does not apply to)
@@ -165,17 +154,4 @@ class CheckRuns:
 def _applies(cand, scenario) -> bool:
     """Whether candidate `cand` can be carried to a run under `scenario`: an extra mass is
     counted in shares of the declared one, so not to a run without a test mass."""
-    return cand.name != "extra_unbalance" or scenario.unbalance_mass > 0
-
-
-def unbalance_rotation(scenario_from, scenario_to, centre) -> tuple[float, float]:
-    """(angle, radius ratio) taking the first scenario's declared unbalance to the
-    second's: the rotation about the first's drum axis (right-handed, as
-    washlab.machine.parts.spinning.rotation_about) and r_to / r_from."""
-    a = np.asarray(scenario_from.axis, float)
-    a = a / np.linalg.norm(a)
-    u1 = declared_moment(scenario_from, centre, a) / scenario_from.unbalance_mass
-    u2 = declared_moment(scenario_to, centre, a) / scenario_to.unbalance_mass
-    r1, r2 = float(np.linalg.norm(u1)), float(np.linalg.norm(u2))
-    theta = math.atan2(float(a @ np.cross(u1, u2)), float(u1 @ u2))
-    return theta, r2 / r1
+    return not cand.scales_with_declared_unbalance or scenario.unbalance_mass > 0

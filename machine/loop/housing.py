@@ -1,4 +1,4 @@
-"""The housing surrogate of the machine-level loop's housing_mode candidate.
+"""The housing_mode candidate of the machine-level loop, and its surrogate.
 
 `HousingSurrogate` predicts, without a simulation, what flexible housing corners
 (washlab.machine.forces.corner) change in a simulation of the base model: the housing as
@@ -13,10 +13,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import numpy as np
+import math
 
-from washlab.machine.forces.corner import FEET
+import numpy as np
+from scipy.optimize import minimize
+
+from washlab.machine.forces.corner import FEET, with_housing_corners
 from washlab.machine.forces.elements import Foot, preload_compression
+from washlab.machine.loop.lstsq_tools import clip
+from washlab.machine.model.effects import HOUSING
 
 GRAVITY = 9.80665
 
@@ -105,3 +110,75 @@ class HousingSurrogate:
         K = self.B.T @ np.diag(k) @ self.B
         lam = np.linalg.eigvals(np.linalg.solve(self.mass_matrix, K)).real
         return [float(x) for x in np.sort(np.sqrt(np.abs(lam)) / (2 * np.pi))]
+
+
+# -- the candidate (washlab.machine.loop.candidates) ------------------------------------
+
+def candidate_surrogate(ctx, params, base=None):
+    base = ctx.base if base is None else base
+    h = ctx.housing()
+    feet = [c for c in ctx.pair.channels if c.startswith("force_")]
+    dF, dX = h.change(ctx.housing_base(base, feet), params["k_c"], params["c_c"])
+    out = dict(base)
+    for i, c in enumerate(feet):
+        out[c] = base[c] + dF[i]
+    for i, c in enumerate(("disp_x", "disp_y", "disp_z")):
+        if c in out:
+            out[c] = base[c] + dX[i]
+    return out
+
+
+def candidate_fit(ctx, target, mask, meas=None, base=None):
+    """Grid in (log k_c, log c_c), then Nelder-Mead on the surrogate: the screening and
+    the first estimate of the least-squares fit on simulations. Reading a
+    simulation back (`meas` given: a space mapping, unused by the loop's default fit) searches 20 times beyond the
+    bounds and does not clip: the surrogate, which leaves out the tub's coupling to the
+    housing, reads a simulated corner softer than it is (on the housing run about 4x),
+    and a read-back clipped at the bound would stall the mapping."""
+    p = ctx.pair
+    readback = meas is not None
+    meas = p.meas if meas is None else meas
+    kc_p, cc_p = HOUSING
+    wide = 20.0 if readback else 1.0
+
+    def sse(x):
+        pred = candidate_surrogate(ctx, {"k_c": math.exp(x[0]), "c_c": math.exp(x[1])}, base)
+        return sum(float(np.sum((p.weights[c] * ((meas[c] - pred[c])[mask] - (meas[c] - pred[c])[mask].mean())) ** 2))
+                   for c in p.channels)
+
+    lk = np.linspace(math.log(kc_p.lower / wide), math.log(kc_p.upper), 22 + (5 if readback else 0))
+    lc = np.linspace(math.log(cc_p.lower / wide), math.log(cc_p.upper * wide), 6 + (2 if readback else 0))
+    grid = [(a, b) for a in lk for b in lc]
+    best = min(grid, key=sse)
+    res = minimize(sse, np.array(best), method="Nelder-Mead",
+                   options={"xatol": 1e-3, "fatol": 1e-12, "maxfev": 120})
+    x = res.x if res.fun <= sse(np.array(best)) else np.array(best)
+    if readback:
+        params = {"k_c": math.exp(x[0]), "c_c": math.exp(x[1])}
+    else:
+        params = {"k_c": clip(kc_p, math.exp(x[0])), "c_c": clip(cc_p, math.exp(x[1]))}
+    return params, candidate_surrogate(ctx, params, base)
+
+
+def candidate_apply(ctx, params, target):
+    return with_housing_corners(ctx.spec, params["k_c"], params["c_c"], name=ctx.spec.name), ctx.scenario
+
+
+def candidate_fit_info(ctx, params) -> dict:
+    """The fitted housing's modes (the surrogate's bounce, roll, pitch on feet and corners)
+    and the run's top drum frequency: a mode the run does not reach is no explanation."""
+    return {"housing_frequencies_hz": ctx.housing().frequencies(params["k_c"]),
+            "top_drum_hz": float(np.max(np.abs(ctx.pair.speed))) / (2.0 * math.pi)}
+
+
+def candidate_effect_info(ctx, params) -> dict:
+    return {"housing_frequencies_hz": {"rigid_corners": ctx.housing().frequencies(),
+                                       "fitted": ctx.housing().frequencies(params["k_c"])}}
+
+
+def candidate_internal(ctx, params):
+    return np.array([math.log(params["k_c"]), math.log(params["c_c"])])
+
+
+def candidate_external(ctx, x):
+    return {"k_c": clip(HOUSING[0], math.exp(x[0])), "c_c": clip(HOUSING[1], math.exp(x[1]))}

@@ -53,13 +53,11 @@ def band_fits(ctx, b, pair) -> dict | None:
 def band_spread(cand, bands: dict, params: dict) -> tuple[float, float, str]:
     """(spread between the two halves, departure of the fitted value from the null
     effect, description) of a band refit. The unbalance is compared as the extra mass's
-    vector in the drum plane (its angle alone means nothing for a small mass)."""
+    vector in the drum plane (its angle alone means nothing for a small mass): the
+    candidate's own `band_measure`)."""
+    if cand.band_measure is not None:
+        return cand.band_measure(bands, params)
     lo, hi = bands["low"], bands["high"]
-    if cand.name == "extra_unbalance":
-        z = lambda p: p["mass"] * complex(math.cos(p["angle"]), math.sin(p["angle"]))  # noqa: E731
-        text = (f"extra mass {lo['mass']:.4g} kg at {math.degrees(lo['angle']):.0f} deg below and "
-                f"{hi['mass']:.4g} kg at {math.degrees(hi['angle']):.0f} deg above")
-        return abs(z(lo) - z(hi)), abs(z(params)), text
     worst = None
     for p in cand.params:
         spread, dep = abs(lo[p.name] - hi[p.name]), abs(params[p.name] - p.default)

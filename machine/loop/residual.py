@@ -30,6 +30,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from washlab.machine.errors import MachineInputError
+from washlab.rigs.archive.read import read_recording, read_speed
+from washlab.rigs.errors import RecordingError
+from washlab.machine.validation.envelope import load_validation_settings, channel_contours, envelope_errors
+from washlab.machine.validation.compare import align
+from washlab.machine.validation.glitches import remove_glitches
 
 BLOCK_S = 1.0                          # s: alternate blocks when the run never turns
 ORDERS = (1, 2, 3, 4, 11, 22)          # the orders the signature reports (11: the motor, belt 1:11)
@@ -66,8 +71,6 @@ class Pair:
 
 def read_measured(archive, channels):
     """{channel: (t, values)} and the tachometer speed (t, rad/s) of a machine archive."""
-    from washlab.rigs.archive.recording_file import read_recording, read_speed
-    from washlab.rigs.errors import RecordingError
 
     try:
         rec = read_recording(archive, signals=list(channels))
@@ -121,12 +124,9 @@ def holdout(t: np.ndarray, speed: np.ndarray) -> tuple[np.ndarray, np.ndarray, s
 
 def pair(archive, sim_recording, scenario, settings=None) -> Pair:
     """The measured run `archive` and the simulation `sim_recording` on one grid."""
-    from washlab.machine.validation.envelope import load_validation_settings
 
     settings = settings or load_validation_settings()
     chans = tuple(settings.displacement_channels + settings.force_channels)
-    from washlab.machine.validation.compare import align
-    from washlab.machine.validation.glitches import remove_glitches
 
     _, meas, (t_w, w) = read_measured(archive, chans)
     # on the scenario's time base, as validate compares (a recording started before the
@@ -195,7 +195,6 @@ def noise_sse(p: Pair, mask: np.ndarray) -> float:
 def window_errors(p: Pair, sim: dict, mask: np.ndarray, off: dict | None = None):
     """E_D, E_F, E_M (washlab.machine.validation.envelope) of the simulated signals `sim`
     against the measured ones on the samples `mask` (offsets removed)."""
-    from washlab.machine.validation.envelope import channel_contours, envelope_errors
 
     off = offsets(p, sim) if off is None else off
     t, w = p.t[mask], p.speed[mask]

@@ -21,202 +21,27 @@ database is given, `write_loop_variant` stores, in one transaction:
   derived from an augmented one (`db variant --from`, validate --identify) keeps its
   effects.
 
-`washlab.machine.database.variants.resolve` returns a variant with effects as an
-`AugmentedSpec` (a MachineSpec with `loop_effects`), the machine effects applied:
-
-- housing_mode: every foot carries the housing through a flexible corner
-  (washlab.machine.forces.corner.with_housing_corners), so simulate, validate
-  and eigen all run the flexible housing;
-- extra_unbalance: a point mass on the drum. Stored as the loop fitted it (mass, angle
-  from the recording's declared unbalance in its direction of rotation) and as an
-  absolute position (global, drum angle 0). Any scenario's unbalance becomes the
-  resultant of its declared unbalance and the extra mass (`scenario_with_effects`: the
-  first moment about the drum axis kept, at the declared unbalance's radius and axial
-  position; on the loop's own recording this is exactly the loop's own augmented
-  scenario). Table 4's unbalance body (the standstill linearisation of `washlab eigen`)
-  becomes the same resultant.
-
-Sensor effects (gain, delay, crosstalk of one channel's measuring chain) are not the
-machine: they are calibration records. `washlab simulate` writes the machine's own
-signals without them; `washlab validate` applies them to the simulated channels before
-comparing (`recording_with_sensors`: the forward sensor model, what the rig's chain
-would have shown, as the loop compares), never to the measured ones (inverting a delay
-or crosstalk on noisy measured data would amplify its noise).
+The variant resolves to a MachineSpec that carries the effects as records
+(washlab.machine.model.effects); washlab.machine.loop.apply applies them.
 """
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import json
 import math
-from dataclasses import dataclass, field
 from pathlib import Path
-from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
 
+from washlab.machine.database.connection import now_utc, open_db, transaction
+from washlab.machine.database.records import LOOP_EFFECT_FAMILY, add_record, add_run
+from washlab.machine.database.variants import (assignments, insert_variant, resolve, variant_effects,
+                                               variant_row)
 from washlab.machine.errors import MachineInputError
-from washlab.machine.model.spec import Body, MachineSpec
+from washlab.machine.parts.spinning import rotation_about
+from washlab.rigs.fileio import sha256_file, washlab_version
 
-LEVELS = ("machine", "sensor")
-
-
-@dataclass(frozen=True)
-class LoopEffect:
-    """One accepted effect of a variant, as resolve reads it from its record."""
-
-    effect: str                      # candidate name (washlab.machine.loop.candidates)
-    level: str                       # "machine" or "sensor"
-    target: dict                     # {} or {"channel": ...} or {"channel": ..., "source": ...}
-    params: dict                     # SI values
-    record_id: int | None = None
-    label: str = ""
-    extra: dict = field(default_factory=dict)
-
-
-@dataclass
-class AugmentedSpec(MachineSpec):
-    """A MachineSpec whose variant carries machine-level loop effects (machine effects
-    already applied to bodies and components; sensor effects for the validate stage)."""
-
-    loop_effects: tuple = ()
-
-
-def effects_of(spec) -> tuple:
-    return tuple(getattr(spec, "loop_effects", ()) or ())
-
-
-# ---------------------------------------------------------------- applying effects
-
-def _perp(v: np.ndarray, d: np.ndarray) -> np.ndarray:
-    return v - float(v @ d) * d
-
-
-def resultant_unbalance(centre, axis, mass: float, position, extras) -> tuple[float, np.ndarray]:
-    """(mass, position) of one unbalance equivalent to `mass` at `position` plus the extra
-    masses `extras` [(m, position)], all global at drum angle 0: the first moment about
-    the drum axis (through `centre` along `axis`) kept, at the declared mass's radius and
-    axial position (the form the loop fits); with no declared mass, a single extra mass
-    as it is."""
-    c = np.asarray(centre, float)
-    d = np.asarray(axis, float) / np.linalg.norm(axis)
-    u = np.asarray(position, float) - c
-    moment = float(mass) * _perp(u, d)
-    for m_e, r_e in extras:
-        moment = moment + float(m_e) * _perp(np.asarray(r_e, float) - c, d)
-    radius = float(np.linalg.norm(_perp(u, d)))
-    if mass > 0.0 and radius > 0.0:
-        size = float(np.linalg.norm(moment))
-        if size == 0.0:
-            return 0.0, np.asarray(position, float)
-        return size / radius, c + float(u @ d) * d + radius * moment / size
-    if len(extras) == 1:
-        return float(extras[0][0]), np.asarray(extras[0][1], float)
-    total = sum(float(m) for m, _ in extras)
-    if total <= 0.0:
-        return 0.0, np.asarray(position, float)
-    first = sum(float(m) * (np.asarray(r, float) - c) for m, r in extras)
-    return total, c + first / total
-
-
-def _extra_masses(spec) -> list[tuple[float, np.ndarray]]:
-    out = []
-    for e in effects_of(spec):
-        if e.effect == "extra_unbalance":
-            out.append((float(e.extra["extra_mass_kg"]), np.asarray(e.extra["extra_position_m"], float)))
-    return out
-
-
-def augment(spec: MachineSpec, effects: list[LoopEffect]) -> AugmentedSpec:
-    """`spec` with the machine effects of `effects` applied (module docstring)."""
-    from washlab.machine.forces.corner import with_housing_corners
-
-    out = AugmentedSpec(**{f.name: getattr(spec, f.name) for f in dataclasses.fields(MachineSpec)},
-                        loop_effects=tuple(effects))
-    for e in effects:
-        if e.level not in LEVELS:
-            raise MachineInputError(f"loop effect record {e.record_id}: level '{e.level}' is not one of "
-                                    f"{', '.join(LEVELS)}")
-        if e.effect == "housing_mode":
-            out = with_housing_corners(out, e.params["k_c"], e.params["c_c"], name=out.name)
-        elif e.effect == "extra_unbalance":
-            for key in ("extra_mass_kg", "extra_position_m", "axis"):
-                if key not in e.extra:
-                    raise MachineInputError(f"loop effect record {e.record_id} (extra_unbalance) lacks "
-                                            f"'{key}' in its extra data")
-    extras = _extra_masses(out)
-    if extras:
-        ub = out.bodies["unbalance"]
-        m, pos = resultant_unbalance(out.bodies["drum"].com, _axis(out), ub.mass, ub.com, extras)
-        bodies = dict(out.bodies)
-        bodies["unbalance"] = Body(ub.name, m, ub.inertia, tuple(float(x) for x in pos), ub.orientation,
-                                   f"{ub.source} + the machine-level loop's extra unbalance")
-        out = dataclasses.replace(out, bodies=bodies)
-    return out
-
-
-def _axis(spec) -> tuple:
-    for e in effects_of(spec):
-        if e.effect == "extra_unbalance":
-            return tuple(e.extra["axis"])
-    return (0.0, -1.0, 0.0)
-
-
-def scenario_with_effects(spec, scenario):
-    """The scenario's unbalance combined with the variant's extra unbalance (unchanged
-    for a spec without one)."""
-    extras = _extra_masses(spec)
-    if not extras:
-        return scenario
-    m, pos = resultant_unbalance(spec.bodies["drum"].com, scenario.axis, scenario.unbalance_mass,
-                                 scenario.unbalance_position, extras)
-    return dataclasses.replace(scenario, unbalance_mass=float(m), unbalance_position=np.asarray(pos, float))
-
-
-def signals_with_sensors(effects, t: np.ndarray, signals: dict) -> dict:
-    """Simulated signals {channel: values on the grid t} seen through the sensor effects
-    (the registry's own sensor models, in the order accepted)."""
-    from washlab.machine.loop.candidates import CANDIDATES
-
-    out = dict(signals)
-    for e in effects:
-        if e.level != "sensor":
-            continue
-        missing = [c for c in e.target.values() if c not in out]
-        if missing:
-            raise MachineInputError(f"loop effect {e.label or e.effect} (record {e.record_id}) acts on "
-                                    f"{', '.join(missing)}, which the simulation lacks")
-        ctx = SimpleNamespace(base=out, pair=SimpleNamespace(t=t))
-        out = CANDIDATES[e.effect].apply(ctx, e.params, e.target, sim=out)
-    return out
-
-
-def recording_with_sensors(spec, rec):
-    """A simulated Recording with the variant's sensor effects applied to its channels
-    (the same Recording when there are none)."""
-    effects = [e for e in effects_of(spec) if e.level == "sensor"]
-    if not effects:
-        return rec
-    names = sorted({c for e in effects for c in e.target.values()})
-    missing = [c for c in names if c not in rec.signals]
-    if missing:
-        raise MachineInputError(f"machine '{spec.name}': its sensor effects act on {', '.join(missing)}, "
-                                "which the simulation does not write")
-    rates = {rec.signals[c].rate for c in names}
-    n = {rec.signals[c].values.size for c in names}
-    if len(rates) != 1 or len(n) != 1:
-        raise MachineInputError(f"machine '{spec.name}': the channels of its sensor effects are not on one grid")
-    first = rec.signals[names[0]]
-    t = first.t0 + np.arange(first.values.size) / first.rate
-    new = signals_with_sensors(effects, t, {c: np.asarray(rec.signals[c].values, float) for c in names})
-    signals = dict(rec.signals)
-    for c in names:
-        signals[c] = dataclasses.replace(rec.signals[c], values=new[c])
-    return dataclasses.replace(rec, signals=signals)
-
-
-# ---------------------------------------------------------------- writing the variant
 
 def default_name(base: str, accepted: list[dict]) -> str:
     return f"{base}+loop:" + "+".join(e["label"] for e in accepted)
@@ -243,8 +68,6 @@ def _effect_extra(e: dict, summary: dict, scenario, spec, base: str, recording: 
              "held_out_gain": e.get("held_out_gain"), "held_out_E_M_gain": e.get("held_out_E_M_gain"),
              "candidate_scores": scores}
     if e["effect"] == "extra_unbalance":
-        from washlab.machine.parts.spinning import rotation_about
-
         c = np.asarray(spec.bodies["drum"].com, float)
         p = np.asarray(scenario.unbalance_position, float)
         R = np.array(rotation_about(scenario.axis, float(e["params"]["angle"]["value"])))
@@ -263,9 +86,6 @@ def _effect_extra(e: dict, summary: dict, scenario, spec, base: str, recording: 
 def check_new_variant(db_path, base: str, name: str | None) -> None:
     """Before the loop runs: the database and the base variant exist and resolve, and an
     explicitly named new variant does not exist yet (MachineInputError otherwise)."""
-    from washlab.machine.database.connection import open_db
-    from washlab.machine.database.variants import _variant_row, resolve
-
     if not Path(db_path).exists():
         raise MachineInputError(f"{db_path}: no parameter database here")
     with open_db(db_path) as conn:
@@ -274,7 +94,7 @@ def check_new_variant(db_path, base: str, name: str | None) -> None:
             if not name.strip():
                 raise MachineInputError("--variant-name: a variant needs a non-empty name")
             try:
-                _variant_row(conn, name)
+                variant_row(conn, name)
             except MachineInputError:
                 return
             raise MachineInputError(f"{db_path}: variant '{name}' exists already; variants never change: "
@@ -293,11 +113,6 @@ def write_loop_variant(db_path, *, base: str, summary: dict, scenario, spec, rec
     effects (same parameters to 10 digits) is reused ("unchanged"). Otherwise an existing
     name is refused (on_clash="refuse") or suffixed with the effects' digest
     (on_clash="digest", for `washlab run`, whose reruns must not fail on a changed fit)."""
-    from washlab.machine.database.connection import now_utc, open_db, transaction
-    from washlab.machine.database.records import LOOP_EFFECT_FAMILY, add_record, add_run
-    from washlab.machine.database.variants import _insert_variant, _variant_row, assignments, variant_effects
-    from washlab.rigs.fileio import sha256_file, washlab_version
-
     accepted = summary.get("accepted") or []
     if not accepted:
         raise MachineInputError(f"the machine-level loop accepted no effect ({summary.get('status')}): "
@@ -311,14 +126,14 @@ def write_loop_variant(db_path, *, base: str, summary: dict, scenario, spec, rec
     if summary_file and Path(summary_file).exists():
         inputs.append({"path": str(summary_file), "sha256": sha256_file(summary_file)})
     with open_db(db_path) as conn, transaction(conn):
-        base_row = _variant_row(conn, base)
+        base_row = variant_row(conn, base)
         base_slots = assignments(conn, base)
         base_effects = variant_effects(conn, base)
         for candidate_name in (new_name, f"{new_name}-{digest(base, wanted)}"):
             if conn.execute("SELECT 1 FROM variants WHERE name = ?", (candidate_name,)).fetchone() is None:
                 new_name = candidate_name
                 break
-            row = _variant_row(conn, candidate_name)
+            row = variant_row(conn, candidate_name)
             have = [(r.model, r.extra.get("target", {}), r.values())
                     for r in variant_effects(conn, candidate_name)[len(base_effects):]]
             same = (row["parent"] == base and assignments(conn, candidate_name) == base_slots
@@ -357,7 +172,7 @@ def write_loop_variant(db_path, *, base: str, summary: dict, scenario, spec, rec
             ids.append(rid)
         note = (f"machine-level loop on {recording.name} (sha256 {sha[:12]}): "
                 + ", ".join(e["label"] for e in accepted) + f" added to {base}")
-        vid = _insert_variant(conn, new_name, base, note, base_row["geometry_id"], base_slots,
+        vid = insert_variant(conn, new_name, base, note, base_row["geometry_id"], base_slots,
                               effects=[r.id for r in base_effects] + ids)
     return {"db": str(db_path), "variant": new_name, "id": vid, "base": base, "unchanged": False,
             "run": run_id, "records": ids}

@@ -3,14 +3,15 @@
 The batch path (`washlab.machine.forces.batch`) evaluates the struts and feet in Python inside
 every Newton residual and applies them as loads, which Newton's matrix does not see. Here
 each law is a connector whose force is a compiled expression of `washlab.machine.native.laws`
-(the components/ formulas, tested equal to them), so Exudyn evaluates it in C++ and
+(made from the components/ laws themselves), so Exudyn evaluates it in C++ and
 differentiates it for its Newton matrix:
 
 - strut: ObjectConnectorSpringDamper P (housing) - Q (tub), spring Eq. (2) + damper;
 - foot: ObjectConnectorCartesianSpringDamper ground - housing at R with the lateral Eq. (11)
   and the elastic vertical law; the Maxwell branch of Eq. (12-14) a second one whose
   `stiffness` parameter carries the committed branch state (t_n, w_n, z_n);
-- the spinning parts of the fast formulation, by `SPIN_PARTS`:
+- the spinning parts of the fast formulation, by `AssemblyOptions.spin_parts`
+  (`washlab.machine.assembly.spin_parts`):
   - "compiled" (the default): no Python inside Newton at all. The tub body carries the
     inertia of the drum, the motor rotor and the unbalance (their acceleration terms,
     centre of mass and inertia set once per step for the step's end time), and a compiled
@@ -46,21 +47,16 @@ Python inside Newton; with the other two the spinning parts' loads do.
 """
 from __future__ import annotations
 
+import exudyn as exu
 import numpy as np
+from exudyn.itemInterface import (MarkerBodyRigid, ObjectConnectorCartesianSpringDamper,
+                                  ObjectConnectorSpringDamper, ObjectJointGeneric, SensorObject)
 
 from washlab.machine.native import laws as nl
 from washlab.machine.forces.batch import ForceBatch
 from washlab.machine.errors import MachineInputError
 from washlab.machine.parts.bodies import RigidPart
 from washlab.machine.native import spin as ns
-
-
-# how the native fast formulation carries the spinning parts: "compiled" (their inertia in
-# the tub body, the rest a compiled connector: washlab.machine.native.spin), "drum_body"
-# (the drum with the unbalance a spinning body on a compiled drive joint),
-# "unbalance_body" (the unbalance a body on its compiled path, drum and rotor merged with
-# exact Python loads), "loads" (all three as the batch path's exact Python loads)
-SPIN_PARTS = "compiled"
 
 
 def unsupported(spec) -> list[str]:
@@ -73,15 +69,13 @@ def unsupported(spec) -> list[str]:
             out.append(slot)
         elif choice.family == "foot" and choice.model not in nl.NATIVE_FEET:
             out.append(slot)
-        elif choice.family == "strut_spring" and choice.model != "strut_spring":
+        elif choice.family == "strut_spring" and choice.model not in nl.NATIVE_STRUT_SPRINGS:
             out.append(slot)
     return out
 
 
 def add_strut(mbs, strut, m_P, m_Q, name: str) -> int:
     """The strut's native connector (markers: housing P, tub Q)."""
-    from exudyn.itemInterface import ObjectConnectorSpringDamper
-
     d = strut.damper
     args = (strut.spring_params, d.choice.model, d.params, strut.length_ref, strut.offset)
     item = mbs.AddObject(ObjectConnectorSpringDamper(
@@ -93,8 +87,6 @@ def add_strut(mbs, strut, m_P, m_Q, name: str) -> int:
 
 def add_foot(mbs, foot, m_ground, m_housing, name: str) -> tuple[int, int | None]:
     """The foot's native connector and, for a Maxwell foot, its branch connector."""
-    from exudyn.itemInterface import ObjectConnectorCartesianSpringDamper
-
     e = foot.vertical
     args = (e.choice.model, e.params, foot.z_pre, foot.lateral_params)
     zero = [0.0, 0.0, 0.0]
@@ -121,8 +113,6 @@ def add_drum_drive(mbs, m_tub, m_drum, frame, profile, spin, name="drive_drum") 
     """Locked generic joint (frame: z along the spin axis) between the tub and the drum at
     the drum's axis point, its rotation about z prescribed as phi(t). profile = (knots,
     omega) compiles it; None keeps `spin(t) -> (phi, phi', phi'')` in Python."""
-    from exudyn.itemInterface import ObjectJointGeneric
-
     def python_offset(mbs_, t, item, params):
         return [0.0, 0.0, 0.0, 0.0, 0.0, params[0] * spin(t)[0]]
 
@@ -143,8 +133,8 @@ def add_drum_drive(mbs, m_tub, m_drum, frame, profile, spin, name="drive_drum") 
 
 
 def spinning_tub(tub, spin_loads):
-    """The tub body of SPIN_PARTS="compiled": tub + axisymmetrised rotors, with the turning
-    unbalance's mass (its centre of mass and inertia are set per step: `TubInertia`)."""
+    """The tub body of spin_parts="compiled": tub + axisymmetrised rotors, with the turning
+    unbalance's mass (its centre of mass and inertia are set per step: `spin.SpinParameters`)."""
 
     m_u = spin_loads.unbalance.mass if spin_loads.unbalance is not None else 0.0
     return RigidPart(tub.name, tub.mass + m_u, tub.com.copy(), tub.inertia.copy())
@@ -153,9 +143,6 @@ def spinning_tub(tub, spin_loads):
 def add_compiled_spin(mbs, ground, tub_body, tub, spin_loads, spin):
     """The compiled spin connector (tub node - ground) and the per-step parameters of it
     and of the tub body (`washlab.machine.native.spin`); returns the `SpinParameters`."""
-    from exudyn.itemInterface import MarkerBodyRigid
-
-
     model = ns.SpinModel(spin_loads, tub)
     m_t = mbs.AddMarker(MarkerBodyRigid(bodyNumber=tub_body, localPosition=[0.0, 0.0, 0.0]))
     m_g = mbs.AddMarker(MarkerBodyRigid(bodyNumber=ground, localPosition=tub.com.tolist()))
@@ -178,8 +165,6 @@ def add_unbalance_joints(mbs, m_tub, m_unbalance, profile, spin, axis, r0, name=
     """Generic joints (identity frame: tub axes) locking the unbalance body to the tub marker
     at its drum-angle-0 position, offset by R(phi) r0 - r0 (tub axes).
     profile = (knots, omega) compiles it; None uses `spin(t) -> (phi, phi', phi'')` in Python."""
-    from exudyn.itemInterface import ObjectJointGeneric
-
     I3 = np.eye(3).tolist()
 
     def python_offset(mbs_, t, item, params):
@@ -225,7 +210,7 @@ class NativeForces(ForceBatch):
         super().__init__(machine, struts, feet, foot_native)
         self.maxwell = [maxwell.get(s) for s in feet]
         self.drives = list(drives)
-        self.spin_tub = spin_tub         # native_spin.SpinParameters (SPIN_PARTS="compiled")
+        self.spin_tub = spin_tub         # native.spin.SpinParameters (spin_parts="compiled")
         self._log_head = None
         self._maxwell_law = None
         self._spin_key = self._spin_value = None
@@ -233,15 +218,11 @@ class NativeForces(ForceBatch):
                          if s.damper.choice.model in nl.EXPLICIT_DAMPERS]
 
     def _outputs(self, item):
-        import exudyn as exu
-
         out = exu.OutputVariableType
         return (self.mbs.GetObjectOutput(item, out.Displacement),
                 self.mbs.GetObjectOutput(item, out.Velocity))
 
     def foot_forces(self) -> np.ndarray:
-        import exudyn as exu
-
         get, F = self.mbs.GetObjectOutput, exu.OutputVariableType.Force
         out = []
         for item, branch in zip(self.foot_connectors, self.maxwell):
@@ -253,9 +234,6 @@ class NativeForces(ForceBatch):
 
     def add_force_sensors(self) -> None:
         """C++ sensors of the foot connectors' forces: the foot-force log costs no Python."""
-        import exudyn as exu
-        from exudyn.itemInterface import SensorObject
-
         F = exu.OutputVariableType.Force
         self._sensors = [[self.mbs.AddSensor(SensorObject(objectNumber=item, outputVariableType=F,
                                                           storeInternal=True))
@@ -291,11 +269,9 @@ class NativeForces(ForceBatch):
                 return REDO
             self.spin_tub.update(t + self._step_size())
         if self._maxwell_law is not None:
-            import exudyn as exu
-
             # the branch deflection w = z - u advanced exactly over the step, with
-            # `native_laws.maxwell_branch` (the branch connector's own expression, tested
-            # equal to the components/ law's exact_update), in plain floats: four feet
+            # `laws.maxwell_branch` (the branch connector's own expression, made from the
+            # components/ law that MaxwellFoot.exact_update uses), in plain floats: four feet
             D = exu.OutputVariableType.Displacement
             t_n = self._t
             u_new, z_new = [], []
@@ -350,8 +326,6 @@ class NativeForces(ForceBatch):
     def spin_load(self, t: float):
         """(force, torque) of the spinning parts' loads on the tub (`SpinLoads.loads`): the
         motor rotor's, and the drum's and the unbalance's where they are not bodies."""
-        import exudyn as exu
-
         loads = self.machine.spin_loads
         key = self.state_key(t) if loads.unbalance is not None else None
         if key is not None and key == self._spin_key:
@@ -361,7 +335,7 @@ class NativeForces(ForceBatch):
         w = get(self.tub, out.AngularVelocity)
         # an axisymmetric rotor's torque has no angular-acceleration term
         wdot = get(self.tub, out.AngularAcceleration) \
-            if loads.unbalance is not None or any(d is not None for d in loads._dJ0) else (0.0, 0.0, 0.0)
+            if loads.unbalance is not None or any(d is not None for d in loads.inertia_rests) else (0.0, 0.0, 0.0)
         a = get(self.tub, out.Acceleration) if loads.unbalance is not None else (0.0, 0.0, 0.0)
         self._spin_value = loads.loads(t, A, None, a, w, wdot)
         self._spin_key = key

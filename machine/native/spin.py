@@ -1,4 +1,4 @@
-"""The spinning parts' loads on the tub in C++ (forces="native", SPIN_PARTS="compiled").
+"""The spinning parts' loads on the tub in C++ (forces="native", spin_parts="compiled").
 
 `washlab.machine.parts.spinning.SpinLoads` applies the drum's, the motor rotor's and the
 unbalance's exact loads to the tub as Python loads, evaluated in every Newton residual and
@@ -36,33 +36,13 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from exudyn.itemInterface import ObjectConnectorRigidBodySpringDamper
 
 from washlab.machine.native import laws as nl
 from washlab.machine.parts.spinning import rotation_about as rotation
-
-
-# plain-float 3-vector and 3x3 helpers: run once per step, where numpy's small-array
-# overhead would dominate, and deterministic (no BLAS)
-def _cross(a, b):
-    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-
-
-def _mv(M, x):
-    return [M[i][0] * x[0] + M[i][1] * x[1] + M[i][2] * x[2] for i in range(3)]
-
-
-def _mm(M, N):
-    return [[M[i][0] * N[0][j] + M[i][1] * N[1][j] + M[i][2] * N[2][j] for j in range(3)]
-            for i in range(3)]
-
-
-def _t(M):
-    return [[M[j][i] for j in range(3)] for i in range(3)]
-
-
-def skew(a) -> list:
-    """[a]x: skew(a) x = a x x."""
-    return [[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]]
+# plain floats: the terms run once per step, where numpy's small-array overhead would
+# dominate, and stay deterministic (no BLAS)
+from washlab.machine.parts.vec3 import cross, mm, mv, skew, transpose
 
 
 class SpinModel:
@@ -71,7 +51,8 @@ class SpinModel:
 
     def __init__(self, spin_loads, tub_part):
         self.rotors = []
-        for rotor, Ip, dJ0 in zip(spin_loads.rotors, spin_loads._Ip, spin_loads._dJ0):
+        for rotor, Ip, dJ0 in zip(spin_loads.rotors, spin_loads.polar_moments,
+                                  spin_loads.inertia_rests):
             self.rotors.append((np.asarray(rotor.axis, float), float(rotor.ratio), float(Ip),
                                 None if dJ0 is None else np.asarray(dJ0, float)))
         self.origin = np.asarray(spin_loads.origin, float)
@@ -111,10 +92,10 @@ class SpinModel:
             if dJ0 is None:
                 continue
             R = rotation(e0, n * phi)
-            D = _mm(_mm(R, dJ0), _t(R))
-            De0 = _mv(D, e0)
-            eDe0 = _cross(e0, De0)
-            DE, ED, S = _mm(D, E), _mm(E, D), skew(De0)
+            D = mm(mm(R, dJ0), transpose(R))
+            De0 = mv(D, e0)
+            eDe0 = cross(e0, De0)
+            DE, ED, S = mm(D, E), mm(E, D), skew(De0)
             for i in range(3):
                 c[3 + i] -= ddpsi * De0[i] + dpsi * dpsi * eDe0[i]
                 for j in range(3):
@@ -123,14 +104,14 @@ class SpinModel:
         com = [0.0, 0.0, 0.0]
         if self.unbalance is not None:
             m, c0, r0, e0 = self._unbalance
-            r = _mv(rotation(e0, phi), r0)
+            r = mv(rotation(e0, phi), r0)
             s = [c0[i] + r[i] for i in range(3)]
-            er = _cross(e0, r)
-            eer = _cross(e0, er)
+            er = cross(e0, r)
+            eer = cross(e0, er)
             cF = [-m * (ddphi * er[i] + dphi * dphi * eer[i]) for i in range(3)]
             KF = skew([2.0 * m * dphi * x for x in er])          # -2 m W x s' = 2 m [s']x W
             S = skew(s)
-            cT, KT = _mv(S, cF), _mm(S, KF)
+            cT, KT = mv(S, cF), mm(S, KF)
             ss = s[0] * s[0] + s[1] * s[1] + s[2] * s[2]
             for i in range(3):
                 c[i] += cF[i]
@@ -205,8 +186,6 @@ def spin_function(mbs, t, itemNumber, displacement, rotation, velocity, angularV
 
 def add_spin_connector(mbs, m_tub, m_ground, name="spin_loads") -> int:
     """The compiled connector of the spin loads (its c and K set by `SpinParameters`)."""
-    from exudyn.itemInterface import ObjectConnectorRigidBodySpringDamper
-
     zero6 = np.zeros((6, 6)).tolist()
     item = mbs.AddObject(ObjectConnectorRigidBodySpringDamper(
         name=name, markerNumbers=[m_tub, m_ground], stiffness=zero6, damping=zero6,

@@ -14,6 +14,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from exudyn.itemInterface import (LoadMassProportional, MarkerBodyMass, NodePoint, NodeRigidBodyEP,
+                                  NodeRigidBodyRxyz, ObjectMassPoint, ObjectRigidBody)
 
 
 @dataclass
@@ -67,9 +69,6 @@ def add_rigid_body(mbs, part: RigidPart, gravity, *, spinning: bool = False):
     spinning bodies use Euler parameters, which stay regular through any number of turns.
     Returns (node, body).
     """
-    from exudyn.itemInterface import (LoadMassProportional, MarkerBodyMass, NodeRigidBodyEP,
-                                      NodeRigidBodyRxyz, ObjectRigidBody)
-
     x = [float(v) for v in part.com]
     if spinning:
         node = mbs.AddNode(NodeRigidBodyEP(referenceCoordinates=x + [1.0, 0.0, 0.0, 0.0]))
@@ -85,8 +84,6 @@ def add_rigid_body(mbs, part: RigidPart, gravity, *, spinning: bool = False):
 
 def add_point_mass(mbs, part: RigidPart, gravity):
     """A point mass (the unbalance: Table 4 gives it no inertia). Returns (node, body)."""
-    from exudyn.itemInterface import LoadMassProportional, MarkerBodyMass, NodePoint, ObjectMassPoint
-
     node = mbs.AddNode(NodePoint(referenceCoordinates=[float(v) for v in part.com]))
     body = mbs.AddObject(ObjectMassPoint(name=part.name, physicsMass=part.mass, nodeNumber=node))
     marker = mbs.AddMarker(MarkerBodyMass(bodyNumber=body))

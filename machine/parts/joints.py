@@ -13,6 +13,8 @@ as the local rotation of both its markers.
 from __future__ import annotations
 
 import numpy as np
+from exudyn.itemInterface import (MarkerBodyPosition, MarkerBodyRigid, ObjectJointGeneric,
+                                  ObjectJointSpherical)
 
 HOOKE = [1, 1, 1, 0, 0, 1]
 CYLINDRICAL = [1, 1, 0, 1, 1, 0]
@@ -41,15 +43,11 @@ def axis_frame(axis) -> np.ndarray:
 
 def rigid_marker(mbs, body: int, body_com, point) -> int:
     """A rigid marker on `body` at the global reference `point`."""
-    from exudyn.itemInterface import MarkerBodyRigid
-
     local = (np.asarray(point, float) - np.asarray(body_com, float)).tolist()
     return mbs.AddMarker(MarkerBodyRigid(bodyNumber=body, localPosition=local))
 
 
 def position_marker(mbs, body: int, body_com, point) -> int:
-    from exudyn.itemInterface import MarkerBodyPosition
-
     local = (np.asarray(point, float) - np.asarray(body_com, float)).tolist()
     return mbs.AddMarker(MarkerBodyPosition(bodyNumber=body, localPosition=local))
 
@@ -58,8 +56,6 @@ def generic_joint(mbs, m0: int, m1: int, frame: np.ndarray, axes, name: str = ""
                   offset=None) -> int:
     """A generic joint between markers m0 and m1 with joint frame `frame` (columns, global
     at reference). `offset(t)` -> angle about the joint's z axis prescribes that rotation."""
-    from exudyn.itemInterface import ObjectJointGeneric
-
     kwargs = {}
     if offset is not None:
         def offset_uf(mbs_, t, item, params):
@@ -72,7 +68,4 @@ def generic_joint(mbs, m0: int, m1: int, frame: np.ndarray, axes, name: str = ""
 
 
 def spherical_joint(mbs, m0: int, m1: int, name: str = "") -> int:
-    from exudyn.itemInterface import ObjectJointSpherical
-
-    return mbs.AddObject(ObjectJointSpherical(name=name, markerNumbers=[m0, m1],
-))
+    return mbs.AddObject(ObjectJointSpherical(name=name, markerNumbers=[m0, m1]))

@@ -35,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from washlab.machine.parts.bodies import RigidPart, axisymmetrised
+from washlab.machine.parts.vec3 import add, cross, mm, mtv, mv
 
 
 def rotation_about(axis, angle: float) -> list[list[float]]:
@@ -92,11 +93,13 @@ class SpinLoads:
         self.origin = np.asarray(origin, float)
         self.gravity = np.asarray(gravity, float)
         self.spin = spin
-        self._Ip = [r.polar_moment for r in rotors]
-        self._dJ0 = []
+        self.polar_moments = [r.polar_moment for r in rotors]
+        # per rotor, its inertia less the axisymmetrised one merged into the tub, at drum
+        # angle 0 (nested lists), or None for an axisymmetric rotor
+        self.inertia_rests = []
         for r in rotors:
             dJ = r.part.inertia - r.merged.inertia
-            self._dJ0.append(dJ.tolist() if np.abs(dJ).max() > 1e-12 * np.abs(r.part.inertia).max() else None)
+            self.inertia_rests.append(dJ.tolist() if np.abs(dJ).max() > 1e-12 * np.abs(r.part.inertia).max() else None)
         self._g = [float(x) for x in self.gravity]
         self._axes = [[float(x) for x in r.axis] for r in rotors]
         if unbalance is not None:
@@ -115,40 +118,40 @@ class SpinLoads:
         a, w, wdot = [float(x) for x in a], [float(x) for x in w], [float(x) for x in wdot]
         force = [0.0, 0.0, 0.0]
         torque = [0.0, 0.0, 0.0]
-        for rotor, axis, Ip, dJ0 in zip(self.rotors, self._axes, self._Ip, self._dJ0):
+        for rotor, axis, Ip, dJ0 in zip(self.rotors, self._axes, self.polar_moments, self.inertia_rests):
             n = rotor.ratio
-            e = _mv(A, axis)
-            wxe = _cross(w, e)
+            e = mv(A, axis)
+            wxe = cross(w, e)
             # axisymmetric part: spin acceleration reaction and gyroscopic torque
             torque = [torque[k] - Ip * n * (ddphi * e[k] + dphi * wxe[k]) for k in range(3)]
             if dJ0 is not None:
                 # the spin-periodic rest of the inertia, dJ = Q dJ0 Q^T with Q = A R(n phi),
                 # turning with the rotor; applied as products, never formed
                 R = rotation_about(axis, n * phi)
-                Q = _mm(A, R)
+                Q = mm(A, R)
 
                 def dJ(x):
-                    return _mv(Q, _mv(dJ0, _mtv(Q, x)))
+                    return mv(Q, mv(dJ0, mtv(Q, x)))
                 wb = [w[k] + n * dphi * e[k] for k in range(3)]
                 wbdot = [wdot[k] + n * ddphi * e[k] + n * dphi * wxe[k] for k in range(3)]
-                T = _add(dJ(wbdot), _cross(wb, dJ(wb)))
+                T = add(dJ(wbdot), cross(wb, dJ(wb)))
                 torque = [torque[k] - T[k] for k in range(3)]
         u = self.unbalance
         if u is not None:
             c0 = self._u_c0
-            r = _mv(rotation_about(self._u_axis, phi), self._u_r0)   # from the axis point, tub frame
-            s = _add(c0, r)
-            ur = _cross(self._u_axis, r)
-            uur = _cross(self._u_axis, ur)
+            r = mv(rotation_about(self._u_axis, phi), self._u_r0)   # from the axis point, tub frame
+            s = add(c0, r)
+            ur = cross(self._u_axis, r)
+            uur = cross(self._u_axis, ur)
             sdot = [dphi * x for x in ur]
             sddot = [ddphi * ur[k] + dphi * dphi * uur[k] for k in range(3)]
-            rho = _mv(A, s)
-            cw = _cross(w, _mv(A, sdot))
+            rho = mv(A, s)
+            cw = cross(w, mv(A, sdot))
             acc = [a[k] + x + y + 2.0 * z + q for k, (x, y, z, q) in enumerate(zip(
-                _cross(wdot, rho), _cross(w, _cross(w, rho)), cw, _mv(A, sddot)))]
+                cross(wdot, rho), cross(w, cross(w, rho)), cw, mv(A, sddot)))]
             f = [u.mass * (self._g[k] - acc[k]) for k in range(3)]
-            force = _add(force, f)
-            torque = _add(torque, _cross(rho, f))
+            force = add(force, f)
+            torque = add(torque, cross(rho, f))
         return force, torque
 
     def angular_momentum_rate(self, dphi: float) -> float:
@@ -167,32 +170,3 @@ def gyroscopic_matrix(H: float, axis, G: np.ndarray) -> np.ndarray:
     e = np.asarray(axis, float)
     ex = np.array([[0.0, -e[2], e[1]], [e[2], 0.0, -e[0]], [-e[1], e[0], 0.0]])
     return -G.T @ (H * ex) @ G
-
-
-# 3-vector and 3x3 helpers on plain lists (see SpinLoads.loads)
-def _cross(a, b):
-    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-
-
-def _add(a, b):
-    return [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
-
-
-def _mv(M, x):
-    return [M[0][0] * x[0] + M[0][1] * x[1] + M[0][2] * x[2],
-            M[1][0] * x[0] + M[1][1] * x[1] + M[1][2] * x[2],
-            M[2][0] * x[0] + M[2][1] * x[1] + M[2][2] * x[2]]
-
-
-
-def _mm(M, N):
-    """M N of two 3x3 nested lists."""
-    return [[M[i][0] * N[0][j] + M[i][1] * N[1][j] + M[i][2] * N[2][j] for j in range(3)]
-            for i in range(3)]
-
-
-def _mtv(M, x):
-    """M^T x."""
-    return [M[0][0] * x[0] + M[1][0] * x[1] + M[2][0] * x[2],
-            M[0][1] * x[0] + M[1][1] * x[1] + M[2][1] * x[2],
-            M[0][2] * x[0] + M[1][2] * x[1] + M[2][2] * x[2]]

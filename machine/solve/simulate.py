@@ -5,34 +5,34 @@ integrated with Exudyn's generalised-alpha solver at a fixed step. The outputs a
 the machine rig records (washlab.rigs.canonical "machine"): the four vertical foot forces,
 the accelerometers at their positions (data/scenarios/machine_rig_sensors.toml), the
 P_TC displacement as the hall sensor sees it, the tachometer pulse train and the motor
-controller's drum speed. The recording goes through `washlab.rigs.archive.recording_file.write_recording`
-so that it reads exactly like an ingested machine-rig recording.
+controller's drum speed (`washlab.machine.solve.rig_signals`). The recording goes through
+`washlab.rigs.archive.write.write_recording` so that it reads exactly like an ingested
+machine-rig recording.
 """
 from __future__ import annotations
 
 import time
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
+import exudyn as exu
 import numpy as np
 
-from washlab.machine.assembly.build import Spin, assemble, degrees_of_freedom
+from washlab.machine.assembly.build import AssemblyOptions, Spin, assemble, degrees_of_freedom
 from washlab.machine.assembly.equilibrium import solve_equilibrium
 from washlab.machine.errors import MachineInputError
 from washlab.machine.native import forces as native
 from washlab.machine.forces.linearly_implicit import LinearlyImplicitForces
-from washlab.data import shipped
-from washlab.rigs.recording import Recording, Signal
-from washlab.rigs.canonical import rig as rig_spec
-from washlab.rigs.archive.recording_file import write_recording
-
-SENSORS_FILE = shipped("scenarios", "machine_rig_sensors.toml")
-AXES = {"x": 0, "y": 1, "z": 2}
+from washlab.machine.solve.rig_signals import (SENSORS_FILE, add_rig_sensors, drive_signals,
+                                               foot_force_signals, load_sensors, sensor_signals)
+from washlab.rigs.recording import Recording
+from washlab.rigs.archive.write import write_recording
 
 
-@dataclass
+@dataclass(frozen=True)
 class SolverOptions:
+    """How `run` integrates a scenario and treats the force laws."""
+
     # s: on the 1000 rpm ramp the envelopes at 1 ms are 1.4 % (foot forces) and 0.4 %
     # (P_TC) off the converged solution, for every force treatment (the step's integration
     # error, second order); 0.75 ms is within 1 % (0.8 %, 0.2 %): benchmarks/machine_speed.py.
@@ -54,7 +54,7 @@ class SolverOptions:
     # is not the default
     # "native": every strut and foot law compiled into its Exudyn connector, the spinning
     # parts' inertia in the tub body and the rest of their loads a compiled connector
-    # (washlab.machine.native.forces, native_spin): no Python inside Newton. The same discrete
+    # (washlab.machine.native.forces, .spin): no Python inside Newton. The same discrete
     # equations as "implicit", ~3-4x faster. "auto" (the default): "native" where every law
     # of the variant has a native expression (washlab.machine.native.laws), else "implicit"
     forces: str = "auto"
@@ -77,6 +77,9 @@ class SolverOptions:
     # every Newton residual, exact at convergence) or "per_step" (once per step, for the
     # predicted tub state: cheaper, but ~2 % off in the P_TC envelopes at 1 ms)
     spin_loads: str = "implicit"
+    # how the native path carries the spinning parts (AssemblyOptions.spin_parts; their
+    # speed and accuracy: washlab.machine.native.forces, benchmarks/machine_speed.py)
+    spin_parts: str = "compiled"
 
 
 FORCE_TREATMENTS = ("auto", "native", "implicit", "linearly_implicit")
@@ -92,17 +95,22 @@ def force_treatment(spec, options: SolverOptions) -> str:
     return options.forces
 
 
-def load_sensors(path=SENSORS_FILE) -> dict:
-    path = Path(path)
-    try:
-        return tomllib.loads(path.read_text())
-    except (OSError, tomllib.TOMLDecodeError) as exc:
-        raise MachineInputError(f"sensor positions file {path}: {exc}") from None
+def assembly_options(options: SolverOptions, treatment: str) -> AssemblyOptions:
+    """The assembly a run with `options` simulates, `treatment` its resolved force treatment
+    (`force_treatment`): the native one builds the native force path, the others the batch."""
+    return AssemblyOptions(formulation=options.formulation,
+                           forces="native" if treatment == "native" else "batch",
+                           spin_parts=options.spin_parts)
+
+
+def scenario_spin(scenario) -> Spin:
+    """The drum rotation and the unbalance of `scenario`, its speed profile for the native
+    path to compile."""
+    return Spin(scenario.spin, scenario.axis, scenario.unbalance_mass, scenario.unbalance_position,
+                profile=(scenario.time, scenario.omega))
 
 
 def dynamic_settings(end_time: float, options: SolverOptions, output_period: float):
-    import exudyn as exu
-
     s = exu.SimulationSettings()
     ti = s.timeIntegration
     ti.endTime = end_time
@@ -132,36 +140,6 @@ def solver_statistics(mbs) -> dict:
     return {"steps": steps, "newton_iterations": int(it.newtonStepsCount),
             "newton_iterations_per_step": int(it.newtonStepsCount) / steps,
             "jacobian_updates": int(it.newtonJacobiCount)}
-
-
-def add_rig_sensors(machine, sensors: dict) -> dict:
-    """Exudyn sensors for the machine-rig signals: name -> (sensor, how to read it)."""
-    import exudyn as exu
-    from exudyn.itemInterface import SensorBody
-
-    mbs, out = machine.mbs, exu.OutputVariableType
-    found = {}
-
-    def body_sensor(body, point, kind):
-        local = (np.asarray(point, float) - machine.com[body]).tolist()
-        return mbs.AddSensor(SensorBody(bodyNumber=machine.bodies[body], localPosition=local,
-                                        outputVariableType=kind, storeInternal=True))
-
-    for name, acc in sensors.get("accelerometers", {}).items():
-        if acc.get("body") not in machine.bodies:
-            raise MachineInputError(f"sensor file: accelerometer {name} on unknown body {acc.get('body')}")
-        # positions, differentiated twice on the output grid: the accelerations Newton solves
-        # for carry its tolerance, the positions hardly
-        sid = body_sensor(acc["body"], np.asarray(acc["position"], float) * 1e-3, out.Position)
-        for signal, axis in acc["signals"].items():
-            found[signal] = (sid, AXES[axis], "acceleration")
-    hall = sensors.get("hall_sensor", {})
-    P = machine.spec.point(hall.get("point", "P_TC"))
-    s_tub = body_sensor("tub", P, out.Position)
-    s_mount = body_sensor(hall.get("mount", "housing"), P, out.Position)
-    for axis, i in AXES.items():
-        found[f"disp_{axis}"] = ((s_tub, s_mount), i, 1.0)
-    return found
 
 
 def progress_hook(progress, end: float, every: float = 0.1):
@@ -194,8 +172,6 @@ def start_on_paths(machine) -> None:
     path's unbalance) start with their path's velocity, not at rest, which the constraints
     would otherwise correct by an impulse at t = 0. The drum as a spinning body (the full
     formulation) is only built to start from standstill."""
-    import exudyn as exu
-
     if machine.spin(0.0)[1] == 0.0:
         return
     if "drum" in machine.bodies:
@@ -211,6 +187,53 @@ def start_on_paths(machine) -> None:
     mbs.systemData.SetODE2Coordinates_t(qt, configuration=cfg)
 
 
+def check_degrees_of_freedom(machine) -> dict:
+    """The machine's degrees of freedom; MachineInputError unless 12 and no redundant
+    constraint."""
+    dof = degrees_of_freedom(machine)
+    if dof["mechanical"] != 12 or dof["redundant_constraints"]:
+        raise MachineInputError(f"machine '{machine.spec.name}' assembles with {dof['mechanical']} degrees of "
+                                f"freedom and {dof['redundant_constraints']} redundant constraints, not 12 and 0")
+    return dof
+
+
+def prepare_forces(machine, options: SolverOptions, treatment: str, end: float, progress):
+    """The step hooks, the force laws' states at t = 0 and, for the linearly implicit
+    treatment, its per-step models. Returns what logs the foot forces."""
+    if progress is not None:
+        machine.hooks.append(progress_hook(progress, end))
+    if options.jacobian_interval:
+        machine.hooks.append(jacobian_renewal(machine.mbs, int(options.jacobian_interval)))
+    machine.batch.reset(0.0)
+    machine.batch.step = options.step
+    if treatment == "linearly_implicit":
+        forces = LinearlyImplicitForces(machine, options.step, options.spin_loads)
+        forces.install(0.0)
+    else:
+        forces = machine.batch
+    forces.log = [(0.0, forces.last["foot_force"].copy())]
+    return forces
+
+
+def solve(machine, settings) -> tuple[float, float, float]:
+    """Exudyn's dynamic solve; returns its start (perf_counter), wall and CPU time."""
+    t0 = time.perf_counter()
+    c0 = time.process_time()
+    try:
+        machine.mbs.SolveDynamic(settings)
+    except Exception as exc:
+        raise RuntimeError(f"Exudyn's dynamic solver failed ({exc}); try a smaller --step") from exc
+    return t0, time.perf_counter() - t0, time.process_time() - c0
+
+
+def foot_force_log(forces, end: float) -> list:
+    """The logged foot forces, with the final state if the log stops short of `end`."""
+    log = forces.log
+    if log[-1][0] < end - 1e-9:
+        log.append((end, forces.last["foot_force"].copy()))   # the final state
+    return log
+
+
 def run(spec, scenario, options: SolverOptions | None = None, *, progress=None,
         sensors_file=SENSORS_FILE, end_time: float | None = None, equilibrium: bool = True,
         on_assembled=None):
@@ -224,88 +247,26 @@ def run(spec, scenario, options: SolverOptions | None = None, *, progress=None,
 
     options = options or SolverOptions()
     sensors = load_sensors(sensors_file)
-    spin = Spin(scenario.spin, scenario.axis, scenario.unbalance_mass, scenario.unbalance_position,
-                profile=(scenario.time, scenario.omega))
     t_build = time.perf_counter()
     treatment = force_treatment(spec, options)
-    machine = assemble(spec, spin, formulation=options.formulation,
-                       forces="native" if treatment == "native" else "batch")
+    machine = assemble(spec, scenario_spin(scenario), assembly_options(options, treatment))
     found = add_rig_sensors(machine, sensors)
     if on_assembled is not None:
         on_assembled(machine)
     machine.mbs.Assemble()
-    dof = degrees_of_freedom(machine)
-    if dof["mechanical"] != 12 or dof["redundant_constraints"]:
-        raise MachineInputError(f"machine '{spec.name}' assembles with {dof['mechanical']} degrees of "
-                                f"freedom and {dof['redundant_constraints']} redundant constraints, not 12 and 0")
+    dof = check_degrees_of_freedom(machine)
     eq = solve_equilibrium(machine) if equilibrium else None
     start_on_paths(machine)
     end = scenario.duration if end_time is None else float(end_time)
-    period = 1.0 / scenario.rate
-    settings = dynamic_settings(end, options, period)
-    if progress is not None:
-        machine.hooks.append(progress_hook(progress, end))
-    if options.jacobian_interval:
-        machine.hooks.append(jacobian_renewal(machine.mbs, int(options.jacobian_interval)))
-    machine.batch.reset(0.0)
-    machine.batch.step = options.step
-    if treatment == "linearly_implicit":
-        forces = LinearlyImplicitForces(machine, options.step, options.spin_loads)
-        forces.install(0.0)
-    else:
-        forces = machine.batch
-    forces.log = [(0.0, forces.last["foot_force"].copy())]
-    t0 = time.perf_counter()
-    c0 = time.process_time()
-    try:
-        machine.mbs.SolveDynamic(settings)
-    except Exception as exc:
-        raise RuntimeError(f"Exudyn's dynamic solver failed ({exc}); try a smaller --step") from exc
-    wall = time.perf_counter() - t0
-    cpu = time.process_time() - c0
+    settings = dynamic_settings(end, options, 1.0 / scenario.rate)
+    forces = prepare_forces(machine, options, treatment, end, progress)
+    t0, wall, cpu = solve(machine, settings)
     stats = {"wall_s": wall, "cpu_s": cpu, "build_s": t0 - t_build, "simulated_s": end,
              "real_time_factor": end / cpu if cpu > 0 else float("inf"),
              "forces": treatment, **solver_statistics(machine.mbs)}
-
-    grid = np.arange(int(np.floor(end * scenario.rate + 1e-9)) + 1) / scenario.rate
-    signals = {}
-    mbs = machine.mbs
-    machine_rig = rig_spec("machine")
-    for name, (sid, i, sign) in found.items():
-        if isinstance(sid, tuple):
-            a, b = (mbs.GetSensorStoredData(x) for x in sid)
-            t, vals = a[:, 0], (a[:, 1 + i] - a[0, 1 + i]) - (b[:, 1 + i] - b[0, 1 + i])
-        elif sign == "acceleration":
-            d = mbs.GetSensorStoredData(sid)
-            t, vals = d[:, 0], d[:, 1 + i]
-            signals[name] = Signal(name, _resample(t, vals, grid, derivative=2), scenario.rate,
-                                   machine_rig.signal(name).unit, source_channel=f"exudyn:{name}",
-                                   sensor="simulated")
-            continue
-        else:
-            d = mbs.GetSensorStoredData(sid)
-            t, vals = d[:, 0], sign * d[:, 1 + i]
-        signals[name] = Signal(name, _resample(t, vals, grid), scenario.rate,
-                               machine_rig.signal(name).unit, source_channel=f"exudyn:{name}",
-                               sensor="simulated")
-    log = forces.log
-    if log[-1][0] < end - 1e-9:
-        log.append((end, forces.last["foot_force"].copy()))   # the final state
-    t_log = np.array([t for t, _ in log])
-    f_log = np.array([f for _, f in log])
-    for j, s in enumerate(machine.feet):
-        signals[f"force_{s}"] = Signal(f"force_{s}", _resample(t_log, f_log[:, j], grid), scenario.rate,
-                                       "N", source_channel=f"exudyn:force_{s}", sensor="simulated")
-    tacho = sensors.get("tacho", {})
-    tgrid = np.arange(int(np.floor(end * scenario.tacho_rate + 1e-9)) + 1) / scenario.tacho_rate
-    teeth = scenario.angle(tgrid) * scenario.tacho_pulses_per_rev / (2.0 * np.pi)
-    high = float(tacho.get("high", 10.0))
-    low = float(tacho.get("low", 0.0))
-    train = np.where(np.mod(teeth, 1.0) < float(tacho.get("duty", 0.5)), high, low)
-    signals["tacho"] = Signal("tacho", train, scenario.tacho_rate, "V", source_channel="exudyn:tacho",
-                              sensor="simulated")
-    signals["motor_speed"] = Signal("motor_speed", scenario.speed(grid), scenario.rate, "rad/s",
-                                    source_channel="scenario:omega", sensor="simulated")
+    signals = {**sensor_signals(machine.mbs, found, scenario, end),
+               **foot_force_signals(foot_force_log(forces, end), machine.feet, scenario, end),
+               **drive_signals(scenario, sensors, end)}
     info = {"machine": spec.name, "scenario": scenario.name, "formulation": options.formulation,
             "step_s": options.step, "equilibrium": eq, "stats": stats,
             "internal_states": machine.n_internal_states, "dof": dof}
@@ -336,15 +297,3 @@ def simulate_to_archive(spec, scenario, out_dir, options: SolverOptions | None =
             "equilibrium_offset_mm": info["equilibrium"]["max_translation_mm"],
             "equilibrium_rotation_deg": info["equilibrium"]["max_rotation_deg"],
             "peak_dynamic": peaks, "signals": sorted(rec.signals)}
-
-
-def _resample(t, values, grid, derivative: int = 0):
-    """Values at the solver's steps as a cubic spline on the output grid (or its
-    `derivative`-th derivative)."""
-    from scipy.interpolate import CubicSpline
-
-    t, keep = np.unique(np.asarray(t, float), return_index=True)
-    values = np.asarray(values, float)[keep]
-    if t.size < 4:
-        return np.interp(grid, t, values) if derivative == 0 else np.zeros(len(grid))
-    return CubicSpline(t, values)(np.clip(grid, t[0], t[-1]), derivative)

@@ -14,16 +14,19 @@ speed from its own (ideal) pulse train through the same once-per-revolution esti
 `washlab.machine.validation.envelope` (E_D, E_F, E_M, peak-to-peak).
 
 The six parameters xi of Eq. (23) (the bushings' dampings C_x', C_y' lower and upper and
-the upper stiffnesses K_x', K_y') are set on all four struts by `with_xi`. `evaluate_point`
-is the unit of work of the identification: one simulation and its E_M for one xi, plain
-JSON in and out, so that Dask workers can run it.
+the upper stiffnesses K_x', K_y') are set on all four struts by `with_xi`; the
+identification's unit of work (one simulation and its E_M for one xi) is
+washlab.pipeline.machines.evaluate_point.
+
+A machine with loop effects is compared as the loop applied them
+(washlab.machine.loop.apply): its extra unbalance joins the scenario's, its sensor effects
+act on the simulated channels.
 """
 from __future__ import annotations
 
 import dataclasses
 import functools
 import math
-import time
 
 import numpy as np
 
@@ -32,6 +35,12 @@ from washlab.machine.validation.envelope import (ChannelContours, channel_contou
 from washlab.machine.errors import MachineInputError
 from washlab.machine.validation.glitches import remove_glitches
 from washlab.data import shipped
+from washlab.machine.model.spec import ComponentChoice
+from washlab.machine.solve.scenarios import load_scenario
+from washlab.rigs.archive.read import read_recording, read_speed
+from washlab.rigs.errors import RecordingError
+from washlab.machine.solve.simulate import SolverOptions, run
+from washlab.rigs.signals.tacho import TachoSampling, revolution_speed
 
 SCENARIO_DIR = shipped("scenarios")
 STRUTS = ("LF", "LB", "RF", "RB")
@@ -58,7 +67,6 @@ def xi_of(spec) -> dict[str, float]:
 
 def with_xi(spec, xi: dict[str, float], name: str | None = None):
     """A copy of `spec` with the xi values (SI, by XI_NAMES) on all four struts."""
-    from washlab.machine.model.spec import ComponentChoice
 
     unknown = sorted(set(xi) - set(XI_NAMES))
     if unknown:
@@ -76,7 +84,6 @@ def with_xi(spec, xi: dict[str, float], name: str | None = None):
 
 def scenario_of(recording, archive_path, scenario_file=None):
     """The scenario a recording was run under, with the recording's unbalance."""
-    from washlab.machine.solve.scenarios import load_scenario
 
     cond = recording.conditions
     if scenario_file is None:
@@ -172,8 +179,6 @@ def measured(archive_path: str, end: float | None = None, settings_path: str | N
     recording.metadata["alignment"]); samples before the motor start and after `end` (s,
     scenario time) are left out, and single-sample glitches (`validation_glitches`; their
     scenario times in recording.metadata["glitches"], by channel)."""
-    from washlab.rigs.archive.recording_file import read_recording, read_speed
-    from washlab.rigs.errors import RecordingError
 
     settings = load_validation_settings(settings_path)
     wanted = list(_channels(settings))
@@ -223,17 +228,14 @@ def _from_start(t_w: np.ndarray, w: np.ndarray, scenario) -> tuple[np.ndarray, n
 def simulated(spec, scenario, *, step: float = 1e-3, end: float | None = None, settings=None,
               progress=None) -> tuple[dict[str, ChannelContours], dict]:
     """Contours of the variant simulated under `scenario`, and the run's info."""
-    from washlab.machine.solve.simulate import SolverOptions, run
 
     settings = settings or load_validation_settings()
-    from washlab.rigs.signals.tacho import TachoSampling, revolution_speed
 
-    from washlab.machine.loop.variant import recording_with_sensors, scenario_with_effects
     # a variant the machine-level loop augmented: its extra unbalance joins the scenario's,
-    # its sensor effects act on the simulated channels (washlab.machine.loop.variant)
-    rec, info = run(spec, scenario_with_effects(spec, scenario), SolverOptions(step=step), end_time=end,
+    # its sensor effects act on the simulated channels (washlab.machine.loop.apply)
+    rec, info = run(spec, spec.scenario_with_effects(scenario), SolverOptions(step=step), end_time=end,
                     progress=progress)
-    rec = recording_with_sensors(spec, rec)
+    rec = spec.recording_with_sensors(rec)
     tacho = rec["tacho"]
     try:
         t_w, w = revolution_speed(tacho.values, tacho.rate,
@@ -287,33 +289,3 @@ def residual_grid(meas: dict[str, ChannelContours], dt: float = RESIDUAL_DT) -> 
     n = int(round((t1 - t0) / dt)) + 1
     n_eff = sum(int(np.count_nonzero((c.t >= t0) & (c.t <= t1))) for c in curves)
     return [float(t0), float(t1), n], n_eff
-
-
-def evaluate_point(point: dict) -> dict:
-    """One identification simulation: point = {"xi": {name: SI value}, "db", "variant"
-    (or "machine_file"), "recording", "scenario_file", "step", "end"}; returns E_D, E_F,
-    E_M and the simulation's wall and CPU time (process time of the worker); with
-    "residual_grid": [t0, t1, n] also "residual", the contour residual vector on that time
-    grid (`envelope_errors.residual_vector`). Module level, so Dask workers can import it."""
-    spec = _base_spec(point.get("db"), point.get("variant"), point.get("machine_file"))
-    t0, c0 = time.perf_counter(), time.process_time()
-    out = compare(with_xi(spec, point["xi"]), point["recording"], scenario_file=point.get("scenario_file"),
-                  step=float(point["step"]), end=point.get("end"))
-    e = out["errors"]
-    result = {"E_D": e.E_D, "E_F": e.E_F, "E_M": e.E_M, "sim_wall_s": time.perf_counter() - t0,
-              "sim_cpu_s": time.process_time() - c0}
-    if point.get("residual_grid"):
-        from washlab.machine.validation.envelope import residual_vector
-        t0_, t1_, n = point["residual_grid"]
-        grid = np.linspace(float(t0_), float(t1_), int(n))
-        result["residual"] = [float(f"{v:.6g}") for v in residual_vector(out["sim"], out["meas"], grid)]
-    return result
-
-
-@functools.lru_cache(maxsize=4)
-def _base_spec(db, variant, machine_file):
-    if machine_file:
-        from washlab.machine.model.spec import load_machine_toml
-        return load_machine_toml(machine_file)
-    from washlab.machine.database.variants import resolve_variant
-    return resolve_variant(db, variant)

@@ -106,7 +106,7 @@ def contour(t: np.ndarray, x: np.ndarray, omega: np.ndarray | Callable[[np.ndarr
 
     t: (N,) sample times, s, strictly increasing. x: (N,) the signal, any unit.
     omega: the rotation speed, rad/s: an (N,) array on `t`, an array on its own time base
-    `omega_t` (a tachometer speed signal, e.g. `washlab.rigs.archive.recording_file.read_speed`;
+    `omega_t` (a tachometer speed signal, e.g. `washlab.rigs.archive.read.read_speed`;
     interpolated onto `t` and held constant beyond its ends), or a function of time.
     lower: the lower contour (segment minima, samples below the chords).
     periods_per_segment: segment length in revolutions. tol: a sample is added only if it

@@ -6,7 +6,7 @@ measurement are interpolated onto a common abscissa (time, or spin speed per mon
 branch of the speed profile) over the span both cover, and subtracted. Per channel and
 contour the error is the RMS of that difference; E_D combines the displacement channels
 (Eq. 24), E_F the force channels (Eq. 25), and E_M = E_D + k_d E_F (Eq. 23 as corrected in
-READING-NOTES). Every choice the paper leaves open is a named value in
+docs/paper-readings.md). Every choice the paper leaves open is a named value in
 data/validation.toml.
 
 Units: displacements m, forces N, speeds rad/s. E_M is a displacement-equivalent error: k_d
@@ -134,7 +134,7 @@ class EnvelopeErrors:
     channels: dict[str, ChannelError]
 
     def to_dict(self) -> dict[str, Any]:
-        doc = _finite_or_none(asdict(self))
+        doc = finite_or_none(asdict(self))
         doc["E_M_mm"] = self.E_M * 1e3
         doc["units"] = {"E_D": "m", "E_F": "N", "E_M": "m", "E_M_mm": "mm", "k_d": "m/N"}
         return doc
@@ -324,12 +324,12 @@ def save_envelope_errors(errors: EnvelopeErrors, path: str | Path,
     return path
 
 
-def _finite_or_none(obj: Any) -> Any:
+def finite_or_none(obj: Any) -> Any:
     """JSON has no NaN: non-finite floats become null."""
     if isinstance(obj, dict):
-        return {k: _finite_or_none(v) for k, v in obj.items()}
+        return {k: finite_or_none(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [_finite_or_none(v) for v in obj]
+        return [finite_or_none(v) for v in obj]
     if isinstance(obj, float) and not math.isfinite(obj):
         return None
     return obj

@@ -8,7 +8,8 @@ from typing import Any
 import click
 
 from washlab.pipeline.cli import EXIT_BAD_INPUT, emit, json_option, stage
-from washlab.rigs.signals.averaging import MIN_PERIODS, N_PHASE, run_average
+from washlab.rigs.average import run_average
+from washlab.rigs.signals.averaging import MIN_PERIODS, N_PHASE
 from washlab.pipeline.figures.average import plot_averaging
 
 _SCALE = {"bushing": (180 / 3.141592653589793, "deg")}   # display units; SI elsewhere

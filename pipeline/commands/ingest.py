@@ -7,7 +7,7 @@ from typing import Any
 import click
 
 from washlab.pipeline.cli import emit, json_option, stage
-from washlab.rigs.archive.recording_file import ZSTD_LEVEL
+from washlab.rigs.archive.write import ZSTD_LEVEL
 from washlab.rigs.errors import RecordingError
 from washlab.rigs.ingest.stage import run_ingest
 from washlab.rigs.canonical import RIGS

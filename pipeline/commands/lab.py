@@ -4,8 +4,11 @@ from __future__ import annotations
 from pathlib import Path
 
 import click
+from tqdm import tqdm
 
 from washlab.pipeline.cli import emit, json_option, stage
+from washlab.rigs.virtual.campaign import generate as generate_campaign
+from washlab.rigs.virtual.machine.rig import generate as generate_machine_run
 from washlab.rigs.virtual.effects import EFFECTS
 from washlab.rigs.virtual import figures as fig
 
@@ -28,9 +31,8 @@ def lab() -> None:
 def generate(campaign: str, out_dir: Path, truth_path: Path | None, quiet: bool,
              as_json: bool) -> None:
     """Run CAMPAIGN (a TOML file, or a name in data/campaigns/) on the virtual rigs."""
-    from washlab.rigs.virtual.campaign import generate as run
 
-    summary = run(campaign, out_dir, truth_path=truth_path, progress=not quiet)
+    summary = generate_campaign(campaign, out_dir, truth_path=truth_path, progress=not quiet)
     emit(summary, as_json, _generate_text)
 
 
@@ -104,14 +106,11 @@ def machine(campaign: str, out_dir: Path, truth_path: Path | None, end_time: flo
             quiet: bool, as_json: bool) -> None:
     """The virtual machine rig: the truth machine's spin run (CAMPAIGN, default
     machine_validation) as raw machine-rig TDMS, seen through the sensors of Table 1."""
-    from tqdm import tqdm
-
-    from washlab.rigs.virtual.machine.rig import generate as run
 
     with tqdm(unit="s", desc="truth machine", disable=quiet, leave=False,
               bar_format="{l_bar}{n:.1f} s simulated [{elapsed}]") as bar:
-        summary = run(campaign, out_dir, truth_path=truth_path, end_time=end_time,
-                      progress=lambda dt: bar.update(round(dt, 6)))
+        summary = generate_machine_run(campaign, out_dir, truth_path=truth_path, end_time=end_time,
+                                       progress=lambda dt: bar.update(round(dt, 6)))
     emit(summary, as_json, lambda s: (
         f"machine campaign {s['campaign']} (seed {s['seed']}): {s['simulated_s']:.1f} s of "
         f"{s['scenario']} on the truth machine in {s['wall_s']:.0f} s; wrote {s['file']} "

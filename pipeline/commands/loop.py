@@ -1,4 +1,4 @@
-"""`washlab loop`: trace a fit's residual to a missing effect (issue 9, component level)."""
+"""`washlab loop`: trace a residual to a missing effect, at component level (a fit) or machine level (a recording)."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -9,7 +9,7 @@ import click
 from washlab.pipeline.cli import emit, json_option, stage
 from washlab.pipeline.errors import PipelineInputError
 from washlab.pipeline.stages.loop_component import run_loop_component
-from washlab.pipeline.stages.loop_machine import run_loop_machine
+from washlab.pipeline.stages.loop_machine import MachineLoopRequest, MachineSource, run_loop_machine
 
 
 @click.command("loop")
@@ -50,40 +50,39 @@ from washlab.pipeline.stages.loop_machine import run_loop_machine
               help="Machine level: name of the new variant (default: <variant>+loop:<effect>).")
 @json_option
 @stage
-def loop(fit_file: Path | None, cycles: tuple[Path, ...], model: str | None, out_dir: Path,
-         no_figures: bool, recordings: tuple[Path, ...], variant: str | None, db_path: Path | None,
-         machine_file: Path | None, scenario_file: Path | None, step: float, end: float | None,
-         max_effects: int, max_sims: int, write_variant: bool, variant_name: str | None,
-         as_json: bool) -> None:
+def loop(fit_file: Path | None, out_dir: Path, as_json: bool, **given: Any) -> None:
     """Analyse the residual of FIT_FILE (fits/<component>.fit.json), rank the candidate
     effects on held-out experiments, accept one only where it generalises.
 
     With --recording (and --variant/--db or --machine) the machine level: the
     residual of a validation run (envelopes against spin speed, orders of the raw
     residual), machine and sensor candidates, held out on the run-down."""
-
-    recording = recordings[0] if recordings else None
-
-    if recording is None and (write_variant or variant_name is not None):
-        raise PipelineInputError("--write-variant and --variant-name belong to the machine level (--recording)")
-    if recording is not None:
-        if fit_file is not None:
-            raise PipelineInputError("give FIT_FILE (component level) or --recording (machine level), not both")
-
-        summary = run_loop_machine(recording=recording, checks=list(recordings[1:]), out_dir=out_dir, variant=variant, db_path=db_path,
-                                   machine_file=machine_file, scenario_file=scenario_file, step=step,
-                                   end=end, max_effects=max_effects, max_sims=max_sims,
-                                   plots=not no_figures, progress=not as_json,
-                                   write_variant="yes" if write_variant else "no",
-                                   variant_name=variant_name)
-        emit(summary, as_json, _machine_text)
+    recordings = given["recordings"]
+    if not recordings:
+        if given["write_variant"] or given["variant_name"] is not None:
+            raise PipelineInputError("--write-variant and --variant-name belong to the machine level (--recording)")
+        if fit_file is None:
+            raise PipelineInputError("give FIT_FILE (component level) or --recording (machine level)")
+        summary = run_loop_component(fit_file, out_dir, cycle_paths=list(given["cycles"]) or None,
+                                     model=given["model"], plots=not given["no_figures"])
+        emit(summary, as_json, _text)
         return
-    if fit_file is None:
-        raise PipelineInputError("give FIT_FILE (component level) or --recording (machine level)")
+    if fit_file is not None:
+        raise PipelineInputError("give FIT_FILE (component level) or --recording (machine level), not both")
+    emit(run_loop_machine(_machine_request(given, progress=not as_json), out_dir), as_json, _machine_text)
 
-    summary = run_loop_component(fit_file, out_dir, cycle_paths=list(cycles) or None,
-                                 model=model, plots=not no_figures)
-    emit(summary, as_json, _text)
+
+def _machine_request(given: dict[str, Any], progress: bool) -> MachineLoopRequest:
+    """The machine-level loop the options ask for: the first recording fitted, every
+    further one a check run."""
+    recordings = given["recordings"]
+    machine = MachineSource(given["variant"], given["db_path"], given["machine_file"])
+    return MachineLoopRequest(recordings[0], machine, checks=tuple(recordings[1:]),
+                              scenario_file=given["scenario_file"], step=given["step"], end=given["end"],
+                              max_effects=given["max_effects"], max_sims=given["max_sims"],
+                              plots=not given["no_figures"], progress=progress,
+                              write_variant="yes" if given["write_variant"] else "no",
+                              variant_name=given["variant_name"])
 
 
 def _pct(x: Any) -> str:

@@ -1,8 +1,8 @@
 """Options shared by the machine-model commands (simulate, eigen, verify): which machine.
 
-A machine comes from the parameter database (`--variant NAME [--db PATH]`, resolved by
-washlab.machine.database.variants.resolve_variant) or straight from a machine file
-(`--machine data/machines/paper.toml`).
+A machine comes from the parameter database (`--variant NAME [--db PATH]`) or straight
+from a machine file (`--machine data/machines/paper.toml`), its loop effects applied
+(washlab.pipeline.machines.load_machine).
 """
 from __future__ import annotations
 
@@ -11,8 +11,7 @@ from pathlib import Path
 import click
 
 from washlab.pipeline.errors import PipelineInputError
-from washlab.machine.database.variants import resolve_variant
-from washlab.machine.model.spec import load_machine_toml
+from washlab.pipeline.machines import load_machine
 
 DEFAULT_DB = Path("build/params.db")
 
@@ -33,8 +32,8 @@ def load_spec(variant: str | None, db_path: Path, machine_file: Path | None):
     if machine_file is not None:
         if not machine_file.exists():
             raise PipelineInputError(f"machine file {machine_file} does not exist")
-        return load_machine_toml(machine_file)
+        return load_machine(str(machine_file))
     if not db_path.exists():
         raise PipelineInputError(f"parameter database {db_path} does not exist "
                                  "(create it with `washlab db import`)")
-    return resolve_variant(db_path, variant)
+    return load_machine(db=str(db_path), variant=variant)

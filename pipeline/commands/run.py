@@ -52,10 +52,10 @@ def _check_inputs(stages, out_dir: Path, pipeline_file: Path) -> None:
     was reached, after the stages before it had run."""
     out = out_dir.resolve()
     missing = []
-    for stage in stages:
-        for path in map(Path, stage.inputs):
+    for planned in stages:
+        for path in map(Path, planned.inputs):
             if not path.resolve().is_relative_to(out) and not path.exists():
-                missing.append(f"{stage.name}: {path}")
+                missing.append(f"{planned.name}: {path}")
     if missing:
         raise PipelineInputError(f"{pipeline_file}: {len(missing)} input file(s) missing, nothing "
                                  f"run (paths in a pipeline file are relative to its --data "
@@ -108,7 +108,7 @@ def _brief(s: dict[str, Any]) -> str:
 @click.option("--out", "out_dir", type=click.Path(path_type=Path, file_okay=False),
               default=Path("build"), show_default=True, help="Folder for every stage's outputs.")
 @click.option("--data", "data_dir", type=click.Path(path_type=Path, file_okay=False), default=None,
-              help="Data folder: raw/<rig>/, maps/<rig>.toml, pipeline.toml (default: the checkout's data/).")
+              help="Data folder: raw/<rig>/, maps/<rig>.toml, pipeline.toml (default: the data shipped with washlab).")
 @click.option("--force", is_flag=True, help="Rerun every stage, changed or not.")
 @click.option("--quiet", is_flag=True, help="No progress output on stderr.")
 @json_option

@@ -8,12 +8,12 @@ from __future__ import annotations
 from pathlib import Path
 
 import click
+from tqdm import tqdm
 
 from washlab.pipeline.cli import emit, json_option, stage
 from washlab.pipeline.commands.machine_options import load_spec, machine_options
 from washlab.machine.solve.scenarios import load_scenario
 from washlab.machine.solve.simulate import SolverOptions, simulate_to_archive
-from washlab.machine.loop.variant import scenario_with_effects
 
 
 @click.command()
@@ -33,13 +33,9 @@ from washlab.machine.loop.variant import scenario_with_effects
 def simulate(variant, db_path, machine_file, scenario_file, out_dir, step, formulation, end_time,
              as_json) -> None:
     """Simulate a spin scenario and write the machine-rig signals (MCAP)."""
-    from tqdm import tqdm
-
-
-
     spec = load_spec(variant, db_path, machine_file)
     # a variant with a machine-level loop's extra unbalance carries it into every scenario
-    scenario = scenario_with_effects(spec, load_scenario(scenario_file))
+    scenario = spec.scenario_with_effects(load_scenario(scenario_file))
     total = scenario.duration if end_time is None else end_time
     with tqdm(total=round(total, 3), unit="s", desc=f"simulate {scenario.name}", leave=False,
               bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} s simulated [{elapsed}<{remaining}]") as bar:

@@ -14,7 +14,7 @@ import click
 from washlab.pipeline.cli import emit, json_option, stage
 from washlab.pipeline.commands.machine_options import DEFAULT_DB
 from washlab.pipeline.errors import PipelineInputError
-from washlab.pipeline.stages.validate import validate as run
+from washlab.pipeline.stages.validate import run_validate
 
 
 @click.command()
@@ -56,11 +56,11 @@ def validate(variant, db_path, machine_file, recording, channel_map, out_dir, sc
                                  "(create it with `washlab db import`)")
     if machine_file is not None and not machine_file.exists():
         raise PipelineInputError(f"machine file {machine_file} does not exist")
-    s = run(variant=variant, recording=recording, out_dir=out_dir,
-            db_path=db_path if variant is not None else None, machine_file=machine_file,
-            scenario_file=scenario_file, step=step, end=end_time, identify=identify,
-            max_sims=max_sims, workers=workers, scheduler=scheduler, progress=not quiet,
-            channel_map=channel_map)
+    s = run_validate(variant=variant, recording=recording, out_dir=out_dir,
+                     db_path=db_path if variant is not None else None, machine_file=machine_file,
+                     scenario_file=scenario_file, step=step, end=end_time, identify=identify,
+                     max_sims=max_sims, workers=workers, scheduler=scheduler, progress=not quiet,
+                     channel_map=channel_map)
     emit(s, as_json, _text)
 
 

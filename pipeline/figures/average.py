@@ -7,8 +7,6 @@ period-long block of the whole recording, with the steady window that was averag
 """
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import matplotlib
@@ -18,6 +16,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib.collections import LineCollection  # noqa: E402
 import numpy as np  # noqa: E402
 
+from washlab.pipeline.figures.files import save_figure  # noqa: E402
 from washlab.rigs.signals.averaging import Averaged  # noqa: E402
 
 MAX_PERIODS_DRAWN = 40      # more thin lines only blacken the panel
@@ -78,15 +77,4 @@ def plot_averaging(averaged: Averaged, path: str | Path) -> Path:
     fig.suptitle(f"{cycle.name} ({cycle.rig} rig): {n} periods, amplitude "
                  f"{cycle.amplitude * xs:.4g} {xu}")
     fig.tight_layout()
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".png", dir=path.parent)
-    os.close(fd)
-    try:
-        fig.savefig(tmp, dpi=110, format="png")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    finally:
-        plt.close(fig)
-    return path
+    return save_figure(fig, path)

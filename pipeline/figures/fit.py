@@ -4,6 +4,8 @@
   displacement with the fitted model over it, E_j in each panel's title.
 - `<component>.compare.png`: two cycles (the slowest and the fastest excitation), the
   measured loop with every fitted model, as in Fig. 16-18.
+
+Each is written atomically (washlab.pipeline.figures.files.save_figure).
 """
 from __future__ import annotations
 
@@ -15,6 +17,8 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+
+from washlab.pipeline.figures.files import save_figure  # noqa: E402
 
 _UNITS = {"bushing": (180.0 / math.pi, "deg", 1.0, "N m")}   # display only; SI inside
 
@@ -44,10 +48,7 @@ def plot_fits(component: str, fits: dict, data: dict, out_dir: Path) -> list[Pat
         fig.suptitle(f"{component}: {key} {fit.spec.equation}, E_M {100 * fit.E_M:.1f} %",
                      fontsize=9)
         fig.tight_layout()
-        path = out_dir / f"{component}.{key}.loops.png"
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        written.append(path)
+        written.append(save_figure(fig, out_dir / f"{component}.{key}.loops.png"))
     if fits:
         written.append(_compare(component, fits, data, out_dir, zs, zu, fs, fu))
     return written
@@ -71,10 +72,7 @@ def _compare(component, fits, data, out_dir, zs, zu, fs, fu) -> Path:
         ax.set_ylabel(f"force [{fu}]")
         ax.legend(fontsize=7)
     fig.tight_layout()
-    path = out_dir / f"{component}.compare.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, out_dir / f"{component}.compare.png")
 
 
 def _closed(x):

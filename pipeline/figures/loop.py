@@ -3,8 +3,6 @@ accepted effect, and the residual's signature (phase profile, odd and even parts
 the displacement)."""
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import matplotlib
@@ -13,18 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-
-def _save(fig, path: Path) -> Path:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".png", dir=path.parent)
-    os.close(fd)
-    try:
-        fig.savefig(tmp, dpi=110)
-        os.replace(tmp, path)
-    finally:
-        plt.close(fig)
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    return path
+from washlab.pipeline.figures.files import save_figure  # noqa: E402
 
 
 def plot_residuals(component: str, model: str, cycles, res, out_dir: Path) -> Path:
@@ -54,7 +41,7 @@ def plot_residuals(component: str, model: str, cycles, res, out_dir: Path) -> Pa
     fig.suptitle(f"{component}: residual before and after "
                  + (best.composite.name if best else "(no effect accepted)"), fontsize=10)
     fig.tight_layout()
-    return _save(fig, out_dir / f"{component}.residual.png")
+    return save_figure(fig, out_dir / f"{component}.residual.png")
 
 
 def plot_signature(component: str, before: dict, after: dict | None, out_dir: Path) -> Path:
@@ -76,4 +63,4 @@ def plot_signature(component: str, before: dict, after: dict | None, out_dir: Pa
         a.legend(fontsize=7)
     fig.suptitle(f"{component}: residual signature", fontsize=10)
     fig.tight_layout()
-    return _save(fig, out_dir / f"{component}.signature.png")
+    return save_figure(fig, out_dir / f"{component}.signature.png")

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from washlab.pipeline.figures.loop import _save
 from washlab.machine.loop import residual as lr
+from washlab.pipeline.figures.files import pyplot, save_figure
 
 RPM = 60.0 / (2.0 * math.pi)
 
@@ -16,9 +16,7 @@ RPM = 60.0 / (2.0 * math.pi)
 def envelope_residual_plot(pair, sim: dict, path: Path, title: str) -> Path:
     """Upper and lower contour of simulated minus measured (offsets removed), against spin
     speed, one panel per channel; run-up (training) solid, run-down (held out) dashed."""
-    import matplotlib.pyplot as plt
-
-
+    plt = pyplot()
     n = len(pair.channels)
     fig, axes = plt.subplots(n, 1, figsize=(7.5, 1.7 * n + 0.8), sharex=True, squeeze=False)
     off = lr.offsets(pair, sim)
@@ -39,16 +37,14 @@ def envelope_residual_plot(pair, sim: dict, path: Path, title: str) -> Path:
     axes[-1, 0].set_xlabel("spin speed [rpm]")
     fig.suptitle(title + "\n(simulated - measured contour)", fontsize=9)
     fig.tight_layout()
-    return _save(fig, Path(path))
+    return save_figure(fig, path)
 
 
 def order_plot(pair, sim: dict, path: Path, title: str) -> Path:
     """Order maps of the raw residual (measured - simulated) of the displacement and the
     force channels (E_M-weighted sum over the channels of each kind), and the order-1
     amplitude of each channel's residual against speed."""
-    import matplotlib.pyplot as plt
-
-
+    plt = pyplot()
     res = lr.residual(pair, sim)
     fig, axes = plt.subplots(1, 3, figsize=(12, 3.8))
     moving = pair.speed > 2.0
@@ -80,4 +76,4 @@ def order_plot(pair, sim: dict, path: Path, title: str) -> Path:
     ax.grid(True, lw=0.3)
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()
-    return _save(fig, Path(path))
+    return save_figure(fig, path)

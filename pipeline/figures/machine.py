@@ -1,27 +1,16 @@
 """Figures and files of the machine-model commands (eigen, verify)."""
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 
-
-
-def _save(fig, path: Path) -> Path:
-    path = Path(path)
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
-    fig.savefig(tmp, dpi=120)
-    os.replace(tmp, path)
-    return path
+from washlab.pipeline.figures.files import pyplot, save_figure
 
 
 def convergence_figure(study: dict, path) -> Path:
     """Fig. 19 style: the signal for each step size, and its difference to the finest."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     t = study["time"]
     fig, (ax, ax2) = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
     ref = study["runs"][-1]["values"]
@@ -34,17 +23,12 @@ def convergence_figure(study: dict, path) -> Path:
     ax2.set_ylabel("difference to finest [N]")
     ax2.set_xlabel("time [s]")
     fig.tight_layout()
-    out = _save(fig, path)
-    plt.close(fig)
-    return out
+    return save_figure(fig, path, dpi=120)
 
 
 def eigen_vs_speed_figure(summary: dict, path) -> Path:
     """Fig. 24 style: undamped natural frequencies (rpm) against spin speed (rpm)."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     rpm = np.array([s["rpm"] for s in summary["speeds"]])
     F = np.array([s["f_hz"][:6] for s in summary["speeds"]]) * 60.0
     fig, ax = plt.subplots(figsize=(7, 5))
@@ -56,6 +40,4 @@ def eigen_vs_speed_figure(summary: dict, path) -> Path:
     ax.legend(fontsize=8)
     ax.set_title(f"Suspension modes against spin speed, {summary['machine']}")
     fig.tight_layout()
-    out = _save(fig, path)
-    plt.close(fig)
-    return out
+    return save_figure(fig, path, dpi=120)

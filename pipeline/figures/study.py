@@ -18,7 +18,6 @@ from pathlib import Path
 import numpy as np
 
 from washlab.rigs.fileio import write_bytes_atomic
-from washlab.pipeline.study.responses import signal_unit
 
 # response column -> (axis label, scale from SI)
 SCALES = {"F_D_N": ("F_D, Eq. 26 [N]", 1.0), "F_Kp_m": ("F_Kp, Eq. 27 [mm]", 1e3),
@@ -50,6 +49,7 @@ def _log_axis(x: np.ndarray) -> bool:
 
 def _set_log(ax, x: np.ndarray) -> None:
     """A log axis, ticked at the study's own values when there are few of them."""
+    # matplotlib is heavy: imported when a figure is drawn (as in _grid)
     from matplotlib.ticker import FixedLocator, FuncFormatter, NullFormatter, NullLocator
 
     ax.set_xscale("log")
@@ -68,7 +68,7 @@ def label_of(column: str, study) -> tuple[str, float]:
 
     for o in study.responses.outputs:
         if o.name == column:
-            unit = signal_unit(o.signal)
+            unit = o.unit
             where = "" if o.window is None else f", {o.window[0]:g}-{o.window[1]:g} s"
             if unit == "m":
                 return f"{column} ({o.statistic} of {o.signal}{where}) [mm]", 1e3
@@ -161,13 +161,15 @@ def _mark_base(ax, p) -> None:
 
 
 def _colours(n: int):
-    import matplotlib
+    import matplotlib     # heavy: imported when a figure is drawn
 
     cmap = matplotlib.colormaps["tab10"]
     return [cmap(i % 10) for i in range(n)]
 
 
 def _grid(n: int, *, width: float, height: float, ncols: int | None = None):
+    # matplotlib is heavy: imported when a figure is drawn (this module is imported with
+    # the study stage, which may draw nothing)
     import matplotlib
 
     matplotlib.use("Agg")

@@ -87,6 +87,7 @@ def details(summary: str, blocks: list[str]) -> str:
 
 def png_of(fig) -> bytes:
     """The PNG bytes of a matplotlib Figure (Agg canvas, no global backend change)."""
+    # matplotlib is heavy: imported when a figure is drawn
     from matplotlib.backends.backend_agg import FigureCanvasAgg
 
     FigureCanvasAgg(fig)
@@ -96,7 +97,7 @@ def png_of(fig) -> bytes:
 
 
 def new_figure(width: float = 7.0, height: float = 3.5):
-    from matplotlib.figure import Figure
+    from matplotlib.figure import Figure     # heavy: imported when a figure is drawn
 
     return Figure(figsize=(width, height), layout="constrained")
 

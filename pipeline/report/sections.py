@@ -1,7 +1,7 @@
 """Report sections read from the fixed-format stage outputs of a build folder.
 
 - data inventory: <build>/recordings/<rig>/*.mcap (and simulated runs in simulations/),
-  read through `washlab.rigs.archive.recording_file` with every CRC checked;
+  read through `washlab.rigs.archive.read` with every CRC checked;
 - averaged cycles: <build>/cycles/<rig>/*.cycle.json (`washlab.rigs.signals.cycles.load_cycle`),
   plus any PNG the averaging stage left there (Fig. 10, 12);
 - fits: <build>/fits/<component>.fit.json (contracts.md), Tables 2 and 3 in the paper's
@@ -21,12 +21,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from mcap.reader import make_reader
 
 from washlab.pipeline.errors import PipelineInputError
 from washlab.pipeline.report.html import (
     Section, details, figure, heading, kv, new_figure, para, png_of, table)
 from washlab.data import shipped
-from washlab.rigs.archive import recording_file as archive
+from washlab.rigs.archive import read as archive
 from washlab.rigs.errors import RecordingError
 from washlab.rigs.canonical import CONDITIONS
 from washlab.rigs.signals.cycles import load_cycle
@@ -84,6 +85,16 @@ def png_blocks(folder: Path, build: Path, caption: str, *, collapsed: str = "",
     return blocks
 
 
+def section_of(key: str, title: str, folder: Path, pattern: str,
+               missing: str) -> tuple[Section, list[Path]]:
+    """An empty section and the files `pattern` in `folder` (sorted) it reports on; the
+    section is not run, saying `missing`, when there are none."""
+    sec, files = Section(key, title), sorted(folder.glob(pattern))
+    if not files:
+        sec.not_run = missing
+    return sec, files
+
+
 # ----------------------------------------------------------------------------- inventory
 
 def inventory(build: Path) -> Section:
@@ -127,8 +138,6 @@ def _condition(name: str, value: Any) -> str:
 
 def _channels(path: Path) -> tuple[list[str], float | None]:
     """Signal names and the longest duration, from the archive's channel metadata."""
-    from mcap.reader import make_reader
-
     with open(path, "rb") as fh:
         summary = make_reader(fh, validate_crcs=True).get_summary()
     names, duration = [], None
@@ -151,10 +160,9 @@ def _cell(v: Any) -> str:
 # ----------------------------------------------------------------------------- cycles
 
 def cycles(build: Path) -> Section:
-    sec = Section("cycles", "Averaged cycles (Fig. 10, 12)")
-    files = sorted((build / "cycles").glob("*/*.cycle.json"))
-    if not files:
-        sec.not_run = "no averaged cycles in cycles/ (<rig>/*.cycle.json)"
+    sec, files = section_of("cycles", "Averaged cycles (Fig. 10, 12)", build / "cycles",
+                            "*/*.cycle.json", "no averaged cycles in cycles/ (<rig>/*.cycle.json)")
+    if sec.not_run:
         return sec
 
     by_rig: dict[str, list] = {}
@@ -204,10 +212,9 @@ def _loops_png(items, xs: float, xu: str, xlabel: str, flabel: str) -> bytes:
 # ----------------------------------------------------------------------------- fits
 
 def fits(build: Path) -> Section:
-    sec = Section("fits", "Component fits (Tables 2, 3; Fig. 16-18)")
-    files = sorted((build / "fits").glob("*.fit.json"))
-    if not files:
-        sec.not_run = "no fit results in fits/ (<component>.fit.json)"
+    sec, files = section_of("fits", "Component fits (Tables 2, 3; Fig. 16-18)", build / "fits",
+                            "*.fit.json", "no fit results in fits/ (<component>.fit.json)")
+    if sec.not_run:
         return sec
     paper = paper_results()
     for path in files:

@@ -35,6 +35,7 @@ from washlab.pipeline.report.html import Section, figure, heading, kv, new_figur
 from washlab.pipeline.report.sections import paper_results, png_blocks, read_json, rel
 from washlab.pipeline.report.sections import display
 from washlab.pipeline.report.loop_machine import machine_loop_blocks
+from washlab.machine.database.variants import list_variants, variant_table
 from washlab.machine.validation.envelope import load_validation_settings
 
 MAX_DEPTH = 3
@@ -165,11 +166,6 @@ MAX_VARIANTS = 3     # variants drawn slot by slot when the manifest names none
 
 def _variant_blocks(db: Path, build: Path) -> list[str]:
     """The variants in the database, and slot by slot the one(s) the run used."""
-    try:
-        from washlab.machine.database.variants import list_variants, variant_table
-    except ImportError:
-        return []
-
     variants = list_variants(db)
     blocks = [table(("variant", "parent", "note", "created", "empty slots"),
                     [(v["name"], v["parent"], v["note"], v["created"], v["empty_slots"])

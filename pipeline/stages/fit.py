@@ -17,6 +17,8 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
+from tqdm import tqdm
+
 from washlab.components.fitting.forward import CycleData, get_component
 from washlab.components.fitting.fit import FitOptions, ModelFit, fit_model
 from washlab.components.registry import FAMILIES, get_model, iwan_spec
@@ -85,7 +87,10 @@ def _model_specs(family: str, models: str | Sequence[str], iwan_elements: int):
     if not names:
         raise PipelineInputError("no models given")
     specs = [get_model(family, n) for n in names]      # unknown names: ModelInputError
-    return [iwan_spec(iwan_elements) if s.name == "iwan" and iwan_elements != 5 else s
+    # a law built of elements (the registry's entry says how many it holds) is fitted with
+    # the number asked for; iwan_spec is the registry's only such law
+    return [iwan_spec(iwan_elements)
+            if s.extra.get("n_elements", iwan_elements) != iwan_elements else s
             for s in specs]
 
 
@@ -169,9 +174,7 @@ def expand_cycle_paths(paths: Sequence[str | Path]) -> list[Path]:
     return out
 
 
-
 def _progress(total: int, enabled: bool):
     if not enabled:
         return None
-    from tqdm import tqdm
     return tqdm(total=total, unit="model", leave=False)

@@ -21,11 +21,11 @@ from pathlib import Path
 
 import numpy as np
 from washlab.machine.validation.envelope import load_validation_settings
-from washlab.machine.model.spec import load_machine_toml
 from washlab.machine.validation.identifiability import gauss_newton
-from washlab.machine.validation.compare import XI_NAMES, evaluate_point, measured, xi_of
+from washlab.machine.validation.compare import XI_NAMES, measured, xi_of
+from washlab.pipeline.machines import evaluate_point, load_machine
 from washlab.pipeline.cluster import resumable_map
-from washlab.pipeline.stages.validate import _archive, _write
+from washlab.pipeline.stages.validate import validation_archive, write_result
 
 GRID_DT = 2e-3      # s: spacing of the residual grid (finer than any contour's point spacing)
 
@@ -35,9 +35,9 @@ def run_identifiability(*, recording: Path, machine_file: Path, xi: dict[str, fl
                         step: float = 1e-3, progress: bool = True) -> dict:
 
     out_dir = Path(out_dir)
-    archive = _archive(Path(recording), out_dir)
+    archive = validation_archive(Path(recording), out_dir)
     settings = load_validation_settings()
-    spec = load_machine_toml(machine_file)
+    spec = load_machine(str(machine_file))
     centre = dict(xi) if xi is not None else xi_of(spec)
     rec, meas = measured(str(archive))
     t_lo = max(max(m.upper.t[0], m.lower.t[0]) for m in meas.values()) + 0.5
@@ -69,7 +69,7 @@ def run_identifiability(*, recording: Path, machine_file: Path, xi: dict[str, fl
             combine: gauss_newton(XI_NAMES, res[0], res[1::2], res[2::2], h, n_blocks=n_blocks,
                                   n_eff=n_eff, combine=combine, mask=mask)
             for combine in ("sum", "rms")}
-    _write(out_dir / "identifiability.json", out)
+    write_result(out_dir / "identifiability.json", out)
     return out
 
 

@@ -31,11 +31,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from tqdm import tqdm
 
 from washlab.components.fitting.forward import CycleData, get_component
 from washlab.components.loop.effects import MACHINE_CANDIDATES, describe as describe_effect
 from washlab.components.loop.signature import describe, signature
-from washlab.components.loop.search import LoopOptions, augmented_spec, run_loop
+from washlab.components.loop.augmented import augmented_spec
+from washlab.components.loop.candidate import LoopOptions
+from washlab.components.loop.search import run_loop
 from washlab.components.registry import get_model, iwan_spec
 from washlab.pipeline.errors import PipelineInputError
 from washlab.pipeline.stages.fit import expand_cycle_paths
@@ -77,11 +80,14 @@ def _load_fit(path: Path) -> dict:
     return doc
 
 
-def _spec_of(entry: dict, path: Path):
-    name = entry.get("model")
-    if name == "iwan" and entry.get("n_elements", 5) != 5:
-        return iwan_spec(int(entry["n_elements"]))
-    return get_model(entry.get("family"), name)
+def _spec_of(entry: dict):
+    """The fit entry's model; a law built of elements with the entry's number of them
+    (iwan_spec is the registry's only such law)."""
+    spec = get_model(entry.get("family"), entry.get("model"))
+    if "n_elements" not in spec.extra:
+        return spec
+    n = entry.get("n_elements", spec.extra["n_elements"])
+    return spec if n == spec.extra["n_elements"] else iwan_spec(int(n))
 
 
 def _values_of(entry: dict) -> tuple[dict[str, float], dict[str, bool]]:
@@ -129,7 +135,7 @@ def run_loop_component(fit_path: str | Path, out_dir: str | Path, *,
     usable = [k for k in models if len(_cycles_of(component, k, every)) >= 3]
     key = model or min(usable or models, key=lambda k: models[k]["errors"]["E_M"])
     entry = models[key]
-    spec = _spec_of(entry, fit_path)
+    spec = _spec_of(entry)
     values, vary = _values_of(entry)
     raw = _cycles_of(component, key, every)
     if len(raw) < 3:
@@ -270,5 +276,4 @@ def _augmented_record(component, key, entry, spec, accepted_all, fit_path) -> di
 def _bar(enabled: bool):
     if not enabled:
         return None
-    from tqdm import tqdm
     return tqdm(total=0, bar_format="{desc}", leave=False)

@@ -9,6 +9,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from tqdm import tqdm
+
 from washlab.pipeline.errors import PipelineInputError
 from washlab.machine.solve.verification import convergence_study
 from washlab.pipeline.figures.machine import convergence_figure
@@ -18,9 +20,7 @@ from washlab.rigs.canonical import rig
 
 def run_verify(spec, scenario, steps, out_dir: Path, *, end_time: float | None = None,
                signal: str = "force_LF", progress: bool = True) -> dict[str, Any]:
-    from tqdm import tqdm
-
-
+    """The convergence study of the module docstring; returns its summary (JSON-ready)."""
     steps = [float(h) for h in steps]
     if len(steps) < 2 or any(h <= 0 or h > 0.05 for h in steps):
         raise PipelineInputError("verify: give at least two steps between 0 and 50 ms")

@@ -24,6 +24,7 @@ Spec format (paths relative to the spec file; C_B values in `[sweep] unit`):
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import time
 from pathlib import Path
@@ -34,11 +35,14 @@ import numpy as np
 from washlab.pipeline.cluster import resumable_map, write_json_atomic
 from washlab.pipeline.errors import PipelineInputError
 from washlab.data import shipped
-from washlab.machine.balancer.balls import load_balancer_toml
-from washlab.machine.balancer.carrier import load_carrier_toml, load_scenario_toml, peak_to_peak, run_balancer_case
-from washlab.machine.balancer.machine_case import load_machine, run_machine_case
+from washlab.machine.balancer.carrier import load_carrier_toml
+from washlab.machine.balancer.carrier_case import run_balancer_case
+from washlab.machine.balancer.case import load_scenario_toml, peak_to_peak
+from washlab.machine.balancer.spec import load_balancer_toml
+from washlab.machine.balancer.machine_case import run_machine_case
+from washlab.pipeline.machines import machine_of_source
 from washlab.rigs.fileio import sha256_file, write_text_atomic
-from washlab.pipeline.figures.balancer import plot_history, plot_sweep, write_table
+from washlab.pipeline.figures.balancer import plot_comparison, plot_history, plot_sweep, write_table
 
 DATA = shipped()
 DEFAULT_FILES = {
@@ -85,7 +89,7 @@ def balancer_point(point: dict[str, Any]) -> dict[str, Any]:
     cpu = time.process_time()
     if source["kind"] == "machine":
 
-        run = run_machine_case(load_machine(source), scenario, None if c_b is None else balancer,
+        run = run_machine_case(machine_of_source(source), scenario, None if c_b is None else balancer,
                                c_b=None if c_b is None else float(c_b))
     else:
         run = run_balancer_case(carrier, scenario, None if c_b is None else balancer,
@@ -204,7 +208,7 @@ def run_balancer_study(spec: dict, spec_path: Path, out_dir: Path, *, workers: i
     Writes out_dir/balancer_sweep.csv (one row per C_B), fig32d_sweep.png, fig32abc_com.png
     and summary.json; the points are stored in out_dir/work (resumable). Returns the summary.
     """
-    import pandas as pd
+    import pandas as pd     # heavy: imported when a study runs
 
     spec_path, out_dir = Path(spec_path), Path(out_dir)
     p = parse_spec(spec, spec_path)
@@ -278,9 +282,7 @@ def compare_studies(studies: dict[str, Path], out_dir: Path) -> "Any":
     Writes out_dir/carrier_comparison.csv (mm, s; the row c_b = 0 is the run without
     balancers) and carrier_comparison.png (whole-run and last-2-s peak-to-peak per
     direction against C_B). Returns the table."""
-    import json
-
-    import pandas as pd
+    import pandas as pd     # heavy: imported when a comparison is made
 
     rows = []
     for label, folder in studies.items():
@@ -299,42 +301,5 @@ def compare_studies(studies: dict[str, Path], out_dir: Path) -> "Any":
     out_dir.mkdir(parents=True, exist_ok=True)
 
     write_text_atomic(out_dir / "carrier_comparison.csv", out.to_csv(index=False, float_format="%.5g"))
-    _plot_comparison(out, out_dir / "carrier_comparison.png")
+    plot_comparison(out, out_dir / "carrier_comparison.png")
     return out
-
-
-def _plot_comparison(table, path: Path) -> None:
-    import os
-
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(2, 3, figsize=(12, 6.5), sharex=True)
-    for k, (label, part) in enumerate(table.groupby("carrier", sort=False)):
-        colour = f"C{k}"
-        bare, runs = part[part["c_b"] == 0.0], part[part["c_b"] > 0.0].sort_values("c_b")
-        for row, key in enumerate(("pp", "pp_hold")):
-            for col, a in enumerate("xyz"):
-                ax = axes[row, col]
-                ax.plot(runs["c_b"], runs[f"{key}_{a}_mm"], "o-", color=colour, ms=3, lw=1, label=label)
-                if len(bare):
-                    ax.axhline(float(bare[f"{key}_{a}_mm"].iloc[0]), color=colour, ls="--", lw=0.8)
-    for col, a in enumerate("xyz"):
-        axes[0, col].set_title(f"{a}: whole run (dashed: no balancers)")
-        axes[1, col].set_title(f"{a}: last 2 s at 800 rpm")
-        axes[1, col].set_xlabel("C_B [N mm s/rad]")
-        for row in range(2):
-            axes[row, col].set_xscale("log")
-            axes[row, col].set_yscale("log")
-            axes[row, col].grid(True, which="both", alpha=0.3)
-    axes[0, 0].set_ylabel("peak-to-peak [mm]")
-    axes[1, 0].set_ylabel("peak-to-peak [mm]")
-    axes[0, 0].legend(fontsize=8)
-    fig.suptitle("Section 5.2 balancer: CoM of the rotating system, three carriers")
-    fig.tight_layout()
-    tmp = path.with_name(path.name + ".tmp.png")
-    fig.savefig(tmp, dpi=120)
-    plt.close(fig)
-    os.replace(tmp, path)

@@ -19,7 +19,6 @@ lateral foot forces of Eq. (11) follow exactly (the lateral law is linear and st
 """
 from __future__ import annotations
 
-import dataclasses
 import functools
 import math
 from pathlib import Path
@@ -28,6 +27,14 @@ from typing import Any
 import numpy as np
 
 from washlab.machine.errors import MachineInputError
+from washlab.machine.linear.linearise import linearise, undamped_modes
+from washlab.machine.objectives import ObjectivePoint, kinematic_objective, transmitted_force, walking_margin
+from washlab.machine.solve.scenarios import load_scenario
+from washlab.machine.solve.simulate import SolverOptions, run
+from washlab.pipeline.machines import load_machine
+from washlab.pipeline.study.addresses import apply_setting
+from washlab.rigs.canonical import rig
+from washlab.rigs.fileio import sha256_file
 
 N_MODES = 12
 PROBE_SIGNALS = ("tub_point_x", "tub_point_y", "tub_point_z") + tuple(
@@ -49,7 +56,6 @@ def signal_unit(name: str) -> str:
         return "m"
     if name.startswith("foot_f"):
         return "N"
-    from washlab.rigs.canonical import rig
     return rig("machine").signal(name).unit
 
 
@@ -57,8 +63,6 @@ def base_spec(machine: str | None, db: str | None, variant: str | None):
     """The base MachineSpec, from a machine file or a database variant (cached per process
     and file content, so an edited file is read again; never changed in place:
     `apply_setting` copies)."""
-    from washlab.rigs.fileio import sha256_file
-
     source = machine or db
     digest = sha256_file(source) if source and Path(source).is_file() else None
     return _base_spec(machine, db, variant, digest)
@@ -66,44 +70,12 @@ def base_spec(machine: str | None, db: str | None, variant: str | None):
 
 @functools.lru_cache(maxsize=4)
 def _base_spec(machine: str | None, db: str | None, variant: str | None, digest: str | None):
-    if machine:
-        from washlab.machine.model.spec import load_machine_toml
-        return load_machine_toml(machine)
-    from washlab.machine.database.variants import resolve_variant
-    return resolve_variant(db, variant)
-
-
-def apply_setting(spec, scenario, setting: dict[str, float]):
-    """(spec, scenario) with the values of `setting` (concrete addresses, SI)."""
-    from washlab.machine.model.spec import Body, ComponentChoice
-    from washlab.pipeline.study.spec import AXES, parse_address
-
-    comps, bodies, points = dict(spec.components), dict(spec.bodies), dict(spec.points)
-    for address, value in setting.items():
-        kind, where, param = parse_address(address)
-        value = float(value)
-        if kind == "component":
-            c = comps[where]
-            comps[where] = ComponentChoice(c.family, c.model, {**c.params, param: value}, c.source)
-        elif kind == "body":
-            b = bodies[where]
-            bodies[where] = Body.from_params(where, {**b.params(), param: value}, b.source)
-        elif kind == "point":
-            xyz = list(points[where])
-            xyz[AXES[param]] = value
-            points[where] = tuple(xyz)
-        elif scenario is None:
-            raise MachineInputError(f"{address}: a scenario parameter without a scenario")
-        else:
-            scenario = dataclasses.replace(scenario, unbalance_mass=value)
-    return dataclasses.replace(spec, components=comps, bodies=bodies, points=points), scenario
+    return load_machine(machine, db, variant)    # washlab.pipeline.machines: effects applied
 
 
 def evaluate_point(point: dict[str, Any]) -> dict[str, Any]:
     """One study point: {"base": {"machine"} or {"db", "variant"}, "setting": {address:
     SI value}, "responses": {...}} -> {response name: value}. Module level for Dask."""
-    from washlab.machine.solve.scenarios import load_scenario
-
     base, r = point["base"], point["responses"]
     spec = base_spec(base.get("machine"), base.get("db"), base.get("variant"))
     scenario = load_scenario(r["scenario"]) if r.get("scenario") else None
@@ -118,8 +90,6 @@ def evaluate_point(point: dict[str, Any]) -> dict[str, Any]:
 
 def eigen_response(spec) -> dict[str, float]:
     """Undamped natural frequencies at standstill (Hz), ascending: f1_hz .. f12_hz."""
-    from washlab.machine.linear.linearise import linearise, undamped_modes
-
     f, _ = undamped_modes(linearise(spec, damping=False))
     return {f"f{i + 1}_hz": float(v) for i, v in enumerate(f[:N_MODES])}
 
@@ -134,6 +104,7 @@ class Probes:
         self.machine = None
 
     def __call__(self, machine) -> None:
+        # Exudyn is heavy: imported where a machine is assembled, as machine/ does
         import exudyn as exu
         from exudyn.itemInterface import SensorBody
 
@@ -176,10 +147,6 @@ class Probes:
 
 def scenario_response(spec, scenario, r: dict[str, Any]) -> dict[str, Any]:
     """Simulate `scenario` and reduce it to the objectives and named outputs asked for."""
-    from washlab.machine.objectives import (ObjectivePoint, kinematic_objective, transmitted_force,
-                                            walking_margin)
-    from washlab.machine.solve.simulate import SolverOptions, run
-
     kp = r["kinematic_point"]
     point = ObjectivePoint(kp["name"], kp["body"], kp["point"], tuple(kp["direction"]))
     probes = Probes(point.point, point.body)

@@ -17,7 +17,6 @@ washlab.pipeline.study.balancer.run_balancer_study (Section 5.2), which owns its
 from __future__ import annotations
 
 import hashlib
-import importlib
 import importlib.util
 import io
 import json
@@ -31,11 +30,11 @@ import numpy as np
 from washlab.pipeline.errors import PipelineInputError
 from washlab.pipeline.study.spec import PlannedPoint, Study, expand, load_study, read_toml, study_kind
 from washlab.pipeline.cluster import load_results, point_key, resumable_map
-from washlab.pipeline.study.responses import evaluate_point
 from washlab.rigs.fileio import write_json_atomic, sha256_file, write_bytes_atomic, write_text_atomic
 from washlab.machine.objectives import load_objective_settings
 from washlab.pipeline.study import responses as study_responses
-from washlab.pipeline.orchestrator import code_hash
+from washlab.pipeline.study import balancer as balancer_study
+from washlab.pipeline import orchestrator
 from washlab.pipeline.figures.study import curves, eigen_figure, scenario_figure
 
 DEFAULT_OUT = Path("build/studies")
@@ -65,8 +64,9 @@ def run_study(spec_path: str | Path, out_dir: str | Path | None = None, *,
     stored = set(load_results(work))
     keys = [point_key(p) for p in points]
     t0 = time.perf_counter()
-    records = resumable_map(evaluate_point, points, work, client=client, workers=workers,
-                            scheduler=scheduler, progress=progress,
+    # the evaluator as the responses module holds it when called (a test puts its own there)
+    records = resumable_map(study_responses.evaluate_point, points, work, client=client,
+                            workers=workers, scheduler=scheduler, progress=progress,
                             description=f"study {study.name}")
     wall = time.perf_counter() - t0
     table = results_table(study, planned, records)
@@ -117,14 +117,16 @@ def point_context(study: Study) -> dict[str, Any]:
                                 "direction": list(kp.direction)},
             "outputs": [{"name": o.name, "signal": o.signal, "statistic": o.statistic,
                          "window": None if o.window is None else list(o.window)} for o in r.outputs]})
-    code = code_hash(RESPONSE_CODE) + sha256_file(study_responses.__file__)
+    # orchestrator.code_hash as the module holds it when called (a test holds it fixed)
+    code = orchestrator.code_hash(RESPONSE_CODE) + sha256_file(study_responses.__file__)
     return {"base": base, "responses": responses,
             "code": hashlib.sha256(code.encode()).hexdigest()[:16]}
 
 
 def results_table(study: Study, planned: list[PlannedPoint], records: list[dict]):
     """One row per planned point: varied, each parameter's value and factor, responses."""
-    import pandas as pd
+    import pandas as pd     # heavy: imported when a study has its results
+
 
     rows = []
     for p, rec in zip(planned, records):
@@ -235,15 +237,14 @@ def _finite(obj: Any) -> Any:
 
 def _balancer(doc: dict, spec_path: Path, out_dir, *, workers: int, scheduler: str | None,
               progress: bool) -> dict[str, Any]:
-    """A Section 5.2 balancer study: handed whole to the balancer sweep's owner."""
-    try:
-        module = importlib.import_module("washlab.pipeline.study.balancer")
-        fn = module.run_balancer_study
-    except (ImportError, AttributeError):
+    """A Section 5.2 balancer study: handed whole to the balancer sweep's owner (looked up
+    when called, so that a build without it says so)."""
+    fn = getattr(balancer_study, "run_balancer_study", None)
+    if fn is None:
         raise PipelineInputError(
             f"{spec_path}: [study] kind = \"balancer\" needs "
             "washlab.pipeline.study.balancer.run_balancer_study, which this installation "
-            "does not have yet") from None
+            "does not have yet")
     name = str(doc.get("study", {}).get("name", spec_path.stem))
     out = Path(out_dir) if out_dir is not None else DEFAULT_OUT / name
     return fn(doc, spec_path, out, workers=workers, scheduler=scheduler, progress=progress)

@@ -13,32 +13,29 @@ tests read its files back with the mcap library, CRC validation on.
 Each chunk's bytes are assembled once, straight from the message tables (a message whose
 payload ends in a large array, such as a SampleBlock's samples, is given as a small table
 of everything before the array plus the array itself, so the samples are copied exactly
-once, into the chunk). The CRCs are ISA-L's crc32 (the same CRC-32 as zlib's, several
-times faster here); compression and writing run in a background thread.
+once, into the chunk: rigs/archive/message_tables.py). The CRCs are ISA-L's crc32 (the
+same CRC-32 as zlib's, several times faster here); compression and writing run in a
+background thread.
 """
 from __future__ import annotations
 
-import math
 import struct
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
-from typing import BinaryIO, Protocol
+from typing import BinaryIO
 
 import numpy as np
 import zstandard
 from isal.isal_zlib import crc32
-
-from washlab.rigs.ingest.timing import phase
 from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
 from mcap.records import (Attachment, AttachmentIndex, Channel, ChunkIndex, DataEnd, Footer,
                           Header, Metadata, MetadataIndex, Schema, Statistics, SummaryOffset)
 
+from washlab.rigs.archive.message_tables import MessageRows
+from washlab.rigs.timing import phase
+
 MAGIC = b"\x89MCAP0\r\n"
 _INDEX_ENTRY = np.dtype([("log_time", "<u8"), ("offset", "<u8")])
-# the fields of a Message record before its payload (packed, no alignment)
-_MESSAGE_HEADER = [("_op", "u1"), ("_len", "<u8"), ("_channel", "<u2"), ("_seq", "<u4"),
-                   ("_log", "<u8"), ("_pub", "<u8")]
 
 
 def _sync_file_range():
@@ -53,56 +50,8 @@ def _sync_file_range():
     return func
 
 
-_START_WRITEBACK = _sync_file_range()
-_SYNC_FILE_RANGE_WRITE = 2
-
-
-def message_table(payload: list[tuple], n: int) -> np.ndarray:
-    """An empty table of n Message records whose payload has the (packed) fields `payload`.
-
-    The caller fills "_log" (log time, ns) and the payload fields; `BlockWriter.write_tables`
-    fills the rest of the record header.
-    """
-    return np.zeros(n, dtype=np.dtype(_MESSAGE_HEADER + list(payload)))
-
-
-class RowSource(Protocol):
-    """The tails of a `MessageRows` made on demand, straight into the chunk: `shape` is
-    (rows, bytes per row); `fill(first, last, out)` writes rows first..last-1 into `out`
-    (uint8, shape (last - first, bytes per row), rows not adjacent). The writer asks for
-    each row exactly once, in order."""
-    shape: tuple[int, int]
-
-    def fill(self, first: int, last: int, out: np.ndarray) -> None: ...
-
-
-@dataclass(frozen=True)
-class MessageRows:
-    """Messages whose payload ends in a fixed-size array: `head` (a `message_table` with
-    everything before the array) and `tail` (n rows, C-contiguous: row i's bytes end
-    message i, as its bytes lie in memory; or a `RowSource` that makes them). Nothing is
-    copied until the messages are written into their chunk."""
-    head: np.ndarray
-    tail: np.ndarray | RowSource
-
-    def __post_init__(self) -> None:
-        contiguous = not isinstance(self.tail, np.ndarray) or self.tail.flags.c_contiguous
-        if self.tail.shape[0] != self.head.size or not contiguous:
-            raise ValueError("tail needs one C-contiguous row per message of head")
-
-    @property
-    def size(self) -> int:
-        return self.head.size
-
-    @property
-    def itemsize(self) -> int:
-        return self.head.dtype.itemsize + self.tail_bytes
-
-    @property
-    def tail_bytes(self) -> int:
-        if not isinstance(self.tail, np.ndarray):
-            return self.tail.shape[1]
-        return math.prod(self.tail.shape[1:]) * self.tail.itemsize
+START_WRITEBACK = _sync_file_range()
+SYNC_FILE_RANGE_WRITE = 2
 
 
 def _itemsize(table) -> int:
@@ -140,7 +89,7 @@ class BlockWriter:
         written so far starts going to disk (Linux), so that a final fsync finds little
         left to write; the caller still fsyncs."""
         self._stream = stream
-        self._write_behind = write_behind if _START_WRITEBACK is not None else 0
+        self._write_behind = write_behind if START_WRITEBACK is not None else 0
         self._synced = 0
         try:
             self._fd = stream.fileno() if self._write_behind else -1
@@ -174,8 +123,8 @@ class BlockWriter:
         if self._write_behind and self._pos - self._synced >= self._write_behind:
             with phase("writeback"):
                 self._stream.flush()
-                _START_WRITEBACK(self._fd, self._synced, self._pos - self._synced,
-                                 _SYNC_FILE_RANGE_WRITE)
+                START_WRITEBACK(self._fd, self._synced, self._pos - self._synced,
+                                SYNC_FILE_RANGE_WRITE)
             self._synced = self._pos
 
     def _record(self, record) -> tuple[int, int]:

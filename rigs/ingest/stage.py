@@ -16,13 +16,16 @@ from typing import Any
 
 import numpy as np
 
-from washlab.rigs.archive.recording_file import TACHO_SIGNAL, ZSTD_LEVEL, write_recording
+from washlab.rigs.archive.previews import TACHO_SIGNAL
+from washlab.rigs.archive.write import ZSTD_LEVEL, write_recording
 from washlab.rigs.formats.channel_map import ChannelMap, load_channel_map
 from washlab.rigs.errors import NonFiniteSamples, RecordingError
 from washlab.rigs.ingest.stream import SampleStream, conversion_steps
 from washlab.rigs.formats.tdms_samples import MappedSamples
-from washlab.rigs.ingest.timing import phase
-from washlab.rigs.formats.raw import FORMATS, RawChannel, RawFile, read_raw, sidecar_path
+from washlab.rigs.timing import phase
+from washlab.rigs.formats.csv import sidecar_path
+from washlab.rigs.formats.raw import FORMATS, read_raw
+from washlab.rigs.formats.raw_file import RawChannel, RawFile
 from washlab.rigs.recording import Recording, Signal
 from washlab.rigs.canonical import RIGS
 from washlab.rigs.formats.units import UNITS, si_unit, to_si
@@ -58,7 +61,7 @@ def run_ingest(paths: list[str | Path], rig: str, map_path: str | Path, out_dir:
                compression_level: int = ZSTD_LEVEL) -> dict[str, Any]:
     """Ingest raw files (and folders of them) of one rig into `out_dir`.
 
-    compression_level: the zstd level of the archive's chunks (see archive.ZSTD_LEVEL).
+    compression_level: the zstd level of the archive's chunks (see archive.write.ZSTD_LEVEL).
 
     Returns the summary: {"rig", "map", "out_dir", "ingested": [{"source", "output",
     "signals", "samples", "duration", "conditions"}], "failed": [{"source", "error"}]}.
@@ -79,7 +82,7 @@ def run_ingest(paths: list[str | Path], rig: str, map_path: str | Path, out_dir:
     claimed: dict[Path, Path] = {}
     iterator = files
     if progress and len(files) > 1:
-        from tqdm import tqdm
+        from tqdm import tqdm      # tqdm takes 60 ms to import: only for a progress bar
         iterator = tqdm(files, desc="ingest", unit="file", file=sys.stderr)
     for source in iterator:
         target = out / f"{source.stem}.mcap"

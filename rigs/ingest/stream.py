@@ -12,7 +12,7 @@ writer's helper thread computes it from a converted copy of the tacho signal alo
 
 The archive is the one the copying path writes, byte for byte: the conversion is the same
 element-wise steps, and each complete preview window is reduced from its samples lying
-contiguous in the buffer, row by row as `archive.preview_windows` reduces them. A signal
+contiguous in the buffer, row by row as `previews.preview_windows` reduces them. A signal
 with non-finite samples is refused (`NonFiniteSamples`) before the archive is renamed.
 """
 from __future__ import annotations
@@ -23,9 +23,9 @@ from typing import Any
 
 import numpy as np
 
-from washlab.rigs.archive.recording_file import PREVIEW_RATE, TACHO_SIGNAL, _check_finite, preview_table, tacho_speed
+from washlab.rigs.archive.previews import PREVIEW_RATE, TACHO_SIGNAL, check_finite, preview_table, tacho_speed
 from washlab.rigs.formats.tdms_samples import MappedSamples
-from washlab.rigs.ingest.timing import phase
+from washlab.rigs.timing import phase
 from washlab.rigs.recording import Recording, Signal
 from washlab.rigs.formats.units import UNITS
 
@@ -65,7 +65,7 @@ class _SignalStream:
 
     def __init__(self, name: str, raw: MappedSamples, steps: Steps, rate: float, t0: float):
         self.name, self.raw, self.steps, self.rate, self.t0 = name, raw, steps, rate, t0
-        self.width = max(1, int(round(rate / PREVIEW_RATE)))      # as archive.preview_windows
+        self.width = max(1, int(round(rate / PREVIEW_RATE)))      # as previews.preview_windows
         self.n_full = raw.size // self.width
         self.mins, self.sums, self.maxs = (np.empty(self.n_full) for _ in range(3))
         self.buffer = np.empty(self.width + TILE_SAMPLES + 1024)
@@ -102,7 +102,7 @@ class _SignalStream:
         self.kept = filled - n * width
 
     def previews(self) -> dict[str, np.ndarray]:
-        """The preview windows, as `archive.preview_windows` of the SI signal gives them."""
+        """The preview windows, as `previews.preview_windows` of the SI signal gives them."""
         if self.next != self.raw.size:
             raise RuntimeError(f"{self.name}: samples {self.next}.. were never written")
         return preview_table(self.t0, self.rate, self.width, self.mins, self.sums, self.maxs,
@@ -117,7 +117,7 @@ class _SignalStream:
 
 
 class _Rows:
-    """A block table's samples as a `mcap_writer.RowSource`."""
+    """A block table's samples as a `message_tables.RowSource`."""
 
     def __init__(self, stream: _SignalStream, first: int, count: int, size: int) -> None:
         self.stream, self.first, self.size = stream, first, size
@@ -156,7 +156,7 @@ class SampleStream:
 
     def overview(self, recording: Recording, ppr: int | None, path: Path,
                  helper: Executor) -> "_Overview":
-        """What `archive._overview` gives, once the samples are written: the drum speed
+        """What `previews.overview` gives, once the samples are written: the drum speed
         starts now in `helper`; the previews come from the stream."""
         speed = None
         if ppr is not None:
@@ -181,6 +181,6 @@ class _Overview:
         for name, preview in previews.items():
             if not all(np.isfinite(preview[k]).all() for k in ("min", "mean", "max")):
                 sig = self._recording[name]
-                _check_finite(name, Signal(name, self._stream.si(name), sig.rate, sig.unit, sig.t0),
-                              preview, self._path)
+                check_finite(name, Signal(name, self._stream.si(name), sig.rate, sig.unit, sig.t0),
+                             preview, self._path)
         return previews, None if self._speed is None else self._speed.result()

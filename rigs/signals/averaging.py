@@ -23,11 +23,11 @@ them. Here:
    the provenance.
 
 A recording with no steady part, or fewer complete steady periods than `min_periods`, is
-refused with a RecordingError naming the file.
+refused with a RecordingError naming the file. The average stage over files of recordings
+is rigs/average.py.
 """
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -35,14 +35,14 @@ from typing import Any
 import numpy as np
 from scipy.interpolate import make_interp_spline
 
-from washlab.rigs.signals.cycles import Cycle, cycle_path, save_cycle
-from washlab.rigs.errors import RecordingError
+from washlab.rigs.errors import RecordingError, SteadyStateError
+from washlab.rigs.fileio import washlab_version
 from washlab.rigs.recording import Recording
-from washlab.rigs.fileio import sha256_file, washlab_version
+from washlab.rigs.signals.cycles import Cycle
+from washlab.rigs.signals.fundamental import coarse_frequency
 from washlab.rigs.signals.glitches import Glitches, find_glitches, repair
-from washlab.rigs.signals.steady import (AMPLITUDE_TOL, FREQUENCY_TOL, SteadyStateError, SteadyWindow,
-                                 coarse_frequency, find_steady, sample_noise)
-from washlab.rigs.archive.recording_file import read_recording
+from washlab.rigs.signals.steady import (AMPLITUDE_TOL, FREQUENCY_TOL, SteadyWindow, find_steady,
+                                         sample_noise)
 
 # The canonical (displacement, force) pair each periodically excited rig averages.
 RIG_SIGNALS: dict[str, tuple[str, str]] = {
@@ -85,6 +85,37 @@ def average_recording(recording: Recording, *, source: str | Path | None = None,
     `repair_glitches`: repair spikes and held stretches first (rigs/signals/glitches.py).
     """
     where = Path(source) if source is not None else Path(recording.name or "<recording>")
+    _check_arguments(recording, where, min_periods, n_phase)
+    t, x, force = _common_base(recording, where)
+    declared = _declared_frequency(recording.conditions)
+    x, force, glitches, win = _steady(t, x, force, declared, where, repair_glitches,
+                                      amplitude_tol, frequency_tol)
+    # periods touching a held stretch hold made-up samples: they are left out
+    keep = _usable_periods(t, win, glitches, min_periods, where)
+    dropped = int(win.n_periods - keep.sum())
+    n_periods = int(keep.sum())
+    phase, grid_t, periods_x, periods_f = _fold(t, x, force, win, keep, n_phase)
+    drift = _remove_drift(grid_t, periods_x, periods_f, drift_order, n_periods)
+    rate = 1.0 / (t[1] - t[0])
+    (mean_x, std_x, out_x), (mean_f, std_f, out_f) = (
+        _robust_average(p, outlier_sigmas, n_phase * win.frequency / rate)
+        for p in (periods_x, periods_f))
+    outliers = {"sigmas": outlier_sigmas, "displacement": out_x, "force": out_f}
+    provenance = _provenance(recording, win, source=source, sha256=sha256, declared=declared,
+                             drift=drift, min_periods=min_periods, outliers=outliers,
+                             glitches=glitches, dropped=dropped)
+    f = win.frequency
+    cycle = Cycle(
+        name=recording.name or where.name.split(".")[0], rig=recording.rig, frequency=float(f),
+        amplitude=float(0.5 * (mean_x.max() - mean_x.min())),
+        phase=phase, time=phase / f, displacement=mean_x, force=mean_f,
+        displacement_std=std_x, force_std=std_f, n_periods=int(n_periods),
+        conditions=dict(recording.conditions), provenance=provenance)
+    _check_passive(cycle, where)
+    return Averaged(cycle, periods_x, periods_f, win)
+
+
+def _check_arguments(recording: Recording, where: Path, min_periods: int, n_phase: int) -> None:
     if min_periods < 1:
         raise ValueError(f"min_periods must be at least 1, not {min_periods}")
     if n_phase < 8:
@@ -92,38 +123,58 @@ def average_recording(recording: Recording, *, source: str | Path | None = None,
     if recording.rig not in RIG_SIGNALS:
         raise RecordingError(where, f"rig '{recording.rig}' is not a periodically excited "
                                     f"component rig; averaging applies to {', '.join(RIG_SIGNALS)}")
-    t, x, force = _common_base(recording, where)
-    declared = _declared_frequency(recording.conditions)
+
+
+def _steady(t: np.ndarray, x: np.ndarray, force: np.ndarray, declared: float | None, where: Path,
+            repair_glitches: bool, amplitude_tol: float, frequency_tol: float):
+    """Displacement and force with their glitches repaired, the glitches, and the steady
+    window found in them; no steady part: a RecordingError naming the file."""
     try:
         x, force, glitches = _repair_glitches(t, x, force, declared, repair_glitches)
         win = find_steady(t, x, force, declared, amplitude_tol=amplitude_tol,
                           frequency_tol=frequency_tol)
     except SteadyStateError as exc:
         raise RecordingError(where, str(exc)) from None
+    return x, force, glitches, win
+
+
+def _usable_periods(t: np.ndarray, win: SteadyWindow, glitches, min_periods: int,
+                    where: Path) -> np.ndarray:
+    """Which of the window's complete steady periods hold no held sample; fewer than
+    `min_periods` steady periods, or fewer such periods, are refused naming the file."""
     f, n_periods = win.frequency, win.n_periods
     if n_periods < min_periods:
         raise RecordingError(
             where, f"only {n_periods} complete steady period(s) (steady from "
                    f"{win.start:.4g} to {win.stop:.4g} s at {f:.5g} Hz), fewer than the "
                    f"minimum of {min_periods}: the recording has no usable steady part")
-    # periods touching a held stretch hold made-up samples: they are left out
     keep = _clear_periods(t, win, n_periods, glitches)
     if keep.sum() < min_periods:
         raise RecordingError(
             where, f"only {int(keep.sum())} of the {n_periods} complete steady periods (from "
                    f"{win.start:.4g} to {win.stop:.4g} s at {f:.5g} Hz) are free of held "
                    f"samples (a data dropout), fewer than the minimum of {min_periods}")
-    dropped = int(n_periods - keep.sum())
-    n_periods = int(keep.sum())
+    return keep
 
+
+def _fold(t: np.ndarray, x: np.ndarray, force: np.ndarray, win: SteadyWindow, keep: np.ndarray,
+          n_phase: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The kept periods on a grid of `n_phase` phase points: the phases, the grid's times
+    (periods x phases) and the displacement and force there (cubic splines of the samples)."""
     phase = np.arange(n_phase) / n_phase
-    grid_t = win.start + (np.flatnonzero(keep)[:, None] + phase[None, :]) / f
+    grid_t = win.start + (np.flatnonzero(keep)[:, None] + phase[None, :]) / win.frequency
     rate = 1.0 / (t[1] - t[0])
     i0 = max(0, int(np.floor((grid_t[0, 0] - t[0]) * rate)) - 3)
     i1 = min(t.size, int(np.ceil((grid_t[-1, -1] - t[0]) * rate)) + 4)
     periods_x = make_interp_spline(t[i0:i1], x[i0:i1], k=3)(grid_t)
     periods_f = make_interp_spline(t[i0:i1], force[i0:i1], k=3)(grid_t)
+    return phase, grid_t, periods_x, periods_f
 
+
+def _remove_drift(grid_t: np.ndarray, periods_x: np.ndarray, periods_f: np.ndarray,
+                  drift_order: int, n_periods: int) -> dict[str, Any]:
+    """Subtract from the periods (in place) the slow drift of their means, keeping the mean
+    level; returns what was removed, for the provenance."""
     order = max(0, min(drift_order, (n_periods - 1) // 2))
     centres = grid_t.mean(axis=1)
     drift = {"order": order, "estimated_from": "period means",
@@ -132,18 +183,20 @@ def average_recording(recording: Recording, *, source: str | Path | None = None,
         trend = _drift_trend(centres, periods.mean(axis=1), order, grid_t)
         periods -= trend - trend.mean()
         drift[key] = {"removed_peak_to_peak": float(np.ptp(trend)) if order else 0.0}
+    return drift
 
-    (mean_x, std_x, out_x), (mean_f, std_f, out_f) = (
-        _robust_average(p, outlier_sigmas, n_phase * f / rate) for p in (periods_x, periods_f))
-    name = recording.name or where.name.split(".")[0]
-    start, stop = win.start, win.stop
-    provenance = {
+
+def _provenance(recording: Recording, win: SteadyWindow, *, source: str | Path | None,
+                sha256: str | None, declared: float | None, drift: dict, min_periods: int,
+                outliers: dict, glitches, dropped: int) -> dict[str, Any]:
+    """Where the cycle came from and how it was made (the cycle file's provenance)."""
+    return {
         "source": str(source) if source is not None else None,
         "sha256": sha256,
         "raw_source": recording.metadata.get("source_file"),
         "raw_sha256": recording.metadata.get("source_sha256"),
-        "window_start": start,
-        "window_stop": stop,
+        "window_start": win.start,
+        "window_stop": win.stop,
         "washlab_version": washlab_version(),
         "signals": list(RIG_SIGNALS[recording.rig]),
         "declared_frequency": declared,
@@ -156,90 +209,12 @@ def average_recording(recording: Recording, *, source: str | Path | None = None,
         "interpolation": "cubic spline of the samples onto the phase grid",
         "drift": drift,
         "min_periods": min_periods,
-        "outliers": {"sigmas": outlier_sigmas, "displacement": out_x, "force": out_f},
+        "outliers": outliers,
         "glitches": {"displacement": glitches[0].summary(), "force": glitches[1].summary(),
                      "repair": "spikes interpolated from their neighbours; held stretches "
                                "filled from the adjacent period for the steady detection",
                      "periods_left_out": dropped},
     }
-    cycle = Cycle(
-        name=name, rig=recording.rig, frequency=float(f),
-        amplitude=float(0.5 * (mean_x.max() - mean_x.min())),
-        phase=phase, time=phase / f, displacement=mean_x, force=mean_f,
-        displacement_std=std_x, force_std=std_f, n_periods=int(n_periods),
-        conditions=dict(recording.conditions), provenance=provenance)
-    _check_passive(cycle, where)
-    return Averaged(cycle, periods_x, periods_f, win)
-
-
-def run_average(recording_paths: Iterable[str | Path], out_dir: str | Path, *,
-                min_periods: int = MIN_PERIODS, n_phase: int = N_PHASE,
-                figure: Callable[[Averaged, Path], Path] | None = None,
-                progress: bool = False) -> dict[str, Any]:
-    """The averaging stage: each recording (MCAP; folders expand to their *.mcap) -> a
-    `<name>.cycle.json` in `out_dir`, and, if `figure` is given, `figure(averaged, png)`.
-
-    A bad recording does not stop the others: it is listed under "failed" with its message.
-    Returns the summary dict.
-    """
-
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    paths, failed = _expand(recording_paths)
-    cycles: list[dict[str, Any]] = []
-    names: dict[str, str] = {}
-    iterator = paths
-    if progress:
-        from tqdm import tqdm
-        iterator = tqdm(paths, desc="average", unit="recording", leave=False)
-    for path in iterator:
-        try:
-            recording = read_recording(path)
-            sha256 = recording.metadata.get("archive_sha256") or sha256_file(path)
-            averaged = average_recording(recording, source=path, sha256=sha256,
-                                         min_periods=min_periods, n_phase=n_phase)
-            cycle = averaged.cycle
-            if cycle.name in names:
-                raise RecordingError(path, f"cycle name '{cycle.name}' is also that of "
-                                           f"{names[cycle.name]}; rename one recording")
-            names[cycle.name] = str(path)
-            written = save_cycle(cycle, cycle_path(out_dir, cycle.name))
-            png = figure(averaged, out_dir / f"{cycle.name}.average.png") if figure else None
-        except RecordingError as exc:
-            failed.append({"path": str(path), "error": str(exc)})
-            continue
-        cycles.append({
-            "name": cycle.name, "rig": cycle.rig, "source": str(path),
-            "cycle": str(written), "figure": None if png is None else str(png),
-            "frequency": cycle.frequency,
-            "declared_frequency": cycle.provenance["declared_frequency"],
-            "amplitude": cycle.amplitude, "n_periods": cycle.n_periods,
-            "window": [cycle.provenance["window_start"], cycle.provenance["window_stop"]],
-            "force_std_max": float(cycle.force_std.max()),
-            "displacement_drift": cycle.provenance["drift"]["displacement"]["removed_peak_to_peak"],
-            "periods_left_out": cycle.provenance["glitches"]["periods_left_out"],
-            "spikes": sum(cycle.provenance["glitches"][k]["spikes"] for k in ("displacement", "force")),
-        })
-    return {"stage": "average", "out_dir": str(out_dir), "min_periods": min_periods,
-            "n_phase": n_phase, "n_ok": len(cycles), "n_failed": len(failed),
-            "cycles": cycles, "failed": failed}
-
-
-def _expand(paths: Iterable[str | Path]) -> tuple[list[Path], list[dict[str, str]]]:
-    found, failed = [], []
-    for raw in paths:
-        path = Path(raw)
-        if path.is_dir():
-            inside = sorted(path.glob("*.mcap"))
-            if not inside:
-                failed.append({"path": str(path), "error": f"{path}: no *.mcap recordings "
-                                                           f"in this folder"})
-            found.extend(inside)
-        elif path.is_file():
-            found.append(path)
-        else:
-            failed.append({"path": str(path), "error": f"{path}: no such file or folder"})
-    return found, failed
 
 
 def _common_base(recording: Recording, where: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

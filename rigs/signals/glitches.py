@@ -15,7 +15,7 @@ quantised signal resting at an extreme, or a rig at rest before its excitation, 
 values because it does not move (it was at rest before, or creeps out of them): it is
 left alone.
 
-The averaging stage (`washlab.rigs.signals.averaging`) repairs spikes by interpolating their
+The period averaging (`washlab.rigs.signals.averaging`) repairs spikes by interpolating their
 neighbours, fills held stretches from the period before (or after) them so that they do
 not break the steady part, and leaves every period touching a held stretch out.
 """

@@ -94,6 +94,7 @@ def local_thresholds(values: np.ndarray, rate: float
     """(low, high, middle) switching levels per sample for a train whose pulse height
     varies (low, high = -inf, +inf where the local range is within the noise: no edge
     there), or None if its levels are steady (use `thresholds`)."""
+    # scipy.ndimage takes 0.4 s to import; every archive writer imports this module
     from scipy.ndimage import maximum_filter1d, minimum_filter1d
 
     values = np.asarray(values, dtype=np.float64)

@@ -17,7 +17,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from washlab.rigs.virtual.effects import Backlash, Crosstalk, FixtureResonance, Inertia
+from washlab.rigs.virtual.fixture_effects import law_output
+from washlab.rigs.virtual.signal_chain_effects import Crosstalk
+from washlab.rigs.virtual.strut_effects import Backlash, Inertia
 from washlab.rigs.virtual.excitation import Kinematics, Periodic, Sweep
 from washlab.rigs.virtual.sensors import RATES, Sensor, Tachometer
 from washlab.rigs.virtual.truth import DEG, BushingTruth, FootTruth, StrutTruth
@@ -112,6 +114,20 @@ def _crosstalk(rig: str, hooks: dict, force: np.ndarray, disp: np.ndarray,
                   SENSORS[rig][disp_signal].full_scale)
 
 
+def _specimen_channels(rig: str, truth, kin: Kinematics, rate: float, rng: np.random.Generator,
+                       hooks: dict, motion: str, reading: str) -> tuple[list[RawChannel], dict]:
+    """The raw channels of a foot or bushing run: the truth specimen's force or torque
+    through the fixture-hook effect if one is on (fixture_effects.py), the crosstalk, and
+    the sensors of `motion` (displacement, angle) and `reading` (force, torque)."""
+    fixture = hooks.get("fixture")
+    if fixture is not None:
+        _, output = fixture.specimen(truth, kin.x, kin.v, kin.dt)
+    else:
+        output = law_output(truth, kin.x, kin.v, kin.dt)
+    output = _crosstalk(rig, hooks, output, kin.x, reading, motion)
+    return _measure(rig, {motion: kin.x, reading: output}, rate, rng, hooks)
+
+
 def run_strut(*, truth: StrutTruth, frequency: float, amplitude: float, steady_periods: int,
               ramp_periods: int, hold: float, specimen: str, hooks: dict,
               rng: np.random.Generator) -> BenchRun:
@@ -162,13 +178,8 @@ def run_foot(*, truth: FootTruth, frequency: float, amplitude: float, preload: f
     exc = Periodic(frequency, amplitude, steady_periods, ramp_periods, ramp_periods,
                    offset=z_pre, preload_time=preload_time, hold_before=hold, hold_after=hold)
     kin = exc.sample(rate)
-    fixture: FixtureResonance | None = hooks.get("fixture")
-    if fixture is not None:
-        _, force = fixture.specimen(truth, kin.x, kin.v, kin.dt)
-    else:
-        force = truth.force(kin.x, kin.v, kin.dt)
-    force = _crosstalk("foot", hooks, force, kin.x, "force", "displacement")
-    channels, realised = _measure("foot", {"displacement": kin.x, "force": force}, rate, rng, hooks)
+    channels, realised = _specimen_channels("foot", truth, kin, rate, rng, hooks,
+                                            "displacement", "force")
     realised["preload_compression_m"] = z_pre
     props = {
         "Excitation_Frequency": float(frequency),
@@ -191,13 +202,8 @@ def run_bushing(*, truth: BushingTruth, bushing_type: str, axis: str, amplitude:
     rate = RATES["bushing"]
     exc = Sweep(amplitude, sweep_rate, cycles, hold)
     kin: Kinematics = exc.sample(rate)
-    fixture = hooks.get("fixture")       # between the rig's shaft and the bushing
-    if fixture is not None:
-        _, torque = fixture.specimen(truth, kin.x, kin.v, kin.dt)
-    else:
-        torque = truth.torque(kin.x, kin.v, kin.dt)
-    torque = _crosstalk("bushing", hooks, torque, kin.x, "torque", "angle")
-    channels, realised = _measure("bushing", {"angle": kin.x, "torque": torque}, rate, rng, hooks)
+    # a fixture-hook effect sits between the rig's shaft and the bushing
+    channels, realised = _specimen_channels("bushing", truth, kin, rate, rng, hooks, "angle", "torque")
     props = {
         "Bushing_Type": bushing_type,
         "Bushing_Axis": axis,

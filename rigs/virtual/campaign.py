@@ -16,7 +16,6 @@ import hashlib
 import json
 import os
 import tempfile
-import tomllib
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
@@ -26,6 +25,7 @@ import numpy as np
 from tqdm import tqdm
 
 from washlab.rigs.errors import RecordingError
+from washlab.rigs.fileio import read_toml
 from washlab.rigs.virtual import benches
 from washlab.rigs.virtual.effects import EFFECTS, effect
 from washlab.rigs.virtual.excitation import Periodic, Sweep
@@ -79,10 +79,7 @@ def resolve(campaign: str | Path) -> Path:
 def load_campaign(campaign: str | Path) -> Campaign:
     path = resolve(campaign)
     data = path.read_bytes()
-    try:
-        raw = tomllib.loads(data.decode("utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise RecordingError(path, f"not a valid TOML campaign: {exc}") from None
+    raw = read_toml(path, "not a valid TOML campaign", data)
     unknown = sorted(set(raw) - TOP_KEYS)
     if unknown:
         raise RecordingError(path, f"unknown campaign key(s) {', '.join(unknown)}; "

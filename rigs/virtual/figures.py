@@ -90,13 +90,10 @@ def strut_figure(raw_dir: Path, manifest_path: Path, out: Path, *,
     axes[0].set_title(f"a) stroke amplitude {a_ref * 1e3:g} mm, varying frequency")
     axes[1].set_title("b) varying stroke, low frequencies")
     for ax in axes:
-        ax.set_xlabel("strut compression from mid position [mm]")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
+        _label(ax, "strut compression from mid position [mm]", None, legend_size=8)
     axes[0].set_ylabel("strut force [N] (spring + damper)")
-    fig.suptitle("Virtual strut rig, default campaign: averaged steady loops (cf. paper Fig. 12, 16, 17)")
-    fig.tight_layout()
-    return _save(fig, out)
+    return _save(fig, out, "Virtual strut rig, default campaign: averaged steady loops "
+                           "(cf. paper Fig. 12, 16, 17)")
 
 
 def foot_figure(raw_dir: Path, manifest_path: Path, out: Path, *,
@@ -126,13 +123,8 @@ def foot_figure(raw_dir: Path, manifest_path: Path, out: Path, *,
     axes[0].set_title("a) unaveraged and averaged data")
     axes[1].set_title(f"b) averaged data, amplitude {amplitude * 1e3:g} mm, varying frequency")
     for ax in axes:
-        ax.set_xlabel("foot compression [mm]")
-        ax.set_ylabel("foot force [N] (preload included)")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
-    fig.suptitle("Virtual foot rig, default campaign, preload 180 N (cf. paper Fig. 10, 18)")
-    fig.tight_layout()
-    return _save(fig, out)
+        _label(ax, "foot compression [mm]", "foot force [N] (preload included)")
+    return _save(fig, out, "Virtual foot rig, default campaign, preload 180 N (cf. paper Fig. 10, 18)")
 
 
 def loop_figures(raw_dir: Path, manifest_path: Path, out_dir: Path) -> list[Path]:
@@ -199,13 +191,8 @@ def effects_figure(out: Path) -> Path:
             _, _, xa, fa = phase_average(x, f, rate, freq, sch["steady_start"], sch["steady_end"])
             ax.plot(xa * 1e3, fa, style, lw=1.2, label=label)
         ax.set_title(f"{name}: {rig}, {freq:g} Hz, {amp * 1e3:g} mm", fontsize=9)
-        ax.set_xlabel("displacement [mm]")
-        ax.set_ylabel("force [N]")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
-    fig.suptitle("Optional effects of the virtual lab (red) against the clean rig (black)")
-    fig.tight_layout()
-    return _save(fig, out)
+        _label(ax, "displacement [mm]", "force [N]")
+    return _save(fig, out, "Optional effects of the virtual lab (red) against the clean rig (black)")
 
 
 def _most_common(values):
@@ -213,7 +200,19 @@ def _most_common(values):
     return float(vals[np.argmax(counts)])
 
 
-def _save(fig, out: Path) -> Path:
+def _label(ax, xlabel: str, ylabel: str | None, legend_size: int = 7) -> None:
+    """Axis labels (no y label: None), a light grid and the legend of one panel."""
+    ax.set_xlabel(xlabel)
+    if ylabel is not None:
+        ax.set_ylabel(ylabel)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=legend_size)
+
+
+def _save(fig, out: Path, title: str) -> Path:
+    """The figure under its title, laid out and written to `out` (PNG, 110 dpi)."""
+    fig.suptitle(title)
+    fig.tight_layout()
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110)

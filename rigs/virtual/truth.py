@@ -34,7 +34,7 @@ DEG = np.pi / 180.0
 
 
 class FrictionModifier(Protocol):
-    """A physical effect acting inside the friction integration (see effects.py)."""
+    """A physical effect acting inside the friction integration (see strut_effects.py)."""
 
     def reset(self, n_elements: int) -> None: ...
 
@@ -123,7 +123,7 @@ class StrutTruth:
     k_s: float = 2900.0              # N/m, strut spring (Table 5: 2.9 N/mm)
     z0: float = 0.110                # m, unloaded spring length (Table 5: 110 mm)
     installation_length: float = 0.072   # m, spring length at the rig's mid position
-    # (38 mm of compression: the ~110 N static load per strut of READING-NOTES)
+    # (38 mm of compression: the ~110 N static load per strut of docs/paper-readings.md)
     n_elements: int = 200            # Jenkins elements of the distributed friction
     friction_force: float = 18.0     # N, sum of all slip forces (the friction plateau)
     yield_median: float = 6.0e-5     # m, median yield displacement of the elements
@@ -176,7 +176,7 @@ class FootTruth:
     """Truth foot: progressive elastic law with lift-off + three QLV relaxation branches."""
 
     reference_force: float = 180.0       # N, static force at reference_compression
-    reference_compression: float = 0.28e-3   # m (READING-NOTES: ~0.28 mm under ~180 N)
+    reference_compression: float = 0.28e-3   # m (docs/paper-readings.md: ~0.28 mm under ~180 N)
     exponent: float = 3.2            # 1, power of the progressive contact law (non-integer)
     liftoff_smoothing: float = 15e-6     # m, width of the smooth lift-off at zero compression
     branch_ratio: tuple[float, ...] = (0.15, 0.20, 0.25)   # 1, relaxation strength per branch
@@ -299,7 +299,7 @@ class BushingTruth:
         return {"law": "sinh progressive torque + Masing hysteresis + viscous", **asdict(self)}
 
 
-# Table 7 (Nm/deg, Nms/deg), rows as printed (READING-NOTES: the footnotes are swapped).
+# Table 7 (Nm/deg, Nms/deg), rows as printed (docs/paper-readings.md: the footnotes are swapped).
 TABLE7_BUSHINGS = {
     ("lower", "x'"): (28.0, 0.04),
     ("lower", "y'"): (2.8, 0.04),

@@ -4,10 +4,12 @@ import types
 import numpy as np
 import pytest
 
-from washlab.components.fitting.forward import CycleData, denoised_velocity
+from washlab.components.fitting.forward import CycleData, denoised_velocity, get_component
 from washlab.components.errors import ModelInputError
 from washlab.components.fitting.fit import FitOptions, fit_model
+from washlab.components.fitting.problem import Problem
 from washlab.components.published import published
+from washlab.components.registry import get_model
 from washlab.components.fitting.synthetic import BUSHING_CAMPAIGN, STRUT_CAMPAIGN, synthetic_cycles
 
 
@@ -19,10 +21,6 @@ def _strut(model="haversine", seed=2, campaign=STRUT_CAMPAIGN):
 def test_the_fit_minimises_eq_19_not_its_square():
     """Least squares minimises sum E_j^2; the re-weighted passes reach a (local) minimum
     of sum E_j = M E_M (Eq. 19): no small step of any parameter lowers E_M there."""
-    from washlab.components.fitting.forward import get_component
-    from washlab.components.fitting.fit import Problem
-    from washlab.components.registry import get_model
-
     _, cycles = _strut()
     plain = fit_model("strut", "bingham", cycles, options=FitOptions(loo=False, irls_passes=1))
     eq19 = fit_model("strut", "bingham", cycles, options=FitOptions(loo=False, irls_passes=4))

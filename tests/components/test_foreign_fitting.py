@@ -11,7 +11,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "rigs"))
 from foreign_data import Foot, truth_cycle  # noqa: E402
 
 from washlab.components.fitting.forward import CycleData, get_component  # noqa: E402
-from washlab.components.fitting.fit import Problem, fit_model, unidentifiable  # noqa: E402
+from washlab.components.fitting.fit import fit_model  # noqa: E402
+from washlab.components.fitting.problem import Problem, unidentifiable  # noqa: E402
 from washlab.components.registry import get_model  # noqa: E402
 
 

@@ -3,11 +3,14 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from washlab.components.laws.dampers import (BoucWenDamper, IwanDamper, coulomb_damper,
-                                        haversine_sign, play_operator_periodic)
 from washlab.components.fitting.measures import loop_area
-from washlab.components.laws.feet import MaxwellFoot, foot_stiffness
+from washlab.components.laws.feet import (MaxwellFoot, foot_elastic, foot_elastic_tangent,
+                                          foot_maxwell_unloaded, foot_stiffness)
+from washlab.components.laws.friction import coulomb_damper, haversine_sign
+from washlab.components.laws.hysteresis import BoucWenDamper, IwanDamper, play_operator_periodic
+from washlab.components.laws.ops import FLOAT
 from washlab.components.published import published
+from washlab.components.registry import FAMILIES
 from washlab.components.laws.springs import strut_spring, top_spring
 
 N = 512
@@ -145,10 +148,34 @@ def test_maxwell_branch_stiffens_by_k4_at_high_frequency():
     v = 2 * np.pi * f_hz * 1e-6 * np.cos(2 * np.pi * PHASE)
     F = MaxwellFoot().periodic_force(z, v, 1 / (f_hz * N), **p)
     zc = 2.8e-4
-    tangent = foot_stiffness(zc, k0=p["k0"], k1=p["k1"], k2=p["k2"], k3=p["k3"]) + zc * (
-        p["k1"] + 2 * p["k2"] * zc + 3 * p["k3"] * zc ** 2)
+    tangent = foot_elastic_tangent(zc, k0=p["k0"], k1=p["k1"], k2=p["k2"], k3=p["k3"])
     slope = np.polyfit(z - zc, F, 1)[0]
     assert slope == pytest.approx(tangent + p["k4"], rel=0.02)
+
+
+def test_foot_elastic_tangent_is_the_derivative_of_z_K():
+    # Table 7's cubic over the compressions the feet see, against central differences of
+    # z K(z) itself (K from foot_stiffness, the product rule K + z K' written out here)
+    p = {k: _maxwell_params()[k] for k in ("k0", "k1", "k2", "k3")}
+    z = np.linspace(0.0, 5e-4, 51)
+    h = 1e-9
+    fd = (foot_elastic(z + h, **p) - foot_elastic(z - h, **p)) / (2 * h)
+    tangent = foot_elastic_tangent(z, **p)
+    assert np.allclose(tangent, fd, rtol=1e-6, atol=1e-6 * np.max(np.abs(fd)))
+    product_rule = foot_stiffness(z, **p) + z * (p["k1"] + 2 * p["k2"] * z + 3 * p["k3"] * z ** 2)
+    assert np.allclose(tangent, product_rule, rtol=1e-12, atol=1e-12 * np.max(np.abs(fd)))
+    assert np.array_equal(foot_elastic(z, **p), z * foot_stiffness(z, **p))
+
+
+def test_maxwell_force_is_the_unloaded_foot_plus_the_branch():
+    p = _maxwell_params()
+    law = MaxwellFoot()
+    z, v, u = 3.1e-4, 0.02, 2.9e-4
+    unloaded = float(foot_maxwell_unloaded(z, v, **p))
+    assert unloaded == pytest.approx(float(foot_elastic(z, k0=p["k0"], k1=p["k1"], k2=p["k2"],
+                                                        k3=p["k3"])) + p["c0"] * v, rel=1e-15)
+    assert law.force(np.array([u]), z, v, p) == pytest.approx(unloaded + p["k4"] * (z - u),
+                                                              rel=1e-15)
 
 
 def test_maxwell_exact_update_matches_the_state_derivative():
@@ -179,3 +206,55 @@ def test_maxwell_periodic_state_repeats_through_the_step_interface():
         forces.append(law.force(u, z[i], v[i], p))
         u = law.exact_update(u, z[i], z[(i + 1) % N], dt, p)
     assert np.allclose(forces, F, rtol=0, atol=1e-9 * np.ptp(F))
+
+
+def test_maxwell_exact_update_holds_the_state_over_no_time():
+    p = _maxwell_params()
+    u = MaxwellFoot().exact_update(np.array([2.7e-4]), 2.8e-4, 3.1e-4, 0.0, p)
+    assert u[0] == pytest.approx(2.7e-4, rel=1e-12)      # the dashpot has not moved
+
+
+# ---------------------------------------------------------------- one body, every ops
+
+def _stateless_cases():
+    """(law, state arrays, parameters) of every stateless law of the registry and of every
+    native law, at the paper's values where the paper gives them."""
+    rng = np.random.default_rng(11)
+    v = np.concatenate([np.linspace(-0.3, 0.3, 61), [0.0, 1e-9, -1e-9, 0.0365, -0.0365]])
+    cases = []
+    for models in FAMILIES.values():
+        for spec in models.values():
+            p = spec.defaults()
+            for law in dict.fromkeys((spec.law, spec.extra.get("native"))):
+                if not callable(law) or spec.stateful and law is spec.law:
+                    continue
+                if spec.extra["inputs"] == "v":
+                    args = (v,)
+                elif spec.extra["inputs"] == "length":
+                    args = (rng.uniform(0.05, 0.2, v.size),)
+                elif spec.extra["inputs"] == "axis":
+                    args = tuple(rng.uniform(-0.05, 0.05, v.size) for _ in range(4))
+                else:
+                    args = (rng.uniform(0.0, 5e-4, v.size), v)
+                cases.append(pytest.param(law, args, p, id=f"{spec.name}.{law.__name__}"))
+    return cases
+
+
+@pytest.mark.parametrize("law,args,params", _stateless_cases())
+def test_one_body_runs_over_numpy_and_over_plain_floats(law, args, params):
+    """The same law body, vectorised (numpy, the default) and element by element over the
+    plain-float ops the native path and the corner's Newton step use."""
+    vec = law(*args, **params)
+    vec = vec if isinstance(vec, tuple) else (vec,)
+    for i in range(args[0].size):
+        one = law(*(float(a[i]) for a in args), **params, ops=FLOAT)
+        one = one if isinstance(one, tuple) else (one,)
+        for a, b in zip(vec, one):
+            assert isinstance(b, float)
+            assert b == pytest.approx(float(a[i]), rel=1e-14, abs=0.0)
+
+
+def test_haversine_sign_is_exactly_zero_at_zero_over_every_ops():
+    assert haversine_sign(0.0, 0.0365) == 0.0
+    assert haversine_sign(0.0, 0.0365, ops=FLOAT) == 0.0
+    assert np.array_equal(haversine_sign(np.array([-0.0, 0.0]), 0.02), [0.0, 0.0])

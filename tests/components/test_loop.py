@@ -11,7 +11,8 @@ from washlab.components.loop.effects import (EFFECTS, MACHINE_CANDIDATES, effect
                                              get_effect, play_operator, prepare, acceleration)
 from washlab.components.errors import ModelInputError
 from washlab.components.loop.signature import describe, signature
-from washlab.components.loop.search import Candidate, LoopOptions, fit_candidate, run_loop
+from washlab.components.loop.candidate import Candidate, LoopOptions, fit_candidate
+from washlab.components.loop.search import run_loop
 from washlab.components.registry import FAMILIES, get_model
 from washlab.components.fitting.synthetic import STRUT_CAMPAIGN, synthetic_cycles
 

@@ -16,7 +16,7 @@ import pytest
 from click.testing import CliRunner
 from nptdms import ChannelObject, GroupObject, RootObject, TdmsWriter
 
-from washlab.components.loop.search import _gain_without_best
+from washlab.components.loop.selection import gain_without_best
 from washlab.pipeline.cli import main as cli
 
 ROOT = __import__("pathlib").Path(__file__).resolve().parents[2]
@@ -85,12 +85,12 @@ def _loop(tmp, slip: float, mass: float) -> dict:
 def test_gain_without_best_drops_the_most_improved_experiment():
     ref = {"a": 0.20, "b": 0.20, "c": 0.20, "d": 0.60}
     loo = {"a": 0.19, "b": 0.20, "c": 0.21, "d": 0.20}
-    name, gain = _gain_without_best(loo, ref)
+    name, gain = gain_without_best(loo, ref)
     assert name == "d"
     assert gain == pytest.approx(0.0)             # a, b, c: 0.20 -> 0.20 on average
     spread = {"a": 0.10, "b": 0.10, "c": 0.10, "d": 0.30}
-    assert _gain_without_best(spread, ref)[1] == pytest.approx(0.5)
-    assert _gain_without_best({"a": 0.1, "b": 0.1}, {"a": 0.2, "b": 0.2}) is None
+    assert gain_without_best(spread, ref)[1] == pytest.approx(0.5)
+    assert gain_without_best({"a": 0.1, "b": 0.1}, {"a": 0.2, "b": 0.2}) is None
 
 
 def _params(summary: dict, effect: str) -> dict[str, float]:

@@ -8,8 +8,10 @@ import pytest
 from washlab.components.fitting.forward import CycleData, get_component
 from washlab.components.fitting.fit import FitOptions, fit_model
 from washlab.components.loop.effects import acceleration, dead_zone, get_effect
-from washlab.components.loop.search import (AugmentedProblem, Candidate, LoopOptions,
-                                            _duplicate, _unstable, run_loop)
+from washlab.components.loop.augmented import AugmentedProblem
+from washlab.components.loop.candidate import Candidate, LoopOptions, duplicate_parameter
+from washlab.components.loop.search import run_loop
+from washlab.components.loop.selection import unstable_shape
 from washlab.components.registry import get_model
 from washlab.components.fitting.synthetic import FOOT_CAMPAIGN, synthetic_cycles
 
@@ -83,7 +85,7 @@ def test_terms_the_law_already_carries_are_flagged_not_identifiable(component, m
     values = dict(fit.values, **{p.name: p.default for p in eff.params})
     prob = AugmentedProblem(get_component(component), spec, eff, cycles, values,
                             np.arange(len(cycles)))
-    dup = _duplicate(prob, values, eff, fit.vary)
+    dup = duplicate_parameter(prob, values, eff, fit.vary)
     assert dup is not None and dup[0] == eff.linear[0], (term, dup)
 
 
@@ -91,13 +93,13 @@ def test_a_shape_parameter_that_moves_with_the_experiment_left_out_is_unstable()
     opts = LoopOptions()
     c = Candidate(get_effect("elastic_backlash"), 0.5, {})
     c.loo_spread = {"elastic_play": 0.4}
-    assert _unstable(c, opts) == ("elastic_play", 0.4)
+    assert unstable_shape(c, opts) == ("elastic_play", 0.4)
     c.loo_spread = {"elastic_play": 0.1}
-    assert _unstable(c, opts) is None
+    assert unstable_shape(c, opts) is None
     # an amplitude (linear) parameter may move: leaving out an end of a drift series does
     w = Candidate(get_effect("warmup"), 0.5, {})
     w.loo_spread = {"drift_per_experiment": 0.9}
-    assert _unstable(w, opts) is None
+    assert unstable_shape(w, opts) is None
 
 
 def test_acceleration_of_a_short_resampled_period_keeps_no_noise_harmonics():

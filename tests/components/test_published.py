@@ -5,11 +5,12 @@ import pytest
 
 from washlab.components.errors import ModelInputError
 from washlab.components.published import published, published_entries
+from washlab.components.registry import get_model
+from washlab.components.laws.feet import foot_elastic
 
 
 @pytest.mark.parametrize("set_name,entry", published_entries())
 def test_every_published_entry_is_complete_and_inside_bounds(set_name, entry):
-    from washlab.components.registry import get_model
     p = published(set_name, entry)
     spec = get_model(p.family, p.model)
     assert set(p.params) == set(spec.param_names)
@@ -23,10 +24,9 @@ def test_values_in_si():
     assert s == {"k_s": pytest.approx(2900.0), "z0": pytest.approx(0.110)}
     b = published("table_7", "bushing_lower").params
     assert b["K_x"] == pytest.approx(28.0 * 180 / math.pi)
-    # Table 7 foot: K(z) of READING-NOTES carries about 180 N at 0.28 mm
+    # Table 7 foot: its K(z) (docs/paper-readings.md) carries about 180 N at 0.28 mm
     f = published("table_7", "foot").params
-    z = 0.28e-3
-    assert z * (f["k0"] + f["k1"] * z + f["k2"] * z ** 2 + f["k3"] * z ** 3) == pytest.approx(200, rel=0.15)
+    assert foot_elastic(0.28e-3, **{k: f[k] for k in ("k0", "k1", "k2", "k3")}) == pytest.approx(200, rel=0.15)
 
 
 def test_unknown_names_and_wrong_units_name_the_file(tmp_path):

@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from washlab.components.errors import ModelInputError
-from washlab.components.registry import FAMILIES, get_model, iwan_spec
+from washlab.components.laws.ops import NUMPY
+from washlab.components.registry import FAMILIES, PER_STEP, get_model, iwan_spec
 
 ENTRIES = [(f, n) for f, models in FAMILIES.items() for n in models]
 
@@ -45,6 +46,12 @@ def _evaluate(spec, params):
     raise AssertionError(f"unknown inputs {inputs}")
 
 
+def _keyword_parameters(law) -> tuple[str, ...]:
+    """The law's keyword-only parameters but `ops` (the namespace it is evaluated over)."""
+    sig = inspect.signature(law)
+    return tuple(n for n, p in sig.parameters.items() if p.kind is p.KEYWORD_ONLY and n != "ops")
+
+
 @pytest.mark.parametrize("family,name", ENTRIES)
 def test_every_registry_entry(family, name):
     spec = get_model(family, name)
@@ -67,9 +74,12 @@ def test_every_registry_entry(family, name):
         assert callable(getattr(spec.law, "state_derivative", None)) or \
             callable(getattr(spec.law, "update", None))
     else:
-        sig = inspect.signature(spec.law)
-        kw = [n for n, p in sig.parameters.items() if p.kind is p.KEYWORD_ONLY]
-        assert tuple(kw) == spec.param_names
+        assert _keyword_parameters(spec.law) == spec.param_names
+    # a native form is a law over `ops` taking the same parameter table
+    native = spec.extra.get("native")
+    if native is not None and native != PER_STEP:
+        assert _keyword_parameters(native) == spec.param_names
+        assert inspect.signature(native).parameters["ops"].default is NUMPY
     # linear parameters exist in the table
     assert set(spec.extra.get("linear", ())) <= set(spec.param_names)
     # finite output of the right shape at the defaults
@@ -109,3 +119,16 @@ def test_iwan_spec_with_other_element_counts():
     assert spec.param_names == ("F_f1", "F_f2", "F_f3", "k_1", "k_2", "k_3", "c0")
     with pytest.raises(ModelInputError):
         iwan_spec(0)
+
+
+def test_native_forms_are_the_paper_default_variants():
+    """Which models the compiled machine runs (washlab.machine.native.laws): the stateless
+    dampers (Coulomb and Bingham per step), the strut spring, both feet; not the
+    hysteretic dampers, whose states evolve inside Newton."""
+    native = {(f, n): get_model(f, n).extra.get("native") for f, n in ENTRIES}
+    assert [n for (f, n), v in native.items() if f == "strut_damper" and v is not None] == \
+        ["coulomb", "bingham", "arctan", "haversine"]
+    assert [n for (f, n), v in native.items() if v == PER_STEP] == ["coulomb", "bingham"]
+    assert native["foot", "foot_linear"] is get_model("foot", "foot_linear").law
+    assert native["foot", "foot_maxwell"].__name__ == "foot_maxwell_unloaded"
+    assert native["strut_spring", "strut_spring"] is get_model("strut_spring", "strut_spring").law

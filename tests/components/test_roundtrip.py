@@ -16,6 +16,7 @@ from washlab.components.published import published
 from washlab.components.registry import get_model
 from washlab.components.fitting.synthetic import (BUSHING_CAMPAIGN, FOOT_CAMPAIGN, STRUT_CAMPAIGN,
                                           synthetic_cycles, true_forces)
+from washlab.components.laws.feet import foot_elastic
 
 FAST = FitOptions(loo=False)
 SPRING = published("table_5", "strut_spring").params
@@ -106,7 +107,7 @@ def test_maxwell_foot_round_trip():
     fit = fit_model("foot", "foot_maxwell", cycles, options=FAST)
     assert fit.success and fit.E_M < 0.03
     z = np.linspace(0.16e-3, 0.40e-3, 50)
-    curve = lambda p: z * (p["k0"] + z * (p["k1"] + z * (p["k2"] + z * p["k3"])))
+    curve = lambda p: foot_elastic(z, **{k: p[k] for k in ("k0", "k1", "k2", "k3")})   # z K(z)
     assert np.max(np.abs(curve(fit.values) - curve(truth))) < 0.02 * np.ptp(curve(truth))
     for name, rel in (("k4", 0.10), ("c1", 0.10), ("c0", 0.03)):
         assert fit.values[name] == pytest.approx(truth[name], rel=rel), name

@@ -30,7 +30,7 @@ def effect_run(name: str, folder: Path) -> dict:
 
 
 def paper_spec():
-    from washlab.machine.model.spec import load_machine_toml
+    from washlab.machine.model.machine_file import load_machine_toml
     return load_machine_toml(ROOT / "data" / "machines" / "paper.toml")
 
 
@@ -41,7 +41,7 @@ def loop_result(name: str, folder: Path, checks: tuple = ()) -> dict:
     if key not in _LOOPS:
         from washlab.machine.loop.search import run
         from washlab.machine.validation.compare import scenario_of
-        from washlab.rigs.archive.recording_file import read_recording
+        from washlab.rigs.archive.read import read_recording
 
         def loaded(campaign):
             arch = effect_run(campaign, folder)["archive"]

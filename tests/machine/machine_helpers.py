@@ -6,7 +6,8 @@ import warnings
 
 import numpy as np
 
-from washlab.machine.model.spec import ComponentChoice, PAPER_MACHINE, load_machine_toml, read_machine_file
+from washlab.machine.model.spec import ComponentChoice, PAPER_MACHINE
+from washlab.machine.model.machine_file import load_machine_toml, read_machine_file
 from washlab.machine.solve.scenarios import RPM, Scenario
 
 

@@ -7,10 +7,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from washlab.machine.balancer.balls import (attach_balancer, contact_time, hertz_force,
-                                      load_balancer_toml)
-from washlab.machine.balancer.carrier import (load_carrier_toml, load_scenario_toml, peak_to_peak,
-                                          run_balancer_case)
+from washlab.machine.balancer.balls import attach_balancer
+from washlab.machine.balancer.carrier import load_carrier_toml
+from washlab.machine.balancer.carrier_case import run_balancer_case
+from washlab.machine.balancer.case import load_scenario_toml, peak_to_peak
+from washlab.machine.balancer.impacts import contact_time
+from washlab.machine.balancer.spec import hertz_force, load_balancer_toml
 from washlab.machine.errors import MachineInputError
 
 DATA = Path(__file__).resolve().parents[2] / "data"
@@ -122,13 +124,13 @@ def test_attach_to_the_assembled_machine_keeps_its_equilibrium(spec):
     the reference pose); at standstill the extra 1 kg settles by 2 mm at most."""
     import exudyn as exu
 
-    from washlab.machine.assembly.build import assemble
-    from washlab.machine.balancer.balls import attach_to_machine
+    from washlab.machine.assembly.build import AssemblyOptions, assemble
+    from washlab.machine.balancer.machine_case import attach_to_machine
     from washlab.machine.assembly.equilibrium import solve_equilibrium
-    from washlab.machine.model.spec import load_machine_toml
+    from washlab.machine.model.machine_file import load_machine_toml
     from washlab.machine.solve.simulate import SolverOptions, dynamic_settings
 
-    machine = assemble(load_machine_toml(DATA / "machines" / "paper.toml"), formulation="fast")
+    machine = assemble(load_machine_toml(DATA / "machines" / "paper.toml"), options=AssemblyOptions(formulation="fast"))
     solve_equilibrium(machine)
     initial = exu.ConfigurationType.Initial
     tub = machine.nodes["tub"]
@@ -137,7 +139,7 @@ def test_attach_to_the_assembled_machine_keeps_its_equilibrium(spec):
     attached = attach_to_machine(machine, spec, step_size=1e-3)
     after = np.asarray(machine.mbs.GetNodeOutput(tub, exu.OutputVariableType.Position, initial))
     assert after == pytest.approx(before, abs=1e-12)
-    sensors = attached.ball_positions_sensors(machine.mbs, exu)
+    sensors = attached.ball_positions_sensors(machine.mbs)
     machine.mbs.Assemble()
     options = SolverOptions(step=1e-3, newton_relative_tolerance=1e-5)
     machine.batch.reset(0.0)

@@ -9,9 +9,10 @@ import pytest
 
 from washlab.machine.balancer.condense import (carrier_text, condense_machine, equivalent_dampers,
                                                rigid_mass)
-from washlab.machine.balancer.carrier import load_carrier_toml, load_scenario_toml
+from washlab.machine.balancer.carrier import load_carrier_toml
+from washlab.machine.balancer.case import load_scenario_toml
 from washlab.machine.errors import MachineInputError
-from washlab.machine.model.spec import load_machine_toml
+from washlab.machine.model.machine_file import load_machine_toml
 
 DATA = Path(__file__).resolve().parents[2] / "data"
 SHIPPED = DATA / "carriers" / "paper_condensed.toml"
@@ -120,7 +121,7 @@ def test_tree_on_the_condensed_suspension_vibrates_at_its_frequencies(condensed)
     sc = exu.SystemContainer()
     mbs = sc.AddSystem()
     model = build_tree(mbs, carrier, scenario, None, unbalance_offset=0.0, unbalance_mass=0.0, gravity=g)
-    add_suspension(mbs, model, carrier, None, unbalance_mass=0.0, gravity=g)
+    add_suspension(mbs, model, carrier, None, gravity=g)
     mbs.Assemble()
     M, K = mbs.ComputeLinearizedSystem(exu.SimulationSettings(), projectIntoConstraintNullspace=True)[:2]
     got = np.sort(np.sqrt(np.abs(scipy.linalg.eigvals(np.asarray(K), np.asarray(M)).real)) / (2 * math.pi))
@@ -132,8 +133,8 @@ def test_tree_on_the_condensed_suspension_vibrates_at_its_frequencies(condensed)
 
 
 def test_coupled_carrier_refuses_the_bodies_formulation(tmp_path):
-    from washlab.machine.balancer.balls import load_balancer_toml
-    from washlab.machine.balancer.carrier import run_balancer_case
+    from washlab.machine.balancer.carrier_case import run_balancer_case
+    from washlab.machine.balancer.spec import load_balancer_toml
 
     carrier = load_carrier_toml(SHIPPED)
     scenario = dataclasses.replace(load_scenario_toml(DATA / "scenarios" / "balancer.toml"), hold=0.0)

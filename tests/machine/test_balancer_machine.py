@@ -6,10 +6,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from washlab.machine.balancer.balls import load_balancer_toml
+from washlab.machine.balancer.case import load_scenario_toml, peak_to_peak
 from washlab.machine.balancer.machine_case import run_machine_case, spin_scenario
-from washlab.machine.balancer.carrier import load_scenario_toml, peak_to_peak
-from washlab.machine.model.spec import load_machine_toml
+from washlab.machine.balancer.spec import load_balancer_toml
+from washlab.machine.model.machine_file import load_machine_toml
 
 DATA = Path(__file__).resolve().parents[2] / "data"
 

@@ -7,10 +7,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from washlab.machine.balancer.balls import hertz_force, hertz_stiffness, load_balancer_toml
-from washlab.machine.balancer.carrier import (load_carrier_toml, load_scenario_toml, peak_to_peak,
-                                          run_balancer_case)
-from washlab.machine.balancer.tree import _python_contact, _symbolic_contact
+from washlab.machine.balancer.carrier import load_carrier_toml
+from washlab.machine.balancer.carrier_case import run_balancer_case
+from washlab.machine.balancer.case import load_scenario_toml, peak_to_peak
+from washlab.machine.balancer.spec import hertz_force, hertz_stiffness, load_balancer_toml
+from washlab.machine.balancer.tree import python_contact, symbolic_contact
 from washlab.machine.errors import MachineInputError
 
 DATA = Path(__file__).resolve().parents[2] / "data"
@@ -36,10 +37,10 @@ def test_contact_torque_is_the_hertz_force_on_the_chord(spec, depth):
                             ball_radius=r))
     expected = -f_h * big_r * math.cos(u / 2)   # connector force, positive in tension
     k_h = hertz_stiffness(youngs_modulus=spec.youngs_modulus, poisson_ratio=spec.poisson_ratio, ball_radius=r)
-    python = _python_contact(k_h, 0.0, big_r, r, 0.0)
+    python = python_contact(k_h, 0.0, big_r, r, 0.0)
     assert python(None, 0.0, 0, u, 0.0, 0.0, 0.0, 0.0) == pytest.approx(expected, rel=1e-9)
     # the pair closing the ring measures u - 2 pi
-    closing = _python_contact(k_h, 0.0, big_r, r, 2 * math.pi)
+    closing = python_contact(k_h, 0.0, big_r, r, 2 * math.pi)
     # (rounding in u - 2 pi + 2 pi: 1e-16 rad of 3e-7 rad of overlap angle)
     assert closing(None, 0.0, 0, u - 2 * math.pi, 0.0, 0.0, 0.0, 0.0) == pytest.approx(expected, rel=1e-6)
     assert python(None, 0.0, 0, 2 * math.asin(r / big_r) * 1.01, 0.0, 0.0, 0.0, 0.0) == 0.0  # apart
@@ -50,7 +51,7 @@ def test_contact_torque_is_the_hertz_force_on_the_chord(spec, depth):
     m = mbs.AddMarker(ei.MarkerNodeCoordinate(nodeNumber=g, coordinate=0))
     item = mbs.AddObject(ei.ObjectConnectorCoordinateSpringDamper(markerNumbers=[m, m],
                                                                   springForceUserFunction=python))
-    sym = CreateSymbolicUserFunction(mbs, _symbolic_contact(exu.symbolic, k_h, 0.0, big_r, r, 0.0),
+    sym = CreateSymbolicUserFunction(mbs, symbolic_contact(exu.symbolic, k_h, 0.0, big_r, r, 0.0),
                                      "springForceUserFunction", item)
     assert sym.Evaluate(mbs, 0.0, int(item), u, 0.0, 0.0, 0.0, 0.0) == pytest.approx(expected, rel=1e-9)
 

@@ -19,7 +19,8 @@ from washlab.machine.database.export import export_variant
 from washlab.machine.database.records import add_fit, add_record, get_record, list_records, sha256_file
 from washlab.machine.database.variants import (create_variant, diff_variants, import_machine, resolve_variant)
 from washlab.machine.errors import MachineInputError
-from washlab.machine.model.spec import BODY_NAMES, SLOT_FAMILIES, load_machine_toml
+from washlab.machine.model.spec import BODY_NAMES, SLOT_FAMILIES
+from washlab.machine.model.machine_file import load_machine_toml
 
 PAPER = Path(__file__).resolve().parents[2] / "data" / "machines" / "paper.toml"
 

@@ -1,7 +1,7 @@
 """A loop-augmented variant through a machine file (machine/database/export.py, machine/database/loop_effects.py):
 `db export` writes its loop effects as [[loop_effect]] entries, `db import` stores them
 again as loop_effect records of the imported variant, and `load_machine_toml` gives the
-AugmentedSpec the database resolves. The variants are written through the database API
+machine the database resolves (the same effect records, applied alike). The variants are written through the database API
 (washlab.machine.loop.variant.write_loop_variant), no loop is run."""
 from __future__ import annotations
 
@@ -18,8 +18,8 @@ from washlab.machine.database.export import export_variant
 from washlab.machine.database.records import get_record, get_run
 from washlab.machine.database.variants import import_machine, resolve_variant, variant_effects
 from washlab.machine.errors import MachineInputError
-from washlab.machine.model.spec import load_machine_toml
-from washlab.machine.loop.variant import AugmentedSpec
+from washlab.machine.model.machine_file import load_machine_toml
+from washlab.machine.loop.apply import applied
 from washlab.rigs.fileio import sha256_file
 
 HOUSING = tv._effect("housing_mode", {"k_c": 45e3, "c_c": 150.0})
@@ -42,7 +42,7 @@ def _machine(spec):
     """Everything of a spec but the law objects and record ids (a corner foot by family,
     model and parameters; an effect by all its fields)."""
     comps = {s: (c.family, c.model, dict(c.params), c.source) for s, c in spec.components.items()}
-    effects = [dataclasses.replace(e, record_id=None) for e in getattr(spec, "loop_effects", ())]
+    effects = [dataclasses.replace(e, record_id=None) for e in spec.effects]
     return spec.name, spec.bodies, spec.points, spec.assumptions, comps, effects
 
 
@@ -50,7 +50,7 @@ def _machine(spec):
 def test_export_import_reproduces_the_variant_and_its_provenance(source, tmp_path, effects):
     db, rec = source
     w = tv._write(db, rec, *effects)
-    original = resolve_variant(db, w["variant"])
+    original = applied(resolve_variant(db, w["variant"]))
     out = tmp_path / "variant.toml"
     s = export_variant(db, w["variant"], out)
     assert s["loop_effects"] == len(effects)
@@ -59,9 +59,9 @@ def test_export_import_reproduces_the_variant_and_its_provenance(source, tmp_pat
 
     imported = import_machine(_fresh(tmp_path / "fresh.db"), out)
     assert imported["variant"] == w["variant"] and len(imported["loop_effects"]) == len(effects)
-    again = resolve_variant(tmp_path / "fresh.db", w["variant"])
-    from_file = load_machine_toml(out)
-    assert isinstance(again, AugmentedSpec) and isinstance(from_file, AugmentedSpec)
+    again = applied(resolve_variant(tmp_path / "fresh.db", w["variant"]))
+    from_file = applied(load_machine_toml(out))
+    assert again.augmentation is not None and from_file.augmentation is not None
     assert _machine(again) == _machine(original) == _machine(from_file)
     if effects == (HOUSING,):           # the machine itself changed: corners under every foot
         for spec in (again, from_file):
@@ -97,9 +97,9 @@ def test_an_extra_unbalance_is_exported_as_an_effect_not_folded_into_the_body(so
     doc = tomllib.loads(out.read_text())
     # the body is the base's 0.3 kg; the resultant is made once, on loading
     assert doc["bodies"]["unbalance"]["mass"]["value"] == resolve_variant(db, "paper").bodies["unbalance"].mass
-    original = resolve_variant(db, w["variant"])
+    original = applied(resolve_variant(db, w["variant"]))
     import_machine(_fresh(tmp_path / "fresh.db"), out)
-    for spec in (load_machine_toml(out), resolve_variant(tmp_path / "fresh.db", w["variant"])):
+    for spec in (applied(load_machine_toml(out)), applied(resolve_variant(tmp_path / "fresh.db", w["variant"]))):
         assert spec.bodies["unbalance"] == original.bodies["unbalance"]
         assert _machine(spec) == _machine(original)
 
@@ -111,7 +111,7 @@ def test_a_machine_file_without_effects_imports_as_before(source, tmp_path):
     s = export_variant(db, "paper", out)
     assert s["loop_effects"] == 0 and "loop_effect" not in out.read_text()
     spec = load_machine_toml(out)
-    assert not isinstance(spec, AugmentedSpec) and spec == load_machine_toml(tv.PAPER)
+    assert spec.effects == () and spec == load_machine_toml(tv.PAPER)
     r = import_machine(_fresh(tmp_path / "fresh.db"), out, variant="paper")
     assert r["loop_effects"] == [] and resolve_variant(tmp_path / "fresh.db", "paper") == spec
     with dbm.open_db(tmp_path / "fresh.db") as conn:
@@ -141,7 +141,7 @@ def test_nulls_come_back_where_they_were(source, tmp_path):
     out = tmp_path / "v.toml"
     export_variant(db, w["variant"], out)
     assert ["extra", "loop_summary"] in tomllib.loads(out.read_text())["loop_effect"][0]["nulls"]
-    assert load_machine_toml(out).loop_effects[0].extra == extra
+    assert load_machine_toml(out).effects[0].extra == extra
 
 
 def _exported(source, tmp_path) -> str:

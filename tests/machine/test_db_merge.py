@@ -11,7 +11,8 @@ from washlab.machine.database.merge import fitted_variant
 from washlab.machine.database.records import add_fit
 from washlab.machine.database.variants import import_machine, list_variants, resolve_variant
 from washlab.machine.errors import MachineInputError
-from washlab.machine.model.spec import PAPER_MACHINE, load_machine_toml
+from washlab.machine.model.spec import PAPER_MACHINE
+from washlab.machine.model.machine_file import load_machine_toml
 
 
 def bushing_fit(path, K_x=1500.0, K_y=160.0):

@@ -3,7 +3,7 @@ and the fast formulation against the full one."""
 import numpy as np
 import pytest
 
-from washlab.machine.assembly.build import Spin, assemble
+from washlab.machine.assembly.build import AssemblyOptions, Spin, assemble
 from washlab.machine.linear.linearise import linearise, undamped_modes
 from washlab.machine.solve.simulate import SolverOptions, run
 
@@ -28,7 +28,7 @@ def test_free_vibration_matches_the_linearisation(spec, mode):
     # simulation must oscillate at that mode's frequency
     lin = linearise(spec)
     f, Phi = undamped_modes(lin)
-    machine = assemble(spec, Spin(None), damping=False, unbalance="rigid")
+    machine = assemble(spec, Spin(None), AssemblyOptions(damping=False, unbalance="rigid"))
     v0 = lin.N.T @ Phi[:, mode - 1]
     v0 *= 2e-3 / np.max(np.abs(v0[:12]))          # a few mm/s at the tub and housing
     t, qt, _, _, _ = free_run(machine, 3.0, 2e-3, v0)
@@ -43,7 +43,7 @@ def test_no_energy_gain_without_input(spec):
     # form about the equilibrium) must never exceed the initial one, and must decay
     lin = linearise(spec)
     f, Phi = undamped_modes(lin)
-    machine = assemble(spec, Spin(None), damping=True, unbalance="rigid")
+    machine = assemble(spec, Spin(None), AssemblyOptions(damping=True, unbalance="rigid"))
     eta0 = Phi[:, :6].sum(axis=1)
     v0 = lin.N.T @ eta0
     v0 *= 5e-3 / np.max(np.abs(v0[:12]))

@@ -11,6 +11,7 @@ import test_loop_machine_variant as tv
 from washlab.machine.database import connection as dbm
 from washlab.machine.database.variants import import_machine, resolve_variant
 from washlab.machine.forces.elements import Foot, preload_compression
+from washlab.machine.loop.apply import applied
 from washlab.machine.linear.linearise import _scaled, assumption_sensitivity, housing_corners
 
 K_C = 45e3        # N/m, the housing run the loop recovers (docs/loop.md)
@@ -29,7 +30,7 @@ def specs(tmp_path_factory):
     rec = folder / "run.mcap"
     rec.write_bytes(b"stand-in recording")
     w = tv._write(db, rec, tv._effect("housing_mode", {"k_c": K_C, "c_c": 150.0}))
-    return resolve_variant(db, "paper"), resolve_variant(db, w["variant"])
+    return applied(resolve_variant(db, "paper")), applied(resolve_variant(db, w["variant"]))
 
 
 def _bounce(row) -> int:

@@ -10,7 +10,7 @@ import pytest
 from washlab.machine.solve.scenarios import load_scenario
 from washlab.machine.validation.compare import measured
 from washlab.machine.validation.glitches import remove_glitches
-from washlab.rigs.archive.recording_file import write_recording
+from washlab.rigs.archive.write import write_recording
 from washlab.rigs.recording import Recording, Signal
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 
 from washlab.machine.errors import MachineInputError
-from washlab.machine.model.spec import (BODY_NAMES, SLOT_FAMILIES, axis_angles, load_machine_toml,
-                                      rotation_zxz)
+from washlab.machine.model.spec import BODY_NAMES, SLOT_FAMILIES, axis_angles, rotation_zxz
+from washlab.machine.model.machine_file import load_machine_toml
+from washlab.components.laws.feet import foot_elastic
 
 PAPER = Path(__file__).resolve().parents[2] / "data" / "machines" / "paper.toml"
 DEG = math.pi / 180.0
@@ -44,7 +45,7 @@ def test_table4_bodies_in_si(spec):
     # Table 4: unbalance 0.3 kg at (0, -167, 215) mm, a point mass
     unb = spec.bodies["unbalance"]
     assert (unb.mass, unb.inertia) == (pytest.approx(0.3), (0.0, 0.0, 0.0))
-    # READING-NOTES: the masses sum to about 73 kg with 8 strut parts
+    # docs/paper-readings.md: the masses sum to about 73 kg with 8 strut parts
     assert sum(b.mass for b in spec.bodies.values()) == pytest.approx(73.32, abs=0.01)
 
 
@@ -87,23 +88,23 @@ def test_foot_stiffness_polynomial_matches_reading_notes(spec):
     p = spec.components["foot_LB"].params
 
     def elastic(z):
-        return z * (p["k0"] + p["k1"] * z + p["k2"] * z**2 + p["k3"] * z**3)
-    # READING-NOTES: z K(z) is about 20 N at 0.13 mm and about 810 N at 0.43 mm
+        return foot_elastic(z, **{k: p[k] for k in ("k0", "k1", "k2", "k3")})
+    # docs/paper-readings.md: z K(z) is about 20 N at 0.13 mm and about 810 N at 0.43 mm
     assert elastic(0.13e-3) == pytest.approx(20.0, rel=0.05)
     assert elastic(0.43e-3) == pytest.approx(810.0, rel=0.01)
 
 
 def test_foot_c0_choice_damps_the_housing_bounce_plausibly(spec):
     """The chosen c0 gives the housing's bounce on its four feet an ordinary damping ratio;
-    the printed 33.8 Ns/mm overdamps it (READING-NOTES)."""
+    the printed 33.8 Ns/mm overdamps it (docs/paper-readings.md)."""
     p = spec.components["foot_LF"].params
     assert p["c0"] == pytest.approx(spec.assumption("foot_c0")) == pytest.approx(33.8)
     g = 9.80665
     load = sum(b.mass for b in spec.bodies.values()) * g / 4
     zs = np.linspace(1e-6, 1e-3, 20001)
-    force = zs * (p["k0"] + p["k1"] * zs + p["k2"] * zs**2 + p["k3"] * zs**3)
+    force = foot_elastic(zs, **{k: p[k] for k in ("k0", "k1", "k2", "k3")})
     z_static = zs[np.argmin(abs(force - load))]
-    assert 0.25e-3 < z_static < 0.30e-3          # READING-NOTES: about 0.28 mm
+    assert 0.25e-3 < z_static < 0.30e-3          # docs/paper-readings.md: about 0.28 mm
     k_tan = np.gradient(force, zs)[np.argmin(abs(force - load))]
     m = spec.bodies["housing"].mass + sum(spec.bodies[f"cylinder_{s}"].mass for s in ("LF", "LB", "RF", "RB"))
     omega = math.sqrt(4 * k_tan / m)
@@ -120,7 +121,7 @@ def test_foot_c0_choice_damps_the_housing_bounce_plausibly(spec):
         w = 2 * math.pi * f
         maxwell = p["k4"] * (w * tau) ** 2 / (1 + (w * tau) ** 2), p["k4"] * w * tau / (1 + (w * tau) ** 2)
         return (maxwell[1] + w * c0) / (k_tan + maxwell[0])
-    # READING-NOTES: a loss factor of 0.1-0.2 over the foot rig's band is what rubber gives
+    # docs/paper-readings.md: a loss factor of 0.1-0.2 over the foot rig's band is what rubber gives
     assert all(0.08 < loss_factor(p["c0"], f) < 0.25 for f in (20, 50, 100, 150, 200))
     assert loss_factor(33.8e3, 100) > 1.0
 

@@ -87,7 +87,7 @@ def test_machine_gyroscopic_matrix_matches_the_loads_it_is_derived_for():
     # the velocities at constant spin, must give the derived G (drum and motor rotor)
     import exudyn as exu
 
-    from washlab.machine.assembly.build import Spin, assemble
+    from washlab.machine.assembly.build import AssemblyOptions, Spin, assemble
     from washlab.machine.assembly.equilibrium import solve_equilibrium
     from washlab.machine.linear.linearise import angular_momentum_per_speed, linearise
 
@@ -104,8 +104,8 @@ def test_machine_gyroscopic_matrix_matches_the_loads_it_is_derived_for():
     # averages out over a quarter turn, so average the numerical D at phi and phi + 90 deg
     D_full = 0.0
     for phi0 in (0.0, np.pi / 2):
-        machine = assemble(spec, Spin(lambda t, p=phi0: (p + w * t, w, 0.0)), damping=False,
-                           unbalance="none")
+        machine = assemble(spec, Spin(lambda t, p=phi0: (p + w * t, w, 0.0)),
+                           AssemblyOptions(damping=False, unbalance="none"))
         solve_equilibrium(machine)
         machine.batch.update_tangents(0.0, threshold=0.0)
         s = exu.SimulationSettings()

@@ -6,13 +6,13 @@ import math
 import numpy as np
 import pytest
 
-from washlab.machine.model.spec import ComponentChoice, load_machine_toml
+from washlab.machine.model.spec import ComponentChoice
 from washlab.machine.loop import residual as lr
 from washlab.machine.loop.candidates import CANDIDATES, get_candidate
 from washlab.machine.forces.corner import CornerFoot, with_housing_corners
 from washlab.machine.loop.housing import HousingSurrogate
 from washlab.machine.loop.lsq import autocorrelation_time as _tau
-from washlab.machine.loop.search import Context, LoopMachineOptions, Model
+from washlab.machine.loop.context import Context, LoopMachineOptions, Model
 
 from machine_helpers import paper_spec
 

@@ -8,10 +8,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from washlab.machine.loop.checks import CheckRuns, declared_moment, unbalance_rotation
+from washlab.machine.loop.checks import CheckRuns
+from washlab.machine.loop.unbalance import declared_moment, unbalance_rotation
 from washlab.machine.loop.candidates import CANDIDATES
 from washlab.machine.loop.objections import band_spread, objection
-from washlab.machine.loop.search import Context, LoopMachineOptions, Model
+from washlab.machine.loop.context import Context, LoopMachineOptions, Model
 from washlab.machine.solve.scenarios import load_scenario
 from washlab.machine.parts.spinning import rotation_about
 

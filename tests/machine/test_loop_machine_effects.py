@@ -176,7 +176,7 @@ def test_second_housing_truth_named_and_recovered(lab):
     from loop_machine_runs import ROOT, paper_spec
     from washlab.machine.loop.search import run
     from washlab.machine.validation.compare import scenario_of
-    from washlab.rigs.archive.recording_file import read_recording
+    from washlab.rigs.archive.read import read_recording
     from washlab.rigs.ingest.stage import run_ingest
     from washlab.rigs.virtual.machine.rig import generate
 

@@ -18,8 +18,8 @@ from washlab.machine.database.variants import (assignments, create_variant, diff
                                          list_variants, resolve_variant, variant_table)
 from washlab.machine.errors import MachineInputError
 from washlab.machine.loop.candidates import CANDIDATES
-from washlab.machine.loop.variant import (AugmentedSpec, recording_with_sensors, scenario_with_effects,
-                                                  write_loop_variant)
+from washlab.machine.loop.apply import applied
+from washlab.machine.loop.variant import write_loop_variant
 
 ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "data" / "machines" / "paper.toml"
@@ -118,7 +118,7 @@ def test_loop_variant_carries_the_effects_and_leaves_the_base_alone(paper_db, re
     assert w["variant"] == "paper+loop:housing_mode" and not w["unchanged"]
     # the base: same machine, same records, no effects
     assert resolve_variant(paper_db, "paper") == base_before
-    assert not isinstance(resolve_variant(paper_db, "paper"), AugmentedSpec)
+    assert resolve_variant(paper_db, "paper").effects == ()
     with dbm.open_db(paper_db) as conn:
         assert assignments(conn, "paper") == slots_before
         assert assignments(conn, w["variant"]) == slots_before           # derived: the same records
@@ -134,8 +134,12 @@ def test_loop_variant_carries_the_effects_and_leaves_the_base_alone(paper_db, re
     assert [c["label"] for c in rec.extra["candidate_scores"]] == ["housing_mode", "sensor_delay[disp_z]"]
     assert rec.errors["before"]["held_out"]["E_M"] == 3e-3
     # resolved: every foot in series with a corner of those values, the rest as the base
-    spec = resolve_variant(paper_db, w["variant"])
-    assert isinstance(spec, AugmentedSpec) and spec.name == w["variant"]
+    raw = resolve_variant(paper_db, w["variant"])
+    assert [e.effect for e in raw.effects] == ["housing_mode"] and raw.augmentation is None
+    with pytest.raises(MachineInputError, match="not applied"):     # never assembled without them
+        raw.scenario_with_effects(_scenario())
+    spec = applied(raw)
+    assert spec.augmentation is not None and spec.name == w["variant"]
     for s in ("LF", "LB", "RF", "RB"):
         law = spec.components[f"foot_{s}"].law
         assert (law.k_c, law.c_c) == (45e3, 150.0)
@@ -150,12 +154,12 @@ def test_loop_variant_carries_the_effects_and_leaves_the_base_alone(paper_db, re
 def test_extra_unbalance_is_the_loops_own_augmented_scenario(paper_db, recording):
     params = {"mass": 0.13, "angle": 2.09}
     w = _write(paper_db, recording, _effect("extra_unbalance", params))
-    spec = resolve_variant(paper_db, w["variant"])
+    spec = applied(resolve_variant(paper_db, w["variant"]))
     sc = _scenario()
     # what the loop simulated: the registry's apply on the recording's scenario
     ctx = SimpleNamespace(scenario=sc, spec=resolve_variant(paper_db, "paper"))
     _, loop_sc = CANDIDATES["extra_unbalance"].apply(ctx, params, {})
-    mine = scenario_with_effects(spec, sc)
+    mine = spec.scenario_with_effects(sc)
     assert mine.unbalance_mass == pytest.approx(loop_sc.unbalance_mass, rel=1e-12)
     assert np.allclose(mine.unbalance_position, loop_sc.unbalance_position, atol=1e-12)
     # Table 4's unbalance body becomes the same resultant (the same declared 0.3 kg there)
@@ -163,7 +167,7 @@ def test_extra_unbalance_is_the_loops_own_augmented_scenario(paper_db, recording
     assert ub.mass == pytest.approx(loop_sc.unbalance_mass, rel=1e-9)
     # with no declared unbalance the extra mass alone, at its own place
     import dataclasses
-    alone = scenario_with_effects(spec, dataclasses.replace(sc, unbalance_mass=0.0))
+    alone = spec.scenario_with_effects(dataclasses.replace(sc, unbalance_mass=0.0))
     assert alone.unbalance_mass == pytest.approx(0.13)
     c = np.asarray(spec.bodies["drum"].com)
     r_decl = np.asarray(sc.unbalance_position) - c
@@ -172,7 +176,7 @@ def test_extra_unbalance_is_the_loops_own_augmented_scenario(paper_db, recording
     cos = perp(r_decl) @ perp(r_alone) / (np.linalg.norm(perp(r_decl)) * np.linalg.norm(perp(r_alone)))
     assert math.acos(np.clip(cos, -1, 1)) == pytest.approx(2.09, abs=1e-9)
     # a plain variant leaves the scenario as it is
-    assert scenario_with_effects(resolve_variant(paper_db, "paper"), sc) is sc
+    assert applied(resolve_variant(paper_db, "paper")).scenario_with_effects(sc) is sc
 
 
 def test_sensor_effects_act_on_the_simulated_channels_as_in_the_loop(paper_db, recording):
@@ -184,13 +188,13 @@ def test_sensor_effects_act_on_the_simulated_channels_as_in_the_loop(paper_db, r
                     level="sensor")
     w = _write(paper_db, recording, gain, delay, xtalk)
     assert w["variant"] == "paper+loop:sensor_gain[force_RF]+sensor_delay[disp_z]+sensor_crosstalk[disp_x<-disp_z]"
-    spec = resolve_variant(paper_db, w["variant"])
+    spec = applied(resolve_variant(paper_db, w["variant"]))
     assert spec.components == resolve_variant(paper_db, "paper").components     # not the machine
     t = np.arange(2000) / 1000.0
     sig = {"force_RF": 300 + 40 * np.sin(30 * t), "disp_z": 1e-3 * np.sin(50 * t) + 2e-4,
            "disp_x": 5e-4 * np.cos(20 * t), "force_LF": 280 + 0 * t}
     rec = Recording("machine", {c: Signal(c, v, 1000.0, "N" if c.startswith("f") else "m") for c, v in sig.items()})
-    out = recording_with_sensors(spec, rec)
+    out = spec.recording_with_sensors(rec)
     ctx = SimpleNamespace(base=sig, pair=SimpleNamespace(t=t))
     want = dict(sig)
     for e in (gain, delay, xtalk):
@@ -242,7 +246,7 @@ def test_a_variant_derived_from_an_augmented_one_keeps_its_effects(paper_db, rec
     made = create_variant(paper_db, "augmented-copy", from_variant=w["variant"],
                           sets={"strut_LF.bushing_upper": bushing})
     assert made["loop_effects"] == w["records"]
-    spec = resolve_variant(paper_db, "augmented-copy")
+    spec = applied(resolve_variant(paper_db, "augmented-copy"))
     assert spec.components["foot_RB"].law.k_c == 45e3
     # the loop effect record is not a component: a slot refuses it
     with pytest.raises(MachineInputError, match="takes a 'foot' record"):
@@ -255,7 +259,7 @@ def test_housing_variant_lowers_the_housing_modes_at_standstill(paper_db, record
     from washlab.machine.loop.housing import HousingSurrogate
 
     w = _write(paper_db, recording, _effect("housing_mode", {"k_c": 45e3, "c_c": 150.0}))
-    spec = resolve_variant(paper_db, w["variant"])
+    spec = applied(resolve_variant(paper_db, w["variant"]))
     from washlab.machine.forces.elements import Foot, preload_compression
     base = resolve_variant(paper_db, "paper")
     load = sum(b.mass for b in base.bodies.values()) * 9.80665 / 4

@@ -1,15 +1,18 @@
-"""The native force path: its compiled laws are the components/ laws, and the machine it
-builds is the batch path's machine (equilibrium, dynamics) with no Python law in Newton."""
+"""The native force path: its compiled laws are made from the components/ laws (one body,
+evaluated here by Exudyn from the compiled expression and over plain floats, against the
+components/ function over numpy), and the machine it builds is the batch path's machine
+(equilibrium, dynamics) with no Python law in Newton."""
 import itertools
 
 import numpy as np
 import pytest
 
-from washlab.components.laws.dampers import arctan_damper, haversine_damper
-from washlab.components.laws.feet import MaxwellFoot, foot_lateral, foot_linear
+from washlab.components.laws.feet import MaxwellFoot, foot_lateral
+from washlab.components.laws.ops import NUMPY
 from washlab.components.laws.springs import strut_spring
+from washlab.components.registry import FAMILIES, PER_STEP, get_model
 from washlab.machine.native import laws as nl
-from washlab.machine.assembly.build import Spin, assemble
+from washlab.machine.assembly.build import AssemblyOptions, Spin, assemble
 from washlab.machine.assembly.equilibrium import solve_equilibrium
 from washlab.machine.errors import MachineInputError
 from washlab.machine.native.forces import unsupported
@@ -36,7 +39,7 @@ def compiled(mbs, function, name, item_type):
     from exudyn.utilities import CreateSymbolicUserFunction
 
     sym = CreateSymbolicUserFunction(mbs, function, name, itemTypeName=item_type)
-    nl._KEEP.append(sym)
+    nl.keep_alive(sym)
     return sym
 
 
@@ -57,7 +60,8 @@ def test_strut_expression_is_the_components_law(mbs, spec, model):
     f_float = nl.strut_function(nl.FLOAT, spring, model, damper, L_ref, offset)
     f_sym = compiled(mbs, nl.strut_function(nl.symbolic_ops(), spring, model, damper, L_ref, offset),
                      "springForceUserFunction", "ObjectConnectorSpringDamper")
-    law = {"haversine": haversine_damper, "arctan": arctan_damper}.get(model)
+    spec_damper = get_model("strut_damper", model)
+    law = None if spec_damper.extra["native"] == PER_STEP else spec_damper.law
     n = 0
     for dl, v in itertools.product(np.linspace(-0.08, 0.08, 17), V):
         F_spring = float(strut_spring(L_ref + dl - offset, **spring))
@@ -80,14 +84,14 @@ def test_foot_expression_is_the_components_law(mbs, model):
     f_float = nl.foot_function(nl.FLOAT, model, p, z_pre, lateral)
     f_sym = compiled(mbs, nl.foot_function(nl.symbolic_ops(), model, p, z_pre, lateral),
                      "springForceUserFunction", "ObjectConnectorCartesianSpringDamper")
-    maxwell = MaxwellFoot()
+    spec = get_model("foot", model)
     for dz, dx, vz, vx in itertools.product(np.linspace(-3e-4, 2e-4, 11), (-1e-4, 2e-5),
                                             (-0.2, 0.0, 0.03), (0.01, -0.05)):
         z, zd = z_pre - dz, -vz
-        if model == "foot_linear":
-            Fz = float(foot_linear(z, zd, **p))
-        else:                                 # Eq. (14) with the Maxwell branch unloaded
-            Fz = maxwell.force(maxwell.initial_state(p, z), z, zd, p)
+        if spec.stateful:                     # Eq. (14) with the Maxwell branch unloaded
+            Fz = spec.law.force(spec.law.initial_state(p, z), z, zd, p)
+        else:
+            Fz = float(spec.law(z, zd, **p))
         Fx, Fy = (float(f) for f in foot_lateral(dx, -dx, vx, 2 * vx, **lateral))
         for f in (f_float, f_sym.Evaluate):
             got = f(mbs, 0.0, 0, [dx, -dx, dz], [vx, 2 * vx, vz], [0.0] * 3, [0.0] * 3, [0.0] * 3)
@@ -117,6 +121,24 @@ def test_maxwell_branch_is_the_exact_update(mbs):
             assert close(-got[2], expected, p["k4"] * z_pre), (z_n, u_n, dz, dt, got, expected)
 
 
+def test_the_native_forms_are_the_registrys_laws():
+    # no second copy: what compiles is the components/ function the registry names, and the
+    # symbolic namespace offers every operation the laws may use
+    for family in ("strut_damper", "strut_spring", "foot"):
+        for model, spec in FAMILIES[family].items():
+            if "native" in spec.extra:
+                assert nl.native_law(family, model) is spec.extra["native"]
+                assert callable(spec.extra["native"]) or spec.extra["native"] == PER_STEP
+            else:
+                with pytest.raises(MachineInputError, match="has no native law; models with one"):
+                    nl.native_law(family, model)
+    assert nl.native_law("strut_damper", "arctan") is get_model("strut_damper", "arctan").law
+    assert set(vars(nl.symbolic_ops())) == set(vars(NUMPY)) == set(vars(nl.FLOAT))
+    assert nl.NATIVE_DAMPERS == ("coulomb", "bingham", "arctan", "haversine")
+    assert nl.EXPLICIT_DAMPERS == ("coulomb", "bingham")
+    assert nl.NATIVE_FEET == ("foot_linear", "foot_maxwell")
+
+
 def test_spin_angle_is_the_scenarios_integral(mbs):
     scenario = spin_scenario([0.0, 0.5, 1.2, 2.0, 3.0], [30.0, 300.0, 300.0, 1000.0, 400.0])
     f_sym = compiled(mbs, nl.drive_offset_functions(nl.symbolic_ops(), scenario.time, scenario.omega)[0],
@@ -134,17 +156,14 @@ def test_stateful_dampers_are_left_to_the_batch_path(spec):
     assert sorted(unsupported(bw)) == [f"strut_{s}.damper" for s in ("LB", "LF", "RB", "RF")]
     assert unsupported(spec) == []
     with pytest.raises(MachineInputError, match="no native law"):
-        assemble(bw, Spin(None), forces="native")
+        assemble(bw, Spin(None), AssemblyOptions(forces="native"))
 
 
 @pytest.mark.parametrize("spin_parts", ["compiled", "unbalance_body", "drum_body", "loads"])
-def test_native_equilibrium_is_the_batch_equilibrium(spec, spin_parts, monkeypatch):
-    from washlab.machine.native import forces as native
-
-    monkeypatch.setattr(native, "SPIN_PARTS", spin_parts)
+def test_native_equilibrium_is_the_batch_equilibrium(spec, spin_parts):
     out = {}
     for forces in ("batch", "native"):
-        m = assemble(spec, Spin(None), forces=forces)
+        m = assemble(spec, Spin(None), AssemblyOptions(forces=forces, spin_parts=spin_parts))
         out[forces] = solve_equilibrium(m)
     for s, f in out["batch"]["foot_forces_N"].items():
         assert out["native"]["foot_forces_N"][s] == pytest.approx(f, rel=1e-9)

@@ -2,7 +2,7 @@
 signals differ; the Fig. 20 contour can jump for a tiny change (why both are reported)."""
 import numpy as np
 
-from washlab.machine.solve.accuracy import envelope_errors, running_envelope
+from washlab.machine.validation.accuracy import envelope_deviations, running_envelope
 
 RATE = 1000.0
 
@@ -36,7 +36,7 @@ def test_envelope_measure_is_bounded_by_the_signal_difference():
         y = x + scale * rng.normal(size=x.size)
         ref = {n: x for n in ("force_LF", "disp_z")}
         test = {n: y for n in ("force_LF", "disp_z")}
-        err = envelope_errors(test, ref, RATE, speed, signals=("force_LF", "disp_z"))
+        err = envelope_deviations(test, ref, RATE, speed, signals=("force_LF", "disp_z"))
         span = np.max(np.abs(running_envelope(t, x, speed(t), np.arange(1.0, t[-1] - 0.5, 0.02)) - x[0]))
         bound = np.max(np.abs(y - x)) / span
         assert 0.0 < err["force_LF"][0] <= bound + 1e-15
@@ -54,7 +54,7 @@ def test_contour_measure_can_jump_where_the_envelope_does_not():
 
     ref, test = {"disp_z": x(0.1525)}, {"disp_z": x(0.1526)}
     difference = np.max(np.abs(test["disp_z"] - ref["disp_z"]))       # 6e-4 of the unit amplitude
-    env = envelope_errors(test, ref, RATE, speed, signals=("disp_z",))["disp_z"][0]
-    con = envelope_errors(test, ref, RATE, speed, measure="contour", signals=("disp_z",))["disp_z"][0]
+    env = envelope_deviations(test, ref, RATE, speed, signals=("disp_z",))["disp_z"][0]
+    con = envelope_deviations(test, ref, RATE, speed, measure="contour", signals=("disp_z",))["disp_z"][0]
     assert env <= 1.2 * difference
     assert con > 10.0 * env

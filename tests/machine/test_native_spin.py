@@ -1,4 +1,4 @@
-"""The spinning parts in C++ (SPIN_PARTS="compiled"): the tub body's per-step inertia plus
+"""The spinning parts in C++ (spin_parts="compiled"): the tub body's per-step inertia plus
 the compiled spin connector are the Python spin loads (washlab.machine.parts.spinning) exactly,
 on any state, and they run the same discrete solution with fewer Newton iterations."""
 import warnings
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from washlab.machine.native import forces as native
-from washlab.machine.assembly.build import Spin, assemble
+from washlab.machine.assembly.build import AssemblyOptions, Spin, assemble
 from washlab.machine.solve.simulate import SolverOptions, run
 
 from machine_helpers import paper_spec, spin_scenario
@@ -24,16 +24,11 @@ def scenario():
 
 
 def machine(spec, scenario, spin_parts):
-    old = native.SPIN_PARTS
-    native.SPIN_PARTS = spin_parts
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            return assemble(spec, Spin(scenario.spin, scenario.axis, scenario.unbalance_mass,
-                                       scenario.unbalance_position, profile=(scenario.time, scenario.omega)),
-                            forces="native")
-    finally:
-        native.SPIN_PARTS = old
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return assemble(spec, Spin(scenario.spin, scenario.axis, scenario.unbalance_mass,
+                                   scenario.unbalance_position, profile=(scenario.time, scenario.omega)),
+                        AssemblyOptions(forces="native", spin_parts=spin_parts))
 
 
 def residual(m, q, v, a, t):
@@ -102,8 +97,8 @@ def test_a_step_of_another_size_is_solved_again_with_its_inertia(spec, scenario,
     # the tub's inertia is set for the next step's end from a guess of its size; a wrong
     # guess makes the commit set it for the actual end and Exudyn solve the step again,
     # so the run equals the one with the right guesses
-    options = SolverOptions(step=2e-3, newton_relative_tolerance=1e-9, newton_absolute_tolerance=1e-9)
-    monkeypatch.setattr(native, "SPIN_PARTS", "compiled")
+    options = SolverOptions(step=2e-3, newton_relative_tolerance=1e-9, newton_absolute_tolerance=1e-9,
+                            spin_parts="compiled")
     right, _ = run(spec, scenario, options, end_time=0.5)
     monkeypatch.setattr(native.NativeForces, "_step_size", lambda self: 0.7 * self.step)
     wrong, _ = run(spec, scenario, options, end_time=0.5)
@@ -112,14 +107,13 @@ def test_a_step_of_another_size_is_solved_again_with_its_inertia(spec, scenario,
         assert np.max(np.abs(a - b)) <= 1e-6 * np.ptp(b), name
 
 
-def test_same_solution_as_the_python_loads_with_fewer_newton_iterations(spec, scenario, monkeypatch):
+def test_same_solution_as_the_python_loads_with_fewer_newton_iterations(spec, scenario):
     # a fresh Newton matrix every step: with the spin loads in it Newton converges in
     # fewer iterations than with them as loads outside it
-    options = SolverOptions(step=1e-3, newton_relative_tolerance=1e-9, newton_absolute_tolerance=1e-9,
-                            jacobian_every_step=True)
     recs, stats = {}, {}
     for spin_parts in ("loads", "compiled"):
-        monkeypatch.setattr(native, "SPIN_PARTS", spin_parts)
+        options = SolverOptions(step=1e-3, newton_relative_tolerance=1e-9, newton_absolute_tolerance=1e-9,
+                                jacobian_every_step=True, spin_parts=spin_parts)
         recs[spin_parts], info = run(spec, scenario, options, end_time=1.0)
         stats[spin_parts] = info["stats"]
     # the same discrete equations (the loads are equal on every state)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from washlab.machine.errors import MachineInputError
-from washlab.machine.model.spec import load_machine_toml
+from washlab.machine.model.machine_file import load_machine_toml
 from washlab.machine.solve.scenarios import load_scenario
 from washlab.machine.solve.simulate import SolverOptions, run
 

@@ -4,16 +4,16 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from washlab.machine.errors import MachineInputError
-from washlab.machine.model.spec import load_machine_toml
+from washlab.machine.model.machine_file import load_machine_toml
 from washlab.machine.solve.scenarios import load_scenario
 from washlab.machine.solve.simulate import run
-from washlab.machine.validation.compare import (XI_NAMES, compare, evaluate_point, scenario_of, with_xi,
-                                        xi_of)
-from washlab.rigs.archive.recording_file import read_recording, write_recording
+from washlab.machine.validation.compare import XI_NAMES, compare, scenario_of, with_xi, xi_of
+from washlab.pipeline.machines import evaluate_point
+from washlab.rigs.archive.read import read_recording
+from washlab.rigs.archive.write import write_recording
 
 ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "data" / "machines" / "paper.toml"

@@ -8,7 +8,7 @@ import pytest
 from click.testing import CliRunner
 
 from washlab.pipeline.cli import main
-from washlab.rigs.archive.recording_file import write_recording
+from washlab.rigs.archive.write import write_recording
 from washlab.rigs.signals.cycles import load_cycle
 from washlab.rigs.recording import Recording, Signal
 

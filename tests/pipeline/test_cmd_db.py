@@ -10,7 +10,7 @@ from click.testing import CliRunner
 
 from washlab.components.registry import get_model
 from washlab.machine.database.connection import SCHEMA_VERSION
-from washlab.machine.model.spec import load_machine_toml
+from washlab.machine.model.machine_file import load_machine_toml
 from washlab.pipeline.cli import main
 
 PAPER = Path(__file__).resolve().parents[2] / "data" / "machines" / "paper.toml"

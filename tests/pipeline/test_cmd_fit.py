@@ -7,7 +7,7 @@ from click.testing import CliRunner
 
 from washlab.components.fitting.forward import CycleData, get_component
 from washlab.components.fitting.measures import energy_errors
-from washlab.components.fitting.fit import Problem
+from washlab.components.fitting.problem import Problem
 from washlab.components.published import published
 from washlab.components.registry import get_model
 from washlab.components.fitting.synthetic import BUSHING_CAMPAIGN, STRUT_CAMPAIGN, synthetic_cycles

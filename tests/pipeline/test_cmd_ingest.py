@@ -14,7 +14,7 @@ from labview import rig_channels, write_rig_tdms  # noqa: E402
 from washlab.pipeline.commands import ingest as cmd_ingest
 from washlab.data import shipped
 from washlab.pipeline.cli import main  # noqa: E402
-from washlab.rigs.archive.recording_file import read_attachment, read_recording  # noqa: E402
+from washlab.rigs.archive.read import read_attachment, read_recording  # noqa: E402
 
 
 def test_ingest_with_the_shipped_map(tmp_path):

@@ -13,7 +13,7 @@ SCENARIO = ROOT / "data" / "scenarios" / "validation.toml"
 
 
 def test_simulate_writes_a_machine_rig_recording(tmp_path):
-    from washlab.rigs.archive.recording_file import read_recording
+    from washlab.rigs.archive.read import read_recording
     from washlab.rigs.canonical import rig
 
     r = CliRunner().invoke(main, ["simulate", "--machine", str(PAPER), "--scenario", str(SCENARIO),
@@ -25,7 +25,7 @@ def test_simulate_writes_a_machine_rig_recording(tmp_path):
     assert set(rig("machine").required) <= set(rec.signals)
     assert rec.conditions["unbalance_mass"] == 0.3
     # at the start the feet carry the machine's weight (Table 4 masses, 0.3 kg unbalance)
-    from washlab.machine.model.spec import load_machine_toml
+    from washlab.machine.model.machine_file import load_machine_toml
     mass = sum(b.mass for b in load_machine_toml(PAPER).bodies.values())
     total = sum(rec[f"force_{k}"].values[0] for k in ("LF", "LB", "RF", "RB"))
     assert abs(total - mass * 9.80665) < 1e-3

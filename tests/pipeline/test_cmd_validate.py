@@ -64,7 +64,7 @@ def test_identify_tiny_on_two_dask_workers_stores_a_variant(tmp_path):
     ident = json.loads((tmp_path / "validation" / "identification.json").read_text())
     assert s["identification"]["simulations"] == 3 == len(ident["history"])
     assert s["identification"]["workers"] == 2 and all(h["seconds"] > 0 for h in ident["history"])
-    from washlab.pipeline.stages.validate import MIN_GAIN
+    from washlab.pipeline.stages.identify_xi import MIN_GAIN
     at_xi = [h["E_M"] for h in ident["history"] if h["xi"] == s["xi_after"]]
     assert at_xi and s["after"]["E_M"] == pytest.approx(at_xi[0], rel=1e-9)   # the workers' run of xi* is reproduced
     # xi* is the best simulated point, up to the gain a move must buy

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from washlab.pipeline.stages.fit import run_fit
-from washlab.rigs.signals.averaging import run_average
+from washlab.rigs.average import run_average
 from washlab.rigs.ingest.stage import run_ingest
 
 ROOT = Path(__file__).resolve().parents[2]

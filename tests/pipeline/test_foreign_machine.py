@@ -14,31 +14,22 @@ from click.testing import CliRunner
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "machine"))
 from foreign_machine_data import Chain, foreign_map, write_foreign_tdms  # noqa: E402
 
+from scenario_text import scenario_toml  # noqa: E402
 from washlab.pipeline.cli import main  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "data" / "machines" / "paper.toml"
+RPM = (0.0, 240.0, 240.0, 480.0)
+SCENARIO_RATES = {"unbalance_mass": 0.3, "rate": 2000.0, "tacho_rate": 5000.0,
+                  "tacho_pulses_per_rev": 24}
 # a short spin of its own: 10 revolutions in 2.4 s, a plateau between two ramps
-SCENARIO = """
-[scenario]
-name = "foreign_short"
-[profile]
-time = [0.0, 0.6, 1.2, 2.4]
-rpm = [0.0, 240.0, 240.0, 480.0]
-[unbalance]
-mass = 0.3
-position = [0.0, -167.0, 215.0]
-[output]
-rate = 2000.0
-tacho_rate = 5000.0
-tacho_pulses_per_rev = 24
-"""
+SCENARIO = scenario_toml("foreign_short", (0.0, 0.6, 1.2, 2.4), RPM, **SCENARIO_RATES)
 
 
 @pytest.fixture(scope="module")
 def truth(tmp_path_factory):
     """The paper machine's simulated response (the "true machine") and its scenario file."""
-    from washlab.machine.model.spec import load_machine_toml
+    from washlab.machine.model.machine_file import load_machine_toml
     from washlab.machine.solve.scenarios import load_scenario
     from washlab.machine.solve.simulate import run
 
@@ -66,7 +57,7 @@ def _validate(archive, out, scenario):
 
 
 def test_ingest_converts_the_foreign_units_and_signs(tmp_path, truth):
-    from washlab.rigs.archive.recording_file import read_recording
+    from washlab.rigs.archive.read import read_recording
     rec, _, _ = truth
     got = read_recording(_chain(tmp_path, truth, Chain(rate=2048.0), "b01"))
     for name in ("force_LF", "acc_a2y", "disp_x", "disp_z", "motor_speed"):
@@ -119,7 +110,7 @@ def test_the_machine_level_loop_lines_up_a_recording_started_before_the_motor(tm
 def test_a_recording_of_another_speed_profile_is_refused(tmp_path, truth):
     """The file names a scenario it did not run (here: its ramps twice as steep)."""
     other = tmp_path / "steeper.toml"
-    other.write_text(SCENARIO.replace("time = [0.0, 0.6, 1.2, 2.4]", "time = [0.0, 0.3, 0.9, 1.5]"),
+    other.write_text(scenario_toml("foreign_short", (0.0, 0.3, 0.9, 1.5), RPM, **SCENARIO_RATES),
                      encoding="utf-8")
     archive = _chain(tmp_path, truth, Chain(lead_in=0.5), "b04")
     r = _validate(archive, tmp_path / "v", other)
@@ -139,7 +130,7 @@ def test_ingested_speed_of_a_bouncing_once_per_revolution_mark(tmp_path, truth):
     missed: the archive's /speed still follows the drum (before: the bounce read as a
     speed many times the drum's, the missed pulse as half of it)."""
     from foreign_machine_data import true_speed
-    from washlab.rigs.archive.recording_file import read_speed
+    from washlab.rigs.archive.read import read_speed
 
     archive = _chain(tmp_path, truth, Chain(ppr=1, duty=0.08, bounce_pulses=(5,), missing_pulses=(8,),
                                             lead_in=0.4, tacho_noise=0.5), "b05")

@@ -11,7 +11,6 @@ grease is the rate-dependence campaign's undeclared effect.
 Tolerances on recovered parameters (stated per test) allow for what the Iwan base model
 absorbs of an effect when fitted jointly with it.
 """
-import json
 import re
 from pathlib import Path
 
@@ -19,15 +18,10 @@ import numpy as np
 import pytest
 from nptdms import TdmsFile
 
-from washlab.pipeline.stages.loop_component import run_loop_component
-from washlab.pipeline.stages.fit import run_fit
-from washlab.rigs.signals.averaging import run_average
-from washlab.rigs.ingest.stage import run_ingest
-from washlab.rigs.virtual.campaign import generate
+from loop_campaign_chain import (CAMPAIGNS, accepted_param, chain_fixture, check_accepted,
+                                 check_nothing_accepted, check_recovered)
 from washlab.rigs.virtual.writers import RawChannel, write_tdms
 
-ROOT = Path(__file__).resolve().parents[2]
-CAMPAIGNS = ROOT / "data" / "campaigns"
 LINEAR_GREASE = "[strut.truth]\nviscous_exponent = 1.0\nviscous_coefficient = 200.0\n"
 
 pytestmark = pytest.mark.slow      # each campaign: generate, ingest, average, fit, loop
@@ -47,84 +41,40 @@ def _campaign(example: str, *, effect_params: str = "", experiments: str | None 
     return head
 
 
-def _chain(tmp: Path, toml: str, tamper=None) -> tuple[dict, dict]:
-    (tmp / "campaign.toml").write_text(toml)
-    truth_path = tmp / "truth" / "truth.json"          # outside everything the loop reads
-    generate(tmp / "campaign.toml", tmp / "raw", truth_path=truth_path, progress=False)
-    if tamper:
-        for f in sorted((tmp / "raw" / "strut").glob("*.tdms")):
-            tamper(f)
-    ing = run_ingest([tmp / "raw" / "strut"], "strut", ROOT / "data" / "maps" / "strut.toml",
-                     tmp / "rec")
-    assert not ing["failed"], ing["failed"]
-    avg = run_average([tmp / "rec"], tmp / "cyc", n_phase=128)
-    assert not avg["failed"], avg["failed"]
-    run_fit([tmp / "cyc"], "strut", "iwan", tmp / "fits", plots=False, progress=False, loo=False)
-    summary = run_loop_component(tmp / "fits" / "strut.fit.json", tmp / "out", progress=False)
-    return summary, json.loads(truth_path.read_text())
+def _fixture(name: str, toml, tamper=None):
+    """The loop on the strut campaign text `toml()` (Iwan fitted), once per module."""
+    return chain_fixture(name, scope="module", rig="strut", models="iwan", toml=toml,
+                         tamper=tamper)
 
 
-def _run(tmp_path_factory, name, toml, tamper=None):
-    return _chain(tmp_path_factory.mktemp(name), toml, tamper)
-
-
-def _param(summary, effect, name):
-    """The accepted effect's parameter from the final joint fit."""
-    return summary["accepted_params"][effect][name]["value"]
-
-
-def _check_accepted(summary, effect):
-    assert summary["status"] == "accepted", summary["message"]
-    assert summary["accepted"] == [effect], [(c["effect"], c["reason"])
-                                             for c in summary["candidates"]]
-    assert summary["after"]["held_out_E_M"] < 0.8 * summary["before"]["held_out_E_M"]
-    assert summary["after"]["E_M"] < summary["before"]["E_M"]
-    assert Path(summary["augmented_model"]).exists()
-    # the summary file on disk is what the report reads
-    disk = json.loads(Path(summary["summary_file"]).read_text())
-    assert disk["accepted"] == [effect]
-
-
-@pytest.fixture(scope="module")
-def inertia(tmp_path_factory):
-    return _run(tmp_path_factory, "inertia", _campaign("effect_inertia"))
+inertia = _fixture("inertia", lambda: _campaign("effect_inertia"))
 
 
 def test_inertia_named_and_mass_recovered(inertia):
-    summary, truth = inertia
-    _check_accepted(summary, "inertia")
-    mass = truth["effects"][0]["params"]["mass"]
-    assert _param(summary, "inertia", "moving_mass") == pytest.approx(mass, rel=0.05)
+    check_recovered(inertia, "inertia", "moving_mass", "mass", rel=0.05)
 
 
-@pytest.fixture(scope="module")
-def backlash(tmp_path_factory):
-    return _run(tmp_path_factory, "backlash", _campaign("effect_backlash"))
+backlash = _fixture("backlash", lambda: _campaign("effect_backlash"))
 
 
 def test_backlash_named_and_play_recovered(backlash):
-    summary, truth = backlash
-    _check_accepted(summary, "backlash")
-    play = truth["effects"][0]["params"]["play"]
-    assert _param(summary, "backlash", "backlash_play") == pytest.approx(play, rel=0.15)
+    check_recovered(backlash, "backlash", "backlash_play", "play", rel=0.15)
 
 
 # the example's breakaway (10 N over 1 mm) is mostly absorbed by the Iwan model's stiff
 # elements (named, but its parameters are not recovered); a stronger, longer one is the case
-@pytest.fixture(scope="module")
-def breakaway(tmp_path_factory):
-    return _run(tmp_path_factory, "breakaway", _campaign(
-        "effect_breakaway", effect_params="peak_force = 20.0\nslip_distance = 2.0e-3\n"))
+breakaway = _fixture("breakaway", lambda: _campaign(
+    "effect_breakaway", effect_params="peak_force = 20.0\nslip_distance = 2.0e-3\n"))
 
 
 def test_breakaway_named_and_parameters_recovered(breakaway):
     summary, truth = breakaway
-    _check_accepted(summary, "breakaway")
+    check_accepted(summary, "breakaway")
     p = truth["effects"][0]["params"]
     # Iwan takes part of the peak: +-50 % on both
-    assert _param(summary, "breakaway", "breakaway_force") == pytest.approx(p["peak_force"],
+    assert accepted_param(summary, "breakaway", "breakaway_force") == pytest.approx(p["peak_force"],
                                                                           rel=0.5)
-    assert _param(summary, "breakaway", "breakaway_distance") == pytest.approx(p["slip_distance"],
+    assert accepted_param(summary, "breakaway", "breakaway_distance") == pytest.approx(p["slip_distance"],
                                                                              rel=0.5)
 
 
@@ -138,15 +88,13 @@ WARMUP_SERIES = """experiments = [
 ]"""
 
 
-@pytest.fixture(scope="module")
-def warmup(tmp_path_factory):
-    toml = _campaign("effect_warmup", experiments=WARMUP_SERIES).replace("gap = 10.0", "gap = 5.0")
-    return _run(tmp_path_factory, "warmup", toml)
+warmup = _fixture("warmup", lambda: _campaign("effect_warmup", experiments=WARMUP_SERIES)
+                  .replace("gap = 10.0", "gap = 5.0"))
 
 
 def test_warmup_named_and_drift_matches_the_temperatures(warmup):
     summary, truth = warmup
-    _check_accepted(summary, "warmup")
+    check_accepted(summary, "warmup")
     p = truth["effects"][0]["params"]
     temps = np.array([np.mean(list(r["realised"]["damper_temperature_K"].values()))
                       for r in truth["recordings"]])
@@ -157,29 +105,26 @@ def test_warmup_named_and_drift_matches_the_temperatures(warmup):
     for alpha in (p["friction_coefficient"], p["viscous_coefficient"]):
         slope, level = np.polyfit(j, 1 - alpha * temps, 1)
         bounds.append(-slope / level)
-    got = _param(summary, "warmup", "drift_per_experiment")
+    got = accepted_param(summary, "warmup", "drift_per_experiment")
     assert 0.9 * min(bounds) <= got <= 1.1 * max(bounds), (got, bounds)
 
 
-@pytest.fixture(scope="module")
-def grease(tmp_path_factory):
-    return _run(tmp_path_factory, "grease", _campaign("effect_inertia", linear_grease=False,
-                                                      effects=False))
+grease = _fixture("grease", lambda: _campaign("effect_inertia", linear_grease=False,
+                                               effects=False))
 
 
 def test_default_truth_shear_thinning_grease_found_as_rate_dependence(grease):
     summary, truth = grease
-    _check_accepted(summary, "rate_dependence")
+    check_accepted(summary, "rate_dependence")
     t = truth["truth_models"]["strut"]["specimen"]
-    assert _param(summary, "rate_dependence", "q_rate") == pytest.approx(t["viscous_exponent"],
+    assert accepted_param(summary, "rate_dependence", "q_rate") == pytest.approx(t["viscous_exponent"],
                                                                         abs=0.05)
-    assert _param(summary, "rate_dependence", "c_rate") == pytest.approx(
+    assert accepted_param(summary, "rate_dependence", "c_rate") == pytest.approx(
         t["viscous_coefficient"], rel=0.15)
 
 
-@pytest.fixture(scope="module")
-def grease_and_mass(tmp_path_factory):
-    return _run(tmp_path_factory, "grease_mass", _campaign("effect_inertia", linear_grease=False))
+grease_and_mass = _fixture("grease_and_mass",
+                           lambda: _campaign("effect_inertia", linear_grease=False))
 
 
 def test_two_undeclared_effects_are_both_named_in_two_rounds(grease_and_mass):
@@ -187,25 +132,21 @@ def test_two_undeclared_effects_are_both_named_in_two_rounds(grease_and_mass):
     assert summary["status"] == "accepted"
     assert sorted(summary["accepted"]) == ["inertia", "rate_dependence"], [
         (c["round"], c["effect"], c["reason"]) for c in summary["candidates"]]
-    assert _param(summary, "inertia", "moving_mass") == pytest.approx(
+    assert accepted_param(summary, "inertia", "moving_mass") == pytest.approx(
         truth["effects"][0]["params"]["mass"], rel=0.05)
     t = truth["truth_models"]["strut"]["specimen"]
-    assert _param(summary, "rate_dependence", "q_rate") == pytest.approx(t["viscous_exponent"],
+    assert accepted_param(summary, "rate_dependence", "q_rate") == pytest.approx(t["viscous_exponent"],
                                                                         abs=0.05)
     assert summary["after"]["held_out_E_M"] < 0.3 * summary["before"]["held_out_E_M"]
 
 
-@pytest.fixture(scope="module")
-def clean(tmp_path_factory):
-    return _run(tmp_path_factory, "clean", _campaign("effect_inertia", effects=False))
+clean = _fixture("clean", lambda: _campaign("effect_inertia", effects=False))
 
 
 def test_clean_campaign_accepts_no_effect(clean):
     summary, truth = clean
     assert not truth["effects"]
-    assert summary["accepted"] == [] and summary["after"] is None
-    assert summary["status"] in ("unexplained", "noise floor")
-    assert not list(Path(summary["summary_file"]).parent.glob("*.model.json"))
+    check_nothing_accepted(summary)
 
 
 def _detent(path: Path, height=6.0, centre=1.0e-3, width=0.5e-3):
@@ -228,10 +169,7 @@ def _detent(path: Path, height=6.0, centre=1.0e-3, width=0.5e-3):
                start_time=start, group_properties=dict(group.properties))
 
 
-@pytest.fixture(scope="module")
-def detent(tmp_path_factory):
-    return _run(tmp_path_factory, "detent", _campaign("effect_inertia", effects=False),
-                tamper=_detent)
+detent = _fixture("detent", lambda: _campaign("effect_inertia", effects=False), tamper=_detent)
 
 
 def test_effect_outside_the_registry_is_unexplained_with_its_signature(detent, clean):

@@ -26,20 +26,12 @@ Tolerances, stated before the runs and why:
 - bushing play, 5 %: the law is the truth's (a dead zone about zero angle); the angle
   encoder's resolution (0.01 deg = 2 % of the 0.5 deg play) and offset (0.02 deg) remain.
 """
-import json
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from washlab.pipeline.stages.loop_component import run_loop_component
-from washlab.pipeline.stages.fit import run_fit
-from washlab.rigs.signals.averaging import run_average
-from washlab.rigs.ingest.stage import run_ingest
-from washlab.rigs.virtual.campaign import generate
-
-ROOT = Path(__file__).resolve().parents[2]
-CAMPAIGNS = ROOT / "data" / "campaigns"
+from loop_campaign_chain import (CAMPAIGNS, accepted_param, chain_fixture, check_accepted,
+                                 check_nothing_accepted, check_recovered)
 
 pytestmark = pytest.mark.slow      # each campaign: generate, ingest, average, fit, loop
 
@@ -49,44 +41,11 @@ def _campaign(name: str, effects: bool = True) -> str:
     return text if effects else text.partition("[[effects]]")[0]
 
 
-def _chain(tmp: Path, rig: str, toml: str) -> tuple[dict, dict]:
-    (tmp / "campaign.toml").write_text(toml)
-    truth_path = tmp / "truth" / "truth.json"          # outside everything the loop reads
-    generate(tmp / "campaign.toml", tmp / "raw", truth_path=truth_path, progress=False)
-    ing = run_ingest([tmp / "raw" / rig], rig, ROOT / "data" / "maps" / f"{rig}.toml",
-                     tmp / "rec")
-    assert not ing["failed"], ing["failed"]
-    avg = run_average([tmp / "rec"], tmp / "cyc", n_phase=128)
-    assert not avg["failed"], avg["failed"]
-    run_fit([tmp / "cyc"], rig, "all", tmp / "fits", plots=False, progress=False, loo=False)
-    summary = run_loop_component(tmp / "fits" / f"{rig}.fit.json", tmp / "out", progress=False)
-    return summary, json.loads(truth_path.read_text())
-
-
-def _run(factory, label: str, rig: str, name: str, effects: bool = True):
-    return _chain(factory.mktemp(label), rig, _campaign(name, effects))
-
-
-def _param(summary, effect, name):
-    return summary["accepted_params"][effect][name]["value"]
-
-
-def _check_accepted(summary, effect, model):
-    assert summary["model"] == model
-    assert summary["status"] == "accepted", summary["message"]
-    assert summary["accepted"] == [effect], [(c["round"], c["effect"], c["reason"])
-                                             for c in summary["candidates"]]
-    assert summary["after"]["held_out_E_M"] < 0.8 * summary["before"]["held_out_E_M"]
-    assert summary["after"]["E_M"] < summary["before"]["E_M"]
-    assert Path(summary["augmented_model"]).exists()
-    disk = json.loads(Path(summary["summary_file"]).read_text())
-    assert disk["accepted"] == [effect]
-
-
-def _check_nothing_accepted(summary):
-    assert summary["accepted"] == [] and summary["after"] is None, summary["message"]
-    assert summary["status"] in ("unexplained", "noise floor")
-    assert not list(Path(summary["summary_file"]).parent.glob("*.model.json"))
+def _fixture(name: str, rig: str, campaign: str, effects: bool = True):
+    """The loop on `campaign` (without its effects if not `effects`), every model of the
+    rig's family fitted, once per session."""
+    return chain_fixture(name, scope="session", rig=rig, models="all",
+                         toml=lambda: _campaign(campaign, effects))
 
 
 def _expected_drift(truth) -> float:
@@ -105,53 +64,53 @@ def _expected_drift(truth) -> float:
     return -slope / level
 
 
+def _check_warmup(run, model: str, *, rel: float) -> dict:
+    """Warm-up alone accepted on `model`, its drift within `rel` of what the manifest
+    implies, and the signature before: the force scale (residual on the model force) falls
+    along the series. Returns the summary."""
+    summary, truth = run
+    check_accepted(summary, "warmup", model)
+    assert accepted_param(summary, "warmup", "drift_per_experiment") == pytest.approx(
+        _expected_drift(truth), rel=rel)
+    assert summary["signature"]["before"]["across_experiments"]["force_scale~sequence"] <= -0.8
+    return summary
+
+
+def _check_clean(run, candidates: set[str]) -> None:
+    """A campaign without effects: nothing accepted, the candidates tried `candidates`."""
+    summary, truth = run
+    assert not truth["effects"]
+    check_nothing_accepted(summary)
+    assert {c["effect"] for c in summary["candidates"]} == candidates
+
+
 # ---------------------------------------------------------------- foot rig
 
-@pytest.fixture(scope="session")
-def foot_inertia(tmp_path_factory):
-    return _run(tmp_path_factory, "foot_inertia", "foot", "effect_foot_inertia")
+foot_inertia = _fixture("foot_inertia", "foot", "effect_foot_inertia")
 
 
 def test_foot_plate_inertia_named_and_mass_recovered(foot_inertia):
-    summary, truth = foot_inertia
-    _check_accepted(summary, "inertia", "foot_maxwell")
-    mass = truth["effects"][0]["params"]["mass"]
-    assert _param(summary, "inertia", "moving_mass") == pytest.approx(mass, rel=0.10)
+    check_recovered(foot_inertia, "inertia", "moving_mass", "mass", rel=0.10, model="foot_maxwell")
 
 
-@pytest.fixture(scope="session")
-def foot_warmup(tmp_path_factory):
-    return _run(tmp_path_factory, "foot_warmup", "foot", "effect_foot_warmup")
+foot_warmup = _fixture("foot_warmup", "foot", "effect_foot_warmup")
 
 
 def test_foot_warmup_named_and_drift_matches_the_manifest(foot_warmup):
-    summary, truth = foot_warmup
-    _check_accepted(summary, "warmup", "foot_maxwell")
-    assert _param(summary, "warmup", "drift_per_experiment") == pytest.approx(
-        _expected_drift(truth), rel=0.10)
-    # the signature before: the force scale (residual on the model force) falls along the
-    # series
-    assert summary["signature"]["before"]["across_experiments"]["force_scale~sequence"] <= -0.8
+    summary = _check_warmup(foot_warmup, "foot_maxwell", rel=0.10)
     assert "force scale falls with the sequence" in summary["signature"]["features"]
 
 
-@pytest.fixture(scope="session")
-def foot_clean(tmp_path_factory):
-    return _run(tmp_path_factory, "foot_clean", "foot", "effect_foot_inertia", effects=False)
+foot_clean = _fixture("foot_clean", "foot", "effect_foot_inertia", effects=False)
 
 
 def test_clean_foot_campaign_accepts_no_effect(foot_clean):
-    summary, truth = foot_clean
-    assert not truth["effects"]
-    _check_nothing_accepted(summary)
     # the candidates that the foot law already carries are never what explains it
-    assert {c["effect"] for c in summary["candidates"]} == {
-        "inertia", "missing_stiffness", "missing_viscous", "rubber_friction", "warmup"}
+    _check_clean(foot_clean, {"inertia", "missing_stiffness", "missing_viscous",
+                              "rubber_friction", "warmup"})
 
 
-@pytest.fixture(scope="session")
-def foot_fixture(tmp_path_factory):
-    return _run(tmp_path_factory, "foot_fixture", "foot", "effect_foot_fixture_mode")
+foot_fixture = _fixture("foot_fixture", "foot", "effect_foot_fixture_mode")
 
 
 def test_foot_fixture_mode_outside_the_registry_is_unexplained(foot_fixture, foot_clean):
@@ -166,50 +125,31 @@ def test_foot_fixture_mode_outside_the_registry_is_unexplained(foot_fixture, foo
 
 # ---------------------------------------------------------------- bushing static rig
 
-@pytest.fixture(scope="session")
-def bushing_play(tmp_path_factory):
-    return _run(tmp_path_factory, "bushing_play", "bushing", "effect_bushing_play")
+bushing_play = _fixture("bushing_play", "bushing", "effect_bushing_play")
 
 
 def test_bushing_sleeve_play_named_as_backlash_and_play_recovered(bushing_play):
-    summary, truth = bushing_play
-    _check_accepted(summary, "elastic_backlash", "bushing_lower")
-    play = truth["effects"][0]["params"]["play"]
-    assert _param(summary, "elastic_backlash", "elastic_play") == pytest.approx(play, rel=0.05)
+    summary = check_recovered(bushing_play, "elastic_backlash", "elastic_play", "play", rel=0.05,
+                              model="bushing_lower")
     row = [c for c in summary["candidates"] if c["accepted"]][0]
     assert row["held_out_param_spread"]["elastic_play"] < 0.25
 
 
-@pytest.fixture(scope="session")
-def bushing_warmup(tmp_path_factory):
-    return _run(tmp_path_factory, "bushing_warmup", "bushing", "effect_bushing_warmup")
+bushing_warmup = _fixture("bushing_warmup", "bushing", "effect_bushing_warmup")
 
 
 def test_bushing_warmup_named_and_drift_matches_the_manifest(bushing_warmup):
-    summary, truth = bushing_warmup
-    _check_accepted(summary, "warmup", "bushing_lower")
-    assert _param(summary, "warmup", "drift_per_experiment") == pytest.approx(
-        _expected_drift(truth), rel=0.05)
-    assert summary["signature"]["before"]["across_experiments"]["force_scale~sequence"] <= -0.8
+    _check_warmup(bushing_warmup, "bushing_lower", rel=0.05)
 
 
-@pytest.fixture(scope="session")
-def bushing_clean(tmp_path_factory):
-    return _run(tmp_path_factory, "bushing_clean", "bushing", "effect_bushing_play",
-                effects=False)
+bushing_clean = _fixture("bushing_clean", "bushing", "effect_bushing_play", effects=False)
 
 
 def test_clean_bushing_campaign_accepts_no_effect(bushing_clean):
-    summary, truth = bushing_clean
-    assert not truth["effects"]
-    _check_nothing_accepted(summary)
-    assert {c["effect"] for c in summary["candidates"]} == {
-        "elastic_backlash", "missing_stiffness", "warmup"}
+    _check_clean(bushing_clean, {"elastic_backlash", "missing_stiffness", "warmup"})
 
 
-@pytest.fixture(scope="session")
-def bushing_progressive(tmp_path_factory):
-    return _run(tmp_path_factory, "bushing_prog", "bushing", "effect_bushing_progressive")
+bushing_progressive = _fixture("bushing_progressive", "bushing", "effect_bushing_progressive")
 
 
 def test_bushing_progressive_stiffness_outside_the_registry_is_unexplained(bushing_progressive):

@@ -68,15 +68,15 @@ def _loop_measure(db, variant, archive) -> float:
     """Whole-run E_M, the loop's measure, of `variant` simulated as washlab validate does."""
     from washlab.machine.loop import residual as lr
     from washlab.machine.database.variants import resolve_variant
-    from washlab.machine.loop.variant import recording_with_sensors, scenario_with_effects
+    from washlab.machine.loop.apply import applied
     from washlab.machine.solve.simulate import SolverOptions, run
     from washlab.machine.validation.compare import scenario_of
-    from washlab.rigs.archive.recording_file import read_recording
+    from washlab.rigs.archive.read import read_recording
 
     scenario = scenario_of(read_recording(archive, signals=["force_LF"]), archive)
-    spec = resolve_variant(db, variant)
-    rec, _ = run(spec, scenario_with_effects(spec, scenario), SolverOptions(step=1e-3))
-    pair = lr.pair(archive, recording_with_sensors(spec, rec), scenario)
+    spec = applied(resolve_variant(db, variant))
+    rec, _ = run(spec, spec.scenario_with_effects(scenario), SolverOptions(step=1e-3))
+    pair = lr.pair(archive, spec.recording_with_sensors(rec), scenario)
     return lr.window_errors(pair, pair.sim, pair.train | pair.hold)[0].E_M
 
 
@@ -84,7 +84,7 @@ def _loop_measure(db, variant, archive) -> float:
 def test_written_variant_validates_as_the_loop_said(lab, tmp_path):
     from washlab.machine.database.connection import open_db
     from washlab.machine.database.variants import assignments, resolve_variant, variant_effects
-    from washlab.machine.model.spec import load_machine_toml
+    from washlab.machine.model.machine_file import load_machine_toml
 
     archive = effect_run("unbalance", lab)["archive"]
     check = effect_run("unbalance_b", lab)["archive"]          # the check run (docs/loop.md)
@@ -143,7 +143,7 @@ def test_write_variant_with_nothing_accepted_exits_2_and_writes_no_variant(lab, 
 
 
 def _archive_without(folder: Path, drop: str | None) -> Path:
-    from washlab.rigs.archive.recording_file import write_recording
+    from washlab.rigs.archive.write import write_recording
     from washlab.rigs.recording import Recording, Signal
 
     t = np.arange(2000) / 1000.0
@@ -217,16 +217,16 @@ def test_eigen_of_a_housing_variant_has_the_housing_modes_in_the_spin_range(tmp_
 
 def test_simulate_of_an_unbalance_variant_runs_the_resultant_unbalance(tmp_path):
     from washlab.machine.database.variants import resolve_variant
-    from washlab.machine.loop.variant import scenario_with_effects
+    from washlab.machine.loop.apply import applied
     from washlab.machine.solve.scenarios import load_scenario
-    from washlab.rigs.archive.recording_file import read_recording
+    from washlab.rigs.archive.read import read_recording
 
     db, new = _fabricated(tmp_path, "extra_unbalance", {"mass": 0.13, "angle": 2.09})
     scenario = ROOT / "data" / "scenarios" / "validation_short.toml"
     s = _json(CliRunner().invoke(cli, ["simulate", "--variant", new, "--db", str(db), "--scenario", str(scenario),
                                        "--out", str(tmp_path / "sim"), "--end", "0.3", "--json"]))
     cond = read_recording(s["path"], signals=["force_LF"]).conditions
-    want = scenario_with_effects(resolve_variant(db, new), load_scenario(scenario))
+    want = applied(resolve_variant(db, new)).scenario_with_effects(load_scenario(scenario))
     assert cond["unbalance_mass"] == pytest.approx(want.unbalance_mass, rel=1e-9)
     assert cond["unbalance_mass"] != pytest.approx(0.3, rel=0.05)            # not the declared 0.3 kg
     assert [cond[f"unbalance_{a}"] for a in "xyz"] == pytest.approx(list(want.unbalance_position), abs=1e-12)

@@ -1,9 +1,11 @@
 """The run orchestrator: skip unchanged stages, rerun changed ones, keep a manifest."""
+import hashlib
 import json
 
 import pytest
 
-from washlab.pipeline.orchestrator import StageSpec, load_manifest, run_stages
+from washlab.pipeline.orchestrator import (StageSpec, code_hash, load_manifest, package_folder,
+                                           run_stages)
 
 
 def _copy_stage(src, dst, calls, params=None):
@@ -16,9 +18,15 @@ def _copy_stage(src, dst, calls, params=None):
                      outputs=[dst], code=("pipeline",))
 
 
+def _files(tmp_path, text):
+    """The copy stage's input (holding `text`), its output and the manifest."""
+    src = tmp_path / "in.txt"
+    src.write_text(text)
+    return src, tmp_path / "out.txt", tmp_path / "manifest.json"
+
+
 def test_unchanged_stage_is_skipped_and_changed_input_reruns(tmp_path):
-    src, dst, manifest = tmp_path / "in.txt", tmp_path / "out.txt", tmp_path / "manifest.json"
-    src.write_text("abc")
+    src, dst, manifest = _files(tmp_path, "abc")
     calls = []
     first = run_stages([_copy_stage(src, dst, calls)], manifest)
     second = run_stages([_copy_stage(src, dst, calls)], manifest)
@@ -31,8 +39,7 @@ def test_unchanged_stage_is_skipped_and_changed_input_reruns(tmp_path):
 
 
 def test_parameter_change_and_force_rerun(tmp_path):
-    src, dst, manifest = tmp_path / "in.txt", tmp_path / "out.txt", tmp_path / "m.json"
-    src.write_text("x")
+    src, dst, manifest = _files(tmp_path, "x")
     calls = []
     run_stages([_copy_stage(src, dst, calls)], manifest)
     run_stages([_copy_stage(src, dst, calls, params={"mode": "other"})], manifest)
@@ -41,8 +48,7 @@ def test_parameter_change_and_force_rerun(tmp_path):
 
 
 def test_tampered_output_reruns_the_stage(tmp_path):
-    src, dst, manifest = tmp_path / "in.txt", tmp_path / "out.txt", tmp_path / "m.json"
-    src.write_text("x")
+    src, dst, manifest = _files(tmp_path, "x")
     calls = []
     run_stages([_copy_stage(src, dst, calls)], manifest)
     dst.write_text("tampered")
@@ -51,8 +57,7 @@ def test_tampered_output_reruns_the_stage(tmp_path):
 
 
 def test_manifest_records_hashes_params_versions_and_timings(tmp_path):
-    src, dst, manifest = tmp_path / "in.txt", tmp_path / "out.txt", tmp_path / "m.json"
-    src.write_text("hello")
+    src, dst, manifest = _files(tmp_path, "hello")
     run_stages([_copy_stage(src, dst, [])], manifest, seeds={"lab": 7})
     data = json.loads(manifest.read_text())
     entry = data["stages"]["upper"]
@@ -64,8 +69,7 @@ def test_manifest_records_hashes_params_versions_and_timings(tmp_path):
 
 
 def test_failed_stage_keeps_the_finished_ones_in_the_manifest(tmp_path):
-    src, dst, manifest = tmp_path / "in.txt", tmp_path / "out.txt", tmp_path / "m.json"
-    src.write_text("x")
+    src, dst, manifest = _files(tmp_path, "x")
 
     def boom():
         raise RuntimeError("stage failed")
@@ -75,3 +79,23 @@ def test_failed_stage_keeps_the_finished_ones_in_the_manifest(tmp_path):
         run_stages(stages, manifest)
     assert "upper" in load_manifest(manifest)["stages"]
     assert "boom" not in load_manifest(manifest)["stages"]
+
+
+def test_code_hash_reads_the_package_where_python_imports_it_from(tmp_path, monkeypatch):
+    # a package outside the checkout, as an installed wheel's would be: the hash covers its
+    # files named relative to the package, so a checkout and a wheel of the same source agree
+    package = tmp_path / "washlab" / "hashprobe"
+    (package / "sub").mkdir(parents=True)
+    (package / "__init__.py").write_text("")
+    (package / "sub" / "__init__.py").write_text("x = 1\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    assert package_folder("hashprobe") == package
+    expected = hashlib.sha256()
+    for name, text in (("hashprobe/__init__.py", b""), ("hashprobe/sub/__init__.py", b"x = 1\n")):
+        expected.update(name.encode())
+        expected.update(text)
+    assert code_hash(["hashprobe"]) == expected.hexdigest()
+    (package / "sub" / "__init__.py").write_text("x = 2\n")
+    assert code_hash(["hashprobe"]) != expected.hexdigest()
+    with pytest.raises(ValueError, match="washlab.nosuchpackage"):
+        code_hash(["nosuchpackage"])

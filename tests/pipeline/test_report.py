@@ -17,7 +17,7 @@ from washlab.pipeline.cli import main
 from washlab.pipeline.report.build import SECTIONS, build_report, run_report
 from washlab.pipeline.report.html import new_figure, png_of
 from washlab.pipeline.report.sections import paper_results
-from washlab.rigs.archive.recording_file import write_recording
+from washlab.rigs.archive.write import write_recording
 from washlab.rigs.signals.cycles import Cycle, save_cycle
 from washlab.rigs.recording import Recording, Signal
 

@@ -13,6 +13,7 @@ import pandas as pd
 import pytest
 from click.testing import CliRunner
 
+from scenario_text import scenario_toml
 from washlab.machine.model.spec import PAPER_MACHINE
 from washlab.pipeline.study import responses as study_responses
 from washlab.pipeline.cli import main
@@ -20,36 +21,31 @@ from washlab.pipeline.cluster import load_results
 from washlab.pipeline.study.run import run_study
 
 EVALUATE_POINT = study_responses.evaluate_point
-SHORT_SCENARIO = """
-[scenario]
-name = "short_300rpm"
-[profile]
-time = [0.0, 0.5, 1.5]      # s: from rest to 300 rpm, then held
-rpm = [0.0, 300.0, 300.0]
-[unbalance]
-mass = 0.5
-position = [0.0, -167.0, 215.0]
-[output]
-rate = 1000.0
-tacho_rate = 2000.0
-"""
+# from rest to 300 rpm in 0.5 s, then held
+SHORT_SCENARIO = scenario_toml("short_300rpm", (0.0, 0.5, 1.5), (0.0, 300.0, 300.0),
+                               unbalance_mass=0.5, rate=1000.0, tacho_rate=2000.0)
 
 
-def eigen_spec(tmp_path, target="foot_*.k_x", factors="[0.5, 2.0]", name="spec.toml"):
-    path = tmp_path / name
+def study_spec(path, name, target, values, responses):
+    """A parameter study of the paper machine: one parameter `target` with its `values` line
+    (values = [...] or factors = [...]), the [responses] lines."""
     path.write_text(f"""
 [study]
-name = "eig"
+name = "{name}"
 [base]
 machine = "{PAPER_MACHINE}"
 [[parameters]]
 target = "{target}"
-factors = {factors}
+{values}
 [responses]
-eigenfrequencies = true
-modes = [1, 2, 7, 8]
+{responses}
 """)
     return path
+
+
+def eigen_spec(tmp_path, target="foot_*.k_x", factors="[0.5, 2.0]", name="spec.toml"):
+    return study_spec(tmp_path / name, "eig", target, f"factors = {factors}",
+                      "eigenfrequencies = true\nmodes = [1, 2, 7, 8]")
 
 
 def test_stiffer_feet_raise_every_standstill_frequency(tmp_path):
@@ -67,16 +63,7 @@ def test_stiffer_feet_raise_every_standstill_frequency(tmp_path):
 
 def test_objectives_under_a_short_scenario(tmp_path):
     (tmp_path / "short.toml").write_text(SHORT_SCENARIO)
-    spec = tmp_path / "spec.toml"
-    spec.write_text(f"""
-[study]
-name = "ub"
-[base]
-machine = "{PAPER_MACHINE}"
-[[parameters]]
-target = "scenario.unbalance_mass"
-values = [0.0, 1.0]
-[responses]
+    spec = study_spec(tmp_path / "spec.toml", "ub", "scenario.unbalance_mass", "values = [0.0, 1.0]", """\
 scenario = "short.toml"
 friction_coefficient = 0.4
 [[responses.outputs]]
@@ -87,8 +74,7 @@ statistic = "min"
 name = "force_LF_pp_late"
 signal = "force_LF"
 statistic = "peak_to_peak"
-window = [1.0, 1.5]
-""")
+window = [1.0, 1.5]""")
     s = run_study(spec, tmp_path / "out", workers=0, progress=False)
     t = pd.read_csv(s["table"]).sort_values("scenario.unbalance_mass").set_index("scenario.unbalance_mass")
     # no unbalance: at constant speed (after 1 s) nothing drives the machine but the decay

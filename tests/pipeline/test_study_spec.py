@@ -5,7 +5,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from washlab.machine.model.spec import PAPER_MACHINE, load_machine_toml
+from washlab.machine.model.spec import PAPER_MACHINE
+from washlab.machine.model.machine_file import load_machine_toml
 from washlab.pipeline.errors import PipelineInputError
 from washlab.pipeline.study.spec import expand, load_study, read_toml, study_kind
 
@@ -203,16 +204,16 @@ def test_a_grid_too_large_is_refused_before_it_is_expanded(tmp_path):
 
 def test_iwan_damper_units_follow_its_own_element_count():
     from washlab.components.errors import ModelInputError
-    from washlab.pipeline.study.spec import _unit
+    from washlab.pipeline.study.addresses import unit_of
 
     three = {f"F_f{k}": 10.0 for k in (1, 2, 3)} | {f"k_{k}": 1e5 for k in (1, 2, 3)} | {"c0": 5.0}
-    assert _unit("strut_damper", "iwan", "F_f3", three) == "N"
-    assert _unit("strut_damper", "iwan", "k_3", three) == "N/m"
-    assert _unit("strut_damper", "iwan", "c0", three) == "N s/m"
+    assert unit_of("strut_damper", "iwan", "F_f3", three) == "N"
+    assert unit_of("strut_damper", "iwan", "k_3", three) == "N/m"
+    assert unit_of("strut_damper", "iwan", "c0", three) == "N s/m"
     with pytest.raises(ModelInputError, match="k_4"):
-        _unit("strut_damper", "iwan", "k_4", three)     # the registry's 5-element table has it
+        unit_of("strut_damper", "iwan", "k_4", three)     # the registry's 5-element table has it
     seven = {f"F_f{k}": 10.0 for k in range(1, 8)} | {f"k_{k}": 1e5 for k in range(1, 8)} | {"c0": 5.0}
-    assert _unit("strut_damper", "iwan", "k_7", seven) == "N/m"   # unknown to the 5-element table
+    assert unit_of("strut_damper", "iwan", "k_7", seven) == "N/m"   # unknown to the 5-element table
 
 
 @pytest.mark.parametrize("unit, value, si", [

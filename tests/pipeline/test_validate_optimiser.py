@@ -1,4 +1,4 @@
-"""The identification's optimiser (pipeline.stage_validate.identify_xi) on a model problem:
+"""The identification's optimiser (washlab.pipeline.stages.identify_xi) on a model problem:
 the simulation replaced by a residual that is linear in the log-parameters, so the minimum
 and the Gauss-Newton covariance are known exactly. In process (workers=0), no Dask."""
 from __future__ import annotations
@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 import washlab.machine.validation.compare as validation
-from washlab.machine.model.spec import load_machine_toml
-from washlab.pipeline.stages.validate import identify_xi
+from washlab.machine.model.machine_file import load_machine_toml
+from washlab.pipeline.stages import identify_xi as stage
 
 ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "data" / "machines" / "paper.toml"
@@ -36,17 +36,19 @@ def model(monkeypatch):
         e_m = float(sum(np.linalg.norm(b) for b in np.split(r, N_BLOCKS)))
         return {"E_D": e_m, "E_F": 0.0, "E_M": e_m, "sim_wall_s": 0.0, "sim_cpu_s": 0.0,
                 "residual": r.tolist()}
-    monkeypatch.setattr(validation, "evaluate_point", evaluate)
-    monkeypatch.setattr(validation, "measured", lambda *a, **k: (None, {}))
-    monkeypatch.setattr(validation, "residual_grid", lambda meas: ([0.0, 1.0, N_ROWS], 40 * N_BLOCKS))
+    # replaced where the stage looks them up
+    monkeypatch.setattr(stage, "evaluate_point", evaluate)
+    monkeypatch.setattr(stage, "measured", lambda *a, **k: (None, {}))
+    monkeypatch.setattr(stage, "residual_grid", lambda meas: ([0.0, 1.0, N_ROWS], 40 * N_BLOCKS))
     return spec, x_min, A, e, calls
 
 
 def test_finds_the_minimum_of_the_model_and_its_uncertainty(model, tmp_path):
     spec, x_min, A, e, calls = model
-    r = identify_xi(spec, tmp_path / "run.mcap", db_path=None, variant=None, machine_file=PAPER,
-                    scenario_file=None, step=1e-3, end=None, max_sims=60, workers=0, scheduler=None,
-                    out_dir=tmp_path / "identify", progress=False)
+    r = stage.run_identify_xi(spec, tmp_path / "run.mcap", db_path=None, variant=None,
+                              machine_file=PAPER, scenario_file=None, step=1e-3, end=None,
+                              max_sims=60, workers=0, scheduler=None,
+                              out_dir=tmp_path / "identify", progress=False)
     assert r["simulations"] == len(calls) <= 60 and r["converged"]
     found = np.log([r["xi"][n] for n in validation.XI_NAMES])
     # the weak K directions too: Gauss-Newton steps use the poll's cross terms
@@ -60,8 +62,9 @@ def test_finds_the_minimum_of_the_model_and_its_uncertainty(model, tmp_path):
 
 def test_a_budget_below_one_poll_stops_without_a_gauss_newton_model(model, tmp_path):
     spec, *_ = model
-    r = identify_xi(spec, tmp_path / "run.mcap", db_path=None, variant=None, machine_file=PAPER,
-                    scenario_file=None, step=1e-3, end=None, max_sims=5, workers=0, scheduler=None,
-                    out_dir=tmp_path / "identify", progress=False)
+    r = stage.run_identify_xi(spec, tmp_path / "run.mcap", db_path=None, variant=None,
+                              machine_file=PAPER, scenario_file=None, step=1e-3, end=None,
+                              max_sims=5, workers=0, scheduler=None,
+                              out_dir=tmp_path / "identify", progress=False)
     assert r["simulations"] == 5 and r["uncertainty"] is None and not r["converged"]
     assert r["E_M"] == min(h["E_M"] for h in r["history"])

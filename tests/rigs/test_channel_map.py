@@ -8,7 +8,8 @@ import pytest
 
 from washlab.rigs.formats.channel_map import SignalMapping, load_channel_map, parse_channel_map
 from washlab.rigs.errors import RecordingError
-from washlab.rigs.canonical import RIGS
+from washlab.rigs.canonical import CONDITIONS, RIGS
+from washlab.rigs.formats.units import to_si
 
 MAPS = Path(__file__).resolve().parents[2] / "data" / "maps"
 
@@ -146,13 +147,11 @@ def test_raw_data_doc_lists_every_signal_and_condition_with_its_unit():
     for spec in RIGS.values():
         for s in spec.signals:
             assert f"| `{s.name}` | {s.unit} | {s.quantity} |" in doc, (spec.name, s.name)
-    from washlab.rigs.canonical import CONDITIONS
     for name, unit in CONDITIONS.items():
         assert f"| `{name}` | {unit or 'text'} |" in doc, name
 
 
 def _mapping(**kw):
-    from washlab.rigs.formats.channel_map import SignalMapping
     return SignalMapping("force", "Load", **kw)
 
 
@@ -170,7 +169,6 @@ def test_identity_conversion_returns_the_samples_exactly_without_a_copy():
 @pytest.mark.parametrize("unit, scale, offset", [("kip", 1.0, 0.0), ("kip", -1.0, 0.002),
                                                  ("N", 2.5, 0.0), ("kN", 1.0, -3.0)])
 def test_conversion_leaves_the_callers_samples_alone_unless_handed_over(unit, scale, offset):
-    from washlab.rigs.formats.units import to_si
     raw = np.random.default_rng(1).normal(size=1000)
     before = raw.copy()
     want = to_si(before * scale + offset, unit)       # the map's formula (no -0.0 in the data)

@@ -1,11 +1,11 @@
 """Steady-part detection on recordings of another lab (tests/rigs/foreign_data.py)."""
 from __future__ import annotations
 
-import numpy as np
 import pytest
 
 from foreign_data import Defects, Foot, Strut, record
-from washlab.rigs.signals.steady import SteadyStateError, find_steady
+from washlab.rigs.errors import SteadyStateError
+from washlab.rigs.signals.steady import find_steady
 
 
 @pytest.mark.parametrize("seed", range(6))

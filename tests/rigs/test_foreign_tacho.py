@@ -107,7 +107,6 @@ def test_a_passive_pickup_whose_pulses_grow_with_speed():
 def test_a_narrow_once_per_revolution_mark_that_misses_one_pulse_is_repaired_not_refused():
     # one sample wide at every speed (1 % duty) is the mark's shape, not undersampling: a
     # single missed pulse is filled in as on any train (found in review: it was refused)
-    from washlab.rigs.signals.tacho import revolution_speed
     rate = 2048.0
     x, rev_per_s = _ramp_train(1, rate, duty=0.01, seconds=3.0, w0=20.0, alpha=0.0,
                                missing=(30,))

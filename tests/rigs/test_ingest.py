@@ -9,7 +9,7 @@ import pytest
 from labview import MAPS, rig_channels, rig_map, rig_properties, write_rig_tdms
 from mcap.reader import NonSeekingReader
 
-from washlab.rigs.archive.recording_file import read_recording, read_speed
+from washlab.rigs.archive.read import read_recording, read_speed
 from washlab.rigs.formats.channel_map import load_channel_map
 from washlab.rigs.errors import RecordingError
 from washlab.rigs.ingest.stage import build_recording, run_ingest

@@ -12,7 +12,8 @@ from labview import MAPS, rig_channels, write_rig_tdms
 from mcap.reader import make_reader
 
 from washlab.rigs.ingest import stage as ingest
-from washlab.rigs.archive.recording_file import preview_windows, read_preview, read_recording, read_speed
+from washlab.rigs.archive.previews import preview_windows
+from washlab.rigs.archive.read import read_preview, read_recording, read_speed
 from washlab.rigs.formats.channel_map import load_channel_map, parse_channel_map
 from washlab.rigs.ingest.stage import run_ingest
 from washlab.rigs.ingest.stream import SampleStream, conversion_steps, convert

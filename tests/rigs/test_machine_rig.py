@@ -11,7 +11,7 @@ import pytest
 from nptdms import TdmsFile
 
 from washlab.machine.forces import elements as forces
-from washlab.machine.model.spec import load_machine_toml
+from washlab.machine.model.machine_file import load_machine_toml
 from washlab.rigs.ingest.stage import run_ingest
 from washlab.rigs.virtual.machine.rig import generate
 from washlab.rigs.virtual.machine.truth import (FootLaw, StrutDamperLaw, TruthChoice, paper_xi,

@@ -2,16 +2,20 @@
 from __future__ import annotations
 
 import hashlib
+import os
 
 import numpy as np
 import pytest
 from labview import MAPS, START, rig_channels, write_rig_tdms
+from nptdms import ChannelObject, GroupObject, RootObject, TdmsFile, TdmsWriter
 
-from washlab.rigs.archive.recording_file import read_recording
+from washlab.rigs.archive.read import read_recording
 from washlab.rigs.formats.channel_map import load_channel_map, parse_channel_map
 from washlab.rigs.errors import RecordingError
 from washlab.rigs.ingest.stage import build_recording, run_ingest
+from washlab.rigs.formats import tdms as tdms_reader
 from washlab.rigs.formats.raw import read_raw
+from washlab.rigs.formats.raw_file import FileHasher
 
 
 def test_tdms_channels_waveform_and_properties(tmp_path):
@@ -281,19 +285,16 @@ def test_tdms_ignores_a_stale_index_file_beside_it(tmp_path):
 
 def test_tdms_direct_copy_equals_nptdms_data_chunks(tmp_path, monkeypatch):
     """The plain-case fast path (copies from a memory map) gives npTDMS's values exactly."""
-    from washlab.rigs.formats import raw as raw_formats
-
     raw = rig_channels("machine", n=25_000)
     raw["Fz_LF"] = raw["Fz_LF"].astype(np.float32)          # another width, same file
     src = write_rig_tdms(tmp_path / "m.tdms", "machine", raw, segments=5)
     taken = []
-    real = raw_formats._direct_channel_data
-    monkeypatch.setattr(raw_formats, "_direct_channel_data",
+    real = tdms_reader._direct_channel_data
+    monkeypatch.setattr(tdms_reader, "_direct_channel_data",
                         lambda *a: taken.append(1) or real(*a))
     fast = read_raw(src)
-    monkeypatch.setattr(raw_formats, "_direct_channel_data", lambda *a: None)
+    monkeypatch.setattr(tdms_reader, "_direct_channel_data", lambda *a: None)
     slow = read_raw(src)
-    from nptdms import TdmsFile
     with open(src, "rb") as handle, TdmsFile.open(handle) as tdms:
         assert taken and real(tdms, handle) is not None       # the fast path was the one used
     for a, b in zip(fast.channels, slow.channels):
@@ -303,8 +304,6 @@ def test_tdms_direct_copy_equals_nptdms_data_chunks(tmp_path, monkeypatch):
 
 
 def test_tdms_with_a_timestamp_channel_falls_back_and_reads_exactly(tmp_path):
-    from nptdms import ChannelObject, GroupObject, RootObject, TdmsWriter
-
     stamps = np.datetime64("2026-03-02T09:30:00", "us") + np.arange(3000).astype("timedelta64[ms]")
     force = np.random.default_rng(2).normal(size=3000)
     src = tmp_path / "stamped.tdms"
@@ -313,11 +312,8 @@ def test_tdms_with_a_timestamp_channel_falls_back_and_reads_exactly(tmp_path):
             writer.write_segment([RootObject(), GroupObject("G"),
                                   ChannelObject("G", "Time", stamps[lo:lo + 1500]),
                                   ChannelObject("G", "Force", force[lo:lo + 1500])])
-    from nptdms import TdmsFile
-
-    from washlab.rigs.formats.raw import _direct_channel_data
     with open(src, "rb") as handle, TdmsFile.open(handle) as tdms:
-        assert _direct_channel_data(tdms, handle) is None      # timestamps need npTDMS
+        assert tdms_reader._direct_channel_data(tdms, handle) is None      # timestamps need npTDMS
     got = read_raw(src)
     assert np.array_equal(got.find("Time", "G")[0].values, stamps)
     assert np.array_equal(got.find("Force", "G")[0].values, force)
@@ -325,10 +321,6 @@ def test_tdms_with_a_timestamp_channel_falls_back_and_reads_exactly(tmp_path):
 
 def test_samples_read_right_after_short_reads(tmp_path, monkeypatch):
     """preadv may return fewer bytes than asked: the rest is read, into the right places."""
-    import os
-
-    from washlab.rigs.formats import raw as raw_formats
-
     raw = rig_channels("machine", n=9000)
     src = write_rig_tdms(tmp_path / "m.tdms", "machine", raw, segments=3)
     real = os.preadv
@@ -343,7 +335,7 @@ def test_samples_read_right_after_short_reads(tmp_path, monkeypatch):
             out.append(b[:room])
             room -= len(out[-1])
         return real(fd, out, offset)
-    monkeypatch.setattr(raw_formats.os, "preadv", stingy)
+    monkeypatch.setattr(tdms_reader.os, "preadv", stingy)
     got = read_raw(src)
     assert len(calls) > 100
     for name, values in raw.items():
@@ -353,11 +345,6 @@ def test_samples_read_right_after_short_reads(tmp_path, monkeypatch):
 def test_a_file_cut_short_while_it_is_read_is_refused_not_a_crash(tmp_path):
     """The ingest's samples are read from the file on demand (pread), not from a memory
     map, where a file cut short kills the process with SIGBUS; the hash checks the size."""
-    import os
-
-    from washlab.rigs.formats import raw as raw_formats
-    from washlab.rigs.errors import RecordingError
-
     src = write_rig_tdms(tmp_path / "s.tdms", "strut", rig_channels("strut", n=20_000))
     raw = read_raw(src, map_samples=True)
     assert raw.mapped and raw.sha256 == hashlib.sha256(src.read_bytes()).hexdigest()
@@ -366,6 +353,6 @@ def test_a_file_cut_short_while_it_is_read_is_refused_not_a_crash(tmp_path):
     with pytest.raises(RecordingError, match="s.tdms.*changed while it was read"):
         for chan in raw.channels:
             np.asarray(chan.values)
-    hasher = raw_formats._Hasher(src, expected=size)
+    hasher = FileHasher(src, expected=size)
     hasher.run()
     assert "changed while it was read" in str(hasher.error) and hasher.size == size // 2

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from washlab.rigs.signals.tacho import pulse_times, revolution_speed, speed_from_pulses
+from washlab.rigs.signals.tacho import _median, pulse_times, revolution_speed, speed_from_pulses, thresholds
 
 
 def _train(edges, rate, n, high=10.0, width=0.3e-3, noise=0.0, seed=0):
@@ -103,7 +103,6 @@ def test_vectorised_edges_equal_the_sample_by_sample_definition(seed):
     got = pulse_times(x, rate, t0=2.5, low=low, high=high)
     assert want.size > 30 and np.array_equal(got, want)
     # the levels found from a less noisy train itself
-    from washlab.rigs.signals.tacho import thresholds
     x = _train(edges, rate, int(edges[-1] * rate) + 100, noise=0.3, seed=seed)
     low, high = thresholds(x)
     want = _reference_pulse_times(x, rate, low, high)
@@ -121,7 +120,6 @@ def test_edges_at_the_ends_of_the_train():
 
 @pytest.mark.parametrize("n", [1, 2, 7, 1000, 1001])
 def test_fast_median_is_numpys(n):
-    from washlab.rigs.signals.tacho import _median
     x = np.random.default_rng(n).normal(size=n)
     assert _median(x) == np.median(x)
     x[0] = np.nan

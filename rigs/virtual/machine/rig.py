@@ -50,7 +50,7 @@ from washlab.rigs.virtual.sensors import RATES, Tachometer
 from washlab.rigs.virtual.writers import write_tdms
 from washlab.data import shipped
 from washlab.machine.parts.spinning import rotation_about
-from washlab.machine.model.spec import load_machine_toml
+from washlab.machine.model.machine_file import load_machine_toml
 from washlab.machine.solve.scenarios import load_scenario
 from washlab.machine.solve.cache import run_cached
 from washlab.machine.solve.simulate import SolverOptions

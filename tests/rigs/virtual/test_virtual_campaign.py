@@ -12,7 +12,7 @@ from nptdms import TdmsFile
 from virtual_lab_fixtures import tiny_campaign
 from washlab.rigs.errors import RecordingError
 from washlab.rigs.ingest.stage import run_ingest
-from washlab.rigs.virtual.campaign import generate, load_campaign
+from washlab.rigs.virtual.campaign import RIG_ORDER, _effects, _plan, generate, load_campaign
 from washlab.rigs.virtual.effects import EFFECTS
 from washlab.rigs.virtual.sensors import RATES
 
@@ -192,8 +192,6 @@ def test_default_campaign_regenerates_the_shipped_files(tmp_path):
 
 @pytest.mark.parametrize("name", sorted(EFFECTS))
 def test_each_effect_has_a_valid_example_campaign(name):
-    from washlab.rigs.virtual.campaign import RIG_ORDER, _effects, _plan
-
     cmp = load_campaign(f"effect_{name}")
     active = _effects(cmp)
     assert [e["name"] for e in active] == [name]

@@ -54,21 +54,25 @@ def control(component, model, fit, cycles):
     return fit_model(component, model, member, options=OPTIONS).E_M
 
 
+def assert_misses(component, model, cycles, factor):
+    """Fit `model` to the truth cycles: its E_M must exceed `factor` x the noise floor,
+    while the control (the fit's own output, fitted again) comes back under the floor.
+    Returns the fit."""
+    floor = noise_floor(cycles, component)
+    fit = fit_model(component, model, cycles, options=OPTIONS)
+    assert fit.E_M > factor * floor
+    assert control(component, model, fit, cycles) < floor
+    return fit
+
+
 def test_strut_truth_is_not_an_iwan_damper():
     # Iwan (Eq. 9-10) is the paper's best damper model (Table 2) and the best here
-    cycles = strut_cycles()
-    floor = noise_floor(cycles, "strut")
-    fit = fit_model("strut", "iwan", cycles, options=OPTIONS)
-    assert fit.E_M > 5 * floor
-    assert control("strut", "iwan", fit, cycles) < floor
+    assert_misses("strut", "iwan", strut_cycles(), 5)
 
 
 def test_foot_truth_is_not_a_maxwell_foot():
     cycles = foot_cycles()
-    floor = noise_floor(cycles, "foot")
-    fit = fit_model("foot", "foot_maxwell", cycles, options=OPTIONS)
-    assert fit.E_M > 3 * floor
-    assert control("foot", "foot_maxwell", fit, cycles) < floor
+    fit = assert_misses("foot", "foot_maxwell", cycles, 3)
     linear = fit_model("foot", "foot_linear", cycles, options=OPTIONS)
     assert linear.E_M > fit.E_M          # Table 3: the linear foot is the worse model
 

@@ -1,11 +1,17 @@
 """Sensor chains and the tachometer pulse train."""
+import tomllib
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from washlab.rigs.archive.read import read_recording
+from washlab.rigs.canonical import RIGS
+from washlab.rigs.ingest.stage import run_ingest
 from washlab.rigs.signals.tacho import pulse_times, speed_from_pulses
+from washlab.rigs.virtual.benches import GROUP, SENSORS, run_machine
 from washlab.rigs.virtual.sensors import RATES, Sensor, Tachometer
+from washlab.rigs.virtual.writers import write_tdms
 
 
 def test_laser_resolution_and_adc_steps():
@@ -66,12 +72,6 @@ def test_tachometer_refuses_more_than_24_pulses():
 
 
 def test_every_sensor_chain_writes_what_its_channel_map_reads():
-    import tomllib
-    from pathlib import Path
-
-    from washlab.rigs.canonical import RIGS
-    from washlab.rigs.virtual.benches import SENSORS
-
     maps = Path(__file__).resolve().parents[3] / "data" / "maps"
     tacho = Tachometer()
     for rig, chains in SENSORS.items():
@@ -88,11 +88,6 @@ def test_every_sensor_chain_writes_what_its_channel_map_reads():
 
 def test_machine_rig_raw_file_ingests_with_its_map(tmp_path):
     # the sensor and writer side of the virtual machine rig: a steady spin at 600 rpm
-    from washlab.rigs.archive.recording_file import read_recording
-    from washlab.rigs.ingest.stage import run_ingest
-    from washlab.rigs.virtual.benches import GROUP, run_machine
-    from washlab.rigs.virtual.writers import write_tdms
-
     maps = Path(__file__).resolve().parents[3] / "data" / "maps"
     rate = RATES["machine"]
     t = np.arange(int(2.0 * rate)) / rate

@@ -1,4 +1,4 @@
-"""Truth models: values from the paper and READING-NOTES, and properties of the laws."""
+"""Truth models: values from the paper and docs/paper-readings.md, and properties of the laws."""
 import numpy as np
 import pytest
 
@@ -18,7 +18,7 @@ def loop_area(x, f):
 
 
 def test_strut_spring_carries_the_static_load_at_mid_position():
-    # READING-NOTES: k_s = 2.9 N/mm, z0 = 110 mm, ~110 N per strut at ~38 mm compression
+    # docs/paper-readings.md: k_s = 2.9 N/mm, z0 = 110 mm, ~110 N per strut at ~38 mm compression
     s = StrutTruth()
     assert s.spring_force(np.array([0.0]))[0] == pytest.approx(2.9 * 38.0, rel=1e-9)
     # Eq. (2): the slope is k_s while the spring is compressed
@@ -52,7 +52,7 @@ def test_strut_friction_plateau_and_velocity_dependence():
 
 
 def test_foot_static_compression_matches_table7():
-    # READING-NOTES: with Table 7, ~0.28 mm static compression under ~180 N, tangent
+    # docs/paper-readings.md: with Table 7, ~0.28 mm static compression under ~180 N, tangent
     # stiffness ~2300 N/mm there; z K(z) ~20 N at 0.13 mm and ~810 N at 0.43 mm
     foot = FootTruth()
     assert foot.compression_at(180.0) == pytest.approx(0.28e-3, rel=0.02)

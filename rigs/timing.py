@@ -5,7 +5,8 @@ writing), so the time of the whole says little about its parts. Code marks a pha
 `with phase("zstd"):`; while a `recording_phases()` block is active, each phase's wall time
 and the CPU time of the thread it ran in (`time.thread_time`) are added up per name.
 Outside such a block `phase` costs a dictionary lookup (a shared do-nothing context). benchmarks/ingest_throughput.py
-prints the breakdown.
+prints the breakdown. The raw-file readers and the archive writer mark their phases too,
+so this module sits below them, at the bottom of the rig layer.
 
 >>> with recording_phases() as table:
 ...     with phase("sum"):

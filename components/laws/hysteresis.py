@@ -1,11 +1,8 @@
-"""Strut friction-damper force laws, Eq. (4)-(10) of the paper.
+"""Stateful strut friction-damper laws: Bouc-Wen, Eq. (8), and Iwan, Eq. (9)-(10).
 
-Every law takes the strut compression velocity `v` (m/s, positive shortening the strut) and
-returns the damper force (N, positive resisting compression), so that a rig's measured
-force is the law's output unchanged (see `washlab.rigs.canonical`).
-
-The stateless laws (Coulomb, Bingham, arctan, haversine) are plain vectorised functions.
-The two stateful laws (Bouc-Wen, Iwan) are small classes offering
+As the stateless laws of `washlab.components.laws.friction`, they take the strut
+compression `z` (m) and its velocity `v` (m/s, positive shortening the strut) and return
+the damper force (N, positive resisting compression). Both are small classes offering
 
 - a step interface for a time-stepping simulation (the Exudyn machine assembly uses it):
   `initial_state(params, z)`, `force(state, z, v, params)` and either
@@ -15,9 +12,8 @@ The two stateful laws (Bouc-Wen, Iwan) are small classes offering
 - `periodic_force(z, v, dt, **params)`: the force over one period of a periodic
   displacement history, in periodic steady state (what the fit compares with a cycle).
 
-Both stateful laws are rate independent in their hysteretic part, so their state is a
-function of the displacement path alone; this is what makes the exact updates below
-possible.
+Both are rate independent in their hysteretic part, so their state is a function of the
+displacement path alone; this is what makes the exact updates below possible.
 """
 from __future__ import annotations
 
@@ -26,69 +22,6 @@ from collections.abc import Mapping
 import numpy as np
 
 from washlab.components.errors import ModelInputError
-
-
-# ---------------------------------------------------------------- stateless laws
-
-def coulomb_damper(v, *, F0):
-    """Coulomb dry friction, Eq. (4): F = F0 sgn(v).
-
-    v: compression velocity, m/s; F0: friction force, N. Returns N.
-
-    >>> float(coulomb_damper(-0.1, F0=25.6))
-    -25.6
-    """
-    return F0 * np.sign(v)
-
-
-def bingham_damper(v, *, F0, C):
-    """Bingham plastic, Eq. (5): F = F0 sgn(v) + C v.
-
-    v: m/s; F0: N; C: N s/m. Returns N.
-
-    >>> float(bingham_damper(0.1, F0=15.1, C=100.0))
-    25.1
-    """
-    return F0 * np.sign(v) + C * v
-
-
-def arctan_damper(v, *, A, B, C):
-    """arctan-smoothed friction with a dashpot, Eq. (6): F = A arctan(B v) + C v.
-
-    v: m/s; A: N; B: s/m; C: N s/m. Returns N.
-
-    >>> round(float(arctan_damper(1.0 / 67.1, A=16.5, B=67.1, C=42.9)), 4)
-    13.5984
-    """
-    return A * np.arctan(B * v) + C * v
-
-
-def haversine_sign(v, v_sat):
-    """The haversine smooth sign y_h* of Eq. (7), with the saturation of READING-NOTES.
-
-    A half cosine from -1 at v = -v_sat to +1 at v = +v_sat, saturated at +-1 outside:
-    cos(pi clip((v - v_sat) / (2 v_sat), -1, 0)). (The paper prints an upper clip at +1,
-    which makes the function fall again above v_sat.)
-
-    >>> [float(haversine_sign(x, 0.01)) for x in (-0.02, 0.0, 0.01, 0.05)]
-    [-1.0, 0.0, 1.0, 1.0]
-    """
-    v = np.asarray(v, dtype=float)
-    arg = np.clip((v - v_sat) / (2.0 * v_sat), -1.0, 0.0)
-    out = np.cos(np.pi * arg)
-    # cos(pi/2) is 6e-17, not 0: keep the law odd in v
-    return np.where(np.abs(arg + 0.5) < 1e-15, 0.0, out)
-
-
-def haversine_damper(v, *, F0, C, v_sat):
-    """Haversine-smoothed friction with a dashpot, Eq. (7): F = F0 y_h*(v, v_sat) + C v.
-
-    v: m/s; F0: N; C: N s/m; v_sat: saturation velocity, m/s. Returns N.
-
-    >>> float(haversine_damper(0.05, F0=20.0, C=67.7, v_sat=0.0365))
-    23.385
-    """
-    return F0 * haversine_sign(v, v_sat) + C * v
 
 
 # ---------------------------------------------------------------- helpers

@@ -1,12 +1,12 @@
-"""Machine-level loop effects in a machine file: reading them, and importing them as records.
+"""The effects of a machine file: its `[[loop_effect]]` entries, read and checked.
 
 A variant written by the machine-level loop (`<base>+loop:<effect>`, records of family
-"loop_effect", washlab.machine.loop.variant) is exported by `washlab db export`
-as its base machine plus one `[[loop_effect]]` entry per effect, in the order accepted
-(the format: docs/database.md, "Loop effects in a machine file"):
+"loop_effect") is exported by `washlab db export` as its base machine plus one
+`[[loop_effect]]` entry per effect, in the order accepted (the format: docs/database.md,
+"Loop effects in a machine file"):
 
 - `effect`, `label`, `level`, `target`, `source` (the record's provenance), and
-  `params.<name> = { value, unit, stderr }` in the candidate's SI unit;
+  `params.<name> = { value, unit, stderr }` in the effect's SI unit;
 - `[loop_effect.run]`: the loop run the effect came from (kind "loop", source,
   source_sha256 = the recording's, created, washlab_version, inputs with their sha256);
 - `[loop_effect.errors]`, `[loop_effect.extra]`: the record's error measures and extra
@@ -14,12 +14,10 @@ as its base machine plus one `[[loop_effect]]` entry per effect, in the order ac
 - `nulls`: the places in errors/extra/run where the database holds null (TOML has no
   null), each a path such as ["extra", "candidate_scores", 1, "held_out_gain"].
 
-`read_loop_effects` checks every entry (a candidate of
-washlab.machine.loop.candidates.CANDIDATES, its parameters present, finite, within
-bounds and in its unit, the level and target the candidate takes, what an extra unbalance
-needs) and raises MachineInputError naming the file and the entry. `machine_of` gives the
-file's machine with its effects applied (the AugmentedSpec the database resolves for the
-variant); `add_loop_effects` stores the entries as records, each under its loop run.
+`read_effect_entries` checks every entry (a kind of `washlab.machine.model.effects`, its
+parameters present, finite, within bounds and in its unit, the level and target the kind
+takes, what an extra unbalance needs) and raises MachineInputError naming the file and
+the entry; `records_of` gives them as the machine's EffectRecords.
 """
 from __future__ import annotations
 
@@ -31,19 +29,19 @@ from typing import Any
 
 import numpy as np
 
-from washlab.machine.model import quantities
 from washlab.machine.errors import MachineInputError
+from washlab.machine.model import quantities
+from washlab.machine.model.effects import EFFECT_KINDS, EffectRecord, checked_params, target_label
+from washlab.rigs.canonical import rig
 
 ENTRY_KEYS = ("effect", "label", "level", "target", "source", "params", "run", "errors", "extra", "nulls")
 RUN_FIELDS = ("kind", "source", "source_sha256", "created", "washlab_version", "inputs")
 RUN_INFO = ("id", "added", "added_by")          # the exporting database's own: shown, not imported
-TARGET_KEYS = {"housing_mode": (), "extra_unbalance": (), "sensor_gain": ("channel",),
-               "sensor_delay": ("channel",), "sensor_crosstalk": ("channel", "source")}
 NULL_ROOTS = ("errors", "extra", "run")
 
 
 @dataclass
-class LoopEffectEntry:
+class EffectEntry:
     """One [[loop_effect]] of a machine file (SI), as the database stores it."""
 
     effect: str
@@ -128,10 +126,7 @@ class _EntryReader:
         except (TypeError, ValueError):
             self.fail(f"{key}: only strings, numbers, booleans, arrays and tables (no dates)")
 
-    def read(self) -> LoopEffectEntry:
-        from washlab.machine.database.records import checked_loop_effect
-        from washlab.machine.loop.candidates import CANDIDATES, target_label
-
+    def read(self) -> EffectEntry:
         e = self.entry
         if not isinstance(e, dict):
             self.fail("must be a table")
@@ -142,9 +137,9 @@ class _EntryReader:
         if not isinstance(effect, str) or not effect:
             self.fail("lacks 'effect' (the candidate's name)")
         self.where = f"loop_effect[{self.index}] ({effect})"
-        cand = CANDIDATES.get(effect)
-        if cand is None:
-            self.fail(f"unknown machine-level loop effect '{effect}'; the effects are: {', '.join(CANDIDATES)}")
+        if effect not in EFFECT_KINDS:
+            self.fail(f"unknown machine-level loop effect '{effect}'; the effects are: {', '.join(EFFECT_KINDS)}")
+        cand = EFFECT_KINDS[effect]
         level = e.get("level", cand.level)
         if level != cand.level:
             self.fail(f"level '{level}': {effect} is a {cand.level}-level effect")
@@ -155,7 +150,7 @@ class _EntryReader:
         self.where = f"loop_effect[{self.index}] ({label})"
         params, units, stderr = self._params(cand)
         try:
-            params, units = checked_loop_effect(effect, params, units)
+            params, units = checked_params(effect, params, units)
         except MachineInputError as exc:
             self.fail(str(exc))
         run = self._run() if "run" in e else None
@@ -180,13 +175,11 @@ class _EntryReader:
         source = e.get("source", "")
         if not isinstance(source, str):
             self.fail("source must be a string (the effect's provenance)")
-        return LoopEffectEntry(effect, level, target, label, source or str(self.path), params, units, stderr,
+        return EffectEntry(effect, level, target, label, source or str(self.path), params, units, stderr,
                                doc["errors"], extra, doc["run"])
 
     def _target(self, effect: str, target) -> dict:
-        from washlab.rigs.canonical import rig
-
-        want = TARGET_KEYS[effect]
+        want = EFFECT_KINDS[effect].target
         if not isinstance(target, dict) or sorted(target) != sorted(want):
             self.fail(f"target {target!r}: {effect} takes " +
                       ("{ " + ", ".join(f'{k} = "<channel>"' for k in want) + " }" if want else "{} (the machine)"))
@@ -206,7 +199,7 @@ class _EntryReader:
             key = f"params.{name}"
             if not isinstance(q, dict) or sorted(set(q) - {"stderr"}) != ["unit", "value"]:
                 self.fail(f"{key}: expected {{ value = ..., unit = \"...\" }} (optionally stderr)")
-            if name not in si:          # checked_loop_effect names every unknown and missing one
+            if name not in si:          # checked_params names every unknown and missing one
                 params[name], units[name], stderr[name] = q["value"], str(q["unit"]), None
                 continue
             factor = self._factor(key, str(q["unit"]), si[name])
@@ -253,7 +246,7 @@ class _EntryReader:
         return run
 
     def _unbalance(self, extra: dict, params: dict) -> None:
-        """What resolve needs of an extra unbalance (loop_machine_variant.augment), and the
+        """What applying an extra unbalance needs (washlab.machine.loop.apply), and the
         stored mass the same as the parameter."""
         m = extra.get("extra_mass_kg")
         if isinstance(m, bool) or not isinstance(m, (int, float)):
@@ -269,7 +262,7 @@ class _EntryReader:
             self.fail("extra.axis: the drum axis cannot be zero")
 
 
-def read_loop_effects(path, entries) -> list[LoopEffectEntry]:
+def read_effect_entries(path, entries) -> list[EffectEntry]:
     """The `[[loop_effect]]` entries of machine file `path`, checked (module docstring)."""
     path = Path(path)
     if not isinstance(entries, list):
@@ -282,68 +275,8 @@ def read_loop_effects(path, entries) -> list[LoopEffectEntry]:
     return out
 
 
-def loop_effects(entries: list[LoopEffectEntry], record_ids=None) -> list:
-    """The entries as the LoopEffect objects resolve builds from the records."""
-    from washlab.machine.loop.variant import LoopEffect
-
+def records_of(entries: list[EffectEntry], record_ids=None) -> tuple[EffectRecord, ...]:
+    """The entries as the EffectRecords the database resolves from their records."""
     ids = list(record_ids) if record_ids is not None else [None] * len(entries)
-    return [LoopEffect(e.effect, e.level, dict(e.target), dict(e.params), rid, e.label, e.extra)
-            for e, rid in zip(entries, ids)]
-
-
-def machine_of(path, mf):
-    """A read machine file's machine: its MachineSpec, with its loop effects applied (an
-    AugmentedSpec, as the database resolves the variant) when it has any."""
-    if not mf.loop_effects:
-        return mf.spec
-    missing = mf.spec.missing()
-    if missing:
-        raise MachineInputError(f"{path}: loop effects apply to a whole machine; machine '{mf.spec.name}' "
-                                f"has no choice for {', '.join(missing)}")
-    from washlab.machine.loop.variant import augment
-
-    try:
-        return augment(mf.spec, loop_effects(mf.loop_effects))
-    except MachineInputError as exc:
-        raise MachineInputError(f"{path}: {exc}") from None
-
-
-def machine_content(spec) -> tuple:
-    """What two machines must share to be the same (a flexible-corner foot by its family,
-    model, parameters and source, not by its law object; effects without record ids)."""
-    comps = {s: (c.family, c.model, dict(c.params), c.source) for s, c in spec.components.items()}
-    effects = [(e.effect, e.level, e.target, e.params, e.label, e.extra)
-               for e in getattr(spec, "loop_effects", ()) or ()]
-    return (spec.bodies, spec.points, spec.assumptions, comps, effects)
-
-
-# ---------------------------------------------------------------- importing
-
-def add_loop_effects(conn, file_run_id: int, entries: list[LoopEffectEntry], path) -> list[int]:
-    """Store the entries as loop_effect records (call inside a transaction); their ids.
-    An entry with a run goes under a loop run of those fields (one already in the database
-    is reused); one without, under the machine file's own run."""
-    from washlab.machine.database.records import LOOP_EFFECT_FAMILY, add_record, add_run
-
-    ids = []
-    for e in entries:
-        run_id = file_run_id if e.run is None else _loop_run(conn, e.run, add_run)
-        try:
-            ids.append(add_record(conn, run_id=run_id, family=LOOP_EFFECT_FAMILY, model=e.effect,
-                                  params=e.params, units=e.units, stderr=e.stderr, provenance=e.source,
-                                  label=e.label, errors=e.errors, extra=e.extra))
-        except MachineInputError as exc:
-            raise MachineInputError(f"{path}: loop effect {e.label}: {exc}") from None
-    return ids
-
-
-def _loop_run(conn, run: dict, add_run) -> int:
-    inputs = json.dumps(run["inputs"])
-    row = conn.execute("SELECT id FROM runs WHERE kind = 'loop' AND source = ? AND source_sha256 = ? AND "
-                       "created = ? AND washlab_version = ? AND inputs = ? ORDER BY id",
-                       (run["source"], run["source_sha256"], run["created"], run["washlab_version"],
-                        inputs)).fetchone()
-    if row is not None:
-        return int(row[0])
-    return add_run(conn, kind="loop", source=run["source"], source_sha256=run["source_sha256"],
-                   created=run["created"], version=run["washlab_version"], inputs=run["inputs"])
+    return tuple(EffectRecord(e.effect, e.level, dict(e.target), dict(e.params), rid, e.label, e.extra)
+            for e, rid in zip(entries, ids))

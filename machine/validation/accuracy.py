@@ -38,11 +38,12 @@ def running_envelope(t, x, omega, at, *, lower: bool = False) -> np.ndarray:
     return np.array([reduce.reduce(x[a:b]) for a, b in zip(lo, hi)])
 
 
-def envelope_errors(test: dict, ref: dict, rate: float, speed, *, measure: str = "envelope",
-                    t_from: float = 1.0, step: float = 0.02, signals=SIGNALS) -> dict:
-    """{signal: (largest relative difference, its time)} of the test signals' envelopes
-    from the reference's. test, ref: signal name -> samples at `rate` (Hz) from t = 0;
-    speed(t): the drum speed, rad/s."""
+def envelope_deviations(test: dict, ref: dict, rate: float, speed, *, measure: str = "envelope",
+                        t_from: float = 1.0, step: float = 0.02, signals=SIGNALS) -> dict:
+    """{signal: (largest relative difference, its time)} of the test run's envelopes from
+    the reference run's (not the validation's E_D, E_F, E_M against a measurement:
+    `washlab.machine.validation.envelope.envelope_errors`). test, ref: signal name ->
+    samples at `rate` (Hz) from t = 0; speed(t): the drum speed, rad/s."""
     if measure not in MEASURES:
         raise ValueError(f"measure '{measure}': one of {', '.join(MEASURES)}")
     n = min(len(test[signals[0]]), len(ref[signals[0]]))
