@@ -51,7 +51,7 @@ def iwan_spec(n: int = 5) -> ModelSpec:
         "iwan", "strut_damper", "Eq. (9-10)",
         f"Iwan model: {n} parallel Jenkins elements (spring + Coulomb slider) and a dashpot",
         params, law, stateful=True,
-        extra={"inputs": "z,v,dt", "n_elements": n,
+        extra={"inputs": "z,v,dt", "n_elements": n, "sized": iwan_spec,
                "linear": tuple(f"F_f{k}" for k in range(1, n + 1)) + ("c0",),
                "grid": starts.iwan_grid(n), "derive": starts.iwan_derive(n),
                "reparam": starts.iwan_reparam(n)})
@@ -166,3 +166,12 @@ def get_model(family: str, name: str) -> ModelSpec:
     """The registry entry `name` of `family`; ModelInputError listing the valid ones."""
     models = lookup(FAMILIES, family, "model family", "families")
     return lookup(models, name, f"{family} model", "models")
+
+
+def sized_model(spec: ModelSpec, n: int) -> ModelSpec:
+    """`spec` with `n` elements when it is a law built of elements (its entry's
+    extra["sized"] makes it, e.g. the Iwan damper's Jenkins elements); `spec` itself when
+    it already has n or is not built of elements."""
+    if "sized" not in spec.extra or spec.extra.get("n_elements") == n:
+        return spec
+    return spec.extra["sized"](int(n))

@@ -68,8 +68,10 @@ def dask_client(workers: int = 2, scheduler: str | None = None) -> Iterator[Any]
         cluster.close()
 
 
-def write_json_atomic(path: Path, obj: Any) -> None:
-    """Write JSON to `path` via a temporary file in the same folder, fsync, rename."""
+def write_point_json(path: Path, obj: Any) -> None:
+    """Write a point's JSON to `path` via a temporary file in the same folder, fsync, rename:
+    a result survives a killed worker (washlab.rigs.fileio.write_json_atomic refuses NaN;
+    a point's result may hold one)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
@@ -131,7 +133,7 @@ def resumable_map(fn: Callable[[dict], Any], points: Sequence[dict[str, Any]],
 
     def store(key: str, point: dict, result: Any, seconds: float) -> None:
         record = {"key": key, "point": point, "result": result, "seconds": seconds}
-        write_json_atomic(out_dir / POINTS_DIR / f"{key}.json", record)
+        write_point_json(out_dir / POINTS_DIR / f"{key}.json", record)
         done[key] = record
         bar.update(1)
 

@@ -40,7 +40,7 @@ LAYERS = [
     "washlab.pipeline.errors", "washlab.pipeline.cli", "washlab.pipeline.orchestrator",
     "washlab.pipeline.cluster", "washlab.pipeline.machines", "washlab.pipeline.figures",
     "washlab.pipeline.report", "washlab.pipeline.stages", "washlab.pipeline.study",
-    "washlab.pipeline.chain", "washlab.pipeline.commands",
+    "washlab.pipeline.chain", "washlab.pipeline.run_all", "washlab.pipeline.commands",
 ]
 MAX_MODULE_LINES, MAX_FUNCTION_LINES = 400, 80
 SLACK = 1.1                      # "about": 10 % over before a module or function must say why

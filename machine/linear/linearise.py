@@ -30,10 +30,13 @@ from washlab.machine.parts.spinning import Rotor, SpinLoads, Unbalance
 from washlab.machine.model.spec import ComponentChoice
 from washlab.machine.errors import MachineInputError
 from washlab.machine.forces.corner import FEET, CornerFoot, with_housing_corners
+from washlab.data import shipped
+from washlab.rigs.fileio import read_toml
 
 RPM = 2.0 * np.pi / 60.0
-# Appendix A fingerprint (docs/paper-readings.md): undamped natural frequencies of the paper's model, Hz
-APPENDIX_A_HZ = (2.16, 2.25, 2.65, 3.75, 4.46, 6.35, 19.57, 24.00, 55.30, 67.65, 96.64, 97.71)
+# Appendix A fingerprint: undamped natural frequencies of the paper's model, Hz, as
+# data/paper_results.toml [appendix_a] holds them (the (3,3) reading: docs/paper-readings.md)
+APPENDIX_A_HZ = tuple(float(f) for f in read_toml(shipped("paper_results.toml"), "the paper's results")["appendix_a"]["frequencies_hz"])
 DOF_LABELS = ("tub x", "tub y", "tub z", "tub rot x", "tub rot y", "tub rot z",
               "housing x", "housing y", "housing z", "housing rot x", "housing rot y", "housing rot z")
 

@@ -74,7 +74,7 @@ class LoopMachineOptions:
     # run's top drum frequency by more than this factor. At 1/1.25 = 0.8 of a mode's
     # frequency an undamped order-1 response is amplified 2.8x: the run sees the mode rise.
     # Further off, stiff corners act as a compliance in series with the feet, which a foot
-    # law could give as well (the xi* variant of docs/loop.md took corners of 734 kN/m,
+    # law could give as well (the xi* variant of docs/notes/loop-machine-shipped-run.md took corners of 734 kN/m,
     # modes at 26-46 Hz, on a run to 10 Hz)
     housing_mode_margin: float = 1.25
     step: float = 1e-3             # s, solver step

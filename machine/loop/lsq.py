@@ -233,7 +233,7 @@ def external_stderr(cand, ctx, x, cov) -> dict:
 
 def fit_candidate(ctx, b: dict, options) -> bool:
     """Fit machine candidate b["cand"] by least squares on simulations (module docstring);
-    fills b as washlab.machine.loop.search._fit_machine does (params, signals,
+    fills b as washlab.machine.loop.space_mapping.fit_machine does (params, signals,
     fit_history) plus stderr_fit (the simulations' Jacobian) and "least_squares" (the
     optimiser's record). False when no simulation of the candidate ran."""
 

@@ -30,10 +30,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from washlab.machine.errors import MachineInputError
-from washlab.rigs.archive.read import read_recording, read_speed
-from washlab.rigs.errors import RecordingError
 from washlab.machine.validation.envelope import load_validation_settings, channel_contours, envelope_errors
-from washlab.machine.validation.compare import align
+from washlab.machine.validation.compare import align, read_machine_archive
 from washlab.machine.validation.glitches import remove_glitches
 
 BLOCK_S = 1.0                          # s: alternate blocks when the run never turns
@@ -71,17 +69,7 @@ class Pair:
 
 def read_measured(archive, channels):
     """{channel: (t, values)} and the tachometer speed (t, rad/s) of a machine archive."""
-
-    try:
-        rec = read_recording(archive, signals=list(channels))
-        t_w, w = read_speed(archive)
-    except RecordingError as exc:
-        raise MachineInputError(str(exc)) from None
-    missing = [c for c in channels if c not in rec.signals]
-    if missing:
-        raise MachineInputError(f"{archive}: the recording lacks {', '.join(missing)}")
-    if t_w.size < 2:
-        raise MachineInputError(f"{archive}: no tachometer speed in the archive (signal tacho)")
+    rec, t_w, w = read_machine_archive(archive, channels)
     out = {c: (rec[c].t0 + np.arange(rec[c].values.size) / rec[c].rate, rec[c].values, rec[c].rate)
            for c in channels}
     return rec, out, (t_w, w)

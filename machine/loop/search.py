@@ -12,16 +12,16 @@
    sum of squares) it removes, its screening score that gain less `penalty` per
    parameter. The best target of each candidate is kept.
 4. Fit: a candidate with a positive screening score is fitted to the training data. A
-   sensor candidate's surrogate is exact. The best-screened machine candidate is fitted
-   by simulation. The unbalance (space mapping, at most `max_sims` simulations; the one
-   closest to the training data is kept): simulate the surrogate's estimate, then
-   correct it by the order-1 factor the measurement asks of that simulation, the steps
-   accelerated by Broyden's update. The housing (least squares,
-   washlab.machine.loop.lsq): Levenberg-Marquardt on the simulated training
-   residual itself, started from the surrogate's estimate, run over the training window
-   only, then one whole run at the result (the housing surrogate, which leaves out the
-   tub's coupling to the housing, read a simulated corner 4.3x softer than it is: a
-   space mapping through it stopped 25 % and 3x off).
+   sensor candidate's surrogate is exact. The machine candidates that screen positive
+   (at most `machine_fits`, best screened first) are fitted by simulation as their
+   `fit_by` says (washlab.machine.loop.space_mapping): both shipped machine candidates
+   by least squares (washlab.machine.loop.lsq), Levenberg-Marquardt on the simulated
+   training residual itself, started from the surrogate's estimate, run over the
+   training window only, then one whole run at the result (the housing surrogate, which
+   leaves out the tub's coupling to the housing, read a simulated corner 4.3x softer
+   than it is: a space mapping through it stopped 25 % and 3x off); a candidate fitted
+   by space mapping simulates the surrogate's estimate and corrects it by what the
+   measurement asks of that simulation, at most `max_sims` simulations.
 5. Ranking: the held-out gain is the share of the held-out raw residual (E_M-weighted sum
    of squares of measured - simulated) that the augmented model (simulated, for a
    machine candidate) removes; rank score = held-out gain - `penalty` x parameters. The

@@ -171,6 +171,22 @@ def align(t_w: np.ndarray, w: np.ndarray, scenario, archive_path) -> dict:
             "speed_rms_mismatch_at_file_origin_rpm": math.sqrt(mismatch(0.0, need=1)) * rpm}
 
 
+def read_machine_archive(archive_path, channels) -> tuple:
+    """(recording of `channels`, tacho speed times, speed rad/s) of a machine-rig archive;
+    MachineInputError when it cannot be read, lacks a channel or has no tachometer speed."""
+    try:
+        rec = read_recording(archive_path, signals=list(channels))
+        t_w, w = read_speed(archive_path)
+    except RecordingError as exc:
+        raise MachineInputError(str(exc)) from None
+    missing = [c for c in channels if c not in rec.signals]
+    if missing:
+        raise MachineInputError(f"{archive_path}: the recording lacks {', '.join(missing)}")
+    if t_w.size < 2:
+        raise MachineInputError(f"{archive_path}: no tachometer speed in the archive (signal tacho)")
+    return rec, t_w, w
+
+
 @functools.lru_cache(maxsize=4)
 def measured(archive_path: str, end: float | None = None, settings_path: str | None = None,
              scenario_file: str | None = None):
@@ -182,16 +198,7 @@ def measured(archive_path: str, end: float | None = None, settings_path: str | N
 
     settings = load_validation_settings(settings_path)
     wanted = list(_channels(settings))
-    try:
-        rec = read_recording(archive_path, signals=wanted)
-        t_w, w = read_speed(archive_path)
-    except RecordingError as exc:
-        raise MachineInputError(str(exc)) from None
-    missing = [c for c in wanted if c not in rec.signals]
-    if missing:
-        raise MachineInputError(f"{archive_path}: the recording lacks {', '.join(missing)}")
-    if t_w.size < 2:
-        raise MachineInputError(f"{archive_path}: no tachometer speed in the archive (signal tacho)")
+    rec, t_w, w = read_machine_archive(archive_path, wanted)
     scenario = scenario_of(rec, archive_path, scenario_file)
     alignment = align(t_w, w, scenario, archive_path)
     shift = alignment["time_shift_s"]

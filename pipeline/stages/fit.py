@@ -21,7 +21,7 @@ from tqdm import tqdm
 
 from washlab.components.fitting.forward import CycleData, get_component
 from washlab.components.fitting.fit import FitOptions, ModelFit, fit_model
-from washlab.components.registry import FAMILIES, get_model, iwan_spec
+from washlab.components.registry import FAMILIES, get_model, sized_model
 from washlab.pipeline.errors import PipelineInputError
 from washlab.rigs.fileio import sha256_file, washlab_version, write_text_atomic
 from washlab.rigs.signals.cycles import load_cycle
@@ -88,10 +88,8 @@ def _model_specs(family: str, models: str | Sequence[str], iwan_elements: int):
         raise PipelineInputError("no models given")
     specs = [get_model(family, n) for n in names]      # unknown names: ModelInputError
     # a law built of elements (the registry's entry says how many it holds) is fitted with
-    # the number asked for; iwan_spec is the registry's only such law
-    return [iwan_spec(iwan_elements)
-            if s.extra.get("n_elements", iwan_elements) != iwan_elements else s
-            for s in specs]
+    # the number asked for
+    return [sized_model(s, iwan_elements) for s in specs]
 
 
 def _jobs(component: str, specs, cycles: list[CycleData]):

@@ -39,7 +39,7 @@ from washlab.components.loop.signature import describe, signature
 from washlab.components.loop.augmented import augmented_spec
 from washlab.components.loop.candidate import LoopOptions
 from washlab.components.loop.search import run_loop
-from washlab.components.registry import get_model, iwan_spec
+from washlab.components.registry import get_model, sized_model
 from washlab.pipeline.errors import PipelineInputError
 from washlab.pipeline.stages.fit import expand_cycle_paths
 from washlab.rigs.fileio import washlab_version, write_text_atomic
@@ -81,13 +81,9 @@ def _load_fit(path: Path) -> dict:
 
 
 def _spec_of(entry: dict):
-    """The fit entry's model; a law built of elements with the entry's number of them
-    (iwan_spec is the registry's only such law)."""
+    """The fit entry's model; a law built of elements with the entry's number of them."""
     spec = get_model(entry.get("family"), entry.get("model"))
-    if "n_elements" not in spec.extra:
-        return spec
-    n = entry.get("n_elements", spec.extra["n_elements"])
-    return spec if n == spec.extra["n_elements"] else iwan_spec(int(n))
+    return sized_model(spec, entry.get("n_elements", spec.extra.get("n_elements")))
 
 
 def _values_of(entry: dict) -> tuple[dict[str, float], dict[str, bool]]:

@@ -16,7 +16,7 @@ import dataclasses
 import fnmatch
 import math
 
-from washlab.components.registry import get_model, iwan_spec
+from washlab.components.registry import get_model, sized_model
 from washlab.machine.errors import MachineInputError
 from washlab.machine.model.spec import BODY_NAMES, BODY_PARAMS, SLOT_FAMILIES, Body, ComponentChoice
 
@@ -77,10 +77,10 @@ def expand_target(pattern: str, spec) -> list[tuple[str, float, str]]:
 def unit_of(family: str, model: str, param: str, params) -> str:
     """SI unit of `param` of a component model; a law built of elements (the Iwan damper)
     has the table of its own number of elements (as many as its F_f* parameters), not the
-    registry entry's (iwan_spec is the registry's only such law)."""
+    registry entry's."""
     spec = get_model(family, model)
-    if "n_elements" in spec.extra:
-        spec = iwan_spec(sum(1 for name in params if name.startswith("F_f")))
+    if "sized" in spec.extra:
+        spec = sized_model(spec, sum(1 for name in params if name.startswith("F_f")))
     return spec.param(param).unit
 
 

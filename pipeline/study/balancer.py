@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from washlab.pipeline.cluster import resumable_map, write_json_atomic
+from washlab.pipeline.cluster import resumable_map, write_point_json
 from washlab.pipeline.errors import PipelineInputError
 from washlab.data import shipped
 from washlab.machine.balancer.carrier import load_carrier_toml
@@ -249,7 +249,7 @@ def run_balancer_study(spec: dict, spec_path: Path, out_dir: Path, *, workers: i
                **sweep_findings(table, p["robust_from"], bare),
                "table": str(out_dir / "balancer_sweep.csv"),
                "figures": [str(out_dir / "fig32d_sweep.png"), str(out_dir / "fig32abc_com.png")]}
-    write_json_atomic(out_dir / "summary.json", summary)
+    write_point_json(out_dir / "summary.json", summary)
     return summary
 
 

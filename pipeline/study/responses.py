@@ -19,9 +19,7 @@ lateral foot forces of Eq. (11) follow exactly (the lateral law is linear and st
 """
 from __future__ import annotations
 
-import functools
 import math
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -34,7 +32,6 @@ from washlab.machine.solve.simulate import SolverOptions, run
 from washlab.pipeline.machines import load_machine
 from washlab.pipeline.study.addresses import apply_setting
 from washlab.rigs.canonical import rig
-from washlab.rigs.fileio import sha256_file
 
 N_MODES = 12
 PROBE_SIGNALS = ("tub_point_x", "tub_point_y", "tub_point_z") + tuple(
@@ -60,17 +57,10 @@ def signal_unit(name: str) -> str:
 
 
 def base_spec(machine: str | None, db: str | None, variant: str | None):
-    """The base MachineSpec, from a machine file or a database variant (cached per process
-    and file content, so an edited file is read again; never changed in place:
-    `apply_setting` copies)."""
-    source = machine or db
-    digest = sha256_file(source) if source and Path(source).is_file() else None
-    return _base_spec(machine, db, variant, digest)
-
-
-@functools.lru_cache(maxsize=4)
-def _base_spec(machine: str | None, db: str | None, variant: str | None, digest: str | None):
-    return load_machine(machine, db, variant)    # washlab.pipeline.machines: effects applied
+    """The base MachineSpec, from a machine file or a database variant, its loop effects
+    applied (washlab.pipeline.machines.load_machine: cached per process and file content,
+    so an edited file is read again; never changed in place: `apply_setting` copies)."""
+    return load_machine(machine, db, variant)
 
 
 def evaluate_point(point: dict[str, Any]) -> dict[str, Any]:

@@ -4,6 +4,7 @@ import dataclasses
 import math
 from pathlib import Path
 
+import exudyn as exu
 import numpy as np
 import pytest
 
@@ -79,13 +80,47 @@ def test_friction_equivalent_is_harmonic_balance(paper):
         equivalent_dampers(paper, 0.0)
 
 
-def test_shipped_carrier_is_the_paper_variant_condensed(condensed):
+@pytest.fixture(scope="module")
+def coarser(paper):
+    """The same condensation with Exudyn's finite-difference step 10x larger (the
+    linearisation's K and D are numerical derivatives): how far the result moves with its
+    own numerical settings."""
+    speed = load_carrier_toml_value(SHIPPED, "friction_speed")
+    plain = exu.SimulationSettings
+
+    class Coarser(plain):
+        def __init__(self):
+            super().__init__()
+            for nd in (self.staticSolver.newton.numericalDifferentiation,
+                       self.timeIntegration.newton.numericalDifferentiation):
+                nd.relativeEpsilon *= 10.0
+
+    exu.SimulationSettings = Coarser
+    try:
+        return condense_machine(paper, friction_speed=speed)
+    finally:
+        exu.SimulationSettings = plain
+
+
+def test_shipped_carrier_is_the_paper_variant_condensed(condensed, coarser):
     """data/carriers/paper_condensed.toml is what the paper variant condenses to now (a change
     of data/machines/paper.toml or of the condensation fails here: regenerate the file),
-    with its provenance and the friction assumption in it."""
+    with its provenance and the friction assumption in it.
+
+    Tolerance: the condensation's own accuracy. K and D come from finite differences, and
+    the Guyan step subtracts nearly equal stiffnesses, so the small entries carry that
+    error relative to the matrix's largest; a 10x larger step moves entries by about 1e-7
+    of it (measured 2026-12-22), other numpy/scipy/Exudyn builds by about 2e-9. The file must
+    agree within twice the move of the coarser step (and never looser than 1e-6 of the
+    scale: a real change of the machine moves entries by percent)."""
     carrier = load_carrier_toml(SHIPPED)
-    assert carrier.stiffness == pytest.approx(condensed.stiffness, rel=1e-9, abs=1e-9 * np.abs(condensed.stiffness).max())
-    assert carrier.damping == pytest.approx(condensed.damping, rel=1e-9, abs=1e-9 * np.abs(condensed.damping).max())
+    for name in ("stiffness", "damping"):
+        now, ref = getattr(condensed, name), getattr(coarser, name)
+        scale = np.abs(now).max()
+        accuracy = max(float(np.abs(ref - now).max()), 1e-12 * scale)
+        assert accuracy < 1e-6 * scale, (name, accuracy / scale)
+        assert np.abs(getattr(carrier, name) - now).max() <= 2.0 * accuracy, (
+            name, np.abs(getattr(carrier, name) - now).max() / scale, accuracy / scale)
     assert carrier.suspension_point == pytest.approx(condensed.point, abs=1e-12)
     assert [r.name for r in carrier.rotors] == ["motor_rotor"] and carrier.rotors[0].ratio == 11.0
     text = SHIPPED.read_text()

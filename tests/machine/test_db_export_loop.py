@@ -1,4 +1,4 @@
-"""A loop-augmented variant through a machine file (machine/database/export.py, machine/database/loop_effects.py):
+"""A loop-augmented variant through a machine file (machine/database/export.py, machine/model/effect_entries.py, machine/database/effect_records.py):
 `db export` writes its loop effects as [[loop_effect]] entries, `db import` stores them
 again as loop_effect records of the imported variant, and `load_machine_toml` gives the
 machine the database resolves (the same effect records, applied alike). The variants are written through the database API

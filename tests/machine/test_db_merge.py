@@ -72,11 +72,15 @@ def test_unknown_slot_is_refused(db_with_fit):
         fitted_variant(db, base="paper", fitted={"strut_XX.bushing_lower": rid})
 
 
+# a bare run of a given kind, for the migrations' CHECK on runs.kind
+RUN_OF_KIND = ("INSERT INTO runs (kind, source, source_sha256, created, washlab_version, added, added_by) "
+               "VALUES (?, 's', 'ff', 't', 'v', 't', 'v')")
+
+
 def test_migration_4_admits_merge_runs_only(tmp_path):
     path = tmp_path / "v3.db"
     conn = dbm.connect(path, create=True, upto=3)
-    insert = ("INSERT INTO runs (kind, source, source_sha256, created, washlab_version, added, added_by) "
-              "VALUES (?, 's', 'ff', 't', 'v', 't', 'v')")
+    insert = RUN_OF_KIND
     conn.execute(insert, ("fit",))
     with pytest.raises(sqlite3.IntegrityError):
         conn.execute(insert, ("merge",))
@@ -93,8 +97,7 @@ def test_migration_4_admits_merge_runs_only(tmp_path):
 def test_migration_5_admits_validation_runs_and_keeps_older_databases(tmp_path):
     path = tmp_path / "v4.db"
     conn = dbm.connect(path, create=True, upto=4)
-    insert = ("INSERT INTO runs (kind, source, source_sha256, created, washlab_version, added, added_by) "
-              "VALUES (?, 's', 'ff', 't', 'v', 't', 'v')")
+    insert = RUN_OF_KIND
     conn.execute(insert, ("fit",))
     conn.execute(insert, ("merge",))
     conn.execute("INSERT INTO records (run_id, family, model, provenance, created) "

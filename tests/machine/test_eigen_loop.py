@@ -14,7 +14,7 @@ from washlab.machine.forces.elements import Foot, preload_compression
 from washlab.machine.loop.apply import applied
 from washlab.machine.linear.linearise import _scaled, assumption_sensitivity, housing_corners
 
-K_C = 45e3        # N/m, the housing run the loop recovers (docs/loop.md)
+K_C = 45e3        # N/m, the housing run the loop recovers (docs/notes/loop-machine-virtual-rig.md)
 VERTICAL = ("k0", "k1", "k2", "k3", "k_z")
 STIFFER = ("vertical foot stiffness x2", "K(z) of the feet", lambda s: _scaled(s, ("foot_",), VERTICAL, 2.0))
 SOFTER = ("vertical foot stiffness x0.5", "K(z) of the feet", lambda s: _scaled(s, ("foot_",), VERTICAL, 0.5))

@@ -143,7 +143,7 @@ def test_a_housing_mode_above_the_run_is_no_mode_of_the_run():
 
 
 def test_a_delay_its_kind_shares_is_not_one_channels():
-    """The xi* variant's case (docs/loop.md): a 4.6 ms delay fits force_RB, but fitted on
+    """The xi* variant's case (docs/notes/loop-machine-shipped-run.md): a 4.6 ms delay fits force_RB, but fitted on
     force_LF the same fault gives 3.3 ms: a phase error of the model's foot forces."""
     cand = CANDIDATES["sensor_delay"]
     base = {"held_out": {"E_D": 1.0, "E_F": 1.0, "E_M": 1.0}}

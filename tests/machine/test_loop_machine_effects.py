@@ -12,7 +12,7 @@ Tolerances (stated here, seen on the first runs in the comments):
   (0.261 kg at 26 deg for 0.260 kg at 30 deg, first runs); the extra mass and angle as
   stated in the test (from the method);
 - housing corners: see HOUSING_TOL below (stated from the method before the run that
-  the test checks; the earlier surrogate-based fit missed by 25 % and 3x, docs/loop.md).
+  the test checks; the earlier surrogate-based fit missed by 25 % and 3x, docs/notes/loop-machine-virtual-rig.md).
 """
 import math
 from pathlib import Path

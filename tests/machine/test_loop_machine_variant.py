@@ -255,7 +255,7 @@ def test_a_variant_derived_from_an_augmented_one_keeps_its_effects(paper_db, rec
 
 def test_housing_variant_lowers_the_housing_modes_at_standstill(paper_db, recording):
     """`washlab eigen --variant NEW` runs the flexible housing: the bounce and rocking of
-    the housing on its feet (the rigid corners' 53-94 Hz, docs/loop.md) come down."""
+    the housing on its feet (the rigid corners' 53-94 Hz, docs/notes/loop-machine-virtual-rig.md) come down."""
     from washlab.machine.loop.housing import HousingSurrogate
 
     w = _write(paper_db, recording, _effect("housing_mode", {"k_c": 45e3, "c_c": 150.0}))

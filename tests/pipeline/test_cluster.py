@@ -13,7 +13,7 @@ import cloudpickle
 import pytest
 
 from washlab.pipeline.cluster import (dask_client, load_results, point_key, resumable_map,
-                                      write_json_atomic)
+                                      write_point_json)
 from washlab.pipeline.errors import PipelineInputError
 
 cloudpickle.register_pickle_by_value(sys.modules[__name__])  # workers cannot import tests
@@ -127,7 +127,7 @@ def test_duplicate_points_rejected(tmp_path):
 
 def test_atomic_write_replaces_whole_file(tmp_path):
     path = tmp_path / "r.json"
-    write_json_atomic(path, {"a": 1})
-    write_json_atomic(path, {"a": 2})
+    write_point_json(path, {"a": 1})
+    write_point_json(path, {"a": 2})
     assert json.loads(path.read_text()) == {"a": 2}
     assert os.listdir(tmp_path) == ["r.json"]

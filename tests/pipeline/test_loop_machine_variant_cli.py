@@ -20,7 +20,7 @@ differently (validate: contours of the raw 5 kHz measurement against the simulat
 own tachometer speed, no offsets removed; the loop: both on its 1 kHz grid with the
 measured speed, offsets removed), and at a residual this small validate's measure is
 dominated by what it leaves in itself; on the shipped run (E_M 16-21 mm) the two agree
-within 2.6 % (docs/loop.md).
+within 2.6 % (docs/notes/loop-machine-virtual-rig.md).
 """
 import json
 import sys
@@ -87,7 +87,7 @@ def test_written_variant_validates_as_the_loop_said(lab, tmp_path):
     from washlab.machine.model.machine_file import load_machine_toml
 
     archive = effect_run("unbalance", lab)["archive"]
-    check = effect_run("unbalance_b", lab)["archive"]          # the check run (docs/loop.md)
+    check = effect_run("unbalance_b", lab)["archive"]          # the check run (docs/notes/loop-machine-virtual-rig.md)
     db = _db(tmp_path)
     with open_db(db) as conn:
         slots = assignments(conn, "paper")

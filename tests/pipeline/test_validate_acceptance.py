@@ -5,7 +5,7 @@ the whole 13 s run, on a LocalCluster of 2 workers) runs with every open() of a 
 refused in this process; the truth manifest is read only afterwards.
 
 Stated tolerances on |log(xi*/truth)|, per parameter, fixed from the identifiability of the
-run before the identification was run with them (docs/validation.md, "What the run
+run before the identification was run with them (docs/notes/validation-identification.md, "What the run
 determines"): the Jacobian of the contour residual vector at the truth xi (13 simulations,
 `python -m washlab.pipeline.stages.identifiability`) gives for each log-parameter the
 Gauss-Newton offset b of the minimum of E_M from the truth (the paper variant's strut and
@@ -43,7 +43,7 @@ RAW = ROOT / "data" / "raw" / "machine" / "machine_01_validation_short.tdms"
 TRUTH = ROOT / "data" / "truth" / "machine.json"
 TOLERANCE_FACTOR = {"C_x_lower": 2.25, "C_y_lower": 1.45, "C_x_upper": 2.3, "C_y_upper": 2.5,
                     "K_x_upper": 1.6, "K_y_upper": 1.2}
-MAX_SIMS = 80        # the budget of the identification reported in docs/validation.md
+MAX_SIMS = 80        # the budget of the identification reported in docs/notes/validation-identification.md
 
 
 @pytest.mark.acceptance

@@ -1,0 +1,62 @@
+"""`washlab run`: the whole chain planned from a pipeline file, checked, and run with its manifest.
+
+`run_pipeline` plans the stages (washlab.pipeline.chain), refuses a run whose stages read
+files that neither exist nor are made by the run, runs them through the orchestrator
+(hashed inputs, parameters and code; unchanged stages skipped) and returns the summary the
+command prints.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import click
+
+from washlab.pipeline.chain import load_settings, plan_run
+from washlab.pipeline.cli import available_stages
+from washlab.pipeline.errors import PipelineInputError
+from washlab.pipeline.orchestrator import run_stages
+
+
+def run_pipeline(pipeline_file: Path | None, out_dir: Path, data_dir: Path, *, force: bool = False,
+                 progress: bool = True) -> dict[str, Any]:
+    """Plan the chain from the pipeline file (default: the data folder's), refuse missing
+    inputs up front, run the stages (skipping the unchanged ones) and say what ran."""
+    if not (data_dir / "raw").is_dir():
+        raise PipelineInputError(f"{data_dir}: no raw/ folder of recordings in this data folder")
+    pipeline_file = pipeline_file or data_dir / "pipeline.toml"
+    settings = load_settings(pipeline_file)
+    stages, left_out = plan_run(settings, data_dir, out_dir, progress=progress)
+    _check_inputs(stages, out_dir, pipeline_file)
+
+    def say(name: str, state: str) -> None:
+        if progress and state != "done":
+            click.echo(f"{'skip' if state == 'skip' else 'run '} {name}", err=True)
+
+    results = run_stages(stages, out_dir / "manifest.json", force=force, on_stage=say,
+                         extra={"pipeline_file": str(pipeline_file), "pipeline": settings,
+                                "data": str(data_dir), "left_out": left_out})
+    missing = [s for s, ok in available_stages().items() if not ok]
+    return {"data": str(data_dir), "out": str(out_dir), "pipeline": str(pipeline_file),
+            "stages": [{"stage": r.name, "skipped": r.skipped, "seconds": round(r.seconds, 2),
+                        "summary": r.summary} for r in results],
+            "left_out": left_out, "missing_stages": missing,
+            "report": str(out_dir / "report.html"),
+            "failed_inputs": [f for r in results for f in r.summary.get("failed", [])]}
+
+
+def _check_inputs(stages, out_dir: Path, pipeline_file: Path) -> None:
+    """Refuse a run, before any stage runs, whose stages read files that neither exist nor
+    are made by the run (under out_dir): a machine, scenario or study file that a copied
+    pipeline file names relative to another data folder, found missing only when its stage
+    was reached, after the stages before it had run."""
+    out = out_dir.resolve()
+    missing = []
+    for planned in stages:
+        for path in map(Path, planned.inputs):
+            if not path.resolve().is_relative_to(out) and not path.exists():
+                missing.append(f"{planned.name}: {path}")
+    if missing:
+        raise PipelineInputError(f"{pipeline_file}: {len(missing)} input file(s) missing, nothing "
+                                 f"run (paths in a pipeline file are relative to its --data "
+                                 f"folder): {'; '.join(missing)}")
