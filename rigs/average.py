@@ -14,20 +14,23 @@ from typing import Any
 from washlab.rigs.archive.read import read_recording
 from washlab.rigs.errors import RecordingError
 from washlab.rigs.fileio import sha256_file
-from washlab.rigs.signals.averaging import MIN_PERIODS, N_PHASE, Averaged, average_recording
+from washlab.rigs.signals.averaging import Averaged, average_recording
 from washlab.rigs.signals.cycles import cycle_path, save_cycle
+from washlab.rigs.signals.settings import AverageSettings
 
 
 def run_average(recording_paths: Iterable[str | Path], out_dir: str | Path, *,
-                min_periods: int = MIN_PERIODS, n_phase: int = N_PHASE,
+                settings: AverageSettings | None = None,
                 figure: Callable[[Averaged, Path], Path] | None = None,
-                progress: bool = False) -> dict[str, Any]:
+                progress: bool = False, **options: Any) -> dict[str, Any]:
     """The averaging stage: each recording (MCAP; folders expand to their *.mcap) -> a
     `<name>.cycle.json` in `out_dir`, and, if `figure` is given, `figure(averaged, png)`.
 
-    A bad recording does not stop the others: it is listed under "failed" with its message.
-    Returns the summary dict.
+    `settings` (or keywords, its field names: min_periods, n_phase, amplitude_tol, ...) are
+    the averaging's tolerances (rigs/signals/settings.py). A bad recording does not stop
+    the others: it is listed under "failed" with its message. Returns the summary dict.
     """
+    settings = AverageSettings(**{**(settings or AverageSettings()).as_dict(), **options})
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     paths, failed = _expand(recording_paths)
@@ -42,7 +45,7 @@ def run_average(recording_paths: Iterable[str | Path], out_dir: str | Path, *,
             recording = read_recording(path)
             sha256 = recording.metadata.get("archive_sha256") or sha256_file(path)
             averaged = average_recording(recording, source=path, sha256=sha256,
-                                         min_periods=min_periods, n_phase=n_phase)
+                                         settings=settings)
             cycle = averaged.cycle
             if cycle.name in names:
                 raise RecordingError(path, f"cycle name '{cycle.name}' is also that of "
@@ -62,12 +65,16 @@ def run_average(recording_paths: Iterable[str | Path], out_dir: str | Path, *,
             "window": [cycle.provenance["window_start"], cycle.provenance["window_stop"]],
             "force_std_max": float(cycle.force_std.max()),
             "displacement_drift": cycle.provenance["drift"]["displacement"]["removed_peak_to_peak"],
+            "steady_periods": cycle.provenance["steady_periods"],
             "periods_left_out": cycle.provenance["glitches"]["periods_left_out"],
             "spikes": sum(cycle.provenance["glitches"][k]["spikes"] for k in ("displacement", "force")),
+            "samples_changed": {signal: cycle.provenance["glitches"][k]["samples_changed"]
+                                for k, signal in zip(("displacement", "force"),
+                                                     cycle.provenance["signals"])},
         })
-    return {"stage": "average", "out_dir": str(out_dir), "min_periods": min_periods,
-            "n_phase": n_phase, "n_ok": len(cycles), "n_failed": len(failed),
-            "cycles": cycles, "failed": failed}
+    return {"stage": "average", "out_dir": str(out_dir), "min_periods": settings.min_periods,
+            "n_phase": settings.n_phase, "settings": settings.as_dict(), "n_ok": len(cycles),
+            "n_failed": len(failed), "cycles": cycles, "failed": failed}
 
 
 def _expand(paths: Iterable[str | Path]) -> tuple[list[Path], list[dict[str, str]]]:

@@ -17,14 +17,17 @@ them. Here:
    before averaging, so the mean level (a preload, an offset) is kept and only its drift
    goes. The removed drift is recorded in the cycle's provenance.
 4. Mean and standard deviation over the periods at each phase point, and their number.
-   A glitch (a spike in one period) would pull the mean at its phase: a value further
-   than `outlier_sigmas` robust deviations (1.4826 MAD over the periods at that phase
-   point) from the median is left out of that point's mean and spread, and counted in
-   the provenance.
+   A glitch (a spike in one period) would pull the mean at its phase: with at least
+   `ROBUST_PERIODS` periods, a value further than `outlier_sigmas` robust deviations
+   (1.4826 MAD over the periods at that phase point) from the median is left out of that
+   point's mean and spread, and counted in the provenance.
 
-A recording with no steady part, or fewer complete steady periods than `min_periods`, is
-refused with a RecordingError naming the file. The average stage over files of recordings
-is rigs/average.py.
+Every tolerance is a field of `AverageSettings` (rigs/signals/settings.py), given whole
+(`settings=`) or by keyword. A recording with no steady part, or fewer complete steady
+periods than `min_periods`, is refused with a RecordingError naming the file, the
+periods, the measure that ends the steady part, its value and the threshold; so is one
+where the glitch repair would change more than `max_repair_share` of a signal's samples.
+The average stage over files of recordings is rigs/average.py.
 """
 from __future__ import annotations
 
@@ -39,27 +42,26 @@ from washlab.rigs.errors import RecordingError, SteadyStateError
 from washlab.rigs.fileio import washlab_version
 from washlab.rigs.recording import Recording
 from washlab.rigs.signals.cycles import Cycle
-from washlab.rigs.signals.fundamental import coarse_frequency
-from washlab.rigs.signals.glitches import Glitches, find_glitches, repair
-from washlab.rigs.signals.steady import (AMPLITUDE_TOL, FREQUENCY_TOL, SteadyWindow, find_steady,
-                                         sample_noise)
+from washlab.rigs.signals.glitches import Glitches, repair_pair
+from washlab.rigs.signals.settings import (DRIFT_ORDER, MIN_PERIODS, N_PHASE, OUTLIER_SIGMAS,
+                                           AverageSettings)
+from washlab.rigs.signals.steady import (SteadyWindow, describe_stop, find_steady, percent,
+                                         periods_text)
 
+__all__ = ["RIG_SIGNALS", "MIN_PERIODS", "N_PHASE", "DRIFT_ORDER", "OUTLIER_SIGMAS",
+           "AverageSettings", "Averaged", "average_recording"]
+
+# Values are left out of a phase point's mean only with this many periods or more: the
+# robust deviation of 3 or 4 values is the smaller gap between them, no estimate of their
+# scatter, and it took friction chatter (not locked to the phase) for glitches; spikes
+# are the glitch repair's business then.
+ROBUST_PERIODS = 5
 # The canonical (displacement, force) pair each periodically excited rig averages.
 RIG_SIGNALS: dict[str, tuple[str, str]] = {
     "foot": ("displacement", "force"),
     "strut": ("displacement", "force"),
     "bushing": ("angle", "torque"),
 }
-# Fewer steady periods than this average too little noise away to be worth fitting.
-MIN_PERIODS = 5
-# Phase points per cycle: resolves the sharp force reversal of a friction damper (about
-# 1/256 of a period) while staying small next to 10 kHz samples.
-N_PHASE = 256
-# A quadratic in time follows thermal and sensor drift over a steady window of seconds;
-# higher orders would start following the period-to-period scatter.
-DRIFT_ORDER = 2
-# Gaussian noise passes 6 robust deviations about once in 10^9 values; a glitch does not.
-OUTLIER_SIGMAS = 6.0
 
 
 @dataclass
@@ -73,36 +75,34 @@ class Averaged:
 
 
 def average_recording(recording: Recording, *, source: str | Path | None = None,
-                      sha256: str | None = None, min_periods: int = MIN_PERIODS,
-                      n_phase: int = N_PHASE, drift_order: int = DRIFT_ORDER,
-                      outlier_sigmas: float | None = OUTLIER_SIGMAS,
-                      amplitude_tol: float = AMPLITUDE_TOL,
-                      frequency_tol: float = FREQUENCY_TOL,
-                      repair_glitches: bool = True) -> Averaged:
+                      sha256: str | None = None, settings: AverageSettings | None = None,
+                      **options: Any) -> Averaged:
     """Average the steady periods of one component-rig recording into a `Cycle`.
 
     `source` is the recording's file (named in errors and provenance); `sha256` its hash.
-    `repair_glitches`: repair spikes and held stretches first (rigs/signals/glitches.py).
+    `settings` (or keywords, its field names: min_periods, n_phase, amplitude_tol, ...;
+    `outlier_sigmas=None` keeps every value) are the tolerances; see docs/averaging.md.
     """
     where = Path(source) if source is not None else Path(recording.name or "<recording>")
-    _check_arguments(recording, where, min_periods, n_phase)
+    opts = _settings(settings, options)
+    _check_rig(recording, where)
     t, x, force = _common_base(recording, where)
     declared = _declared_frequency(recording.conditions)
-    x, force, glitches, win = _steady(t, x, force, declared, where, repair_glitches,
-                                      amplitude_tol, frequency_tol)
+    x, force, glitches, win = _steady(t, x, force, declared, where, opts, RIG_SIGNALS[recording.rig])
     # periods touching a held stretch hold made-up samples: they are left out
-    keep = _usable_periods(t, win, glitches, min_periods, where)
+    keep = _usable_periods(t, win, glitches, opts.min_periods, where)
     dropped = int(win.n_periods - keep.sum())
     n_periods = int(keep.sum())
-    phase, grid_t, periods_x, periods_f = _fold(t, x, force, win, keep, n_phase)
-    drift = _remove_drift(grid_t, periods_x, periods_f, drift_order, n_periods)
+    phase, grid_t, periods_x, periods_f = _fold(t, x, force, win, keep, opts.n_phase)
+    drift = _remove_drift(grid_t, periods_x, periods_f, opts.drift_order, n_periods)
     rate = 1.0 / (t[1] - t[0])
+    sigmas = opts.outlier_sigmas or None
     (mean_x, std_x, out_x), (mean_f, std_f, out_f) = (
-        _robust_average(p, outlier_sigmas, n_phase * win.frequency / rate)
+        _robust_average(p, sigmas, opts.n_phase * win.frequency / rate)
         for p in (periods_x, periods_f))
-    outliers = {"sigmas": outlier_sigmas, "displacement": out_x, "force": out_f}
+    outliers = {"sigmas": sigmas, "displacement": out_x, "force": out_f}
     provenance = _provenance(recording, win, source=source, sha256=sha256, declared=declared,
-                             drift=drift, min_periods=min_periods, outliers=outliers,
+                             drift=drift, settings=opts, outliers=outliers,
                              glitches=glitches, dropped=dropped)
     f = win.frequency
     cycle = Cycle(
@@ -115,45 +115,78 @@ def average_recording(recording: Recording, *, source: str | Path | None = None,
     return Averaged(cycle, periods_x, periods_f, win)
 
 
-def _check_arguments(recording: Recording, where: Path, min_periods: int, n_phase: int) -> None:
-    if min_periods < 1:
-        raise ValueError(f"min_periods must be at least 1, not {min_periods}")
-    if n_phase < 8:
-        raise ValueError(f"n_phase must be at least 8, not {n_phase}")
+def _settings(settings: AverageSettings | None, options: dict[str, Any]) -> AverageSettings:
+    """The settings given, with keyword options over them (None for outlier_sigmas: 0)."""
+    if options.get("outlier_sigmas", 0.0) is None:
+        options = {**options, "outlier_sigmas": 0.0}
+    base = (settings or AverageSettings()).as_dict()
+    unknown = sorted(set(options) - set(base))
+    if unknown:
+        raise TypeError(f"average_recording() got unknown option(s) {', '.join(unknown)}")
+    return AverageSettings(**{**base, **options})
+
+
+def _check_rig(recording: Recording, where: Path) -> None:
     if recording.rig not in RIG_SIGNALS:
         raise RecordingError(where, f"rig '{recording.rig}' is not a periodically excited "
                                     f"component rig; averaging applies to {', '.join(RIG_SIGNALS)}")
 
 
 def _steady(t: np.ndarray, x: np.ndarray, force: np.ndarray, declared: float | None, where: Path,
-            repair_glitches: bool, amplitude_tol: float, frequency_tol: float):
+            settings: AverageSettings, names: tuple[str, str]):
     """Displacement and force with their glitches repaired, the glitches, and the steady
-    window found in them; no steady part: a RecordingError naming the file."""
+    window found in them; no steady part, or a repair that would change more than
+    `max_repair_share` of a signal: a RecordingError naming the file."""
     try:
-        x, force, glitches = _repair_glitches(t, x, force, declared, repair_glitches)
-        win = find_steady(t, x, force, declared, amplitude_tol=amplitude_tol,
-                          frequency_tol=frequency_tol)
+        if settings.repair_glitches:
+            x, force, glitches = repair_pair(t, x, force, declared)
+            _check_share(glitches, names, t.size, settings.max_repair_share, where)
+        else:
+            none = Glitches(np.zeros(0, dtype=int), [])
+            glitches = (none, none)
+        win = find_steady(t, x, force, declared, settings.steady)
     except SteadyStateError as exc:
         raise RecordingError(where, str(exc)) from None
     return x, force, glitches, win
 
 
+def _check_share(glitches: tuple[Glitches, Glitches], names: tuple[str, str], n: int,
+                 share: float, where: Path) -> None:
+    """Refuse a record whose spike repair would change more than `share` of a signal's
+    samples (held samples are filled only to find the steady part; the periods holding
+    them are left out of the average, so they do not count)."""
+    for g, name in zip(glitches, names):
+        if g.spikes.size > share * n:
+            raise RecordingError(
+                where, f"the glitch repair would change {g.spikes.size} of its {n} samples "
+                       f"({percent(g.spikes.size / n)}), more than the {percent(share)} a repair may "
+                       f"change (max_repair_share): samples that leave the signal and come "
+                       f"back this often are part of it (a noisy or failing sensor), not "
+                       f"glitches; look at the signal, or average without the repair "
+                       f"(--no-glitch-repair)", channel=name)
+
+
 def _usable_periods(t: np.ndarray, win: SteadyWindow, glitches, min_periods: int,
                     where: Path) -> np.ndarray:
     """Which of the window's complete steady periods hold no held sample; fewer than
-    `min_periods` steady periods, or fewer such periods, are refused naming the file."""
+    `min_periods` steady periods, or fewer such periods, are refused naming the file,
+    the periods and why the steady part ends where it does."""
     f, n_periods = win.frequency, win.n_periods
+    i = win.first_period
+    steady = f"{periods_text(win.periods, i, i + n_periods)} at {f:.5g} Hz"
     if n_periods < min_periods:
+        why = "; ".join(describe_stop(win.periods, stop, side)
+                        for stop, side in zip(win.stops, ("before", "after")))
         raise RecordingError(
-            where, f"only {n_periods} complete steady period(s) (steady from "
-                   f"{win.start:.4g} to {win.stop:.4g} s at {f:.5g} Hz), fewer than the "
-                   f"minimum of {min_periods}: the recording has no usable steady part")
+            where, f"only {n_periods} complete steady period(s), {steady}, fewer than the "
+                   f"minimum of {min_periods} (min_periods): the recording has no usable "
+                   f"steady part. What ends it: {why}")
     keep = _clear_periods(t, win, n_periods, glitches)
     if keep.sum() < min_periods:
         raise RecordingError(
-            where, f"only {int(keep.sum())} of the {n_periods} complete steady periods (from "
-                   f"{win.start:.4g} to {win.stop:.4g} s at {f:.5g} Hz) are free of held "
-                   f"samples (a data dropout), fewer than the minimum of {min_periods}")
+            where, f"only {int(keep.sum())} of the {n_periods} complete steady periods "
+                   f"({steady}) are free of held samples (a data dropout), fewer than the "
+                   f"minimum of {min_periods} (min_periods)")
     return keep
 
 
@@ -187,8 +220,9 @@ def _remove_drift(grid_t: np.ndarray, periods_x: np.ndarray, periods_f: np.ndarr
 
 
 def _provenance(recording: Recording, win: SteadyWindow, *, source: str | Path | None,
-                sha256: str | None, declared: float | None, drift: dict, min_periods: int,
-                outliers: dict, glitches, dropped: int) -> dict[str, Any]:
+                sha256: str | None, declared: float | None, drift: dict,
+                settings: AverageSettings, outliers: dict, glitches, dropped: int
+                ) -> dict[str, Any]:
     """Where the cycle came from and how it was made (the cycle file's provenance)."""
     return {
         "source": str(source) if source is not None else None,
@@ -205,14 +239,17 @@ def _provenance(recording: Recording, win: SteadyWindow, *, source: str | Path |
         "stationary_run": [float(win.blocks.edges[np.argmax(win.steady)]),
                            float(win.blocks.edges[len(win.steady) - np.argmax(win.steady[::-1])])],
         "tolerances": win.tolerances,
+        "steady_periods": [win.first_period + 1, win.first_period + win.n_periods],
+        "settings": settings.as_dict(),
         "phase_origin": "upward crossing of the displacement fundamental",
         "interpolation": "cubic spline of the samples onto the phase grid",
         "drift": drift,
-        "min_periods": min_periods,
+        "min_periods": settings.min_periods,
         "outliers": outliers,
         "glitches": {"displacement": glitches[0].summary(), "force": glitches[1].summary(),
-                     "repair": "spikes interpolated from their neighbours; held stretches "
-                               "filled from the adjacent period for the steady detection",
+                     "repair": ("spikes interpolated from their neighbours; held stretches "
+                                "filled from the adjacent period for the steady detection"
+                                if settings.repair_glitches else "none (repair_glitches off)"),
                      "periods_left_out": dropped},
     }
 
@@ -266,23 +303,6 @@ def _check_passive(cycle: Cycle, where: Path) -> None:
                                     f"in the channel map")
 
 
-def _repair_glitches(t: np.ndarray, x: np.ndarray, force: np.ndarray, declared: float | None,
-                     enabled: bool = True):
-    """Displacement and force with spikes and held stretches repaired (rigs/signals/glitches.py),
-    and the glitches found in each (none when not `enabled`)."""
-    if not enabled:
-        none = Glitches(np.zeros(0, dtype=int), [])
-        return x, force, (none, none)
-    found = (find_glitches(x, sample_noise(x)), find_glitches(force, sample_noise(force)))
-    if not any(g.spikes.size or g.held for g in found):
-        return x, force, found
-    period = None
-    if any(g.held for g in found):
-        plain = [repair(t, y, g, None) for y, g in zip((x, force), found)]
-        period = 1.0 / coarse_frequency(t, plain[0], declared)
-    return repair(t, x, found[0], period), repair(t, force, found[1], period), found
-
-
 def _clear_periods(t: np.ndarray, win: SteadyWindow, n_periods: int, glitches) -> np.ndarray:
     """Which steady periods hold no held sample (within the spline's reach of 3 samples)."""
     keep = np.ones(n_periods, dtype=bool)
@@ -309,7 +329,7 @@ def _robust_average(periods: np.ndarray, sigmas: float | None, grid_per_sample: 
     """Mean and std over the periods at each phase point, glitches left out; and the
     number of values left out. `grid_per_sample`: phase-grid steps per sample interval."""
     n = periods.shape[0]
-    if sigmas is None or n < 3:
+    if sigmas is None or n < ROBUST_PERIODS:
         return periods.mean(axis=0), periods.std(axis=0, ddof=1 if n > 1 else 0), 0
     median = np.median(periods, axis=0)
     dev = np.abs(periods - median)

@@ -1,10 +1,17 @@
 """Glitches of a sampled rig signal: single-sample spikes and held stretches (dropouts).
 
-A spike is one or two samples that leave the signal and come back: they differ from the
-samples on both sides, in the same direction, by more than `SPIKE_SIGMAS` sample-noise
-deviations and by `SPIKE_CONTRAST` times the signal's own steps next to them. A smooth
-extremum (its samples differ from the neighbours by a third of the next steps) and a
-sharp step such as a friction reversal (it does not come back) are not spikes.
+A spike is one or two samples that leave the signal and come back, in quiet
+surroundings: they stand off the line between their two neighbours, on the same side, by
+more than `SPIKE_SIGMAS` sample-noise deviations and by `SPIKE_CONTRAST` times (a) how far
+any of the `SPIKE_CONTEXT` steps on either side leaves the signal's own local step (the
+median of those steps) and (b) how far the neighbours' difference leaves it (the signal
+comes back where it was going). So a spike is an outlier against both neighbours. Not
+spikes: a smooth extremum or slope (the neighbours' line and the local step follow it); a
+sharp step such as a friction reversal or a stick-slip drop (a step that stays: the
+neighbours differ by it); friction chatter, a run of jumps up and down (the steps around
+any one jump are as large as it). A spike at a friction reversal, or within a chatter, is
+not found; the robust average at each phase point (rigs/signals/averaging.py) still
+leaves it out.
 
 A held stretch is `HOLD_MIN` or more identical samples (a data acquisition that repeated
 its last value) while the signal went on moving: it jumps back at the end of the stretch,
@@ -17,7 +24,9 @@ left alone.
 
 The period averaging (`washlab.rigs.signals.averaging`) repairs spikes by interpolating their
 neighbours, fills held stretches from the period before (or after) them so that they do
-not break the steady part, and leaves every period touching a held stretch out.
+not break the steady part, and leaves every period touching a held stretch out; it
+refuses a record where the repair would change more than a small share of a signal's
+samples (rigs/signals/settings.py, MAX_REPAIR_SHARE).
 """
 from __future__ import annotations
 
@@ -25,12 +34,22 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from washlab.rigs.signals.fundamental import coarse_frequency
+from washlab.rigs.signals.steady import sample_noise
+
 # Gaussian sample noise passes 8 deviations about once in 10^15 samples.
 SPIKE_SIGMAS = 8.0
-# A spike stands out from the signal's own steps beside it by this factor (a sampled
-# smooth extremum reaches 1/3).
+# A spike stands out from the jumps around it by this factor: within chatter a jump is
+# as large as its neighbours'; on a quiet signal the 12 context steps leave their median
+# by about 3.7 noise deviations at most, so a spike needs some 11 deviations there.
 SPIKE_CONTRAST = 3.0
 SPIKE_WIDTHS = (1, 2)
+# Steps on each side that tell quiet surroundings from chatter: a chatter's jumps come a
+# few samples apart; the local step is their median, which a slope does not move (at few
+# samples a period the steps change fast, the surroundings read as rough, and fewer
+# spikes are found: the safe side).
+SPIKE_CONTEXT = 6
+_CHUNK = 1 << 17              # windows evaluated at once (memory: chunk x 2 SPIKE_CONTEXT)
 HOLD_MIN = 4
 HOLD_FACTOR = 4.0
 HOLD_CONTEXT = 8              # steps after a stretch that tell how fast the signal moves
@@ -58,9 +77,14 @@ class Glitches:
     def n_held(self) -> int:
         return int(sum(b - a for a, b in self.held))
 
+    @property
+    def n_changed(self) -> int:
+        """Samples the repair changes: the spikes, and the held samples it fills."""
+        return int(self.spikes.size) + self.n_held
+
     def summary(self) -> dict:
         return {"spikes": int(self.spikes.size), "held_stretches": len(self.held),
-                "held_samples": self.n_held}
+                "held_samples": self.n_held, "samples_changed": self.n_changed}
 
 
 def find_glitches(y: np.ndarray, noise: float) -> Glitches:
@@ -74,25 +98,40 @@ def find_glitches(y: np.ndarray, noise: float) -> Glitches:
 
 
 def _spikes(y: np.ndarray, noise: float) -> np.ndarray:
-    n = y.size
     found = []
+    d = np.diff(y)
     for w in SPIKE_WIDTHS:
-        if n < w + 4:
+        rows = d.size - (2 * SPIKE_CONTEXT + w + 1) + 1
+        if rows < 1:
             continue
-        i = np.arange(2, n - w - 1)
-        block = np.stack([y[i + k] for k in range(w)])
-        lo, hi = block.min(axis=0), block.max(axis=0)
-        left, right = y[i - 1], y[i + w]
-        up = lo - np.maximum(left, right)
-        down = np.minimum(left, right) - hi
-        height = np.maximum(up, down)
-        outer = np.maximum(np.abs(y[i - 1] - y[i - 2]), np.abs(y[i + w + 1] - y[i + w]))
-        inner = np.abs(np.diff(block, axis=0)).max(axis=0) if w > 1 else 0.0
-        hit = (height > SPIKE_SIGMAS * noise) & (height > SPIKE_CONTRAST * outer) & \
-              (height > SPIKE_CONTRAST * inner)
-        for k in range(w):
-            found.append(i[hit] + k)
+        hit = np.concatenate([_spike_hits(y, d, noise, w, lo, min(_CHUNK, rows - lo))
+                              for lo in range(0, rows, _CHUNK)])
+        first = np.flatnonzero(hit) + SPIKE_CONTEXT + 1
+        found += [first + k for k in range(w)]
     return np.unique(np.concatenate(found)) if found else np.zeros(0, dtype=int)
+
+
+def _spike_hits(y: np.ndarray, d: np.ndarray, noise: float, w: int, lo: int, n: int
+                ) -> np.ndarray:
+    """Whether samples i .. i + w - 1 are a spike, for i = SPIKE_CONTEXT + 1 + lo + (0 .. n-1)
+    (see the module's docstring). `d`: the steps of `y`."""
+    c = SPIKE_CONTEXT
+    around = np.lib.stride_tricks.sliding_window_view(y[lo + c:lo + c + n + w + 1], w + 2)
+    left, right = around[:, 0], around[:, -1]
+    line = left[:, None] + (right - left)[:, None] * (np.arange(1, w + 1) / (w + 1))[None, :]
+    resid = around[:, 1:-1] - line
+    height = np.abs(resid).min(axis=1)
+    hit = (np.all(resid > 0, axis=1) | np.all(resid < 0, axis=1)) & (height > SPIKE_SIGMAS * noise)
+    if w > 1:
+        hit &= height > SPIKE_CONTRAST * np.ptp(resid, axis=1)
+    rows = np.flatnonzero(hit)               # the few that could be spikes: their surroundings
+    offsets = np.r_[0:c, c + w + 1:2 * c + w + 1]
+    context = d[lo + rows[:, None] + offsets[None, :]]
+    slope = np.median(context, axis=1)                     # the signal's own local step
+    rough = np.abs(context - slope[:, None]).max(axis=1)   # its largest jump off that step
+    bridge = np.abs(right[rows] - left[rows] - (w + 1) * slope)   # it comes back where it went
+    hit[rows] = height[rows] > SPIKE_CONTRAST * np.maximum(rough, bridge)
+    return hit
 
 
 def _held(y: np.ndarray, noise: float) -> list[tuple[int, int]]:
@@ -149,3 +188,19 @@ def repair(t: np.ndarray, y: np.ndarray, glitches: Glitches, period: float | Non
             y[a:b] = np.interp(src, t, y)
             break
     return y
+
+
+def repair_pair(t: np.ndarray, x: np.ndarray, force: np.ndarray, declared: float | None
+                ) -> tuple[np.ndarray, np.ndarray, tuple[Glitches, Glitches]]:
+    """Displacement and force with spikes and held stretches repaired, and the glitches
+    found in each. Held stretches are filled from one period before (after) them, the
+    period from the displacement's spectral line near `declared` (once its spikes and held
+    samples are interpolated)."""
+    found = (find_glitches(x, sample_noise(x)), find_glitches(force, sample_noise(force)))
+    if not any(g.spikes.size or g.held for g in found):
+        return x, force, found
+    period = None
+    if any(g.held for g in found):
+        plain = [repair(t, y, g, None) for y, g in zip((x, force), found)]
+        period = 1.0 / coarse_frequency(t, plain[0], declared)
+    return repair(t, x, found[0], period), repair(t, force, found[1], period), found

@@ -7,7 +7,9 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
+from washlab.pipeline.chain import plan_run
 from washlab.pipeline.cli import main
+from washlab.pipeline.errors import PipelineInputError
 from washlab.rigs.archive.write import write_recording
 from washlab.rigs.signals.cycles import load_cycle
 from washlab.rigs.recording import Recording, Signal
@@ -109,3 +111,61 @@ def test_missing_path_and_empty_folder(tmp_path):
     assert result.exit_code == 2
     assert "nope.mcap: no such file or folder" in result.stderr
     assert "no *.mcap recordings in this folder" in result.stderr
+
+
+def test_tolerances_are_options_and_reach_the_cycle(archives, tmp_path):
+    """Every tolerance is an option; the cycle's provenance records the settings used, and
+    the summary the periods kept and the samples the repair changed per signal."""
+    result = CliRunner().invoke(main, [
+        "average", str(archives / "strut_f8.mcap"), "--out", str(tmp_path), "--no-figures",
+        "--amplitude-tol", "0.02", "--frequency-tol", "0.01", "--noise-sigmas", "5",
+        "--max-tol", "0.2", "--edge-sigmas", "5", "--edge-tol", "0.002", "--min-periods", "4",
+        "--drift-order", "1", "--outlier-sigmas", "7", "--max-repair-share", "0.01",
+        "--no-glitch-repair"])
+    assert result.exit_code == 0, result.output
+    settings = load_cycle(tmp_path / "strut_f8.cycle.json").provenance["settings"]
+    assert settings == {"amplitude_tol": 0.02, "frequency_tol": 0.01, "noise_sigmas": 5.0,
+                        "max_tol": 0.2, "edge_sigmas": 5.0, "edge_tol": 0.002,
+                        "min_periods": 4, "n_phase": 256, "drift_order": 1,
+                        "outlier_sigmas": 7.0, "repair_glitches": False,
+                        "max_repair_share": 0.01}
+    assert "periods" in result.stdout and "of the recording" in result.stdout
+    bad = CliRunner().invoke(main, ["average", str(archives / "strut_f8.mcap"), "--out",
+                                    str(tmp_path / "x"), "--edge-tol", "0"])
+    assert bad.exit_code == 2 and "--edge-tol" in bad.output
+
+
+def test_glitch_counts_per_signal_in_the_summary(tmp_path):
+    rec = strut_recording("spiky", 8.13, 8.0, 2.0, 7)
+    force = rec["force"].values
+    force[[1500, 2300, 3100]] += 400.0                      # three interference spikes
+    write_recording(rec, tmp_path / "spiky.mcap")
+    result = CliRunner().invoke(main, ["average", str(tmp_path / "spiky.mcap"), "--out",
+                                       str(tmp_path / "cyc"), "--no-figures", "--json"])
+    assert result.exit_code == 0, result.output
+    entry = json.loads(result.stdout)["cycles"][0]
+    assert entry["samples_changed"] == {"displacement": 0, "force": 3}
+    text = CliRunner().invoke(main, ["average", str(tmp_path / "spiky.mcap"), "--out",
+                                     str(tmp_path / "cyc2"), "--no-figures"])
+    assert "3 spike(s) repaired" in text.stdout
+    assert "samples changed: displacement 0, force 3" in text.stdout
+
+
+@pytest.mark.parametrize("section, message", [
+    ({"min_period": 3}, r"unknown key 'min_period'; the keys are .*min_periods"),
+    ({"edge_tol": -1.0}, r"edge_tol must be above 0"),
+    ({"repair_glitches": "yes"}, r"repair_glitches must be true or false"),
+])
+def test_the_pipeline_files_average_section_is_checked(tmp_path, section, message):
+    """[average] takes the same keys as the options: a misspelt key is refused by name,
+    before anything runs (before, it was ignored and the default used)."""
+    data = tmp_path / "data"
+    (data / "raw" / "strut").mkdir(parents=True)
+    (data / "raw" / "strut" / "run.csv").write_text("a,b\n0,0\n")
+    with pytest.raises(PipelineInputError, match=r"pipeline file \[average\]: " + message):
+        plan_run({"ingest": {"rigs": ["strut"]}, "average": section}, data, tmp_path / "out",
+                 progress=False)
+    stages, _ = plan_run({"ingest": {"rigs": ["strut"]}, "average": {"max_tol": 0.2}}, data,
+                         tmp_path / "out", progress=False)
+    average = next(s for s in stages if s.name == "average:strut")
+    assert average.params["max_tol"] == 0.2 and average.params["min_periods"] == 3

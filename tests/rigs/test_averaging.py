@@ -229,11 +229,12 @@ def test_all_ramp_is_refused_naming_the_file():
 
 
 def test_too_few_steady_periods_is_refused_and_the_minimum_is_overridable():
-    rec, truth = synthetic(t_steady=4.3 / 12.3456, t_in=0.3, t_out=0.3)  # ~4 periods
+    # ~2 periods: fewer than the default minimum of 3 (it was 5, with a ~4-period plateau)
+    rec, truth = synthetic(t_steady=2.3 / 12.3456, t_in=0.3, t_out=0.3)
     assert plateau_periods(truth) < MIN_PERIODS
     with pytest.raises(RecordingError, match=r"short\.mcap: only \d complete steady period"):
         average_recording(rec, source="short.mcap")
-    cycle = average_recording(rec, source="short.mcap", min_periods=2).cycle
+    cycle = average_recording(rec, source="short.mcap", min_periods=1).cycle
     assert abs(cycle.n_periods - plateau_periods(truth)) <= 1
 
 
