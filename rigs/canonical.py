@@ -58,6 +58,9 @@ CONDITIONS: dict[str, str] = {
     "bushing_axis": "",               # "x'" or "y'"
     "scenario": "",                   # spin scenario name (machine rig)
     "specimen": "",                   # specimen id
+    "spring": "",                     # strut rig: the specimen's spring, "none" or strut_spring
+    "spring_unloaded_length": "m",    # strut rig: that spring's unloaded length z0
+    "spring_length_mid": "m",         # strut rig: its length at the rig's mid position
     "sensor_model": "",
     "sensor_serial": "",
     "tacho_pulses_per_rev": "1",      # tachometer pulses per drum revolution
@@ -86,8 +89,8 @@ RIGS: dict[str, RigSpec] = {
                        _COMPRESSION),
             SignalSpec("force", "N", "axial strut force", _COMPRESSION),
         ),
-        ("excitation_frequency", "excitation_amplitude", "specimen", "sensor_model",
-         "sensor_serial"),
+        ("excitation_frequency", "excitation_amplitude", "specimen", "spring",
+         "spring_unloaded_length", "spring_length_mid", "sensor_model", "sensor_serial"),
     ),
     "bushing": RigSpec(
         "bushing",

@@ -17,9 +17,11 @@ lmfit within the bounds of the model's parameter table (the `Problem` of `proble
 4. Leave-one-experiment-out: each experiment is predicted by a fit to the others (polished
    from the full fit), giving `loo_E_M`, a measure of how well the model generalises.
 
-Parameters: the model's table, the companions' tables (the strut spring for a damper) and
-the rig's nuisance parameters; held (`vary=False`) parameters keep their start values.
-The raw lmfit results are kept on the returned `ModelFit`.
+Parameters: the model's table, the companions' tables (the strut spring for a damper, as
+the cycles' specimen declares it) and the rig's nuisance parameters; held (`vary=False`)
+parameters keep their start values. Bounds scale with the data (the tables' `Scaled`
+bounds, resolved once from the cycles); a parameter that ends on one is named in the
+notes (`bounds.py`). The raw lmfit results are kept on the returned `ModelFit`.
 """
 from __future__ import annotations
 
@@ -29,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from washlab.components.fitting.bounds import bound_hits
 from washlab.components.fitting.forward import CycleData, get_component
 from washlab.components.fitting.global_start import linear_starts
 from washlab.components.fitting.measures import (energy_errors, force_error,
@@ -54,8 +57,8 @@ class ModelFit:
 
     component: str
     spec: ModelSpec
-    param_rows: list[tuple[str, str, Param]]      # (owner, name, table row): owner "model",
-    values: dict[str, float]                      # a companion model name, or "rig"
+    param_rows: list[tuple[str, str, Param]]      # (owner, name, row, bounds as used):
+    values: dict[str, float]                      # owner "model", a companion, or "rig"
     stderr: dict[str, float | None]
     vary: dict[str, bool]
     correlations: dict[str, float]
@@ -72,6 +75,9 @@ class ModelFit:
     raw: list[Any] = field(default_factory=list)  # lmfit MinimizerResult of every pass
     starts: list[dict] = field(default_factory=list)   # the best grid points and their E_M
     notes: list[str] = field(default_factory=list)
+    at_bound: dict[str, str] = field(default_factory=dict)   # parameter -> "lower"/"upper"
+    scales: dict[str, float] = field(default_factory=dict)   # the data scales of the bounds
+    specimen: dict[str, Any] | None = None        # the declaration the forward model used
 
 
 def fit_model(component: str, model: str | ModelSpec, cycles: Sequence[CycleData], *,
@@ -84,7 +90,7 @@ def fit_model(component: str, model: str | ModelSpec, cycles: Sequence[CycleData
     comp = get_component(component)
     spec = model if isinstance(model, ModelSpec) else get_model(comp.family, model)
     problem = Problem(comp, spec, cycles, start)
-    notes = []
+    notes = [problem.specimen.note] if problem.specimen and problem.specimen.note else []
     dead = unidentifiable(problem)
     for n in dead:
         problem.vary[n] = False
@@ -130,6 +136,7 @@ def _result(problem: Problem, values: dict[str, float], raws: list, nfev: int,
             if c is not None and np.isfinite(c):
                 correl[f"{a}|{b}"] = float(c)
     finite_ee = [x for x in ee_j if np.isfinite(x)]
+    hits, bound_notes = bound_hits(problem.rows, problem.rules, values, problem.vary, final)
     return ModelFit(
         component=problem.component.name, spec=problem.spec, param_rows=problem.rows,
         values=values, stderr=stderr, vary=dict(problem.vary), correlations=correl,
@@ -138,7 +145,9 @@ def _result(problem: Problem, values: dict[str, float], raws: list, nfev: int,
         E_M=mean_force_error(e_j), E_E=float(np.mean(finite_ee)) if finite_ee else float("nan"),
         loo_E_j=loo_e, loo_E_M=loo_m, nfev=int(nfev), success=bool(final.success),
         message=str(final.message), model_force={c.name: f for c, f in zip(problem.cycles, forces)},
-        raw=raws, starts=starts, notes=notes)
+        raw=raws, starts=starts, notes=notes + bound_notes, at_bound=hits,
+        scales=problem.scales(),
+        specimen=problem.specimen.record() if problem.specimen else None)
 
 
 def _leave_one_out(problem: Problem, values: dict[str, float], opts: FitOptions,
@@ -151,7 +160,7 @@ def _leave_one_out(problem: Problem, values: dict[str, float], opts: FitOptions,
     out: dict[str, float | None] = {}
     for j, held_out in enumerate(cycles):
         rest = cycles[:j] + cycles[j + 1:]
-        sub = Problem(problem.component, problem.spec, rest, values)
+        sub = Problem(problem.component, problem.spec, rest, values, scales=problem.scales())
         sub.vary = dict(problem.vary)
         lost = [n for n in unidentifiable(sub)]
         if lost:
@@ -161,7 +170,7 @@ def _leave_one_out(problem: Problem, values: dict[str, float], opts: FitOptions,
         # one pass with the full fit's Eq. (19) weights: the re-weighting has converged
         sub.weights = np.delete(full_weights, j)
         _, v = polish(sub, dict(values), opts.loo_max_nfev, tr_solver="lsmr")
-        check = Problem(problem.component, problem.spec, [held_out], v)
+        check = Problem(problem.component, problem.spec, [held_out], v, scales=problem.scales())
         out[held_out.name] = float(force_error(check.cycle_forces(v)[0], held_out.force))
     got = [e for e in out.values() if e is not None]
     return out, (float(np.mean(got)) if got else None)

@@ -22,7 +22,7 @@ import numpy as np
 
 from washlab.components.errors import ModelInputError
 from washlab.components.params import ModelSpec, Param, lookup
-from washlab.components.registry import get_model
+from washlab.components.registry import OFFSET, get_model
 
 
 @dataclass
@@ -159,6 +159,10 @@ class Component:
     # the rig parameter holding a companion's length at the rig's mid position (z = 0),
     # for a companion whose law takes a length (inputs "length"); z shortens it
     companion_length: str = ""
+    # that companion's parameter for its unloaded length (held: the specimen declares it)
+    companion_free_length: str = ""
+    # the registry's component this one was declared from (specimen.declared), if any
+    original: "Component | None" = field(default=None, compare=False, repr=False)
 
     def companion_specs(self) -> list[ModelSpec]:
         return [get_model(f, m) for f, m in self.companions]
@@ -192,18 +196,19 @@ class Component:
 COMPONENTS: dict[str, Component] = {
     "strut": Component(
         "strut", "strut_damper", (("strut_spring", "strut_spring"),),
-        (Param("force_offset", "N", 0.0, -1e4, 1e4,
+        (Param("force_offset", "N", 0.0, *OFFSET,
                doc="load-cell offset plus the spring preload not explained by k_s"),
-         Param("spring_length_mid", "m", 0.072, 0.0, 1.0, vary=False,
-               doc="strut spring length at the rig's mid position (data/fit/rigs.toml)")),
+         Param("spring_length_mid", "m", 0.072, 0.0, float("inf"), vary=False,
+               doc="strut spring length at the rig's mid position (the specimen's "
+                   "declaration, see specimen.py)")),
         "strut rig: damper + strut spring (Eq. 2) + force offset",
-        companion_length="spring_length_mid"),
+        companion_length="spring_length_mid", companion_free_length="z0"),
     "foot": Component(
         "foot", "foot", (), (),
         "foot rig: vertical foot force from the foot compression"),
     "bushing": Component(
         "bushing", "bushing", (),
-        (Param("torque_offset", "N m", 0.0, -1e4, 1e4, doc="torque transducer offset"),),
+        (Param("torque_offset", "N m", 0.0, *OFFSET, doc="torque transducer offset"),),
         "bushing rig: torque about one axis (conditions: bushing_axis)"),
 }
 

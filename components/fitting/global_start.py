@@ -43,7 +43,8 @@ def coarse(problem: Problem, n_max: int = 64) -> Problem:
     for c in problem.cycles:
         k = max(1, c.n // n_max)
         cycles.append(CycleData(c.name, c.z[::k], c.force[::k], c.dt * k, c.conditions))
-    sub = Problem(problem.component, problem.spec, cycles, problem.values)
+    sub = Problem(problem.component, problem.spec, cycles, problem.values,
+                  scales=problem.scales())
     sub.vary = dict(problem.vary)
     return sub
 

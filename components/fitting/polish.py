@@ -20,8 +20,10 @@ from washlab.components.fitting.problem import Problem
 
 
 def _fd_step(x: float, lower: float, upper: float) -> float:
-    """Forward-difference step: relative to the value, or to the bounds' scale at zero."""
-    typical = max(abs(x), 1e-9 * max(abs(lower), abs(upper), 1.0))
+    """Forward-difference step: relative to the value, or at zero to the scale of the
+    bounds (which scale with the data), 1 only for a parameter without finite ones."""
+    finite = [abs(b) for b in (lower, upper) if np.isfinite(b) and b != 0]
+    typical = max(abs(x), 1e-9 * (max(finite) if finite else 1.0))
     return 1.5e-8 * typical
 
 

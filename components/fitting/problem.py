@@ -9,23 +9,23 @@ E_j of Eq. (18). The global start (`global_start.py`), the polish (`polish.py`),
 (`fit.py`) and the loop's augmented problem (`washlab.components.loop.augmented`) all
 work on it.
 
-Rig parameters start from the assumptions recorded in data/fit/rigs.toml (`rig_defaults`).
+The forward model is the one the cycles' specimen declares (`specimen.declared`: the
+strut spring and its geometry, or no spring). The bounds of every row are resolved once
+from the data scales of the cycles (`data_scales`; a sub-problem on some of the cycles, as
+the leave-one-out fits, is given the full problem's scales so that its bounds stay the
+same).
 """
 from __future__ import annotations
 
-import tomllib
 from collections.abc import Mapping, Sequence
-from pathlib import Path
 
 import numpy as np
 
 from washlab.components.errors import ModelInputError
-from washlab.components.fitting.forward import (COMPONENTS, Component, CycleData, evaluate_law,
-                                                make_groups)
+from washlab.components.fitting.forward import Component, CycleData, evaluate_law, make_groups
+from washlab.components.fitting.specimen import declared
 from washlab.components.params import ModelSpec, Param
-from washlab.data import shipped
 
-RIG_DEFAULTS_TOML = shipped("fit", "rigs.toml")
 _BAD = 1e3          # residual (in units of the measured spread) of a non-finite model force
 
 
@@ -33,13 +33,16 @@ class Problem:
     """The parameters and the forward model of one model on one component's cycles."""
 
     def __init__(self, component: Component, spec: ModelSpec, cycles: Sequence[CycleData],
-                 start: Mapping[str, float] | None = None):
+                 start: Mapping[str, float] | None = None,
+                 scales: Mapping[str, float] | None = None):
         if spec.family != component.family:
             raise ModelInputError(f"model '{spec.name}' is a {spec.family} model; component "
                                   f"'{component.name}' identifies {component.family} models")
         if not cycles:
             raise ModelInputError(f"component '{component.name}': no cycles to fit")
-        self.component, self.spec, self.cycles = component, spec, list(cycles)
+        self.spec, self.cycles = spec, list(cycles)
+        component, self.specimen = declared(component, self.cycles)
+        self.component = component
         if spec.extra.get("inputs") == "axis":
             for c in self.cycles:
                 axis = str(c.conditions.get("bushing_axis", "")).strip().lower().rstrip("'")
@@ -48,6 +51,12 @@ class Problem:
                                           f"x' or y' for a bushing fit, got "
                                           f"{c.conditions.get('bushing_axis')!r}")
         self.groups = make_groups(self.cycles)
+        # per-cycle normalisation of Eq. (18): sqrt(N_j) times the spread of F_exp
+        self.norm = np.array([np.sqrt(c.n) * np.std(c.force) for c in self.cycles])
+        if np.any(self.norm <= 0):
+            bad = [c.name for c, s in zip(self.cycles, self.norm) if s <= 0]
+            raise ModelInputError(f"cycle(s) {', '.join(bad)}: constant force, nothing to fit")
+        self._scales = dict(scales) if scales is not None else data_scales(self.cycles)
         rows: list[tuple[str, str, Param]] = [("model", p.name, p) for p in spec.params]
         for cspec in component.companion_specs():
             rows += [(cspec.name, p.name, p) for p in cspec.params]
@@ -55,21 +64,20 @@ class Problem:
         names = [r[1] for r in rows]
         if len(set(names)) != len(names):
             raise ModelInputError(f"parameter names of {spec.name} and its companions clash")
-        self.rows = rows
-        self.values = {n: p.default for _, n, p in rows}
-        self.values.update(rig_defaults(component.name))
-        self.vary = {n: p.vary for _, n, p in rows}
+        self.rows = [(owner, n, p.resolve(self._scales)) for owner, n, p in rows]
+        self.rules = {n: p for _, n, p in rows}        # the declared rows, bounds as rules
+        # a default is no start (the global start sets every varying parameter); resolving
+        # moved it inside the bounds the data give
+        self.values = {n: p.default for _, n, p in self.rows}
+        if self.specimen is not None:
+            self.values.update(self.specimen.held)
+        self.vary = {n: p.vary for _, n, p in self.rows}
         for name, value in (start or {}).items():
             if name not in self.values:
                 raise ModelInputError(f"start value for unknown parameter '{name}'; "
                                       f"parameters: {', '.join(self.values)}")
             self.values[name] = float(value)
         self.linear = tuple(spec.extra.get("linear", ())) + component.linear_extra()
-        # per-cycle normalisation of Eq. (18): sqrt(N_j) times the spread of F_exp
-        self.norm = np.array([np.sqrt(c.n) * np.std(c.force) for c in self.cycles])
-        if np.any(self.norm <= 0):
-            bad = [c.name for c, s in zip(self.cycles, self.norm) if s <= 0]
-            raise ModelInputError(f"cycle(s) {', '.join(bad)}: constant force, nothing to fit")
         self.weights = np.ones(len(self.cycles))
 
     # -- evaluation
@@ -132,13 +140,27 @@ class Problem:
         return np.array(out, dtype=float)
 
     def scales(self) -> dict[str, float]:
-        amps = np.array([0.5 * np.ptp(c.z) for c in self.cycles])
-        vmax = np.array([np.max(np.abs(c.v)) for c in self.cycles])
-        freq = np.array([1.0 / (c.n * c.dt) for c in self.cycles])
-        if np.any(amps <= 0):
-            raise ModelInputError("a cycle has no displacement amplitude")
-        return {"amp_min": amps.min(), "amp_max": amps.max(), "v_min": vmax.min(),
-                "v_max": vmax.max(), "f_min": freq.min(), "f_max": freq.max()}
+        """The data scales of this problem's bounds and start grids (`data_scales`)."""
+        return dict(self._scales)
+
+
+def data_scales(cycles: Sequence[CycleData]) -> dict[str, float]:
+    """The data scales of a fit (washlab.components.params.DATA_SCALES) from its cycles:
+    half strokes (amp_min, amp_max), peak rates (v_min, v_max), frequencies (f_min,
+    f_max), the largest force amplitude (force), force magnitude (force_peak) and
+    displacement magnitude (z_peak). A cycle without motion is refused by name."""
+    amps = np.array([0.5 * np.ptp(c.z) for c in cycles])
+    if np.any(amps <= 0):
+        bad = [c.name for c, a in zip(cycles, amps) if a <= 0]
+        raise ModelInputError(f"cycle(s) {', '.join(bad)}: no displacement amplitude")
+    vmax = np.array([np.max(np.abs(c.v)) for c in cycles])
+    freq = np.array([1.0 / (c.n * c.dt) for c in cycles])
+    return {"amp_min": float(amps.min()), "amp_max": float(amps.max()),
+            "v_min": float(vmax.min()), "v_max": float(vmax.max()),
+            "f_min": float(freq.min()), "f_max": float(freq.max()),
+            "force": float(max(0.5 * np.ptp(c.force) for c in cycles)),
+            "force_peak": float(max(np.max(np.abs(c.force)) for c in cycles)),
+            "z_peak": float(max(np.max(np.abs(c.z)) for c in cycles))}
 
 
 def probe_batch(base: Mapping[str, float], names: Sequence[str],
@@ -163,17 +185,3 @@ def unidentifiable(problem: Problem) -> list[str]:
                                                        problem.probes(lin))))
     # exactly no effect: parameter scales differ by many decades, so no relative threshold
     return [n for k, n in enumerate(lin) if np.array_equal(r[k + 1], r[0])]
-
-
-def rig_defaults(component: str, path: Path = RIG_DEFAULTS_TOML) -> dict[str, float]:
-    """Values of rig parameters recorded as assumptions in data/fit/rigs.toml (SI)."""
-    if not path.exists():
-        return {}
-    doc = tomllib.loads(path.read_text(encoding="utf-8"))
-    section = doc.get(component, {})
-    names = {p.name for p in COMPONENTS[component].rig_params}
-    unknown = sorted(set(section) - names)
-    if unknown:
-        raise ModelInputError(f"{path}: [{component}] has unknown rig parameter(s) "
-                              f"{', '.join(unknown)}; known: {', '.join(sorted(names))}")
-    return {k: float(v["value"]) for k, v in section.items()}

@@ -35,16 +35,30 @@ def foot_lateral(x, y, vx, vy, *, k_x, k_y, c_x, c_y, ops=NUMPY):
             k_y * ops.array(y) + c_y * ops.array(vy))
 
 
-def foot_linear(z, v, *, k_z, c_z, k_x, k_y, c_x, c_y, ops=NUMPY):
-    """Linear foot, vertical part of Eq. (11): F = k_z z + c_z v.
+def foot_linear(z, v, *, k_z, c_z, f_z0=0.0, k_x, k_y, c_x, c_y, ops=NUMPY):
+    """Linear foot, vertical part of Eq. (11) about the static point:
+    F = f_z0 + k_z z + c_z v.
 
-    z: compression, m; v: m/s; k_z: N/m; c_z: N s/m. The lateral parameters belong to the
+    z: compression, m; v: m/s; k_z: N/m; c_z: N s/m; f_z0: N, where the law's line meets
+    z = 0 (default 0: through the unloaded foot). The lateral parameters belong to the
     same model (see `foot_lateral`) and do not enter the vertical force. Returns N.
 
-    >>> float(foot_linear(2e-4, 0.01, k_z=9.87e5, c_z=2520.0, k_x=0, k_y=0, c_x=0, c_y=0))
+    Notes: the paper's linear foot is identified on tests "around a preload force
+    corresponding to the weight of the machine" (Section 4.2): it is the foot's tangent
+    about its static point (z_s, F_s), F = F_s + k_z (z - z_s), i.e. f_z0 = F_s - k_z z_s.
+    A progressive foot's tangent at the preload is stiffer than its secant F_s / z_s, so
+    f_z0 < 0; with f_z0 = 0 the law would have to carry the preload and the stroke with
+    one stiffness (docs/notes/linear-foot.md). In the machine f_z0 only sets the static
+    compression; the stiffness and damping about it are k_z and c_z.
+
+    >>> float(foot_linear(2e-4, 0.01, k_z=9.87e5, c_z=2520.0, f_z0=0.0, k_x=0, k_y=0,
+    ...                   c_x=0, c_y=0))
     222.6
+    >>> round(float(foot_linear(2.8e-4, 0.0, k_z=9.87e5, c_z=2520.0, f_z0=-96.36, k_x=0,
+    ...                         k_y=0, c_x=0, c_y=0)), 6)       # 180 N at 0.28 mm
+    180.0
     """
-    return k_z * ops.array(z) + c_z * ops.array(v)
+    return f_z0 + k_z * ops.array(z) + c_z * ops.array(v)
 
 
 def foot_stiffness(z, *, k0, k1, k2, k3, ops=NUMPY):

@@ -64,6 +64,21 @@ def _text(s: dict[str, Any]) -> str:
                      f"spread (best E_M {100 * best:.0f} %): the cycles may not be what the laws "
                      f"take; check the channel map's signs, units and zero (a foot's displacement "
                      f"is its compression from the unloaded foot, docs/raw-data.md)")
-    for model, notes in s.get("notes", {}).items():
-        lines += [f"note ({model}): {n}" for n in notes]
+    spec = s.get("specimen")
+    if spec:
+        geometry = ", ".join(f"{k} {1e3 * v:g} mm" for k, v in spec.items()
+                             if isinstance(v, float))
+        lines.append(f"specimen: spring {spec['spring']}" + (f" ({geometry})" if geometry else "")
+                     + f", declared by {spec['source']}")
+    for model, hits in s.get("at_bound", {}).items():
+        lines.append(f"on a bound ({model}): "
+                     + ", ".join(f"{n} ({side})" for n, side in hits.items())
+                     + " -- not estimates; see the notes")
+    notes = s.get("notes", {})
+    # a note every model carries (the specimen the cycles left undeclared) is said once
+    common = [n for n in next(iter(notes.values()), [])
+              if len(notes) == len(rows) > 1 and all(n in ns for ns in notes.values())]
+    lines += [f"note (all models): {n}" for n in common]
+    for model, ns in notes.items():
+        lines += [f"note ({model}): {n}" for n in ns if n not in common]
     return "\n".join(lines)

@@ -307,17 +307,26 @@ def _param_rows(params: Any, path: Path, name: str) -> list[tuple]:
         stderr, _ = display(spec.get("stderr"), unit)
         relative = (100 * abs(stderr / value) if stderr is not None and value not in (None, 0)
                     else None)
-        rows.append((p, value, shown, stderr, relative, spec.get("vary", True)))
+        rows.append((p, value, shown, stderr, relative, spec.get("vary", True),
+                     spec.get("at_bound") or ""))
     return rows
 
 
 def _param_blocks(name: str, m: Any, path: Path) -> list[str]:
     if not isinstance(m, dict):
         raise PipelineInputError(f"{path}: model {name} is not an object")
-    cols = ("parameter", "value", "unit", "std error", "std error [%]", "fitted")
+    cols = ("parameter", "value", "unit", "std error", "std error [%]", "fitted", "on a bound")
+    # a value on a bound is no estimate (docs/fitting.md, "Bounds"); internal coordinates
+    # of the fit (the Iwan slips) have no row of their own, so the caption names them
+    hits = m.get("at_bound") or {}
+    listed = {p for part in [m.get("params"), m.get("rig_params")]
+              + [(c or {}).get("params") for c in (m.get("companions") or {}).values()]
+              if isinstance(part, dict) for p in part}
+    internal = [f"{n} ({side})" for n, side in hits.items() if n not in listed]
     blocks = [table(cols, _param_rows(m.get("params", {}), path, name),
                     f"{name}: {m.get('model', name)} {m.get('equation', '')}, "
-                    f"{m.get('nfev', '?')} evaluations, {m.get('message', '')}")]
+                    f"{m.get('nfev', '?')} evaluations, {m.get('message', '')}"
+                    + (f"; on a bound: {', '.join(internal)}" if internal else ""))]
     for comp, c in (m.get("companions") or {}).items():
         blocks.append(table(cols, _param_rows((c or {}).get("params", {}), path, f"{name}/{comp}"),
                             f"{name}: fitted jointly, {comp}"))

@@ -64,10 +64,13 @@ def fitted_slots(fit_summaries: list[dict], db_path: Path, params: dict) -> dict
 def _damper_slots(main: list, records: list, params: dict) -> dict[str, int]:
     """The chosen strut damper and the spring fitted with it, in all four struts."""
     damper = _choose(main, params["strut_damper"], "strut damper")
-    spring = next(r for r in records if r.extra.get("companion_of") == damper.id)
+    # a specimen declared without a spring was fitted without one: the struts keep theirs
+    spring = next((r for r in records if r.extra.get("companion_of") == damper.id), None)
     slots: dict[str, int] = {}
     for s in STRUTS:
-        slots[f"strut_{s}.damper"], slots[f"strut_{s}.spring"] = damper.id, spring.id
+        slots[f"strut_{s}.damper"] = damper.id
+        if spring is not None:
+            slots[f"strut_{s}.spring"] = spring.id
     return slots
 
 

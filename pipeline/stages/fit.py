@@ -7,6 +7,10 @@ figures (Fig. 16-18) beside it, and returns a summary with the Table 2/3-style t
 
 For the bushing rig the cycles are grouped by their `bushing_type` condition (upper,
 lower); each type gives one entry `bushing_<type>` of model `bushing`.
+
+Each parameter is written with the bounds the fit used (`min`, `max`: the model table's
+bounds resolved from the cycles' data scales, null where unbounded) and `at_bound`
+("lower", "upper" or null); the fit's notes name every parameter that ended on a bound.
 """
 from __future__ import annotations
 
@@ -77,7 +81,9 @@ def run_fit(cycle_paths: Sequence[str | Path], component: str, models: str | Seq
             "cycles": names, "fit_file": str(fit_path), "figures": figures, "table": table,
             "best_model": best,
             "params": {k: {n: f.values[n] for n, _ in _own(f)} for k, f in fits.items()},
-            "notes": {k: f.notes for k, f in fits.items() if f.notes}}
+            "notes": {k: f.notes for k, f in fits.items() if f.notes},
+            "at_bound": {k: dict(f.at_bound) for k, f in fits.items() if f.at_bound},
+            "specimen": doc.get("specimen")}
 
 
 def _model_specs(family: str, models: str | Sequence[str], iwan_elements: int):
@@ -104,14 +110,15 @@ def _jobs(component: str, specs, cycles: list[CycleData]):
 
 def fit_document(component: str, family: str, inputs: list[dict], fits: dict[str, ModelFit]):
     """The fits/<component>.fit.json document of contracts.md."""
-    comp_family = {c.name: c.family for c in get_component(component).companion_specs()}
+    comp_family = {m: fam for fam, models in FAMILIES.items() for m in models}
     models = {}
     for key, f in fits.items():
         owners = {}
         for owner, name, p in f.param_rows:
             owners.setdefault(owner, {})[name] = {
                 "value": f.values[name], "unit": p.unit, "stderr": f.stderr.get(name),
-                "vary": bool(f.vary[name])}
+                "vary": bool(f.vary[name]), "min": _finite(float(p.lower)),
+                "max": _finite(float(p.upper)), "at_bound": f.at_bound.get(name)}
         companions = {o: {"model": o, "family": comp_family[o], "params": ps}
                       for o, ps in owners.items() if o not in ("model", "rig")}
         models[key] = {
@@ -123,13 +130,16 @@ def fit_document(component: str, family: str, inputs: list[dict], fits: dict[str
                        "loo_E_M": f.loo_E_M, "loo_E_j": f.loo_E_j},
             "correlations": f.correlations, "nfev": f.nfev, "success": f.success,
             "message": f.message, "notes": f.notes,
+            "at_bound": dict(f.at_bound), "scales": dict(f.scales),
             "solver": _solver_record(f),
         }
         if "n_elements" in f.spec.extra:
             models[key]["n_elements"] = f.spec.extra["n_elements"]
+    specimen = next((f.specimen for f in fits.values() if f.specimen is not None), None)
     return {"component": component, "family": family,
             "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-            "washlab_version": washlab_version(), "inputs": inputs, "models": models}
+            "washlab_version": washlab_version(), "inputs": inputs,
+            **({"specimen": specimen} if specimen is not None else {}), "models": models}
 
 
 def _solver_record(f: ModelFit) -> dict[str, Any]:

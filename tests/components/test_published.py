@@ -15,7 +15,10 @@ def test_every_published_entry_is_complete_and_inside_bounds(set_name, entry):
     spec = get_model(p.family, p.model)
     assert set(p.params) == set(spec.param_names)
     for name, value in p.params.items():
-        assert spec.param(name).lower <= value <= spec.param(name).upper, name
+        # bounds that scale with the data: the published value is one the model can take
+        # (the range its bounds reach); a fit checks its own data's bounds
+        lo, hi = spec.param(name).limits
+        assert lo <= value <= hi, name
 
 
 def test_values_in_si():

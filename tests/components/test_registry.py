@@ -57,9 +57,11 @@ def test_every_registry_entry(family, name):
     spec = get_model(family, name)
     assert spec.family == family and spec.name == name
     assert spec.equation.startswith("Eq. (")
-    # defaults inside bounds, units given, names unique
+    # defaults inside the range the bounds can reach (data-scaled bounds: see
+    # test_scale_free.py), units given, names unique
     for p in spec.params:
-        assert p.lower <= p.default <= p.upper, p
+        lo, hi = p.limits
+        assert lo <= p.default <= hi, p
         assert p.unit, p
     assert len(set(spec.param_names)) == len(spec.param_names)
     # the parameter table matches the law's signature

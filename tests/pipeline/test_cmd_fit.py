@@ -66,6 +66,16 @@ def test_fit_writes_the_contract_document_and_figures(strut_cycles, tmp_path):
     ee = energy_errors([c.z for c in cycles], problem.cycle_forces(problem.values),
                        [c.force for c in cycles])
     assert np.mean(ee) == pytest.approx(m["errors"]["E_E"], rel=1e-9)
+    # every parameter with the bounds the fit used (null: unbounded), none on one
+    for part in (m["params"], spring["params"], m["rig_params"]):
+        for name, p in part.items():
+            lo = -np.inf if p["min"] is None else p["min"]
+            hi = np.inf if p["max"] is None else p["max"]
+            assert lo < hi and lo <= p["value"] <= hi and p["at_bound"] is None, name
+    assert m["params"]["F0"]["max"] == pytest.approx(10 * m["scales"]["force"])  # FRICTION
+    assert m["at_bound"] == {} and set(m["scales"]) >= {"force", "v_min", "amp_min"}
+    assert doc["specimen"]["spring"] == "strut_spring" and \
+        doc["specimen"]["source"].endswith("fit/rigs.toml")
     assert (out / "strut.haversine.loops.png").stat().st_size > 1000
     assert (out / "strut.compare.png").exists()
     assert not [p for p in out.iterdir() if p.name.endswith(".tmp")]
@@ -113,3 +123,32 @@ def test_bad_input_exits_2_naming_the_problem(strut_cycles, tmp_path):
     res = run(str(broken), "--component", "strut")
     assert res.exit_code == 2 and "broken.cycle.json" in res.output
     assert not (tmp_path / "f" / "strut.fit.json").exists()
+
+
+def test_a_spring_less_specimen_and_a_parameter_on_a_bound_are_shown(tmp_path):
+    """A specimen declared without a spring: no companion in fit.json, the specimen line
+    in the text. Its force is a pure spring, which an Iwan model cannot describe inside
+    its range: the bound is named in the text, the notes and fit.json."""
+    none = [{"spring": "none"} for _ in STRUT_CAMPAIGN[:5]]
+    cycles = synthetic_cycles("strut", "bouc_wen", {"c": 0.0, "alpha": 1e4, "beta": 0.0,
+                                                    "gamma": 0.0, "force_offset": 5.0},
+                              STRUT_CAMPAIGN[:5], seed=3, conditions=none, n_phase=250)
+    paths = _save(cycles, "strut", tmp_path / "cyc")
+    res = CliRunner().invoke(main, ["fit", *map(str, paths), "--component", "strut",
+                                    "--models", "bingham,iwan", "--out", str(tmp_path / "f"),
+                                    "--no-figures", "--no-loo"])
+    assert res.exit_code == 0, res.output
+    assert "specimen: spring none, declared by the cycles' conditions" in res.output
+    doc = json.loads((tmp_path / "f" / "strut.fit.json").read_text())
+    assert doc["specimen"]["spring"] == "none"
+    iwan = doc["models"]["iwan"]
+    assert iwan["companions"] == {} and set(iwan["rig_params"]) == {"force_offset"}
+    slips = [n for n, side in iwan["at_bound"].items() if n.startswith("slip_") and side == "upper"]
+    assert slips, iwan["at_bound"]
+    line = next(x for x in res.output.splitlines() if x.startswith("on a bound (iwan)"))
+    assert all(f"{n} (upper)" in line for n in slips)
+    assert any(x.startswith(f"note (iwan): {slips[0]}") and "upper bound" in x
+               for x in res.output.splitlines())
+    for name, side in iwan["at_bound"].items():
+        if name in iwan["params"]:
+            assert iwan["params"][name]["at_bound"] == side
