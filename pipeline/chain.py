@@ -38,13 +38,11 @@ from washlab.rigs.fileio import write_json_atomic
 from washlab.rigs.ingest.stage import expand_paths, run_ingest
 from washlab.pipeline.figures.average import plot_averaging
 from washlab.rigs.average import run_average
+from washlab.rigs.signals.settings import AverageSettings
 from washlab.pipeline.stages.fit import run_fit
 from washlab.pipeline.stages.db import run_db
-from washlab.machine.assembly.build import assemble
-from washlab.machine.assembly.equilibrium import solve_equilibrium
+from washlab.pipeline.stages.eigen import REFERENCE_MACHINES, run_eigen
 from washlab.pipeline.machines import load_machine
-from washlab.machine.linear.linearise import eigen_summary
-from washlab.pipeline.figures.machine import eigen_vs_speed_figure
 from washlab.pipeline.stages.loop_component import TooFewExperiments, run_loop_component
 from washlab.machine.solve.scenarios import load_scenario
 from washlab.pipeline.stages.verify import run_verify
@@ -154,9 +152,13 @@ def _ingest_stage(rig: str, raw: Path, map_path: Path, out_dir: Path, attach_raw
 
 
 def _average_stage(rig: str, out_dir: Path, settings: dict, progress: bool) -> StageSpec:
+    """The average stage of `rig`; `settings`: the pipeline file's [average] table, whose
+    keys are AverageSettings' (docs/averaging.md); an unknown key or a bad value is refused."""
     source, target = out_dir / "recordings" / rig, out_dir / "cycles" / rig
-    params = {"min_periods": int(settings.get("min_periods", 5)),
-              "n_phase": int(settings.get("n_phase", 256))}
+    try:
+        params = AverageSettings.from_mapping(settings, "pipeline file [average]").as_dict()
+    except ValueError as exc:
+        raise PipelineInputError(str(exc)) from None
 
     def run():
         result = run_average([source], _fresh(target), figure=plot_averaging, progress=progress,
@@ -207,17 +209,9 @@ def _eigen_stage(machine_toml: Path, out_dir: Path, settings: dict) -> StageSpec
     rpms = [float(r) for r in settings.get("eigen_rpm", [0, 250, 500, 750, 1000])]
 
     def run():
-        spec = load_machine(str(machine_toml))
-        summary = eigen_summary(spec, rpms)
-        eq = solve_equilibrium(assemble(spec))     # how close the preloads put it to Table 4
-        summary["equilibrium"] = {k: eq[k] for k in ("max_translation_mm", "max_rotation_deg",
-                                                     "foot_forces_N", "strut_forces_N") if k in eq}
-        write_json_atomic(_fresh(target) / "eigen.json", summary)
-        eigen_vs_speed_figure(summary, target / "eigen_vs_speed.png")
-        return {"standstill_hz": [round(m["f_hz"], 3) for m in summary["standstill"]],
-                "equilibrium_offset_mm": eq.get("max_translation_mm")}
+        return run_eigen(machine_toml, _fresh(target), rpms)
 
-    return StageSpec("eigen", run, inputs=[machine_toml], params={"rpm": rpms},
+    return StageSpec("eigen", run, inputs=[machine_toml, *REFERENCE_MACHINES], params={"rpm": rpms},
                      outputs=[target], code=("machine", "components", "pipeline"))
 
 
@@ -307,6 +301,7 @@ def _validate_stage(out_dir: Path, settings: dict, progress: bool) -> StageSpec:
                                         db_path=out_dir / "params.db", step=params["step"],
                                         end=params["end"], identify=params["identify"],
                                         max_sims=params["max_sims"], workers=params["workers"],
+                                        scheduler=settings.get("scheduler"),
                                         progress=progress, subfolder=None if i == 0 else rec.stem))
         return {"validated": [{k: r.get(k) for k in ("variant", "recording", "scenario", "before",
                                                      "after", "xi_after")} for r in results]}
@@ -365,8 +360,9 @@ def _study_stage(machine_toml: Path, spec: Path, out_dir: Path, settings: dict,
         # build folder's from where the run started
         base = {"machine": str(machine_toml.resolve())}
         load_study(spec, base_override=base)      # a bad spec fails before anything is removed
+        # the scheduler is not a parameter: a point is the same wherever it is computed
         result = run_study(spec, _fresh(target), work_dir=work, workers=params["workers"],
-                           base_override=base, progress=progress)
+                           scheduler=settings.get("scheduler"), base_override=base, progress=progress)
         return {k: result[k] for k in ("study", "points", "computed", "reused", "wall_s")}
 
     return StageSpec(f"study:{spec.stem}", run, inputs=inputs, params=params, outputs=[target],

@@ -51,6 +51,9 @@ STAGES: dict[str, Stage] = {
                       "Simulate a spin scenario and write the machine-rig signals (MCAP)."),
     "eigen": Stage("washlab.pipeline.commands.eigen:eigen",
                    "Natural frequencies and modes at standstill and against spin speed."),
+    "update": Stage("washlab.pipeline.commands.update:update",
+                    "Update a machine's free parameters against modal data (natural frequencies, "
+                    "mode shapes or a published system matrix)."),
     "verify": Stage("washlab.pipeline.commands.eigen:verify",
                     "Integrator convergence study as in Fig 19: a foot force at decreasing step "
                     "size."),
@@ -139,8 +142,8 @@ def main() -> None:
 
     Stages follow the data flow: ingest -> average -> fit -> db -> eigen -> verify ->
     simulate -> validate -> loop -> study -> report. lab makes raw recordings on virtual
-    rigs for ingest, loop looks at the residuals of fit and validate, and run does the
-    whole chain. Every stage takes --json to print its summary as one JSON object.
+    rigs for ingest, loop looks at the residuals of fit and validate, update fits a
+    machine to modal data (a modal survey, Appendix A), and run does the whole chain. Every stage takes --json to print its summary as one JSON object.
     """
 
 

@@ -70,6 +70,8 @@ _allow_merge_runs = _widen_run_kinds(("machine_file", "fit"), "merge", 4)
 _allow_validation_runs = _widen_run_kinds(("machine_file", "fit", "merge"), "validation", 5)
 # 6: effects the machine-level loop accepted (washlab loop --recording --write-variant)
 _allow_loop_runs = _widen_run_kinds(("machine_file", "fit", "merge", "validation"), "loop", 6)
+# 7: a machine updated against modal data (washlab update; machine/database/updates.py)
+_allow_update_runs = _widen_run_kinds(("machine_file", "fit", "merge", "validation", "loop"), "update", 7)
 
 
 def _append_only(table: str) -> tuple[str, str]:
@@ -180,6 +182,8 @@ MIGRATIONS: tuple[Migration, ...] = (
               apply=_allow_validation_runs),
     Migration(6, "machine-level loop effects of variants (table variant_effects); runs of kind 'loop'",
               _VARIANT_EFFECTS, apply=_allow_loop_runs),
+    Migration(7, "runs of kind 'update': a machine updated against modal data (washlab update)", (),
+              apply=_allow_update_runs),
 )
 SCHEMA_VERSION = MIGRATIONS[-1].version
 

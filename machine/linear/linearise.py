@@ -14,7 +14,10 @@ G = -B^T H [e]x B with B the map from the tub's rotation-coordinate rates to W.
 Undamped modes (Fig. 24, 25): damping=False removes every damping term (dashpots,
 friction dampers, the feet's Maxwell branch). Damped modes: eigenvalues of the
 first-order system, with either the model's own linearised damping or the modal or
-Rayleigh damping constructions of Section 5.1.
+Rayleigh damping constructions of Section 5.1. With damping=True the feet's internal
+states (the Maxwell branch's u) are states of that first-order system
+(washlab.machine.linear.internal), so the branch carries c1's loss and relaxes at low
+frequency instead of acting as a plain spring k4.
 """
 from __future__ import annotations
 
@@ -30,6 +33,7 @@ from washlab.machine.parts.spinning import Rotor, SpinLoads, Unbalance
 from washlab.machine.model.spec import ComponentChoice
 from washlab.machine.errors import MachineInputError
 from washlab.machine.forces.corner import FEET, CornerFoot, with_housing_corners
+from washlab.machine.linear.internal import InternalStates, foot_states
 from washlab.data import shipped
 from washlab.rigs.fileio import read_toml
 
@@ -50,6 +54,12 @@ class Linear:
     N: np.ndarray               # nullspace basis: full coordinates q = N^T eta
     T: np.ndarray               # 12 x n_eta: tub and housing displacements/rotations per eta
     axis: np.ndarray
+    # damping=True: the feet's internal states as a first-order block; K and D are then
+    # Exudyn's with those states held (the block adds what holding them leaves out)
+    internal: InternalStates | None = None
+    # the tub's and the housing's node positions at the equilibrium (m, global): the points
+    # T's displacements refer to
+    nodes: dict | None = None
 
     def G(self, omega: float) -> np.ndarray:
         return omega * self.G1
@@ -90,7 +100,10 @@ def linearise(spec, *, damping: bool = False, direction=(0.0, -1.0, 0.0)) -> Lin
         Bk = B if name == "tub" else _angular_velocity_map(machine, "housing")
         T[6 * k:6 * k + 3] = N[:, i0:i0 + 3].T
         T[6 * k + 3:6 * k + 6] = Bk @ N[:, i0 + 3:i0 + 6].T
-    return Linear(np.asarray(M), np.asarray(K), np.asarray(D), G1, N, T, e)
+    internal = foot_states(machine, T) if damping else None
+    nodes = {name: np.asarray(mbs.GetNodeOutput(machine.nodes[name], exu.OutputVariableType.Position), float)
+             for name in ("tub", "housing")}
+    return Linear(np.asarray(M), np.asarray(K), np.asarray(D), G1, N, T, e, internal, nodes)
 
 
 def _angular_velocity_map(machine, body: str) -> np.ndarray:
@@ -127,16 +140,30 @@ def angular_momentum_per_speed(spec, axis=(0.0, -1.0, 0.0)) -> float:
     return loads.angular_momentum_rate(1.0)
 
 
-def natural_frequencies(lin: Linear, rpm: float = 0.0, damping: np.ndarray | None = None):
-    """(natural frequencies |lambda| / 2 pi in Hz ascending, damping ratios, mode shapes in
-    eta) of M q'' + (C + G) q' + K q = 0 at drum speed `rpm`; C defaults to zero
-    (undamped: the frequencies are then the imaginary parts). Overdamped modes (real
-    eigenvalues) are left out. The damped frequency is f sqrt(1 - zeta^2)."""
+def state_matrix(lin: Linear, rpm: float = 0.0, damping: np.ndarray | None = None) -> np.ndarray:
+    """The first-order system matrix of M q'' + (C + G) q' + K q = 0 at drum speed `rpm`
+    (C defaults to zero), states (q, q'), followed by the feet's internal states where the
+    linearisation carries them (`Linear.internal`)."""
     n = lin.M.shape[0]
     C = np.zeros((n, n)) if damping is None else np.asarray(damping)
     Minv = np.linalg.inv(lin.M)
     A = np.block([[np.zeros((n, n)), np.eye(n)],
                   [-Minv @ lin.K, -Minv @ (C + lin.G(rpm * RPM))]])
+    if lin.internal is None or lin.internal.size == 0:
+        return A
+    cols, Rq, Rv, As = lin.internal.first_order_rows(Minv)
+    m = As.shape[0]
+    return np.block([[A, np.vstack([np.zeros((n, m)), cols])], [np.hstack([Rq, Rv]), As]])
+
+
+def natural_frequencies(lin: Linear, rpm: float = 0.0, damping: np.ndarray | None = None):
+    """(natural frequencies |lambda| / 2 pi in Hz ascending, damping ratios, mode shapes in
+    eta) of the first-order system of `state_matrix` at drum speed `rpm`; C defaults to
+    zero (undamped: the frequencies are then the imaginary parts). Overdamped modes and
+    the internal states' relaxations (real eigenvalues) are left out. The damped frequency
+    is f sqrt(1 - zeta^2)."""
+    n = lin.M.shape[0]
+    A = state_matrix(lin, rpm, damping)
     lam, vec = np.linalg.eig(A)
     keep = lam.imag > 1e-9
     lam, vec = lam[keep], vec[:n, keep]
@@ -189,7 +216,8 @@ def rayleigh_damping(lin: Linear, zeta: float, f1: float, f2: float) -> tuple[np
 def eigen_summary(spec, rpms=(0.0, 250.0, 500.0, 750.0, 1000.0), *, zeta: float | None = None) -> dict:
     """The `washlab eigen` summary: undamped standstill modes against Appendix A, the
     undamped frequencies against spin speed (gyroscopic terms), damped modes of the model's
-    own linearised damping, and the modal and Rayleigh constructions of Section 5.1.
+    own linearised damping (the feet's internal states as states: `linearise`), and the
+    modal and Rayleigh constructions of Section 5.1.
 
     The modal construction uses the model's own damping ratios per mode (or `zeta` for all
     modes); the Rayleigh one matches the mean of those ratios at the first and the sixth
@@ -217,6 +245,8 @@ def eigen_summary(spec, rpms=(0.0, 250.0, 500.0, 750.0, 1000.0), *, zeta: float 
     fr, zr, _ = natural_frequencies(lin, 0.0, damping=C_r)
     return {"machine": spec.name, "standstill": standstill, "speeds": speeds,
             "damped_model": own,
+            # whose internal states are states of the damped model (held: a law without a rate)
+            "damped_states": {"feet": lin_d.internal.feet, "held": lin_d.internal.held},
             "modal": {"zeta_target": target.tolist(), "f_hz": fm.tolist(), "zeta": zm.tolist()},
             "rayleigh": {"zeta_target": z_r, "f1_hz": float(f0[0]), "f2_hz": float(f0[min(5, n - 1)]),
                          "alpha": a, "beta": b, "f_hz": fr.tolist(), "zeta": zr.tolist()},

@@ -3,6 +3,8 @@ integrator convergence study of Fig. 19).
 
     washlab eigen --variant paper [--rpm 0,250,500,750,1000]
     washlab eigen --machine data/machines/paper.toml --json
+    washlab eigen --machine data/machines/paper.toml --compare data/machines/appendix_a.toml \
+        --compare fitted-1a2b3c4d5e --db build/params.db
     washlab verify --machine data/machines/paper.toml --scenario data/scenarios/ramp_1000rpm.toml \
         --out build/verify
 """
@@ -15,8 +17,9 @@ import click
 from washlab.pipeline.cli import emit, json_option, stage
 from washlab.pipeline.errors import PipelineInputError
 from washlab.pipeline.commands.machine_options import load_spec, machine_options
+from washlab.machine.linear.comparison import compare_machines
 from washlab.machine.linear.linearise import assumption_sensitivity, eigen_summary, housing_corners
-from washlab.pipeline.figures.machine import eigen_vs_speed_figure
+from washlab.pipeline.figures.machine import eigen_comparison_figure, eigen_vs_speed_figure
 from washlab.rigs.fileio import write_json_atomic
 from washlab.machine.solve.scenarios import load_scenario
 from washlab.pipeline.stages.verify import run_verify
@@ -37,14 +40,19 @@ def _rpm_list(text: str) -> list[float]:
               help="Drum speeds (rpm) at which to compute the undamped frequencies.")
 @click.option("--zeta", default=None, type=click.FloatRange(min=0.0, max=1.0),
               help="Modal damping ratio for the modal construction (default: the model's own).")
+@click.option("--compare", "compare", multiple=True,
+              help="Another machine (a machine file, or a variant of --db) to show side by side with "
+                   "this one against Appendix A; repeatable.")
 @click.option("--out", "out_dir", default=None, type=click.Path(file_okay=False, path_type=Path),
-              help="Also write eigen.json and the Fig. 24 style plot (eigen_vs_speed.png) here.")
+              help="Also write eigen.json and the Fig. 24 style plot (eigen_vs_speed.png) here, and with "
+                   "--compare eigen_comparison.png.")
 @json_option
 @stage
-def eigen(variant, db_path, machine_file, rpm_text, zeta, out_dir, as_json) -> None:
+def eigen(variant, db_path, machine_file, rpm_text, zeta, compare, out_dir, as_json) -> None:
     """Natural frequencies and modes at standstill and against spin speed."""
 
     spec = load_spec(variant, db_path, machine_file)
+    others = [_other(c, db_path) for c in compare]
     s = eigen_summary(spec, _rpm_list(rpm_text), zeta=zeta)
     s["sensitivity"] = assumption_sensitivity(spec)
     corners = housing_corners(spec)
@@ -54,11 +62,25 @@ def eigen(variant, db_path, machine_file, rpm_text, zeta, out_dir, as_json) -> N
         "N s/m, a machine-level loop's housing_mode); every perturbed foot keeps them in series. Appendix A "
         "is the paper's model on rigid corners, so the mismatch to it measures the corners as much as "
         "these assumptions; shown instead: the mode each assumption moves most")
+    if others:
+        s["comparison"] = compare_machines([spec] + others)
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
         write_json_atomic(out_dir / "eigen.json", s)
         s["figure"] = str(eigen_vs_speed_figure(s, out_dir / "eigen_vs_speed.png"))
+        if others:
+            s["comparison_figure"] = str(eigen_comparison_figure(s["comparison"], out_dir / "eigen_comparison.png"))
     emit(s, as_json, _eigen_text)
+
+
+def _other(source: str, db_path: Path):
+    """A --compare machine: an existing file is a machine file, anything else a variant of --db."""
+    path = Path(source)
+    if path.is_file():
+        return load_spec(None, db_path, path)
+    if path.suffix == ".toml":
+        raise PipelineInputError(f"--compare: machine file {path} does not exist")
+    return load_spec(source, db_path, None)
 
 
 def _eigen_text(s) -> str:
@@ -75,6 +97,8 @@ def _eigen_text(s) -> str:
     r = s["rayleigh"]
     lines.append(f"Rayleigh C = {r['alpha']:.3g} M + {r['beta']:.3g} K (zeta {r['zeta_target']:.2f} at "
                  f"{r['f1_hz']:.2f} and {r['f2_hz']:.2f} Hz)")
+    if s.get("comparison"):
+        lines += _comparison_text(s["comparison"])
     sens = s["sensitivity"]
     base = sens[0]
     if s.get("sensitivity_note"):
@@ -92,6 +116,22 @@ def _eigen_text(s) -> str:
         lines.append(f"  {label}: " + "; ".join(
             f"{r['candidate']} -> {r[key]:.2f} ({r['changes']})" for r in best))
     return "\n".join(lines)
+
+
+def _comparison_text(c: dict) -> list[str]:
+    """The machines' standstill frequencies side by side, each with its ratio to
+    Appendix A, then each mode's shape per machine."""
+    width = max(14, *(len(n) for n in c["machines"]))
+    head = f"{'mode':>4} {'App. A':>7} " + " ".join(f"{n:>{width}}" for n in c["machines"])
+    lines = ["side by side, undamped standstill frequencies (Hz) and their ratio to Appendix A:", head]
+    for i, fa in enumerate(c["appendix_a_hz"]):
+        cells = [f"{r['f_hz'][i]:7.2f} ({r['ratio'][i]:.3f})" for r in c["rows"]]
+        lines.append(f"{i + 1:>4} {fa:7.2f} " + " ".join(f"{x:>{width}}" for x in cells))
+    lines.append(f"{'':>12} " + " ".join(f"{'max ' + format(r['max_error'], '.1%'):>{width}}" for r in c["rows"]))
+    lines.append("mode shapes (largest shares of tub and housing motion):")
+    for i in range(len(c["appendix_a_hz"])):
+        lines.append(f"{i + 1:>4} " + " | ".join(f"{r['machine']}: {r['shapes'][i]}" for r in c["rows"]))
+    return lines
 
 
 @click.command()

@@ -41,3 +41,25 @@ def eigen_vs_speed_figure(summary: dict, path) -> Path:
     ax.set_title(f"Suspension modes against spin speed, {summary['machine']}")
     fig.tight_layout()
     return save_figure(fig, path, dpi=120)
+
+
+def eigen_comparison_figure(comparison: dict, path, band: float = 0.05) -> Path:
+    """Each machine's standstill frequency over Appendix A's, per mode, with the +-`band`
+    (default 5 %) around a match."""
+    plt = pyplot()
+    fa = np.asarray(comparison["appendix_a_hz"])
+    modes = np.arange(1, fa.size + 1)
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    ax.axhspan(1.0 - band, 1.0 + band, color="0.9", label=f"+-{band:.0%}")
+    ax.axhline(1.0, color="k", lw=0.8)
+    for k, row in enumerate(comparison["rows"]):
+        ax.plot(modes + 0.08 * (k - 0.5 * (len(comparison["rows"]) - 1)), row["ratio"], "o-", ms=4, lw=0.8,
+                label=f"{row['machine']} (max {row['max_error']:.0%})")
+    ax.set_xticks(modes)
+    ax.set_xticklabels([f"{m}\n{f:.1f}" for m, f in zip(modes, fa)], fontsize=7)
+    ax.set_xlabel("mode, and Appendix A's frequency [Hz]")
+    ax.set_ylabel("f / f (Appendix A)")
+    ax.legend(fontsize=8)
+    ax.set_title("Undamped standstill frequencies against Appendix A")
+    fig.tight_layout()
+    return save_figure(fig, path, dpi=120)

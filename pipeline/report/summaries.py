@@ -35,6 +35,7 @@ from washlab.pipeline.report.html import Section, figure, heading, kv, new_figur
 from washlab.pipeline.report.sections import paper_results, png_blocks, read_json, rel
 from washlab.pipeline.report.sections import display
 from washlab.pipeline.report.loop_machine import machine_loop_blocks
+from washlab.pipeline.report.modes import comparison_table
 from washlab.machine.database.variants import list_variants, variant_table
 from washlab.machine.validation.envelope import load_validation_settings
 
@@ -259,6 +260,9 @@ def _machine_special(doc: dict, path: Path, build: Path) -> list[str]:
         blocks.append(table(("mode", "washlab [Hz]", "washlab [rpm]", "Appendix A [Hz]",
                              "difference [%]", "mode shape"), rows,
                             "Natural frequencies at standstill against Appendix A"))
+    comparison = rest.pop("comparison", None)
+    if comparison is not None:
+        blocks.append(comparison_table(comparison, path))
     campbell = rest.pop("campbell", None)
     if isinstance(campbell, dict):
         blocks.append(_campbell(campbell, path))

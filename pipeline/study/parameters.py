@@ -1,5 +1,5 @@
 """The varied quantities of a study ([[parameters]] tables): their concrete addresses on
-the base machine (washlab.pipeline.study.addresses), base values, SI unit and the study
+the base machine (washlab.machine.linear.addresses), base values, SI unit and the study
 values, given as values, factors of the base or a range."""
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import numpy as np
 from washlab.machine.errors import MachineInputError
 from washlab.machine.model.quantities import lookup, same_unit
 from washlab.machine.solve.scenarios import load_scenario
-from washlab.pipeline.study.addresses import apply_setting, expand_target
+from washlab.machine.linear.addresses import apply_setting, expand_target
 from washlab.pipeline.study.checks import known
 
 

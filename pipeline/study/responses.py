@@ -30,7 +30,7 @@ from washlab.machine.objectives import ObjectivePoint, kinematic_objective, tran
 from washlab.machine.solve.scenarios import load_scenario
 from washlab.machine.solve.simulate import SolverOptions, run
 from washlab.pipeline.machines import load_machine
-from washlab.pipeline.study.addresses import apply_setting
+from washlab.machine.linear.addresses import apply_setting
 from washlab.rigs.canonical import rig
 
 N_MODES = 12

@@ -6,7 +6,7 @@ raises PipelineInputError naming the file and the key (exit 2). `expand(study)` 
 parameters into the points of a one-at-a-time or a grid design.
 
 A parameter's target addresses values of the machine as the database names them
-(washlab.pipeline.study.addresses); its table is read by washlab.pipeline.study.parameters,
+(washlab.machine.linear.addresses); its table is read by washlab.pipeline.study.parameters,
 each value checked as washlab.pipeline.study.checks says.
 """
 from __future__ import annotations

@@ -204,7 +204,7 @@ def test_a_grid_too_large_is_refused_before_it_is_expanded(tmp_path):
 
 def test_iwan_damper_units_follow_its_own_element_count():
     from washlab.components.errors import ModelInputError
-    from washlab.pipeline.study.addresses import unit_of
+    from washlab.machine.linear.addresses import unit_of
 
     three = {f"F_f{k}": 10.0 for k in (1, 2, 3)} | {f"k_{k}": 1e5 for k in (1, 2, 3)} | {"c0": 5.0}
     assert unit_of("strut_damper", "iwan", "F_f3", three) == "N"

@@ -1,4 +1,5 @@
-"""Addresses of a study: the values of a machine (and its scenario) a parameter sets.
+"""Addresses of a machine's values: what a study's parameter or a model update's free
+parameter sets (washlab.pipeline.study, washlab.pipeline.stages.update).
 
     strut_LF.damper.C          component slot, parameter (Table 5-7 names, SI)
     strut_*.bushing_lower.K_y  a glob over slots: all four struts set together
@@ -8,7 +9,8 @@
 
 `parse_address` reads one, `expand_target` expands a pattern's globs on a machine (with
 each value's base and SI unit), `apply_setting` sets concrete addresses on a copy of the
-machine and scenario.
+machine and scenario. (Here, below the pipeline's stages and studies, so that both read
+addresses one way; it moved from washlab.pipeline.study.addresses.)
 """
 from __future__ import annotations
 
