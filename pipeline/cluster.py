@@ -2,7 +2,12 @@
 
 `dask_client` gives a `distributed.Client`: a LocalCluster on this machine with a chosen
 number of single-threaded worker processes by default, or a connection to a running
-scheduler (`scheduler="tcp://host:8786"`) for a real cluster.
+scheduler (`scheduler="tcp://host:8786"`) for a real cluster. On a real cluster the points
+run wherever the scheduler sends them, and a point whose worker dies is sent to another
+(Dask reruns a task whose worker was lost, up to `distributed.scheduler.allowed-failures`
+times); its result is stored once, by this process, when it arrives. The workers must run
+the same washlab and dependencies (constraints.txt) and see the files the points name
+under the same paths.
 
 `resumable_map(fn, points, out_dir)` evaluates `fn(point)` for every parameter point and
 stores each finished result at once as its own small JSON file
@@ -50,7 +55,13 @@ def dask_client(workers: int = 2, scheduler: str | None = None) -> Iterator[Any]
     from distributed import Client, LocalCluster
 
     if scheduler:
-        client = Client(scheduler)
+        try:
+            client = Client(scheduler)
+        except (OSError, TimeoutError, ValueError) as exc:   # refused, timed out, bad address
+            raise PipelineInputError(
+                f"cannot reach the Dask scheduler at {scheduler} ({exc}); start one with "
+                "`dask scheduler` and workers with `dask worker ADDRESS` (README.md, "
+                "\"A real Dask cluster\")") from exc
         try:
             yield client
         finally:

@@ -30,7 +30,9 @@ from __future__ import annotations
 
 import copy
 import datetime as _dt
+import hashlib
 import math
+import subprocess
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -149,6 +151,42 @@ def condense_machine(spec, *, friction_speed: float, direction=(0.0, -1.0, 0.0))
                      belt_ratio=float(spec.assumption("belt_ratio")))
 
 
+# the packages whose code a condensation runs (linearisation, assembly, laws, files): the
+# carrier's provenance names their version
+CODE = ("components", "machine", "rigs")
+_ROOT = Path(__file__).resolve().parents[2]     # the checkout, or site-packages/washlab
+
+
+def code_sha256(root: Path = _ROOT) -> str:
+    """sha256 of the Python source of CODE under `root`, each file named relative to its
+    package as washlab.pipeline.orchestrator.code_hash names it (a checkout and a wheel of
+    the same source give the same hash, and a stage manifest's hash of these packages is
+    this one)."""
+    digest = hashlib.sha256()
+    for package in sorted(CODE):
+        folder = root / package
+        for file in sorted(folder.rglob("*.py")):
+            digest.update(f"{package}/{file.relative_to(folder).as_posix()}".encode())
+            digest.update(file.read_bytes())
+    return digest.hexdigest()
+
+
+def git_commit(root: Path = _ROOT) -> str | None:
+    """The commit of the git checkout `root` is (None outside one, or without git), with
+    " + uncommitted changes" when CODE's files differ from it."""
+    def git(*args: str) -> str:
+        return subprocess.run(["git", "-C", str(root), *args], capture_output=True, text=True,
+                              check=True, timeout=60).stdout.strip()
+    try:
+        if Path(git("rev-parse", "--show-toplevel")).resolve() != root:
+            return None          # installed inside some other repository's tree
+        commit = git("rev-parse", "HEAD")
+        changed = git("status", "--porcelain", "--", *CODE)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return commit + (" + uncommitted changes" if changed else "")
+
+
 def _num(x: float) -> str:
     return repr(float(x))
 
@@ -162,18 +200,22 @@ def _mat(a, indent: str = "  ") -> str:
 
 
 def carrier_text(cond: Condensed, *, variant: str, source: str, created: str | None = None) -> str:
-    """The carrier file (load_carrier_toml format) of `cond`, its provenance in comments."""
+    """The carrier file (load_carrier_toml format) of `cond`, its provenance in comments:
+    the variant and its file, when, and the code that made it (washlab's version, the
+    sha256 of CODE's source and, from a git checkout, the commit)."""
 
     created = created or _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
     p = cond.parts
     lines = [
         "# Balancer carrier CONDENSED FROM A MACHINE VARIANT (machine/balancer/condense.py).",
         "# Written by washlab.machine.balancer.condense.write_condensed_carrier; do not edit by",
-        "# hand, regenerate it (docs/balancer/README.md says how).",
+        "# hand, regenerate it: .ci/regenerate-carrier (docs/balancer/README.md).",
         f"#   variant:  {variant}",
         f"#   source:   {source}",
         f"#   created:  {created}",
         f"#   washlab:  {washlab_version()}",
+        f"#   code:     sha256 {code_sha256()} (Python source of washlab.{', .'.join(CODE)})",
+        f"#   commit:   {git_commit() or 'none (not run from a git checkout)'}",
         "# The tub's 6 x 6 suspension stiffness is the machine's standstill linearisation at its",
         "# static equilibrium with the housing condensed out statically (Guyan); the damping is",
         "# the same condensation of the linearised bushing and foot dampers plus the struts'",

@@ -25,7 +25,9 @@ from washlab.pipeline.study.run import run_study
               help="Folder of the stored points (default: <out>/work).")
 @click.option("--workers", default=2, show_default=True, type=click.IntRange(min=0),
               help="Dask workers of the local cluster (0: run in this process, without Dask).")
-@click.option("--scheduler", default=None, help="Address of a running Dask scheduler to use instead.")
+@click.option("--scheduler", default=None,
+              help="Address of a running Dask scheduler (tcp://host:8786) to run the points on "
+                   "instead of a local cluster (README.md, 'A real Dask cluster').")
 @json_option
 @stage
 def study(spec, out_dir, work_dir, workers, scheduler, as_json) -> None:

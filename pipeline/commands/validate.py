@@ -41,7 +41,9 @@ from washlab.pipeline.stages.validate import run_validate
               help="Simulation budget of the identification.")
 @click.option("--workers", default=2, show_default=True, type=click.IntRange(min=0),
               help="Local Dask workers (0: no Dask, in this process).")
-@click.option("--scheduler", default=None, help="Address of a running Dask scheduler (tcp://host:8786).")
+@click.option("--scheduler", default=None,
+              help="Address of a running Dask scheduler (tcp://host:8786) to run the identification's "
+                   "simulations on instead of local workers (README.md, 'A real Dask cluster').")
 @click.option("--quiet", is_flag=True, help="No progress bars.")
 @json_option
 @stage

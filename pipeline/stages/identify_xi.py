@@ -60,9 +60,12 @@ def run_identify_xi(spec, archive: Path, *, db_path, variant, machine_file, scen
     settings = load_validation_settings()
     grid, n_eff = residual_grid(measured(str(archive), end, None,
                                          None if scenario_file is None else str(scenario_file))[1])
-    context = {"db": None if db_path is None else str(db_path), "variant": variant,
-               "machine_file": None if machine_file is None else str(machine_file),
-               "recording": str(archive), "scenario_file": None if scenario_file is None else str(scenario_file),
+    def named(path) -> str | None:
+        # a point names its files; a scheduler's workers do not share this process's folder
+        return None if path is None else str(Path(path).resolve() if scheduler else path)
+
+    context = {"db": named(db_path), "variant": variant, "machine_file": named(machine_file),
+               "recording": named(archive), "scenario_file": named(scenario_file),
                "step": float(step), "end": end, "residual_grid": grid}
     search = _Search(x0, context, max_sims=max_sims, workers=workers, out_dir=out_dir,
                      progress=progress, n_eff=n_eff, combine=settings.combine,

@@ -128,6 +128,62 @@ def test_shipped_carrier_is_the_paper_variant_condensed(condensed, coarser):
         assert word in text
 
 
+def test_shipped_carrier_names_the_code_that_made_it():
+    """The header names washlab's version, the sha256 of the code the condensation ran
+    (washlab.components, .machine, .rigs) and the git commit it was made at, and the
+    command that regenerates it exists."""
+    import re
+
+    header = [line for line in SHIPPED.read_text().splitlines() if line.startswith("#")]
+    fields = dict(re.match(r"#\s+(\w+):\s+(.*)", line).groups() for line in header
+                  if re.match(r"#\s+(variant|source|created|washlab|code|commit):", line))
+    assert set(fields) == {"variant", "source", "created", "washlab", "code", "commit"}
+    assert re.fullmatch(r"sha256 [0-9a-f]{64} \(Python source of washlab.components, .machine, .rigs\)",
+                        fields["code"])
+    assert re.fullmatch(r"[0-9a-f]{40}( \+ uncommitted changes)?|none \(not run from a git checkout\)",
+                        fields["commit"])
+    assert ".ci/regenerate-carrier" in SHIPPED.read_text()
+    assert (DATA.parent / ".ci" / "regenerate-carrier").is_file()
+
+
+def test_carrier_text_names_this_code(condensed):
+    """What carrier_text writes as the code version is the pipeline's hash of the same
+    packages (a stage manifest's), and the checkout's commit when there is one."""
+    import shutil
+    import subprocess
+
+    from washlab.machine.balancer.condense import CODE
+    from washlab.pipeline.orchestrator import code_hash
+
+    text = carrier_text(condensed, variant="paper", source="test", created="2026-12-22T00:00:00Z")
+    assert f"#   code:     sha256 {code_hash(CODE)} " in text
+    git = shutil.which("git")
+    head = subprocess.run([git, "-C", str(DATA.parent), "rev-parse", "HEAD"], capture_output=True,
+                          text=True).stdout.strip() if git else ""
+    if head:
+        assert f"#   commit:   {head}" in text
+    else:
+        assert "#   commit:   none (not run from a git checkout)" in text
+
+
+@pytest.mark.slow
+def test_regenerate_command_writes_the_condensation(condensed, tmp_path):
+    """.ci/regenerate-carrier (the command the file names) writes what condense_machine
+    computes, with the shipped file's friction speed, in a process of its own."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "carrier.toml"
+    subprocess.run([sys.executable, str(DATA.parent / ".ci" / "regenerate-carrier"), "--out", str(out)],
+                   check=True, cwd=tmp_path, capture_output=True)
+    carrier = load_carrier_toml(out)
+    for name in ("stiffness", "damping"):
+        now = getattr(condensed, name)
+        # the same code on the same machine: equal up to the order of floating-point sums
+        assert np.abs(getattr(carrier, name) - now).max() <= 1e-12 * np.abs(now).max(), name
+    assert load_carrier_toml_value(out, "friction_speed") == load_carrier_toml_value(SHIPPED, "friction_speed")
+
+
 def test_carrier_text_round_trips(condensed, tmp_path):
     path = tmp_path / "c.toml"
     path.write_text(carrier_text(condensed, variant="paper", source="test", created="2026-12-14T00:00:00Z"))

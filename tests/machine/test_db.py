@@ -8,7 +8,6 @@ import sqlite3
 import subprocess
 import sys
 import textwrap
-import time
 from pathlib import Path
 
 import pytest
@@ -375,46 +374,68 @@ def test_variant_with_empty_slots_cannot_be_assembled(paper_db):
 # ---------------------------------------------------------------- two processes at once
 
 WORKER = textwrap.dedent("""
-    import sys, time, pathlib
+    import sys, pathlib
     from washlab.machine.database.records import add_fit
-    db, fit, go, n = sys.argv[1], sys.argv[2], pathlib.Path(sys.argv[3]), int(sys.argv[4])
+    db, fit, n = sys.argv[1], sys.argv[2], int(sys.argv[3])
     text = pathlib.Path(fit).read_text()
     copies = []
     for i in range(n):   # distinct results (an identical fit file is added once only)
         copies.append(pathlib.Path(f"{fit}.{i}.json"))
         copies[-1].write_text(text.replace('"nfev": 42', f'"nfev": {i}'))
-    pathlib.Path(fit + ".ready").touch()
-    while not go.exists():
-        time.sleep(0.001)
-    start = time.time()
+    print("ready", flush=True)
     for copy in copies:
+        if sys.stdin.readline() != "go\\n":
+            sys.exit("no go from the test")
         assert not add_fit(db, copy)["unchanged"]
-    print(start, time.time())
+        print("added", flush=True)
 """)
 
 
 def test_two_processes_adding_records_lose_nothing(paper_db, tmp_path):
+    """Two processes add fits to one database in lock step: at each step both are let go
+    together and both finish before the next, so their writes meet at every step however
+    fast or slow the machine is (the handshake is over their stdin and stdout: no timing)."""
     n = 20
     fits = [write_fit(tmp_path / f"p{i}.fit.json", fit_doc(scale=1.0 + i)) for i in range(2)]
-    go = tmp_path / "go"
-    procs = [subprocess.Popen([sys.executable, "-c", WORKER, str(paper_db), str(f), str(go), str(n)],
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for f in fits]
-    deadline = time.time() + 60
-    while not all(Path(str(f) + ".ready").exists() for f in fits) and time.time() < deadline:
-        time.sleep(0.01)   # both have imported washlab: start them together
-    go.touch()
-    outs = [p.communicate(timeout=120) for p in procs]
-    assert [p.returncode for p in procs] == [0, 0], [o[1] for o in outs]
-    (s0, e0), (s1, e1) = ([float(v) for v in o[0].split()] for o in outs)
-    assert s0 < e1 and s1 < e0        # the two writers really ran at the same time
+    logs = [tmp_path / f"p{i}.stderr" for i in range(2)]   # a file: a full pipe would block
+    procs = []
+    for f, log in zip(fits, logs):
+        with log.open("w") as err:
+            procs.append(subprocess.Popen([sys.executable, "-c", WORKER, str(paper_db), str(f), str(n)],
+                                          stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=err,
+                                          text=True))
+
+    def hear(word):
+        for p, log in zip(procs, logs):
+            line = p.stdout.readline()       # blocks until the writer says it (or exits)
+            assert line == f"{word}\n", (line, log.read_text())
+
+    try:
+        hear("ready")                        # both have imported washlab
+        for _ in range(n):
+            for p in procs:
+                p.stdin.write("go\n")
+                p.stdin.flush()
+            hear("added")
+    finally:
+        for p in procs:
+            p.stdin.close()
+        codes = [p.wait() for p in procs]
+        for p in procs:
+            p.stdout.close()
+    assert codes == [0, 0], [log.read_text() for log in logs]
     with dbm.open_db(paper_db) as conn:
         per_run = conn.execute("SELECT r.source, COUNT(*) FROM records JOIN runs r ON r.id = records.run_id "
-                               "WHERE r.kind = 'fit' GROUP BY r.id").fetchall()
+                               "WHERE r.kind = 'fit' GROUP BY r.id ORDER BY r.id").fetchall()
         ids = [row[0] for row in conn.execute("SELECT id FROM records")]
     assert len(per_run) == 2 * n
     assert all(c == 4 for _, c in per_run)                      # every run complete
     assert sorted(src for src, _ in per_run) == sorted(f"{f}.{i}.json" for f in fits for i in range(n))
     assert len(ids) == len(set(ids)) == 30 + 2 * n * 4
+    # the two writers interleaved: in the order they were stored, step i of both comes
+    # before step i + 1 of either
+    steps = [int(src.rsplit(".", 2)[-2]) for src, _ in per_run]
+    assert steps == sorted(steps) and sorted(set(steps)) == list(range(n))
 
 
 # ---------------------------------------------------------------- the db stage of the chain

@@ -5,7 +5,6 @@ import signal
 import subprocess
 import sys
 import textwrap
-import time
 import uuid
 from pathlib import Path
 
@@ -76,33 +75,42 @@ def test_dask_two_workers_failure_then_resume(tmp_path):
 
 
 def test_killed_process_resumes_without_recomputing(tmp_path):
+    """A run killed in the middle of its fourth point keeps the three before it; started
+    again it computes only the other five. The fourth call says so on stdout and waits to be
+    killed, so what is stored at the kill does not depend on how fast anything runs."""
     out, log = tmp_path / "out", tmp_path / "log"
     log.mkdir()
     script = tmp_path / "run.py"
     script.write_text(textwrap.dedent(f"""
-        import functools, time, uuid
+        import sys, uuid
         from pathlib import Path
         from washlab.pipeline.cluster import point_key, resumable_map
+        hold_at, count = int(sys.argv[1]), []
         def slow(point):
             Path({str(log)!r}, point_key(point) + "-" + uuid.uuid4().hex).touch()
-            time.sleep(0.3)
+            count.append(point)
+            if len(count) == hold_at:
+                print("holding", flush=True)
+                sys.stdin.readline()            # never answered: killed here
             return {{"y": point["x"] ** 2}}
         resumable_map(slow, [{{"x": float(x)}} for x in range(8)], {str(out)!r}, workers=0,
                       progress=False)
     """))
-    proc = subprocess.Popen([sys.executable, str(script)])
-    deadline = time.time() + 60
-    while len(list((out / "points").glob("*.json"))) < 3 if (out / "points").exists() else True:
-        assert time.time() < deadline and proc.poll() is None
-        time.sleep(0.05)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
+    proc = subprocess.Popen([sys.executable, str(script), "4"], stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline() == "holding\n"    # the event: blocks until it comes
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
     finished = set(load_results(out))
-    assert 3 <= len(finished) < len(POINTS)
-    subprocess.run([sys.executable, str(script)], check=True)
+    assert finished == {point_key(p) for p in POINTS[:3]}
+    subprocess.run([sys.executable, str(script), "0"], check=True, stdin=subprocess.DEVNULL)
     counts = calls(log)
     assert all(counts[k] == 1 for k in finished)
+    assert counts[point_key(POINTS[3])] == 2                  # the killed one, once more
     assert len(load_results(out)) == len(POINTS)
+    assert not list((out / "points").glob(".*"))            # no temporary file left
 
 
 def test_point_key_is_order_free_and_rejects_non_json():

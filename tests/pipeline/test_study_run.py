@@ -6,13 +6,14 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pandas as pd
 import pytest
 from click.testing import CliRunner
 
+import point_probes
+from dask_processes import wait_for
 from scenario_text import scenario_toml
 from washlab.machine.model.spec import PAPER_MACHINE
 from washlab.pipeline.study import responses as study_responses
@@ -137,35 +138,51 @@ def test_interrupted_study_resumes_without_recomputing(tmp_path, monkeypatch):
     assert len(table) == 3 and table["f1_hz"].notna().all()
 
 
+HOLDING_STUDY = """
+import functools, sys
+sys.path.insert(0, {probes!r})            # the Dask workers get this sys.path too
+import point_probes
+from washlab.pipeline.cli import main
+from washlab.pipeline.study import responses
+responses.evaluate_point = functools.partial(point_probes.holding, real=responses.evaluate_point,
+                                             log={log!r}, marker={marker!r}, hold_at=3)
+main(["study", {spec!r}, "--out", {out!r}, "--workers", "1"])
+"""
+
+
 @pytest.mark.slow
 def test_killed_study_resumes_through_dask(tmp_path, monkeypatch):
+    """`washlab study` on a local Dask cluster, killed (with its workers) in the middle of
+    its third point: the two points before it stay stored, untouched by the resumed run,
+    which computes the other three. The third call waits to be killed, so what is stored at
+    the kill does not depend on how fast anything runs."""
     spec = eigen_spec(tmp_path, target="strut_*.spring.k_s", factors="[0.8, 0.9, 1.1, 1.25]")
-    out = tmp_path / "out"
-    proc = subprocess.Popen([sys.executable, "-m", "washlab.pipeline.cli", "study", str(spec),
-                             "--out", str(out), "--workers", "1"], cwd=tmp_path,
+    out, held, marker = tmp_path / "out", tmp_path / "held", tmp_path / "holding"
+    held.mkdir()
+    script = HOLDING_STUDY.format(probes=str(Path(__file__).parent), log=str(held),
+                                  marker=str(marker), spec=str(spec), out=str(out))
+    proc = subprocess.Popen([sys.executable, "-c", script], cwd=tmp_path,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                             start_new_session=True)
-    try:
-        deadline = time.monotonic() + 240
-        while len(list((out / "work" / "points").glob("*.json"))) < 2:
-            assert proc.poll() is None, "the study ended before it could be killed"
-            assert time.monotonic() < deadline, "no point stored in time"
-            time.sleep(0.2)
+    points = out / "work" / "points"
+    try:   # the events: the third call holding, and the first two stored by the study
+        wait_for(lambda: marker.exists() and len(list(points.glob("*.json"))) == 2,
+                 "the third point held and two stored", alive=(proc,))
     finally:
         os.killpg(proc.pid, signal.SIGKILL)          # the study and its Dask workers
         proc.wait()
-    stored = {p.name: p.read_bytes() for p in (out / "work" / "points").glob("*.json")}
-    assert 2 <= len(stored) < 5
+    stored = {p.name: p.read_bytes() for p in points.glob("*.json")}
+    assert len(stored) == 2 and len(point_probes.calls(held)) == 3
     assert not (out / "eig.json").exists()
     log = tmp_path / "log"
     log.mkdir()
     monkeypatch.setattr(study_responses, "evaluate_point", counting(log))
     s = run_study(spec, out, workers=0, progress=False)
-    assert s["reused"] == len(stored) and s["computed"] == 5 - len(stored)
-    assert len(list(log.iterdir())) == 5 - len(stored)
+    assert (s["reused"], s["computed"]) == (2, 3)
+    assert len(list(log.iterdir())) == 3
     for name, data in stored.items():               # untouched by the second run
-        assert (out / "work" / "points" / name).read_bytes() == data
-    assert not list((out / "work" / "points").glob(".*"))
+        assert (points / name).read_bytes() == data
+    assert not list(points.glob(".*"))
 
 
 def test_cli_study_then_rerun_reuses_everything(tmp_path, monkeypatch):
