@@ -35,6 +35,7 @@ from tqdm import tqdm
 from washlab.pipeline.errors import PipelineInputError
 from washlab.pipeline.orchestrator import StageSpec
 from washlab.rigs.fileio import write_json_atomic
+from washlab.rigs.names import safe_name
 from washlab.rigs.ingest.stage import expand_paths, run_ingest
 from washlab.pipeline.figures.average import plot_averaging
 from washlab.rigs.average import run_average
@@ -259,7 +260,7 @@ def _verify_stage(machine_toml: Path, scenario: Path, out_dir: Path, settings: d
 
 def _simulate_stage(machine_toml: Path, scenario: Path, out_dir: Path, settings: dict,
                     progress: bool) -> StageSpec:
-    target = out_dir / "simulations" / scenario.stem
+    target = out_dir / "simulations" / safe_name(scenario.stem, "scenario", scenario)
     params = {"step": float(settings.get("step", 1e-3)),
               "formulation": settings.get("formulation", "fast")}
 
@@ -344,7 +345,8 @@ def _study_stage(machine_toml: Path, spec: Path, out_dir: Path, settings: dict,
     """A parameter study (pipeline/study/run.py) of the run's variant: results in
     studies/<spec stem>/, the stored points in study_work/<spec stem>/ (kept across runs,
     outside the folder the report reads)."""
-    target, work = out_dir / "studies" / spec.stem, out_dir / "study_work" / spec.stem
+    stem = safe_name(spec.stem, "study", spec)
+    target, work = out_dir / "studies" / stem, out_dir / "study_work" / stem
     params = {"workers": int(settings.get("workers", 2))}
     inputs = [machine_toml, spec]
     try:

@@ -14,6 +14,7 @@ from typing import Any
 from washlab.rigs.archive.read import read_recording
 from washlab.rigs.errors import RecordingError
 from washlab.rigs.fileio import sha256_file
+from washlab.rigs.names import safe_name
 from washlab.rigs.signals.averaging import Averaged, average_recording
 from washlab.rigs.signals.cycles import cycle_path, save_cycle
 from washlab.rigs.signals.settings import AverageSettings
@@ -47,6 +48,7 @@ def run_average(recording_paths: Iterable[str | Path], out_dir: str | Path, *,
             averaged = average_recording(recording, source=path, sha256=sha256,
                                          settings=settings)
             cycle = averaged.cycle
+            safe_name(cycle.name, "recording", path)     # it names <recording>.cycle.json
             if cycle.name in names:
                 raise RecordingError(path, f"cycle name '{cycle.name}' is also that of "
                                            f"{names[cycle.name]}; rename one recording")

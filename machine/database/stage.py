@@ -15,6 +15,7 @@ from typing import Any
 from washlab.machine.database.connection import init_db
 from washlab.machine.database.export import export_variant
 from washlab.rigs.fileio import write_text_atomic
+from washlab.rigs.names import safe_name
 from washlab.machine.database.records import add_fit
 from washlab.machine.database.variants import import_machine, list_variants, variant_table
 from washlab.machine.model.spec import PAPER_MACHINE
@@ -58,5 +59,6 @@ def _variants(db_path: Path, out_dir: Path) -> tuple[dict[str, Any], list[str]]:
                               "provenance": r["provenance"], "E_M": r["E_M"]}
                              for slot, r in t["slots"].items()}
         if v["empty_slots"] == 0 and v["has_geometry"]:
-            exported.append(export_variant(db_path, v["name"], out_dir / f"{v['name']}.toml")["out"])
+            file_name = f"{safe_name(v['name'], 'variant', db_path)}.toml"   # a name made before the check
+            exported.append(export_variant(db_path, v["name"], out_dir / file_name)["out"])
     return tables, exported

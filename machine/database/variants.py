@@ -15,6 +15,7 @@ from typing import Any
 
 from washlab.machine.database.connection import now_utc, open_db, transaction
 from washlab.rigs.fileio import washlab_version
+from washlab.rigs.names import safe_name
 from washlab.machine.database.records import (LOOP_EFFECT_FAMILY, Record, add_record, add_run, get_record,
                                         sha256_file)
 from washlab.machine.database.effect_records import add_loop_effects
@@ -71,6 +72,8 @@ def insert_variant(conn, name: str, parent: str | None, note: str, geometry_id: 
                                 f"a new one, e.g. --from {name}")
     if not name or not name.strip():
         raise MachineInputError("a variant needs a non-empty name")
+    db_file = conn.execute("PRAGMA database_list").fetchone()[2] or None   # None: in memory
+    safe_name(name, "variant", db_file)        # it names <variant>.toml
     cur = conn.execute("INSERT INTO variants (name, parent, note, created, geometry_id) VALUES (?, ?, ?, ?, ?)",
                        (name, parent, note, now_utc(), geometry_id))
     vid = int(cur.lastrowid)

@@ -18,6 +18,7 @@ import numpy as np
 from washlab.machine.errors import MachineInputError
 from washlab.machine.model import quantities
 from washlab.machine.model.effect_entries import EffectEntry, read_effect_entries, records_of
+from washlab.rigs.names import safe_name
 from washlab.machine.model.spec import (BODY_NAMES, SLOT_FAMILIES, STRUTS, Assumption, Body, ComponentChoice,
                                         MachineSpec, axis_angles, check_body_params, checked_component)
 
@@ -93,6 +94,7 @@ class _Reader:
         name = machine.get("name")
         if not isinstance(name, str) or not name:
             self.fail("machine.name", "a non-empty string is required")
+        safe_name(name, "machine", self.path)     # it names the simulation <machine>__<scenario>.mcap
         for aname, entry in self._table(self.doc, "assumptions").items():
             self.assumptions[aname] = self._assumption(aname, entry)
         bodies = {bname: self._body(bname, entry, f"bodies.{bname}")

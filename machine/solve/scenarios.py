@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from washlab.machine.errors import MachineInputError
+from washlab.rigs.names import safe_name
 
 RPM = 2.0 * math.pi / 60.0
 DIRECTIONS = {"anticlockwise_from_front": (0.0, -1.0, 0.0), "clockwise_from_front": (0.0, 1.0, 0.0)}
@@ -107,7 +108,7 @@ def load_scenario(path) -> Scenario:
         raise MachineInputError(f"scenario file {path}: {msg}")
 
     head = doc.get("scenario", {})
-    name = str(head.get("name", path.stem))
+    name = safe_name(str(head.get("name", path.stem)), "scenario", path)   # it names the .mcap
     direction = head.get("direction", "anticlockwise_from_front")
     if direction not in DIRECTIONS:
         fail(f"[scenario] direction '{direction}' unknown; valid: {', '.join(DIRECTIONS)}")

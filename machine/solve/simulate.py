@@ -27,6 +27,7 @@ from washlab.machine.solve.rig_signals import (SENSORS_FILE, add_rig_sensors, dr
                                                foot_force_signals, load_sensors, sensor_signals)
 from washlab.rigs.recording import Recording
 from washlab.rigs.archive.write import write_recording
+from washlab.rigs.names import safe_name
 
 
 @dataclass(frozen=True)
@@ -282,6 +283,8 @@ def simulate_to_archive(spec, scenario, out_dir, options: SolverOptions | None =
                         progress=None, end_time: float | None = None) -> dict:
     """Simulate and write `<out_dir>/<machine>__<scenario>.mcap`; returns a summary dict."""
 
+    safe_name(spec.name, "machine", None)      # checked where read (file, database); a built spec too
+    safe_name(scenario.name, "scenario", scenario.source or None)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     rec, info = run(spec, scenario, options, progress=progress, end_time=end_time)

@@ -39,6 +39,7 @@ from washlab.machine.model.spec import ComponentChoice
 from washlab.machine.solve.scenarios import load_scenario
 from washlab.rigs.archive.read import read_recording, read_speed
 from washlab.rigs.errors import RecordingError
+from washlab.rigs.names import safe_name
 from washlab.machine.solve.simulate import SolverOptions, run
 from washlab.rigs.signals.tacho import TachoSampling, revolution_speed
 
@@ -91,7 +92,7 @@ def scenario_of(recording, archive_path, scenario_file=None):
         if not name:
             raise MachineInputError(f"{archive_path}: the recording names no scenario in its "
                                     "conditions; give the scenario file")
-        scenario_file = SCENARIO_DIR / f"{name}.toml"
+        scenario_file = SCENARIO_DIR / f"{safe_name(name, 'scenario', archive_path)}.toml"
         if not scenario_file.exists():
             raise MachineInputError(f"{archive_path}: its scenario '{name}' has no file {scenario_file}")
     sc = load_scenario(scenario_file)

@@ -48,6 +48,7 @@ from washlab.pipeline.cluster import dask_client, point_key, resumable_map
 from washlab.pipeline.errors import PipelineInputError
 from washlab.pipeline.machines import load_machine
 from washlab.rigs.fileio import write_json_atomic
+from washlab.rigs.names import safe_name
 
 WORK = "update_work"
 H_LOG = 0.01        # central-difference step of a log coordinate (1 %): the frequencies move by
@@ -285,8 +286,8 @@ def _store(db_path, machine_file, variant, spec, free, target, summary, name, ou
         inputs=[{"path": free.path, "sha256": free.sha256}, {"path": target.path, "sha256": target.sha256}],
         note=f"{base} updated against {target.name} ({', '.join(free.labels)}); digest "
              f"{update_digest(base, summary['setting'])}")
-    stored["exported"] = export_variant(db_path, stored["variant"],
-                                        Path(out_dir) / f"{_file_name(stored['variant'])}.toml")["out"]
+    file_name = _file_name(safe_name(stored["variant"], "variant", db_path))
+    stored["exported"] = export_variant(db_path, stored["variant"], Path(out_dir) / f"{file_name}.toml")["out"]
     return stored
 
 

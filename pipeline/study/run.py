@@ -31,6 +31,7 @@ from washlab.pipeline.errors import PipelineInputError
 from washlab.pipeline.study.spec import PlannedPoint, Study, expand, load_study, read_toml, study_kind
 from washlab.pipeline.cluster import load_results, point_key, resumable_map
 from washlab.rigs.fileio import write_json_atomic, sha256_file, write_bytes_atomic, write_text_atomic
+from washlab.rigs.names import safe_name
 from washlab.machine.objectives import load_objective_settings
 from washlab.pipeline.study import responses as study_responses
 from washlab.pipeline.study import balancer as balancer_study
@@ -245,6 +246,6 @@ def _balancer(doc: dict, spec_path: Path, out_dir, *, workers: int, scheduler: s
             f"{spec_path}: [study] kind = \"balancer\" needs "
             "washlab.pipeline.study.balancer.run_balancer_study, which this installation "
             "does not have yet")
-    name = str(doc.get("study", {}).get("name", spec_path.stem))
+    name = safe_name(str(doc.get("study", {}).get("name", spec_path.stem)), "study", spec_path)
     out = Path(out_dir) if out_dir is not None else DEFAULT_OUT / name
     return fn(doc, spec_path, out, workers=workers, scheduler=scheduler, progress=progress)

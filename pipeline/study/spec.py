@@ -25,6 +25,7 @@ from washlab.pipeline.errors import PipelineInputError
 from washlab.pipeline.study.checks import failer, known, number, relative_path
 from washlab.pipeline.study.parameters import Parameter, check_values, parse_parameter
 from washlab.pipeline.study.responses import RESERVED, SIGNALS, base_spec, signal_unit
+from washlab.rigs.names import safe_name
 
 DESIGNS = ("one_at_a_time", "grid")
 KINDS = ("parameters", "balancer")
@@ -107,9 +108,7 @@ def load_study(path: str | Path, *, base_override: dict[str, Any] | None = None)
     design = head.get("design", "one_at_a_time")
     if design not in DESIGNS:
         fail("study.design", f"'{design}' unknown; valid: {', '.join(DESIGNS)}")
-    name = str(head.get("name", path.stem))
-    if not name or any(c in name for c in "/\\") or name.startswith("."):
-        fail("study.name", f"'{name}' cannot name a folder")
+    name = safe_name(str(head.get("name", path.stem)), "study", path)   # it names <study>.json
     base = _base(base_override if base_override is not None else doc.get("base"), path, fail)
     spec = _resolve_base(base, path)
     responses = _responses(doc.get("responses"), path, fail)

@@ -20,6 +20,7 @@ from washlab.rigs.archive.previews import TACHO_SIGNAL
 from washlab.rigs.archive.write import ZSTD_LEVEL, write_recording
 from washlab.rigs.formats.channel_map import ChannelMap, load_channel_map
 from washlab.rigs.errors import NonFiniteSamples, RecordingError
+from washlab.rigs.names import safe_name
 from washlab.rigs.ingest.stream import SampleStream, conversion_steps
 from washlab.rigs.formats.tdms_samples import MappedSamples
 from washlab.rigs.timing import phase
@@ -85,9 +86,9 @@ def run_ingest(paths: list[str | Path], rig: str, map_path: str | Path, out_dir:
         from tqdm import tqdm      # tqdm takes 60 ms to import: only for a progress bar
         iterator = tqdm(files, desc="ingest", unit="file", file=sys.stderr)
     for source in iterator:
-        target = out / f"{source.stem}.mcap"
         raw = None
         try:
+            target = out / f"{safe_name(source.stem, 'recording', source)}.mcap"   # its name: the stem
             if target in claimed:
                 raise RecordingError(source, f"its output {target.name} is already taken by "
                                              f"{claimed[target]}; rename one of them")
