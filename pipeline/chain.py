@@ -201,7 +201,8 @@ def _db_stage(components: list[str], machine_file: Path, out_dir: Path, settings
         return run_db(db_path, _fresh(target), machine_file=machine_file, fit_files=fits, **params)
 
     return StageSpec("db", run, inputs=fits + [machine_file], params=params,
-                     outputs=[target / "machine.toml", target / "chain.json", target / "summary.json"],
+                     outputs=[target / "machine.toml", target / "chain.json", target / "summary.json",
+                              db_path],
                      code=("machine", "components", "pipeline"))
 
 
@@ -307,8 +308,10 @@ def _validate_stage(out_dir: Path, settings: dict, progress: bool) -> StageSpec:
         return {"validated": [{k: r.get(k) for k in ("variant", "recording", "scenario", "before",
                                                      "after", "xi_after")} for r in results]}
 
-    return StageSpec("validate", run, inputs=[source, machine_toml], params=params,
-                     outputs=[target], code=("machine", "components", "rigs", "pipeline"))
+    # params.db: read, and written by --identify (xi stored as a variant)
+    return StageSpec("validate", run, inputs=[source, machine_toml, out_dir / "params.db"],
+                     params=params, outputs=[target, out_dir / "params.db"],
+                     code=("machine", "components", "rigs", "pipeline"))
 
 
 def _loop_machine_stage(out_dir: Path, settings: dict, progress: bool) -> StageSpec:
@@ -336,8 +339,10 @@ def _loop_machine_stage(out_dir: Path, settings: dict, progress: bool) -> StageS
         out["variant_written"] = (r.get("variant_written") or {}).get("variant")
         return out
 
-    return StageSpec("loop:machine", run, inputs=[source, machine_toml], params=params,
-                     outputs=[target], code=("machine", "components", "rigs", "pipeline"))
+    # params.db: read, and written when an effect is accepted (its augmented variant)
+    return StageSpec("loop:machine", run, inputs=[source, machine_toml, out_dir / "params.db"],
+                     params=params, outputs=[target, out_dir / "params.db"],
+                     code=("machine", "components", "rigs", "pipeline"))
 
 
 def _study_stage(machine_toml: Path, spec: Path, out_dir: Path, settings: dict,
@@ -374,7 +379,7 @@ def _study_stage(machine_toml: Path, spec: Path, out_dir: Path, settings: dict,
 def _report_stage(out_dir: Path) -> StageSpec:
     report = out_dir / "report.html"
     inputs = [out_dir / d for d in ("recordings", "cycles", "fits", "db", "machine", "verification",
-                                    "simulations", "validation", "loop", "studies")]
+                                    "simulations", "validation", "loop", "studies", "params.db")]
 
     def run():
         return run_report(out_dir, report)

@@ -3,7 +3,12 @@
 A stage declares its inputs (files or folders), its parameters and the washlab packages
 whose code it runs. Its key is the sha256 of all three. A stage whose key matches the
 previous manifest, and whose recorded outputs are still there unchanged, is skipped;
-`force` reruns it. The manifest records, per stage, the inputs' sha256, the parameters,
+`force` reruns it. A file several stages write (params.db: the db stage writes it, validate
+and the machine-level loop add to it) is checked against the hash its last writer
+recorded, and a stage reading it hashes it as the stages before that one left it: a later
+writer's additions rerun nothing, while a missing or changed file reruns its first writer
+and so everything that reads it. A manifest of the wrong shape is no cache (with a
+warning). The manifest records, per stage, the inputs' sha256, the parameters,
 the code hash, timings, outputs and the stage's own summary, plus the versions of Python
 and the core packages (after DVC's dvc.lock).
 """
@@ -15,6 +20,7 @@ import importlib.util
 import json
 import platform
 import time
+import warnings
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
@@ -112,11 +118,40 @@ def load_manifest(path: Path) -> dict[str, Any]:
 
 
 
-def _outputs_intact(entry: dict[str, Any]) -> bool:
+def previous_stages(path: Path) -> dict[str, dict[str, Any]]:
+    """The stages of the manifest at `path` by name, or {} (with a warning) when it is not
+    a manifest's shape: an object whose "stages" is an object of objects, each stage's
+    "outputs" and "inputs" objects of hashes."""
+    doc = load_manifest(path)
+    stages = doc.get("stages", {}) if isinstance(doc, dict) else None
+    if isinstance(stages, dict) and all(
+            isinstance(e, dict) and all(isinstance(e.get(k, {}), dict) and
+                                        all(isinstance(h, str) for h in e.get(k, {}).values())
+                                        for k in ("inputs", "outputs"))
+            for e in stages.values()):
+        return stages
+    warnings.warn(f"{path}: not a run manifest of the expected shape (ignored: every stage runs)",
+                  stacklevel=3)
+    return {}
+
+
+def _last_writers(stages: list[StageSpec], previous: dict[str, dict[str, Any]]) -> dict[str, str]:
+    """Each recorded output file's hash as the last stage of the run (in order) that wrote
+    it left it."""
+    expected: dict[str, str] = {}
+    for spec in stages:
+        expected.update(previous.get(spec.name, {}).get("outputs", {}))
+    return expected
+
+
+def _outputs_intact(entry: dict[str, Any], expected: dict[str, str], rewritten: set[str]) -> bool:
+    """Every output the stage recorded is there as its last writer left it, and no stage
+    before it in this run wrote it again (which undid what this stage added)."""
     recorded = entry.get("outputs", {})
-    if not recorded:
+    if not recorded or not rewritten.isdisjoint(recorded):
         return False
-    return all(Path(p).is_file() and sha256_file(Path(p)) == h for p, h in recorded.items())
+    return all(Path(p).is_file() and sha256_file(Path(p)) == expected.get(p, h)
+               for p, h in recorded.items())
 
 
 def run_stages(stages: list[StageSpec], manifest_path: Path, *, force: bool = False,
@@ -128,7 +163,10 @@ def run_stages(stages: list[StageSpec], manifest_path: Path, *, force: bool = Fa
     `on_stage(name, state)` is told "skip", "run" or "done" for progress output; `extra`
     goes into the manifest as it is (the pipeline settings, what the run left out).
     """
-    previous = load_manifest(manifest_path).get("stages", {})
+    previous = previous_stages(manifest_path)
+    expected = _last_writers(stages, previous)    # each output as its last writer left it
+    produced: dict[str, str] = {}                 # ... and as the stages so far left it
+    rewritten: set[str] = set()                   # outputs the stages run so far wrote
     manifest: dict[str, Any] = {
         "washlab_run": 1,
         "versions": versions(),
@@ -139,11 +177,12 @@ def run_stages(stages: list[StageSpec], manifest_path: Path, *, force: bool = Fa
     }
     results: list[StageResult] = []
     for spec in stages:
-        inputs = hash_paths(spec.inputs)
+        inputs = {p: produced.get(p, h) for p, h in hash_paths(spec.inputs).items()}
         code = code_hash(spec.code)
         key = stage_key(inputs, spec.params, code)
         old = previous.get(spec.name, {})
-        if not force and old.get("key") == key and _outputs_intact(old):
+        if not force and old.get("key") == key and _outputs_intact(old, expected, rewritten):
+            produced.update(old["outputs"])
             if on_stage:
                 on_stage(spec.name, "skip")
             results.append(StageResult(spec.name, True, 0.0, old.get("summary", {})))
@@ -163,6 +202,8 @@ def run_stages(stages: list[StageSpec], manifest_path: Path, *, force: bool = Fa
             "outputs": hash_paths(spec.outputs() if callable(spec.outputs) else spec.outputs),
             "summary": summary,
         }
+        produced.update(manifest["stages"][spec.name]["outputs"])
+        rewritten.update(manifest["stages"][spec.name]["outputs"])
         write_json_atomic(manifest_path, manifest)
         if on_stage:
             on_stage(spec.name, "done")

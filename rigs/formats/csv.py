@@ -11,6 +11,7 @@ from __future__ import annotations
 import csv
 import io
 import math
+import re
 from pathlib import Path
 from typing import Any
 
@@ -54,6 +55,25 @@ def read_sidecar(path: Path) -> dict[str, Any]:
     return doc
 
 
+def _check_lines(path: Path, text: str) -> None:
+    """RecordingError for a blank line between rows (pandas would skip it, and every later
+    sample would move one sample period earlier) and for a last row without the line end
+    that every other row has (a file cut inside its last number reads as a shorter number;
+    a whole file whose writer left the last line end out cannot be told from one, so it is
+    refused too, the message saying how to mend it).
+    """
+    blank = re.search(r"\n[ \t\r]*\n", text.rstrip())
+    if blank is not None:
+        line = text.count("\n", 0, blank.start()) + 2
+        raise RecordingError(path, f"line {line} is blank, between rows: a blank line would drop "
+                                   "a sample and shift every later one; remove it")
+    last = text.rfind("\n")
+    if last >= 0 and text[last + 1:].strip():
+        raise RecordingError(path, f"the last row (line {text.count(chr(10)) + 1}) has no line "
+                                   "end while every other row has one: the file looks cut inside "
+                                   "its last number; if it is whole, end it with a newline")
+
+
 def read_csv(path: Path, data: bytes) -> RawFile:
     """The CSV file `path`, whose bytes are `data`, with its sidecar."""
     import pandas as pd      # pandas takes half a second to import: only for CSV files
@@ -63,6 +83,7 @@ def read_csv(path: Path, data: bytes) -> RawFile:
         text = data.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
         raise RecordingError(path, f"not UTF-8 text (byte {exc.start})") from None
+    _check_lines(path, text)
     first = text.split("\n", 1)[0]
     try:
         header = next(csv.reader([first], delimiter=side.get("delimiter", ",")))

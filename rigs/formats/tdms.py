@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import logging
 import os
+import struct
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -75,6 +76,7 @@ def read_tdms(path: Path, map_samples: bool = False) -> RawFile:
     hasher.start()
     try:
         with handle:
+            check_segments(path, handle.fileno())
             tdms, groups = _parse_tdms(path, handle, data)
     except BaseException:
         hasher.join()
@@ -95,6 +97,56 @@ def read_tdms(path: Path, map_samples: bool = False) -> RawFile:
     return RawFile(path, "tdms", channels, {k: plain_value(v) for k, v in tdms.properties.items()},
                    {g.name: {k: plain_value(v) for k, v in g.properties.items()} for g, _ in groups},
                    hashing=hasher)
+
+
+_LEAD_IN = 28                                 # bytes: tag, ToC mask, version, two offsets
+_TOC_BIG_ENDIAN = 1 << 6
+_SIZE_UNSET = 0xFFFF_FFFF_FFFF_FFFF             # a segment whose writer never finished it
+
+
+def check_segments(path: Path, fd: int) -> None:
+    """RecordingError unless the file's segments, walked by their lead-ins, end exactly
+    at its size.
+
+    npTDMS reads a multi-segment file cut inside its last segment's lead-in or metadata
+    as a shorter file, without a warning; the lead-ins say where each segment ends, so a
+    cut segment, or trailing bytes that are not a whole lead-in, show in the sizes alone.
+    """
+    size = os.fstat(fd).st_size
+    at, count = 0, 0
+    while at < size:
+        lead = _read_at(fd, _LEAD_IN, at)
+        if len(lead) < _LEAD_IN:
+            raise RecordingError(path, f"truncated TDMS file: the {size - at} byte(s) after "
+                                       f"segment {count} (from byte {at}) are not a whole "
+                                       f"{_LEAD_IN}-byte segment lead-in")
+        if lead[:4] != b"TDSm":
+            raise RecordingError(path, f"damaged or not a TDMS file: segment {count + 1} (byte "
+                                       f"{at}) starts with {lead[:4]!r}, not b'TDSm'")
+        order = ">" if int.from_bytes(lead[4:8], "little") & _TOC_BIG_ENDIAN else "<"
+        next_offset, raw_offset = struct.unpack(order + "QQ", lead[12:28])
+        if next_offset == _SIZE_UNSET:
+            raise RecordingError(path, f"truncated TDMS file: segment {count + 1} (byte {at}) "
+                                       "was never completed (its length is unset)")
+        end = at + _LEAD_IN + next_offset
+        if end > size or raw_offset > next_offset:
+            raise RecordingError(path, f"truncated TDMS file: segment {count + 1} (byte {at}) "
+                                       f"ends at byte {end}, but the file has {size} bytes")
+        at, count = end, count + 1
+    if count == 0:
+        raise RecordingError(path, "empty file: not a TDMS file")
+
+
+def _read_at(fd: int, n: int, offset: int) -> bytes:
+    """Up to `n` bytes at `offset`, without moving the file position where pread exists."""
+    if hasattr(os, "pread"):
+        return os.pread(fd, n, offset)
+    here = os.lseek(fd, 0, os.SEEK_CUR)
+    os.lseek(fd, offset, os.SEEK_SET)
+    try:
+        return os.read(fd, n)
+    finally:
+        os.lseek(fd, here, os.SEEK_SET)
 
 
 def _direct_channel_data(tdms, handle) -> dict[str, np.ndarray] | None:

@@ -111,6 +111,14 @@ def test_run_chains_the_stages_then_skips_them_when_nothing_changed(tiny_data, t
     assert values == fit_values
     assert cycle_arrays(out) == arrays
 
+    # params.db moved away: the db stage makes it again, and what reads it reruns
+    (out / "params.db").rename(tmp_path / "moved.db")
+    third = CliRunner().invoke(main, ["run", "--data", str(tiny_data), "--out", str(out), "--json", "--quiet"])
+    assert third.exit_code == 0, third.output
+    reran = [st["stage"] for st in json.loads(third.stdout)["stages"] if not st["skipped"]]
+    assert reran[0] == "db" and "report" in reran and (out / "params.db").is_file()
+    assert not any(name.startswith(("ingest", "average", "fit")) for name in reran)
+
 
 def test_run_reports_bad_raw_files_with_exit_2(tiny_data, tmp_path):
     data = tmp_path / "data"

@@ -1,6 +1,7 @@
 """The run orchestrator: skip unchanged stages, rerun changed ones, keep a manifest."""
 import hashlib
 import json
+import time
 
 import pytest
 
@@ -99,3 +100,80 @@ def test_code_hash_reads_the_package_where_python_imports_it_from(tmp_path, monk
     assert code_hash(["hashprobe"]) != expected.hexdigest()
     with pytest.raises(ValueError, match="washlab.nosuchpackage"):
         code_hash(["nosuchpackage"])
+
+
+def _db_chain(tmp_path, calls):
+    """"make" writes a database, "add" reads it and adds to it (as validate and the machine
+    loop add to params.db), "read" reads it, "other" reads none of it."""
+    db, made = tmp_path / "params.db", tmp_path / "made.txt"
+    (tmp_path / "in.txt").write_text("x")
+
+    def make():
+        calls.append("make")
+        db.write_text(f"created at {time.time_ns()}\n")     # another file each time
+        made.write_text("made")
+        return {}
+
+    def add():
+        calls.append("add")
+        db.write_text(db.read_text() + "a variant\n")
+        (tmp_path / "added.txt").write_text("added")
+        return {}
+
+    def read():
+        calls.append("read")
+        (tmp_path / "read.txt").write_text(db.read_text().upper())
+        return {}
+
+    def other():
+        calls.append("other")
+        (tmp_path / "other.txt").write_text("other")
+        return {}
+
+    return [StageSpec("make", make, inputs=[tmp_path / "in.txt"], outputs=[made, db], code=("pipeline",)),
+            StageSpec("add", add, inputs=[db], outputs=[tmp_path / "added.txt", db], code=("pipeline",)),
+            StageSpec("read", read, inputs=[db], outputs=[tmp_path / "read.txt"], code=("pipeline",)),
+            StageSpec("other", other, inputs=[made], outputs=[tmp_path / "other.txt"],
+                      code=("pipeline",))]
+
+
+def test_a_removed_or_changed_output_reruns_its_stage_and_what_reads_it(tmp_path):
+    calls, manifest = [], tmp_path / "manifest.json"
+    run_stages(_db_chain(tmp_path, calls), manifest)
+    assert calls == ["make", "add", "read", "other"]
+    again = run_stages(_db_chain(tmp_path, calls), manifest)    # "add" changed the db: no rerun
+    assert all(r.skipped for r in again) and len(calls) == 4
+    for damage in ((tmp_path / "params.db").unlink,
+                   lambda: (tmp_path / "params.db").write_text("damaged")):
+        damage()
+        del calls[:]
+        results = run_stages(_db_chain(tmp_path, calls), manifest)
+        assert calls == ["make", "add", "read"]                 # "other" reads only made.txt
+        assert [r.skipped for r in results] == [False, False, False, True]
+        assert (tmp_path / "params.db").read_text().endswith("a variant\n")
+        assert all(r.skipped for r in run_stages(_db_chain(tmp_path, calls), manifest))
+
+
+@pytest.mark.parametrize("text", ["[]", '{"stages": []}', '"x"', '{"stages": {"upper": 3}}',
+                                  '{"stages": {"upper": {"key": "k", "outputs": ["a"]}}}'])
+def test_a_manifest_of_the_wrong_shape_is_no_cache_with_a_warning(tmp_path, text):
+    src, dst, manifest = _files(tmp_path, "x")
+    manifest.write_text(text)
+    calls = []
+    with pytest.warns(UserWarning, match="manifest.json: not a run manifest"):
+        result = run_stages([_copy_stage(src, dst, calls)], manifest)
+    assert not result[0].skipped and calls == ["out.txt"]
+    assert run_stages([_copy_stage(src, dst, calls)], manifest)[0].skipped
+
+
+def test_the_run_hashes_params_db_for_every_stage_that_reads_or_writes_it(tmp_path):
+    from washlab.pipeline.chain import plan_run
+    from washlab.data import shipped
+
+    settings = {"ingest": {"rigs": ["strut", "machine"]}}
+    stages = {s.name: s for s in plan_run(settings, shipped("."), tmp_path, progress=False)[0]}
+    db = tmp_path / "params.db"
+    assert db in stages["db"].outputs
+    for name in ("validate", "loop:machine"):
+        assert db in stages[name].inputs and db in stages[name].outputs
+    assert db in stages["report"].inputs

@@ -173,9 +173,32 @@ def test_csv_corrupted_cell_names_column_and_line(tmp_path):
 def test_csv_truncated_mid_row(tmp_path):
     src = _csv(tmp_path, _rows(), sidecar=SIDE)
     text = src.read_text()
-    src.write_text(text[:text.rindex(",")])          # the last row loses its last field
-    with pytest.raises(RecordingError, match=r"run.csv: channel 'Axial Load': 1 NaN or infinite.*599"):
+    lines = text.split("\n")
+    lines[300] = lines[300].rsplit(",", 1)[0]         # a row inside loses its last field
+    src.write_text("\n".join(lines))
+    with pytest.raises(RecordingError, match=r"run.csv: channel 'Axial Load': 1 NaN or infinite.*299"):
         build_recording(read_raw(src), parse_channel_map(CSV_MAP))
+
+
+@pytest.mark.parametrize("cut", [1, 3, "field"])
+def test_csv_cut_inside_its_last_row_is_refused(tmp_path, cut):
+    """A file cut inside its last number would read as a shorter number, or a NaN."""
+    src = _csv(tmp_path, _rows(), sidecar=SIDE)
+    text = src.read_text()
+    src.write_text(text[:text.rindex(",")] if cut == "field" else text[:-1 - cut])
+    with pytest.raises(RecordingError, match=r"run.csv: the last row \(line 601\) has no line end"):
+        read_raw(src)
+    src.write_text(text + "\n\n")                     # blank lines after the last row: fine
+    assert read_raw(src).find("Stroke", None)[0].values.size == 600
+
+
+def test_csv_blank_line_between_rows_is_refused_naming_the_line(tmp_path):
+    src = _csv(tmp_path, _rows(), sidecar=SIDE)
+    lines = src.read_text().split("\n")
+    for blank in ("", " \r"):
+        src.write_text("\n".join(lines[:120] + [blank] + lines[120:]))
+        with pytest.raises(RecordingError, match="run.csv: line 121 is blank, between rows"):
+            read_raw(src)
 
 
 def test_csv_extra_field_is_malformed(tmp_path):
@@ -271,6 +294,28 @@ def test_tdms_sha256_read_beside_the_parse_is_the_files(tmp_path):
     meta = read_recording(summary["ingested"][0]["output"]).metadata
     assert meta["source_sha256"] == hashlib.sha256(data).hexdigest()
     assert meta["source_size"] == len(data)
+
+
+def test_tdms_cut_in_its_last_segment_is_refused_naming_the_file(tmp_path):
+    """npTDMS reads a file cut inside its last segment's lead-in or metadata as a shorter
+    file without a word; each cut, there or in the samples, is refused."""
+    whole = write_rig_tdms(tmp_path / "whole.tdms", "strut", rig_channels("strut", n=3000),
+                           segments=3).read_bytes()
+    last = whole.rfind(b"TDSm")
+    assert last > 0 and whole.count(b"TDSm") == 3
+    src = tmp_path / "cut.tdms"
+    for keep in (last + 1, last + 12, last + 27, last + 28, last + 40, last + 120,
+                 (last + len(whole)) // 2, len(whole) - 1):
+        src.write_bytes(whole[:keep])
+        with pytest.raises(RecordingError, match="cut.tdms: truncated TDMS file"):
+            read_raw(src)
+        with pytest.raises(RecordingError, match="cut.tdms: truncated TDMS file"):
+            read_raw(src, map_samples=True)
+    src.write_bytes(whole + whole[last:last + 20])             # trailing bytes, not a lead-in
+    with pytest.raises(RecordingError, match="cut.tdms: truncated TDMS file: the 20 byte"):
+        read_raw(src)
+    src.write_bytes(whole[:last])                              # two whole segments: a good file
+    assert read_raw(src).find("LVDT", None)[0].values.size == 2000
 
 
 def test_tdms_ignores_a_stale_index_file_beside_it(tmp_path):
