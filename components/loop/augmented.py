@@ -36,9 +36,10 @@ def augmented_spec(base: ModelSpec, effect: Effect) -> ModelSpec:
 class AugmentedProblem(Problem):
     """The fitter's problem with the effect composed onto the base law."""
 
-    def __init__(self, component, base: ModelSpec, effect: Effect, cycles, start, order):
+    def __init__(self, component, base: ModelSpec, effect: Effect, cycles, start, order,
+                 scales=None):
         self.base_spec, self.effect = base, effect
-        super().__init__(component, augmented_spec(base, effect), cycles, start)
+        super().__init__(component, augmented_spec(base, effect), cycles, start, scales=scales)
         order = np.asarray(order, dtype=float)
         self.aux = [prepare(g, order[g.index]) for g in self.groups]
 

@@ -1,6 +1,11 @@
 """Candidate effects of the loop (issue 9): what a component model may lack.
 
-Each `Effect` states how it augments a base law (`apply`), its parameters (a `Param`
+The registry `EFFECTS` holds the paper-strut, foot and bushing candidates defined here and
+those of real dampers defined beside it (issues 18, 24): elastic backlash with a contact
+stiffness (effects_contact.py), direction-dependent and velocity-weakening friction
+(effects_friction.py), a fixture mode and actuator lag (effects_rig.py).
+
+Each `Effect` (effect_base.py) states how it augments a base law (`apply`), its parameters (a `Param`
 table with bounds; names unique against every registry model), which of them the force is
 affine in (`linear`, used for the first estimate), and a small grid over the others
 (`grid`). The signature an effect leaves in a residual is scored in `scoring.py` as the
@@ -24,35 +29,20 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from washlab.components.fitting.forward import Group
-from washlab.components.params import Param, lookup
+from washlab.components.loop.effect_base import Effect
+from washlab.components.loop.effects_contact import CONTACT_EFFECTS
+from washlab.components.loop.effects_friction import FRICTION_EFFECTS
+from washlab.components.loop.effects_rig import RIG_EFFECTS
+from washlab.components.params import Param, lookup, scaled
 
 # contact stiffness of the breakaway: an averaged cycle of 256 phase points cannot resolve
 # an elastic rise of a few micrometres, so it is held (sub-sample at any rig stroke)
 BREAKAWAY_STIFFNESS = 1e6      # N/m
-
-
-@dataclass(frozen=True)
-class Effect:
-    name: str
-    description: str
-    signature: str                  # what it leaves in a residual, in words
-    params: tuple[Param, ...]
-    apply: Callable[..., np.ndarray]
-    linear: tuple[str, ...] = ()    # parameters the augmented force is affine in
-    grid: Callable[[Mapping[str, float]], list[dict[str, float]]] = lambda scales: [{}]
-    families: tuple[str, ...] = ("strut_damper", "foot", "bushing")
-    notes: tuple[str, ...] = field(default_factory=tuple)
-    neutral: Mapping[str, float] = field(default_factory=dict)   # values that switch it off
-
-    @property
-    def param_names(self) -> tuple[str, ...]:
-        return tuple(p.name for p in self.params)
 
 
 def _p(values: Mapping[str, np.ndarray], name: str) -> np.ndarray:
@@ -226,9 +216,10 @@ EFFECTS: dict[str, Effect] = {e.name: e for e in (
            "reversal whose slip force fades exponentially with the travel since",
            "a force overshoot just after each reversal, in the stroke direction, decaying "
            "over a travel independent of frequency and stroke",
-           (Param("breakaway_force", "N", 1.0, 0.0, 500.0, doc="static excess at reversal"),
-            Param("breakaway_distance", "m", 1e-3, 1e-5, 2e-2,
-                  doc="travel over which the excess fades")),
+           (Param("breakaway_force", "N", 1.0, 0.0, scaled(5.0, force=1),
+                  doc="static excess at reversal"),
+            Param("breakaway_distance", "m", 1e-3, scaled(5e-3, amp_min=1),
+                  scaled(4.0, amp_max=1), doc="travel over which the excess fades")),
            _breakaway, linear=("breakaway_force",),
            grid=_grid("breakaway_distance",
                       lambda s: np.geomspace(0.02 * s["amp_min"], 0.8 * s["amp_max"], 10)),
@@ -239,7 +230,8 @@ EFFECTS: dict[str, Effect] = {e.name: e for e in (
            "reversal where the damper transmits no force",
            "after each reversal the damper force stays away for a fixed travel: the "
            "residual is minus the hysteretic force over the first part of each stroke",
-           (Param("backlash_play", "m", 1e-4, 0.0, 5e-3, doc="total free travel"),),
+           (Param("backlash_play", "m", 1e-4, 0.0, scaled(2.0, amp_min=1),
+                  doc="total free travel (within the smallest stroke)"),),
            _backlash,
            grid=_grid("backlash_play", lambda s: np.geomspace(0.01, 0.5, 12) * s["amp_min"]),
            families=("strut_damper",), neutral={"backlash_play": 0.0}),
@@ -321,6 +313,8 @@ EFFECTS: dict[str, Effect] = {e.name: e for e in (
            (Param("drift_per_experiment", "1", 0.0, -0.5, 0.5,
                   doc="relative force change per recording in the sequence"),),
            _warmup, linear=("drift_per_experiment",)),
+    # the effects of real dampers (issues 18 and 24): effects_contact, _friction, _rig
+    *CONTACT_EFFECTS, *FRICTION_EFFECTS, *RIG_EFFECTS,
 )}
 
 # machine level (issue 9): on a validation's residual, not a fit's; built in
@@ -366,6 +360,12 @@ def effects_for(family: str) -> list[Effect]:
 def describe(effect: Effect) -> dict[str, Any]:
     return {"name": effect.name, "description": effect.description,
             "signature": effect.signature,
-            "params": {p.name: {"unit": p.unit, "lower": p.lower, "upper": p.upper,
-                                "doc": p.doc} for p in effect.params},
+            "params": {p.name: {"unit": p.unit, "lower": _bound(p.lower),
+                                "upper": _bound(p.upper), "doc": p.doc}
+                       for p in effect.params},
             "notes": list(effect.notes)}
+
+
+def _bound(b) -> float | str:
+    """A bound as a number, or a scaled one in words ("2 amp_min")."""
+    return float(b) if isinstance(b, (int, float)) else str(b)

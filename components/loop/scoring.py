@@ -95,11 +95,14 @@ def score_effect(component: str, base: ModelSpec, effect: Effect, values: Mappin
 
 def held_out(problem: Problem, values: Mapping[str, float],
              make: Callable[[list[CycleData], list[int], Mapping[str, float]], Problem],
-             max_nfev: int, fitted: dict | None = None) -> dict[str, float]:
+             max_nfev: int, fitted: dict | None = None,
+             forces: dict | None = None, refine=None) -> dict[str, float]:
     """E_j of each experiment predicted by a fit to the others, polished from `values`
     with the full fit's Eq. (19) weights (as the fit stage's leave-one-out). `make(cycles,
     their indices, start values)` builds the problem on a subset of the cycles. `fitted`,
-    if given, receives each of those fits' values by the name of the experiment left out."""
+    if given, receives each of those fits' values by the name of the experiment left out;
+    `forces` the force each predicts for it. `refine(sub-problem, values)`, if given,
+    follows each polish (the loop's search of shape parameters a gradient cannot move)."""
     e = problem.errors(values)
     weights = np.mean(e) / np.maximum(e, 1e-9 * np.mean(e) + 1e-300)
     out = {}
@@ -109,8 +112,13 @@ def held_out(problem: Problem, values: Mapping[str, float],
         sub.vary = dict(problem.vary)
         sub.weights = weights[rest]
         _, v = polish(sub, dict(values), max_nfev, tr_solver="lsmr")
+        if refine is not None:
+            v = refine(sub, v)
         if fitted is not None:
             fitted[cyc.name] = v
         check = make([cyc], [j], v)
-        out[cyc.name] = float(force_error(check.cycle_forces(v)[0], cyc.force))
+        predicted = check.cycle_forces(v)[0]
+        if forces is not None:
+            forces[cyc.name] = predicted
+        out[cyc.name] = float(force_error(predicted, cyc.force))
     return out

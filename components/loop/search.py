@@ -18,19 +18,22 @@ its cycles, and
 3. predicts every experiment from a fit to the others (leave-one-experiment-out, polished
    from the full fit as the fit stage does: `washlab.components.loop.scoring.held_out`),
    for the base model and for each augmented one;
-4. ranks them by the relative reduction of the held-out E_M less a penalty per added
-   parameter, and accepts the best only when that score is positive, the held-out error
-   falls in most experiments (it generalises), its shape parameters (those it is not
-   affine in) stay within `max_shape_spread` when one experiment is left out (one
-   mechanism, not a shape adapted to each experiment) and no effect parameter is
-   collinear with the model's own linear terms (identifiable)
-   (`washlab.components.loop.selection.select_round`). Otherwise the residual stays
-   unexplained and its signature (`washlab.components.loop.signature.signature`) is what
-   the loop shows.
+4. judges each on the held-out predictions (`washlab.components.loop.evidence`: the
+   gain where the effect acts, its support experiment by experiment against the averaged
+   cycles' scatter) and accepts the acceptable one with the largest held-out gain
+   (`washlab.components.loop.selection.select_round`, the rule in its docstring).
+   Otherwise the residual stays unexplained and its signature
+   (`washlab.components.loop.signature.signature`) is what the loop shows.
 5. Forward selection: after an acceptance the same round runs again on the augmented
    model (the accepted effects composed with `washlab.components.loop.effects.compose`),
-   against its held-out errors, up to `max_effects` effects; an effect accepted earlier
-   that the final joint fit no longer supports is dropped.
+   against its held-out errors, up to `max_effects` effects. Each round's fit is joint:
+   every accepted effect's parameters and the base model's are refitted together.
+6. The final model (`final_model`): an effect accepted in an earlier round whose
+   parameters the last joint fit puts within `drop_sigma` calibrated standard errors of
+   their neutral values is dropped, and the remaining effects are refitted jointly with
+   the base once more, so that the final model holds exactly the accepted effects. Its
+   calibrated standard errors and correlations (`washlab.components.loop.uncertainty`)
+   are the loop's answer.
 """
 from __future__ import annotations
 
@@ -43,8 +46,8 @@ from washlab.components.errors import ModelInputError
 from washlab.components.fitting.forward import CycleData, get_component
 from washlab.components.fitting.measures import energy_errors
 from washlab.components.fitting.problem import Problem
-from washlab.components.loop.candidate import Candidate, LoopOptions
-from washlab.components.loop.effects import effects_for
+from washlab.components.loop.candidate import Candidate, LoopOptions, fit_candidate
+from washlab.components.loop.effects import compose, effects_for, get_effect
 from washlab.components.loop.scoring import held_out
 from washlab.components.loop.selection import select_round
 from washlab.components.params import ModelSpec
@@ -53,12 +56,20 @@ from washlab.components.params import ModelSpec
 def run_loop(component: str, base: ModelSpec, values: Mapping[str, float],
              vary: Mapping[str, bool], cycles: Sequence[CycleData], order: Sequence[float],
              noise_E_j: Mapping[str, float] | None = None,
-             options: LoopOptions | None = None, progress=None) -> dict[str, Any]:
-    """See the module docstring. Returns the base errors, every candidate (scored, and
-    fitted where it was among the best), the accepted one (or None) and a status."""
+             options: LoopOptions | None = None, progress=None,
+             noise_sd: Mapping[str, np.ndarray] | None = None) -> dict[str, Any]:
+    """See the module docstring. `noise_sd`: per experiment, the standard error of the
+    averaged force at each phase point (the cycle's spread over the periods over the
+    square root of their number); `noise_E_j`: the E_j that noise alone leaves (derived
+    from `noise_sd` if not given; a scalar E_j given alone stands for a uniform scatter).
+    Returns the base errors, every candidate (scored, and fitted where it was among the
+    best), the accepted ones, the final model (or None) and a status."""
     opts = options or LoopOptions()
     comp = get_component(component)
+    if len(cycles) < 3:
+        raise ModelInputError("the loop needs at least 3 experiments to hold one out")
     values = {k: float(v) for k, v in values.items()}
+    noise_sd, noise_E_j = _noise(cycles, noise_sd, noise_E_j)
     base_prob = Problem(comp, base, cycles, values)
     base_prob.vary.update({n: bool(vary.get(n, base_prob.vary[n])) for n in values
                            if n in base_prob.vary})
@@ -66,56 +77,105 @@ def run_loop(component: str, base: ModelSpec, values: Mapping[str, float],
     base_E_j = base_prob.errors(values)
     base_E_E_j = energy_errors([c.z for c in cycles], base_forces, [c.force for c in cycles])
     before = {"E_j": {c.name: float(e) for c, e in zip(cycles, base_E_j)},
-            "E_E_j": {c.name: float(e) for c, e in zip(cycles, base_E_E_j)},
-            "model_force": {c.name: f for c, f in zip(cycles, base_forces)}}
+              "E_E_j": {c.name: float(e) for c, e in zip(cycles, base_E_E_j)},
+              "model_force": {c.name: f for c, f in zip(cycles, base_forces)},
+              "loo_forces": {}}
     noise = float(np.mean(list(noise_E_j.values()))) if noise_E_j else None
     at_noise = noise is not None and np.mean(base_E_j) <= opts.noise_factor * noise
-
-    if len(cycles) < 3:
-        raise ModelInputError("the loop needs at least 3 experiments to hold one out")
+    scales = base_prob.scales()
 
     def make_base(cs, idx, start_values):
-        return Problem(comp, base_prob.spec, cs, start_values)
-    before["loo_E_j"] = held_out(base_prob, values, make_base, opts.loo_max_nfev)
+        return Problem(comp, base_prob.spec, cs, start_values, scales=scales)
+    before["loo_E_j"] = held_out(base_prob, values, make_base, opts.loo_max_nfev,
+                                 forces=before["loo_forces"])
     loo_base = float(np.mean(list(before["loo_E_j"].values())))
+    pool = ([get_effect(n) for n in opts.effects] if opts.effects is not None
+            else effects_for(comp.family))
+    pool = [e for e in pool if comp.family in e.families]
     accepted: list[Candidate] = []
     cands: list[Candidate] = []
-    current, cur_values, cur_loo = None, values, before["loo_E_j"]
+    current, cur_values = None, values
+    ref = (before["loo_E_j"], before["loo_forces"])
     for rnd in range(1, opts.max_effects + 1):
         taken = {a.effect.name for a in accepted}
         cur_E = (np.mean(list(accepted[-1].E_j.values())) if accepted else np.mean(base_E_j))
         floor = noise is not None and cur_E <= opts.noise_factor * noise
         best = select_round(component, base, current, cur_values, vary, cycles, order, opts,
-                            [e for e in effects_for(comp.family) if e.name not in taken], rnd,
-                            cur_loo, floor, cands, progress)
+                            [e for e in pool if e.name not in taken], rnd, ref, floor, cands,
+                            progress, noise_sd)
         if best is None:
             break
         accepted.append(best)
-        current, cur_values, cur_loo = best.composite, best.values, best.loo_E_j
-    accepted, dropped = _drop_unsupported(accepted)
-    status = ("accepted" if accepted else "noise floor" if at_noise else "unexplained")
-    return {"base": before, "loo_base_E_M": loo_base, "candidates": cands, "accepted": accepted,
-            "dropped": dropped, "status": status, "noise_E_M": noise}
+        current, cur_values = best.composite, best.values
+        ref = (best.loo_E_j, best.loo_forces)
+    final, dropped = final_model(component, base, accepted, vary, cycles, order, opts, progress)
+    status = ("accepted" if final else "noise floor" if at_noise else "unexplained")
+    return {"base": before, "loo_base_E_M": loo_base, "candidates": cands,
+            "accepted": [a for a in accepted if a not in dropped], "dropped": dropped,
+            "final": final, "status": status, "noise_E_M": noise}
 
 
-def _drop_unsupported(accepted: list[Candidate]) -> tuple[list[Candidate], list[Candidate]]:
-    """(the accepted effects the final joint fit still supports, those it does not): an
-    effect accepted in an earlier round is dropped when none of its parameters (its
-    linear ones, where it has any) is beyond 2 standard errors of zero in the last fit."""
-    dropped = []
-    if len(accepted) > 1:
-        final = accepted[-1]
-        for a in accepted[:-1]:
-            if not any(_significant(final, n) for n in a.effect.param_names
-                       if n in a.effect.linear or not a.effect.linear):
-                a.accepted = False
-                a.reason += (f"; dropped: its parameters are within 2 standard errors of zero "
-                             f"in the final joint fit (round {final.round})")
-                dropped.append(a)
-        accepted = [a for a in accepted if a not in dropped]
-    return accepted, dropped
+def _noise(cycles, noise_sd, noise_E_j):
+    """(per-point standard errors, per-experiment noise E_j), each from the other where
+    only one is given; (None, None) where neither is."""
+    if noise_sd is not None:
+        noise_sd = {c.name: np.broadcast_to(np.asarray(noise_sd[c.name], dtype=float),
+                                            c.force.shape) for c in cycles}
+        if noise_E_j is None:
+            noise_E_j = {c.name: float(np.sqrt(np.mean(noise_sd[c.name] ** 2)) / np.std(c.force))
+                         for c in cycles}
+    elif noise_E_j is not None:
+        noise_sd = {c.name: np.full(c.n, float(noise_E_j[c.name]) * np.std(c.force))
+                    for c in cycles}
+    return noise_sd, noise_E_j
 
 
-def _significant(c: Candidate, name: str) -> bool:
-    err = c.stderr.get(name)
-    return err is not None and abs(c.values[name]) > 2.0 * err
+def final_model(component, base, accepted: list[Candidate], vary, cycles, order,
+                opts: LoopOptions, progress=None) -> tuple[Candidate | None, list[Candidate]]:
+    """(the final model, the effects dropped from it). The last round's joint fit holds
+    every accepted effect; an effect of an earlier round none of whose parameters (its
+    linear ones, where it has any) lies beyond `drop_sigma` calibrated standard errors of
+    its neutral value there is dropped, and the rest are refitted jointly with the base
+    (all their parameters and the base's free), so that the model holds exactly the
+    effects the report calls accepted."""
+    if not accepted:
+        return None, []
+    last = accepted[-1]
+    dropped = [a for a in accepted[:-1] if not _supported(last, a, opts.drop_sigma)]
+    for a in dropped:
+        a.accepted = False
+        a.reason += (f"; dropped: its parameters are within {opts.drop_sigma:g} standard "
+                     f"errors of their neutral values in the joint fit of round {last.round}")
+    if not dropped:
+        return last, []
+    kept = [a for a in accepted if a not in dropped]
+    if progress:
+        progress("refit " + "+".join(a.effect.name for a in kept))
+    current = None
+    for a in kept[:-1]:
+        current = compose(current, a.effect)
+    gone = {n for a in dropped for n in a.effect.param_names}
+    start = {n: x for n, x in last.values.items() if n not in gone}
+    own = set(kept[-1].effect.param_names)
+    final = Candidate(kept[-1].effect, kept[-1].score, {n: start[n] for n in own},
+                      round=last.round)
+    fit_candidate(component, base, final, {n: x for n, x in start.items() if n not in own},
+                  vary, cycles, order, opts, current)
+    final.accepted = True
+    final.reason = "the final model: " + " + ".join(a.effect.name for a in kept)
+    return final, dropped
+
+
+def _supported(c: Candidate, a: Candidate, sigmas: float) -> bool:
+    """Whether the joint fit `c` still supports the earlier effect `a`: one of its
+    parameters (its linear ones, where it has any) beyond `sigmas` standard errors of its
+    neutral value."""
+    eff = a.effect
+    for n in eff.param_names:
+        if eff.linear and n not in eff.linear:
+            continue
+        err = c.stderr.get(n)
+        neutral = float(eff.neutral.get(n, 0.0))
+        if err is not None and abs(c.values[n] - neutral) > sigmas * err:
+            return True
+    return False

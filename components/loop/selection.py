@@ -2,14 +2,29 @@
 
 `select_round` scores every candidate effect against the current model's residual
 (`scoring.score_effect`), fits the `max_joint` best-scoring ones jointly with the model
-(`candidate.fit_candidate`) and ranks them by the relative reduction of the held-out
-E_M less a penalty per added parameter. A candidate is acceptable only when that score is
-positive, no effect parameter is collinear with the model's own linear terms
-(identifiable), its shape parameters stay within `max_shape_spread` when one experiment
-is left out (`unstable_shape`: one mechanism, not a shape adapted to each experiment), its
-gain survives leaving out the experiment it improves most (`gain_without_best`) and the
-held-out error falls in most experiments (it generalises). The best acceptable one is
-accepted; every candidate's `reason` says why it was or was not.
+(`candidate.fit_candidate`) and judges each on held-out experiments against the current
+model's held-out predictions (`evidence.evidence`). A candidate is acceptable when
+
+1. no effect parameter is collinear with the model's own linear terms (identifiable);
+2. no effect parameter ends within `bound_margin` of an end of its range (the fit
+   wanted more than the range allows: the message says what to widen or record);
+3. the held-out E_M falls;
+4. where it acts (its footprint) it removes at least `min_footprint_gain` of the held-out
+   residual;
+5. its held-out error falls beyond the averaged cycles' scatter (z >= 2) in at least two
+   of the experiments it acts in, and those it improves so, less those it worsens so
+   (z <= -2), are more than half of them (consistent: not noise, not one experiment's
+   fluke, not a compensation that trades one experiment for another);
+6. it does not rest on one experiment: without the experiment it improves most, the
+   footprint gain over the others keeps at least `min_rest_share` of the footprint gain
+   over all, and another experiment supports it;
+7. its shape parameters stay within `max_shape_spread` when one experiment is left out
+   (`unstable_shape`: one mechanism, not a shape adapted to each experiment).
+
+The acceptable one with the largest held-out gain is accepted; every candidate's `reason`
+says why it was or was not. No penalty per parameter: the held-out prediction already
+charges a parameter that fits noise, and a real effect may be worth a few percent of E_M
+overall (docs/loop.md, "How it decides").
 """
 from __future__ import annotations
 
@@ -18,14 +33,16 @@ from collections.abc import Mapping
 import numpy as np
 
 from washlab.components.loop.candidate import Candidate, LoopOptions, fit_candidate
+from washlab.components.loop.evidence import evidence
 from washlab.components.loop.scoring import score_effect
 
 
 def select_round(component, base, current, values, vary, cycles, order, opts, effects, rnd,
-                 ref_loo, at_noise, out, progress) -> Candidate | None:
-    """One selection round on the current model: score, fit the best, rank on held-out
-    experiments against the current model's held-out errors `ref_loo`; the accepted one
-    or None. Every candidate of the round is appended to `out`."""
+                 ref, at_noise, out, progress, noise_sd=None) -> Candidate | None:
+    """One selection round on the current model: score, fit the best, judge on held-out
+    experiments against the current model's held-out errors and predictions
+    `ref = (E_j, forces)`; the accepted one or None. Every candidate of the round is
+    appended to `out`."""
     cands = []
     for eff in effects:
         if progress:
@@ -42,7 +59,8 @@ def select_round(component, base, current, values, vary, cycles, order, opts, ef
         if progress:
             progress(f"round {rnd}: fit {base.name}+{c.effect.name}")
         fit_candidate(component, base, c, values, vary, cycles, order, opts, current)
-        c.reason = _judge(c, opts, ref_loo)
+        c.evidence = evidence(cycles, ref[1], c.loo_forces, noise_sd, c.own_force)
+        c.reason = judge(c, opts, ref[0])
     return _accept_best(cands, rnd)
 
 
@@ -57,53 +75,89 @@ def _not_fitted(c: Candidate, i: int, opts: LoopOptions, at_noise: bool) -> str:
     return ""
 
 
-def _judge(c: Candidate, opts: LoopOptions, ref_loo: Mapping[str, float]) -> str:
-    """Fill in the fitted candidate's held-out gain and rank score; "candidate" if it
-    passes every test of the module docstring, else the reason of the first it fails."""
+def judge(c: Candidate, opts: LoopOptions, ref_loo: Mapping[str, float]) -> str:
+    """Fill in the fitted candidate's held-out gain; "candidate" if it passes every test
+    of the module docstring, else the reason of the first it fails."""
     loo_ref = float(np.mean(list(ref_loo.values())))
     loo = float(np.mean(list(c.loo_E_j.values())))
-    k = sum(1 for p in c.effect.params if p.vary)
     c.gain = (loo_ref - loo) / loo_ref
-    c.rank_score = c.gain - opts.min_gain_per_param * k
     c.improved_share = float(np.mean([c.loo_E_j[n] < ref_loo[n] for n in c.loo_E_j]))
     c.gain_without_best = gain_without_best(c.loo_E_j, ref_loo)
+    ev = c.evidence
     if c.duplicate:
         return (f"not identifiable: the model's own linear terms already span "
                 f"{c.duplicate[0]} (R^2 = {c.duplicate[1]:.6f})")
-    if c.rank_score <= 0:
-        return (f"held-out E_M {100 * loo_ref:.2f} -> {100 * loo:.2f} %: a gain of "
-                f"{100 * c.gain:.1f} %, below {100 * opts.min_gain_per_param * k:.0f} % "
-                f"for {k} parameter(s)")
+    if c.at_range_end is not None:
+        return range_message(c)
+    if c.gain <= 0:
+        return (f"held-out E_M {100 * loo_ref:.2f} -> {100 * loo:.2f} %: no gain "
+                f"({100 * c.gain:+.1f} %)")
+    need = opts.min_footprint_gain
+    if ev.footprint_gain < need:
+        return (f"where it acts it removes {100 * ev.footprint_gain:.1f} % of the held-out "
+                f"residual, below {100 * need:.0f} %: its shape is not the residual's")
+    n_act, n_sup, n_harm = len(ev.acting), len(ev.supporting), len(ev.harming)
+    basis = "beyond the averaged cycles' scatter" if ev.noise_known else (
+        "(the cycles carry no spread over periods: noise not judged)")
+    if n_sup - n_harm <= n_act / 2 or n_sup < 2:
+        return (f"its held-out error falls {basis} in {n_sup} and grows in {n_harm} of the "
+                f"{n_act} experiment(s) it acts in: not consistent (those it improves, less "
+                f"those it worsens, must be more than half, and at least two)")
+    keep = opts.min_rest_share * ev.footprint_gain
+    if (ev.gain_without_best is None or ev.gain_without_best < keep
+            or ev.supporting_without_best < 1):
+        rest = "-" if ev.gain_without_best is None else f"{100 * ev.gain_without_best:.1f} %"
+        return (f"its held-out gain rests on one experiment: {ev.best} (held-out E_M "
+                f"{100 * ref_loo[ev.best]:.2f} -> {100 * c.loo_E_j[ev.best]:.2f} %); "
+                f"without it the footprint gain is {rest}, below {100 * keep:.1f} % "
+                f"({100 * opts.min_rest_share:.0f} % of its {100 * ev.footprint_gain:.1f} % "
+                f"over all), or no other experiment supports it beyond the scatter")
     if (unstable := unstable_shape(c, opts)) is not None:
         return (f"its shape parameter {unstable[0]} moves by {100 * unstable[1]:.0f} % "
                 f"when one experiment is left out (more than "
                 f"{100 * opts.max_shape_spread:.0f} %): it adapts to each experiment "
                 f"rather than describing one mechanism")
-    if (c.gain_without_best is not None
-            and c.gain_without_best[1] - opts.min_gain_per_param * k <= 0):
-        name, rest = c.gain_without_best
-        return (f"its held-out gain rests on one experiment: {name} (held-out E_M "
-                f"{100 * ref_loo[name]:.2f} -> {100 * c.loo_E_j[name]:.2f} %); without it "
-                f"the gain is {100 * rest:.1f} %, below {100 * opts.min_gain_per_param * k:.0f} % "
-                f"for {k} parameter(s)")
-    if c.improved_share <= 0.5:
-        return (f"held-out error falls in only {100 * c.improved_share:.0f} % of the "
-                f"experiments: does not generalise")
     return "candidate"
 
 
+def range_message(c: Candidate) -> str:
+    """Why a parameter at an end of its range refuses the candidate, and what to do."""
+    name, side, off = c.at_range_end
+    lo, hi = c.bounds[name]
+    unit = next((p.unit for p in c.composite.params if p.name == name), "")
+    head = (f"{name} = {c.values[name]:.4g} {unit} at the {side} end of its range "
+            f"[{lo:.4g}, {hi:.4g}] {unit}")
+    if off:
+        return f"{head}: the effect is switched off, nothing to explain with it"
+    if side == "upper":
+        record = ("strokes well beyond it (a travel near the stroke cannot be told from the "
+                  "motion itself)" if unit == "m" else
+                  "a wider range of frequencies and strokes, where its shape parts from the "
+                  "base law's")
+        return (f"{head}: the fit wants more than the candidate allows; it is not identified. "
+                f"Widen the range of {name} if the specimen can have that much, or record "
+                f"{record}; check first that the base fit is not on a bound itself (fit.json "
+                f"notes): a capped base model leaves its own miss for an effect to carry")
+    return (f"{head}: smaller than the range allows; it is not identified. Widen the "
+            f"range of {name} downwards, or record finer (more phase points or a higher "
+            f"sample rate) so that the cycles resolve it")
+
+
 def _accept_best(cands: list[Candidate], rnd: int) -> Candidate | None:
-    """Accept the acceptable candidate with the best rank score; say why the others rank
-    below it."""
+    """Accept the acceptable candidate with the largest held-out gain; say why the others
+    rank below it."""
     ok = [c for c in cands if c.reason == "candidate"]
-    best = max(ok, key=lambda c: c.rank_score) if ok else None
+    best = max(ok, key=lambda c: c.gain) if ok else None
     for c in ok:
         if c is best:
             c.accepted = True
-            c.reason = f"accepted (round {rnd}): best held-out gain after the penalty"
+            c.reason = (f"accepted (round {rnd}): removes {100 * c.evidence.footprint_gain:.0f} % "
+                        f"of the held-out residual where it acts, supported in "
+                        f"{len(c.evidence.supporting)} of {len(c.evidence.acting)} experiments; "
+                        f"the largest held-out gain")
         else:
-            c.reason = (f"generalises, but ranks below {best.effect.name} "
-                        f"(score {c.rank_score:.3f} < {best.rank_score:.3f})")
+            c.reason = (f"acceptable, but its held-out gain is below {best.effect.name}'s "
+                        f"({100 * c.gain:.1f} % < {100 * best.gain:.1f} %)")
     return best
 
 

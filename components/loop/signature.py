@@ -14,7 +14,9 @@ experiment, normalised by the spread of its measured force (as Eq. 18):
   level (its projection on sign(rate)) and of its force scale (its projection on the
   model force, preload included, relative to it: a steady loss of force such as a
   warm-up shows there whatever the force's sign or preload) with the excitation
-  frequency, the amplitude and the position in the recording sequence.
+  frequency, the amplitude, the peak rate (`speed`: friction that weakens with sliding
+  speed falls with it, whichever of frequency and stroke makes the speed) and the
+  position in the recording sequence.
 
 `describe` turns the strongest of these into sentences for the summary.
 """
@@ -86,12 +88,13 @@ def signature(cycles: Sequence[CycleData], model_forces: Mapping[str, np.ndarray
         s = np.sign(v)
         per_exp.append({"name": c.name, "E_j": float(np.sqrt(np.mean(r ** 2))),
                         "frequency": 1.0 / (n * c.dt), "amplitude": amp,
+                        "speed": float(np.max(np.abs(v))),
                         "friction_level": float(np.mean(r * s)),
                         "force_scale": _scale(c.force - model_forces[c.name],
                                               model_forces[c.name])})
     m = max(len(cycles), 1)
     across = {}
-    for key in ("frequency", "amplitude", "sequence"):
+    for key in ("frequency", "amplitude", "speed", "sequence"):
         xs = list(order) if key == "sequence" else [e[key] for e in per_exp]
         for what in ("E_j", "friction_level", "force_scale"):
             across[f"{what}~{key}"] = _rank(xs, [e[what] for e in per_exp])

@@ -97,6 +97,20 @@ def _values_of(entry: dict) -> tuple[dict[str, float], dict[str, bool]]:
     return values, vary
 
 
+def noise_sd(cycles) -> dict[str, np.ndarray] | None:
+    """Per cycle, the standard error of the averaged force at each phase point: its spread
+    over the periods / sqrt(periods). None when a cycle carries no spread (one period, or
+    an older file without it): the loop then cannot judge its evidence against the noise
+    and says so."""
+    out = {}
+    for c in cycles:
+        sd = np.asarray(c.force_std, dtype=float)
+        if int(c.n_periods) < 2 or sd.shape != np.shape(c.force) or not np.any(sd > 0):
+            return None
+        out[c.name] = sd / np.sqrt(int(c.n_periods))
+    return out
+
+
 def noise_errors(cycles) -> dict[str, float]:
     """E_j that the averaged noise alone would leave: rms of force_std / sqrt(n_periods)
     over the cycle, normalised like Eq. (18)."""
@@ -143,10 +157,11 @@ def run_loop_component(fit_path: str | Path, out_dir: str | Path, *,
     order = list(range(len(cycles)))
     bar = _bar(progress)
     res = run_loop(component, spec, values, vary, cycles, order, noise_errors(raw),
-                   options=options, progress=(lambda s: bar.set_description(s)) if bar else None)
+                   options=options, progress=(lambda s: bar.set_description(s)) if bar else None,
+                   noise_sd=noise_sd(raw))
     if bar:
         bar.close()
-    best = res["accepted"][-1] if res["accepted"] else None
+    best = res["final"]
     after_forces = best.model_force if best else res["base"]["model_force"]
     sig_before = signature(cycles, res["base"]["model_force"], order)
     sig_after = signature(cycles, after_forces, order) if best else None
@@ -156,9 +171,9 @@ def run_loop_component(fit_path: str | Path, out_dir: str | Path, *,
     for stale in loop_dir.glob(f"{component}.*.model.json"):
         stale.unlink()                    # an earlier run's augmented model of this component
     if best:
-        record = _augmented_record(component, key, entry, spec, res["accepted"], fit_path)
+        record = _augmented_record(component, key, entry, spec, res, fit_path)
         rec_path = loop_dir / f"{component}.{key}+{best.composite.name}.model.json"
-        write_text_atomic(rec_path, json.dumps(record, indent=1, allow_nan=False))
+        write_text_atomic(rec_path, _json(record))
         summary["augmented_model"] = str(rec_path)
     figures = []
     if plots:
@@ -166,9 +181,23 @@ def run_loop_component(fit_path: str | Path, out_dir: str | Path, *,
         figures.append(str(plot_signature(component, sig_before, sig_after, loop_dir)))
     summary["figures"] = figures
     out_path = loop_dir / f"component_{component}.json"
-    write_text_atomic(out_path, json.dumps(summary, indent=1, allow_nan=False))
+    write_text_atomic(out_path, _json(summary))
     summary["summary_file"] = str(out_path)
     return summary
+
+
+def _json(doc) -> str:
+    """The document as JSON, a non-finite number (an error of a parameter the data do not
+    determine) written as null."""
+    def clean(x):
+        if isinstance(x, float):
+            return x if np.isfinite(x) else None
+        if isinstance(x, dict):
+            return {k: clean(v) for k, v in x.items()}
+        if isinstance(x, (list, tuple)):
+            return [clean(v) for v in x]
+        return x
+    return json.dumps(clean(doc), indent=1, allow_nan=False)
 
 
 def _check_not_flat(cycles) -> None:
@@ -191,30 +220,75 @@ def _finite(x):
     return None if x is None or not np.isfinite(x) else float(x)
 
 
+def _candidate_row(c) -> dict[str, Any]:
+    """One candidate of the summary: its scores, fit, evidence and the reason."""
+    row = {"effect": c.effect.name, "round": c.round, "signature_score": c.score,
+           "estimate": c.estimate, "fitted": c.fitted, "accepted": c.accepted,
+           "reason": c.reason, "description": c.effect.description}
+    if not c.fitted:
+        return row
+    unc = c.uncertainty
+    units = {p.name: p.unit for p in c.composite.params}
+    row.update({
+        "params": {n: {"value": c.values[n], "stderr": c.stderr.get(n), "unit": units[n],
+                       "range": list(c.bounds[n])}
+                   for n in c.effect.param_names},
+        "E_M": _mean(c.E_j), "held_out_E_M": _mean(c.loo_E_j), "held_out_gain": c.gain,
+        "improved_share": c.improved_share, "held_out_E_j": c.loo_E_j,
+        "held_out_gain_without_best": (None if c.gain_without_best is None else
+                                       {"experiment": c.gain_without_best[0],
+                                        "gain": c.gain_without_best[1]}),
+        "held_out_param_spread": c.loo_spread,
+        "evidence": c.evidence.as_dict() if c.evidence is not None else None,
+        "at_range_end": (None if c.at_range_end is None else
+                         {"param": c.at_range_end[0], "end": c.at_range_end[1]}),
+        "strongest_correlation": (None if c.correlation is None else
+                                  {"params": list(c.correlation[:2]),
+                                   "r": c.correlation[2]}),
+        "residual_autocorrelation_points": unc.tau if unc else None})
+    return row
+
+
+# a correlation between an effect parameter and a base one is listed in the joint fit
+# from this magnitude (every pair of effect parameters is): weaker ones do not change how
+# the effect's value may be read
+LISTED_CORRELATION = 0.3
+
+
+def joint_fit(final, effects: list[str]) -> dict[str, Any] | None:
+    """The final model's joint fit: every free parameter with its calibrated standard error
+    and the parts it is made of, and the correlations of the effects' parameters with each
+    other and with the base parameters they interact with."""
+    if final is None or final.uncertainty is None:
+        return None
+    unc = final.uncertainty
+    effect_names = set(final.composite.param_names)
+    params = {}
+    for n in list(unc.stderr):
+        params[n] = {"value": final.values[n], "stderr": unc.stderr[n],
+                     "stderr_within_experiments": unc.within[n],
+                     "stderr_between_experiments": unc.between[n],
+                     "unit": unc.units.get(n, ""), "of": "effect" if n in effect_names else "base"}
+    corr = [{"params": [a, b], "r": r} for (a, b), r in unc.correlation.items()
+            if (a in effect_names and b in effect_names)
+            or ((a in effect_names or b in effect_names) and abs(r) >= LISTED_CORRELATION)]
+    return {"effects": effects, "params": params,
+            "correlations": corr, "at_bound": unc.at_bound,
+            "residual_autocorrelation_points": unc.tau, "experiments": unc.experiments,
+            "note": "stderr: the larger of the Gauss-Newton error inflated by the residual's "
+                    "autocorrelation over the phase and the between-experiment error (the "
+                    "larger of the leave-one-experiment-out jackknife and the cluster "
+                    "sandwich, times the Student factor of that many experiments); "
+                    "correlations from the Gauss-Newton covariance (docs/loop.md)"}
+
+
 def _summary(component, key, fit_path, res, sig_before, sig_after) -> dict[str, Any]:
     base = res["base"]
-    best = res["accepted"][-1] if res["accepted"] else None
+    best = res["final"]
     before = {"E_M": _mean(base["E_j"]), "E_E": _finite(np.nanmean(list(base["E_E_j"].values()))),
               "held_out_E_M": res["loo_base_E_M"], "E_j": base["E_j"],
               "held_out_E_j": base["loo_E_j"]}
-    cands = []
-    for c in res["candidates"]:
-        row = {"effect": c.effect.name, "round": c.round, "signature_score": c.score,
-               "estimate": c.estimate,
-               "fitted": c.fitted, "accepted": c.accepted, "reason": c.reason,
-               "description": c.effect.description}
-        if c.fitted:
-            row.update({"params": {n: {"value": c.values[n], "stderr": c.stderr.get(n),
-                                       "unit": c.effect.params[i].unit}
-                                   for i, n in enumerate(c.effect.param_names)},
-                        "E_M": _mean(c.E_j), "held_out_E_M": _mean(c.loo_E_j),
-                        "held_out_gain": c.gain, "rank_score": c.rank_score,
-                        "improved_share": c.improved_share, "held_out_E_j": c.loo_E_j,
-                        "held_out_gain_without_best": (None if c.gain_without_best is None else
-                                                       {"experiment": c.gain_without_best[0],
-                                                        "gain": c.gain_without_best[1]}),
-                        "held_out_param_spread": c.loo_spread})
-        cands.append(row)
+    cands = [_candidate_row(c) for c in res["candidates"]]
     after = None
     if best:
         after = {"E_M": _mean(best.E_j), "E_E": _finite(np.nanmean(list(best.E_E_j.values()))),
@@ -222,7 +296,7 @@ def _summary(component, key, fit_path, res, sig_before, sig_after) -> dict[str, 
                  "held_out_E_j": best.loo_E_j}
     words = describe(sig_before)
     accepted = {}
-    for a in res["accepted"]:            # final values: from the last joint fit
+    for a in res["accepted"]:            # final values: from the final joint fit
         accepted[a.effect.name] = {n: {"value": best.values[n], "stderr": best.stderr.get(n),
                                        "unit": p.unit}
                                    for p, n in zip(a.effect.params, a.effect.param_names)}
@@ -230,6 +304,8 @@ def _summary(component, key, fit_path, res, sig_before, sig_after) -> dict[str, 
             "fit_file": str(fit_path), "washlab_version": washlab_version(), "status": res["status"],
             "accepted": [a.effect.name for a in res["accepted"]],
             "accepted_params": accepted,
+            "dropped": [a.effect.name for a in res["dropped"]],
+            "joint_fit": joint_fit(best, [a.effect.name for a in res["accepted"]]),
             "message": (f"{' and '.join(accepted)} explain(s) the residual: held-out E_M "
                         f"{100 * before['held_out_E_M']:.2f} -> {100 * after['held_out_E_M']:.2f} %"
                         if best else
@@ -243,8 +319,11 @@ def _summary(component, key, fit_path, res, sig_before, sig_after) -> dict[str, 
             "machine_level": MACHINE_CANDIDATES}
 
 
-def _augmented_record(component, key, entry, spec, accepted_all, fit_path) -> dict[str, Any]:
-    best = accepted_all[-1]
+def _augmented_record(component, key, entry, spec, res, fit_path) -> dict[str, Any]:
+    """The augmented model as a fit-document entry: the base model with exactly the
+    accepted effects (the final joint fit's composite), their parameters and the base
+    parameters refitted with them."""
+    best = res["final"]
     eff = best.composite
     aug = augmented_spec(spec, eff)
     params = {n: {"value": best.values[n], "unit": p.unit, "stderr": best.stderr.get(n),
@@ -258,7 +337,7 @@ def _augmented_record(component, key, entry, spec, accepted_all, fit_path) -> di
                   for o, c in entry.get("companions", {}).items()}
     return {"component": component, "base_fit": str(fit_path), "base_model": key,
             "model": aug.name, "family": aug.family, "equation": aug.equation,
-            "effects": [describe_effect(a.effect) for a in accepted_all],
+            "effects": [describe_effect(a.effect) for a in res["accepted"]],
             "effect_params": params,
             "params": base_params["params"], "rig_params": base_params["rig_params"],
             "companions": companions,

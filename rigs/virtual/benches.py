@@ -21,6 +21,7 @@ from washlab.rigs.virtual.fixture_effects import law_output
 from washlab.rigs.virtual.signal_chain_effects import Crosstalk
 from washlab.rigs.virtual.strut_effects import Backlash, Inertia
 from washlab.rigs.virtual.excitation import Kinematics, Periodic, Sweep
+from washlab.rigs.virtual.layout import Layout
 from washlab.rigs.virtual.sensors import RATES, Sensor, Tachometer
 from washlab.rigs.virtual.truth import DEG, BushingTruth, FootTruth, StrutTruth
 from washlab.rigs.virtual.writers import RawChannel
@@ -82,18 +83,22 @@ class BenchRun:
 
 
 def _measure(rig: str, true: dict[str, np.ndarray], rate: float,
-             rng: np.random.Generator, hooks: dict | None = None) -> tuple[list[RawChannel], dict]:
+             rng: np.random.Generator, hooks: dict | None = None,
+             layout: Layout | None = None) -> tuple[list[RawChannel], dict]:
     channels, realised = [], {}
     glitches = (hooks or {}).get("sensor")
+    sensors = layout.sensors if layout is not None else SENSORS[rig]
     for signal, values in true.items():
-        sensor = SENSORS[rig][signal]
+        sensor = sensors[signal]
+        if layout is not None:          # another lab's sign convention
+            values = layout.signs[signal] * np.asarray(values)
         raw, drawn = sensor.measure(values, rate, rng)
         channels.append(RawChannel(sensor.channel, raw, sensor.unit, rate))
         realised[signal] = drawn
     if glitches is not None:        # drawn after the sensors: the clean draws stay the same
         signal = "torque" if rig == "bushing" else "force"
         k = list(true).index(signal)
-        sensor = SENSORS[rig][signal]
+        sensor = sensors[signal]
         raw, where = glitches.apply(channels[k].values, sensor, rate, rng)
         channels[k] = RawChannel(sensor.channel, raw, sensor.unit, rate)
         realised[signal]["glitch_samples"] = where
@@ -128,30 +133,50 @@ def _specimen_channels(rig: str, truth, kin: Kinematics, rate: float, rng: np.ra
     return _measure(rig, {motion: kin.x, reading: output}, rate, rng, hooks)
 
 
+def _strut_force(truth: StrutTruth, hooks: dict, x, v, a, dt) -> np.ndarray:
+    """What the strut rig's load cell sees for the motion x, v, a the specimen is given:
+    the spring and the damper through the damper-link, friction and load-cell effects."""
+    mods = tuple(hooks.get("friction", ()))
+    for mod in mods:                       # friction that follows the sliding speed
+        if hasattr(mod, "sample_step"):
+            mod.sample_step = dt
+    fixture = hooks.get("strut_fixture")
+    link = hooks.get("damper_link")
+    if fixture is not None:                # the specimen coupled to a fixture mass
+        if isinstance(link, Backlash):
+            raise ValueError("fixture_mass takes a contact_gap as its damper link, not backlash")
+        return fixture.reading(truth, x, v, dt, mods, link)
+    if isinstance(link, Backlash):
+        y, vy, side = link.sponge(x, v)
+        damper = Backlash.transmitted(truth.damper_force(y, vy, dt, mods), side)
+    elif link is not None:                 # a gap closed by a contact: solved per sample
+        damper = link.force(truth, x, v, dt, mods)
+    else:
+        damper = truth.damper_force(x, v, dt, mods)
+    force = truth.spring_force(x) + damper
+    inertia: Inertia | None = hooks.get("load_cell")
+    if inertia is not None:
+        force = inertia.load_cell(force, a)
+    return force
+
+
 def run_strut(*, truth: StrutTruth, frequency: float, amplitude: float, steady_periods: int,
               ramp_periods: int, hold: float, specimen: str, hooks: dict,
-              rng: np.random.Generator) -> BenchRun:
-    """One strut experiment: a sine stroke of `amplitude` (m) at `frequency` (Hz)."""
-    rate = RATES["strut"]
+              rng: np.random.Generator, layout: Layout | None = None) -> BenchRun:
+    """One strut experiment: a sine stroke of `amplitude` (m) at `frequency` (Hz), on the
+    virtual lab's strut rig or on another lab's (`layout`: rate, sensors, signs)."""
+    rate = layout.rate if layout is not None else RATES["strut"]
     exc = Periodic(frequency, amplitude, steady_periods, ramp_periods, ramp_periods,
                    hold_before=hold, hold_after=hold)
     kin = exc.sample(rate)
     dt = kin.dt
-    link: Backlash | None = hooks.get("damper_link")
-    if link is not None:
-        y, vy, side = link.sponge(kin.x, kin.v)
-    else:
-        y, vy, side = kin.x, kin.v, None
-    mods = tuple(hooks.get("friction", ()))
-    damper = truth.damper_force(y, vy, dt, mods)
-    if side is not None:
-        damper = Backlash.transmitted(damper, side)
-    force = truth.spring_force(kin.x) + damper
-    inertia: Inertia | None = hooks.get("load_cell")
-    if inertia is not None:
-        force = inertia.load_cell(force, kin.a)
+    servo = hooks.get("actuator")          # the specimen follows the recorded command
+    x, v, a = servo.follow(kin.x, dt) if servo is not None else (kin.x, kin.v, kin.a)
+    force = _strut_force(truth, hooks, x, v, a, dt)
     force = _crosstalk("strut", hooks, force, kin.x, "force", "displacement")
-    channels, realised = _measure("strut", {"displacement": kin.x, "force": force}, rate, rng, hooks)
+    channels, realised = _measure("strut", {"displacement": kin.x, "force": force}, rate, rng,
+                                  hooks, layout)
+    mods = tuple(hooks.get("friction", ()))
     for mod in mods:
         if hasattr(mod, "temperature"):
             realised["damper_temperature_K"] = {"start": float(mod.start_temperature),

@@ -26,19 +26,22 @@ from tqdm import tqdm
 
 from washlab.rigs.errors import RecordingError
 from washlab.rigs.fileio import read_toml
+from washlab.rigs.names import safe_name
 from washlab.rigs.virtual import benches
 from washlab.rigs.virtual.effects import EFFECTS, effect
 from washlab.rigs.virtual.excitation import Periodic, Sweep
+from washlab.rigs.virtual.layout import Layout, layout
 from washlab.rigs.virtual.sensors import RATES
 from washlab.rigs.virtual.truth import DEG, FootTruth, StrutTruth, bushing_truth
-from washlab.rigs.virtual.writers import write_tdms
+from washlab.rigs.virtual.writers import write_csv, write_tdms
 from washlab.data import shipped
 
 CAMPAIGN_DIR = shipped("campaigns")
 RIG_ORDER = ("strut", "foot", "bushing")
 TOP_KEYS = {"name", "seed", "start_time", "gap", "description", "effects", *RIG_ORDER}
 RIG_KEYS = {
-    "strut": {"specimen", "steady_periods", "ramp_periods", "hold", "experiments", "truth"},
+    "strut": {"specimen", "steady_periods", "ramp_periods", "hold", "experiments", "truth",
+              "lab"},
     "foot": {"specimen", "steady_periods", "ramp_periods", "hold", "preload", "preload_time",
              "experiments", "truth"},
     "bushing": {"specimen", "sweep_rate_deg_s", "cycles", "hold", "experiments", "truth"},
@@ -103,7 +106,7 @@ def load_campaign(campaign: str | Path) -> Campaign:
                                      f"valid: {', '.join(sorted(RIG_KEYS[rig]))}")
             if not raw[rig].get("experiments"):
                 raise RecordingError(path, f"[{rig}] has no experiments")
-    return Campaign(path, str(raw["name"]), int(raw["seed"]), start,
+    return Campaign(path, safe_name(str(raw["name"]), "campaign", path), int(raw["seed"]), start,
                     float(raw.get("gap", 60.0)), raw, hashlib.sha256(data).hexdigest())
 
 
@@ -150,11 +153,20 @@ def _hooks(active: list[dict], rig: str) -> dict:
     return hooks
 
 
+def lab_layout(cmp: Campaign, rig: str) -> Layout | None:
+    """Another lab's layout of the rig (`[strut.lab]`, rigs/virtual/layout.py), or None."""
+    table = cmp.raw.get(rig, {}).get("lab")
+    if table is None:
+        return None
+    return layout(table, cmp.path, benches.SENSORS[rig], RATES[rig], benches.GROUP, LIMITS[rig])
+
+
 def _check(cmp: Campaign, rig: str, i: int, exp: dict, keys: tuple[str, ...]) -> None:
     for key in keys:
         if key not in exp:
             raise RecordingError(cmp.path, f"[{rig}] experiment #{i + 1} lacks '{key}'")
-    for key, (lo, hi) in LIMITS[rig].items():
+    lab = lab_layout(cmp, rig)
+    for key, (lo, hi) in (lab.limits if lab is not None else LIMITS[rig]).items():
         value = float(exp[key]) if key in exp else None
         if value is not None and not (value > 0 and lo <= value <= hi):
             raise RecordingError(cmp.path, f"[{rig}] experiment #{i + 1}: {key} = {exp[key]} "
@@ -194,7 +206,7 @@ def _plan(cmp: Campaign, rig: str, i: int, exp: dict) -> tuple[str, Any, dict]:
                         specimen=f"{specimen}-{exp['type']}")
             Sweep(args["amplitude"], args["sweep_rate"], args["cycles"], args["hold"])
             name = f"bushing_{i + 1:02d}_{exp['type']}_{str(exp['axis']).rstrip(chr(39))}"
-            return name, benches.run_bushing, args
+            return safe_name(name, "recording", cmp.path), benches.run_bushing, args
         f, a = float(exp["frequency_hz"]), float(exp["amplitude_mm"]) * 1e-3
         args = dict(truth=truth, frequency=f, amplitude=a, specimen=specimen,
                     steady_periods=int(exp.get("steady_periods", cfg.get("steady_periods", 30))),
@@ -211,6 +223,8 @@ def _plan(cmp: Campaign, rig: str, i: int, exp: dict) -> tuple[str, Any, dict]:
     except (TypeError, ValueError) as exc:
         raise RecordingError(cmp.path, f"{where}: {exc}") from None
     bench = benches.run_strut if rig == "strut" else benches.run_foot
+    if rig == "strut" and lab_layout(cmp, rig) is not None:
+        args["layout"] = lab_layout(cmp, rig)
     return f"{rig}_{i + 1:02d}_{a * 1e3:g}mm_{f:g}Hz", bench, args
 
 
@@ -238,11 +252,16 @@ def generate(campaign: str | Path, out_dir: str | Path, *, truth_path: str | Pat
         for mod in hooks.get("friction", ()):
             if hasattr(mod, "rest"):
                 mod.rest(cmp.gap)
-        target = out_dir / rig / f"{name}.tdms"
+        lab = args.get("layout")
+        target = out_dir / rig / f"{name}.{lab.format if lab is not None else 'tdms'}"
         try:
-            path = write_tdms(target, group=benches.GROUP, channels=run.channels,
-                              start_time=clock[rig],
-                              file_properties={"name": name, **run.properties})
+            if lab is not None and lab.format == "csv":
+                path = write_csv(target, channels=run.channels,
+                                 file_properties={"name": name, **run.properties})
+            else:
+                path = write_tdms(target, group=lab.group if lab is not None else benches.GROUP,
+                                  channels=run.channels, start_time=clock[rig],
+                                  file_properties={"name": name, **run.properties})
         except OSError as exc:
             raise RecordingError(target, f"cannot write the raw file: {exc.strerror or exc}") from None
         digest = hashlib.sha256(path.read_bytes()).hexdigest()
@@ -263,6 +282,12 @@ def generate(campaign: str | Path, out_dir: str | Path, *, truth_path: str | Pat
         "rates": {rig: RATES[rig] for rig in RIG_ORDER if rig in cmp.raw},
         "recordings": recordings,
     }
+    for rig in RIG_ORDER:              # another lab's rig: its own sensors and rate
+        lab = lab_layout(cmp, rig) if rig in cmp.raw else None
+        if lab is not None:
+            manifest["sensors"][rig] = {sig: s.manifest() for sig, s in lab.sensors.items()}
+            manifest["rates"][rig] = lab.rate
+            manifest["layouts"] = {**manifest.get("layouts", {}), rig: lab.manifest()}
     try:
         _write_json(truth_path, manifest)
     except OSError as exc:

@@ -16,12 +16,19 @@ were on, with their parameters, goes into the truth manifest only, never into a 
 | bushing_play | bushing | free play between the rig's drive shaft and the bushing's inner sleeve: a dead zone where the torque reverses |
 | crosstalk | foot, strut, bushing | multiplexed-ADC ghosting: the force (torque) channel picks up a fraction of the displacement (angle) channel's voltage |
 | glitches | foot, strut, bushing | interference spikes: isolated samples of the force (torque) channel jump by a fraction of full scale |
+| contact_gap | strut | a gap between rod and piston closed by a damped Hunt-Crossley contact, the piston end massless: the force unloads, stays at zero across the gap, re-engages |
+| directional_friction | strut | slip forces and grease term larger one way than the other |
+| velocity_weakening | strut | every friction element's slip force weakens with the sliding speed (a Stribeck curve) |
+| fixture_mass | strut | the specimen's far end on a fixture mass on the load cell's spring, integrated with the specimen: ringing after reversals |
+| servo_lag | strut | the actuator follows the recorded command through a second-order servo |
 
 `EFFECTS[name].build(params)` returns an object used at its hook (see `benches.py`),
 defined with the other effects of its rig: rigs/virtual/strut_effects.py (friction,
 damper_link, load_cell hooks), fixture_effects.py (the foot and bushing benches' "fixture"
 hook, which maps the actuator's motion onto what the load cell reads; one fixture-hook
-effect at a time) and signal_chain_effects.py (crosstalk, sensor hooks).
+effect at a time), damper_effects.py (real friction dampers and their rigs: damper_link,
+friction, strut_fixture and actuator hooks) and signal_chain_effects.py (crosstalk,
+sensor hooks).
 """
 from __future__ import annotations
 
@@ -31,6 +38,8 @@ from typing import Any, Callable
 import numpy as np
 
 from washlab.rigs.errors import RecordingError
+from washlab.rigs.virtual.damper_effects import (ContactGap, DirectionalFriction, FixtureMass,
+                                                 Servo, VelocityWeakening)
 from washlab.rigs.virtual.fixture_effects import FixtureResonance, PlateInertia, RubberWarmUp, SleevePlay
 from washlab.rigs.virtual.signal_chain_effects import Crosstalk, Glitches
 from washlab.rigs.virtual.strut_effects import Backlash, Breakaway, Inertia, WarmUp
@@ -50,7 +59,8 @@ class EffectParam:
 class EffectSpec:
     name: str
     rigs: tuple[str, ...]
-    hook: str      # "friction", "damper_link", "load_cell", "fixture", "crosstalk", "sensor"
+    hook: str      # "friction", "damper_link", "load_cell", "fixture", "strut_fixture",
+    #                "actuator", "crosstalk", "sensor"
     doc: str
     params: tuple[EffectParam, ...]
     build: Callable[[dict[str, float]], Any]
@@ -157,6 +167,54 @@ EFFECTS: dict[str, EffectSpec] = {spec.name: spec for spec in (
         (EffectParam("rate", "1/s", 0.5, 0.0, 1000.0, "mean spikes per second"),
          EffectParam("size", "1", 0.05, 0.0, 1.0, "spike height / full scale")),
         lambda p: Glitches(p["rate"], p["size"])),
+    # real friction dampers and their rigs (issues 18, 24): damper_effects.py
+    EffectSpec(
+        "contact_gap", ("strut",), "damper_link",
+        "A gap of total width `gap` between the rod and the piston, closed on either side "
+        "by a Hunt-Crossley contact F = stiffness d^1.5 (1 + damping d') of penetration d; "
+        "the piston end massless, solved each sample: after a reversal the force unloads "
+        "elastically, stays at zero across the gap and re-engages (with the contact's "
+        "damping, an overshoot).",
+        (EffectParam("gap", "m", 1e-3, 0.0, 0.1, "total free travel"),
+         EffectParam("stiffness", "N/m^1.5", 1e9, 1.0, 1e16, "Hertzian contact stiffness"),
+         EffectParam("damping", "s/m", 0.5, 0.0, 1e3, "Hunt-Crossley damping")),
+        lambda p: ContactGap(p["gap"], p["stiffness"], p["damping"])),
+    EffectSpec(
+        "directional_friction", ("strut",), "friction",
+        "Direction-dependent friction: every friction element slips at (1 + asymmetry) "
+        "times its slip force in compression and (1 - asymmetry) times in extension, and "
+        "the grease term is scaled the same way by the direction of sliding.",
+        (EffectParam("asymmetry", "1", 0.12, -0.9, 0.9, "relative excess in compression"),),
+        lambda p: DirectionalFriction(p["asymmetry"])),
+    EffectSpec(
+        "velocity_weakening", ("strut",), "friction",
+        "Velocity-weakening friction: every friction element's slip force is "
+        "1 + (ratio - 1) exp(-(v / stribeck_speed)^2) times its kinetic value at the "
+        "sliding speed v: static friction `ratio` times the kinetic, falling over the "
+        "Stribeck speed.",
+        (EffectParam("ratio", "1", 1.6, 1.0, 10.0, "static over kinetic friction"),
+         EffectParam("stribeck_speed", "m/s", 6e-3, 1e-6, 10.0, "Stribeck speed")),
+        lambda p: VelocityWeakening(p["ratio"], p["stribeck_speed"])),
+    EffectSpec(
+        "fixture_mass", ("strut",), "strut_fixture",
+        "The specimen's far end on a fixture mass resting on the load cell through a "
+        "spring and damper (natural_frequency of the mass on that spring, damping_ratio), "
+        "integrated with the specimen as one ODE in `substeps` steps per sample; the load "
+        "cell reads the spring and damper force: ringing after each reversal.",
+        (EffectParam("mass", "kg", 2.0, 1e-3, 1e4, "fixture mass"),
+         EffectParam("natural_frequency", "Hz", 40.0, 0.1, 1e4, "of the mass on the load cell"),
+         EffectParam("damping_ratio", "1", 0.05, 0.0, 2.0, "of that mode"),
+         EffectParam("substeps", "1", 8, 1, 256, "integration steps per sample")),
+        lambda p: FixtureMass(p["mass"], p["natural_frequency"], p["damping_ratio"],
+                              p["substeps"])),
+    EffectSpec(
+        "servo_lag", ("strut",), "actuator",
+        "The actuator follows the recorded displacement command through a second-order "
+        "servo (natural_frequency, damping_ratio); the specimen sees the actuator, the "
+        "displacement channel records the command. Low-frequency delay 2 zeta / omega.",
+        (EffectParam("natural_frequency", "Hz", 8.0, 0.01, 1e4, "servo bandwidth"),
+         EffectParam("damping_ratio", "1", 0.7, 0.01, 5.0, "servo damping")),
+        lambda p: Servo(p["natural_frequency"], p["damping_ratio"])),
 )}
 
 

@@ -93,22 +93,28 @@ def masing(x: np.ndarray, *, stiffness: np.ndarray, slip_force: np.ndarray,
     stuck = np.ones(k.size, dtype=bool)
     slip = np.zeros(k.size)
     previous = x[0]
+    # a direction-dependent friction: slip limits (1 + a) F up, (1 - a) F down
+    a = next((float(m.asymmetry) for m in modifiers if hasattr(m, "asymmetry")), 0.0)
     for i, xi in enumerate(x):
         limit = f_slip
         for mod in modifiers:
             limit = limit * mod.friction_scale(stuck, slip, xi - previous)
         previous = xi
         trial = k * (xi - slider)
-        over = np.abs(trial) > limit
-        new_slider = np.where(over, xi - np.sign(trial) * limit / k, slider)
+        upper, lower = limit * (1.0 + a), -limit * (1.0 - a)
+        over = (trial > upper) | (trial < lower)
+        new_slider = np.where(trial > upper, xi - upper / k,
+                              np.where(trial < lower, xi - lower / k, slider))
         slip = np.abs(new_slider - slider)
         slider = new_slider
         stuck = ~over
-        out[i] = np.clip(trial, -limit, limit).sum()
+        out[i] = np.clip(trial, lower, upper).sum()
         if viscous is not None:
             scale = 1.0
             for mod in modifiers:
                 scale *= mod.viscous_scale()
+                if velocity is not None and hasattr(mod, "viscous_sign_scale"):
+                    scale *= mod.viscous_sign_scale(velocity[i])
             out[i] += scale * viscous[i]
         if modifiers and velocity is not None:
             for mod in modifiers:

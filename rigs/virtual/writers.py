@@ -58,3 +58,49 @@ def write_tdms(path: str | Path, *, group: str, channels: list[RawChannel],
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+def write_csv(path: str | Path, *, channels: list[RawChannel], file_properties: dict) -> Path:
+    """Write one CSV file (a header row of channel names, one row per sample) and its
+    TOML sidecar `<file>.toml` (sample_rate, [units], [conditions]: the file properties),
+    each atomically, the sidecar first; returns the CSV's path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    rates = {ch.rate for ch in channels}
+    if len(rates) != 1:
+        raise ValueError("a CSV file holds channels of one rate")
+    lines = [f"sample_rate = {rates.pop()!r}", "", "[units]"]
+    lines += [f"{_toml_key(ch.name)} = {_toml_str(ch.unit)}" for ch in channels]
+    lines += ["", "[conditions]"]
+    for key, value in file_properties.items():
+        if isinstance(value, str):
+            lines.append(f"{_toml_key(key)} = {_toml_str(value)}")
+        elif isinstance(value, (bool, np.bool_)):
+            lines.append(f"{_toml_key(key)} = {'true' if value else 'false'}")
+        else:
+            lines.append(f"{_toml_key(key)} = {float(value)!r}")
+    _atomic(path.with_name(path.name + ".toml"), ("\n".join(lines) + "\n").encode("utf-8"))
+    table = np.column_stack([np.asarray(ch.values, dtype=np.float64) for ch in channels])
+    body = "\n".join(",".join(repr(float(x)) for x in row) for row in table)
+    header = ",".join(ch.name for ch in channels)
+    _atomic(path, (header + "\n" + body + "\n").encode("utf-8"))
+    return path
+
+
+def _toml_key(key: str) -> str:
+    return key if key.replace("_", "").replace("-", "").isalnum() else _toml_str(key)
+
+
+def _toml_str(text: str) -> str:
+    return '"' + text.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
+def _atomic(path: Path, data: bytes) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise

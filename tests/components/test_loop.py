@@ -36,6 +36,10 @@ def _loop(cycles, model="bingham"):
                     noise_E_j=noise)
 
 
+SWITCHED_OFF_IN_THE_LIMIT = {"contact_backlash": {"contact_stiffness": 1e13},
+                             "fixture_mode": {"fixture_frequency": 1e7}}
+
+
 @pytest.mark.parametrize("name", list(EFFECTS))
 def test_every_effect_entry_is_complete_and_switches_off(name):
     eff = EFFECTS[name]
@@ -43,18 +47,24 @@ def test_every_effect_entry_is_complete_and_switches_off(name):
     model_params = {p.name for fam in FAMILIES.values() for m in fam.values() for p in m.params}
     assert not set(eff.param_names) & model_params, "effect parameter names must be unique"
     assert set(eff.linear) <= set(eff.param_names)
-    for gp in eff.grid({"amp_min": 2e-3, "amp_max": 2e-2, "v_min": 0.1, "v_max": 1.0,
-                        "f_min": 1.0, "f_max": 30.0}):
+    scales = {"amp_min": 2e-3, "amp_max": 2e-2, "v_min": 0.1, "v_max": 1.0,
+              "f_min": 1.0, "f_max": 30.0, "force": 100.0, "force_peak": 200.0,
+              "z_peak": 2e-2}
+    for gp in eff.grid(scales):
         for k, v in gp.items():
-            p = next(q for q in eff.params if q.name == k)
+            p = next(q for q in eff.params if q.name == k).resolve(scales)
             assert p.lower <= v <= p.upper
     # at its neutral values (0 for the linear ones) the augmented law is the base law
     spec = get_model("strut_damper", "bingham")
     cycles = _cycles()
     g = make_groups(cycles)[0]
-    values = {"F0": np.array([20.0]), "C": np.array([300.0])}
+    # the strut rig's spring and geometry: effects on the whole specimen see them
+    values = {"F0": np.array([20.0]), "C": np.array([300.0]), "k_s": np.array([2900.0]),
+              "z0": np.array([0.11]), "spring_length_mid": np.array([0.072])}
     off = {p.name: np.array([0.0 if p.name in eff.linear else p.default]) for p in eff.params}
     off.update({k: np.array([v]) for k, v in eff.neutral.items()})
+    # effects that switch off only in a limit: a rigid contact, a mode far above the cycle
+    off.update({k: np.array([v]) for k, v in SWITCHED_OFF_IN_THE_LIMIT.get(name, {}).items()})
     values.update(off)
     aux = prepare(g, np.arange(len(g.index)))
     base = evaluate_law(spec, values, g)
@@ -62,6 +72,10 @@ def test_every_effect_entry_is_complete_and_switches_off(name):
                     values, g, aux)
     if name in ("backlash", "elastic_backlash"):   # play 0: the contact can only push
         assert np.all(np.abs(got) <= np.abs(base) + 1e-9)
+    elif name == "contact_backlash":
+        # the end's rate by second-order backward differences (the base law takes the
+        # spectral rate): 1 % of the force at 128 points per period
+        np.testing.assert_allclose(got, base, atol=0.01 * np.abs(base).max())
     else:
         np.testing.assert_allclose(got, base, atol=1e-9)
 
@@ -77,7 +91,8 @@ def test_registry_lookup_and_machine_candidates_listed():
     assert {e.name for e in effects_for("foot")} == {"inertia", "missing_stiffness",
                                                      "missing_viscous", "rubber_friction",
                                                      "warmup"}
-    assert len(effects_for("strut_damper")) == 7
+    # the paper strut's seven and the six of real dampers (issues 18, 24)
+    assert len(effects_for("strut_damper")) == 13
     assert set(MACHINE_CANDIDATES) == {"housing_mode", "unbalance", "sensor_error"}
 
 
@@ -158,3 +173,32 @@ def test_signature_sees_reversal_and_acceleration():
     assert any("after reversals" in f for f in describe(sig))
     flat = signature(cycles, {c.name: c.force for c in cycles}, list(range(len(cycles))))
     assert describe(flat) == ["no dominant feature: the residual is spread over the cycle"]
+
+
+def test_shape_profile_reports_the_sum_of_squares_of_the_values_it_returns():
+    """An Iwan slider's F_fk is linear only while its element slips: the profile's one-step
+    solve of the linear parameters over bound-sized probes mispredicted the sum of squares
+    by 1000x, and the shape search then took values whose E_M was 28.7 % for ones of 1.7 %
+    (the default grease campaign, docs/notes/loop-component.md)."""
+    from washlab.components.fitting.forward import get_component
+    from washlab.components.loop.augmented import AugmentedProblem
+    from washlab.components.loop.uncertainty import profile
+
+    def grease(c):                                  # a shear-thinning rate term, q = 0.65
+        v = (np.roll(c.z, -1) - np.roll(c.z, 1)) / (2 * c.dt)
+        return 60.0 * np.sign(v) * np.abs(v) ** 0.65
+    cycles = synthetic_cycles("strut", "iwan", {"k_s": 2900.0}, CAMPAIGN, n_phase=128,
+                              force_noise=NOISE, seed=1)
+    cycles = [CycleData(c.name, c.z, c.force + grease(c), c.dt, c.conditions) for c in cycles]
+    fit = fit_model("strut", "iwan", cycles, options=FitOptions(loo=False))
+    values = dict(fit.values, c_rate=60.0, q_rate=0.65)
+    prob = AugmentedProblem(get_component("strut"), fit.spec, get_effect("rate_dependence"),
+                            cycles, values, list(range(len(cycles))))
+    prob.vary.update({n: bool(fit.vary.get(n, prob.vary[n])) for n in fit.values})
+    trials = np.array([0.9, 1.0, 1.1]) * values["q_rate"]
+    ss, fits = profile(prob, values, "q_rate", trials)
+    actual = np.array([np.sum(prob.residuals(prob.batch_of([f])) ** 2) for f in fits])
+    assert ss == pytest.approx(actual, rel=1e-9)
+    held = np.array([np.sum(prob.residuals(prob.batch_of([dict(values, q_rate=t)])) ** 2)
+                     for t in trials])
+    assert np.all(ss <= held * (1 + 1e-12))       # the solve never makes a trial worse

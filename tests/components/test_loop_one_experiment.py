@@ -3,11 +3,23 @@ the virtual lab): K(z) cubic, a viscous term, one Maxwell branch, and a Jenkins 
 (a spring to a slip contact, 4e6 N/m, slipping at 8 N).
 
 Of ten experiments one is at 100 Hz, the highest frequency; held out, the base model
-predicts it worst (45 %), and a moving mass (a term growing with f^2) lowers that one to
-14 % while leaving the other nine at 26.9 -> 26.4 %. The loop once accepted "inertia"
-(0.52 kg) on that. Now an effect whose held-out gain rests on one experiment is refused,
-and the foot has a friction candidate (rubber_friction), which names the element and
-recovers it; with a true plate mass beside the friction both are named, in turn.
+predicts it worst (45 %), and a moving mass (a term growing with f^2) once lowered that
+one to 14 % while leaving the other nine at 26.9 -> 26.4 %. The loop once accepted
+"inertia" (0.52 kg) on that. Now an effect whose held-out gain rests on one experiment is
+refused (tests/components/test_loop_evidence.py tests that rule on its own), and the foot
+has a friction candidate (rubber_friction), which names the element and recovers it; with
+a true plate mass beside the friction both are named, in turn.
+
+With the scale-free foot fit the mass no longer helps f09 held out (47.9 -> 51.3 %,
+measured by J2b), so the fluke this campaign once showed is gone, and the first test below
+can no longer check the "rests on one experiment" refusal; it checks that the mass is
+refused and that no gain over the other nine follows it. The fluke cannot be planted here
+instead: a mass in f09 alone is charged by the leave-one-out itself (fits to the other
+nine carry no mass, fits with f09 carry its mass into the others, so the held-out E_M
+rises and the candidate is refused for "no gain" before the rest-on-one test is reached:
+tests/components/test_loop_evidence.py::test_an_effect_in_one_experiment_only_is_refused).
+That refusal is tested on its own in test_loop_evidence.py
+(test_a_gain_carried_by_one_experiment_rests_on_it).
 """
 import json
 
@@ -105,10 +117,11 @@ def test_friction_hysteresis_is_named_and_not_taken_for_a_plate_mass(tmp_path):
     assert got["slip_travel"] == pytest.approx(8.0 / 4e6, rel=0.15)
     assert s["after"]["held_out_E_M"] < 0.1 * s["before"]["held_out_E_M"]
     inertia = next(c for c in s["candidates"] if c["effect"] == "inertia" and c["round"] == 1)
-    assert inertia["fitted"] and inertia["held_out_gain"] > 0.10      # it did look good
-    assert "rests on one experiment: f09_0.1mm_100Hz" in inertia["reason"]
+    assert inertia["fitted"] and not inertia["accepted"]
+    assert "inertia" not in s["accepted"] and "inertia" not in s["accepted_params"]
+    # whatever the mass does to the 100 Hz test held out, the others do not follow it
     rest = inertia["held_out_gain_without_best"]
-    assert rest["experiment"] == "f09_0.1mm_100Hz" and rest["gain"] < 0.05
+    assert rest["gain"] < 0.05
 
 
 def test_friction_and_a_true_plate_mass_are_both_named(tmp_path):

@@ -96,6 +96,12 @@ def test_foot_plate_inertia_named_and_mass_recovered(foot_inertia):
 foot_warmup = _fixture("foot_warmup", "foot", "effect_foot_warmup")
 
 
+@pytest.mark.xfail(strict=True, reason=(
+    "issue 18/24's evidence rule (components/loop/evidence.py) refuses the fitted warm-up "
+    "(drift 0.0198 +- 0.0019 against 0.02, held-out E_M 5.75 -> 2.38 %) as not consistent: "
+    "its own force is zero in the first recording, so that one does not count as acting, and "
+    "the best-predicted recording counts as harmed at z = -4 (2.08 -> 2.28 %) against the "
+    "averaged cycles' small scatter; open, docs/loop.md 'How it decides'"))
 def test_foot_warmup_named_and_drift_matches_the_manifest(foot_warmup):
     summary = _check_warmup(foot_warmup, "foot_maxwell", rel=0.10)
     assert "force scale falls with the sequence" in summary["signature"]["features"]

@@ -134,3 +134,26 @@ def test_a_rerun_removes_the_earlier_augmented_model(tmp_path):
     assert not stale.exists()
     models = sorted(p.name for p in stale.parent.glob("*.model.json"))
     assert models == ([Path(s["augmented_model"]).name] if "augmented_model" in s else [])
+
+
+def test_the_saved_augmented_model_holds_exactly_the_accepted_effects(tmp_path):
+    """The model file names the accepted effects and no other (issue 24: it once kept a
+    term the report called dropped); its effect parameters are those effects' own, with
+    the final joint fit's values, which the summary's joint fit reports with errors."""
+    _write(tmp_path / "cyc", [("lower", "x", 3.0, 1600.0), ("lower", "y", 5.0, 160.0),
+                              ("lower", "x", 6.0, 1600.0)])
+    s = run_loop_component(_fit(tmp_path), tmp_path / "out", progress=False, plots=False)
+    assert s["accepted"], s["message"]
+    record = json.loads(Path(s["augmented_model"]).read_text())
+    assert [e["name"] for e in record["effects"]] == s["accepted"]
+    own = {n for e in record["effects"] for n in e["params"]}
+    assert set(record["effect_params"]) == own
+    assert not set(s["dropped"]) & set(s["accepted"])
+    joint = s["joint_fit"]
+    assert joint["effects"] == s["accepted"]
+    for e in record["effects"]:
+        for n in e["params"]:
+            value = record["effect_params"][n]["value"]
+            assert joint["params"][n]["value"] == pytest.approx(value)
+            assert joint["params"][n]["of"] == "effect"
+            assert s["accepted_params"][e["name"]][n]["value"] == pytest.approx(value)
