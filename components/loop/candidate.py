@@ -115,17 +115,17 @@ def fit_candidate(component: str, base: ModelSpec, cand: Candidate, values, vary
     # shape parameters the force moves by steps only are searched, not polished
     stepwise = stepwise_parameters(prob, start, shapes)
     prob.vary.update({n: False for n in stepwise})
-    res, v = polish(prob, start, opts.max_nfev)
+    _, v = polish(prob, start, opts.max_nfev)
     if base.extra.get("grid"):
         # the base fit may sit in a minimum shaped by the missing effect (a foot's Maxwell
         # branch mimicking an inertia's negative stiffness): the base model's own start
         # grid, with every linear parameter (the effect's too) solved, competes
         e_v = float(np.mean(prob.errors(v)))
         for _, g0 in grid_starts(prob)[:opts.grid_starts]:
-            res_g, v_g = polish(prob, g0, opts.max_nfev)
+            _, v_g = polish(prob, g0, opts.max_nfev)
             e_g = float(np.mean(prob.errors(v_g)))
             if e_g < e_v:
-                res, v, e_v = res_g, v_g, e_g
+                v, e_v = v_g, e_g
     v = _polished_shape(prob, v, shapes, opts.max_nfev)
     v, _, _ = irls(prob, v, opts.irls_passes, opts.max_nfev)
     v = _polished_shape(prob, v, shapes, opts.max_nfev, NEAR_SEARCH)

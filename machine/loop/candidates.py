@@ -12,7 +12,7 @@ functions:
   simulated signals (the sensor model), a machine candidate returns the machine and the
   scenario to simulate (`washlab.machine.loop.search` fits those by simulation:
   `fit_by = "least_squares"`, Levenberg-Marquardt on the simulations started from the
-  surrogate's estimate, washlab.machine.loop.lsq).
+  surrogate's estimate, washlab.machine.loop.simfit).
 
 `targets(ctx)` lists what a candidate can act on: every channel for a gain or a delay,
 every pair of channels of one kind (displacement, force) for crosstalk, the machine as a
@@ -77,6 +77,9 @@ class MachineCandidate:
     # housing's modes); and of an accepted effect
     fit_info: Callable = None
     effect_info: Callable = None
+    # start the least-squares fit from the surrogate's estimate moved by the surrogate's
+    # own bias there (the estimate's simulation read back through the surrogate)
+    readback_start: bool = False
 
     @property
     def name(self) -> str:
@@ -126,7 +129,8 @@ CANDIDATES: dict[str, MachineCandidate] = {c.name: c for c in (
     MachineCandidate(
         EFFECT_KINDS["housing_mode"], lambda ctx: [{}], hm.candidate_fit, hm.candidate_apply, hm.candidate_internal,
         hm.candidate_external, predict=lambda ctx, params, target: hm.candidate_surrogate(ctx, params),
-        fit_by="least_squares", fit_info=hm.candidate_fit_info, effect_info=hm.candidate_effect_info),
+        fit_by="least_squares", fit_info=hm.candidate_fit_info, effect_info=hm.candidate_effect_info,
+        readback_start=True),
     MachineCandidate(
         EFFECT_KINDS["extra_unbalance"], ub.targets, ub.fit, ub.apply, ub.internal, ub.external,
         ub.local, predict=lambda ctx, params, target: ub.surrogate(ctx, ub.order1_factor(params, ctx.scenario.unbalance_mass)),

@@ -45,7 +45,7 @@ class CheckRuns:
     def __init__(self, runs, spec, options, simulate):
         """`runs`: (archive, scenario) pairs; `simulate(spec, scenario, end=None)`
         returns the loop's simulation recording (washlab.machine.loop.search)."""
-        self.options, self._simulate = options, simulate
+        self.options, self._simulate, self._spec = options, simulate, spec
         self.runs = [{"archive": a, "scenario": s, "model": Model(spec, s), "pair": None, "base": None}
                      for a, s in runs]
 
@@ -143,6 +143,15 @@ class CheckRuns:
                                      list(m.effects))
             signals = b.get("_check_signals")
             run["base"] = signals[i] if signals else None
+
+    def refit(self, winners: list[dict], ctx) -> None:
+        """The check runs' models rebuilt from their own scenarios with the accepted effects
+        at their jointly refitted parameters (washlab.machine.loop.joint); their base
+        signals are simulated again when next needed."""
+        for run in self.runs:
+            run["model"], run["base"] = Model(self._spec, run["scenario"]), None
+        for b in winners:
+            self.accept({**b, "_check_signals": None}, ctx)
 
     def summary(self) -> list[dict]:
         return [{"recording": str(r["archive"]), "scenario": r["scenario"].name,

@@ -7,6 +7,7 @@ its value; `Model` is the machine, scenario and accepted sensor effects a round 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -27,16 +28,29 @@ class LoopMachineOptions:
     # unbalance a gain of 1.08 on one load cell, +17 %), so it is opt-in
     max_effects: int = 1
     max_sims: int = 3              # simulations per machine candidate fit (space mapping)
-    # least-squares fits by simulation (fit_by = "least_squares": the housing corners),
-    # washlab.machine.loop.lsq: the simulation budget, the stopping step and the
-    # finite-difference step in internal coordinates (log k_c, log c_c), and whether to
-    # take a finite-difference Jacobian at the end for the covariance (2 more training
-    # runs) instead of the Broyden-updated one (on the housing run their standard errors
-    # agreed within 5 %)
+    # least-squares fits by simulation (fit_by = "least_squares": the housing corners and
+    # the extra unbalance), washlab.machine.loop.simfit: the simulation budget, the stopping
+    # step and the finite-difference step in internal coordinates (log k_c, log c_c)
     lsq_max_sims: int = 16
     lsq_xtol: float = 2e-3
     lsq_h: float = 0.03
-    lsq_final_jacobian: bool = False
+    # the shortcuts of issue 18 (washlab.machine.loop.simfit): a start read back through
+    # the surrogate, the candidate's own sensitivities for the first Jacobian, and the
+    # finite-difference columns simulated side by side in `workers` processes. False: the
+    # search as before (benchmarks/loop_machine_speed.py runs it as its baseline)
+    fast: bool = True
+    # forked processes for simulations that do not depend on each other (a Jacobian's
+    # columns): the 2 cores of the machines washlab is tried on; 1 runs them in turn
+    workers: int = 2
+    # the accepted effect's standard errors with the held-out scatter: p finite-difference
+    # whole runs about its result (washlab.machine.loop.uncertainty), at this step in
+    # internal coordinates (1 %: within the range where the training residual is
+    # quadratic on the effect runs, above the solver's Newton tolerance 1e-4)
+    calibrate: bool = True
+    calibration_h: float = 0.01
+    # after a second effect is accepted every accepted effect is refitted jointly by
+    # simulation (washlab.machine.loop.joint), with this simulation budget
+    joint_max_sims: int = 16
     # machine candidates fitted by simulation per round (best screened first). 2: every
     # machine candidate that screens positive. The screening goes through surrogates, and
     # on a second housing truth (30 kN/m, 300 N s/m) the housing surrogate screened 0.523
@@ -92,6 +106,13 @@ class Model:
     effects: list = field(default_factory=list)       # accepted effects, in order
 
     def with_sensors(self, ctx, signals: dict) -> dict:
+        """The simulated `signals` seen through the accepted sensor effects; a training-window
+        run (shorter than the grid) on its own stretch of the grid."""
+        if not self.sensors:
+            return signals
+        n = len(next(iter(signals.values())))
+        if n < ctx.pair.t.size:
+            ctx = SimpleNamespace(pair=SimpleNamespace(t=ctx.pair.t[:n]), base=signals)
         for cand, params, target in self.sensors:
             signals = cand.apply(ctx, params, target, sim=signals)
         return signals

@@ -2,10 +2,14 @@
 
 `pair(archive, sim_recording, scenario)` puts a machine-rig recording and a simulation of
 it on one time grid (the simulation's, 1 kHz): each measured channel is smoothed by a
-centred box over the rate ratio (white sensor noise averages down, no delay) and
-interpolated onto the grid; both runs share the recording's time base (as the validate
-stage assumes) and the measured drum speed from the tachometer, so their contours
-(Fig. 20) are cut into the same segments.
+centred box over the rate ratio (an odd number of samples, so no delay; white sensor noise
+averages down) and interpolated onto the grid; both runs share the recording's time base
+(as the validate stage assumes) and the measured drum speed from the tachometer, so their
+contours (Fig. 20) are cut into the same segments. The simulated channels are seen
+through the same box (`box_equaliser`): a box whose samples spread over a variance s^2
+(in time) lowers a component at f by about (2 pi f)^2 s^2 / 2, 3.2e-4 at 15 Hz for 5
+samples at 5 kHz, which a fitted load-cell gain took as its own (1.09965 for 1.1, 3 of
+its standard errors).
 
 Held out (`holdout`): a spin run that turns (run-up, top speed, run-down) is split in the
 middle of its top-speed plateau; the run-up is the training data, the run-down (the same
@@ -56,15 +60,29 @@ class Pair:
     settings: object = None
     info: dict = field(default_factory=dict)
     first: int = 0                     # the simulation's sample at the grid's start
+    box_var: float = 0.0               # s^2: the time variance of the box the measured channels were smoothed by
 
     @property
     def dt(self) -> float:
         return float(self.t[1] - self.t[0])
 
     def on_grid(self, values) -> np.ndarray:
-        """A simulated channel (sampled from t = 0, as the simulation runs) on the grid;
-        shorter where the simulation stopped early (a training-window run)."""
-        return np.asarray(values, float)[self.first:self.first + self.t.size]
+        """A simulated channel (sampled from t = 0, as the simulation runs) on the grid, seen
+        through the measured channels' box (`box_equaliser`); shorter where the simulation
+        stopped early (a training-window run)."""
+        return box_equaliser(np.asarray(values, float)[self.first:self.first + self.t.size],
+                             self.box_var, self.dt)
+
+
+def box_equaliser(x: np.ndarray, box_var: float, dt: float) -> np.ndarray:
+    """Point samples x (step dt) as a centred average whose weights spread over the time
+    variance box_var (s^2) would show them: x + (box_var / 2) x'' (to second order; x''
+    from the second difference, the ends held)."""
+    if box_var <= 0.0 or x.size < 3:
+        return x
+    d2 = np.zeros_like(x)
+    d2[1:-1] = x[:-2] - 2.0 * x[1:-1] + x[2:]
+    return x + 0.5 * box_var / dt ** 2 * d2
 
 
 def read_measured(archive, channels):
@@ -84,14 +102,21 @@ def _smooth(x: np.ndarray, width: int) -> np.ndarray:
     return np.convolve(xp, k, mode="valid")
 
 
-def _noise(x: np.ndarray, rate: float, grid_rate: float) -> float:
+def box_width(rate: float, grid_rate: float) -> int:
+    """Samples of the centred box a measured channel is smoothed by: the rate ratio,
+    rounded to an odd number (an even box would delay the channel by half a sample)."""
+    w = max(1, int(round(rate / grid_rate)))
+    return w if w % 2 == 1 else w + 1
+
+
+def _noise(x: np.ndarray, width: int) -> float:
     """rms of the white noise left on the grid: the sample-to-sample scatter about a
-    5-sample running mean at the recording's rate, averaged down by the rate ratio."""
+    5-sample running mean at the recording's rate, averaged down by the box."""
     x = np.asarray(x, float)
     if x.size < 20:
         return 0.0
     s = np.std(x - _smooth(x, 5)) / np.sqrt(1.0 - 1.0 / 5.0)
-    return float(s / np.sqrt(max(1.0, rate / grid_rate)))
+    return float(s / np.sqrt(width))
 
 
 def holdout(t: np.ndarray, speed: np.ndarray) -> tuple[np.ndarray, np.ndarray, str]:
@@ -140,13 +165,16 @@ def pair(archive, sim_recording, scenario, settings=None) -> Pair:
         raise MachineInputError(f"{archive}: the recording and the simulation overlap by "
                                 f"{max(0.0, t_end - t_start):.3f} s only")
     grid_rate = sig0.rate
-    m_out, s_out, noise = {}, {}, {}
+    m_out, s_out, noise, boxes = {}, {}, {}, []
     for c in chans:
         tm, xm, rate = meas[c]
-        width = int(round(rate / grid_rate))
+        width = box_width(rate, grid_rate)
+        boxes.append((width * width - 1) / (12.0 * rate * rate))     # the box's time variance
         m_out[c] = np.interp(t, tm, _smooth(xm, width))
-        s_out[c] = np.asarray(sim_recording[c].values, float)[keep]
-        noise[c] = _noise(xm, rate, grid_rate)
+        noise[c] = _noise(xm, width)
+    box_var = float(np.median(boxes))
+    for c in chans:
+        s_out[c] = box_equaliser(np.asarray(sim_recording[c].values, float)[keep], box_var, 1.0 / grid_rate)
     speed = np.interp(t, t_w, w)
     angle = scenario.angle(t)
     kinds = {c: ("displacement" if c in settings.displacement_channels else "force") for c in chans}
@@ -154,7 +182,7 @@ def pair(archive, sim_recording, scenario, settings=None) -> Pair:
     train, hold, how = holdout(t, speed)
     return Pair(t, chans, kinds, m_out, s_out, speed, angle, noise, weights, train, hold, how, settings,
                 {"archive": str(archive), "grid_rate_hz": grid_rate, "duration_s": float(t[-1]),
-                 "time_shift_s": shift}, int(np.flatnonzero(keep)[0]))
+                 "time_shift_s": shift, "box_variance_s2": box_var}, int(np.flatnonzero(keep)[0]), box_var)
 
 
 # -- comparisons -------------------------------------------------------------------------

@@ -50,14 +50,18 @@ from __future__ import annotations
 import math
 import time
 
+import numpy as np
 
 from washlab.machine.loop import residual as lr
 from washlab.machine.loop.candidates import CANDIDATES
 from washlab.machine.loop.checks import CheckRuns
 from washlab.machine.loop.context import Context, LoopMachineOptions, Model, errors, sse
 from washlab.machine.loop.objections import band_fits, channel_share, objection
+from washlab.machine.loop.parallel import in_worker
 from washlab.machine.loop.space_mapping import fit_machine
-from washlab.machine.loop.uncertainty import split_stderr, surrogate_stderr
+from washlab.machine.loop.joint import joint_refit
+from washlab.machine.loop.simfit import calibrate
+from washlab.machine.loop.uncertainty import external, split_stderr, surrogate_stderr
 from washlab.machine.model.effects import target_label
 from washlab.machine.solve.cache import run_cached
 from washlab.machine.solve.simulate import SolverOptions
@@ -71,13 +75,15 @@ class Simulations:
         self.options, self.progress, self.pair = options, progress, None
         self.stats = {"count": 0, "cached": 0, "wall_s": 0.0, "cpu_s": 0.0, "training_window_runs": 0}
 
-    def __call__(self, spec_, scenario_, end=None, raw=False):
-        """`end` (s) cuts the run short (a training-window run: its arrays end there)."""
+    def __call__(self, spec_, scenario_, end=None, raw=False, step=None):
+        """`end` (s) cuts the run short (a training-window run: its arrays end there);
+        `step` (s) another solver step than the loop's (the discretisation term of the
+        uncertainty: the same output grid)."""
         options, stats = self.options, self.stats
         t, c = time.perf_counter(), time.process_time()
         stop = options.end if end is None else (end if options.end is None else min(end, options.end))
-        rec, info, cached = run_cached(spec_, scenario_, SolverOptions(step=options.step),
-                                       end_time=stop, progress=self.progress)
+        rec, info, cached = run_cached(spec_, scenario_, SolverOptions(step=step or options.step), end_time=stop,
+                                       progress=None if in_worker() else self.progress)
         stats["count"] += 1
         stats["cached"] += int(cached)
         stats["wall_s"] += time.perf_counter() - t
@@ -107,28 +113,42 @@ def run(archive, spec, scenario, options: LoopMachineOptions | None = None, *, p
     sig0 = lr.signature(pair, base, res0)
     noise_ratio = math.sqrt(lr.weighted_sse(pair, res0, pair.train) / max(lr.noise_sse(pair, pair.train), 1e-300))
     status = "noise floor" if noise_ratio <= options.noise_factor else None
-    candidates_out, accepted = [], []
+    candidates_out, accepted, winners, joints = [], [], [], []
+    model0 = model
     for rnd in range(1, options.max_effects + 1):
         ctx = Context(pair, model, base, options, simulate)
         base_err = errors(pair, base) if rnd > 1 else before
         screened = _screen(ctx, accepted)
         fitted = _fit(ctx, screened, rnd, status, base_err)
         winner = _choose(ctx, fitted, base_err, check_runs)
+        if winner is not None:
+            calibrate(ctx, winner, options)
         candidates_out += [_public(b, pair) for b in screened]
         if winner is None:
             break
         effect = _effect(ctx, winner, rnd)
         accepted.append(effect)
+        winner["label"] = effect["label"]
+        winners.append(winner)
         check_runs.accept(winner, ctx)
         model = _next_model(ctx, model, winner)
         model.effects.append(effect)
         base = winner["signals"]
+        if len(winners) >= 2:
+            joint = _joint(Context(pair, model0, before_sig, options, simulate), winners, accepted, options)
+            joints.append(joint)
+            if joint.get("ok"):
+                model, base = joint["model"], joint["signals"]
+                model.effects = list(accepted)
+                check_runs.refit(winners, ctx)
     if status is None:
         status = "accepted" if accepted else "unexplained"
     return {"status": status, "message": _message(status, accepted, noise_ratio, options, sig0, candidates_out),
             "holdout": pair.holdout, "noise_ratio": noise_ratio, "check_runs": check_runs.summary(),
             "before": before, "after": errors(pair, base) if accepted else None, "accepted": accepted,
             "candidates": candidates_out, "signature_before": sig0,
+            "joint_refit": joints[-1]["record"] if joints and joints[-1].get("ok") else
+            (joints[-1] if joints else None),
             "signature_after": lr.signature(pair, base, lr.residual(pair, base)) if accepted else None,
             "simulations": {**simulate.stats, "loop_wall_s": time.perf_counter() - t0},
             "options": dict(options.__dict__), "model": model,
@@ -210,10 +230,19 @@ def _rank(ctx, b: dict, base_err: dict) -> None:
     """Step 5's figures of one fitted candidate: standard errors, error measures, held-out
     gains and rank score, and what its objections need."""
     pair, options, cand = ctx.pair, ctx.options, b["cand"]
-    if "stderr_fit" not in b:       # a least-squares fit brings its own (the simulations' Jacobian)
-        b["stderr_fit"] = surrogate_stderr(ctx, cand, b["target"], b["estimate"], b["params"], pair.train)
-    split = b.get("stderr_split") or {}
-    b["stderr"] = {k: max(v, split.get(k, 0.0)) for k, v in b["stderr_fit"].items()}
+    if "stderr_fit" in b:
+        # a least-squares fit by simulation: statistical and convergence terms from its
+        # Jacobian; the accepted one is calibrated with the held-out scatter (simfit.calibrate)
+        b["stderr"] = dict(b["stderr_fit"])
+    else:
+        # an exact surrogate (a sensor): statistical term plus the held-out scatter
+        b["stderr"], b["uncertainty"] = surrogate_stderr(ctx, cand, b["target"], b["params"],
+                                                        b.get("held_out_estimate"))
+        b["stderr_fit"] = {p.name: v for p, v in zip(
+            cand.params, external(lambda z: cand.to_external(ctx, z), [p.name for p in cand.params],
+                                  cand.to_internal(ctx, b["params"]),
+                                  np.diag(np.square(b["uncertainty"]["parts_sigma_internal"]["statistical"])))[0]
+            .values())}
     b["errors"] = errors(pair, b["signals"])
     e_b, e_a = base_err["held_out"]["E_M"], b["errors"]["held_out"]["E_M"]
     b["held_out_E_M_gain"] = 1.0 - e_a / e_b if e_b > 0 else 0.0
@@ -253,6 +282,24 @@ def _choose(ctx, fitted: list[dict], base_err: dict, check_runs) -> dict | None:
     return winner
 
 
+def _joint(ctx0, winners: list, accepted: list, options) -> dict:
+    """Every accepted effect refitted together (washlab.machine.loop.joint); the accepted
+    effects' parameters, standard errors and errors after take the joint values."""
+    joint = joint_refit(ctx0, winners, options)
+    if not joint.get("ok"):
+        return {k: v for k, v in joint.items() if k != "history"}
+    for e, b, prm, sd in zip(accepted, winners, joint["params"], joint["stderr"]):
+        e["sequential"] = {k: dict(v) for k, v in e["params"].items()}
+        for name, v in prm.items():
+            e["params"][name] = {"value": v, "unit": e["params"][name]["unit"], "stderr": sd[name]}
+        b["params"], b["stderr"] = dict(prm), dict(sd)
+        e["errors_after"] = joint["errors"]
+        e["joint_refit"] = {"with": [x["label"] for x in accepted if x is not e],
+                            "correlation_names": joint["record"]["names"],
+                            "correlation": joint["record"]["correlation"]}
+    return joint
+
+
 def _effect(ctx, winner: dict, rnd: int) -> dict:
     """The accepted effect as the summary and the database variant hold it."""
     cand = winner["cand"]
@@ -262,12 +309,23 @@ def _effect(ctx, winner: dict, rnd: int) -> dict:
                                   "stderr": winner["stderr"][p.name]} for p in cand.params},
               "augments": cand.augments, "held_out_gain": winner["held_out_gain"],
               "held_out_E_M_gain": winner["held_out_E_M_gain"],
-              "errors_after": winner["errors"]}
+              "errors_after": winner["errors"],
+              "uncertainty": _uncertainty_summary(winner)}
     if cand.effect_info is not None:
         effect.update(cand.effect_info(ctx, winner["params"]))
     if "check_runs" in winner:
         effect["check_runs"] = winner["check_runs"]
     return effect
+
+
+def _uncertainty_summary(b: dict) -> dict | None:
+    """How the accepted effect's standard errors were made: the terms in the parameters'
+    units, and the correlation between its parameters."""
+    u = b.get("uncertainty") or (b.get("least_squares") or {}).get("covariance")
+    if not u:
+        return None
+    return {k: u.get(k) for k in ("calibrated", "parts_external", "correlation_external", "blocks",
+                                  "block_samples", "simulations") if k in u}
 
 
 def _next_model(ctx, model: Model, winner: dict) -> Model:
@@ -307,7 +365,7 @@ def _public(b: dict, pair) -> dict:
     for k in ("params", "stderr", "stderr_fit", "stderr_split", "held_out_estimate", "held_out_gain",
               "held_out_E_M_gain", "rank_score", "errors", "fit_history", "least_squares",
               "runner_up_gain", "own_channel_gain", "band_params", "objection", "check_runs",
-              "housing_frequencies_hz", "top_drum_hz", "same_kind_params"):
+              "housing_frequencies_hz", "top_drum_hz", "same_kind_params", "uncertainty"):
         if k in b:
             out[k] = b[k]
     return out

@@ -1,7 +1,7 @@
 """A machine candidate fitted by simulation: space mapping through its surrogate, or least squares.
 
 `fit_machine` dispatches on the candidate's `fit_by`: "least_squares" runs
-Levenberg-Marquardt on the simulations themselves (washlab.machine.loop.lsq); the space
+Levenberg-Marquardt on the simulations themselves (washlab.machine.loop.simfit); the space
 mapping simulates the surrogate's estimate and corrects it by what the measurement asks of
 that simulation, at most `max_sims` simulations, keeping the one closest to the training
 data.
@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from washlab.machine.loop.context import sse
-from washlab.machine.loop.lsq import fit_candidate
+from washlab.machine.loop.simfit import fit_candidate
 from washlab.machine.loop.uncertainty import split_stderr
 
 

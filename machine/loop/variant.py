@@ -78,6 +78,11 @@ def _effect_extra(e: dict, summary: dict, scenario, spec, base: str, recording: 
                       "extra_position_m": [float(x) for x in c + R @ (p - c)]})
         if "resultant_unbalance" in e:
             extra["resultant_unbalance"] = e["resultant_unbalance"]
+    for key in ("uncertainty", "joint_refit", "sequential"):
+        # how the standard errors were made; a joint refit's correlations with the other
+        # effects and the values forward selection had given
+        if e.get(key) is not None:
+            extra[key] = e[key]
     if e["effect"] == "housing_mode" and "housing_frequencies_hz" in e:
         extra["housing_frequencies_hz"] = e["housing_frequencies_hz"]
     return extra

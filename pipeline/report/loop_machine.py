@@ -5,7 +5,10 @@ figures beside it (pipeline/stages/loop_machine.py).
   model, the recording, how the data were held out;
 - E_D, E_F, E_M before and after on the training data, the held-out data and the whole
   run (the loop's own measure: offsets removed, contours on the loop's grid);
-- the accepted effects with their parameters and standard errors (the paper's units);
+- the accepted effects with their parameters and standard errors (the paper's units), and
+  how each standard error is made (statistical, convergence, held-out scatter, discretisation);
+- after a joint refit of two or more effects: the values forward selection had given, the
+  joint values and the correlations between all their parameters;
 - every candidate with its screening and held-out scores and the reason it was accepted
   or rejected;
 - the residual's signature before (and after);
@@ -86,8 +89,12 @@ def machine_loop_blocks(doc: dict, path: Path, build: Path) -> list[str]:
     if prow:
         blocks.append(table(("effect", "level", "parameter", "value", "std. error", "unit",
                              "held-out residual removed [%]", "held-out E_M gain [%]"), prow,
-                            "Accepted effects with their parameters (standard error: the larger of the "
-                            "fit's and half the training/held-out difference)"))
+                            "Accepted effects with their parameters (standard error: the statistical "
+                            "error from blocks of the run, the fit's convergence, the scatter between "
+                            "the training and the held-out data and the solver step's discretisation "
+                            "together, docs/loop.md)"))
+        blocks += _uncertainty_blocks(doc)
+    blocks += _joint_blocks(doc)
     crow = [(c.get("round"), c.get("label"), c.get("level"), c.get("n_params"), _pct(c.get("screening_gain")),
              c.get("screening_score"), _pct(c.get("held_out_gain")), _pct(c.get("held_out_E_M_gain")),
              c.get("rank_score"), c.get("reason")) for c in doc["candidates"]]
@@ -126,6 +133,53 @@ def machine_loop_blocks(doc: dict, path: Path, build: Path) -> list[str]:
     else:
         blocks.append(para("No effect accepted: no augmented model, no new variant.", "note"))
     blocks += _figures(path.parent)
+    return blocks
+
+
+def _uncertainty_blocks(doc: dict) -> list[str]:
+    """How each accepted parameter's standard error is made up."""
+    rows = []
+    for e in doc.get("accepted") or []:
+        parts = _get(e, "uncertainty", "parts_external") or {}
+        for name, p in (e.get("params") or {}).items():
+            unit = p.get("unit", "")
+            vals = [None if _get(parts, k, name) is None else _display(float(parts[k][name]), unit)[0]
+                    for k in ("statistical", "convergence", "held_out_scatter", "discretisation")]
+            if any(v is not None for v in vals):
+                rows.append((e.get("label"), name, *vals, _display(1.0, unit)[1]))
+    if not rows:
+        return []
+    return [table(("effect", "parameter", "statistical", "convergence", "held-out scatter", "discretisation",
+                   "unit"), rows, "The parts of each standard error (combined as covariances; discretisation: "
+                  "twice the fit's change from the solver step to half of it)")]
+
+
+def _joint_blocks(doc: dict) -> list[str]:
+    """The joint refit of all accepted effects: values before and after, correlations."""
+    j = doc.get("joint_refit")
+    if not isinstance(j, dict) or not j.get("names"):
+        if isinstance(j, dict) and j.get("reason"):
+            return [para(f"Joint refit of the accepted effects not done: {j['reason']}", "note")]
+        return []
+    names = list(j["names"])
+    flat_before = [v for prm in j.get("before") or [] for v in prm.values()]
+    flat_after = [v for prm in j.get("after") or [] for v in prm.values()]
+    flat_se = [v for prm in j.get("stderr") or [] for v in prm.values()]
+    rows = [(n, b, a, se) for n, b, a, se in zip(names, flat_before, flat_after, flat_se)]
+    blocks = [heading("Joint refit of the accepted effects", 4),
+              para(f"All accepted effects ({', '.join(j.get('effects') or [])}) refitted together by "
+                   f"simulation ({j.get('simulations', '?')} simulations, stopped: {j.get('stopped', '?')}); "
+                   "SI units.", "note"),
+              table(("parameter", "forward selection", "joint refit", "std. error"), rows,
+                    "Each effect's parameters before and after the joint refit")]
+    for key, caption in (("correlation", "Correlations of the jointly refitted parameters (all terms of "
+                                         "the standard errors: a shared discretisation or held-out shift "
+                                         "correlates the parameters it moves together)"),
+                         ("correlation_statistical", "Correlations of the statistical term alone (what "
+                                                     "the data say about the parameters together)")):
+        corr = j.get(key)
+        if corr:
+            blocks.append(table(("",) + tuple(names), [(n, *row) for n, row in zip(names, corr)], caption))
     return blocks
 
 

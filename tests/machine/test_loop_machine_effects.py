@@ -2,7 +2,8 @@
 
 The virtual rig (rigs/virtual/machine/rig.py with data/campaigns/machine_effect_<name>.toml)
 runs the paper machine's own component models, so the loop's model lacks only what the
-campaign switches on; the loop gets only the ingested recording, never the truth manifest
+campaign switches on (the housing: a flexible bottom plate, another mechanism than the
+loop's housing candidate); the loop gets only the ingested recording, never the truth manifest
 (loop_machine_runs.py). Held out: the run-down of the short effect_ramp scenario.
 
 Tolerances (stated here, seen on the first runs in the comments):
@@ -11,8 +12,8 @@ Tolerances (stated here, seen on the first runs in the comments):
 - extra unbalance: the resultant unbalance within 5 % in mass and 6 degrees in angle
   (0.261 kg at 26 deg for 0.260 kg at 30 deg, first runs); the extra mass and angle as
   stated in the test (from the method);
-- housing corners: see HOUSING_TOL below (stated from the method before the run that
-  the test checks; the earlier surrogate-based fit missed by 25 % and 3x, docs/notes/loop-machine-virtual-rig.md).
+- housing: the truth is the virtual lab's flexible bottom plate, not the candidate's law;
+  see BAND_MARGIN and HOUSING2 below (docs/notes/loop-machine-virtual-rig.md).
 """
 import math
 from pathlib import Path
@@ -126,49 +127,78 @@ def test_extra_unbalance_named_and_recovered(lab):
     # simulations, stopped 11 % short in mass; tolerance then 15 % and 10 degrees.)
     assert abs(e["params"]["mass"]["value"] - truth["mass"]) < 0.93e-3
     assert abs(e["params"]["angle"]["value"] - math.radians(truth["angle_deg"])) < 6.2e-3
-    assert 0 < e["params"]["mass"]["stderr"] < 0.01 * truth["mass"]
+    # standard errors (issue 18: calibrated). The statistical term, what the Jacobian's
+    # error was before, stays under 1 % of the mass; the whole error adds the
+    # discretisation term (twice the change of the fit from the 1 ms to a 0.5 ms model,
+    # 1.26 g on the first calibrated run, for a truth simulated at the loop's own step),
+    # so it is held to cover the truth and, as HOUSING2's, to stay under 2 % of the mass
+    u = e["uncertainty"]
+    assert u["calibrated"]
+    assert 0 < u["parts_external"]["statistical"]["mass"] < 0.01 * truth["mass"]
+    se = e["params"]["mass"]["stderr"]
+    assert 0 < se < 0.02 * truth["mass"]
+    assert abs(e["params"]["mass"]["value"] - truth["mass"]) < 2.0 * se
     _falls(r, 0.6)
 
 
-# Housing corners, tolerance in log units, derived from the method BEFORE the
-# least-squares fit was first run (the run-up of this campaign, simulations at the truth
-# and at +5 % in each parameter, tests' model = the truth's structure):
-#   tol = |bias at the truth| + 2 sigma + the optimiser's stopping step (lsq_xtol, 2e-3)
-#   bias = the Gauss-Newton step at the truth (where the training minimum lies):
-#          log k_c -1.8e-5, log c_c +5.9e-4;
-#   sigma = Jacobian standard error (residual at the truth 1.00x the sensor noise, tau 1):
-#          log k_c 3.9e-5, log c_c 2.0e-4.
-#   k_c: 1.8e-5 + 7.7e-5 + 2e-3 = 2.1e-3 (0.21 %); c_c: 5.9e-4 + 3.9e-4 + 2e-3 = 3.0e-3 (0.30 %).
-HOUSING_TOL = {"k_c": 2.1e-3, "c_c": 3.0e-3}
+# The housing truth is the virtual lab's flexible bottom plate (rigs/virtual/machine/housing.py):
+# corner masses of 0.8 kg, the front corners at 27 kN/m, the back ones at 40 kN/m: not the
+# candidate's law (massless corners, one stiffness for all four), so no k_c is "the truth".
+# What the candidate can get right is the modes. Tolerance, from the method: the truth's
+# three housing modes (bounce, roll, pitch on feet and plate, plate_modes) each match
+# massless equal corners of some stiffness (HousingSurrogate.frequencies); a single k_c
+# fitted to a run that shows all three lies between the softest and the stiffest of those
+# matches, widened by 5 % for the tub's coupling to the housing, which the housing-only
+# modes leave out (the whole machine's linearised housing modes lie 1-3 % from them).
+# (Stated after a run of the loop as it was before issue 18 on this plate simulated at
+# the loop's own 1 ms step: k_c 36.3 kN/m, band 35.9-44.1 kN/m.)
+BAND_MARGIN = 0.05
+
+
+def _mode_band(truth) -> tuple[float, float]:
+    """(softest, stiffest) equal massless corner stiffness matching one of the truth's modes."""
+    from scipy.optimize import brentq
+
+    from loop_machine_runs import paper_spec
+    from washlab.machine.loop.housing import HousingSurrogate
+    from washlab.rigs.virtual.machine.housing import plate_modes
+
+    spec = paper_spec()
+    modes = plate_modes(spec, **truth)["housing_hz"]
+    h = HousingSurrogate.from_spec(spec)
+    ks = [brentq(lambda k, i=i, f=f: h.frequencies(k)[i] - f, 1e3, 1e7) for i, f in enumerate(modes)]
+    return min(ks), max(ks)
 
 
 @pytest.mark.slow
 def test_housing_mode_named_and_recovered(lab):
     r = loop_result("housing", lab)
     e = _only(r, "housing_mode")
-    truth = _truth("housing", lab)["housing_corner"]
-    for p, tol in HOUSING_TOL.items():
-        got = e["params"][p]["value"]
-        assert abs(math.log(got / truth[p])) < tol, (p, got, truth[p])
-        assert 0 < e["params"][p]["stderr"] < 0.01 * got       # the simulations' Jacobian
-    fit = next(c for c in r["candidates"] if c["effect"] == "housing_mode")
-    assert fit["least_squares"]["converged"], fit["least_squares"]
+    truth = _truth("housing", lab)["flexible_plate"]
+    lo, hi = _mode_band(truth)
+    k_c = e["params"]["k_c"]["value"]
+    assert (1 - BAND_MARGIN) * lo < k_c < (1 + BAND_MARGIN) * hi, (k_c, lo, hi)
     _falls(r, 0.6)
-    # within the stopping step of the truth the held-out residual is at the sensor noise:
-    # the base model's is 4.8e4 times that
-    assert e["held_out_gain"] > 0.99
+    assert e["held_out_gain"] > 0.9
     # the softened housing's modes lie in the spin range the run covered (0-900 rpm)
     assert min(e["housing_frequencies_hz"]["fitted"]) < 15.0
+    # what the candidate cannot represent is coherent along the run: the standard error
+    # from blocks of the run is well above the white-noise one, and each term is reported
+    u = e["uncertainty"]
+    assert u["calibrated"] and set(u["parts_external"]) >= {"statistical", "convergence",
+                                                            "held_out_scatter", "discretisation"}
+    fit = next(c for c in r["candidates"] if c["effect"] == "housing_mode")
+    white = fit["uncertainty"]["white_noise_sigma_internal"][0]
+    assert fit["uncertainty"]["parts_sigma_internal"]["statistical"][0] > 3.0 * white
 
 
-# A second housing truth, so that the fit is not tuned to one case: 30 kN/m, 300 N s/m
-# (the housing surrogate's first estimate, 5.46 kN/m, cannot even carry the housing; it
-# screens below the extra unbalance, 0.522 against 0.560). Tolerance as HOUSING_TOL, from
-# this truth's own figures, computed before its least-squares fit first ran: bias
-# log k_c -1.5e-4, log c_c +2.2e-4; sigma 8.4e-5 and 1.5e-4 (residual at the truth 1.00x
-# the noise): k_c 1.5e-4 + 1.7e-4 + 2e-3 = 2.3e-3, c_c 2.2e-4 + 3.0e-4 + 2e-3 = 2.5e-3.
-HOUSING2 = {"k_c": 30000.0, "c_c": 300.0}
-HOUSING2_TOL = {"k_c": 2.3e-3, "c_c": 2.5e-3}
+# A second housing truth whose parameters are the candidate's: the plate with massless
+# corners, equal at the four feet, 30 kN/m and 300 N s/m, simulated at half the loop's step
+# (the candidate's physics integrated finer than the loop integrates it). Tolerance: the
+# reported standard error is calibrated to cover such a truth (docs/loop.md: coverage),
+# so the truth lies within 3 of them (0.3 % of normal cases outside), and they are small
+# enough to say something (under 2 %).
+HOUSING2 = {"m_plate": 0.0, "k_front": 30000.0, "k_back": 30000.0, "c_plate": 300.0}
 
 
 @pytest.mark.slow
@@ -200,7 +230,10 @@ def test_second_housing_truth_named_and_recovered(lab):
     arch = Path(ing["ingested"][0]["output"])
     r = run(arch, paper_spec(), scenario_of(read_recording(arch, signals=["force_LF"]), arch))
     e = _only(r, "housing_mode")
-    for p, tol in HOUSING2_TOL.items():
-        got = e["params"][p]["value"]
-        assert abs(math.log(got / HOUSING2[p])) < tol, (p, got)
-    _falls(r, 0.05)         # factor set after a script run of the same case (41.8 -> 0.20 mm)
+    for p, truth in (("k_c", HOUSING2["k_front"]), ("c_c", HOUSING2["c_plate"])):
+        got, se = e["params"][p]["value"], e["params"][p]["stderr"]
+        assert abs(got - truth) < 3.0 * se, (p, got, se)
+        assert 0 < se < 0.02 * got
+    # a truth the candidate represents up to its discretisation: the held-out E_M falls
+    # tenfold (0.20 of 41.8 mm when the truth was the candidate's law at the loop's step)
+    _falls(r, 0.1)

@@ -98,7 +98,7 @@ def test_migration_6_from_version_5_keeps_data_and_adds_loop_effects(tmp_path):
                      "added_by) VALUES ('loop', 's', 'ff', 'c', 'v', 'a', 'b')")
     conn.close()
     s = dbm.init_db(path)
-    assert (s["schema_version_before"], s["schema_version"]) == (5, 6)
+    assert (s["schema_version_before"], s["schema_version"]) == (5, dbm.SCHEMA_VERSION)
     with dbm.open_db(path) as conn:
         assert get_record(conn, 1).provenance == "xi*"
         conn.execute("INSERT INTO runs (kind, source, source_sha256, created, washlab_version, added, "

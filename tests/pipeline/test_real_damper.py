@@ -55,7 +55,7 @@ def real(tmp_path_factory):
     (tmp / "map.toml").write_text(MAP)
     ing = run_ingest([tmp / "raw" / "strut"], "strut", tmp / "map.toml", tmp / "rec")
     avg = run_average([tmp / "rec"], tmp / "cyc")
-    fit = run_fit([tmp / "cyc"], "strut", "all", tmp / "fits", plots=False, progress=False,
+    run_fit([tmp / "cyc"], "strut", "all", tmp / "fits", plots=False, progress=False,
                   loo=False)
     loop = run_loop_component(tmp / "fits" / "strut.fit.json", tmp / "out", progress=False)
     return ing, avg, json.loads((tmp / "fits" / "strut.fit.json").read_text()), loop

@@ -120,3 +120,26 @@ def test_report_refuses_a_broken_machine_loop_summary(tmp_path, broken):
     r = CliRunner().invoke(cli, ["report", str(build)])
     assert r.exit_code == 2 and "machine_loop.json" in r.output and broken in r.output, r.output
     assert not (build / "report.html").exists()
+
+
+def test_report_shows_the_parts_of_the_standard_errors_and_the_joint_refit(tmp_path):
+    doc = _doc()
+    doc["accepted"][0]["uncertainty"] = {"calibrated": True, "parts_external": {
+        "statistical": {"mass": 0.00031, "angle": 0.0042}, "convergence": {"mass": 0.00017, "angle": 0.0011},
+        "held_out_scatter": {"mass": 0.00023, "angle": 0.0019},
+        "discretisation": {"mass": 0.00486, "angle": 0.0477}}}
+    doc["joint_refit"] = {"names": ["extra_unbalance:mass", "extra_unbalance:angle"],
+                          "effects": ["extra_unbalance"], "simulations": 9, "stopped": "step below xtol",
+                          "before": [{"mass": 0.0899, "angle": 2.751}], "after": [{"mass": 0.0912, "angle": 2.776}],
+                          "stderr": [{"mass": 0.0052, "angle": 0.049}],
+                          "correlation": [[1.0, -0.731], [-0.731, 1.0]],
+                          "correlation_statistical": [[1.0, -0.264], [-0.264, 1.0]]}
+    build = _build(tmp_path, doc)
+    r = CliRunner().invoke(cli, ["report", str(build)])
+    assert r.exit_code == 0, r.output
+    sec = _loop_section((build / "report.html").read_text())
+    assert "The parts of each standard error" in sec and "discretisation" in sec
+    # the discretisation terms, each shown in the table's units (0.0477 rad = 2.733 deg)
+    assert "0.00486" in sec and "2.733" in sec
+    assert "Joint refit of the accepted effects" in sec and "0.0899" in sec
+    assert "-0.731" in sec and "-0.264" in sec              # both correlation tables

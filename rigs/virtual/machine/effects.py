@@ -6,8 +6,10 @@ in the raw file says so (only the truth manifest does). Each effect acts at one 
 hooks:
 
 - on the truth machine and its spin (`machine(spec, scenario, params, drum_centre)`):
-  `housing_corner` (the housing carried by flexible corners, k_c N/m and c_c N s/m in
-  series with each foot, washlab.machine.forces.corner) and `extra_unbalance` (a
+  `flexible_plate` (the feet under the corners of a flexible bottom plate whose corner
+  regions have mass, softer at the front than at the back: rigs/virtual/machine/housing.py,
+  a different mechanism from the loop's massless, equal housing corners; the load cells
+  then read the feet's own forces) and `extra_unbalance` (a
   second mass, kg, at `angle_deg` from the declared unbalance about the drum axis, in
   the direction of rotation, at the same radius and axial position; the recording still
   declares only the first);
@@ -27,8 +29,8 @@ from typing import Callable
 import numpy as np
 
 from washlab.rigs.errors import RecordingError
-from washlab.machine.forces.corner import with_housing_corners
 from washlab.machine.parts.spinning import rotation_about
+from washlab.rigs.virtual.machine.housing import with_flexible_plate
 
 
 @dataclass(frozen=True)
@@ -38,10 +40,22 @@ class TruthEffect:
     params: tuple[str, ...]        # required parameter names
     apply: Callable
     doc: str
+    check: Callable | None = None  # params -> what is wrong with their values, or None
 
 
-def _housing(spec, scenario, p, drum_centre):
-    return with_housing_corners(spec, float(p["k_c"]), float(p["c_c"]), name=spec.name), scenario
+def _plate_values(p) -> str | None:
+    values = {k: p[k] for k in ("m_plate", "k_front", "k_back", "c_plate")}
+    if any(isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)
+           for v in values.values()):
+        return "m_plate (kg), k_front, k_back (N/m) and c_plate (N s/m) must be numbers"
+    if values["m_plate"] < 0 or values["c_plate"] < 0 or values["k_front"] <= 0 or values["k_back"] <= 0:
+        return "m_plate and c_plate must be >= 0, k_front and k_back > 0"
+    return None
+
+
+def _plate(spec, scenario, p, drum_centre):
+    return with_flexible_plate(spec, m_plate=float(p["m_plate"]), k_front=float(p["k_front"]),
+                               k_back=float(p["k_back"]), c_plate=float(p["c_plate"])), scenario
 
 
 def _extra_unbalance(spec, scenario, p, drum_centre):
@@ -81,8 +95,10 @@ def _pickup(signals, t, angle, p):
 
 
 EFFECTS = {e.name: e for e in (
-    TruthEffect("housing_corner", "machine", ("k_c", "c_c"), _housing,
-                "flexible housing corners in series with the feet"),
+    TruthEffect("flexible_plate", "machine", ("m_plate", "k_front", "k_back", "c_plate"), _plate,
+                "the feet under the corners of a flexible bottom plate: corner masses (kg) joined to "
+                "the housing by the plate's stiffness (N/m, front and back) and loss (N s/m)",
+                _plate_values),
     TruthEffect("extra_unbalance", "machine", ("mass", "angle_deg"), _extra_unbalance,
                 "a second, undeclared unbalance mass in the declared unbalance's plane"),
     TruthEffect("sensor_gain", "signals", ("channel", "gain"), _gain, "a channel's gain error"),
@@ -104,6 +120,9 @@ def check(path, effects: dict) -> dict:
         missing = [k for k in EFFECTS[name].params if k not in p]
         if missing:
             raise RecordingError(path, f"[effects.{name}]: missing {', '.join(missing)}")
+        problem = EFFECTS[name].check(p) if EFFECTS[name].check else None
+        if problem:
+            raise RecordingError(path, f"[effects.{name}]: {problem}")
     return effects
 
 

@@ -17,7 +17,7 @@ plateau) and the tachometer.
 For the machine-level loop's tests a campaign may also set `truth = "machine"` (the truth
 machine is then the machine file's own component models, the model the loop starts from)
 and switch on undeclared effects in `[effects.<name>]` (rigs/virtual/machine/effects.py:
-flexible housing corners, an extra unbalance, sensor gain/delay/crosstalk, a hall-sensor
+a flexible bottom plate with corner masses, an extra unbalance, sensor gain/delay/crosstalk, a hall-sensor
 pickup); the raw file and its conditions still declare only the scenario's unbalance.
 
 A campaign may move the declared unbalance (`[declared_unbalance]`: `mass` in kg and
@@ -43,6 +43,7 @@ import numpy as np
 from washlab.rigs.errors import RecordingError
 from washlab.rigs.virtual import benches
 from washlab.rigs.virtual.machine import effects as machine_effects
+from washlab.rigs.virtual.machine.housing import FEET, LoadCells
 from washlab.rigs.fileio import sha256_file, washlab_version, write_json_atomic
 from washlab.rigs.virtual.campaign import CAMPAIGN_DIR
 from washlab.rigs.virtual.machine.truth import XI_NAMES, paper_xi, truth_spec, truth_xi
@@ -52,18 +53,26 @@ from washlab.data import shipped
 from washlab.machine.parts.spinning import rotation_about
 from washlab.machine.model.machine_file import load_machine_toml
 from washlab.machine.solve.scenarios import load_scenario
-from washlab.machine.solve.cache import run_cached
-from washlab.machine.solve.simulate import SolverOptions
+from washlab.machine.solve.cache import key as run_key, run_cached
+from washlab.machine.solve.simulate import SolverOptions, run as simulate_run
 
 DATA = shipped()
 SIGNALS = ("force_LF", "force_LB", "force_RF", "force_RB", "acc_a1z", "acc_a2y", "acc_a3x",
            "acc_a3y", "acc_a3z", "disp_x", "disp_y", "disp_z")
 KEYS = {"name", "seed", "start_time", "scenario", "specimen", "machine", "step", "xi_factors",
-        "truth", "effects", "run", "declared_unbalance"}
+        "truth", "effects", "run", "declared_unbalance", "rate"}
+# a campaign may sample the rig slower than 5 kHz (smaller files; the worked example's 2.5
+# kHz leaves 6 samples per tachometer pulse at 1000 rpm, 24 pulses per revolution), but not
+# below the 1 kHz grid the simulation and the loop compare on; whether the tachometer
+# still counts its pulses the ingest checks (it refuses a train sampled too coarsely)
+MIN_RATE = 1000.0
 DECLARED_KEYS = {"mass", "angle_deg"}
 # the truth machine: "virtual_lab" (the truth laws of machine_truth.py with the xi factors)
 # or "machine" (the machine file's own component models: the model a loop test starts from)
 TRUTHS = ("virtual_lab", "machine")
+# truth runs whose load cells read other forces than the housing feels (flexible_plate):
+# run once per process, as run_cached does for the others
+_CELL_RUNS: dict = {}
 
 
 def load_machine_campaign(campaign: str | Path) -> tuple[Path, dict]:
@@ -88,6 +97,9 @@ def load_machine_campaign(campaign: str | Path) -> tuple[Path, dict]:
     if raw.get("truth", "virtual_lab") not in TRUTHS:
         raise RecordingError(path, f"truth '{raw['truth']}'; valid: {', '.join(TRUTHS)}")
     machine_effects.check(path, raw.get("effects", {}))
+    rate = raw.get("rate", RATES["machine"])
+    if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not rate >= MIN_RATE:
+        raise RecordingError(path, f"rate = {rate!r}: the rig's sampling rate in Hz, at least {MIN_RATE:g}")
     run = raw.get("run", 1)
     if not (isinstance(run, int) and not isinstance(run, bool) and 1 <= run <= 99):
         raise RecordingError(path, f"run = {run!r}: an integer from 1 to 99 (the file's number)")
@@ -113,6 +125,24 @@ def declared_scenario(scenario, cmp: dict, drum_centre):
                                unbalance_position=pos)
 
 
+def truth_run(spec, scenario, options, *, end_time=None, progress=None):
+    """(Recording, info) of the truth machine's run. Where the feet stand under plate
+    corners with mass (rigs/virtual/machine/housing.py) the foot forces are what the load
+    cells under the feet read (`LoadCells`), not the assembly's forces on the housing."""
+    if not any(hasattr(getattr(spec.components[f"foot_{s}"], "law", None), "cell_force") for s in FEET):
+        rec, info, _ = run_cached(spec, scenario, options, progress=progress, end_time=end_time)
+        return rec, info
+    k = run_key(spec, scenario, options, end_time)
+    if k not in _CELL_RUNS:
+        cells = LoadCells()
+        rec, info = simulate_run(spec, scenario, options, progress=progress, end_time=end_time,
+                                 on_assembled=cells.attach)
+        end = scenario.duration if end_time is None else float(end_time)
+        forces = cells.signals(rec, scenario, end, [rec[f"force_{s}"].values[0] for s in FEET])
+        _CELL_RUNS[k] = (dataclasses.replace(rec, signals={**rec.signals, **forces}), info)
+    return _CELL_RUNS[k]
+
+
 def generate(campaign: str | Path, out_dir: str | Path, *, truth_path: str | Path | None = None,
              end_time: float | None = None, progress=None) -> dict:
     """Simulate the truth machine and write its raw run; returns the summary."""
@@ -125,7 +155,7 @@ def generate(campaign: str | Path, out_dir: str | Path, *, truth_path: str | Pat
     except ValueError:
         raise RecordingError(path, f"start_time '{cmp['start_time']}' is not an ISO time") from None
     base = load_machine_toml(DATA / "machines" / f"{cmp.get('machine', 'paper')}.toml")
-    rate = RATES["machine"]
+    rate = float(cmp.get("rate", RATES["machine"]))
     scenario = load_scenario(DATA / "scenarios" / f"{cmp['scenario']}.toml")
     scenario = dataclasses.replace(scenario, rate=rate, tacho_rate=rate)
     scenario = declared_scenario(scenario, cmp, base.bodies["drum"].com)
@@ -135,10 +165,13 @@ def generate(campaign: str | Path, out_dir: str | Path, *, truth_path: str | Pat
     truth = truth_spec(base, xi) if kind == "virtual_lab" else None
     # undeclared effects (machine_effects): on the machine and its spin, then on the signals;
     # the bench below still declares the scenario's own unbalance
-    spec_t, scenario_t = machine_effects.apply_machine(effects, truth.spec if truth else base, scenario,
-                                                       base.bodies["drum"].com)
-    rec, info, _ = run_cached(spec_t, scenario_t, SolverOptions(step=float(cmp.get("step", 1e-3))),
-                              progress=progress, end_time=end_time)
+    try:
+        spec_t, scenario_t = machine_effects.apply_machine(effects, truth.spec if truth else base, scenario,
+                                                           base.bodies["drum"].com)
+    except ValueError as exc:         # e.g. plate corner masses heavier than the housing
+        raise RecordingError(path, f"[effects]: {exc}") from None
+    rec, info = truth_run(spec_t, scenario_t, SolverOptions(step=float(cmp.get("step", 1e-3))),
+                          end_time=end_time, progress=progress)
     n = rec["force_LF"].values.size
     t = np.arange(n) / rate
     signals = machine_effects.apply_signals(effects, {s: rec[s].values for s in SIGNALS}, t,

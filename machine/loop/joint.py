@@ -1,0 +1,174 @@
+"""The joint refit of the machine-level loop: every accepted effect fitted again, together.
+
+Forward selection fits each effect on the model the earlier ones left: the first effect
+absorbs what it can of the second before the second is in the model, and the second is
+then fitted with the first held where that left it. A housing mode (38 kN/m, 220 N s/m)
+and a 3 ms delay on one load cell came back as 37.75 kN/m, 202.7 N s/m and 2.43 ms, 12
+and 11 of their standard errors off (issue 18). So when a second effect is accepted, all
+accepted effects are refitted jointly by simulation (`joint_refit`):
+
+- the coordinates: each effect's internal coordinates stacked (a machine candidate's own:
+  log k_c, log c_c; Re q, Im q), a sensor effect's parameter in tenths of its range (a
+  delay in units of 4 ms, a gain of 0.15), so that one finite-difference step and one
+  step limit suit all;
+- the model: the round-1 base model with every machine effect applied in the order
+  accepted, simulated once per point (the training window), then every sensor effect on
+  the simulated signals (a change of a sensor parameter alone re-uses the simulation:
+  washlab.machine.solve.cache);
+- Levenberg-Marquardt (washlab.machine.loop.lsq) from the forward-selection values,
+  finite-difference columns side by side; one whole run at the result;
+- the uncertainty calibrated as an accepted effect's (washlab.machine.loop.uncertainty:
+  statistical, convergence, held-out scatter and discretisation, from finite-difference
+  whole runs and one at half the solver step), and the correlations between all the
+  effects' parameters.
+
+The machine-level loop's base parameters (the variant's component records) are not free:
+the loop fits effects on a given variant, and the records' own parameters are fitted by
+the component fits and by validate --identify. So no base parameter enters the refit.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from washlab.machine.loop.context import Context, Model, errors
+from washlab.machine.loop.lsq import levenberg_marquardt, residual_vector, training_end
+from washlab.machine.loop.simfit import Points, fd_about
+from washlab.machine.loop.uncertainty import calibrated, external, gauss_newton_step
+
+# a sensor parameter's internal unit: this share of its range (module docstring)
+SENSOR_UNIT = 0.1
+
+
+class Stack:
+    """The accepted effects' parameters as one vector of internal coordinates."""
+
+    def __init__(self, ctx0, winners: list[dict]):
+        self.ctx0, self.winners = ctx0, winners
+        self.slices, self.units, lo, hi = [], [], [], []
+        i = 0
+        for b in winners:
+            cand = b["cand"]
+            n = cand.n_params
+            self.slices.append(slice(i, i + n))
+            i += n
+            if cand.level == "machine":
+                self.units.append(None)
+                if cand.bounds is not None:
+                    a, z = cand.bounds(ctx0)
+                else:
+                    a = cand.to_internal(ctx0, {p.name: p.lower for p in cand.params})
+                    z = cand.to_internal(ctx0, {p.name: p.upper for p in cand.params})
+            else:
+                u = np.array([SENSOR_UNIT * (p.upper - p.lower) for p in cand.params])
+                self.units.append(u)
+                a = np.array([p.lower for p in cand.params]) / u
+                z = np.array([p.upper for p in cand.params]) / u
+            lo.append(np.asarray(a, float))
+            hi.append(np.asarray(z, float))
+        self.lower, self.upper = np.concatenate(lo), np.concatenate(hi)
+        self.names = [f"{b['label']}:{p.name}" for b in winners for p in b["cand"].params]
+
+    def internal(self, params_list) -> np.ndarray:
+        out = []
+        for b, prm, u in zip(self.winners, params_list, self.units):
+            cand = b["cand"]
+            if u is None:
+                out.append(np.asarray(cand.to_internal(self.ctx0, prm), float))
+            else:
+                out.append(np.array([prm[p.name] for p in cand.params]) / u)
+        return np.concatenate(out)
+
+    def external(self, x) -> list[dict]:
+        out = []
+        for b, sl, u in zip(self.winners, self.slices, self.units):
+            cand = b["cand"]
+            if u is None:
+                out.append(cand.to_external(self.ctx0, np.asarray(x[sl], float)))
+            else:
+                out.append({p.name: float(v) for p, v in zip(cand.params, np.asarray(x[sl]) * u)})
+        return out
+
+    def flat(self, x) -> dict:
+        """The external parameters by their joint names."""
+        return {n: v for n, v in zip(self.names, (val for prm in self.external(x) for val in prm.values()))}
+
+    def model(self, x) -> Model:
+        """The round-1 base with every effect at x: machine effects applied in order, the
+        sensor effects listed."""
+        m0 = self.ctx0.model
+        spec, scenario, sensors = m0.spec, m0.scenario, list(m0.sensors)
+        for b, prm in zip(self.winners, self.external(x)):
+            cand = b["cand"]
+            if cand.level == "machine":
+                ctx = Context(self.ctx0.pair, Model(spec, scenario), None, self.ctx0.options, self.ctx0.simulate)
+                spec, scenario = cand.apply(ctx, prm, b["target"])
+            else:
+                sensors.append((cand, prm, b["target"]))
+        return Model(spec, scenario, sensors)
+
+
+def joint_refit(ctx0, winners: list[dict], options) -> dict:
+    """Refit the effects `winners` (the accepted candidates, in order, each with cand,
+    target, label and params) together on the round-1 context `ctx0` (module docstring).
+    Returns the refit's record, the model and its whole-run signals; "ok" False when the
+    model could not be simulated."""
+    pair = ctx0.pair
+    stack = Stack(ctx0, winners)
+    end = training_end(pair)
+
+    def signals_at(x, end_, step):
+        m = stack.model(x)
+        return m.with_sensors(ctx0, ctx0.simulate(m.spec, m.scenario, end=end_, step=step))
+
+    pts = Points(ctx0, signals_at, lambda x: {"params": stack.flat(x)}, pair.train,
+                 options.workers if options.fast else 1)
+    x0 = np.clip(stack.internal([b["params"] for b in winners]), stack.lower, stack.upper)
+    res = levenberg_marquardt(lambda x: pts(x, end), x0, stack.lower, stack.upper, h=options.lsq_h,
+                              xtol=options.lsq_xtol, max_sims=options.joint_max_sims,
+                              evaluate_many=lambda xs: pts.many(xs, end))
+    if res["r"] is None:
+        return {"ok": False, "reason": "the joint model could not be simulated", "history": pts.history}
+    x = np.clip(res["polished"], stack.lower, stack.upper)
+    if pts.many([x], None, whole=True)[0] is None:
+        x = res["x"]
+        pts.many([x], None, whole=True)
+    sig = pts.signal(x)
+    about = fd_about(pts, pair, x, sig, options.calibration_h, stack.upper, 0.5 * options.step)
+    if about is None:
+        return {"ok": False, "reason": "no whole run at either side of the joint fit"}
+    J_tr, J_ho, r_tr, r_ho, r_half = about
+    shift = None if r_half is None else gauss_newton_step(J_tr, r_half) - gauss_newton_step(J_tr, r_tr)
+    cov, info = calibrated(J_tr, r_tr, len(pair.channels), J_ho=J_ho, r_ho=r_ho, step_shift=shift)
+    sd, corr = external(stack.flat, stack.names, x, cov)
+    params = stack.external(x)
+    before = [dict(b["params"]) for b in winners]
+    return {"ok": True, "x": x, "params": params, "stderr": _by_effect(stack, sd), "signals": sig,
+            "model": stack.model(x), "errors": errors(pair, sig),
+            "record": {"method": "Levenberg-Marquardt on simulations of all accepted effects together "
+                                 "(training window), then finite-difference whole runs for the uncertainty",
+                       "effects": [b["label"] for b in winners], "names": stack.names,
+                       "before": before, "after": params, "stderr": _by_effect(stack, sd),
+                       "correlation": corr, "correlation_statistical": _statistical(stack, x, info),
+                       "converged": bool(res["converged"]),
+                       "stopped": res.get("stopped"), "simulations": len(pts.history),
+                       "training_sse_before": pts.history[0].get("training_sse") if pts.history else None,
+                       "training_sse_after": float(residual_vector(pair, sig, pair.train) @
+                                                   residual_vector(pair, sig, pair.train)),
+                       "uncertainty": info, "fit_history": pts.history}}
+
+
+def _statistical(stack, x, info) -> list | None:
+    """The correlations of the statistical term alone, of the external parameters."""
+    c = info.get("correlation_statistical")
+    s = info["parts_sigma_internal"]["statistical"]
+    if c is None:
+        return None
+    cov = np.asarray(c) * np.outer(s, s)
+    return external(stack.flat, stack.names, x, cov)[1]
+
+
+def _by_effect(stack, sd: dict) -> list[dict]:
+    out = []
+    for b in stack.winners:
+        out.append({p.name: sd[f"{b['label']}:{p.name}"] for p in b["cand"].params})
+    return out
