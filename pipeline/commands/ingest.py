@@ -33,6 +33,9 @@ def summary_text(summary: dict[str, Any]) -> str:
                      f"{item['duration']:.3g} s -> {Path(item['output']).name}")
     for item in summary["failed"]:
         lines.append(f"  FAIL  {item['error']}")
+    if summary.get("removed"):
+        lines.append(f"  removed {len(summary['removed'])} temporary file(s) that killed runs "
+                     f"left: {', '.join(Path(p).name for p in summary['removed'])}")
     return "\n".join(lines)
 
 

@@ -14,8 +14,9 @@ Layout (docs/raw-data.md has the full contract):
 - attachments: the channel map, the rig configuration, optionally the raw file itself;
 - zstd-compressed chunks, every CRC written (chunks, data section, summary, attachments).
 
-Writing is atomic and durable: a temporary file in the target folder, fsync'ed (its
-writeback started while it is being written), then renamed over the target.
+Writing is atomic and durable: a temporary file in the target folder (`.NAME.PID.tmp`,
+rigs/fileio.py), fsync'ed (its writeback started while it is being written), then renamed
+over the target. A full disk is a DiskFullError naming the archive, the temporary removed.
 
 Reading (rigs/archive/read.py) always checks every CRC.
 """
@@ -36,7 +37,7 @@ from washlab.rigs.archive.message_tables import MessageRows, message_table
 from washlab.rigs.archive.previews import PREVIEW_RATE, TACHO_SIGNAL, overview, pulses_per_rev
 from washlab.rigs.canonical import CONDITIONS, RIGS
 from washlab.rigs.errors import RecordingError
-from washlab.rigs.fileio import sha256_file, washlab_version
+from washlab.rigs.fileio import sha256_file, temporary_path, washlab_version, writing
 from washlab.rigs.recording import Recording, Signal
 from washlab.rigs.timing import phase
 
@@ -84,14 +85,15 @@ def write_recording(recording: Recording, path: str | Path, *, source: str | Pat
     `washlab.rigs.ingest.stream.SampleStream`, which converts the raw samples on their way into the
     chunks and makes the previews as it goes (the signals' arrays are then placeholders
     of the right length).
-    Raises RecordingError naming the file and signal for a recording that cannot be archived.
+    Raises RecordingError naming the file and signal for a recording that cannot be archived,
+    and DiskFullError naming it when the disk is full (no temporary file is left either way).
     """
     path = Path(path)
     _check_recording(recording, path)
     ppr = pulses_per_rev(recording, path) if TACHO_SIGNAL in recording.signals else None
     metadata = _recording_metadata(recording, source if source_facts is None else None)
     attachments = _attachments(recording, channel_map_text, rig_config, attach_raw)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp = temporary_path(path)           # .NAME.PID.tmp: a later ingest removes it if we die
     # previews (which also prove the samples finite) and the drum speed are computed in a
     # thread (numpy releases the GIL) while the sample chunks are written; a recording
     # they refuse is refused before the rename, so it leaves nothing behind
@@ -99,15 +101,16 @@ def write_recording(recording: Recording, path: str | Path, *, source: str | Pat
         computing = (helper.submit(overview, recording, ppr, path) if samples is None
                      else samples.overview(recording, ppr, path, helper))
         try:
-            with open(tmp, "wb") as stream:
-                _write(stream, recording, computing, ppr, metadata, attachments, path, source_facts,
-                       compression_level, samples)
-                # on disk before the rename: a crash after it must not leave a renamed but
-                # half-written archive (the rename can reach the disk before the data)
-                stream.flush()
-                with phase("fsync"):
-                    os.fsync(stream.fileno())
-            os.replace(tmp, path)
+            with writing(path):          # a full disk: DiskFullError naming the archive
+                with open(tmp, "wb") as stream:
+                    _write(stream, recording, computing, ppr, metadata, attachments, path,
+                           source_facts, compression_level, samples)
+                    # on disk before the rename: a crash after it must not leave a renamed
+                    # but half-written archive (the rename can reach the disk before the data)
+                    stream.flush()
+                    with phase("fsync"):
+                        os.fsync(stream.fileno())
+                os.replace(tmp, path)
         finally:
             tmp.unlink(missing_ok=True)
     return path

@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from washlab.rigs.errors import RecordingError
+from washlab.rigs.fileio import check_regular_file
 from washlab.rigs.canonical import CONDITIONS, RIGS
 from washlab.rigs.formats.units import UNITS, si_unit, to_si
 
@@ -82,12 +83,25 @@ class SignalMapping:
 
     def resolve_unit(self, file_unit: str | None, *, path: Path | None = None,
                      expected_unit: str | None = None) -> str:
-        """The raw unit of the channel: the map's, else the file's; checked against SI."""
+        """The raw unit of the channel: the map's, else the file's; checked against SI.
+
+        Where both give one, they must agree (or the map's scale convert between them), and
+        a file unit washlab does not know is refused as well rather than passed over: it
+        may be the truth about a channel the map has wrong. override_file_unit = true
+        takes the map's unit in either case.
+        """
         file_unit = (file_unit or "").strip() or None
         if self.unit is None and file_unit is None:
             raise RecordingError(path, "no unit: the channel map gives none and the file "
                                        "carries no unit_string", channel=self.channel)
         unit = self.unit if self.unit is not None else file_unit
+        if (self.unit is not None and file_unit is not None and file_unit not in UNITS
+                and not self.override_file_unit):
+            raise RecordingError(path, f"the file says unit '{file_unit}', which washlab does not "
+                                       f"know, and the channel map says '{self.unit}': washlab "
+                                       "cannot tell whether they agree; fix the file's unit, or "
+                                       "set override_file_unit = true in the map to take the "
+                                       f"map's '{self.unit}'", channel=self.channel)
         if unit.strip() not in UNITS:
             raise RecordingError(path, f"unknown unit '{unit}' (known: "
                                        f"{', '.join(sorted(k for k in UNITS if k))})",
@@ -169,6 +183,8 @@ class ChannelMap:
 def load_channel_map(path: str | Path, *, rig: str | None = None) -> ChannelMap:
     """Read and check a channel map TOML file (`rig`: the rig it must be for)."""
     path = Path(path)
+    if path.exists():                     # (a missing map: the error below says so)
+        check_regular_file(path)          # a FIFO would make the read wait forever
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:

@@ -23,6 +23,7 @@ import hashlib
 from pathlib import Path
 
 from washlab.rigs.errors import RecordingError
+from washlab.rigs.fileio import check_regular_file
 from washlab.rigs.formats.csv import read_csv
 from washlab.rigs.formats.lvm import read_lvm
 from washlab.rigs.formats.raw_file import RawFile
@@ -45,12 +46,16 @@ def read_raw(path: str | Path, *, wait_for_hash: bool = True,
     arrays; `np.asarray` of one reads it, the ingest streams it. A file that changes
     while it is read gives a RecordingError (a sample read short, or the hash of another
     size). Other files are read as without it.
+
+    Anything but a regular file (a folder, a FIFO, a socket, a device) is refused before
+    it is opened, with a RecordingError saying what it is.
     """
     path = Path(path)
     kind = FORMATS.get(path.suffix.lower())
     if kind is None:
         raise RecordingError(path, f"unknown raw format '{path.suffix}'; washlab reads "
                                    f"{', '.join(FORMATS)}")
+    check_regular_file(path)     # before opening: reading a FIFO would wait forever
     if kind == "tdms":
         raw = read_tdms(path, map_samples)
         if wait_for_hash:

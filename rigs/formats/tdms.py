@@ -109,14 +109,20 @@ def check_segments(path: Path, fd: int) -> None:
     at its size.
 
     npTDMS reads a multi-segment file cut inside its last segment's lead-in or metadata
-    as a shorter file, without a warning; the lead-ins say where each segment ends, so a
-    cut segment, or trailing bytes that are not a whole lead-in, show in the sizes alone.
+    as a shorter file, without a warning (and a file cut inside its first lead-in as one
+    without channels); the lead-ins say where each segment ends, so a cut segment, or
+    trailing bytes that are not a whole lead-in, show in the sizes alone. A file cut
+    inside its first segment is said to hold no complete segment.
     """
     size = os.fstat(fd).st_size
     at, count = 0, 0
     while at < size:
         lead = _read_at(fd, _LEAD_IN, at)
-        if len(lead) < _LEAD_IN:
+        if len(lead) < _LEAD_IN and count == 0 and b"TDSm".startswith(lead[:4]):
+            raise RecordingError(path, f"truncated TDMS file: its {size} bytes end inside the "
+                                       f"{_LEAD_IN}-byte lead-in of its first segment's header, so "
+                                       "it holds no complete segment")
+        if len(lead) < _LEAD_IN and count:
             raise RecordingError(path, f"truncated TDMS file: the {size - at} byte(s) after "
                                        f"segment {count} (from byte {at}) are not a whole "
                                        f"{_LEAD_IN}-byte segment lead-in")
@@ -129,6 +135,11 @@ def check_segments(path: Path, fd: int) -> None:
             raise RecordingError(path, f"truncated TDMS file: segment {count + 1} (byte {at}) "
                                        "was never completed (its length is unset)")
         end = at + _LEAD_IN + next_offset
+        if count == 0 and end > size:
+            where = "header" if _LEAD_IN + raw_offset > size else "data"
+            raise RecordingError(path, f"truncated TDMS file: its {size} bytes end inside its "
+                                       f"first segment's {where} (the segment should run to byte "
+                                       f"{end}), so it holds no complete segment")
         if end > size or raw_offset > next_offset:
             raise RecordingError(path, f"truncated TDMS file: segment {count + 1} (byte {at}) "
                                        f"ends at byte {end}, but the file has {size} bytes")
@@ -207,7 +218,9 @@ class _Filling:
         self._data = np.empty(len(channel), dtype=channel.dtype)
         self._filled = 0
 
-    def append(self, chunk: np.ndarray) -> None:
+    def append(self, chunk: np.ndarray | list) -> None:
+        if not isinstance(chunk, np.ndarray):       # npTDMS gives a string channel's as a list
+            chunk = np.asarray(chunk, dtype=self._data.dtype)
         end = self._filled + chunk.size
         if end > self._data.size or chunk.dtype != self._data.dtype:   # metadata was wrong
             self._data = np.concatenate([self._data[:self._filled], chunk])

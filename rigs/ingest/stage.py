@@ -19,7 +19,8 @@ import numpy as np
 from washlab.rigs.archive.previews import TACHO_SIGNAL
 from washlab.rigs.archive.write import ZSTD_LEVEL, write_recording
 from washlab.rigs.formats.channel_map import ChannelMap, load_channel_map
-from washlab.rigs.errors import NonFiniteSamples, RecordingError
+from washlab.rigs.errors import DiskFullError, NonFiniteSamples, RecordingError
+from washlab.rigs.fileio import remove_stale_temporaries, writing
 from washlab.rigs.names import safe_name
 from washlab.rigs.ingest.stream import SampleStream, conversion_steps
 from washlab.rigs.formats.tdms_samples import MappedSamples
@@ -47,11 +48,15 @@ def expand_paths(paths: list[str | Path]) -> list[Path]:
     """Files to ingest: a folder stands for its raw files (sorted), a file for itself.
 
     Sidecars and TDMS index files named explicitly (as a shell glob does) are skipped.
+    An entry of a folder named as a raw file (`.tdms`, `.csv`, `.lvm`) is listed even when
+    it is no regular file (a FIFO, a socket, a device, a folder), so that the ingest
+    refuses it naming it (read_raw) rather than passing over what looks like a recording;
+    the folder's other files are ingested all the same.
     """
     out: list[Path] = []
     for p in map(Path, paths):
         if p.is_dir():
-            out += sorted(f for f in p.iterdir() if f.is_file() and f.suffix.lower() in FORMATS)
+            out += sorted(f for f in p.iterdir() if f.suffix.lower() in FORMATS)
         elif not _companion(p):
             out.append(p)
     return out
@@ -67,7 +72,11 @@ def run_ingest(paths: list[str | Path], rig: str, map_path: str | Path, out_dir:
     Returns the summary: {"rig", "map", "out_dir", "ingested": [{"source", "output",
     "signals", "samples", "duration", "conditions"}], "failed": [{"source", "error"}]}.
     A bad channel map or an empty input list raises RecordingError (nothing is ingested);
-    a bad raw file lands in "failed" and the others go on.
+    a bad raw file lands in "failed" and the others go on. A full disk stops the ingest
+    with a DiskFullError naming the archive (the archives written before it stay).
+    Temporary files that ingests killed earlier left in `out_dir` are removed first
+    (fileio.remove_stale_temporaries; those of runs still writing stay), and listed as
+    "removed" in the summary.
     """
     if rig not in RIGS:
         raise RecordingError(None, f"unknown rig '{rig}'; valid rigs: {', '.join(RIGS)}")
@@ -77,9 +86,11 @@ def run_ingest(paths: list[str | Path], rig: str, map_path: str | Path, out_dir:
         raise RecordingError(None, "no raw files (.tdms, .csv, .lvm) in "
                                    f"{', '.join(map(str, paths)) or 'the given paths'}")
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    with writing(out):
+        out.mkdir(parents=True, exist_ok=True)
     summary: dict[str, Any] = {"rig": rig, "map": str(map_path), "out_dir": str(out),
-                               "ingested": [], "failed": []}
+                               "ingested": [], "failed": [],
+                               "removed": [str(p) for p in remove_stale_temporaries(out)]}
     claimed: dict[Path, Path] = {}
     iterator = files
     if progress and len(files) > 1:
@@ -116,6 +127,8 @@ def run_ingest(paths: list[str | Path], rig: str, map_path: str | Path, out_dir:
                 raise RecordingError(source, f"{exc.count} NaN or infinite samples (in SI units); "
                                              f"the first is {exc.kind}, at sample {exc.first}",
                                      channel=recording[exc.signal].source_channel) from None
+        except DiskFullError:
+            raise                   # no file of the rest would fit either
         except RecordingError as exc:
             message = str(exc) if str(source) in str(exc) else f"{source}: {exc}"
             summary["failed"].append({"source": str(source), "error": message})
@@ -234,6 +247,8 @@ def _build(raw: RawFile, cmap: ChannelMap, chosen: dict[str, RawChannel], to_si,
 
 
 def _listing(raw: RawFile, group: str | None) -> str:
+    if not raw.channels:
+        return "no channel at all"
     group = group if raw.format == "tdms" else None
     names = [c.name for c in raw.channels if group is None or c.group == group]
     if not names and group is not None:
@@ -242,10 +257,18 @@ def _listing(raw: RawFile, group: str | None) -> str:
     return ", ".join(names) or "no channels"
 
 
+# what a raw channel of another numpy kind than numbers holds (a TDMS string channel
+# is read as an object array of str)
+_NOT_NUMBERS = {"O": "text (strings)", "U": "text (strings)", "S": "text (bytes)",
+                "M": "timestamps", "m": "time spans"}
+
+
 def _samples(path: Path, chan: RawChannel, check_finite: bool = True) -> np.ndarray:
     values = chan.values
     if values.dtype.kind not in "biuf":
-        raise RecordingError(path, f"holds {values.dtype} data, not numbers", channel=chan.name)
+        what = _NOT_NUMBERS.get(values.dtype.kind, f"{values.dtype} data")
+        raise RecordingError(path, f"holds {what}, not numbers",
+                             channel=chan.name)
     if values.ndim != 1 or values.size == 0:
         raise RecordingError(path, "holds no samples", channel=chan.name)
     if not check_finite:
