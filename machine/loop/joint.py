@@ -140,9 +140,14 @@ def joint_refit(ctx0, winners: list[dict], options) -> dict:
     shift = None if r_half is None else gauss_newton_step(J_tr, r_half) - gauss_newton_step(J_tr, r_tr)
     cov, info = calibrated(J_tr, r_tr, len(pair.channels), J_ho=J_ho, r_ho=r_ho, step_shift=shift)
     sd, corr = external(stack.flat, stack.names, x, cov)
+    # each term of the standard errors in the parameters' units, per effect (as an
+    # accepted effect's own calibration reports them: simfit)
+    parts = {k: _by_effect(stack, external(stack.flat, stack.names, x, np.diag(np.square(v)))[0])
+             for k, v in info["parts_sigma_internal"].items()}
     params = stack.external(x)
     before = [dict(b["params"]) for b in winners]
     return {"ok": True, "x": x, "params": params, "stderr": _by_effect(stack, sd), "signals": sig,
+            "parts_external": [{k: p[i] for k, p in parts.items()} for i in range(len(winners))],
             "model": stack.model(x), "errors": errors(pair, sig),
             "record": {"method": "Levenberg-Marquardt on simulations of all accepted effects together "
                                  "(training window), then finite-difference whole runs for the uncertainty",

@@ -288,8 +288,13 @@ def _joint(ctx0, winners: list, accepted: list, options) -> dict:
     joint = joint_refit(ctx0, winners, options)
     if not joint.get("ok"):
         return {k: v for k, v in joint.items() if k != "history"}
-    for e, b, prm, sd in zip(accepted, winners, joint["params"], joint["stderr"]):
+    for e, b, prm, sd, parts in zip(accepted, winners, joint["params"], joint["stderr"],
+                                    joint["parts_external"]):
         e["sequential"] = {k: dict(v) for k, v in e["params"].items()}
+        # the standard errors are the joint refit's now, and so are their terms
+        e["sequential_uncertainty"] = e.get("uncertainty")
+        e["uncertainty"] = {"calibrated": True, "from": "joint refit", "parts_external": parts,
+                            "simulations": joint["record"]["simulations"]}
         for name, v in prm.items():
             e["params"][name] = {"value": v, "unit": e["params"][name]["unit"], "stderr": sd[name]}
         b["params"], b["stderr"] = dict(prm), dict(sd)

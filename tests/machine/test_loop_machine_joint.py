@@ -52,3 +52,12 @@ def test_housing_and_delay_refitted_jointly(lab):
     assert len(corr) == 3 and all(abs(corr[i][i] - 1.0) < 1e-9 for i in range(3))
     assert j["training_sse_after"] < j["training_sse_before"]
     assert labels["housing_mode"]["joint_refit"]["with"] == ["sensor_delay[force_RF]"]
+    # the terms each standard error is made of are the joint refit's too (before they were
+    # forward selection's: a statistical term of c_c 2.2 N s/m beside a whole 0.99 N s/m);
+    # the terms add as variances, so none exceeds the whole
+    for label, e in labels.items():
+        u = e["uncertainty"]
+        assert u["from"] == "joint refit" and e["sequential_uncertainty"] is not None
+        for term, by_param in u["parts_external"].items():
+            for p, v in by_param.items():
+                assert v <= e["params"][p]["stderr"] * (1 + 1e-9), (label, term, p, v)
