@@ -24,7 +24,8 @@ PACKAGES = {"rigs": "washlab.rigs", "components": "washlab.components", "machine
 # own layer and the layers below it
 LAYERS = [
     "washlab.data",
-    "washlab.rigs.errors", "washlab.rigs.names", "washlab.rigs.fileio", "washlab.rigs.timing",
+    "washlab.rigs.errors", "washlab.rigs.names", "washlab.rigs.fileio", "washlab.rigs.checksums",
+    "washlab.rigs.timing",
     "washlab.rigs.recording", "washlab.rigs.canonical",
     "washlab.rigs.formats", "washlab.rigs.signals", "washlab.rigs.archive",
     "washlab.rigs.ingest", "washlab.rigs.average",

@@ -21,9 +21,10 @@ from washlab.pipeline.cli import emit, json_option, stage
 from washlab.machine.database.connection import init_db
 from washlab.machine.database.variants import import_machine, list_variants, variant_table, diff_variants, create_variant
 from washlab.machine.model.spec import PAPER_MACHINE
-from washlab.machine.database.records import add_fit, get_record, get_run, list_records
+from washlab.machine.database.records import get_record, get_run, list_records
 from washlab.machine.database import connection as dbm
 from washlab.machine.database.export import export_variant
+from washlab.pipeline.stages.db import add_fits
 
 
 
@@ -81,7 +82,7 @@ def import_(machine_file: Path | None, variant: str | None, db_path: Path, as_js
 def add_fit_cmd(fit_files: tuple[Path, ...], db_path: Path, as_json: bool) -> None:
     """Add the models of fit-stage results (fits/<component>.fit.json) as new records."""
 
-    runs = [add_fit(db_path, f) for f in fit_files]
+    runs = add_fits(db_path, list(fit_files))
     s = {"db": str(db_path), "runs": runs,
          "records": sum(len(r["records"]) for r in runs if not r["unchanged"])}
 

@@ -10,7 +10,8 @@
 - provenance: <build>/manifest.json (the run orchestrator's).
 
 Each builder returns a `Section`; a section without input says "not run" and why. A file
-that is there but unreadable is bad input: PipelineInputError naming the file.
+that is there but unreadable, or a cycle or fit file whose content does not match its
+checksum (rigs/checksums.py), is bad input: PipelineInputError naming the file.
 """
 from __future__ import annotations
 
@@ -28,6 +29,7 @@ from washlab.pipeline.report.html import (
     Section, details, figure, heading, kv, new_figure, para, png_of, table)
 from washlab.data import shipped
 from washlab.rigs.archive import read as archive
+from washlab.rigs.checksums import verify_checksum
 from washlab.rigs.errors import RecordingError
 from washlab.rigs.canonical import CONDITIONS
 from washlab.rigs.signals.cycles import load_cycle
@@ -225,6 +227,10 @@ def fits(build: Path) -> Section:
         bad = [n for n, m in models.items() if not isinstance(m, dict)]
         if bad:
             raise PipelineInputError(f"{path}: model(s) {', '.join(bad)} are not objects")
+        try:
+            verify_checksum(doc, path, "washlab fit")
+        except RecordingError as exc:
+            raise PipelineInputError(str(exc)) from None
         comp = str(doc.get("component", path.name.split(".")[0]))
         sec.blocks.append(heading(f"Component: {comp}"))
         sec.blocks.append(para(f"{rel(path, build)}: family {doc.get('family', '?')}, created "

@@ -7,6 +7,11 @@ foot=...)` loads the machine file as its variant and the fits as records
 base variant the variant `fitted-<hash>` with the chosen fitted records in its slots
 (washlab.machine.database.merge.fitted_variant), exports the chosen variant to
 <out>/machine.toml and writes <out>/chain.json (which variant the run uses).
+
+Every fit file is checked against its checksum (rigs/checksums.py) before anything goes
+into the database (`check_fit_file`; `add_fits` is `washlab db add-fit`): a fit edited by
+hand or damaged is refused naming the file, one written before checksums is added with a
+warning.
 """
 from __future__ import annotations
 
@@ -17,8 +22,9 @@ from washlab.machine.database import stage as database_stage
 from washlab.machine.database.connection import open_db
 from washlab.machine.database.export import export_variant
 from washlab.machine.database.merge import fitted_variant
-from washlab.machine.database.records import get_record
+from washlab.machine.database.records import add_fit, get_record, read_fit_json
 from washlab.pipeline.errors import PipelineInputError
+from washlab.rigs.checksums import verify_checksum
 from washlab.rigs.fileio import write_json_atomic
 
 STRUTS = ("LF", "LB", "RF", "RB")
@@ -29,6 +35,8 @@ def run_db(db_path: Path, out_dir: Path, *, machine_file: Path, fit_files: list[
     """Fill the database and choose the run's variant (see module); returns chain.json's
     content. strut_damper, foot: the model (or record label) for those slots, or "best"."""
     params = {"base_variant": base_variant, "strut_damper": strut_damper, "foot": foot}
+    for fit_file in fit_files:
+        check_fit_file(fit_file)
     summary = database_stage.run_db(db_path, out_dir, machine_file=machine_file,
                                     fit_files=fit_files)
     slots = fitted_slots(summary["fits"], db_path, params)
@@ -43,6 +51,22 @@ def run_db(db_path: Path, out_dir: Path, *, machine_file: Path, fit_files: list[
             "fitted_slots": sorted(slots), "created": bool(made and made["created"])}
     write_json_atomic(out_dir / "chain.json", info)
     return info
+
+
+def check_fit_file(path: Path) -> dict[str, Any]:
+    """The fit document at `path`, its structure (the database's reader) and then its
+    checksum checked: a ChecksumMismatch (exit 2) naming the file if it was edited."""
+    doc = read_fit_json(path)
+    verify_checksum(doc, path, "washlab fit")
+    return doc
+
+
+def add_fits(db_path: Path, fit_files: list[Path]) -> list[dict[str, Any]]:
+    """`washlab db add-fit`: each fit file checked (all before any is added), then added
+    as records; the database's summary of each."""
+    for fit_file in fit_files:
+        check_fit_file(fit_file)
+    return [add_fit(db_path, f) for f in fit_files]
 
 
 def fitted_slots(fit_summaries: list[dict], db_path: Path, params: dict) -> dict[str, int]:

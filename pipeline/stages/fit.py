@@ -11,6 +11,10 @@ lower); each type gives one entry `bushing_<type>` of model `bushing`.
 Each parameter is written with the bounds the fit used (`min`, `max`: the model table's
 bounds resolved from the cycles' data scales, null where unbounded) and `at_bound`
 ("lower", "upper" or null); the fit's notes name every parameter that ended on a bound.
+
+The cycles' checksums are checked as they are read (`load_cycle`), and the fit file carries
+the checksum of its own content (rigs/checksums.py) for the stages that read it: `washlab
+db add-fit` and the db stage (pipeline/stages/db.py), the loop and the report.
 """
 from __future__ import annotations
 
@@ -27,6 +31,7 @@ from washlab.components.fitting.forward import CycleData, get_component
 from washlab.components.fitting.fit import FitOptions, ModelFit, fit_model
 from washlab.components.registry import FAMILIES, get_model, sized_model
 from washlab.pipeline.errors import PipelineInputError
+from washlab.rigs.checksums import with_checksum
 from washlab.rigs.fileio import sha256_file, washlab_version, write_text_atomic
 from washlab.rigs.signals.cycles import load_cycle
 from washlab.pipeline.figures.fit import plot_fits
@@ -69,7 +74,7 @@ def run_fit(cycle_paths: Sequence[str | Path], component: str, models: str | Seq
     out_dir.mkdir(parents=True, exist_ok=True)
     doc = fit_document(component, comp.family, inputs, fits)
     fit_path = out_dir / f"{component}.fit.json"
-    write_text_atomic(fit_path, json.dumps(doc, indent=1, allow_nan=False))
+    write_text_atomic(fit_path, json.dumps(with_checksum(doc), indent=1, allow_nan=False))
     figures = []
     if plots:
         figures = [str(p) for p in plot_fits(component, fits, data, out_dir)]

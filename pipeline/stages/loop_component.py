@@ -42,6 +42,7 @@ from washlab.components.loop.search import run_loop
 from washlab.components.registry import get_model, sized_model
 from washlab.pipeline.errors import PipelineInputError
 from washlab.pipeline.stages.fit import expand_cycle_paths
+from washlab.rigs.checksums import verify_checksum
 from washlab.rigs.fileio import washlab_version, write_text_atomic
 from washlab.rigs.signals.cycles import load_cycle
 from washlab.pipeline.figures.loop import plot_residuals, plot_signature
@@ -70,6 +71,7 @@ def _running(name: str) -> tuple:
 
 
 def _load_fit(path: Path) -> dict:
+    """The fit document at `path`; its checksum checked (a hand-edited fit: exit 2)."""
     try:
         doc = json.loads(Path(path).read_text(encoding="utf-8"))
         doc["models"], doc["component"]
@@ -77,6 +79,7 @@ def _load_fit(path: Path) -> dict:
         raise PipelineInputError(f"{path}: no such fit file") from None
     except (json.JSONDecodeError, KeyError, TypeError) as exc:
         raise PipelineInputError(f"{path}: not a fit document ({exc})") from None
+    verify_checksum(doc, path, "washlab fit")
     return doc
 
 

@@ -21,6 +21,11 @@ them. Here:
    `ROBUST_PERIODS` periods, a value further than `outlier_sigmas` robust deviations
    (1.4826 MAD over the periods at that phase point) from the median is left out of that
    point's mean and spread, and counted in the provenance.
+5. Checks of the cycle: each signal's periodic part must rise above its sensor's noise
+   and resolution (rigs/signals/floor.py), the specimen must be passive, and the
+   conditions the recording declares and the signals measure (excitation frequency and
+   amplitude, a foot's preload) must match what was measured (rigs/signals/declared.py);
+   what was compared is in the provenance ("floor", "declared_conditions").
 
 Every tolerance is a field of `AverageSettings` (rigs/signals/settings.py), given whole
 (`settings=`) or by keyword. A recording with no steady part, or fewer complete steady
@@ -42,6 +47,8 @@ from washlab.rigs.errors import RecordingError, SteadyStateError
 from washlab.rigs.fileio import washlab_version
 from washlab.rigs.recording import Recording
 from washlab.rigs.signals.cycles import Cycle
+from washlab.rigs.signals.declared import check_declared
+from washlab.rigs.signals.floor import check_changes, check_floor
 from washlab.rigs.signals.glitches import Glitches, repair_pair
 from washlab.rigs.signals.settings import (DRIFT_ORDER, MIN_PERIODS, N_PHASE, OUTLIER_SIGMAS,
                                            AverageSettings)
@@ -111,7 +118,12 @@ def average_recording(recording: Recording, *, source: str | Path | None = None,
         phase=phase, time=phase / f, displacement=mean_x, force=mean_f,
         displacement_std=std_x, force_std=std_f, n_periods=int(n_periods),
         conditions=dict(recording.conditions), provenance=provenance)
+    # noise first: a cycle of sensor noise may look active, and matches no declaration
+    provenance["floor"] = {name: check_floor(where, name, recording[name].unit, mean,
+                                             recording[name].values)
+                           for name, mean in zip(RIG_SIGNALS[recording.rig], (mean_x, mean_f))}
     _check_passive(cycle, where)
+    provenance["declared_conditions"] = check_declared(cycle, where)
     return Averaged(cycle, periods_x, periods_f, win)
 
 
@@ -268,6 +280,7 @@ def _common_base(recording: Recording, where: Path) -> tuple[np.ndarray, np.ndar
             raise RecordingError(where, f"{bad} non-finite sample(s)", channel=name)
         if values.size < 2 or not recording[name].rate > 0:
             raise RecordingError(where, "fewer than 2 samples or no sample rate", channel=name)
+        check_changes(where, name, recording[name].unit, values)
     xs, fs = recording[names[0]], recording[names[1]]
     t = xs.time
     if xs.rate == fs.rate and xs.t0 == fs.t0 and xs.values.size == fs.values.size:

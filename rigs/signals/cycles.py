@@ -7,7 +7,9 @@ The fit stage reads cycles and nothing else from the rig side.
 
 On disk a cycle is one JSON file, `<name>.cycle.json`, written atomically. Floats are
 written with Python's shortest round-trip repr, so `load_cycle(save_cycle(c))` gives back
-exactly the same numbers.
+exactly the same numbers. The file carries the sha256 of its content (rigs/checksums.py),
+which `load_cycle` checks: a cycle edited by hand or damaged is refused naming the file,
+one written before checksums is read with a warning.
 
 For the bushing rig, displacement is the angle (rad) and force the torque (N m).
 """
@@ -21,12 +23,14 @@ from typing import Any
 
 import numpy as np
 
+from washlab.rigs.checksums import verify_checksum, with_checksum
 from washlab.rigs.errors import RecordingError
 from washlab.rigs.fileio import write_json_atomic
 
 SUFFIX = ".cycle.json"
 FORMAT = "washlab.cycle"
 FORMAT_VERSION = 1
+WRITER = "washlab average"
 
 _ARRAYS = ("phase", "time", "displacement", "force", "displacement_std", "force_std")
 
@@ -96,11 +100,13 @@ def save_cycle(cycle: Cycle, path: str | Path) -> Path:
     }
     for key in _ARRAYS:
         doc[key] = [float(v) for v in getattr(cycle, key)]
-    return write_json_atomic(path, doc)
+    return write_json_atomic(path, with_checksum(doc))
 
 
 def load_cycle(path: str | Path) -> Cycle:
-    """Read a `<name>.cycle.json`; RecordingError naming the file if it is not one."""
+    """Read a `<name>.cycle.json`; RecordingError naming the file if it is not one, or if
+    its content does not match its checksum (checked after the structure, so that a file
+    that is not a cycle at all is told so)."""
     path = Path(path)
     try:
         doc = json.loads(path.read_text(encoding="utf-8"))
@@ -131,6 +137,7 @@ def load_cycle(path: str | Path) -> Cycle:
     problems = _problems(cycle)
     if problems:
         raise RecordingError(path, "not a valid cycle: " + "; ".join(problems))
+    verify_checksum(doc, path, WRITER)
     return cycle
 
 

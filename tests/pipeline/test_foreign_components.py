@@ -72,7 +72,10 @@ def test_a_map_without_the_sign_flip_is_refused_by_name(lab, tmp_path):
 def test_a_foot_laser_zeroed_under_the_preload_is_pointed_out(lab, tmp_path):
     """The lab zeroed its laser with the foot under its 180 N preload (the map's offset
     lacks the 0.21 mm preload compression): every foot law misses the force (E_M far
-    above 100 %) and the fit exits 0 as before, but now says what to check."""
+    above 100 %) and the fit exits 0 as before, but now says what to check. The law is
+    the Maxwell foot, whose stiffness K(z) depends on the compression itself; the linear
+    foot works about its static point since issue 22 (its force intercept f_z0 takes
+    up an offset of z, so a zeroed laser no longer shows in it)."""
     root, spec = lab
     zeroed = lab_map("foot").replace("offset = -350.0",
                                      f"offset = {-350.0 - spec.preload / spec.k * 1e6:.3f}")
@@ -83,7 +86,7 @@ def test_a_foot_laser_zeroed_under_the_preload_is_pointed_out(lab, tmp_path):
     assert r.exit_code == 0, r.output
     r = run(main, ["average", str(tmp_path / "rec"), "--out", str(tmp_path / "cyc"), "--no-figures"])
     assert r.exit_code == 0, r.output
-    r = run(main, ["fit", str(tmp_path / "cyc"), "--component", "foot", "--models", "foot_linear",
+    r = run(main, ["fit", str(tmp_path / "cyc"), "--component", "foot", "--models", "foot_maxwell",
                    "--out", str(tmp_path / "fits"), "--no-figures", "--no-loo"])
     assert r.exit_code == 0, r.output
     assert "note: every model misses the measured force" in r.output

@@ -12,7 +12,7 @@ from click.testing import CliRunner
 from washlab.components.loop.effects import dead_zone
 from washlab.pipeline.cli import main as cli
 from washlab.pipeline.stages.loop_component import TooFewExperiments, run_loop_component
-from washlab.rigs.signals.cycles import Cycle, save_cycle
+from washlab.rigs.signals.cycles import Cycle, load_cycle, save_cycle
 
 DEG = np.pi / 180
 PLAY = 0.6 * DEG
@@ -113,9 +113,9 @@ def test_a_flat_cycle_is_bad_input_naming_it(tmp_path):
     _write(tmp_path / "cyc", specs)
     fit = _fit(tmp_path)
     paths = sorted((tmp_path / "cyc").glob("*.cycle.json"))
-    doc = json.loads(paths[1].read_text())
-    doc["force"] = [0.25] * len(doc["force"])
-    paths[1].write_text(json.dumps(doc))
+    flat = load_cycle(paths[1])         # written again by washlab: its checksum holds
+    flat.force = np.full_like(flat.force, 0.25)
+    save_cycle(flat, paths[1])
     r = CliRunner().invoke(cli, ["loop", str(fit), "--out", str(tmp_path / "out")])
     assert r.exit_code == 2, r.output
     assert "bushing_02_lower_y" in r.output and "flat" in r.output
