@@ -201,7 +201,9 @@ def test_housing_mode_named_and_recovered(lab):
 HOUSING2 = {"m_plate": 0.0, "k_front": 30000.0, "k_back": 30000.0, "c_plate": 300.0}
 
 
+# 2-4 min; the first housing case above stays in the default suite: an acceptance run
 @pytest.mark.slow
+@pytest.mark.acceptance
 def test_second_housing_truth_named_and_recovered(lab):
     from loop_machine_runs import ROOT, paper_spec
     from washlab.machine.loop.search import run

@@ -22,7 +22,10 @@ def lab(tmp_path_factory):
     return tmp_path_factory.mktemp("machine_joint")
 
 
+# an acceptance run of issue 18 (3.5-7 min: two rounds, the joint refit and its calibration),
+# outside the default suite to keep it near 15 min: python3 -m pytest -m acceptance
 @pytest.mark.slow
+@pytest.mark.acceptance
 def test_housing_and_delay_refitted_jointly(lab):
     from washlab.machine.loop.context import LoopMachineOptions
     from washlab.machine.loop.search import run

@@ -51,7 +51,10 @@ def test_example_folder_is_a_data_folder_of_two_small_runs(tmp_path):
     assert all(Path(p).exists() for s in stages for p in s.inputs if not str(p).startswith(str(tmp_path)))
 
 
+# the worked example's whole washlab run (3-4.5 min): an acceptance run of issue 18,
+# outside the default suite (the folder's shape is checked in it by the test above)
 @pytest.mark.slow
+@pytest.mark.acceptance
 def test_loop_names_the_housing_mode_on_the_example(tmp_path):
     data = tmp_path / "raw"
     data.mkdir()
