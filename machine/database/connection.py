@@ -10,16 +10,25 @@ The schema is an ordered list of migrations; `schema_version` records which ran.
 database applies the missing ones in one transaction. Records, runs, variants, their slot
 assignments and the geometry are append-only: triggers refuse UPDATE and DELETE, so a new
 fit is a new record and the history stays.
+
+Opening refuses a file that is not a healthy SQLite database (empty, foreign, or with a
+page that SQLite's quick_check finds damaged) before anything is written, and a damage
+found later while reading ends `open_db` with the same kind of error
+(washlab.machine.database.integrity, which also keeps the checksums of runs, records,
+geometry sets and variants).
 """
 from __future__ import annotations
 
 import contextlib
+import functools
 import sqlite3
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
 
+from washlab.machine.database.integrity import (CHECKED, check_columns, check_file, check_pages, damaged,
+                                                fill_checksums, is_corruption, table_columns)
 from washlab.machine.errors import MachineInputError
 from washlab.machine.model.spec import BODY_NAMES, SLOT_FAMILIES
 
@@ -72,6 +81,15 @@ _allow_validation_runs = _widen_run_kinds(("machine_file", "fit", "merge"), "val
 _allow_loop_runs = _widen_run_kinds(("machine_file", "fit", "merge", "validation"), "loop", 6)
 # 7: a machine updated against modal data (washlab update; machine/database/updates.py)
 _allow_update_runs = _widen_run_kinds(("machine_file", "fit", "merge", "validation", "loop"), "update", 7)
+
+
+def _fill_checksums(conn: sqlite3.Connection) -> None:
+    """Migration 8: the checksum of every row written before it (the append-only UPDATE
+    trigger is lifted for this one change, inside the migration's transaction)."""
+    for table in CHECKED:
+        conn.execute(f"DROP TRIGGER IF EXISTS {table}_no_update")
+        fill_checksums(conn, table)
+        conn.execute(_append_only(table)[0])
 
 
 def _append_only(table: str) -> tuple[str, str]:
@@ -184,6 +202,12 @@ MIGRATIONS: tuple[Migration, ...] = (
               _VARIANT_EFFECTS, apply=_allow_loop_runs),
     Migration(7, "runs of kind 'update': a machine updated against modal data (washlab update)", (),
               apply=_allow_update_runs),
+    Migration(8, "checksums (sha256), verified on read, of each run's provenance, each record's "
+                 "values and parameters, each geometry set's points and assumptions and each "
+                 "variant's slots and loop effects; rows written before this migration get the "
+                 "checksum of their values as stored",
+              tuple(f"ALTER TABLE {table} ADD COLUMN checksum TEXT" for table in CHECKED),
+              apply=_fill_checksums),
 )
 SCHEMA_VERSION = MIGRATIONS[-1].version
 
@@ -194,31 +218,65 @@ def now_utc() -> str:
 
 
 def connect(db_path, *, create: bool = False, upto: int | None = None) -> sqlite3.Connection:
-    """Open the database (creating it if `create`), migrated to the current schema (or to
-    version `upto`, which the tests use to build an older database)."""
+    """Open the database (creating it if `create` and there is no file), migrated to the
+    current schema (or to version `upto`, which the tests use to build an older database).
+
+    An existing file is checked before anything is written to it: an empty or non-SQLite
+    file, or one whose pages fail SQLite's quick_check, is refused with MachineInputError
+    naming it (even with `create`: an empty file may be a truncated database)."""
     db_path = Path(db_path)
     if not db_path.exists():
         if not create:
             raise MachineInputError(f"{db_path}: no parameter database here; create it with "
                                     f"`washlab db init --db {db_path}`")
         db_path.parent.mkdir(parents=True, exist_ok=True)
+    else:
+        check_file(db_path)
+    conn = None
     try:
         conn = sqlite3.connect(db_path, timeout=BUSY_TIMEOUT_S, isolation_level=None)
         conn.row_factory = sqlite3.Row
         conn.execute(f"PRAGMA busy_timeout = {int(BUSY_TIMEOUT_S * 1000)}")
+        check_pages(conn, db_path)            # before the first write (journal mode, migrations)
         conn.execute("PRAGMA foreign_keys = ON")
         conn.execute("PRAGMA journal_mode = WAL")
         migrate(conn, upto=upto)
-    except sqlite3.DatabaseError as exc:
+        check_columns(conn, db_path, schema_columns(schema_version(conn)))
+    except (sqlite3.DatabaseError, MachineInputError) as exc:
+        if conn is not None:
+            conn.close()
+        if isinstance(exc, MachineInputError):
+            raise
+        if is_corruption(exc):
+            raise damaged(db_path, exc) from None
         raise MachineInputError(f"{db_path}: not a usable washlab parameter database: {exc}") from None
     return conn
 
 
+@functools.lru_cache(maxsize=None)
+def schema_columns(version: int) -> dict[str, tuple[tuple, ...]]:
+    """The tables and columns that the migrations up to `version` make (built once, in
+    memory): what `connect` expects of a database of that version."""
+    mem = sqlite3.connect(":memory:", isolation_level=None)
+    try:
+        mem.row_factory = sqlite3.Row
+        migrate(mem, upto=version)
+        return table_columns(mem)
+    finally:
+        mem.close()
+
+
 @contextlib.contextmanager
-def open_db(db_path, *, create: bool = False) -> Iterator[sqlite3.Connection]:
-    conn = connect(db_path, create=create)
+def open_db(db_path, *, create: bool = False, upto: int | None = None) -> Iterator[sqlite3.Connection]:
+    """`connect`, closed at the end; a damaged page met while reading (one quick_check did
+    not see) is a MachineInputError naming the file, not an sqlite3 traceback."""
+    conn = connect(db_path, create=create, upto=upto)
     try:
         yield conn
+    except sqlite3.DatabaseError as exc:
+        if is_corruption(exc):
+            raise damaged(db_path, exc) from None
+        raise
     finally:
         conn.close()
 
@@ -280,15 +338,9 @@ def init_db(db_path) -> dict:
     db_path = Path(db_path)
     existed = db_path.exists()
     before = 0
-    if existed:
-        try:
-            probe = sqlite3.connect(db_path, timeout=BUSY_TIMEOUT_S)
-            try:
-                before = schema_version(probe)
-            finally:
-                probe.close()
-        except sqlite3.DatabaseError as exc:
-            raise MachineInputError(f"{db_path}: not a usable washlab parameter database: {exc}") from None
+    if existed:           # checked like any open: an empty or damaged file is refused, not replaced
+        with open_db(db_path, upto=0) as probe:
+            before = schema_version(probe)
     with open_db(db_path, create=True) as conn:
         version = schema_version(conn)
         counts = table_counts(conn)

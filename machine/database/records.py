@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from washlab.machine.database.connection import now_utc, transaction
+from washlab.machine.database.integrity import insert_checked, next_id, read_checked
 from washlab.machine.errors import MachineInputError
 from washlab.machine.model.effects import checked_params
 from washlab.machine.model.spec import BODY_PARAMS, check_body_params, checked_component
@@ -61,12 +62,10 @@ class Record:
 def add_run(conn: sqlite3.Connection, *, kind: str, source: str, source_sha256: str,
             created: str, version: str, inputs: list | None = None) -> int:
     """A run: where a batch of records came from. Call inside a transaction."""
-    cur = conn.execute(
-        "INSERT INTO runs (kind, source, source_sha256, created, washlab_version, inputs, added, added_by) "
-        "VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
-        (kind, source, source_sha256, created, version, json.dumps(inputs or []), now_utc(),
-         washlab_version()))
-    return int(cur.lastrowid)
+    return insert_checked(conn, "runs", {
+        "id": next_id(conn, "runs"), "kind": kind, "source": source, "source_sha256": source_sha256,
+        "created": created, "washlab_version": version, "inputs": json.dumps(inputs or []),
+        "added": now_utc(), "added_by": washlab_version()}, {})
 
 
 def add_record(conn: sqlite3.Connection, *, run_id: int, family: str, model: str,
@@ -104,18 +103,14 @@ def add_record(conn: sqlite3.Connection, *, run_id: int, family: str, model: str
         if se is not None and not (isinstance(se, (int, float)) and math.isfinite(se) and se >= 0):
             raise MachineInputError(f"{where}: refused: standard error of {name} must be a "
                                     f"non-negative number or null, got {se!r}")
-    cur = conn.execute(
-        "INSERT INTO records (run_id, family, model, label, provenance, errors, extra, created) "
-        "VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
-        (run_id, family, model, label, provenance, _dumps(errors or {}, where),
-         _dumps(extra or {}, where), now_utc()))
-    record_id = int(cur.lastrowid)
-    conn.executemany(
-        "INSERT INTO record_params (record_id, position, name, value, unit, stderr, vary) "
-        "VALUES (?, ?, ?, ?, ?, ?, ?)",
-        [(record_id, i, name, value, si_units.get(name, ""), stderr.get(name),
-          None if vary.get(name) is None else int(bool(vary[name])))
-         for i, (name, value) in enumerate(values.items())])
+    record_id = next_id(conn, "records")
+    row = {"id": record_id, "run_id": run_id, "family": family, "model": model, "label": label,
+           "provenance": provenance, "errors": _dumps(errors or {}, where),
+           "extra": _dumps(extra or {}, where), "created": now_utc()}
+    params_rows = [{"position": i, "name": name, "value": value, "unit": si_units.get(name, ""),
+                    "stderr": stderr.get(name), "vary": None if vary.get(name) is None else int(bool(vary[name]))}
+                   for i, (name, value) in enumerate(values.items())]
+    insert_checked(conn, "records", row, {"record_params": params_rows})
     return record_id
 
 
@@ -130,13 +125,15 @@ def _dumps(obj: Any, where: str) -> str:
 
 
 def get_record(conn: sqlite3.Connection, record_id: int) -> Record:
-    row = conn.execute("SELECT * FROM records WHERE id = ?", (int(record_id),)).fetchone()
-    if row is None:
+    """Record `record_id`, its values checked against their checksum
+    (washlab.machine.database.integrity): MachineInputError if they do not match."""
+    stored = read_checked(conn, "records", int(record_id))
+    if stored is None:
         raise MachineInputError(f"no record with id {record_id}")
+    row, children = stored
     params = {r["name"]: Param(r["name"], float(r["value"]), r["unit"], r["stderr"],
                                None if r["vary"] is None else bool(r["vary"]))
-              for r in conn.execute("SELECT * FROM record_params WHERE record_id = ? ORDER BY position",
-                                    (int(record_id),))}
+              for r in children["record_params"]}
     return Record(int(row["id"]), int(row["run_id"]), row["family"], row["model"], row["label"],
                   row["provenance"], params, json.loads(row["errors"]), json.loads(row["extra"]),
                   row["created"])
@@ -150,10 +147,11 @@ def list_records(conn: sqlite3.Connection, family: str | None = None) -> list[Re
 
 
 def get_run(conn: sqlite3.Connection, run_id: int) -> dict[str, Any]:
-    row = conn.execute("SELECT * FROM runs WHERE id = ?", (int(run_id),)).fetchone()
-    if row is None:
+    """Run `run_id` (its checksum verified) as a dict, its inputs parsed."""
+    stored = read_checked(conn, "runs", int(run_id))
+    if stored is None:
         raise MachineInputError(f"no run with id {run_id}")
-    out = dict(row)
+    out = {k: v for k, v in dict(stored[0]).items() if k != "checksum"}
     out["inputs"] = json.loads(out["inputs"])
     return out
 

@@ -17,6 +17,7 @@ import json
 from typing import Any
 
 from washlab.machine.database.connection import now_utc, open_db, transaction
+from washlab.machine.database.geometry import ASSUMPTION_FIELDS, add_geometry, geometry_rows
 from washlab.machine.database.records import add_record, add_run, get_record
 from washlab.machine.database.variants import (assignments, insert_variant, resolve, variant_effects,
                                                variant_row)
@@ -108,18 +109,11 @@ def _component_record(conn, run_id, base_id, slot, spec, setting, stderr, proven
 def _geometry(conn, run_id: int, spec: MachineSpec, base_geometry: int, setting: dict, source: str) -> int:
     """A geometry set with the updated points and the base's assumptions, plus one entry
     saying which coordinates the update moved."""
-    cur = conn.execute("INSERT INTO geometry_sets (run_id, name, source, created) VALUES (?, ?, ?, ?)",
-                       (run_id, spec.name, source, now_utc()))
-    gid = int(cur.lastrowid)
-    conn.executemany("INSERT INTO points (geometry_id, position, name, x, y, z) VALUES (?, ?, ?, ?, ?, ?)",
-                     [(gid, i, n, *xyz) for i, (n, xyz) in enumerate(spec.points.items())])
-    rows = conn.execute("SELECT name, value, unit, note, source FROM assumptions WHERE geometry_id = ? "
-                        "ORDER BY position", (base_geometry,)).fetchall()
+    _, _, base_rows = geometry_rows(conn, base_geometry)
     moved = sorted(a for a in setting if a.startswith("points."))
-    rows = [tuple(r) for r in rows] + [(
+    rows = [tuple(r[f] for f in ASSUMPTION_FIELDS) for r in base_rows] + [(
         "model_update_points", json.dumps(", ".join(moved)), "",
         f"{source}: these point coordinates are the update's values, not the base variant's "
         "(the base's assumptions above name what they were)", "washlab update")]
-    conn.executemany("INSERT INTO assumptions (geometry_id, position, name, value, unit, note, source) "
-                     "VALUES (?, ?, ?, ?, ?, ?, ?)", [(gid, i, *r) for i, r in enumerate(rows)])
-    return gid
+    return add_geometry(conn, run_id=run_id, name=spec.name, source=source, points=spec.points,
+                        assumptions=rows)

@@ -7,7 +7,6 @@ empty slot, naming every one.
 """
 from __future__ import annotations
 
-import json
 import sqlite3
 from collections.abc import Mapping
 from pathlib import Path
@@ -19,27 +18,36 @@ from washlab.rigs.names import safe_name
 from washlab.machine.database.records import (LOOP_EFFECT_FAMILY, Record, add_record, add_run, get_record,
                                         sha256_file)
 from washlab.machine.database.effect_records import add_loop_effects
+from washlab.machine.database.geometry import add_geometry, assumption_rows, read_geometry
+from washlab.machine.database.integrity import RESTORE, database_file, insert_checked, next_id, read_checked
 from washlab.machine.errors import MachineInputError
 from washlab.machine.model.effects import EffectRecord
 from washlab.machine.model.machine_file import read_machine_file
-from washlab.machine.model.spec import BODY_NAMES, SLOT_FAMILIES, Assumption, Body, ComponentChoice, MachineSpec
+from washlab.machine.model.spec import BODY_NAMES, SLOT_FAMILIES, Body, ComponentChoice, MachineSpec
 
 ALL_SLOTS = tuple(SLOT_FAMILIES) + BODY_NAMES
 
 
 def variant_row(conn: sqlite3.Connection, name: str) -> sqlite3.Row:
-    row = conn.execute("SELECT * FROM variants WHERE name = ?", (name,)).fetchone()
+    """The row of variant `name`, its checksum (over its slots and loop effects) verified."""
+    return _stored(conn, name)[0]
+
+
+def _stored(conn: sqlite3.Connection, name: str):
+    row = conn.execute("SELECT id FROM variants WHERE name = ?", (name,)).fetchone()
     if row is None:
         known = [r[0] for r in conn.execute("SELECT name FROM variants ORDER BY id")]
         raise MachineInputError(f"no variant '{name}'; the variants are: {', '.join(known) or '(none)'}")
-    return row
+    stored = read_checked(conn, "variants", row["id"])
+    if stored is None:      # the name's index entry points at no row
+        raise MachineInputError(f"{database_file(conn)}: variant '{name}': the index of variant names "
+                                f"is damaged; {RESTORE}")
+    return stored
 
 
 def assignments(conn: sqlite3.Connection, name: str) -> dict[str, int | None]:
     """slot -> record id (None for an empty slot), for every slot, in slot order."""
-    row = variant_row(conn, name)
-    got = {r["slot"]: r["record_id"] for r in
-           conn.execute("SELECT slot, record_id FROM assignments WHERE variant_id = ?", (row["id"],))}
+    got = {r["slot"]: r["record_id"] for r in _stored(conn, name)[1]["assignments"]}
     return {slot: got.get(slot) for slot in ALL_SLOTS}
 
 
@@ -60,13 +68,13 @@ def _check_assignment(conn: sqlite3.Connection, slot: str, record_id: int) -> Re
 def variant_effects(conn: sqlite3.Connection, name: str) -> list[Record]:
     """The machine-level loop effect records of variant `name`, in the order accepted
     (washlab.machine.loop.variant writes them); [] for a plain variant."""
-    row = variant_row(conn, name)
-    return [get_record(conn, r["record_id"]) for r in conn.execute(
-        "SELECT record_id FROM variant_effects WHERE variant_id = ? ORDER BY position", (row["id"],))]
+    return [get_record(conn, r["record_id"]) for r in _stored(conn, name)[1]["variant_effects"]]
 
 
 def insert_variant(conn, name: str, parent: str | None, note: str, geometry_id: int | None,
                     chosen: Mapping[str, int | None], effects: list[int] = ()) -> int:
+    """Check and store a new variant with the records `chosen` in its slots and its loop
+    `effects` in order (call inside a transaction); its id."""
     if conn.execute("SELECT 1 FROM variants WHERE name = ?", (name,)).fetchone():
         raise MachineInputError(f"variant '{name}' exists already; variants never change: create "
                                 f"a new one, e.g. --from {name}")
@@ -74,24 +82,19 @@ def insert_variant(conn, name: str, parent: str | None, note: str, geometry_id: 
         raise MachineInputError("a variant needs a non-empty name")
     db_file = conn.execute("PRAGMA database_list").fetchone()[2] or None   # None: in memory
     safe_name(name, "variant", db_file)        # it names <variant>.toml
-    cur = conn.execute("INSERT INTO variants (name, parent, note, created, geometry_id) VALUES (?, ?, ?, ?, ?)",
-                       (name, parent, note, now_utc(), geometry_id))
-    vid = int(cur.lastrowid)
-    rows = []
     for slot in ALL_SLOTS:
-        rid = chosen.get(slot)
-        if rid is not None:
-            _check_assignment(conn, slot, rid)
-        rows.append((vid, slot, rid))
-    conn.executemany("INSERT INTO assignments (variant_id, slot, record_id) VALUES (?, ?, ?)", rows)
-    for position, rid in enumerate(effects):
+        if chosen.get(slot) is not None:
+            _check_assignment(conn, slot, chosen[slot])
+    for rid in effects:
         record = get_record(conn, rid)
         if record.family != LOOP_EFFECT_FAMILY:
             raise MachineInputError(f"variant '{name}': record {rid} ({record.family}/{record.model}) is not "
                                     "a machine-level loop effect")
-        conn.execute("INSERT INTO variant_effects (variant_id, position, record_id) VALUES (?, ?, ?)",
-                     (vid, position, rid))
-    return vid
+    row = {"id": next_id(conn, "variants"), "name": name, "parent": parent, "note": note,
+           "created": now_utc(), "geometry_id": geometry_id}
+    return insert_checked(conn, "variants", row, {
+        "assignments": [{"slot": slot, "record_id": chosen.get(slot)} for slot in ALL_SLOTS],
+        "variant_effects": [{"position": i, "record_id": rid} for i, rid in enumerate(effects)]})
 
 
 def create_variant(db_path, name: str, *, from_variant: str | None = None,
@@ -121,30 +124,17 @@ def create_variant(db_path, name: str, *, from_variant: str | None = None,
 def list_variants(db_path) -> list[dict[str, Any]]:
     with open_db(db_path) as conn:
         out = []
-        for row in conn.execute("SELECT * FROM variants ORDER BY id").fetchall():
-            empty = conn.execute("SELECT COUNT(*) FROM assignments WHERE variant_id = ? AND record_id IS NULL",
-                                 (row["id"],)).fetchone()[0]
-            effects = conn.execute("SELECT COUNT(*) FROM variant_effects WHERE variant_id = ?",
-                                   (row["id"],)).fetchone()[0]
+        for (vid,) in conn.execute("SELECT id FROM variants ORDER BY id").fetchall():
+            row, children = read_checked(conn, "variants", vid)
+            empty = sum(r["record_id"] is None for r in children["assignments"])
             out.append({"name": row["name"], "id": row["id"], "parent": row["parent"], "note": row["note"],
-                        "created": row["created"], "empty_slots": int(empty),
-                        "has_geometry": row["geometry_id"] is not None, "loop_effects": int(effects)})
+                        "created": row["created"], "empty_slots": empty,
+                        "has_geometry": row["geometry_id"] is not None,
+                        "loop_effects": len(children["variant_effects"])})
     return out
 
 
 # ---------------------------------------------------------------- assembling a MachineSpec
-
-def _geometry(conn: sqlite3.Connection, geometry_id: int):
-    g = conn.execute("SELECT * FROM geometry_sets WHERE id = ?", (geometry_id,)).fetchone()
-    points = {r["name"]: (float(r["x"]), float(r["y"]), float(r["z"])) for r in conn.execute(
-        "SELECT * FROM points WHERE geometry_id = ? ORDER BY position", (geometry_id,))}
-    assumptions = {}
-    for r in conn.execute("SELECT * FROM assumptions WHERE geometry_id = ? ORDER BY position", (geometry_id,)):
-        value = json.loads(r["value"])
-        value = tuple(float(v) for v in value) if isinstance(value, list) else value
-        assumptions[r["name"]] = Assumption(r["name"], value, r["unit"], r["note"], r["source"])
-    return g, points, assumptions
-
 
 def resolve(conn: sqlite3.Connection, name: str) -> MachineSpec:
     row = variant_row(conn, name)
@@ -158,7 +148,7 @@ def resolve(conn: sqlite3.Connection, name: str) -> MachineSpec:
                         "variant that has one")
     if problems:
         raise MachineInputError(f"variant '{name}' cannot be assembled: " + "; ".join(problems))
-    g, points, assumptions = _geometry(conn, row["geometry_id"])
+    g, points, assumptions = read_geometry(conn, row["geometry_id"])
     bodies, components = {}, {}
     for slot, rid in chosen.items():
         record = get_record(conn, rid)
@@ -219,16 +209,8 @@ def import_machine(db_path, toml_path, *, variant: str | None = None) -> dict[st
                 chosen[slot] = rid
         library = [_add_entry(conn, run_id, entry, toml_path, label="library") for entry in mf.library]
         effects = add_loop_effects(conn, run_id, mf.loop_effects, toml_path)   # [[loop_effect]], in order
-        cur = conn.execute("INSERT INTO geometry_sets (run_id, name, source, created) VALUES (?, ?, ?, ?)",
-                           (run_id, spec.name, spec.source, now_utc()))
-        gid = int(cur.lastrowid)
-        conn.executemany("INSERT INTO points (geometry_id, position, name, x, y, z) VALUES (?, ?, ?, ?, ?, ?)",
-                         [(gid, i, n, *xyz) for i, (n, xyz) in enumerate(spec.points.items())])
-        conn.executemany(
-            "INSERT INTO assumptions (geometry_id, position, name, value, unit, note, source) "
-            "VALUES (?, ?, ?, ?, ?, ?, ?)",
-            [(gid, i, a.name, json.dumps(a.value), a.unit, a.note, a.source)
-             for i, a in enumerate(spec.assumptions.values())])
+        gid = add_geometry(conn, run_id=run_id, name=spec.name, source=spec.source, points=spec.points,
+                           assumptions=assumption_rows(spec.assumptions))
         insert_variant(conn, name, None, f"imported from {toml_path.name}", gid, chosen, effects)
     empty = [s for s in ALL_SLOTS if s not in chosen]
     return {"db": str(db_path), "file": str(toml_path), "sha256": sha, "variant": name,

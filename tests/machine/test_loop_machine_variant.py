@@ -96,14 +96,19 @@ def test_migration_6_from_version_5_keeps_data_and_adds_loop_effects(tmp_path):
     with pytest.raises(sqlite3.IntegrityError):       # version 5 knows no loop runs
         conn.execute("INSERT INTO runs (kind, source, source_sha256, created, washlab_version, added, "
                      "added_by) VALUES ('loop', 's', 'ff', 'c', 'v', 'a', 'b')")
+    # to version 7, the last before variants carried checksums (8), whose migration then
+    # covers the effect added here as a database of version 7 would hold it
+    assert dbm.migrate(conn, upto=7) == [6, 7]
+    conn.execute("INSERT INTO runs (kind, source, source_sha256, created, washlab_version, added, "
+                 "added_by) VALUES ('loop', 's', 'ff', 'c', 'v', 'a', 'b')")
+    conn.execute("INSERT INTO variant_effects VALUES (1, 0, 1)")
+    with pytest.raises(sqlite3.IntegrityError, match="append-only"):
+        conn.execute("DELETE FROM variant_effects")
     conn.close()
     s = dbm.init_db(path)
-    assert (s["schema_version_before"], s["schema_version"]) == (5, dbm.SCHEMA_VERSION)
+    assert (s["schema_version_before"], s["schema_version"]) == (7, dbm.SCHEMA_VERSION)
     with dbm.open_db(path) as conn:
         assert get_record(conn, 1).provenance == "xi*"
-        conn.execute("INSERT INTO runs (kind, source, source_sha256, created, washlab_version, added, "
-                     "added_by) VALUES ('loop', 's', 'ff', 'c', 'v', 'a', 'b')")
-        conn.execute("INSERT INTO variant_effects VALUES (1, 0, 1)")
         with pytest.raises(sqlite3.IntegrityError, match="append-only"):
             conn.execute("DELETE FROM variant_effects")
     assert variant_table(path, "old")["slots"]["strut_LF.bushing_upper"]["id"] == 1

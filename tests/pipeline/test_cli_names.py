@@ -3,7 +3,6 @@ exits 2 with a message naming where the name came from, and writes nothing outsi
 (issue 19, item 1). The pattern itself: tests/rigs/test_names.py."""
 from __future__ import annotations
 
-import sqlite3
 import sys
 from pathlib import Path
 
@@ -14,7 +13,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "rigs"))
 from labview import rig_channels, write_rig_tdms  # noqa: E402
 
 from washlab.machine.database.stage import refresh_variants  # noqa: E402
-from washlab.machine.database.variants import list_variants  # noqa: E402
+from washlab.machine.database import variants as database_variants  # noqa: E402
+from washlab.machine.database.variants import create_variant, list_variants  # noqa: E402
 from washlab.pipeline.cli import main  # noqa: E402
 from washlab.rigs.archive.write import write_recording  # noqa: E402
 from washlab.rigs.names import UnsafeName  # noqa: E402
@@ -66,13 +66,10 @@ def test_variant_create_refuses_a_path_name(db, out, tmp_path):
     assert [v["name"] for v in list_variants(db)] == ["paper"]
 
 
-def test_a_path_name_already_in_a_database_is_not_exported_outside_out(db, out, tmp_path):
-    with sqlite3.connect(db) as conn:      # a database written before names were checked
-        conn.execute("INSERT INTO variants (name, parent, note, created, geometry_id) SELECT "
-                     "'../../x', NULL, '', created, geometry_id FROM variants WHERE name = 'paper'")
-        conn.execute("INSERT INTO assignments (variant_id, slot, record_id) SELECT (SELECT id FROM "
-                     "variants WHERE name = '../../x'), slot, record_id FROM assignments WHERE "
-                     "variant_id = (SELECT id FROM variants WHERE name = 'paper')")
+def test_a_path_name_already_in_a_database_is_not_exported_outside_out(db, out, tmp_path, monkeypatch):
+    with monkeypatch.context() as m:       # a database written before names were checked
+        m.setattr(database_variants, "safe_name", lambda *args: None)
+        create_variant(db, "../../x", from_variant="paper")
     bad = [v for v in list_variants(db) if v["name"] == "../../x"]
     assert bad and bad[0]["empty_slots"] == 0 and bad[0]["has_geometry"]      # one it would export
     with pytest.raises(UnsafeName, match=f"{db}: variant name '../../x'"):
