@@ -7,6 +7,7 @@ averaging stage does this properly). For documentation only; no stage reads thes
 """
 from __future__ import annotations
 
+import io
 import json
 import tomllib
 from pathlib import Path
@@ -20,6 +21,7 @@ from nptdms import TdmsFile  # noqa: E402
 
 from washlab.rigs.formats import units
 from washlab.rigs.errors import RecordingError  # noqa: E402
+from washlab.rigs.fileio import write_bytes_atomic
 from washlab.data import shipped
 from washlab.rigs.virtual import benches
 from washlab.rigs.virtual.effects import EFFECTS
@@ -215,6 +217,9 @@ def _save(fig, out: Path, title: str) -> Path:
     fig.tight_layout()
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    buf = io.BytesIO()
+    try:
+        fig.savefig(buf, format="png", dpi=110)
+    finally:
+        plt.close(fig)
+    return write_bytes_atomic(out, buf.getvalue())      # whole or absent, as every output
