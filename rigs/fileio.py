@@ -188,7 +188,8 @@ def read_toml(path: Path, problem: str, data: bytes | None = None) -> dict[str, 
     if data is None:
         check_regular_file(path)
     try:
-        text = path.read_text(encoding="utf-8") if data is None else data.decode("utf-8")
+        # decoded as they are: read_text would make a lone \r (not TOML) a line end
+        text = (path.read_bytes() if data is None else data).decode("utf-8")
         return tomllib.loads(text)
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise RecordingError(path, f"{problem}: {exc}") from None

@@ -185,8 +185,8 @@ def load_channel_map(path: str | Path, *, rig: str | None = None) -> ChannelMap:
     path = Path(path)
     if path.exists():                     # (a missing map: the error below says so)
         check_regular_file(path)          # a FIFO would make the read wait forever
-    try:
-        text = path.read_text(encoding="utf-8")
+    try:        # the bytes as they are: read_text would make a lone \r (not TOML) a line end
+        text = path.read_bytes().decode("utf-8")
     except OSError as exc:
         raise RecordingError(path, f"cannot read the channel map: {exc.strerror or exc}") from None
     except UnicodeDecodeError:
@@ -204,7 +204,7 @@ def parse_channel_map(text: str, *, path: str | Path | None = None,
         raise RecordingError(path, f"the channel map is not valid TOML: {exc}") from None
     _no_unknown_keys(doc, _TOP_KEYS, "the channel map", path)
     rig_name = doc.get("rig")
-    if rig_name not in RIGS:
+    if not isinstance(rig_name, str) or rig_name not in RIGS:
         raise RecordingError(path, f"rig = {rig_name!r} is not one of {', '.join(RIGS)}")
     if rig is not None and rig_name != rig:
         raise RecordingError(path, f"this channel map is for the {rig_name} rig, not {rig}")
@@ -212,8 +212,9 @@ def parse_channel_map(text: str, *, path: str | Path | None = None,
     group = _optional_str(doc, "group", "the channel map", path)
     time = _optional_str(doc, "time", "the channel map", path)
     sample_rate = doc.get("sample_rate")
-    if sample_rate is not None and not (isinstance(sample_rate, (int, float))
-                                        and math.isfinite(sample_rate) and sample_rate > 0):
+    if sample_rate is not None and (isinstance(sample_rate, bool) or not (      # true is no rate
+            isinstance(sample_rate, (int, float)) and math.isfinite(sample_rate)
+            and sample_rate > 0)):
         raise RecordingError(path, f"sample_rate = {sample_rate!r} must be a positive number (Hz)")
     tables = doc.get("signals")
     if not isinstance(tables, dict) or not tables:
@@ -283,12 +284,15 @@ def _signal(name: str, entry: Any, spec, path: Path | None) -> SignalMapping:
     if numbers["scale"] == 0.0:
         raise RecordingError(path, f"{where}: scale must not be zero", channel=channel)
     sensor = entry.get("sensor", "")
+    if not isinstance(sensor, str):
+        raise RecordingError(path, f"{where}: sensor = {sensor!r} must be a text (the sensor's "
+                                   "description)", channel=channel)
     override = entry.get("override_file_unit", False)
     if not isinstance(override, bool):
         raise RecordingError(path, f"{where}: override_file_unit must be true or false", channel=channel)
     if override and unit is None:
         raise RecordingError(path, f"{where}: override_file_unit needs a unit", channel=channel)
-    return SignalMapping(name, channel, unit, numbers["scale"], numbers["offset"], str(sensor),
+    return SignalMapping(name, channel, unit, numbers["scale"], numbers["offset"], sensor,
                          _optional_str(entry, "group", where, path), override)
 
 
@@ -312,4 +316,13 @@ def _condition(name: str, entry: Any, path: Path | None) -> ConditionMapping:
         if si_unit(unit) != CONDITIONS[name]:
             raise RecordingError(path, f"{where}: unit '{unit}' is a {si_unit(unit)} unit, but "
                                        f"'{name}' is in {CONDITIONS[name]}")
-    return ConditionMapping(name, prop, unit, entry.get("default"))
+    default = entry.get("default")
+    if default is not None and CONDITIONS[name] == "" and not isinstance(default, str):
+        raise RecordingError(path, f"{where}: default = {default!r} must be a text, in quotes "
+                                   "(a text condition)")
+    if default is not None and CONDITIONS[name] != "" and (
+            isinstance(default, bool) or not isinstance(default, (int, float))
+            or not math.isfinite(default)):
+        raise RecordingError(path, f"{where}: default = {default!r} must be a finite number "
+                                   f"(in {unit or CONDITIONS[name]})")
+    return ConditionMapping(name, prop, unit, default)

@@ -20,7 +20,8 @@ import numpy as np
 
 from washlab.rigs.errors import RecordingError
 from washlab.rigs.formats.raw_file import FileHasher, RawChannel, RawFile, plain_value
-from washlab.rigs.formats.tdms_samples import FileBytes, mapped_channel_data, sample_dtype, segment_runs
+from washlab.rigs.formats.tdms_samples import (FileBytes, mapped_channel_data, sample_dtype,
+                                               segment_runs, stray_samples)
 from washlab.rigs.timing import phase
 
 
@@ -100,7 +101,7 @@ def read_tdms(path: Path, map_samples: bool = False) -> RawFile:
 
 
 _LEAD_IN = 28                                 # bytes: tag, ToC mask, version, two offsets
-_TOC_BIG_ENDIAN = 1 << 6
+_TOC_META_DATA, _TOC_RAW_DATA, _TOC_BIG_ENDIAN = 1 << 1, 1 << 3, 1 << 6
 _SIZE_UNSET = 0xFFFF_FFFF_FFFF_FFFF             # a segment whose writer never finished it
 
 
@@ -112,7 +113,10 @@ def check_segments(path: Path, fd: int) -> None:
     as a shorter file, without a warning (and a file cut inside its first lead-in as one
     without channels); the lead-ins say where each segment ends, so a cut segment, or
     trailing bytes that are not a whole lead-in, show in the sizes alone. A file cut
-    inside its first segment is said to hold no complete segment.
+    inside its first segment is said to hold no complete segment. A segment whose table of
+    contents (ToC) says it has no samples, or no metadata, while its lead-in counts bytes
+    for them is damaged too: npTDMS would skip those bytes, and read the file without a
+    segment's samples (or a segment's new properties) and without a word.
     """
     size = os.fstat(fd).st_size
     at, count = 0, 0
@@ -129,8 +133,9 @@ def check_segments(path: Path, fd: int) -> None:
         if lead[:4] != b"TDSm":
             raise RecordingError(path, f"damaged or not a TDMS file: segment {count + 1} (byte "
                                        f"{at}) starts with {lead[:4]!r}, not b'TDSm'")
-        order = ">" if int.from_bytes(lead[4:8], "little") & _TOC_BIG_ENDIAN else "<"
-        next_offset, raw_offset = struct.unpack(order + "QQ", lead[12:28])
+        toc = int.from_bytes(lead[4:8], "little")
+        next_offset, raw_offset = struct.unpack((">" if toc & _TOC_BIG_ENDIAN else "<") + "QQ",
+                                                lead[12:28])
         if next_offset == _SIZE_UNSET:
             raise RecordingError(path, f"truncated TDMS file: segment {count + 1} (byte {at}) "
                                        "was never completed (its length is unset)")
@@ -143,6 +148,12 @@ def check_segments(path: Path, fd: int) -> None:
         if end > size or raw_offset > next_offset:
             raise RecordingError(path, f"truncated TDMS file: segment {count + 1} (byte {at}) "
                                        f"ends at byte {end}, but the file has {size} bytes")
+        for bit, part, length in ((_TOC_RAW_DATA, "samples", next_offset - raw_offset),
+                                  (_TOC_META_DATA, "metadata", raw_offset)):
+            if not toc & bit and length:
+                raise RecordingError(path, f"damaged TDMS file: segment {count + 1} (byte {at}) "
+                                           f"holds {length} bytes of {part}, but its table of "
+                                           f"contents says it has no {part}")
         at, count = end, count + 1
     if count == 0:
         raise RecordingError(path, "empty file: not a TDMS file")
@@ -243,6 +254,11 @@ def _parse_tdms(path: Path, handle, data: FileBytes | None = None):
     with _nptdms_warnings() as problems:
         try:
             with TdmsFile.open(handle) as tdms:
+                stray = stray_samples(tdms)
+                if stray is not None:
+                    raise RecordingError(path, f"damaged TDMS file: segment {stray[0]} holds "
+                                               f"samples of {stray[1]!r}, which is no channel "
+                                               "(/'group'/'channel'): npTDMS would drop them")
                 with phase("read.samples"):
                     direct = (_direct_channel_data(tdms, handle) if data is None
                               else mapped_channel_data(tdms, data))
@@ -257,6 +273,8 @@ def _parse_tdms(path: Path, handle, data: FileBytes | None = None):
                                 arrays[group.name, chan.name].append(chan[:])
                     groups = [(g, [(c, arrays[g.name, c.name].values()) for c in g.channels()])
                               for g in tdms.groups()]
+        except RecordingError:
+            raise
         except Exception as exc:
             raise RecordingError(path, f"damaged or not a TDMS file ({type(exc).__name__}: "
                                        f"{str(exc)[:200]})") from None

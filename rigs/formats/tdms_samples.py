@@ -63,6 +63,23 @@ def segment_runs(tdms) -> tuple[dict, dict[str, int], Runs] | None:
     return channels, counts, runs
 
 
+def stray_samples(tdms) -> tuple[int, str] | None:
+    """(segment number, object path) of the first samples in a TDMS file opened with
+    npTDMS (metadata only) that belong to no channel, or None. An object path damaged out
+    of the /'group'/'channel' form (a quote flipped), or a group given samples, makes
+    npTDMS list no channel for those samples and skip them, so a channel reads short.
+    (None too for an npTDMS whose internals differ.)"""
+    try:
+        channels = {c.path for g in tdms.groups() for c in g.channels()}
+        for k, seg in enumerate(tdms._reader._segments, 1):
+            for obj in seg.ordered_objects:
+                if obj.has_data and obj.path not in channels:
+                    return k, obj.path
+    except (AttributeError, TypeError):
+        return None
+    return None
+
+
 def sample_dtype(channel) -> np.dtype:
     """The little-endian numpy type of a plain-case channel's samples."""
     return np.dtype(channel.data_type.nptype).newbyteorder("<")

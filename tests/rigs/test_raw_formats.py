@@ -10,7 +10,7 @@ from labview import MAPS, START, rig_channels, write_rig_tdms
 from nptdms import ChannelObject, GroupObject, RootObject, TdmsFile, TdmsWriter
 
 from washlab.rigs.archive.read import read_recording
-from washlab.rigs.formats.channel_map import load_channel_map, parse_channel_map
+from washlab.rigs.formats.channel_map import parse_channel_map
 from washlab.rigs.errors import RecordingError
 from washlab.rigs.ingest.stage import build_recording, run_ingest
 from washlab.rigs.formats import tdms as tdms_reader
@@ -176,8 +176,9 @@ def test_csv_truncated_mid_row(tmp_path):
     lines = text.split("\n")
     lines[300] = lines[300].rsplit(",", 1)[0]         # a row inside loses its last field
     src.write_text("\n".join(lines))
-    with pytest.raises(RecordingError, match=r"run.csv: channel 'Axial Load': 1 NaN or infinite.*299"):
-        build_recording(read_raw(src), parse_channel_map(CSV_MAP))
+    with pytest.raises(RecordingError, match=r"run.csv: line 301 has 2 field\(s\) where the "
+                                             "header row has 3 names: a row cut short"):
+        read_raw(src)                                 # (pandas would fill in a NaN)
 
 
 @pytest.mark.parametrize("cut", [1, 3, "field"])
@@ -248,8 +249,9 @@ def test_lvm_corrupted_value_is_named(tmp_path):
     cols = {"LVDT": rng.normal(size=50), "Load_Cell": rng.normal(size=50)}
     src = _lvm(tmp_path / "s.lvm", cols, {"LVDT": "mm", "Load_Cell": "N"}, 0.002)
     src.write_text(src.read_text().replace(repr(float(cols["Load_Cell"][20])), "1.2#Q", 1))
-    with pytest.raises(RecordingError, match="s.lvm: channel 'Load_Cell': 1 NaN.*sample 20"):
-        build_recording(read_raw(src), load_channel_map(MAPS / "strut.toml"))
+    with pytest.raises(RecordingError, match="s.lvm: channel 'Load_Cell': line 43 holds '1.2#Q', "
+                                             "not a number"):
+        read_raw(src)                                 # (lvm_read would read a NaN)
 
 
 def test_lvm_without_its_column_name_line_says_what_is_missing(tmp_path):
