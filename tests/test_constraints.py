@@ -60,7 +60,9 @@ def test_the_lock_was_made_by_a_passing_suite():
     (suite,) = [line for line in header if line.startswith("# suite:")]
     if suite == "# suite: being run by .ci/lock":
         return
-    assert re.search(r"\d+ passed", suite) and not re.search(r"failed|error|NOT RUN", suite), suite
+    # counts as pytest prints them: "3 failed", "1 error"; an "xfailed" (an expected failure)
+    # is not a failure of the suite
+    assert re.search(r"\d+ passed", suite) and not re.search(r"\b\d+ (failed|errors?)\b|NOT RUN", suite), suite
 
 
 def test_closure_script_lists_what_pyproject_declares():
