@@ -1,9 +1,9 @@
 """`washlab run`: the whole chain planned from a pipeline file, checked, and run with its manifest.
 
 `run_pipeline` plans the stages (washlab.pipeline.chain), refuses a run whose stages read
-files that neither exist nor are made by the run, runs them through the orchestrator
-(hashed inputs, parameters and code; unchanged stages skipped) and returns the summary the
-command prints.
+files that neither exist nor are made by the run, removes the temporary files that killed
+runs left in the build folder, runs the stages through the orchestrator (hashed inputs,
+parameters and code; unchanged stages skipped) and returns the summary the command prints.
 """
 from __future__ import annotations
 
@@ -16,6 +16,7 @@ from washlab.pipeline.chain import load_settings, plan_run
 from washlab.pipeline.cli import available_stages
 from washlab.pipeline.errors import PipelineInputError
 from washlab.pipeline.orchestrator import run_stages
+from washlab.rigs.fileio import remove_stale_temporaries
 
 
 def run_pipeline(pipeline_file: Path | None, out_dir: Path, data_dir: Path, *, force: bool = False,
@@ -28,6 +29,7 @@ def run_pipeline(pipeline_file: Path | None, out_dir: Path, data_dir: Path, *, f
     settings = load_settings(pipeline_file)
     stages, left_out = plan_run(settings, data_dir, out_dir, progress=progress)
     _check_inputs(stages, out_dir, pipeline_file)
+    removed = remove_dead_temporaries(out_dir)
 
     def say(name: str, state: str) -> None:
         if progress and state != "done":
@@ -41,8 +43,22 @@ def run_pipeline(pipeline_file: Path | None, out_dir: Path, data_dir: Path, *, f
             "stages": [{"stage": r.name, "skipped": r.skipped, "seconds": round(r.seconds, 2),
                         "summary": r.summary} for r in results],
             "left_out": left_out, "missing_stages": missing,
-            "report": str(out_dir / "report.html"),
+            "report": str(out_dir / "report.html"), "removed_temporaries": removed,
             "failed_inputs": [f for r in results for f in r.summary.get("failed", [])]}
+
+
+def remove_dead_temporaries(out_dir: Path) -> list[str]:
+    """Remove the temporary files (`.NAME.PID.tmp`, `.NAME.XXXXXXXX.PID.tmp`) that killed
+    runs left anywhere in the build folder; the removed paths.
+
+    A stage that reruns rewrites its own folder, but not every temporary is in one: those
+    of manifest.json and report.html, and those in fits/, which two stages share, stayed
+    for good (and a figure's made every later report fail, pipeline/figures/files.py).
+    Those of a process still alive stay (washlab.rigs.fileio.remove_stale_temporaries)."""
+    if not out_dir.is_dir():
+        return []
+    folders = [out_dir, *sorted(p for p in out_dir.rglob("*") if p.is_dir())]
+    return [str(path) for folder in folders for path in remove_stale_temporaries(folder)]
 
 
 def _check_inputs(stages, out_dir: Path, pipeline_file: Path) -> None:

@@ -11,7 +11,9 @@ database applies the missing ones in one transaction. Records, runs, variants, t
 assignments and the geometry are append-only: triggers refuse UPDATE and DELETE, so a new
 fit is a new record and the history stays.
 
-Opening refuses a file that is not a healthy SQLite database (empty, foreign, or with a
+A new database is made whole in a temporary file and then given its name, so a process
+killed while making it leaves none rather than an empty file. Opening refuses a file that
+is not a healthy SQLite database (empty, foreign, or with a
 page that SQLite's quick_check finds damaged) before anything is written, and a damage
 found later while reading ends `open_db` with the same kind of error
 (washlab.machine.database.integrity, which also keeps the checksums of runs, records,
@@ -21,6 +23,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import os
 import sqlite3
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -31,6 +34,7 @@ from washlab.machine.database.integrity import (CHECKED, check_columns, check_fi
                                                 fill_checksums, is_corruption, table_columns)
 from washlab.machine.errors import MachineInputError
 from washlab.machine.model.spec import BODY_NAMES, SLOT_FAMILIES
+from washlab.rigs.fileio import temporary_path
 
 DEFAULT_DB = Path("build/params.db")
 BUSY_TIMEOUT_S = 60.0
@@ -230,8 +234,8 @@ def connect(db_path, *, create: bool = False, upto: int | None = None) -> sqlite
             raise MachineInputError(f"{db_path}: no parameter database here; create it with "
                                     f"`washlab db init --db {db_path}`")
         db_path.parent.mkdir(parents=True, exist_ok=True)
-    else:
-        check_file(db_path)
+        _create(db_path, upto)
+    check_file(db_path)
     conn = None
     try:
         conn = sqlite3.connect(db_path, timeout=BUSY_TIMEOUT_S, isolation_level=None)
@@ -251,6 +255,36 @@ def connect(db_path, *, create: bool = False, upto: int | None = None) -> sqlite
             raise damaged(db_path, exc) from None
         raise MachineInputError(f"{db_path}: not a usable washlab parameter database: {exc}") from None
     return conn
+
+
+def _create(db_path: Path, upto: int | None) -> None:
+    """A new database at `db_path`, whole or not at all: migrated in a temporary file beside
+    it (`.NAME.PID.tmp`, which the next `washlab run` removes if this process dies), then
+    linked to its name, which does not replace a database another process made meanwhile.
+
+    SQLite itself makes the file empty and writes its header later: a `washlab run` killed
+    in between left a 0-byte params.db, which is refused (integrity.check_file), and so
+    every later run stopped at the db stage."""
+    tmp = temporary_path(db_path)
+    tmp.unlink(missing_ok=True)
+    try:
+        conn = sqlite3.connect(tmp, isolation_level=None)
+        try:
+            conn.execute("PRAGMA journal_mode = OFF")   # no journal file: on a failure it is thrown away
+            migrate(conn, upto=upto)
+        finally:
+            conn.close()
+        with open(tmp, "rb") as fh:
+            os.fsync(fh.fileno())
+        try:
+            os.link(tmp, db_path)
+        except FileExistsError:                # made meanwhile: that one is opened
+            pass
+        except OSError:                        # a file system without hard links
+            if not db_path.exists():
+                os.replace(tmp, db_path)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 @functools.lru_cache(maxsize=None)

@@ -22,7 +22,7 @@ from typing import Any
 from washlab.machine.database.connection import now_utc, open_db, transaction
 from washlab.rigs.fileio import washlab_version
 from washlab.machine.database.records import add_record, add_run, get_record
-from washlab.machine.database.variants import assignments, create_variant, list_variants
+from washlab.machine.database.variants import add_variant, assignments, list_variants
 from washlab.machine.errors import MachineInputError
 
 
@@ -54,8 +54,10 @@ def fitted_variant(db_path, *, base: str, fitted: Mapping[str, int], prefix: str
                 made[key] = p["record"] if p["merged"] is None else add_record(
                     conn, run_id=run_id, provenance=p["provenance"], **p["merged"])
             sets[slot] = made[key]
-    create_variant(db_path, name, from_variant=base, sets=sets,
-                   note=note or f"{base} with fitted records in {len(sets)} slots")
+        # in the same transaction: a run killed between the two left the merged records
+        # without their variant, and the rerun stored them a second time
+        add_variant(conn, name, from_variant=base, sets=sets,
+                    note=note or f"{base} with fitted records in {len(sets)} slots")
     return {"variant": name, "created": True, "slots": sorted(sets), "records": sets}
 
 

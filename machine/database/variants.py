@@ -101,24 +101,31 @@ def create_variant(db_path, name: str, *, from_variant: str | None = None,
                    sets: Mapping[str, int] | None = None, note: str = "") -> dict[str, Any]:
     """A new variant: a copy of `from_variant` (or all slots empty and no geometry) with the
     slots of `sets` pointing at other records. One transaction."""
+    with open_db(db_path) as conn, transaction(conn):
+        made = add_variant(conn, name, from_variant=from_variant, sets=sets, note=note)
+    return {"db": str(db_path), **made}
+
+
+def add_variant(conn: sqlite3.Connection, name: str, *, from_variant: str | None = None,
+                sets: Mapping[str, int] | None = None, note: str = "") -> dict[str, Any]:
+    """`create_variant` inside the caller's transaction (call inside one), so that the
+    records a variant is made of and the variant are stored together or not at all."""
     sets = dict(sets or {})
     unknown = [s for s in sets if s not in ALL_SLOTS]
     if unknown:
         raise MachineInputError(f"unknown slot(s) {', '.join(unknown)}; the slots are: {', '.join(ALL_SLOTS)}")
-    with open_db(db_path) as conn, transaction(conn):
-        chosen: dict[str, int | None] = {s: None for s in ALL_SLOTS}
-        geometry_id = None
-        effects: list[int] = []
-        if from_variant is not None:
-            chosen.update(assignments(conn, from_variant))
-            geometry_id = variant_row(conn, from_variant)["geometry_id"]
-            effects = [r.id for r in variant_effects(conn, from_variant)]   # a loop's effects stay
-        chosen.update(sets)
-        vid = insert_variant(conn, name, from_variant, note, geometry_id, chosen, effects)
+    chosen: dict[str, int | None] = {s: None for s in ALL_SLOTS}
+    geometry_id = None
+    effects: list[int] = []
+    if from_variant is not None:
+        chosen.update(assignments(conn, from_variant))
+        geometry_id = variant_row(conn, from_variant)["geometry_id"]
+        effects = [r.id for r in variant_effects(conn, from_variant)]   # a loop's effects stay
+    chosen.update(sets)
+    vid = insert_variant(conn, name, from_variant, note, geometry_id, chosen, effects)
     empty = [s for s, r in chosen.items() if r is None]
-    return {"db": str(db_path), "variant": name, "id": vid, "from": from_variant,
-            "set": sets, "empty_slots": empty, "has_geometry": geometry_id is not None,
-            "loop_effects": effects}
+    return {"variant": name, "id": vid, "from": from_variant, "set": sets, "empty_slots": empty,
+            "has_geometry": geometry_id is not None, "loop_effects": effects}
 
 
 def list_variants(db_path) -> list[dict[str, Any]]:

@@ -27,6 +27,9 @@ def summary_text(summary: dict[str, Any]) -> str:
         lines.append(f"  FAIL {f.get('error', f)}")
     for item in summary["left_out"]:
         lines.append(f"  left out: {item}")
+    if summary.get("removed_temporaries"):
+        lines.append(f"  removed {len(summary['removed_temporaries'])} temporary file(s) that "
+                     f"killed runs left")
     if summary["missing_stages"]:
         lines.append(f"  stages not built yet: {', '.join(summary['missing_stages'])}")
     lines.append(f"  report: {summary['report']}")

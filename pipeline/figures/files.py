@@ -1,11 +1,13 @@
 """Writing the stages' figures: pyplot on the file-only Agg backend, and an atomic PNG save
 (a temporary file in the same folder, then a rename: an interrupted run leaves the last
-good figure or none, never half a file)."""
+good figure or none, never half a file; a killed run's temporary is removed by the next
+`washlab run`)."""
 from __future__ import annotations
 
-import os
-import tempfile
+import io
 from pathlib import Path
+
+from washlab.rigs.fileio import write_bytes_atomic
 
 
 def pyplot():
@@ -22,15 +24,16 @@ def pyplot():
 
 
 def save_figure(fig, path: str | Path, *, dpi: int = 110) -> Path:
-    """Write `fig` as a PNG at `path` atomically and close it; returns the path."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".png", dir=path.parent)
-    os.close(fd)
+    """Write `fig` as a PNG at `path` atomically and close it; returns the path.
+
+    Written as every output is (washlab.rigs.fileio.write_bytes_atomic): its temporary file
+    is `.NAME.XXXXXXXX.PID.tmp`, which the next `washlab run` removes if this process was
+    killed, and which no `*.png` pattern finds (the report embeds every *.png of a folder:
+    a half-written `.NAME.XXXXXXXX.png` that a killed run left made every later report fail).
+    """
+    buf = io.BytesIO()
     try:
-        fig.savefig(tmp, dpi=dpi, format="png")
-        os.replace(tmp, path)
+        fig.savefig(buf, dpi=dpi, format="png")
     finally:
         pyplot().close(fig)
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    return path
+    return write_bytes_atomic(path, buf.getvalue())

@@ -31,7 +31,7 @@ from washlab.rigs.fileio import write_json_atomic, sha256_file, washlab_version
 from washlab.pipeline.stages.identify_xi import run_identify_xi
 from washlab.machine.database.connection import now_utc, open_db, transaction
 from washlab.machine.database.records import add_record, add_run
-from washlab.machine.database.variants import create_variant, list_variants
+from washlab.machine.database.variants import add_variant, list_variants
 
 WORK = "validate_work"          # <out>/validate_work/: the ingested recording, the stored simulations
                                 # (outside validation/, which the report reads whole)
@@ -172,8 +172,10 @@ def store_xi(db_path: Path, variant: str, xi: dict[str, float], archive: Path, s
                 provenance=(f"identified by validation (Eq. 23) against {archive.name}: "
                             f"{', '.join(sorted(varied))}; the rest from variant {variant}"),
                 errors={"E_M_before": before, "E_M_after": after})
-    sets = {f"strut_{s}.bushing_{kind}": ids[kind] for s in STRUTS for kind in ("lower", "upper")}
-    create_variant(db_path, name, from_variant=variant, sets=sets,
-                   note=f"{variant} with xi* identified against {archive.name} "
-                        f"(E_M {before * 1e3:.3g} -> {after * 1e3:.3g} mm)")
+        # the records and their variant in one transaction: a run killed between the two
+        # left records no variant used, and the rerun stored them again
+        sets = {f"strut_{s}.bushing_{kind}": ids[kind] for s in STRUTS for kind in ("lower", "upper")}
+        add_variant(conn, name, from_variant=variant, sets=sets,
+                    note=f"{variant} with xi* identified against {archive.name} "
+                         f"(E_M {before * 1e3:.3g} -> {after * 1e3:.3g} mm)")
     return {"variant": name, "created": True, "records": ids}

@@ -92,6 +92,23 @@ def test_missing_or_foreign_database_is_refused(tmp_path):
         dbm.init_db(junk)
 
 
+def test_a_process_stopped_while_making_the_database_leaves_none_or_a_whole_one(tmp_path, monkeypatch):
+    """Stopped right after SQLite made the file (before its first write), as a `washlab run`
+    SIGKILLed when params.db appeared was (tests/pipeline/test_run_fault_injection.py): the
+    next open must not find an empty file, which it refuses, but none or a database."""
+    db = tmp_path / "params.db"
+
+    def stopped(conn, path):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(dbm, "check_pages", stopped)
+    with pytest.raises(KeyboardInterrupt):
+        dbm.init_db(db)
+    monkeypatch.undo()
+    assert dbm.init_db(db)["schema_version"] == dbm.SCHEMA_VERSION
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
+
+
 def test_migration_from_version_1_keeps_data(tmp_path):
     path = tmp_path / "old.db"
     conn = dbm.connect(path, create=True, upto=1)

@@ -7,6 +7,7 @@ import sqlite3
 import pytest
 
 from washlab.machine.database import connection as dbm
+from washlab.machine.database import variants
 from washlab.machine.database.merge import fitted_variant
 from washlab.machine.database.records import add_fit
 from washlab.machine.database.variants import import_machine, list_variants, resolve_variant
@@ -64,6 +65,30 @@ def test_same_fits_reuse_the_variant_and_new_fits_make_a_new_one(db_with_fit, tm
     third = fitted_variant(db, base="paper", fitted={"strut_LF.bushing_lower": other})
     assert third["created"] and third["variant"] != first["variant"]
     assert len([v for v in list_variants(db) if v["name"].startswith("fitted-")]) == 2
+
+
+def test_merged_records_and_their_variant_are_stored_together(db_with_fit, monkeypatch):
+    """A failure while the variant is stored leaves no merged records behind: a `washlab run`
+    killed there (tests/pipeline/test_run_fault_injection.py) stored them a second time on
+    its rerun, as an extra merge run no variant used."""
+    db, rid = db_with_fit
+    with dbm.open_db(db) as conn:
+        before = dbm.table_counts(conn)
+
+    def fails(*args, **kwargs):
+        raise RuntimeError("killed while the variant is stored")
+
+    monkeypatch.setattr(variants, "insert_variant", fails)
+    with pytest.raises(RuntimeError):
+        fitted_variant(db, base="paper", fitted={"strut_LF.bushing_lower": rid})
+    with dbm.open_db(db) as conn:
+        assert dbm.table_counts(conn) == before
+    monkeypatch.undo()
+    made = fitted_variant(db, base="paper", fitted={"strut_LF.bushing_lower": rid})
+    with dbm.open_db(db) as conn:
+        assert dbm.table_counts(conn) == {"runs": before["runs"] + 1, "records": before["records"] + 1,
+                                          "variants": before["variants"] + 1}
+    assert made["created"]
 
 
 def test_unknown_slot_is_refused(db_with_fit):
