@@ -31,6 +31,7 @@ from scipy.optimize import brentq
 from washlab.components.laws.feet import MaxwellFoot, foot_elastic, foot_elastic_tangent
 from washlab.components.laws.ops import FLOAT
 from washlab.machine.errors import MachineInputError
+from washlab.machine.forces.chord import chord_root
 from washlab.machine.forces.elements import make_law
 
 FEET = ("LF", "LB", "RF", "RB")
@@ -151,16 +152,7 @@ class CornerFoot:
             f, s = self._foot(s_old, zm_old, zm, dt)
             return kc * (z_new - zm) + cc * (v_h - (zm - zm_old) / dt) - f, s
 
-        zm = zm_old + (z_new - z_old) * 0.5
-        h = 1e-9
-        r, s = g(zm)
-        slope = (g(zm + h)[0] - r) / h                 # chord method: one slope per step
-        for _ in range(60):
-            dz = -r / slope
-            zm += dz
-            r, s = g(zm)
-            if abs(dz) < 1e-14:
-                break
+        zm, s = chord_root(g, zm_old + (z_new - z_old) * 0.5)
         return np.concatenate(([zm, (zm - zm_old) / dt], s))
 
     def force(self, state, z, v, params=None):

@@ -28,13 +28,13 @@ says about x: standard errors, correlations, and which parameters the target can
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from washlab.machine.errors import MachineInputError
+from washlab.machine.model.toml_input import read_input_toml
 from washlab.machine.linear.addresses import apply_setting, expand_target
 from washlab.machine.model.quantities import lookup, same_unit
 from washlab.rigs.fileio import sha256_file
@@ -126,13 +126,7 @@ def load_free_set(path, spec) -> FreeSet:
 
     def fail(key, msg):
         raise MachineInputError(f"{path}: {key}: {msg}")
-    try:
-        with open(path, "rb") as fh:
-            doc = tomllib.load(fh)
-    except FileNotFoundError:
-        raise MachineInputError(f"{path}: no such update file") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise MachineInputError(f"{path}: not valid TOML: {exc}") from None
+    doc = read_input_toml(path, "update file")
     unknown = sorted(set(doc) - {"update", "free"})
     if unknown:
         fail(unknown[0], "unknown section; the sections are: update, free")

@@ -20,7 +20,6 @@ standard uncertainty, and the per-mode table.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -28,6 +27,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from washlab.machine.errors import MachineInputError
+from washlab.machine.model.toml_input import read_input_toml
 from washlab.machine.linear.linearise import Linear, undamped_modes
 from washlab.machine.model import quantities
 from washlab.rigs.fileio import sha256_file
@@ -77,13 +77,7 @@ class ModalTarget:
 class _Reader:
     def __init__(self, path: Path):
         self.path = path
-        try:
-            with open(path, "rb") as fh:
-                self.doc = tomllib.load(fh)
-        except FileNotFoundError:
-            raise MachineInputError(f"{path}: no such modal target file") from None
-        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-            raise MachineInputError(f"{path}: not valid TOML: {exc}") from None
+        self.doc = read_input_toml(path, "modal target file")
         self.assumptions = {name: self.assumption(name, a) for name, a in self.table("assumptions").items()}
 
     def fail(self, key: str, msg: str):

@@ -133,18 +133,24 @@ def correlation(cov: np.ndarray) -> list | None:
     return (cov / np.outer(sd, sd)).tolist()
 
 
-def external_jacobian(to_external, names, x: np.ndarray) -> np.ndarray:
-    """d(external parameters)/d(internal coordinates) by forward differences (rows: `names`)."""
+def forward_differences(f, x: np.ndarray, rel_step: float, f0: np.ndarray | None = None) -> np.ndarray:
+    """The Jacobian of the vector function `f` at `x` by forward differences (columns: the
+    coordinates of `x`), each step `rel_step` (1 + |x_i|); `f0` is f at x where the caller
+    has it from elsewhere (it is then the differences' base)."""
     x = np.asarray(x, float)
-    pf = to_external(x)
+    base = np.asarray(f(x) if f0 is None else f0, float)
     cols = []
     for i in range(x.size):
-        h = 1e-6 * (1.0 + abs(x[i]))
+        h = rel_step * (1.0 + abs(x[i]))
         xp = x.copy()
         xp[i] += h
-        q = to_external(xp)
-        cols.append([(q[n] - pf[n]) / h for n in names])
-    return np.array(cols).T
+        cols.append((np.asarray(f(xp), float) - base) / h)
+    return np.stack(cols, axis=1) if cols else np.zeros((base.size, 0))
+
+
+def external_jacobian(to_external, names, x: np.ndarray) -> np.ndarray:
+    """d(external parameters)/d(internal coordinates) by forward differences (rows: `names`)."""
+    return forward_differences(lambda xi: [to_external(xi)[n] for n in names], x, 1e-6)
 
 
 def external(to_external, names, x, cov) -> tuple[dict, list | None]:
@@ -182,15 +188,10 @@ def surrogate_rows(ctx, cand, target, params: dict, mask) -> tuple[np.ndarray, n
             out.append(pair.weights[c] * (r - r.mean()))
         return np.concatenate(out)
 
-    x0 = cand.to_internal(ctx, params)
     r0 = vec(params)
-    J = []
-    for i in range(x0.size):
-        h = 1e-3 * (1.0 + abs(x0[i]))
-        xp = x0.copy()
-        xp[i] += h
-        J.append((vec(cand.to_external(ctx, xp)) - r0) / h)
-    return r0, np.stack(J, axis=1)
+    J = forward_differences(lambda x: vec(cand.to_external(ctx, x)), cand.to_internal(ctx, params),
+                            1e-3, f0=r0)
+    return r0, J
 
 
 def surrogate_stderr(ctx, cand, target, params: dict, hold_params: dict | None = None,

@@ -8,7 +8,6 @@ any unit of `washlab.machine.model.quantities`, each written beside its value) a
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -16,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from washlab.machine.errors import MachineInputError
+from washlab.machine.model.toml_input import read_input_toml
 from washlab.machine.model import quantities
 from washlab.machine.model.effect_entries import EffectEntry, read_effect_entries, records_of
 from washlab.rigs.names import safe_name
@@ -65,13 +65,7 @@ def load_machine_toml(path, *, complete: bool = True) -> MachineSpec:
 
 def read_machine_file(path) -> MachineFile:
     path = Path(path)
-    try:
-        with open(path, "rb") as fh:
-            doc = tomllib.load(fh)
-    except FileNotFoundError:
-        raise MachineInputError(f"{path}: no such machine file") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise MachineInputError(f"{path}: not valid TOML: {exc}") from None
+    doc = read_input_toml(path, "machine file")
     return _Reader(path, doc).read()
 
 

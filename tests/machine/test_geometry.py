@@ -9,6 +9,8 @@ import numpy as np
 import pytest
 
 from washlab.machine.errors import MachineInputError
+from washlab.machine.linear.free_set import load_free_set
+from washlab.machine.linear.modal_target import load_target
 from washlab.machine.model.spec import BODY_NAMES, SLOT_FAMILIES, axis_angles, rotation_zxz
 from washlab.machine.model.machine_file import load_machine_toml
 from washlab.components.laws.feet import foot_elastic
@@ -241,3 +243,16 @@ def test_incomplete_machine_file_is_refused_naming_what_is_missing(tmp_path):
 def test_missing_file_is_refused(tmp_path):
     with pytest.raises(MachineInputError, match="no such machine file"):
         load_machine_toml(tmp_path / "nope.toml")
+
+
+@pytest.mark.parametrize("reader", ["machine", "modal target", "update"])
+def test_an_input_that_is_no_regular_file_is_refused_naming_it(tmp_path, reader):
+    """A folder (or a FIFO, whose read would wait forever) where a machine, modal target or
+    update file belongs: an input error naming the path, before anything is opened."""
+    read = {"machine": load_machine_toml, "modal target": load_target,
+            "update": lambda p: load_free_set(p, None)}[reader]
+    folder = tmp_path / "paper.toml"
+    folder.mkdir()
+    with pytest.raises(MachineInputError, match="folder, not a regular file") as err:
+        read(folder)
+    assert str(folder) in str(err.value)

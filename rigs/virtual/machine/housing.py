@@ -35,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import brentq
 
+from washlab.machine.forces.chord import chord_root
 from washlab.machine.forces.elements import Foot, make_law, preload_compression
 from washlab.machine.model.spec import Body
 from washlab.machine.solve.rig_signals import output_grid, resample, simulated
@@ -130,17 +131,7 @@ class PlateCornerFoot:
             f, s = self._foot(s0, zp0, zp, vp, dt)
             return m * (vp - vp0) / dt - m * GRAVITY - k * (z_new - zp) - c * (v_h - vp) + f, (vp, s)
 
-        zp = zp0 + 0.5 * (z_new - z_old)
-        h = 1e-9
-        r, out = g(zp)
-        slope = (g(zp + h)[0] - r) / h            # chord method: one slope per step
-        for _ in range(60):
-            dz = -r / slope
-            zp += dz
-            r, out = g(zp)
-            if abs(dz) < 1e-14:
-                break
-        vp, s = out
+        zp, (vp, s) = chord_root(g, zp0 + 0.5 * (z_new - z_old))
         return np.concatenate(([zp, vp, v_h], s))
 
     def force(self, state, z, v, params=None):
