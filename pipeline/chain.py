@@ -30,8 +30,6 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-from tqdm import tqdm
-
 from washlab.pipeline.errors import PipelineInputError
 from washlab.pipeline.orchestrator import StageSpec
 from washlab.rigs.fileio import write_json_atomic
@@ -48,7 +46,8 @@ from washlab.pipeline.stages.loop_component import TooFewExperiments, run_loop_c
 from washlab.machine.solve.scenarios import load_scenario
 from washlab.pipeline.stages.verify import run_verify
 from washlab.machine.solve.simulate import SolverOptions, simulate_to_archive
-from washlab.pipeline.stages.validate import run_validate
+from washlab.pipeline.stages.progress import SimulatedTime
+from washlab.pipeline.stages.validate import MAX_SIMS, run_validate
 from washlab.pipeline.stages.loop_machine import MachineLoopRequest, MachineSource, run_loop_machine
 from washlab.machine.objectives import SETTINGS_FILE
 from washlab.pipeline.study.run import run_study
@@ -269,13 +268,8 @@ def _simulate_stage(machine_toml: Path, scenario: Path, out_dir: Path, settings:
         spec = load_machine(str(machine_toml))
         sc = spec.scenario_with_effects(load_scenario(scenario))
         options = SolverOptions(step=params["step"], formulation=params["formulation"])
-        bar = _time_bar(sc.duration, f"simulate {scenario.stem}") if progress else None
-        try:
-            result = simulate_to_archive(spec, sc, _fresh(target), options,
-                                         progress=None if bar is None else bar.update)
-        finally:
-            if bar is not None:
-                bar.close()
+        with SimulatedTime(f"simulate {scenario.stem}", enabled=progress) as bar:
+            result = simulate_to_archive(spec, sc, _fresh(target), options, progress=bar)
         return {k: result[k] for k in ("path", "simulated_s", "wall_s", "real_time_factor",
                                        "equilibrium_offset_mm")}
 
@@ -289,7 +283,7 @@ def _validate_stage(out_dir: Path, settings: dict, progress: bool) -> StageSpec:
     machine_toml, chain_json = out_dir / "db" / "machine.toml", out_dir / "db" / "chain.json"
     params = {"step": float(settings.get("step", 1e-3)), "end": settings.get("end"),
               "identify": bool(settings.get("identify", False)),
-              "max_sims": int(settings.get("max_sims", 60)), "workers": int(settings.get("workers", 2))}
+              "max_sims": int(settings.get("max_sims", MAX_SIMS)), "workers": int(settings.get("workers", 2))}
 
     def run():
         recordings = sorted(source.glob("*.mcap"))
@@ -386,8 +380,3 @@ def _report_stage(out_dir: Path) -> StageSpec:
 
     return StageSpec("report", run, inputs=inputs, outputs=[report], code=("pipeline",))
 
-
-def _time_bar(total: float, label: str):
-    return tqdm(total=total, desc=label, unit="s", leave=False,
-                bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} s simulated "
-                           "[{elapsed}<{remaining}]")

@@ -18,11 +18,11 @@ import importlib.util
 import json
 import sys
 import traceback
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from pathlib import Path
 from typing import Any, NamedTuple
 
 import click
-from click.utils import make_default_short_help
 from washlab.rigs.fileio import json_default
 
 
@@ -106,7 +106,21 @@ def available_stages() -> dict[str, bool]:
 
 
 class StageGroup(click.Group):
-    """A group whose commands are imported from STAGES when first asked for."""
+    """A group whose commands are imported from STAGES when first asked for, and which
+    answers an option click refuses (`--max-sims -3`) with a JSON error object too when
+    the command line asks for --json."""
+
+    def parse_args(self, ctx: click.Context, args: list[str]) -> list[str]:
+        ctx.meta["washlab.json"] = "--json" in args
+        return super().parse_args(ctx, args)
+
+    def invoke(self, ctx: click.Context) -> Any:
+        try:
+            return super().invoke(ctx)
+        except click.UsageError as exc:      # BadParameter too: click prints it, exit 2
+            if ctx.meta.get("washlab.json"):
+                click.echo(error_json(exc.format_message(), EXIT_BAD_INPUT))
+            raise
 
     def list_commands(self, ctx: click.Context) -> list[str]:
         return [name for name, ok in available_stages().items() if ok]
@@ -131,8 +145,13 @@ class StageGroup(click.Group):
             return
         limit = formatter.width - 6 - max(len(name) for name in names)   # as click's own
         with formatter.section("Commands"):
-            formatter.write_dl([(name, make_default_short_help(STAGES[name].summary, limit))
-                                for name in names])
+            formatter.write_dl([(name, short_help(STAGES[name].summary, limit)) for name in names])
+
+
+def short_help(summary: str, limit: int) -> str:
+    """The summary cut to `limit` characters as click cuts a command's short help, through
+    the public Command API (click.utils.make_default_short_help goes in Click 9)."""
+    return click.Command("stage", help=summary).get_short_help_str(limit)
 
 
 @click.group(cls=StageGroup)
@@ -152,28 +171,72 @@ def json_option(fn: Callable) -> Callable:
                         help="Print the summary as one JSON object.")(fn)
 
 
-# where `emit` prints: the command's own stdout, set by `stage` while a command runs
-_summary_stream: list[Any] = []
+class _Running(NamedTuple):
+    """A command while it runs: where its summary goes, and whether it has printed one."""
+
+    stdout: Any
+    emitted: list[bool]
+
+
+# the commands running (a stack: `stage` pushes one, `emit` prints to the last)
+_running: list[_Running] = []
 
 
 def emit(summary: dict[str, Any], as_json: bool, text: Callable[[dict[str, Any]], str]) -> None:
     """Print a stage summary: `text(summary)` for people, or the dict as JSON."""
-    out = _summary_stream[-1] if _summary_stream else None
+    out = _running[-1].stdout if _running else None
     if as_json:
         click.echo(json.dumps(summary, default=json_default, sort_keys=True), file=out)
     else:
         click.echo(text(summary), file=out)
+    if _running:
+        _running[-1].emitted[0] = True
+
+
+def error_json(message: str, status: int) -> str:
+    """What `--json` prints instead of a summary when a command fails: one JSON object."""
+    kind = "bad input" if status == EXIT_BAD_INPUT else "internal error"
+    return json.dumps({"error": message, "kind": kind, "exit_status": status}, sort_keys=True)
+
+
+@contextlib.contextmanager
+def output_folder(path: str | Path) -> Iterator[Path]:
+    """The command's output folder `path`, made by the stage inside the block: on leaving
+    (done, refused or failed), the folders the block made are removed again if they are
+    still empty, so that a command that wrote nothing (every file refused, a path that is
+    not there) leaves no new folder behind. A folder that was there before stays."""
+    path = Path(path)
+    new = [p for p in (path, *path.parents) if not p.exists()]     # deepest first
+    try:
+        yield path
+    finally:
+        for folder in new:
+            try:
+                folder.rmdir()
+            except OSError:      # not empty (the stage wrote into it), or never made
+                break
 
 
 def stage(fn: Callable) -> Callable:
-    """Wrap a command body: bad input -> exit 2 with the message, anything else -> exit 1."""
+    """Wrap a command body: bad input -> exit 2 with the message, anything else -> exit 1.
+
+    With --json a failed command prints one JSON object, {"error", "kind", "exit_status"},
+    on stdout (unless it printed its summary first, as ingest does with the files it could
+    not read), and the message on stderr as without."""
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
         # Only the summary goes to stdout, so that `--json` output is one JSON object:
         # anything else printed while the stage runs (Exudyn's solver warnings, which it
         # writes through Python's sys.stdout) goes to stderr.
-        _summary_stream.append(sys.stdout)
+        running = _Running(sys.stdout, [False])
+        _running.append(running)
+
+        def fail(message: str, status: int):
+            if kwargs.get("as_json") and not running.emitted[0]:
+                click.echo(error_json(message, status), file=running.stdout)
+            sys.exit(status)
+
         try:
             with contextlib.redirect_stdout(sys.stderr):
                 return fn(*args, **kwargs)
@@ -181,16 +244,16 @@ def stage(fn: Callable) -> Callable:
             raise
         except input_errors() as exc:
             click.echo(f"error: {exc}", err=True)
-            sys.exit(EXIT_BAD_INPUT)
+            fail(str(exc), EXIT_BAD_INPUT)
         except KeyboardInterrupt:
             click.echo("interrupted", err=True)
             sys.exit(130)
         except Exception as exc:  # an internal error: say so, with the traceback
             click.echo(f"internal error: {type(exc).__name__}: {exc}", err=True)
             click.echo(traceback.format_exc(), err=True)
-            sys.exit(EXIT_INTERNAL)
+            fail(f"internal error: {type(exc).__name__}: {exc}", EXIT_INTERNAL)
         finally:
-            _summary_stream.pop()
+            _running.pop()
 
     return wrapper
 

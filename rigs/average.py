@@ -38,7 +38,7 @@ def run_average(recording_paths: Iterable[str | Path], out_dir: str | Path, *,
     cycles: list[dict[str, Any]] = []
     names: dict[str, str] = {}
     iterator = paths
-    if progress:
+    if progress and paths:
         from tqdm import tqdm      # tqdm takes 60 ms to import: only for a progress bar
         iterator = tqdm(paths, desc="average", unit="recording", leave=False)
     for path in iterator:

@@ -86,6 +86,8 @@ def run_loop(component: str, base: ModelSpec, values: Mapping[str, float],
 
     def make_base(cs, idx, start_values):
         return Problem(comp, base_prob.spec, cs, start_values, scales=scales)
+    if progress:
+        progress(f"{base.name}: held-out errors, one experiment left out at a time")
     before["loo_E_j"] = held_out(base_prob, values, make_base, opts.loo_max_nfev,
                                  forces=before["loo_forces"])
     loo_base = float(np.mean(list(before["loo_E_j"].values())))

@@ -44,20 +44,24 @@ def select_round(component, base, current, values, vary, cycles, order, opts, ef
     `ref = (E_j, forces)`; the accepted one or None. Every candidate of the round is
     appended to `out`."""
     cands = []
-    for eff in effects:
+    for i, eff in enumerate(effects, 1):
         if progress:
-            progress(f"round {rnd}: score {eff.name}")
+            progress(f"round {rnd}: scoring candidate {i} of {len(effects)}, {eff.name}")
         s, est = score_effect(component, base, eff, values, vary, cycles, order, current)
         cands.append(Candidate(eff, s, est, round=rnd))
     cands.sort(key=lambda c: -c.score)
     out += cands
+    fitted = sum(not _not_fitted(c, i, opts, at_noise) for i, c in enumerate(cands))
+    n = 0
     for i, c in enumerate(cands):
         skipped = _not_fitted(c, i, opts, at_noise)
         if skipped:
             c.reason = skipped
             continue
+        n += 1
         if progress:
-            progress(f"round {rnd}: fit {base.name}+{c.effect.name}")
+            progress(f"round {rnd}: fitting candidate {n} of {fitted}, {base.name}+{c.effect.name} "
+                     f"(held out one experiment at a time)")
         fit_candidate(component, base, c, values, vary, cycles, order, opts, current)
         c.evidence = evidence(cycles, ref[1], c.loo_forces, noise_sd, c.own_force)
         c.reason = judge(c, opts, ref[0])

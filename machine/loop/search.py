@@ -74,6 +74,18 @@ class Simulations:
     def __init__(self, options: LoopMachineOptions, progress=None):
         self.options, self.progress, self.pair = options, progress, None
         self.stats = {"count": 0, "cached": 0, "wall_s": 0.0, "cpu_s": 0.0, "training_window_runs": 0}
+        # what the next simulations are for, shown with the progress (a `progress` with a
+        # `describe(text)`: washlab.pipeline.stages.progress.SimulatedTime)
+        self.task = "the base model"
+
+    def side_by_side(self, n: int, workers: int) -> None:
+        """Say that the next `n` simulations run in worker processes, which show no
+        progress of their own."""
+        describe = None if in_worker() else getattr(self.progress, "describe", None)
+        if describe is not None:
+            first = self.stats["count"] + 1
+            describe(f"simulations {first}-{first + n - 1} side by side in {min(n, workers)} "
+                     f"worker processes, {self.task}")
 
     def __call__(self, spec_, scenario_, end=None, raw=False, step=None):
         """`end` (s) cuts the run short (a training-window run: its arrays end there);
@@ -82,6 +94,9 @@ class Simulations:
         options, stats = self.options, self.stats
         t, c = time.perf_counter(), time.process_time()
         stop = options.end if end is None else (end if options.end is None else min(end, options.end))
+        describe = None if in_worker() else getattr(self.progress, "describe", None)
+        if describe is not None:
+            describe(f"simulation {stats['count'] + 1}, {self.task}")
         rec, info, cached = run_cached(spec_, scenario_, SolverOptions(step=step or options.step), end_time=stop,
                                        progress=None if in_worker() else self.progress)
         stats["count"] += 1
@@ -92,6 +107,12 @@ class Simulations:
         if raw or self.pair is None:
             return rec
         return {ch: self.pair.on_grid(rec[ch].values) for ch in self.pair.channels}
+
+
+def _doing(ctx, task: str) -> None:
+    """Say what the next simulations of the loop are for (its progress line)."""
+    if isinstance(ctx.simulate, Simulations):
+        ctx.simulate.task = task
 
 
 def run(archive, spec, scenario, options: LoopMachineOptions | None = None, *, progress=None,
@@ -107,6 +128,7 @@ def run(archive, spec, scenario, options: LoopMachineOptions | None = None, *, p
     simulate.pair = pair
     base = before_sig = dict(pair.sim)
     model = Model(spec, scenario)
+    simulate.task = "a check run"
     check_runs = CheckRuns(checks, spec, options, simulate)
     before = errors(pair, base)
     res0 = lr.residual(pair, base)
@@ -122,6 +144,7 @@ def run(archive, spec, scenario, options: LoopMachineOptions | None = None, *, p
         fitted = _fit(ctx, screened, rnd, status, base_err)
         winner = _choose(ctx, fitted, base_err, check_runs)
         if winner is not None:
+            simulate.task = f"the uncertainty of {winner['cand'].name}"
             calibrate(ctx, winner, options)
         candidates_out += [_public(b, pair) for b in screened]
         if winner is None:
@@ -135,6 +158,7 @@ def run(archive, spec, scenario, options: LoopMachineOptions | None = None, *, p
         model.effects.append(effect)
         base = winner["signals"]
         if len(winners) >= 2:
+            simulate.task = "the joint refit"
             joint = _joint(Context(pair, model0, before_sig, options, simulate), winners, accepted, options)
             joints.append(joint)
             if joint.get("ok"):
@@ -212,6 +236,8 @@ def _fit(ctx, screened: list[dict], rnd: int, status, base_err: dict) -> list[di
                 b["reason"] = "not fitted: lower screening score than the machine candidates fitted"
                 continue
             n_machine += 1
+            _doing(ctx, f"fitting candidate {cand.name} (machine candidate {n_machine} of at most "
+                        f"{options.machine_fits})")
             if not fit_machine(ctx, b, options):
                 b["reason"] = "not fitted: the candidate's model could not be simulated near its estimate"
                 continue
@@ -265,6 +291,7 @@ def _choose(ctx, fitted: list[dict], base_err: dict, check_runs) -> dict | None:
     winner = None
     for b in fitted:                  # the check runs, in rank order until one carries over
         if b["rank_score"] > 0 and b["objection"] is None:
+            _doing(ctx, f"candidate {b['cand'].name} on the check runs")
             b["objection"] = check_runs.objection(b, ctx)
             if b["objection"] is None:
                 winner = b

@@ -77,6 +77,8 @@ class Points:
         """Residuals (or None) of the jobs [(x, end, whole, step)], side by side."""
         jobs = [(np.asarray(x, float), end, whole, step) for x, end, whole, step in jobs]
         forked = will_fork(len(jobs), self.workers)
+        if forked and hasattr(self.ctx.simulate, "side_by_side"):
+            self.ctx.simulate.side_by_side(len(jobs), self.workers)
         outs = run_all([lambda j=j: self._one(*j) for j in jobs], self.workers)
         for (x, _, _, step), o in zip(jobs, outs):
             if forked:             # a worker's simulations: its statistics come back with it

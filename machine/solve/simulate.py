@@ -11,11 +11,13 @@ machine-rig recording.
 """
 from __future__ import annotations
 
+import contextlib
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import exudyn as exu
+import exudyn.solver as exu_solver
 import numpy as np
 
 from washlab.machine.assembly.build import AssemblyOptions, Spin, assemble, degrees_of_freedom
@@ -125,9 +127,9 @@ def dynamic_settings(end_time: float, options: SolverOptions, output_period: flo
     ti.newton.modifiedNewtonContractivity = float(options.newton_contractivity)
     ti.adaptiveStep = True
     ti.verboseMode = 0
-    s.linearSolverType = exu.LinearSolverType.EigenSparse
-    s.solutionSettings.writeSolutionToFile = False
-    s.solutionSettings.sensorsWritePeriod = output_period
+    s.linearSolver.solverType = exu.LinearSolverType.EigenSparse   # was linearSolverType
+    s.solution.file.write = False           # was solutionSettings.writeSolutionToFile
+    s.solution.sensors.writePeriod = output_period   # was solutionSettings.sensorsWritePeriod
     return s
 
 
@@ -144,7 +146,14 @@ def solver_statistics(mbs) -> dict:
 
 
 def progress_hook(progress, end: float, every: float = 0.1):
-    """A step hook that reports simulated time to `progress(dt)` every `every` s and at `end`."""
+    """A step hook that reports simulated time to `progress(dt)` every `every` s and at `end`.
+
+    A `progress` that also has `expect(end_s)` (washlab.pipeline.stages.progress.SimulatedTime)
+    is told first how far this run goes: a stage that simulates several runs shows each
+    from 0 to its own end."""
+    expect = getattr(progress, "expect", None)
+    if expect is not None:
+        expect(end)
     last = [0.0]
 
     def tick(t: float) -> None:
@@ -216,12 +225,35 @@ def prepare_forces(machine, options: SolverOptions, treatment: str, end: float, 
     return forces
 
 
+@contextlib.contextmanager
+def allocation_warning_off():
+    """Exudyn's check for memory allocations in every step switched off while we solve.
+
+    After a dynamic solve Exudyn prints "WARNING: ... detected large amount (N) of memory
+    allocations, which seem to occur in every time step; this may be due to user functions;
+    solver may be slow" when more than 100 000 arrays were allocated, at least one per Newton
+    step. Ours are 4 small vectors per step, each freed again (exudyn.special.InfoStat on
+    the paper machine, 3 s of the validation scenario: 12 019 allocated, 12 005 freed in
+    3001 steps, the same with 100 or 1000 Hz output and without a progress hook), which
+    cost well under 1 % of a step's 0.2 ms; the 32 s validation run reaches 128 019 and
+    the warning. It says nothing a user can act on, and the real-time factor every
+    simulation summary prints is the measure of speed, so it is silenced, not translated.
+    """
+    old = exu_solver.solverCheckMemoryAllocationsThreshold
+    exu_solver.solverCheckMemoryAllocationsThreshold = float("inf")
+    try:
+        yield
+    finally:
+        exu_solver.solverCheckMemoryAllocationsThreshold = old
+
+
 def solve(machine, settings) -> tuple[float, float, float]:
     """Exudyn's dynamic solve; returns its start (perf_counter), wall and CPU time."""
     t0 = time.perf_counter()
     c0 = time.process_time()
     try:
-        machine.mbs.SolveDynamic(settings)
+        with allocation_warning_off():
+            machine.mbs.SolveDynamic(settings)
     except Exception as exc:
         raise RuntimeError(f"Exudyn's dynamic solver failed ({exc}); try a smaller --step") from exc
     return t0, time.perf_counter() - t0, time.process_time() - c0

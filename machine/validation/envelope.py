@@ -29,6 +29,7 @@ import numpy as np
 from washlab.machine.validation.contour import Contour, contour
 from washlab.machine.errors import MachineInputError
 from washlab.data import shipped
+from washlab.rigs.fileio import write_bytes_atomic
 
 SETTINGS_FILE = shipped("validation.toml")
 _LENGTH_UNITS = {"m": 1.0, "mm": 1e-3}
@@ -345,21 +346,22 @@ def _json_default(obj: Any) -> Any:
     raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
 
 
-def plot_contours(pairs: Mapping[str, tuple[ChannelContours, ChannelContours]], path: str | Path,
-                  *, title: str = "", scale: float = 1.0, unit: str = "") -> Path:
-    """Fig. 22 / 23: simulated and measured contours of each channel against spin speed.
+def contour_figure(pairs: Mapping[str, tuple[ChannelContours, ChannelContours]], *,
+                   title: str = "", scale: float = 1.0, unit: str = ""):
+    """Fig. 22 / 23: simulated and measured contours of each channel against spin speed,
+    as a matplotlib Figure (Agg canvas), one panel per channel.
 
     pairs: channel -> (simulated, measured) contours. scale, unit: how values are shown
-    (e.g. 1e3, "mm" for displacements; 1, "N" for forces). Written as PNG, atomically.
+    (e.g. 1e3, "mm" for displacements; 1, "N" for forces). The legend sits below the
+    panels, outside them: inside, it hid the contours of the first channel.
     """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    path = Path(path)
     n = len(pairs)
     if n == 0:
-        raise MachineInputError("plot_contours: no channels to plot")
-    fig = Figure(figsize=(7.0, 2.2 * n + 0.6), layout="constrained")
+        raise MachineInputError("contour figure: no channels to plot")
+    fig = Figure(figsize=(7.0, 2.2 * n + 1.0), layout="constrained")
     FigureCanvasAgg(fig)
     axes = fig.subplots(n, 1, sharex=True, squeeze=False)[:, 0]
     rpm = 60.0 / (2.0 * np.pi)
@@ -367,20 +369,25 @@ def plot_contours(pairs: Mapping[str, tuple[ChannelContours, ChannelContours]], 
         for run, colour, label in ((meas, "0.25", "measurement"), (sim, "tab:red", "simulation")):
             for c, style in ((run.upper, "-"), (run.lower, "--")):
                 ax.plot(c.omega * rpm, c.values * scale, style, color=colour, lw=0.9,
-                        label=f"{label}, {'lower' if c.lower else 'upper'}")
+                        label=f"{label}, {'lower' if c.lower else 'upper'} contour")
         ax.set_ylabel(f"{name} [{unit}]" if unit else name)
         ax.grid(True, lw=0.3)
-    axes[0].legend(fontsize=7, ncol=2, loc="upper left")
     axes[-1].set_xlabel("spin speed [rpm]")
     if title:
-        fig.suptitle(title)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".png", dir=path.parent)
-    os.close(fd)
-    try:
-        fig.savefig(tmp, format="png", dpi=110)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+        fig.suptitle(title, fontsize=10)
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncol=2, fontsize=8, frameon=False)
+    return fig
+
+
+def plot_contours(pairs: Mapping[str, tuple[ChannelContours, ChannelContours]], path: str | Path,
+                  *, title: str = "", scale: float = 1.0, unit: str = "") -> Path:
+    """`contour_figure` written as PNG at `path` (110 dpi), atomically (its temporary is
+    `.NAME.XXXXXXXX.PID.tmp`, which no `*.png` pattern finds); returns the path. The
+    pipeline stores its figures smaller (washlab.pipeline.figures.files.save_figure)."""
+    import io
+
+    fig = contour_figure(pairs, title=title, scale=scale, unit=unit)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    return write_bytes_atomic(path, buf.getvalue())

@@ -7,7 +7,7 @@ from typing import Any
 
 import click
 
-from washlab.pipeline.cli import EXIT_BAD_INPUT, emit, json_option, stage
+from washlab.pipeline.cli import EXIT_BAD_INPUT, emit, json_option, output_folder, stage
 from washlab.rigs.average import run_average
 from washlab.rigs.signals.settings import AverageSettings
 from washlab.pipeline.figures.average import plot_averaging
@@ -73,8 +73,9 @@ def average(recordings: tuple[Path, ...], out_dir: Path, no_figures: bool, as_js
     a pipeline file's [average] section (docs/averaging.md).
     """
     settings = AverageSettings(repair_glitches=not no_glitch_repair, **tolerances)
-    summary = run_average(recordings, out_dir, settings=settings,
-                          figure=None if no_figures else plot_averaging, progress=True)
+    with output_folder(out_dir):          # no new empty folder if every recording is refused
+        summary = run_average(recordings, out_dir, settings=settings,
+                              figure=None if no_figures else plot_averaging, progress=not as_json)
     for bad in summary["failed"]:
         click.echo(f"error: {bad['error']}", err=True)
     emit(summary, as_json, _text)

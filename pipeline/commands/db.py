@@ -28,6 +28,20 @@ from washlab.pipeline.stages.db import add_fits
 
 
 
+# a record's error measures as stored (fractions, metres) -> as every summary prints them
+_FRACTIONS = ("E_M", "E_E", "loo_E_M")    # a component fit's Eq. (19)-(20): in %
+_METRES = ("E_M_before", "E_M_after")     # the machine's E_M of a validation record: in mm
+
+
+def error_text(name: str, value: float) -> str:
+    """"E_M 5.54 %" for a component model's fraction, "E_M_after 8.83 mm" for a machine's."""
+    if name in _FRACTIONS:
+        return f"{name} {100 * value:.3g} %"
+    if name in _METRES:
+        return f"{name} {1e3 * value:.3g} mm"
+    return f"{name} = {value:.4g}"
+
+
 def db_option(fn):
     return click.option("--db", "db_path", type=click.Path(dir_okay=False, path_type=Path),
                         default=Path("build/params.db"), show_default=True,
@@ -92,7 +106,7 @@ def add_fit_cmd(fit_files: tuple[Path, ...], db_path: Path, as_json: bool) -> No
             again = ": already in the database, nothing added" if r["unchanged"] else ""
             lines.append(f"{r['fit']} (run {r['run']}, {r['component']}){again}:")
             for rec in r["records"]:
-                em = "" if rec.get("E_M") is None else f"  E_M = {rec['E_M']:.4g}"
+                em = "" if rec.get("E_M") is None else f"  {error_text('E_M', rec['E_M'])}"
                 lines.append(f"  record {rec['id']:>4}  {rec['family']}/{rec['model']}  [{rec['label']}]{em}")
         return "\n".join(lines)
     emit(s, as_json, text)
@@ -100,7 +114,8 @@ def add_fit_cmd(fit_files: tuple[Path, ...], db_path: Path, as_json: bool) -> No
 
 @db.command("show")
 @click.option("--variant", default=None, help="Show the slots of this variant.")
-@click.option("--record", "record_id", type=int, default=None, help="Show this record in full.")
+@click.option("--record", "record_id", type=click.IntRange(min=1), default=None,
+              help="Show this record in full.")
 @db_option
 @json_option
 @stage
@@ -128,7 +143,7 @@ def show(variant: str | None, record_id: int | None, db_path: Path, as_json: boo
 def _db_text(s) -> str:
     lines = [f"{s['db']}: schema version {s['schema_version']}, {len(s['records'])} records"]
     for r in s["records"]:
-        em = "" if r["E_M"] is None else f"  E_M = {r['E_M']:.4g}"
+        em = "" if r["E_M"] is None else f"  {error_text('E_M', r['E_M'])}"
         lines.append(f"  {r['id']:>4}  {r['family']}/{r['model']:<14} {r['provenance']}{em}")
     lines.append(f"{len(s['variants'])} variants:")
     for v in s["variants"]:
@@ -157,7 +172,7 @@ def _record_text(s) -> str:
         lines.append(f"  {name:<8} = {p['value']:.6g}{se} {p['unit']}")
     for k, v in s["errors"].items():
         if isinstance(v, (int, float)):
-            lines.append(f"  {k} = {v:.4g}")
+            lines.append(f"  {error_text(k, v)}")
     return "\n".join(lines)
 
 

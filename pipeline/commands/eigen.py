@@ -136,7 +136,8 @@ def _comparison_text(c: dict) -> list[str]:
 
 @click.command()
 @machine_options
-@click.option("--scenario", "scenario_file", required=True, type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--scenario", "scenario_file", required=True, type=click.Path(dir_okay=False, path_type=Path),
+              help="Scenario TOML (data/scenarios/*.toml) whose first seconds are simulated at each step.")
 @click.option("--steps", "steps_text", default="8,4,2,1,0.5", show_default=True,
               help="Solver steps to compare, ms (the finest is the reference).")
 @click.option("--end", "end_time", default=None, type=click.FloatRange(min=0.0, min_open=True),
@@ -155,7 +156,7 @@ def verify(variant, db_path, machine_file, scenario_file, steps_text, end_time, 
     except ValueError:
         raise PipelineInputError(f"--steps: expected a comma-separated list in ms, got '{steps_text}'") from None
     summary = run_verify(load_spec(variant, db_path, machine_file), load_scenario(scenario_file),
-                         steps, out_dir, end_time=end_time, signal=signal)
+                         steps, out_dir, end_time=end_time, signal=signal, progress=not as_json)
     emit(summary, as_json, lambda s: "\n".join(
         [f"convergence of {s['signal']} ({s['scenario']}, {s['end_s']:g} s) against the finest step:"]
         + [f"  step {r['step_s'] * 1e3:5.2f} ms: max diff {r['max_abs_diff']:.3g} "

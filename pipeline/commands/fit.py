@@ -7,7 +7,7 @@ from typing import Any
 import click
 
 from washlab.pipeline.cli import emit, json_option, stage
-from washlab.pipeline.stages.fit import run_fit
+from washlab.pipeline.stages.fit import best_text, run_fit
 
 
 # A best E_M above this (the model's error beyond half the spread of the measured force)
@@ -37,7 +37,7 @@ def fit(cycles: tuple[Path, ...], component: str, models: str, out_dir: Path,
     component, minimising Eq. (19) over all of them; write OUT/<component>.fit.json."""
 
     summary = run_fit(cycles, component, models, out_dir, iwan_elements=iwan_elements,
-                      loo=not no_loo, plots=not no_figures)
+                      loo=not no_loo, plots=not no_figures, progress=not as_json)
     emit(summary, as_json, _text)
 
 
@@ -56,7 +56,7 @@ def _text(s: dict[str, Any]) -> str:
                        ("Leave-one-out, E_M (%)", "loo_E_M")):
         lines.append(f"{label:<34}" + "".join(f"{_pct(r[key]):>{width + 2}}" for r in rows))
     failed = [r["model"] for r in rows if not r["success"]]
-    lines.append(f"best by E_M: {s['best_model']}"
+    lines.append(f"best by E_M: {best_text(s['best'])}"
                  + (f"; solver did not report convergence for {', '.join(failed)}" if failed else ""))
     best = min((r["E_M"] for r in rows), default=None)
     if best is not None and best > POOR_FIT:

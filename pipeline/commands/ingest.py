@@ -6,7 +6,7 @@ from typing import Any
 
 import click
 
-from washlab.pipeline.cli import emit, json_option, stage
+from washlab.pipeline.cli import emit, json_option, output_folder, stage
 from washlab.rigs.archive.write import ZSTD_LEVEL
 from washlab.rigs.errors import RecordingError
 from washlab.rigs.ingest.stage import run_ingest
@@ -54,9 +54,10 @@ def summary_text(summary: dict[str, Any]) -> str:
 def ingest(paths: tuple[Path, ...], rig: str, map_path: Path | None, out_dir: Path,
            attach_raw: bool, compression_level: int, as_json: bool) -> None:
     """Ingest raw recordings (TDMS, CSV + sidecar, LVM; folders expand to their files)."""
-    summary = run_ingest(list(paths), rig, map_path or default_map(rig), out_dir,
-                         attach_raw=attach_raw, progress=not as_json,
-                         compression_level=compression_level)
+    with output_folder(out_dir):          # no new empty folder if nothing is ingested
+        summary = run_ingest(list(paths), rig, map_path or default_map(rig), out_dir,
+                             attach_raw=attach_raw, progress=not as_json,
+                             compression_level=compression_level)
     emit(summary, as_json, summary_text)
     failed = summary["failed"]
     if failed:

@@ -4,9 +4,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import click
-from tqdm import tqdm
 
 from washlab.pipeline.cli import emit, json_option, stage
+from washlab.pipeline.stages.progress import SimulatedTime
 from washlab.rigs.virtual.campaign import generate as generate_campaign
 from washlab.rigs.virtual.machine.rig import generate as generate_machine_run
 from washlab.rigs.virtual.effects import EFFECTS
@@ -32,7 +32,8 @@ def generate(campaign: str, out_dir: Path, truth_path: Path | None, quiet: bool,
              as_json: bool) -> None:
     """Run CAMPAIGN (a TOML file, or a name in data/campaigns/) on the virtual rigs."""
 
-    summary = generate_campaign(campaign, out_dir, truth_path=truth_path, progress=not quiet)
+    summary = generate_campaign(campaign, out_dir, truth_path=truth_path,
+                                progress=not (quiet or as_json))
     emit(summary, as_json, _generate_text)
 
 
@@ -107,10 +108,9 @@ def machine(campaign: str, out_dir: Path, truth_path: Path | None, end_time: flo
     """The virtual machine rig: the truth machine's spin run (CAMPAIGN, default
     machine_validation) as raw machine-rig TDMS, seen through the sensors of Table 1."""
 
-    with tqdm(unit="s", desc="truth machine", disable=quiet, leave=False,
-              bar_format="{l_bar}{n:.1f} s simulated [{elapsed}]") as bar:
+    with SimulatedTime("truth machine", enabled=not (quiet or as_json)) as bar:
         summary = generate_machine_run(campaign, out_dir, truth_path=truth_path, end_time=end_time,
-                                       progress=lambda dt: bar.update(round(dt, 6)))
+                                       progress=bar)
     emit(summary, as_json, lambda s: (
         f"machine campaign {s['campaign']} (seed {s['seed']}): {s['simulated_s']:.1f} s of "
         f"{s['scenario']} on the truth machine in {s['wall_s']:.0f} s; wrote {s['file']} "

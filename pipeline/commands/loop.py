@@ -37,11 +37,13 @@ from washlab.pipeline.stages.loop_machine import MachineLoopRequest, MachineSour
 @click.option("--scenario", "--scenario-file", "scenario_file",
               type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Machine level: the scenario (default: the one the recording names).")
-@click.option("--step", type=float, default=1e-3, show_default=True, help="Machine level: solver step, s.")
-@click.option("--end", type=float, default=None, help="Machine level: compare the first END seconds only.")
-@click.option("--max-effects", type=int, default=1, show_default=True,
+@click.option("--step", type=click.FloatRange(min=1e-5, max=0.02), default=1e-3, show_default=True,
+              help="Machine level: solver step, s.")
+@click.option("--end", type=click.FloatRange(min=0.0, min_open=True), default=None,
+              help="Machine level: compare the first END seconds only.")
+@click.option("--max-effects", type=click.IntRange(min=1), default=1, show_default=True,
               help="Machine level: effects accepted in turn (forward selection).")
-@click.option("--max-sims", type=int, default=3, show_default=True,
+@click.option("--max-sims", type=click.IntRange(min=1), default=3, show_default=True,
               help="Machine level: simulations per machine-candidate fit.")
 @click.option("--write-variant", is_flag=True,
               help="Machine level: store the augmented model as a new variant of --db derived from "
@@ -64,7 +66,8 @@ def loop(fit_file: Path | None, out_dir: Path, as_json: bool, **given: Any) -> N
         if fit_file is None:
             raise PipelineInputError("give FIT_FILE (component level) or --recording (machine level)")
         summary = run_loop_component(fit_file, out_dir, cycle_paths=list(given["cycles"]) or None,
-                                     model=given["model"], plots=not given["no_figures"])
+                                     model=given["model"], plots=not given["no_figures"],
+                                     progress=not as_json)
         emit(summary, as_json, _text)
         return
     if fit_file is not None:

@@ -15,7 +15,9 @@ import click
 
 from washlab.data import shipped
 from washlab.pipeline.cli import emit, json_option, stage
+from washlab.pipeline.commands.report import file_link
 from washlab.pipeline.run_all import run_pipeline
+from washlab.pipeline.stages.fit import best_models, best_text
 
 
 def summary_text(summary: dict[str, Any]) -> str:
@@ -32,7 +34,7 @@ def summary_text(summary: dict[str, Any]) -> str:
                      f"killed runs left")
     if summary["missing_stages"]:
         lines.append(f"  stages not built yet: {', '.join(summary['missing_stages'])}")
-    lines.append(f"  report: {summary['report']}")
+    lines.append(f"  report: {file_link(summary['report'])}")
     return "\n".join(lines)
 
 
@@ -42,7 +44,7 @@ def _brief(s: dict[str, Any]) -> str:
     if "averaged" in s:
         return f"  {len(s['averaged'])} cycles"
     if "best_model" in s:
-        return f"  best {s['best_model']}"
+        return "  best " + best_text(best_models(s["table"]))
     if "variant" in s:
         return f"  variant {s['variant']}"
     if "standstill_hz" in s:
@@ -55,11 +57,19 @@ def _brief(s: dict[str, Any]) -> str:
         step = s["converged_step_s"]
         return "" if step is None else f"  converged at {step * 1e3:g} ms steps"
     if "validated" in s:
-        return "".join(f"  E_D {v['before']['E_D_mm']:.2f} mm, E_F {v['before']['E_F']:.0f} N, E_M {v['before']['E_M_mm']:.2f}" if v.get("before") and "E_M_mm" in v["before"]
-                       else "" for v in s["validated"])
+        return "".join(f"\n    {_validated(v)}" for v in s["validated"])
     if "sections_run" in s:
         return f"  {s['sections_run']}/{s['sections_total']} sections"
     return ""
+
+
+def _validated(v: dict[str, Any]) -> str:
+    """One validated machine-rig run: its recording and E_D, E_F, E_M (Eq. 23-25), before
+    and, where xi was identified, after."""
+    def errors(e):
+        return f"E_D {e['E_D_mm']:.3g} mm, E_F {e['E_F']:.3g} N, E_M {e['E_M_mm']:.3g} mm"
+    line = f"{Path(v['recording']).stem}: " + (errors(v["before"]) if v.get("before") else "no result")
+    return line + (f"; with xi identified {errors(v['after'])}" if v.get("after") else "")
 
 
 @click.command()
@@ -69,7 +79,7 @@ def _brief(s: dict[str, Any]) -> str:
 @click.option("--data", "data_dir", type=click.Path(path_type=Path, file_okay=False), default=None,
               help="Data folder: raw/<rig>/, maps/<rig>.toml, pipeline.toml (default: the data shipped with washlab).")
 @click.option("--force", is_flag=True, help="Rerun every stage, changed or not.")
-@click.option("--quiet", is_flag=True, help="No progress output on stderr.")
+@click.option("--quiet", is_flag=True, help="No progress output on stderr (--json has none either).")
 @json_option
 @stage
 def run(pipeline_file: Path | None, out_dir: Path, data_dir: Path | None, force: bool, quiet: bool,
@@ -77,7 +87,7 @@ def run(pipeline_file: Path | None, out_dir: Path, data_dir: Path | None, force:
     """Run the whole chain: ingest, average, fit, db, loop, eigen, verify, simulate, validate,
     the machine-level loop, study, report."""
     summary = run_pipeline(pipeline_file, out_dir, data_dir or shipped(), force=force,
-                           progress=not quiet)
+                           progress=not (quiet or as_json))
     emit(summary, as_json, summary_text)
     if summary["failed_inputs"]:
         sys.exit(2)

@@ -8,9 +8,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import click
-from tqdm import tqdm
 
 from washlab.pipeline.cli import emit, json_option, stage
+from washlab.pipeline.stages.progress import SimulatedTime
 from washlab.pipeline.commands.machine_options import load_spec, machine_options
 from washlab.machine.solve.scenarios import load_scenario
 from washlab.machine.solve.simulate import SolverOptions, simulate_to_archive
@@ -36,13 +36,9 @@ def simulate(variant, db_path, machine_file, scenario_file, out_dir, step, formu
     spec = load_spec(variant, db_path, machine_file)
     # a variant with a machine-level loop's extra unbalance carries it into every scenario
     scenario = spec.scenario_with_effects(load_scenario(scenario_file))
-    total = scenario.duration if end_time is None else end_time
-    with tqdm(total=round(total, 3), unit="s", desc=f"simulate {scenario.name}", leave=False,
-              bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} s simulated [{elapsed}<{remaining}]") as bar:
-        def advance(dt):
-            bar.update(max(0.0, min(round(dt, 6), bar.total - bar.n)))
+    with SimulatedTime(f"simulate {scenario.name}", enabled=not as_json) as bar:
         s = simulate_to_archive(spec, scenario, out_dir, SolverOptions(step=step, formulation=formulation),
-                                progress=advance, end_time=end_time)
+                                progress=bar, end_time=end_time)
     emit(s, as_json, lambda s: (
         f"simulated {s['scenario']} on {s['machine']} ({s['formulation']}, step {s['step_s'] * 1e3:g} ms): "
         f"{s['simulated_s']:.1f} s simulated in {s['wall_s']:.1f} s wall, {s['cpu_s']:.1f} s CPU "

@@ -34,7 +34,7 @@ def study(spec, out_dir, work_dir, workers, scheduler, as_json) -> None:
     """Run a parameter study: responses of a machine variant against its parameters."""
 
     summary = run_study(spec, out_dir, work_dir=work_dir, workers=workers, scheduler=scheduler,
-                        progress=True)
+                        progress=not as_json)
     emit(summary, as_json, _text)
 
 

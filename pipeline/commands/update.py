@@ -47,7 +47,8 @@ def update(update_file, machine_file, variant, db_path, out_dir, write_variant, 
     if variant is not None and not db_path.exists():
         raise PipelineInputError(f"parameter database {db_path} does not exist (create it with `washlab db import`)")
     s = run_update(update_file, out_dir=out_dir, machine_file=machine_file, db_path=db_path, variant=variant,
-                   store=write_variant, name=name, workers=workers, scheduler=scheduler, progress=not quiet)
+                   store=write_variant, name=name, workers=workers, scheduler=scheduler,
+                   progress=not (quiet or as_json))
     emit(s, as_json, _text)
 
 

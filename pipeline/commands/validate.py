@@ -14,7 +14,7 @@ import click
 from washlab.pipeline.cli import emit, json_option, stage
 from washlab.pipeline.commands.machine_options import DEFAULT_DB
 from washlab.pipeline.errors import PipelineInputError
-from washlab.pipeline.stages.validate import run_validate
+from washlab.pipeline.stages.validate import MAX_SIMS, run_validate
 
 
 @click.command()
@@ -37,7 +37,7 @@ from washlab.pipeline.stages.validate import run_validate
               help="Solver time step, s.")
 @click.option("--end", "end_time", default=None, type=click.FloatRange(min=0.0, min_open=True),
               help="Compare only the first END seconds (simulations stop there).")
-@click.option("--max-sims", default=60, show_default=True, type=click.IntRange(min=1),
+@click.option("--max-sims", default=MAX_SIMS, show_default=True, type=click.IntRange(min=1),
               help="Simulation budget of the identification.")
 @click.option("--workers", default=2, show_default=True, type=click.IntRange(min=0),
               help="Local Dask workers (0: no Dask, in this process).")
@@ -61,7 +61,8 @@ def validate(variant, db_path, machine_file, recording, channel_map, out_dir, sc
     s = run_validate(variant=variant, recording=recording, out_dir=out_dir,
                      db_path=db_path if variant is not None else None, machine_file=machine_file,
                      scenario_file=scenario_file, step=step, end=end_time, identify=identify,
-                     max_sims=max_sims, workers=workers, scheduler=scheduler, progress=not quiet,
+                     max_sims=max_sims, workers=workers, scheduler=scheduler,
+                     progress=not (quiet or as_json),
                      channel_map=channel_map)
     emit(s, as_json, _text)
 

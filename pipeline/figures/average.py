@@ -16,23 +16,20 @@ import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib.collections import LineCollection  # noqa: E402
 import numpy as np  # noqa: E402
 
+from washlab.pipeline.figures.quantities import rig_quantities  # noqa: E402
 from washlab.pipeline.figures.files import save_figure  # noqa: E402
 from washlab.rigs.signals.averaging import Averaged  # noqa: E402
 
 MAX_PERIODS_DRAWN = 40      # more thin lines only blacken the panel
-# (SI unit, display unit, factor) per rig signal: the figure is for people
-_DISPLAY = {"m": ("mm", 1e3), "N": ("N", 1.0), "rad": ("deg", 180 / np.pi), "N m": ("N m", 1.0)}
 
 
 def plot_averaging(averaged: Averaged, path: str | Path) -> Path:
     """Write the averaging figure of `averaged` as a PNG (atomically); returns the path."""
     path = Path(path)
     cycle = averaged.cycle
-    bushing = cycle.rig == "bushing"
-    xu, xs = _DISPLAY["rad" if bushing else "m"]
-    fu, fs = _DISPLAY["N m" if bushing else "N"]
-    xlabel = f"{'angle' if bushing else 'displacement'} [{xu}]"
-    flabel = f"{'torque' if bushing else 'force'} [{fu}]"
+    x, f = rig_quantities(cycle.rig)
+    xu, xs, xlabel = x.unit, x.scale, x.label
+    fs, flabel = f.scale, f.label
     n = averaged.periods_x.shape[0]
     drawn = np.unique(np.linspace(0, n - 1, min(n, MAX_PERIODS_DRAWN)).round().astype(int))
     phase = np.append(cycle.phase, 1.0)
@@ -40,7 +37,7 @@ def plot_averaging(averaged: Averaged, path: str | Path) -> Path:
     def closed(a: np.ndarray) -> np.ndarray:
         return np.append(a, a[..., :1], axis=-1)
 
-    fig, axes = plt.subplots(2, 2, figsize=(11, 8))
+    fig, axes = plt.subplots(2, 2, figsize=(11, 8), layout="constrained")
     ax = axes[0, 0]
     ax.add_collection(LineCollection(
         np.stack([closed(averaged.periods_x[drawn]) * xs, closed(averaged.periods_f[drawn]) * fs],
@@ -51,9 +48,9 @@ def plot_averaging(averaged: Averaged, path: str | Path) -> Path:
     ax.legend(loc="best", fontsize=8)
     for ax, mean, std, periods, scale, label, title in (
             (axes[0, 1], cycle.force, cycle.force_std, averaged.periods_f, fs, flabel,
-             "(b) force over the phase, band +-2 std"),
+             f"(b) {f.name} over the phase, band +-2 std"),
             (axes[1, 0], cycle.displacement, cycle.displacement_std, averaged.periods_x, xs,
-             xlabel, "(c) displacement over the phase, band +-2 std")):
+             xlabel, f"(c) {x.name} over the phase, band +-2 std")):
         lines = closed(periods[drawn]) * scale
         ax.add_collection(LineCollection(
             np.stack([np.broadcast_to(phase, lines.shape), lines], axis=-1),
@@ -76,5 +73,4 @@ def plot_averaging(averaged: Averaged, path: str | Path) -> Path:
     ax.legend(loc="best", fontsize=8)
     fig.suptitle(f"{cycle.name} ({cycle.rig} rig): {n} periods, amplitude "
                  f"{cycle.amplitude * xs:.4g} {xu}")
-    fig.tight_layout()
     return save_figure(fig, path)

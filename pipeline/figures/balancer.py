@@ -33,7 +33,7 @@ def plot_sweep(table, bare: dict, unit: str, path: Path, carrier: str = "") -> N
     ax.legend(fontsize=7, ncol=3)
     ax.grid(True, alpha=0.3)
     fig.tight_layout()
-    save_figure(fig, path, dpi=120)
+    save_figure(fig, path)
 
 
 def plot_history(bare: dict, curves: list[dict], unit: str, scale: float, path: Path,
@@ -54,7 +54,7 @@ def plot_history(bare: dict, curves: list[dict], unit: str, scale: float, path: 
                       fontsize=10)
     axes[-1].set_xlabel("time [s]")
     fig.tight_layout()
-    save_figure(fig, path, dpi=120)
+    save_figure(fig, path)
 
 
 def plot_comparison(table, path: Path) -> None:
@@ -85,4 +85,4 @@ def plot_comparison(table, path: Path) -> None:
     axes[0, 0].legend(fontsize=8)
     fig.suptitle("Section 5.2 balancer: CoM of the rotating system, three carriers")
     fig.tight_layout()
-    save_figure(fig, path, dpi=120)
+    save_figure(fig, path)

@@ -18,7 +18,8 @@ def envelope_residual_plot(pair, sim: dict, path: Path, title: str) -> Path:
     speed, one panel per channel; run-up (training) solid, run-down (held out) dashed."""
     plt = pyplot()
     n = len(pair.channels)
-    fig, axes = plt.subplots(n, 1, figsize=(7.5, 1.7 * n + 0.8), sharex=True, squeeze=False)
+    fig, axes = plt.subplots(n, 1, figsize=(7.5, 1.7 * n + 1.2), sharex=True, squeeze=False,
+                             layout="constrained")
     off = lr.offsets(pair, sim)
     for mask, style, label in ((pair.train, "-", "training"), (pair.hold, "--", "held out")):
         _, s_c, m_c = lr.window_errors(pair, sim, mask, off)
@@ -33,10 +34,12 @@ def envelope_residual_plot(pair, sim: dict, path: Path, title: str) -> Path:
             ax.set_ylabel(f"{c} [{unit}]", fontsize=8)
             ax.axhline(0.0, color="0.6", lw=0.5)
             ax.grid(True, lw=0.3)
-    axes[0, 0].legend(fontsize=6, ncol=4, loc="upper left")
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    # below the panels: constrained layout keeps an outside legend clear of the panels'
+    # labels, not of a suptitle
+    fig.legend(handles, labels, loc="outside lower center", ncol=4, fontsize=7, frameon=False)
     axes[-1, 0].set_xlabel("spin speed [rpm]")
     fig.suptitle(title + "\n(simulated - measured contour)", fontsize=9)
-    fig.tight_layout()
     return save_figure(fig, path)
 
 
@@ -46,7 +49,7 @@ def order_plot(pair, sim: dict, path: Path, title: str) -> Path:
     amplitude of each channel's residual against speed."""
     plt = pyplot()
     res = lr.residual(pair, sim)
-    fig, axes = plt.subplots(1, 3, figsize=(12, 3.8))
+    fig, axes = plt.subplots(1, 3, figsize=(12, 4.0), layout="constrained")
     moving = pair.speed > 2.0
     a = pair.angle[moving]
     for ax, kind, scale, unit in ((axes[0], "displacement", 1e3, "mm"), (axes[1], "force", 1.0, "N")):
@@ -72,8 +75,7 @@ def order_plot(pair, sim: dict, path: Path, title: str) -> Path:
         ax.plot(pair.speed[moving] * RPM, z[moving] * scale, lw=0.7, label=c)
     ax.set_xlabel("spin speed [rpm]")
     ax.set_ylabel("order-1 residual [mm; forces x k_d]")
-    ax.legend(fontsize=6)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0), frameon=False)
     ax.grid(True, lw=0.3)
     fig.suptitle(title, fontsize=9)
-    fig.tight_layout()
     return save_figure(fig, path)

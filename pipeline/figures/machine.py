@@ -23,7 +23,7 @@ def convergence_figure(study: dict, path) -> Path:
     ax2.set_ylabel("difference to finest [N]")
     ax2.set_xlabel("time [s]")
     fig.tight_layout()
-    return save_figure(fig, path, dpi=120)
+    return save_figure(fig, path)
 
 
 def eigen_vs_speed_figure(summary: dict, path) -> Path:
@@ -40,7 +40,7 @@ def eigen_vs_speed_figure(summary: dict, path) -> Path:
     ax.legend(fontsize=8)
     ax.set_title(f"Suspension modes against spin speed, {summary['machine']}")
     fig.tight_layout()
-    return save_figure(fig, path, dpi=120)
+    return save_figure(fig, path)
 
 
 def eigen_comparison_figure(comparison: dict, path, band: float = 0.05) -> Path:
@@ -62,4 +62,4 @@ def eigen_comparison_figure(comparison: dict, path, band: float = 0.05) -> Path:
     ax.legend(fontsize=8)
     ax.set_title("Undamped standstill frequencies against Appendix A")
     fig.tight_layout()
-    return save_figure(fig, path, dpi=120)
+    return save_figure(fig, path)

@@ -8,16 +8,15 @@
   one panel per response and parameter, against the parameter's value.
 
 In a grid, a response against one parameter is drawn once per combination of the other
-parameters' values. Figures are written atomically (rigs.fileio).
+parameters' values. Figures are written atomically (figures.files.save_figure).
 """
 from __future__ import annotations
 
-import io
 from pathlib import Path
 
 import numpy as np
 
-from washlab.rigs.fileio import write_bytes_atomic
+from washlab.pipeline.figures.files import save_figure
 
 # response column -> (axis label, scale from SI)
 SCALES = {"F_D_N": ("F_D, Eq. 26 [N]", 1.0), "F_Kp_m": ("F_Kp, Eq. 27 [mm]", 1e3),
@@ -185,6 +184,4 @@ def _grid(n: int, *, width: float, height: float, ncols: int | None = None):
 
 
 def _save(fig, path: Path) -> Path:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    return write_bytes_atomic(path, buf.getvalue())
+    return save_figure(fig, path)

@@ -4,6 +4,7 @@
 
 reads what the earlier stages wrote under `build_dir`
 
+    (all of the below)             the summary: how good the model is, what it misses
     recordings/<rig>/*.mcap        data inventory
     cycles/<rig>/*.cycle.json      averaged cycles (Fig. 10, 12)
     fits/<component>.fit.json      fits: Tables 2 and 3 beside the paper's values
@@ -15,9 +16,10 @@ reads what the earlier stages wrote under `build_dir`
     manifest.json                  provenance
 
 and writes `<build_dir>/report.html` (or `out_path`) atomically. The file embeds its
-figures as base64 PNG and its CSS inline and refers to nothing outside itself, so it can be
-mailed as it is. Every string that comes from data is escaped. A section whose input is
-absent says "not run: ..." instead of disappearing. The report holds no clock time of its
+figures as base64 PNG (a 256-colour palette; narrower when folded away) and its CSS
+inline and refers to nothing outside itself, so it can be mailed as it is. Every string
+that comes from data is escaped. A section whose input is absent says "not run: ..."
+instead of disappearing. The report holds no clock time of its
 own: the same build folder gives the same file.
 """
 from __future__ import annotations
@@ -28,21 +30,25 @@ from typing import Any
 
 from washlab.pipeline.report import sections as rs
 from washlab.pipeline.report import summaries as st
+from washlab.pipeline.report.machine_section import machine
+from washlab.pipeline.report.validation import validation
+from washlab.pipeline.report import verdict
 from washlab.pipeline.errors import PipelineInputError
 from washlab.pipeline.report.html import Section, page
 from washlab.rigs.fileio import write_text_atomic
 
 TITLE = "washlab report"
 
-# section key -> builder, in the order of the data flow
+# section key -> builder: the summary first, then in the order of the data flow
 SECTIONS: dict[str, Callable[[Path], Section]] = {
+    "summary": verdict.summary,
     "inventory": rs.inventory,
     "cycles": rs.cycles,
     "fits": rs.fits,
     "database": st.database,
-    "machine": st.machine,
+    "machine": machine,
     "verification": st.verification,
-    "validation": st.validation,
+    "validation": validation,
     "loop": st.loop,
     "studies": st.studies,
     "provenance": rs.provenance,

@@ -26,7 +26,8 @@ from mcap.reader import make_reader
 
 from washlab.pipeline.errors import PipelineInputError
 from washlab.pipeline.report.html import (
-    Section, details, figure, heading, kv, new_figure, para, png_of, table)
+    FOLDED_WIDTH, PAGE_WIDTH, Section, details, figure, fmt, heading, kv, new_figure, para, plain, png_of,
+    table)
 from washlab.data import shipped
 from washlab.rigs.archive import read as archive
 from washlab.rigs.checksums import verify_checksum
@@ -69,22 +70,43 @@ def png_blocks(folder: Path, build: Path, caption: str, *, collapsed: str = "",
                recursive: bool = True) -> list[str]:
     """Every PNG in `folder` (sorted; below it too if `recursive`), embedded; beyond
     MAX_FIGURES listed by name. `collapsed`: put them in a closed <details> block with
-    this summary line, for many figures a reader opens on demand."""
+    this summary line, for many figures a reader opens on demand (embedded narrower)."""
     if not folder.is_dir():
         return []
     pngs = sorted(folder.rglob("*.png") if recursive else folder.glob("*.png"))
+    return png_files(pngs, build, caption, collapsed=collapsed)
+
+
+def png_files(pngs: list[Path], build: Path, caption: str, *, collapsed: str = "") -> list[str]:
+    """The figures `pngs`, embedded as `png_blocks` does."""
     blocks = []
+    width = FOLDED_WIDTH if collapsed else PAGE_WIDTH
     for p in pngs[:MAX_FIGURES]:
-        data = p.read_bytes()
-        if data[:8] != b"\x89PNG\r\n\x1a\n":
-            raise PipelineInputError(f"{p}: not a PNG image")
-        blocks.append(figure(data, f"{caption}: {rel(p, build)}"))
+        blocks.append(figure(read_png(p), f"{caption}: {rel(p, build)}", width))
     if len(pngs) > MAX_FIGURES:
         rest = ", ".join(rel(p, build) for p in pngs[MAX_FIGURES:])
         blocks.append(para(f"{len(pngs) - MAX_FIGURES} more figures not embedded: {rest}", "note"))
     if collapsed and blocks:
         return [details(f"{collapsed} ({len(pngs)})", blocks)]
     return blocks
+
+
+COMPONENTS = ("strut", "foot", "bushing")     # the paper's order (Tables 2, 3, then 7)
+
+
+def component_order(path: Path) -> tuple:
+    """A component's file (fits/<component>.fit.json, loop/component_<component>.json) by
+    the paper's order of the components; the machine level's after them."""
+    comp = path.name.split(".")[0].removeprefix("component_")
+    rank = COMPONENTS.index(comp) if comp in COMPONENTS else len(COMPONENTS)
+    return (path.parent.name == "machine", rank, str(path))
+
+
+def read_png(path: Path) -> bytes:
+    data = path.read_bytes()
+    if data[:8] != b"\x89PNG\r\n\x1a\n":
+        raise PipelineInputError(f"{path}: not a PNG image")
+    return data
 
 
 def section_of(key: str, title: str, folder: Path, pattern: str,
@@ -124,7 +146,8 @@ def inventory(build: Path) -> Section:
     sec.blocks.append(table(("archive", "rig", "size [MB]", "duration [s]", "signals", "names",
                              "source file", "source sha256"), rows, "Recordings"))
     if conditions:
-        sec.blocks.append(table(("archive", "conditions"), conditions, "Experiment conditions"))
+        sec.blocks.append(details(f"Experiment conditions of the {len(conditions)} archives", [
+            table(("archive", "conditions"), conditions)]))
     return sec
 
 
@@ -134,8 +157,8 @@ def _condition(name: str, value: Any) -> str:
     unit = CONDITIONS.get(name, "")
     if isinstance(value, (int, float)) and not isinstance(value, bool) and unit not in ("", "1"):
         shown, unit = display(value, unit)
-        return f"{name} = {shown:.6g} {unit}"
-    return f"{name} = {_cell(value)}"
+        return f"{name} = {fmt(shown)} {unit}"
+    return f"{name} = {fmt(value)}"
 
 
 def _channels(path: Path) -> tuple[list[str], float | None]:
@@ -153,10 +176,6 @@ def _channels(path: Path) -> tuple[list[str], float | None]:
             except (KeyError, ValueError, ZeroDivisionError):
                 pass
     return sorted(names), duration
-
-
-def _cell(v: Any) -> str:
-    return f"{v:.6g}" if isinstance(v, float) else str(v)
 
 
 # ----------------------------------------------------------------------------- cycles
@@ -195,7 +214,7 @@ def cycles(build: Path) -> Section:
 
 
 def _loops_png(items, xs: float, xu: str, xlabel: str, flabel: str) -> bytes:
-    fig = new_figure(7.0, 4.0)
+    fig = new_figure(8.5, 4.0)
     ax = fig.subplots()
     for c in items[:30]:
         x = np.append(c.displacement, c.displacement[:1]) * xs
@@ -206,8 +225,11 @@ def _loops_png(items, xs: float, xu: str, xlabel: str, flabel: str) -> bytes:
     ax.set_xlabel(xlabel)
     ax.set_ylabel(flabel)
     ax.grid(True, lw=0.3)
-    if len(items) <= 12:
-        ax.legend(fontsize=7)
+    # beside the axes, not over the loops; the curves drawn (at most 30) all get an entry
+    shown = min(len(items), 30)
+    fig.legend(loc="outside right upper", fontsize=6 if shown > 12 else 7,
+               ncols=1 if shown <= 15 else 2, title=f"{shown} of {len(items)} cycles" if shown < len(items)
+               else None, title_fontsize=6)
     return png_of(fig)
 
 
@@ -219,7 +241,8 @@ def fits(build: Path) -> Section:
     if sec.not_run:
         return sec
     paper = paper_results()
-    for path in files:
+    shown: set[Path] = set()
+    for path in sorted(files, key=component_order):
         doc = read_json(path)
         models = doc.get("models") if isinstance(doc, dict) else None
         if not isinstance(models, dict):
@@ -243,9 +266,15 @@ def fits(build: Path) -> Section:
         per_cycle = _cycle_error_table(models)
         if per_cycle:
             sec.blocks.append(per_cycle)
-        for name, m in models.items():
-            sec.blocks += _param_blocks(name, m, path)
-    sec.blocks += png_blocks(build / "fits", build, "Fit figure")
+        params = [b for name, m in models.items() for b in _param_blocks(name, m, path)]
+        sec.blocks.append(details(f"Parameters of the {comp} models, with standard errors ({len(models)})",
+                                  params))
+        # the component's figures beside its tables (fits/<component>.*.png)
+        mine = sorted((build / "fits").glob(f"{path.name.split('.')[0]}.*.png"))
+        sec.blocks += png_files(mine, build, "Fit figure")
+        shown.update(mine)
+    sec.blocks += png_files([p for p in sorted((build / "fits").rglob("*.png")) if p not in shown],
+                            build, "Fit figure")
     return sec
 
 
@@ -374,9 +403,10 @@ def provenance(build: Path) -> Section:
             ("stage", "seconds", "finished", "key", "code", "inputs", "outputs", "parameters"),
             [(n, s.get("seconds"), s.get("finished"), str(s.get("key", ""))[:12],
               str(s.get("code_hash", ""))[:12], len(s.get("inputs") or {}),
-              len(s.get("outputs") or {}), json.dumps(s.get("params", {}), sort_keys=True)[:200])
+              len(s.get("outputs") or {}), plain(dict(sorted((s.get("params") or {}).items())))[:300])
              for n, s in stages.items() if isinstance(s, dict)], "Stages"))
-        files = [(n, p, h) for n, s in stages.items() if isinstance(s, dict)
+        files = [(n, rel(Path(p), build), str(h)[:16]) for n, s in stages.items() if isinstance(s, dict)
                  for p, h in sorted((s.get("inputs") or {}).items())]
-        sec.blocks.append(table(("stage", "input", "sha256"), files, "Inputs and their sha256"))
+        sec.blocks.append(details(f"Inputs of every stage and their sha256 ({len(files)})", [
+            table(("stage", "input", "sha256 (first 16 hex digits)"), files)]))
     return sec

@@ -1,19 +1,15 @@
 """Report sections filled from the summaries that later stages leave in the build folder.
 
 Each of these stages writes into its own folder; the report reads every *.json summary
-and every *.png figure there (and *.csv tables of a study):
+and every *.png figure there (and *.csv tables of a study). `stage_section` makes such a
+section; the machine and validation sections, which draw their stages' summaries
+specially, are pipeline/report/machine_section.py and validation.py.
 
 | section      | folder(s) under <build>      | keys it draws specially                        |
 |--------------|------------------------------|------------------------------------------------|
-| database     | db/ (and params.db)          | -                                              |
-| machine      | machine/, eigen/             | "frequencies_hz" (list, against Appendix A),   |
-|              |                              | "campbell" {"speed_rpm", "frequencies_hz"},    |
-|              |                              | "equilibrium" (object)                         |
-| verification | verification/, verify/       | -                                              |
-| validation   | validation/                  | an errors object {"E_D", "E_F", "E_M",         |
-|              |                              | "channels"} (`envelope_errors.save_envelope_   |
-|              |                              | errors`), or "before"/"after" holding one each |
-| loop         | loop/                        | -                                              |
+| database     | db/ (and params.db)          | db/summary.json's variants, chain.json         |
+| verification | verification/, verify/       | "runs" of the convergence study                |
+| loop         | loop/                        | the component and machine loops' summaries     |
 | studies      | studies/, study/             | *.csv (first rows)                             |
 
 Any other JSON content is drawn generically: scalars as name-value tables, objects of
@@ -28,27 +24,33 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from washlab.pipeline.errors import PipelineInputError
-from washlab.pipeline.report.html import Section, figure, heading, kv, new_figure, para, png_of, table
-from washlab.pipeline.report.sections import paper_results, png_blocks, read_json, rel
-from washlab.pipeline.report.sections import display
+from washlab.pipeline.report.html import (
+    Section, details, fmt, heading, kv, para, plain, table)
+from washlab.pipeline.report.sections import (
+    component_order, display, png_blocks, png_files, read_json, rel)
+from washlab.pipeline.report.loop_component import component_loop_blocks, is_component_loop
 from washlab.pipeline.report.loop_machine import machine_loop_blocks
-from washlab.pipeline.report.modes import comparison_table
 from washlab.machine.database.variants import list_variants, variant_table
-from washlab.machine.validation.envelope import load_validation_settings
 
 MAX_DEPTH = 3
+MAX_TABLE_COLUMNS = 10   # a CSV wider than this and longer than wide is shown transposed
+FOLDED_ROWS = 20         # a table longer than this is folded away under a summary line
 
 
 def _folders(build: Path, names: tuple[str, ...]) -> list[Path]:
     return [build / n for n in names if (build / n).is_dir()]
 
 
-def _stage_section(key: str, title: str, names: tuple[str, ...], caption: str,
+def stage_section(key: str, title: str, names: tuple[str, ...], caption: str,
                    special: Callable[[dict, Path, Path], list[str]] | None = None,
-                   recursive_figures: bool = True) -> Callable[[Path], Section]:
+                   recursive_figures: bool = True,
+                   figures: Callable[[Path, Path, list[str]], list[Path]] | None = None,
+                   order: Callable[[Path], Any] = str) -> Callable[[Path], Section]:
+    """A section of every JSON summary, CSV table and PNG figure under the stage's folders.
+    `figures(folder, build, blocks)`: the PNGs still to embed, given the blocks drawn (a
+    special drawing may have embedded some beside its numbers). `order`: the sort key of the
+    JSON files."""
     def build_section(build: Path) -> Section:
         sec = Section(key, title)
         folders = _folders(build, names)
@@ -56,16 +58,19 @@ def _stage_section(key: str, title: str, names: tuple[str, ...], caption: str,
             sec.not_run = f"no {' or '.join(n + '/' for n in names)} folder in the build folder"
             return sec
         for folder in folders:
-            for path in sorted(folder.rglob("*.json")):
+            for path in sorted(folder.rglob("*.json"), key=order):
                 doc = read_json(path)
-                sec.blocks.append(heading(rel(path, build), 4))
                 if special is not None and isinstance(doc, dict):
                     sec.blocks += special(doc, path, build)
                 else:
-                    sec.blocks += render_json(doc, rel(path, build))
+                    sec.blocks.append(heading(rel(path, build), 4))
+                    sec.blocks += render_json(doc, "")
             for path in sorted(folder.rglob("*.csv")):
-                sec.blocks.append(_csv_table(path, build))
-            sec.blocks += png_blocks(folder, build, caption, recursive=recursive_figures)
+                sec.blocks += _csv_blocks(path, build)
+            if figures is not None:
+                sec.blocks += png_files(figures(folder, build, sec.blocks), build, caption)
+            else:
+                sec.blocks += png_blocks(folder, build, caption, recursive=recursive_figures)
         if not sec.blocks:
             sec.not_run = f"{', '.join(rel(f, build) + '/' for f in folders)} holds no results"
         return sec
@@ -73,21 +78,27 @@ def _stage_section(key: str, title: str, names: tuple[str, ...], caption: str,
     return build_section
 
 
+def _sub(caption: str, key: str) -> str:
+    return f"{caption} / {key}" if caption else str(key)
+
+
 def render_json(doc: Any, caption: str, depth: int = 0) -> list[str]:
-    """Generic drawing of a stage summary."""
+    """Generic drawing of a stage summary: scalars in a name-value table, objects of objects
+    and lists of objects as tables, each captioned by its key (the file's name is the
+    heading above, not repeated in every caption)."""
     if not isinstance(doc, dict):
         if isinstance(doc, list) and doc and all(isinstance(x, dict) for x in doc):
             return [_records_table(doc, caption)]
-        return [kv({"value": _summary(doc)}, caption)]
+        return [kv({"value": summary_value(doc)}, caption)]
     blocks = []
-    scalars = {k: _summary(v) for k, v in doc.items() if not isinstance(v, (dict, list))
-               or _is_numbers(v)}
+    scalars = {k: summary_value(v) for k, v in doc.items() if not isinstance(v, (dict, list))
+               or is_numbers(v) or _is_words(v)}
     if scalars:
         blocks.append(kv(scalars, caption))
     for k, v in doc.items():
         if k in scalars:
             continue
-        sub = f"{caption} / {k}"
+        sub = _sub(caption, k)
         if isinstance(v, dict) and v and all(isinstance(x, dict) for x in v.values()):
             if all(x and all(isinstance(y, dict) or y is None for y in x.values())
                    and any(isinstance(y, dict) for y in x.values()) for x in v.values()):
@@ -101,24 +112,26 @@ def render_json(doc: Any, caption: str, depth: int = 0) -> list[str]:
         elif isinstance(v, dict) and depth < MAX_DEPTH:
             blocks += render_json(v, sub, depth + 1)
         else:
-            blocks.append(kv({k: _summary(v)}, caption))
+            blocks.append(kv({k: summary_value(v)}, caption))
     return blocks
 
 
-def _is_numbers(v: Any) -> bool:
+def is_numbers(v: Any) -> bool:
     return isinstance(v, list) and all(isinstance(x, (int, float)) and not isinstance(x, bool)
                                        for x in v)
 
 
-def _summary(v: Any) -> Any:
-    if _is_numbers(v):
+def _is_words(v: Any) -> bool:
+    return isinstance(v, list) and all(isinstance(x, str) for x in v)
+
+
+def summary_value(v: Any) -> Any:
+    if is_numbers(v):
         if len(v) <= 8:
-            return ", ".join(f"{x:.5g}" for x in v)
-        return f"{len(v)} values from {min(v):.5g} to {max(v):.5g}"
-    if isinstance(v, dict):
-        return "; ".join(f"{k} = {_summary(x)}" for k, x in v.items())
-    if isinstance(v, list):
-        return ", ".join(str(_summary(x)) for x in v)
+            return ", ".join(fmt(x) for x in v)
+        return f"{len(v)} values from {fmt(min(v))} to {fmt(max(v))}"
+    if isinstance(v, (dict, list)):
+        return plain(v)
     return v
 
 
@@ -128,25 +141,73 @@ def _records_table(records: list[dict], caption: str) -> str:
         for k in r:
             if k not in columns:
                 columns.append(k)
-    rows = [[_summary(r.get(c)) for c in columns] for r in records]
+    rows = [[summary_value(r.get(c)) for c in columns] for r in records]
+    if len(rows) > FOLDED_ROWS:
+        return details(f"{caption} ({len(rows)} rows)", [table(columns, rows)])
     return table(columns, rows, caption)
 
 
-def _csv_table(path: Path, build: Path, limit: int = 60) -> str:
+def _number(text: str) -> Any:
+    """A CSV cell as a number where it is one, so that it is shown to 4 digits."""
+    try:
+        return float(text) if text.strip() else text
+    except ValueError:
+        return text
+
+
+def _csv_blocks(path: Path, build: Path, limit: int = 60) -> list[str]:
+    """A CSV table: numbers to 4 digits; one wider than MAX_TABLE_COLUMNS with fewer rows
+    than columns transposed (a column per row of the file), so that it fits the page;
+    folded away when long."""
     try:
         with open(path, newline="", encoding="utf-8") as fh:
             rows = list(csv.reader(fh))
     except (OSError, UnicodeDecodeError, csv.Error) as exc:
         raise PipelineInputError(f"{path}: not a readable CSV file ({exc})") from None
     if not rows:
-        return para(f"{rel(path, build)} is empty", "note")
-    return table(rows[0], rows[1:limit + 1],
-                 f"{rel(path, build)} ({len(rows) - 1} rows{', first ' + str(limit) if len(rows) - 1 > limit else ''})")
+        return [para(f"{rel(path, build)} is empty", "note")]
+    head, body = rows[0], [[_number(c) for c in r] for r in rows[1:limit + 1]]
+    n = len(rows) - 1
+    caption = f"{rel(path, build)} ({n} rows{', first ' + str(limit) if n > limit else ''})"
+    if len(head) > MAX_TABLE_COLUMNS and len(body) < len(head):
+        cols = [head[0]] + [str(r[0]) if r else "" for r in body]
+        t = table(cols, [[h] + [r[i] if i < len(r) else None for r in body]
+                         for i, h in enumerate(head[1:], start=1)],
+                  caption + ", transposed: a column per row of the file")
+    else:
+        t = table(head, body, caption)
+    if n > FOLDED_ROWS or len(head) > MAX_TABLE_COLUMNS:
+        return [details(f"Table {rel(path, build)} ({n} rows, {len(head)} columns)", [t])]
+    return [t]
 
 
 # ----------------------------------------------------------------------------- database
 
-_db_json = _stage_section("database", "Database variant", ("db",), "Database figure")
+def _db_special(doc: dict, path: Path, build: Path) -> list[str]:
+    """db/chain.json and db/summary.json in words and short tables; any other file generically."""
+    if path.name == "chain.json" and "variant" in doc:
+        slots = doc.get("fitted_slots") or []
+        return [para(f"The run assembled variant {doc['variant']}: variant {doc.get('base_variant', '?')} "
+                     f"with fitted records in {len(slots)} slots ({', '.join(map(str, slots))})"
+                     f"{'' if doc.get('created', True) else '; made by an earlier run'}.")]
+    if path.name == "summary.json" and isinstance(doc.get("fits"), list):
+        blocks = [para(f"Parameter database {Path(str(doc.get('db', 'params.db'))).name} (schema "
+                       f"{doc.get('schema_version', '?')}); the paper's machine "
+                       f"{'imported' if doc.get('imported') else 'already there'} as variant "
+                       f"{doc.get('variant', '?')}.", "note")]
+        rows = [(Path(str(f.get("fit", "?"))).name, f.get("run"), len(f.get("records") or []),
+                 "yes" if f.get("added") else "no (already there)")
+                for f in doc["fits"] if isinstance(f, dict)]
+        if rows:
+            blocks.append(table(("fit file", "run", "records", "added"), rows, "Fits stored in the database"))
+        if doc.get("exported"):
+            blocks.append(para("Exported as machine files: " + ", ".join(
+                rel(Path(str(e)), build) for e in doc["exported"]) + ".", "note"))
+        return blocks
+    return [heading(rel(path, build), 4)] + render_json(doc, "")
+
+
+_db_json = stage_section("database", "Database variant", ("db",), "Database figure", _db_special)
 
 
 def database(build: Path) -> Section:
@@ -158,15 +219,16 @@ def database(build: Path) -> Section:
         if sec.not_run:
             sec.not_run, sec.blocks = "", []
         sec.blocks += _variant_blocks(db, build)
-        sec.blocks.append(_sqlite_overview(db, build))
+        sec.blocks.append(details("Tables of the database and their rows", [_sqlite_overview(db, build)]))
     return sec
 
 
-MAX_VARIANTS = 3     # variants drawn slot by slot when the manifest names none
+MAX_VARIANTS = 3     # variants drawn slot by slot when the run names none
 
 
 def _variant_blocks(db: Path, build: Path) -> list[str]:
-    """The variants in the database, and slot by slot the one(s) the run used."""
+    """The variants in the database, and slot by slot the one(s) the run used, the slots
+    that share a record on one row."""
     variants = list_variants(db)
     blocks = [table(("variant", "parent", "note", "created", "empty slots"),
                     [(v["name"], v["parent"], v["note"], v["created"], v["empty_slots"])
@@ -175,33 +237,44 @@ def _variant_blocks(db: Path, build: Path) -> list[str]:
     used = [n for n in _variants_in_manifest(build) if n in names]
     for name in used or names[-MAX_VARIANTS:]:
         vt = variant_table(db, name)
-        rows = []
+        groups: dict[Any, list[str]] = {}
         for slot, r in vt["slots"].items():
+            groups.setdefault(None if r is None else r["id"], []).append(slot)
+        rows = []
+        for rid, slots in groups.items():
+            r = vt["slots"][slots[0]]
             if r is None:
-                rows.append((slot, None, None, "empty", None, None, None))
+                rows.append((", ".join(slots), None, "empty", None, None, None))
                 continue
             shown = []
             for p, (value, unit) in r["params"].items():
                 v, u = display(value, unit)
-                shown.append(f"{p} = {v:.4g} {u}".rstrip())
-            rows.append((slot, r["id"], r["family"], r["model"],
+                shown.append(f"{p} = {fmt(v)} {u}".rstrip())
+            rows.append((", ".join(slots), r["id"], r["model"],
                          None if r.get("E_M") is None else 100 * float(r["E_M"]),
                          r["provenance"], "; ".join(shown)))
-        blocks.append(table(("slot", "record", "family", "model", "E_M [%]", "provenance",
-                             "parameters (paper's units)"), rows,
-                            f"Variant {name}" + (" (used by the run)" if name in used else "")))
+        label = f"Variant {name}" + (" (used by the run)" if name in used else "")
+        blocks.append(details(f"{label}: {len(vt['slots'])} slots, {len(rows)} records", [table(
+            ("slots", "record", "model", "E_M [%]", "provenance", "parameters (paper's units)"),
+            rows, label)]))
     return blocks
 
 
 def _variants_in_manifest(build: Path) -> list[str]:
-    path = build / "manifest.json"
-    if not path.is_file():
-        return []
-    doc = read_json(path)
-    stages = doc.get("stages", {}) if isinstance(doc, dict) else {}
+    """The variants the run used: the manifest's stage parameters, and db/chain.json's."""
     found = []
-    for s in stages.values() if isinstance(stages, dict) else []:
-        v = (s.get("params") or {}).get("variant") if isinstance(s, dict) else None
+    path = build / "manifest.json"
+    if path.is_file():
+        doc = read_json(path)
+        stages = doc.get("stages", {}) if isinstance(doc, dict) else {}
+        for s in stages.values() if isinstance(stages, dict) else []:
+            v = (s.get("params") or {}).get("variant") if isinstance(s, dict) else None
+            if isinstance(v, str) and v not in found:
+                found.append(v)
+    chain = build / "db" / "chain.json"
+    if chain.is_file():
+        v = read_json(chain)
+        v = v.get("variant") if isinstance(v, dict) else None
         if isinstance(v, str) and v not in found:
             found.append(v)
     return found
@@ -222,158 +295,63 @@ def _sqlite_overview(path: Path, build: Path) -> str:
     return table(("table", "rows"), rows, f"Parameter database {rel(path, build)}")
 
 
-# ----------------------------------------------------------------------------- machine
-
-def _eigen_summary_keys(rest: dict) -> None:
-    """Read the eigen stage's own summary (machine.linearise.eigen_summary: "standstill"
-    modes and "speeds" rows) as the section's "frequencies_hz" and "campbell"."""
-    standstill, speeds = rest.get("standstill"), rest.get("speeds")
-    if isinstance(standstill, list) and "frequencies_hz" not in rest:
-        rest["frequencies_hz"] = [m["f_hz"] for m in standstill if isinstance(m, dict) and "f_hz" in m]
-        rest["mode_shapes"] = [m.get("shape", "") for m in standstill if isinstance(m, dict)]
-        del rest["standstill"]
-    if isinstance(speeds, list) and "campbell" not in rest and speeds:
-        rest["campbell"] = {"speed_rpm": [r["rpm"] for r in speeds],
-                            "frequencies_hz": [r["f_hz"] for r in speeds]}
-        del rest["speeds"]
-
-
-def _machine_special(doc: dict, path: Path, build: Path) -> list[str]:
-    blocks = []
-    rest = dict(doc)
-    _eigen_summary_keys(rest)
-    shapes = rest.pop("mode_shapes", None)
-    freqs = rest.pop("frequencies_hz", None)
-    if freqs is not None:
-        if not _is_numbers(freqs):
-            raise PipelineInputError(f"{path}: \"frequencies_hz\" is not a list of numbers")
-        ref = paper_results()["appendix_a"]["frequencies_hz"]
-        ours = sorted(float(f) for f in freqs)
-        n = max(len(ours), len(ref))
-        rows = []
-        for i in range(n):
-            a = ours[i] if i < len(ours) else None
-            b = ref[i] if i < len(ref) else None
-            shape = shapes[i] if shapes and i < len(shapes) else ""
-            rows.append((i + 1, a, None if a is None else a * 60, b,
-                         None if a is None or b is None else 100 * (a - b) / b, shape))
-        blocks.append(table(("mode", "washlab [Hz]", "washlab [rpm]", "Appendix A [Hz]",
-                             "difference [%]", "mode shape"), rows,
-                            "Natural frequencies at standstill against Appendix A"))
-    comparison = rest.pop("comparison", None)
-    if comparison is not None:
-        blocks.append(comparison_table(comparison, path))
-    campbell = rest.pop("campbell", None)
-    if isinstance(campbell, dict):
-        blocks.append(_campbell(campbell, path))
-    equilibrium = rest.pop("equilibrium", None)
-    if equilibrium is not None:
-        blocks += render_json(equilibrium, "Static equilibrium")
-    if rest:
-        blocks += render_json(rest, rel(path, build))
-    return blocks
-
-
-def _campbell(doc: dict, path: Path) -> str:
-    try:
-        speed = np.asarray(doc["speed_rpm"], dtype=float)
-        freq = np.asarray(doc["frequencies_hz"], dtype=float)
-        if freq.ndim != 2 or freq.shape[0] != speed.size:
-            raise ValueError(f"frequencies_hz has shape {freq.shape}, speed_rpm {speed.shape}")
-    except (KeyError, TypeError, ValueError) as exc:
-        raise PipelineInputError(f"{path}: \"campbell\" needs speed_rpm (n) and "
-                                 f"frequencies_hz (n x modes) ({exc})") from None
-    fig = new_figure(7.0, 4.0)
-    ax = fig.subplots()
-    ax.plot(speed, freq * 60.0, lw=1.0)
-    top = max(float(np.nanmax(freq * 60.0)), float(speed.max()))
-    ax.plot([0, speed.max()], [0, speed.max()], "k--", lw=0.8, label="1x spin speed")
-    ax.set_xlabel("spin speed [rpm]")
-    ax.set_ylabel("natural frequency [rpm]")
-    ax.set_ylim(0, 1.05 * top)
-    ax.grid(True, lw=0.3)
-    ax.legend(fontsize=8)
-    return figure(png_of(fig), "Campbell diagram (Fig. 24): natural frequencies against spin speed")
-
-
-machine = _stage_section("machine", "The machine: equilibrium, frequencies, Campbell diagram",
-                         ("machine", "eigen"), "Machine figure", _machine_special)
-
-verification = _stage_section("verification", "Verification (Fig. 19)",
-                              ("verification", "verify"), "Verification figure")
-
-def _loop_special(doc: dict, path: Path, build: Path) -> list[str]:
-    """The machine-level loop's summary drawn by pipeline/report/loop_machine.py (its figures
-    with it, before beside after); everything else generically."""
-    if doc.get("level") == "machine" and path.name == "machine_loop.json":
-        return machine_loop_blocks(doc, path, build)
-    return render_json(doc, rel(path, build))
-
-
-# the component-level figures lie in loop/, the machine level's in loop/machine/ (drawn
-# with its summary)
-loop = _stage_section("loop", "Loop: residual, missing effect, before and after", ("loop",),
-                      "Loop figure", _loop_special, recursive_figures=False)
-
-studies = _stage_section("studies", "Parameter studies", ("studies", "study"), "Study figure")
-
-
-# ----------------------------------------------------------------------------- validation
-
-def _is_errors(doc: Any) -> bool:
-    return isinstance(doc, dict) and all(k in doc for k in ("E_D", "E_F", "E_M"))
-
-
-def _validation_special(doc: dict, path: Path, build: Path) -> list[str]:
-
-    runs = {k: doc[k] for k in ("before", "after") if _is_errors(doc.get(k))}
-    if not runs and _is_errors(doc):
-        runs = {"washlab": doc}
-    if not runs:
-        return render_json(doc, rel(path, build))
-    paper = load_validation_settings().paper
-    cols = ["error"] + list(runs) + ["paper"]
-    rows = []
-    for key, label, scale, unit in (("E_D", "E_D, displacements (Eq. 24)", 1e3, "mm"),
-                                    ("E_F", "E_F, foot forces (Eq. 25)", 1.0, "N"),
-                                    ("E_M", "E_M = E_D + k_d E_F (Eq. 23)", 1e3, "mm")):
-        vals = [_num(r.get(key), path, key) * scale for r in runs.values()]
-        ref = paper.get(key)
-        if ref is not None and key == "E_D":
-            ref *= 1e3
-        rows.append([f"{label} [{unit}]"] + vals + [ref])
-    blocks = [table(cols, rows, "Validation errors against the machine-rig run (paper: "
-                                "Section 4.3)")]
-    for name, r in runs.items():
-        channels = r.get("channels") or {}
-        if not isinstance(channels, dict):
-            raise PipelineInputError(f"{path}: \"channels\" is not an object")
-        crow = []
-        for ch, e in channels.items():
-            scale, unit = (1e3, "mm") if str(ch).startswith("disp") else (1.0, "N")
-            crow.append((ch, unit, *(None if e.get(k) is None else float(e[k]) * scale
-                                     for k in ("rms_upper", "rms_lower", "peak_to_peak_sim",
-                                               "peak_to_peak_meas")),
-                         None if e.get("peak_to_peak_relative") is None
-                         else 100 * float(e["peak_to_peak_relative"])))
-        blocks.append(table(("channel", "unit", "RMS upper", "RMS lower", "p-p simulated",
-                             "p-p measured", "p-p error [%]"), crow,
-                            f"Per-channel contour errors ({name}; abscissa "
-                            f"{r.get('abscissa', '?')}, combined by {r.get('combine', '?')})"))
-    units = doc.get("units") if isinstance(doc.get("units"), dict) else {}
-    extra = {(f"{k} [{units[k]}]" if k in units else k): v for k, v in doc.items()
-             if k not in ("before", "after", "channels", "E_D", "E_F", "E_M", "E_M_mm", "units")}
-    if extra:
-        blocks += render_json(extra, rel(path, build))
-    return blocks
-
-
-def _num(v: Any, path: Path, key: str) -> float:
+def number_of(v: Any, path: Path, key: str) -> float:
     try:
         return float(v)
     except (TypeError, ValueError):
         raise PipelineInputError(f"{path}: {key} is not a number ({v!r})") from None
 
 
-validation = _stage_section("validation", "Validation (Fig. 22, 23; E_D, E_F, E_M)",
-                            ("validation",), "Validation figure", _validation_special)
+
+def _verification_special(doc: dict, path: Path, build: Path) -> list[str]:
+    """The convergence study (pipeline/stages/verify.py): a sentence and a table per step."""
+    runs = doc.get("runs")
+    if not (isinstance(runs, list) and runs and all(isinstance(r, dict) and "step_s" in r for r in runs)):
+        return [heading(rel(path, build), 4)] + render_json(doc, "")
+    unit = "mm" if str(doc.get("signal", "")).startswith("disp") else "N"
+    scale = 1e3 if unit == "mm" else 1.0
+    conv = doc.get("converged_step_s")
+    blocks = [heading(rel(path, build), 4),
+              para(f"{doc.get('signal', '?')} of {doc.get('machine', '?')} over the first "
+                   f"{fmt(doc.get('end_s'))} s of {doc.get('scenario', '?')}, at each solver step against "
+                   "the finest: " + (f"converged (within 1 %) from a step of {fmt(1e3 * float(conv))} ms."
+                                     if isinstance(conv, (int, float)) else "no coarser step is within 1 %."))]
+    rows = [(None if r.get("step_s") is None else 1e3 * number_of(r["step_s"], path, "step_s"),
+             None if r.get("max_abs_diff") is None else scale * number_of(r["max_abs_diff"], path, "max_abs_diff"),
+             None if r.get("rms_diff") is None else scale * number_of(r["rms_diff"], path, "rms_diff"),
+             None if r.get("rel_max_diff") is None else 100 * number_of(r["rel_max_diff"], path, "rel_max_diff"),
+             r.get("cpu_s")) for r in runs]
+    blocks.append(table(("step [ms]", f"largest difference [{unit}]", f"RMS difference [{unit}]",
+                         "largest difference [% of range]", "CPU [s]"), rows,
+                        "Against the finest step (Fig. 19)"))
+    return blocks
+
+
+verification = stage_section("verification", "Verification (Fig. 19)",
+                              ("verification", "verify"), "Verification figure", _verification_special)
+
+
+def _loop_special(doc: dict, path: Path, build: Path) -> list[str]:
+    """The machine-level loop's summary drawn by pipeline/report/loop_machine.py (its figures
+    with it, before beside after), a component's by loop_component.py; anything else
+    generically."""
+    if doc.get("level") == "machine" and path.name == "machine_loop.json":
+        return [heading("Machine level")] + machine_loop_blocks(doc, path, build)
+    if is_component_loop(doc):
+        return component_loop_blocks(doc, path, build)
+    if path.name.endswith(".model.json"):
+        return []           # an augmented model: named with its component's loop above
+    return [heading(rel(path, build), 4)] + render_json(doc, "")
+
+
+def _loop_figures(folder: Path, build: Path, blocks: list[str]) -> list[Path]:
+    # a component's figures (loop/<component>.*.png) are drawn with its loop summary, the
+    # machine level's (loop/machine/) with its own
+    comps = {p.stem.removeprefix("component_") for p in folder.glob("component_*.json")}
+    return [p for p in sorted(folder.glob("*.png")) if p.name.split(".")[0] not in comps]
+
+
+loop = stage_section("loop", "Loop: residual, missing effect, before and after", ("loop",),
+                      "Loop figure", _loop_special, figures=_loop_figures, order=component_order)
+
+studies = stage_section("studies", "Parameter studies", ("studies", "study"), "Study figure")

@@ -25,12 +25,11 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
-from tqdm import tqdm
-
 from washlab.components.fitting.forward import CycleData, get_component
 from washlab.components.fitting.fit import FitOptions, ModelFit, fit_model
 from washlab.components.registry import FAMILIES, get_model, sized_model
 from washlab.pipeline.errors import PipelineInputError
+from washlab.pipeline.stages.progress import count, ticking
 from washlab.rigs.checksums import with_checksum
 from washlab.rigs.fileio import sha256_file, washlab_version, write_text_atomic
 from washlab.rigs.signals.cycles import load_cycle
@@ -61,30 +60,32 @@ def run_fit(cycle_paths: Sequence[str | Path], component: str, models: str | Seq
     jobs = _jobs(component, specs, list(data.values()))
     opts = FitOptions(loo=loo)
     fits: dict[str, ModelFit] = {}
-    bar = _progress(len(jobs), progress)
-    for key, spec, group in jobs:
-        if bar is not None:
-            bar.set_description(f"fit {component}: {key}")
-        fits[key] = fit_model(component, spec, group, options=opts)
-        if bar is not None:
+    # one step per model, and the figures (a third of the stage's time on the strut's six)
+    with count(len(jobs) + int(plots), f"fit {component}", "step", enabled=progress) as bar:
+        for key, spec, group, _ in jobs:
+            bar.set_description_str(f"fit {component}: {key} ({bar.n + 1} of {len(jobs)})")
+            with ticking(bar):
+                fits[key] = fit_model(component, spec, group, options=opts)
             bar.update(1)
-    if bar is not None:
-        bar.close()
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    doc = fit_document(component, comp.family, inputs, fits)
-    fit_path = out_dir / f"{component}.fit.json"
-    write_text_atomic(fit_path, json.dumps(with_checksum(doc), indent=1, allow_nan=False))
-    figures = []
-    if plots:
-        figures = [str(p) for p in plot_fits(component, fits, data, out_dir)]
-    table = [{"model": key, "equation": f.spec.equation, "E_M": f.E_M,
-              "E_E": _finite(f.E_E), "loo_E_M": f.loo_E_M, "n_varied": sum(f.vary.values()),
-              "success": f.success} for key, f in fits.items()]
+        out_dir = Path(out_dir)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        doc = fit_document(component, comp.family, inputs, fits)
+        fit_path = out_dir / f"{component}.fit.json"
+        write_text_atomic(fit_path, json.dumps(with_checksum(doc), indent=1, allow_nan=False))
+        figures = []
+        if plots:
+            bar.set_description_str(f"fit {component}: drawing the loops of {len(fits)} model(s)")
+            with ticking(bar):
+                figures = [str(p) for p in plot_fits(component, fits, data, out_dir)]
+            bar.update(1)
+    kinds = {key: kind for key, _, _, kind in jobs}
+    table = [{"model": key, "law": f.spec.name, "kind": kinds[key], "equation": f.spec.equation,
+              "E_M": f.E_M, "E_E": _finite(f.E_E), "loo_E_M": f.loo_E_M,
+              "n_varied": sum(f.vary.values()), "success": f.success} for key, f in fits.items()]
     best = min(fits, key=lambda k: fits[k].E_M)
     return {"component": component, "family": comp.family, "n_cycles": len(cycles),
             "cycles": names, "fit_file": str(fit_path), "figures": figures, "table": table,
-            "best_model": best,
+            "best_model": best, "best": best_models(table),
             "params": {k: {n: f.values[n] for n, _ in _own(f)} for k, f in fits.items()},
             "notes": {k: f.notes for k, f in fits.items() if f.notes},
             "at_bound": {k: dict(f.at_bound) for k, f in fits.items() if f.at_bound},
@@ -103,13 +104,32 @@ def _model_specs(family: str, models: str | Sequence[str], iwan_elements: int):
     return [sized_model(s, iwan_elements) for s in specs]
 
 
+def best_models(table: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The model with the lowest E_M, per kind of specimen (a bushing type; one kind, None,
+    for a strut or foot): [{"kind", "law", "model" (the entry), "E_M"}], kinds in order."""
+    best: dict[Any, dict[str, Any]] = {}
+    for row in table:
+        kind = row.get("kind")
+        if kind not in best or row["E_M"] < best[kind]["E_M"]:
+            best[kind] = {"kind": kind, "law": row.get("law", row["model"]), "model": row["model"],
+                          "E_M": row["E_M"]}
+    return list(best.values())
+
+
+def best_text(best: list[dict[str, Any]]) -> str:
+    """"iwan (E_M 3.21 %)", or per bushing type "lower: bushing (E_M 4.0 %), upper: ..."."""
+    return ", ".join((f"{b['kind']}: " if b["kind"] else "") + f"{b['law']} (E_M {100 * b['E_M']:.3g} %)"
+                     for b in best)
+
+
 def _jobs(component: str, specs, cycles: list[CycleData]):
+    """(entry name, model, its cycles, kind of specimen) per fit: a bushing's per type."""
     if component != "bushing":
-        return [(s.name, s, cycles) for s in specs]
+        return [(s.name, s, cycles, None) for s in specs]
     by_type: dict[str, list[CycleData]] = {}
     for c in cycles:
         by_type.setdefault(str(c.conditions.get("bushing_type", "")).strip(), []).append(c)
-    return [(f"{s.name}_{t}" if t else s.name, s, group)
+    return [(f"{s.name}_{t}" if t else s.name, s, group, t or None)
             for s in specs for t, group in sorted(by_type.items())]
 
 
@@ -186,8 +206,3 @@ def expand_cycle_paths(paths: Sequence[str | Path]) -> list[Path]:
         raise PipelineInputError("no cycle files given")
     return out
 
-
-def _progress(total: int, enabled: bool):
-    if not enabled:
-        return None
-    return tqdm(total=total, unit="model", leave=False)

@@ -31,7 +31,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from tqdm import tqdm
 
 from washlab.components.fitting.forward import CycleData, get_component
 from washlab.components.loop.effects import MACHINE_CANDIDATES, describe as describe_effect
@@ -42,6 +41,7 @@ from washlab.components.loop.search import run_loop
 from washlab.components.registry import get_model, sized_model
 from washlab.pipeline.errors import PipelineInputError
 from washlab.pipeline.stages.fit import expand_cycle_paths
+from washlab.pipeline.stages.progress import status, ticking
 from washlab.rigs.checksums import verify_checksum
 from washlab.rigs.fileio import washlab_version, write_text_atomic
 from washlab.rigs.signals.cycles import load_cycle
@@ -158,30 +158,30 @@ def run_loop_component(fit_path: str | Path, out_dir: str | Path, *,
     _check_not_flat(raw)
     cycles = [CycleData.from_cycle(c) for c in raw]
     order = list(range(len(cycles)))
-    bar = _bar(progress)
-    res = run_loop(component, spec, values, vary, cycles, order, noise_errors(raw),
-                   options=options, progress=(lambda s: bar.set_description(s)) if bar else None,
-                   noise_sd=noise_sd(raw))
-    if bar:
-        bar.close()
-    best = res["final"]
-    after_forces = best.model_force if best else res["base"]["model_force"]
-    sig_before = signature(cycles, res["base"]["model_force"], order)
-    sig_after = signature(cycles, after_forces, order) if best else None
-    loop_dir = Path(out_dir) / "loop"
-    loop_dir.mkdir(parents=True, exist_ok=True)
-    summary = _summary(component, key, fit_path, res, sig_before, sig_after)
-    for stale in loop_dir.glob(f"{component}.*.model.json"):
-        stale.unlink()                    # an earlier run's augmented model of this component
-    if best:
-        record = _augmented_record(component, key, entry, spec, res, fit_path)
-        rec_path = loop_dir / f"{component}.{key}+{best.composite.name}.model.json"
-        write_text_atomic(rec_path, _json(record))
-        summary["augmented_model"] = str(rec_path)
-    figures = []
-    if plots:
-        figures.append(str(plot_residuals(component, key, cycles, res, loop_dir)))
-        figures.append(str(plot_signature(component, sig_before, sig_after, loop_dir)))
+    with status(f"loop {component}", enabled=progress) as bar, ticking(bar):
+        def say(text: str) -> None:
+            bar.set_description_str(f"loop {component}: {text}")
+        res = run_loop(component, spec, values, vary, cycles, order, noise_errors(raw),
+                       options=options, progress=say, noise_sd=noise_sd(raw))
+        best = res["final"]
+        after_forces = best.model_force if best else res["base"]["model_force"]
+        sig_before = signature(cycles, res["base"]["model_force"], order)
+        sig_after = signature(cycles, after_forces, order) if best else None
+        loop_dir = Path(out_dir) / "loop"
+        loop_dir.mkdir(parents=True, exist_ok=True)
+        summary = _summary(component, key, fit_path, res, sig_before, sig_after)
+        for stale in loop_dir.glob(f"{component}.*.model.json"):
+            stale.unlink()                    # an earlier run's augmented model of this component
+        if best:
+            record = _augmented_record(component, key, entry, spec, res, fit_path)
+            rec_path = loop_dir / f"{component}.{key}+{best.composite.name}.model.json"
+            write_text_atomic(rec_path, _json(record))
+            summary["augmented_model"] = str(rec_path)
+        figures = []
+        if plots:
+            say("drawing the residual and signature figures")
+            figures.append(str(plot_residuals(component, key, cycles, res, loop_dir)))
+            figures.append(str(plot_signature(component, sig_before, sig_after, loop_dir)))
     summary["figures"] = figures
     out_path = loop_dir / f"component_{component}.json"
     write_text_atomic(out_path, _json(summary))
@@ -350,8 +350,3 @@ def _augmented_record(component, key, entry, spec, res, fit_path) -> dict[str, A
                     "laws); the effect law is washlab.components.loop.effects.EFFECTS"
                     f"['{eff.name}'] composed onto the base law"}
 
-
-def _bar(enabled: bool):
-    if not enabled:
-        return None
-    return tqdm(total=0, bar_format="{desc}", leave=False)

@@ -33,7 +33,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from tqdm import tqdm
 
 from washlab.machine.errors import MachineInputError
 from washlab.machine.loop import residual as lr
@@ -43,6 +42,7 @@ from washlab.machine.loop.variant import check_new_variant, write_loop_variant
 from washlab.machine.validation.compare import scenario_of
 from washlab.machine.validation.envelope import finite_or_none, load_validation_settings
 from washlab.pipeline.errors import PipelineInputError
+from washlab.pipeline.stages.progress import SimulatedTime
 from washlab.pipeline.figures.loop_machine import envelope_residual_plot, order_plot
 from washlab.pipeline.machines import load_machine
 from washlab.pipeline.stages.validate import archive_of
@@ -149,13 +149,8 @@ def _load_run(spec, path: Path, out_dir: Path, scenario_file=None):
 def _search(request: MachineLoopRequest, archive, spec, scenario, check_runs) -> dict:
     options = LoopMachineOptions(step=request.step, end=request.end, max_effects=request.max_effects,
                                  max_sims=request.max_sims)
-    bar = tqdm(unit="s sim", desc="loop (machine)", leave=False) if request.progress else None
-    try:
-        return run(archive, spec, scenario, options, progress=None if bar is None else bar.update,
-                   checks=check_runs)
-    finally:
-        if bar is not None:
-            bar.close()
+    with SimulatedTime("loop (machine)", enabled=request.progress) as bar:
+        return run(archive, spec, scenario, options, progress=bar, checks=check_runs)
 
 
 def _summary(request, spec, archive, scenario, result: dict, arrays: dict) -> dict[str, Any]:

@@ -22,30 +22,37 @@ from pathlib import Path
 from typing import Any
 
 from washlab.pipeline.errors import PipelineInputError
+from washlab.pipeline.figures.files import save_figure
 from washlab.data import shipped
-from washlab.machine.validation.envelope import plot_contours, load_validation_settings, save_envelope_errors, finite_or_none
+from washlab.machine.validation.envelope import contour_figure, load_validation_settings, save_envelope_errors, finite_or_none
 from washlab.machine.validation.compare import compare, xi_of, with_xi, XI_UNITS, STRUTS
 from washlab.pipeline.machines import load_machine
 from washlab.rigs.ingest.stage import run_ingest
 from washlab.rigs.fileio import write_json_atomic, sha256_file, washlab_version
 from washlab.pipeline.stages.identify_xi import run_identify_xi
+from washlab.pipeline.stages.progress import SimulatedTime
 from washlab.machine.database.connection import now_utc, open_db, transaction
 from washlab.machine.database.records import add_record, add_run
 from washlab.machine.database.variants import add_variant, list_variants
 
+# The simulation budget of the identification (--identify), for `washlab validate
+# --max-sims` and `[validate] max_sims` of a pipeline file alike: the 80 simulations of
+# docs/notes/validation-identification.md (5 optimiser iterations on the shipped run).
+MAX_SIMS = 80
 WORK = "validate_work"          # <out>/validate_work/: the ingested recording, the stored simulations
                                 # (outside validation/, which the report reads whole)
 
 
 def _plots(contours: dict, settings, folder: Path, suffix: str, title: str) -> list[str]:
-
+    """Fig. 22 and 23 of one run; `title` names the recording and the variant (and, with
+    the identification, before or after xi*), and each figure's title its quantity."""
     sim, meas = contours["sim"], contours["meas"]
     disp = {c: (sim[c], meas[c]) for c in settings.displacement_channels}
     force = {c: (sim[c], meas[c]) for c in settings.force_channels}
-    return [str(plot_contours(disp, folder / f"displacements{suffix}.png", title=f"{title}: P_TC (Fig. 22)",
-                              scale=1e3, unit="mm")),
-            str(plot_contours(force, folder / f"forces{suffix}.png", title=f"{title}: foot forces (Fig. 23)",
-                              unit="N"))]
+    return [str(save_figure(contour_figure(disp, title=f"P_TC displacements (Fig. 22), {title}",
+                                           scale=1e3, unit="mm"), folder / f"displacements{suffix}.png")),
+            str(save_figure(contour_figure(force, title=f"Foot forces (Fig. 23), {title}", unit="N"),
+                            folder / f"forces{suffix}.png"))]
 
 
 def _spec(db_path, variant, machine_file):
@@ -83,7 +90,7 @@ def archive_of(recording: Path, work_dir: Path, channel_map: Path | None = None)
 def run_validate(*, variant: str | None, recording: Path, out_dir: Path, db_path: Path | None = None,
                  machine_file: Path | None = None, scenario_file: Path | None = None,
                  step: float = 1e-3, end: float | None = None, identify: bool = False,
-                 max_sims: int = 60, workers: int = 2, scheduler: str | None = None,
+                 max_sims: int = MAX_SIMS, workers: int = 2, scheduler: str | None = None,
                  progress: bool = True, subfolder: str | None = None,
                  channel_map: Path | None = None) -> dict[str, Any]:
     """Run the validate stage; returns its summary (JSON-ready). Its files go to
@@ -95,7 +102,8 @@ def run_validate(*, variant: str | None, recording: Path, out_dir: Path, db_path
     spec = _spec(db_path, variant, machine_file)
     settings = load_validation_settings()
     t0 = time.perf_counter()
-    before = compare(spec, archive, scenario_file=scenario_file, step=step, end=end)
+    with SimulatedTime(f"validate {archive.stem}", enabled=progress) as bar:
+        before = compare(spec, archive, scenario_file=scenario_file, step=step, end=end, progress=bar)
     folder.mkdir(parents=True, exist_ok=True)      # after the checks: a refusal leaves no folder
     sim_before = time.perf_counter() - t0
     summary: dict[str, Any] = {
@@ -103,7 +111,9 @@ def run_validate(*, variant: str | None, recording: Path, out_dir: Path, db_path
         "step_s": step, "end_s": end, "out": str(folder),
         "before": _brief(before["errors"]), "xi_before": xi_of(spec), "simulation_s": sim_before,
         "alignment": before["alignment"], "glitches": before["glitches"],
-        "figures": _plots(before, settings, folder, "", f"{spec.name} vs measurement")}
+        "figures": _plots(before, settings, folder, "",
+                         f"recording {archive.stem}\n{spec.name} vs measurement"
+                         + (", before xi* identification" if identify else ""))}
     entries = {"variant": spec.name, "recording": str(archive), "scenario": before["scenario"].name,
                "alignment": before["alignment"], "glitches": before["glitches"]}
     if not identify:
@@ -114,9 +124,11 @@ def run_validate(*, variant: str | None, recording: Path, out_dir: Path, db_path
                             scenario_file=scenario_file, step=step, end=end, max_sims=max_sims,
                             workers=workers, scheduler=scheduler, out_dir=out_dir / WORK / "identify",
                             progress=progress)
-    after = compare(with_xi(spec, ident["xi"], name=f"{spec.name} + xi*"), archive,
-                    scenario_file=scenario_file, step=step, end=end)
-    summary["figures"] += _plots(after, settings, folder, "_after", f"{spec.name} + xi* vs measurement")
+    with SimulatedTime(f"validate {archive.stem} with xi*", enabled=progress) as bar:
+        after = compare(with_xi(spec, ident["xi"], name=f"{spec.name} + xi*"), archive,
+                        scenario_file=scenario_file, step=step, end=end, progress=bar)
+    summary["figures"] += _plots(after, settings, folder, "_after", f"recording {archive.stem}\n"
+                                  f"{spec.name} + xi* vs measurement, after xi* identification")
     summary["after"] = _brief(after["errors"])
     summary["xi_after"] = ident["xi"]
     summary["identification"] = {k: ident[k] for k in ("simulations", "wall_s", "sim_wall_s_mean",

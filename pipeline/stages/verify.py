@@ -9,9 +9,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from tqdm import tqdm
-
 from washlab.pipeline.errors import PipelineInputError
+from washlab.pipeline.stages.progress import count
 from washlab.machine.solve.verification import convergence_study
 from washlab.pipeline.figures.machine import convergence_figure
 from washlab.rigs.fileio import write_json_atomic
@@ -29,8 +28,7 @@ def run_verify(spec, scenario, steps, out_dir: Path, *, end_time: float | None =
     except KeyError as exc:
         raise PipelineInputError(str(exc).strip("'\"")) from None
     end_time = scenario.duration if end_time is None else float(end_time)
-    with tqdm(total=len(steps), desc="convergence study", unit="run", leave=False,
-              disable=not progress) as bar:
+    with count(len(steps), "convergence study", "run", enabled=progress) as bar:
         study = convergence_study(spec, scenario, steps, end_time=end_time, signal=signal,
                                   progress=lambda h: bar.update(1))
     out_dir = Path(out_dir)

@@ -10,6 +10,7 @@ that fails is reported with its reason and leaves no output; the others are inge
 from __future__ import annotations
 
 import datetime as dt
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -99,6 +100,8 @@ def run_ingest(paths: list[str | Path], rig: str, map_path: str | Path, out_dir:
     for source in iterator:
         raw = None
         try:
+            if not os.path.lexists(source):
+                raise RecordingError(source, "cannot read: no such file or folder")
             target = out / f"{safe_name(source.stem, 'recording', source)}.mcap"   # its name: the stem
             if target in claimed:
                 raise RecordingError(source, f"its output {target.name} is already taken by "

@@ -83,8 +83,16 @@ def test_add_fit_show_record(db, tmp_path):
     (rec,) = s["runs"][0]["records"]
     assert (rec["model"], rec["E_M"]) == ("haversine", 0.12)
     text = run("show", "--record", rec["id"], "--db", db).stdout
-    assert "F0       = 21 +- 0.2 N" in text and "strut.fit.json" in text and "E_M = 0.12" in text
+    assert "F0       = 21 +- 0.2 N" in text and "strut.fit.json" in text and "E_M 12 %" in text
     assert run_json("show", "--record", rec["id"], "--db", db)["params"]["v_sat"]["value"] == 0.013
+
+
+def test_add_fit_and_show_print_a_fit_s_E_M_in_percent_as_fit_does(db, tmp_path):
+    added = run("add-fit", haversine_fit(tmp_path / "strut.fit.json"), "--db", db).stdout
+    assert "haversine  [haversine]  E_M 12 %" in added and "0.12" not in added
+    listed = run("show", "--db", db).stdout
+    assert "E_M 12 %" in listed                 # the new record
+    assert "E_M 35.8 %" in listed               # a paper record (Table 2: 0.358)
 
 
 def test_add_fit_of_a_broken_file_exits_2(db, tmp_path):

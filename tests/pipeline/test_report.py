@@ -96,8 +96,12 @@ def _database(build: Path) -> None:
     import_machine(build / "params.db", PAPER_MACHINE)
 
 
-def _validation(build: Path) -> None:
-    folder = build / "validation"
+CHANNELS = ("disp_x", "disp_y", "disp_z", "force_LF", "force_LB", "force_RF", "force_RB")
+
+
+def flat_contours(disp: float, force: float) -> dict[str, ChannelContours]:
+    """Every validation channel with flat contours at +-`disp` (m) or +-`force` (N) over a
+    20 s run up to 80 rpm and down."""
     t = np.linspace(0.0, 20.0, 400)
     w = np.where(t < 10, 8.0 * t, 8.0 * (20 - t))
 
@@ -105,9 +109,13 @@ def _validation(build: Path) -> None:
         c = lambda v, low: Contour(t, np.full(t.size, v), np.arange(t.size), w, low, 1, 1, True)
         return ChannelContours(name, c(a, False), c(-a, True))
 
-    names = ("disp_x", "disp_y", "disp_z", "force_LF", "force_LB", "force_RF", "force_RB")
-    meas = {n: chan(n, 2e-3 if n.startswith("disp") else 100.0) for n in names}
-    sim = {n: chan(n, 2.5e-3 if n.startswith("disp") else 110.0) for n in names}
+    return {n: chan(n, disp if n.startswith("disp") else force) for n in CHANNELS}
+
+
+def _validation(build: Path) -> None:
+    folder = build / "validation"
+    names = CHANNELS
+    meas, sim = flat_contours(2e-3, 100.0), flat_contours(2.5e-3, 110.0)
     e = envelope_errors(sim, meas)
     before = e.to_dict()
     save_envelope_errors(e, folder / "errors.json", {"before": before, "after": before})
@@ -213,6 +221,8 @@ def test_report_is_self_contained(report_text):
 def test_sections_and_paper_tables(build, report_text):
     p = _parse(report_text)
     assert len(p.h2) == len(SECTIONS)
+    # the cells' classes (numbers right-aligned, long words broken) are not under test here
+    report_text = re.sub(r'<td class="[a-z]+">', "<td>", report_text)
     # Table 2 in the paper's form, beside the paper's values (%)
     assert "Table 2: strut damper model errors" in report_text
     t2 = paper_results()["table_2"]
@@ -237,13 +247,14 @@ def test_sections_and_paper_tables(build, report_text):
     assert re.search(r"<details><summary>Averaging figures, rig foot \(1\)</summary>\s*<figure>",
                      report_text)
     # a study's table
-    assert "<tr><td>K_y_u</td><td>2.0</td><td>13.1</td></tr>" in report_text
+    assert "<tr><td>K_y_u</td><td>2</td><td>13.1</td></tr>" in report_text
     # the database variant the run used (manifest: simulate ran variant "paper"), slot by
-    # slot in the paper's units: Table 5's strut spring k_s = 2.9 N/mm
+    # slot in the paper's units, the slots sharing a record on one row: Table 5's strut
+    # spring k_s = 2.9 N/mm
     assert "Variant paper (used by the run)" in report_text
-    assert re.search(r"<td>strut_LF.spring</td><td>\d+</td><td>strut_spring</td><td>strut_spring"
-                     r"</td><td>–</td><td>paper, Table 5</td><td>k_s = 2.9 N/mm; z0 = 110 mm</td>",
-                     report_text)
+    assert re.search(r"<td>strut_LF.spring, strut_LB.spring, strut_RF.spring, strut_RB.spring</td>"
+                     r"<td>\d+</td><td>strut_spring</td><td>–</td><td>paper, Table 5</td>"
+                     r"<td>k_s = 2.9 N/mm; z0 = 110 mm</td>", report_text)
 
 
 def test_missing_sections_say_not_run(tmp_path):
@@ -351,7 +362,8 @@ def test_nested_summaries_are_tables_not_python_dicts(tmp_path):
     # db/summary.json's variants (variant -> slot -> record) and a validation summary's
     # k_d: drawn as a table per variant and with their unit, not as raw dicts (a new
     # user's walkthrough); a bushing's cycle columns are a torque's
-    from washlab.pipeline.report.summaries import database, validation
+    from washlab.pipeline.report.summaries import database
+    from washlab.pipeline.report.validation import validation
     (tmp_path / "db").mkdir()
     (tmp_path / "db" / "summary.json").write_text(json.dumps({"variant": "paper", "variants": {
         "paper": {"strut_LF.spring": {"record": 14, "model": "strut_spring/strut_spring"},
@@ -360,8 +372,9 @@ def test_nested_summaries_are_tables_not_python_dicts(tmp_path):
                   "strut_LF.damper": {"record": 17, "model": "strut_damper/bingham"}}}}))
     html = "".join(database(tmp_path).blocks)
     assert "{&#x27;" not in html and "{'" not in html
-    assert "strut_damper/haversine" in html and "summary.json / variants / paper" in html
-    assert "summary.json / variants / draft" in html and "record = " not in html
+    # the file's name is the heading, not repeated in every caption
+    assert "strut_damper/haversine" in html and html.count("db/summary.json") == 1
+    assert "variants / paper" in html and "variants / draft" in html and "record = " not in html
     (tmp_path / "validation").mkdir()
     (tmp_path / "validation" / "errors.json").write_text(json.dumps(
         {"E_D": 0.01, "E_F": 5.0, "E_M": 0.0105, "k_d": 1e-4, "units": {"k_d": "m/N"}}))

@@ -107,7 +107,7 @@ def test_a_full_disk_exits_2_naming_the_archive_and_leaves_nothing(tmp_path, mon
     assert f"error: {says} while writing {out / 's.mcap'}; nothing was written" in result.stderr
     assert "free space and run again" in result.stderr
     assert "Traceback" not in result.output and "internal error" not in result.output
-    assert list(out.iterdir()) == []          # neither the temporary file nor the archive
+    assert not out.exists()       # neither the temporary file nor the archive, nor a new folder
 
 
 def test_a_full_disk_stops_the_ingest_and_keeps_the_archives_finished_before(tmp_path,
@@ -155,7 +155,7 @@ def test_a_fifo_given_as_a_raw_file_is_refused_not_waited_on(tmp_path):
     assert result.returncode == 2, result.stderr
     assert f"{fifo}: a FIFO (named pipe), not a regular file" in result.stderr
     assert "Traceback" not in result.stderr
-    assert list((tmp_path / "out").iterdir()) == []
+    assert not (tmp_path / "out").exists()         # nothing written, no new folder left behind
 
 
 def test_a_fifo_inside_a_folder_is_named_and_the_other_files_ingested(tmp_path):
