@@ -154,8 +154,9 @@ def test_validate_takes_a_foreign_raw_file_with_its_map(tmp_path, truth):
     assert s["alignment"]["time_shift_s"] == pytest.approx(0.8, abs=2e-3)
     # without the map: the project rig's map does not fit; the refusal says what to do
     r = CliRunner().invoke(main, args + ["--out", str(tmp_path / "b")])
-    assert r.exit_code == 2 and "b06.tdms" in r.output and "--map FILE" in r.output
-    assert r.output.count(str(raw)) == 1
+    assert r.exit_code == 2 and "b06.tdms" in r.stderr and "--map FILE" in r.stderr
+    assert r.stderr.count(str(raw)) == 1          # the message names the file once
+    assert json.loads(r.stdout)["error"] in r.stderr   # --json: the same message as one object
     assert not (tmp_path / "b" / "validation").exists()
 
 
