@@ -43,7 +43,12 @@ scenarios = []
 
 @pytest.fixture(scope="module")
 def tiny_data(tmp_path_factory):
-    root = tmp_path_factory.mktemp("tiny")
+    return make_tiny_data(tmp_path_factory.mktemp("tiny"))
+
+
+def make_tiny_data(root: Path) -> Path:
+    """A data folder under `root`: the shipped maps and machines, a tiny virtual campaign's
+    strut and foot recordings (no bushing, no machine rig) and PIPELINE."""
     data = root / "data"
     shutil.copytree(ROOT / "data" / "maps", data / "maps")
     shutil.copytree(ROOT / "data" / "machines", data / "machines")

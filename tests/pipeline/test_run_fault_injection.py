@@ -53,8 +53,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "rigs" / "virtual"))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from test_cmd_run import PIPELINE  # noqa: E402
-from virtual_lab_fixtures import tiny_campaign  # noqa: E402
+from test_cmd_run import make_tiny_data  # noqa: E402
 
 from washlab.machine.database.connection import open_db  # noqa: E402
 from washlab.machine.database.integrity import CHECKED, read_checked  # noqa: E402
@@ -65,9 +64,7 @@ from washlab.pipeline.run_all import remove_dead_temporaries  # noqa: E402
 from washlab.rigs.archive.read import read_attachment, read_preview, read_recording  # noqa: E402
 from washlab.rigs.checksums import verify_checksum  # noqa: E402
 from washlab.rigs.fileio import TEMPORARY  # noqa: E402
-from washlab.rigs.virtual.campaign import generate  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[2]
 
 KILLS = int(os.environ.get("WASHLAB_FAULT_KILLS", "3"))
 SEED = int(os.environ.get("WASHLAB_FAULT_SEED", "19"))
@@ -84,16 +81,7 @@ VARIANT = re.compile(r"\bfitted-[0-9a-f]{10}\b")     # merge.fitted_variant's na
 @pytest.fixture(scope="module")
 def data_folder(tmp_path_factory):
     """test_cmd_run's tiny campaign: two strut and two foot recordings, no machine rig."""
-    root = tmp_path_factory.mktemp("fault_data")
-    data = root / "data"
-    shutil.copytree(ROOT / "data" / "maps", data / "maps")
-    shutil.copytree(ROOT / "data" / "machines", data / "machines")
-    campaign = tiny_campaign(root)
-    campaign.write_text(campaign.read_text().replace("steady_periods = 5", "steady_periods = 12"))
-    generate(campaign, data / "raw", truth_path=root / "truth.json")
-    shutil.rmtree(data / "raw" / "bushing")
-    (data / "pipeline.toml").write_text(PIPELINE)
-    return data
+    return make_tiny_data(tmp_path_factory.mktemp("fault_data"))
 
 
 @dataclass
