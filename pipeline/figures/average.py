@@ -62,15 +62,18 @@ def plot_averaging(averaged: Averaged, path: str | Path) -> Path:
         ax.set(xlabel="phase [-]", ylabel=label, title=title, xlim=(0, 1))
     ax = axes[1, 1]
     blocks, steady = averaged.window.periods, averaged.window.steady_periods
-    ax.plot(blocks.mid, blocks.amp_x * xs, ".", ms=3, color="0.4", label="period amplitude")
+    ax.plot(blocks.mid, blocks.amp_x * xs, ".", ms=3, color="0.4", label="fundamental amplitude per period")
     ax.plot(blocks.mid[steady], blocks.amp_x[steady] * xs, ".", ms=3, color="C2",
             label="steady periods")
     prov = cycle.provenance
     ax.axvspan(prov["window_start"], prov["window_stop"], color="C2", alpha=0.15,
                label="averaged window")
-    ax.set(xlabel="time [s]", ylabel=f"amplitude [{xu}]",
+    # the fundamental's amplitude (rigs/signals/fundamental.py), the steadiness measure; the
+    # title's is half the averaged cycle's peak-to-peak: on a non-sinusoidal stroke (a
+    # triangular sweep's fundamental is 8/pi^2 = 0.81 of its peak) the two differ
+    ax.set(xlabel="time [s]", ylabel=f"fundamental amplitude [{xu}]",
            title=f"(d) steady window, f = {cycle.frequency:.5g} Hz")
     ax.legend(loc="best", fontsize=8)
-    fig.suptitle(f"{cycle.name} ({cycle.rig} rig): {n} periods, amplitude "
+    fig.suptitle(f"{cycle.name} ({cycle.rig} rig): {n} periods, amplitude (half peak-to-peak) "
                  f"{cycle.amplitude * xs:.4g} {xu}")
     return save_figure(fig, path)
