@@ -43,7 +43,7 @@ def run_pipeline(pipeline_file: Path | None, out_dir: Path, data_dir: Path, *, f
             "stages": [{"stage": r.name, "skipped": r.skipped, "seconds": round(r.seconds, 2),
                         "summary": r.summary} for r in results],
             "left_out": left_out, "missing_stages": missing,
-            "report": str(out_dir / "report.html"), "removed_temporaries": removed,
+            "report": str((out_dir / "report.html").absolute()), "removed_temporaries": removed,
             "failed_inputs": [f for r in results for f in r.summary.get("failed", [])]}
 
 

@@ -308,7 +308,10 @@ def test_a_killed_run_reruns_to_the_uninterrupted_outputs(data_folder, reference
     rerun = subprocess.run(run_command(data_folder), cwd=tmp_path, capture_output=True, text=True,
                            timeout=10 * reference.seconds + 60)
     assert rerun.returncode == 0, f"{point}, {what}: the rerun failed:\n{rerun.stderr}"
-    skipped = {s["stage"] for s in json.loads(rerun.stdout)["stages"] if s["skipped"]}
+    summary = json.loads(rerun.stdout)
+    skipped = {s["stage"] for s in summary["stages"] if s["skipped"]}
+    # run with `--out out` from its folder: the report's address holds from anywhere
+    assert summary["report"] == str(tmp_path / "out" / "report.html")
     print(f"{point}: {what}; recorded before the kill: {sorted(finished)}; skipped by the "
           f"rerun: {sorted(skipped)}")
     if kind == "fresh":   # what finished before the kill is kept (orchestrator.run_stages)
