@@ -21,9 +21,9 @@ def static_settings():
     s.staticSolver.newton.absoluteTolerance = 1e-8
     s.staticSolver.newton.maxIterations = 50
     s.staticSolver.verboseMode = 0
-    s.solutionSettings.writeSolutionToFile = False   # never a solution/ folder in the user's cwd
+    s.solution.file.write = False   # never a solution/ folder in the user's cwd (was solutionSettings.writeSolutionToFile)
     s.staticSolver.adaptiveStep = True
-    s.linearSolverType = exu.LinearSolverType.EigenSparse
+    s.linearSolver.solverType = exu.LinearSolverType.EigenSparse   # was linearSolverType
     return s
 
 

@@ -152,3 +152,12 @@ def test_the_solver_settings_use_no_deprecated_exudyn_name():
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0 and r.stdout.split() == ["0.001", "False"], r.stderr
     assert "simulate.py" not in r.stderr, r.stderr    # no warning raised from our settings
+
+
+def test_the_static_solver_settings_use_no_deprecated_exudyn_name():
+    code = ("import warnings; warnings.simplefilter('always'); "
+            "from washlab.machine.assembly.equilibrium import static_settings; "
+            "s = static_settings(); print(s.solution.file.write, s.linearSolver.solverType)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and r.stdout.split() == ["False", "LinearSolverType.EigenSparse"], r.stderr
+    assert "equilibrium.py" not in r.stderr, r.stderr    # no warning raised from our settings
