@@ -85,3 +85,13 @@ def flip_a_bit_in_stored_text(path: Path, text: bytes) -> None:
     assert data.count(text) == 1, f"{text!r} is stored {data.count(text)} times in {path}"
     data[data.index(text) + len(text) - 1] ^= 0x01
     path.write_bytes(bytes(data))
+
+
+def insert_old_fit_record(conn: sqlite3.Connection) -> None:
+    """Run 1 and record 1 (a Coulomb strut damper, F0 = 25.6 +- 0.3 N) as a database of an
+    older schema held them, written with SQL as that version's washlab wrote them."""
+    conn.execute("INSERT INTO runs (id, kind, source, source_sha256, created, washlab_version, added, added_by) "
+                 "VALUES (1, 'fit', 'fits/strut.fit.json', 'ff', '2026-01-01', '0.0.9', '2026-01-01', '0.0.9')")
+    conn.execute("INSERT INTO records (id, run_id, family, model, provenance, created) "
+                 "VALUES (1, 1, 'strut_damper', 'coulomb', 'fit strut', '2026-01-01')")
+    conn.execute("INSERT INTO record_params VALUES (1, 0, 'F0', 25.6, 'N', 0.3, 1)")

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 
+from db_damage import insert_old_fit_record
 from washlab.components.registry import get_model
 from washlab.machine.database import connection as dbm
 from washlab.machine.database.export import export_variant
@@ -113,11 +114,7 @@ def test_migration_from_version_1_keeps_data(tmp_path):
     path = tmp_path / "old.db"
     conn = dbm.connect(path, create=True, upto=1)
     assert dbm.schema_version(conn) == 1
-    conn.execute("INSERT INTO runs (id, kind, source, source_sha256, created, washlab_version, added, added_by) "
-                 "VALUES (1, 'fit', 'fits/strut.fit.json', 'ff', '2026-01-01', '0.0.9', '2026-01-01', '0.0.9')")
-    conn.execute("INSERT INTO records (id, run_id, family, model, provenance, created) "
-                 "VALUES (1, 1, 'strut_damper', 'coulomb', 'fit strut', '2026-01-01')")
-    conn.execute("INSERT INTO record_params VALUES (1, 0, 'F0', 25.6, 'N', 0.3, 1)")
+    insert_old_fit_record(conn)
     conn.execute("INSERT INTO variants (id, name, created) VALUES (1, 'old', '2026-01-01')")
     conn.execute("INSERT INTO assignments VALUES (1, 'strut_LF.damper', 1)")
     conn.execute("UPDATE records SET label = 'editable before version 3' WHERE id = 1")

@@ -12,7 +12,8 @@ from pathlib import Path
 import pytest
 
 from db_damage import (edit_outside_washlab, first_problem, flip_a_bit_in_a_stored_float,
-                       flip_a_bit_in_stored_text, flip_a_byte_quick_check_sees, quick_check)
+                       flip_a_bit_in_stored_text, flip_a_byte_quick_check_sees, insert_old_fit_record,
+                       quick_check)
 from washlab.machine.database import connection as dbm
 from washlab.machine.database import integrity
 from washlab.machine.database.export import export_variant
@@ -244,11 +245,7 @@ def test_a_database_of_schema_7_migrates_and_its_rows_then_verify(tmp_path):
     path = tmp_path / "v7.db"
     conn = dbm.connect(path, create=True, upto=7)
     assert "checksum" not in [r[1] for r in conn.execute("PRAGMA table_info(records)")]
-    conn.execute("INSERT INTO runs (id, kind, source, source_sha256, created, washlab_version, added, added_by) "
-                 "VALUES (1, 'fit', 'fits/strut.fit.json', 'ff', '2026-01-01', '0.0.9', '2026-01-01', '0.0.9')")
-    conn.execute("INSERT INTO records (id, run_id, family, model, provenance, created) "
-                 "VALUES (1, 1, 'strut_damper', 'coulomb', 'fit strut', '2026-01-01')")
-    conn.execute("INSERT INTO record_params VALUES (1, 0, 'F0', 25.6, 'N', 0.3, 1)")
+    insert_old_fit_record(conn)
     conn.execute("INSERT INTO geometry_sets (id, run_id, name, created) VALUES (1, 1, 'old', '2026-01-01')")
     conn.execute("INSERT INTO points VALUES (1, 0, 'A', 0.1, 0.2, 0.3)")
     conn.close()

@@ -306,6 +306,15 @@ def test_a_damaged_lvm_is_refused_or_read_as_it_is(lvm_base, data):
 MAP_TEXTS = {**{p.stem: p.read_text() for p in sorted(MAPS.glob("*.toml"))}, "csv": CSV_MAP}
 
 
+def damaged_toml(data, text: str) -> bytes:
+    """`text` (a TOML file) damaged as bytes (`text_damages`), or rewritten as a TOML document
+    with wrong types, values or keys (`wrong_documents`): Hypothesis draws which."""
+    whole = text.encode()
+    if data.draw(st.booleans(), label="as text"):
+        return data.draw(text_damages(whole, b"="), label="damage").apply(whole)
+    return toml_document(data.draw(wrong_documents(tomllib.loads(text)), label="document")).encode()
+
+
 @FUZZ
 @given(name=st.sampled_from(sorted(MAP_TEXTS)), data=st.data())
 def test_a_damaged_or_wrong_channel_map_is_refused_or_read_as_it_is(tmp_path_factory, name,
@@ -316,12 +325,7 @@ def test_a_damaged_or_wrong_channel_map_is_refused_or_read_as_it_is(tmp_path_fac
     unknown keys added. Refused (a RecordingError naming the map), or read as exactly what
     the TOML says (`map_holds`). A map cut at a line end that is still a valid map is
     allowed: TOML has no end marker, so it is a shorter map, checked like any other."""
-    whole = MAP_TEXTS[name].encode()
-    if data.draw(st.booleans(), label="as text"):
-        damaged = data.draw(text_damages(whole, b"="), label="damage").apply(whole)
-    else:
-        damaged = toml_document(data.draw(wrong_documents(tomllib.loads(MAP_TEXTS[name])),
-                                          label="document")).encode()
+    damaged = damaged_toml(data, MAP_TEXTS[name])
     path = tmp_path_factory.getbasetemp() / f"fuzz_map_{name}.toml"
     path.write_bytes(damaged)
     ok, got = attempt(lambda: load_channel_map(path), path)
@@ -357,12 +361,7 @@ def test_a_damaged_or_wrong_sidecar_is_refused_or_read_as_it_is(sidecar_bases, k
     (`sidecar_holds`), the file's samples as without it; then the ingest's build of the
     recording with the file's channel map refuses or builds it, with no other exception."""
     source, cmap = sidecar_bases[kind]
-    whole = SIDECARS[kind].encode()
-    if data.draw(st.booleans(), label="as text"):
-        damaged = data.draw(text_damages(whole, b"="), label="damage").apply(whole)
-    else:
-        damaged = toml_document(data.draw(wrong_documents(tomllib.loads(SIDECARS[kind])),
-                                          label="document")).encode()
+    damaged = damaged_toml(data, SIDECARS[kind])
     path = source.with_name(f"sided.{kind}")
     path.write_bytes(source.read_bytes())
     sidecar_path(path).write_bytes(damaged)
