@@ -87,19 +87,23 @@ def maxwell_derive(values: dict, grid_point: Mapping[str, float]) -> dict:
 
 
 def iwan_reparam(n: int):
-    """Fit an Iwan model through its slip displacements delta_k = F_fk / k_k, bounded by
-    the smallest stroke of the campaign: every Jenkins element slips in every experiment.
-    An element that slipped rarely or never would act as a plain spring, which the data
-    cannot tell from the strut spring fitted with it (a fit trades k_s for it, and a
-    machine model would then lose the spring's static preload). k_k = F_fk / delta_k is a
-    derived (lmfit expression) parameter."""
+    """Fit an Iwan model through its slip displacements delta_k = F_fk / k_k, from 1e-9 of
+    the smallest half stroke (a rigid slider) to the largest half stroke: every Jenkins
+    element slips in at least one experiment. An element that slipped in none would act as
+    a plain spring, which the data cannot tell from the strut spring fitted with it (a fit
+    trades k_s for it, and a machine model would then lose the spring's static preload);
+    one that slips in the largest experiments only is told apart by those. (Bounded by the
+    smallest half stroke instead, a damper whose force builds over more travel than its
+    smallest test, as one behind a gap of a few mm, put its softest elements on that bound
+    and moved the rest into a spring it does not have: docs/notes/fitting-choices.md.)
+    k_k = F_fk / slip_k is a derived (lmfit expression) parameter."""
 
     def reparam(values, scales):
         pseudo, exprs = {}, {}
         for k in range(1, n + 1):
             F, K = values[f"F_f{k}"], values[f"k_{k}"]
-            hi = scales["amp_min"]
-            lo = 1e-9 * hi
+            hi = scales["amp_max"]
+            lo = 1e-9 * scales["amp_min"]
             d = F / K if K > 0 and F > 0 else lo
             pseudo[f"slip_{k}"] = (min(max(d, lo), hi), lo, hi)
             exprs[f"k_{k}"] = f"F_f{k} / slip_{k}"

@@ -3,9 +3,13 @@
 A value that ends on a bound is not an estimate: the solver stopped because the table
 (or the fit's internal coordinates, such as the Iwan slip displacements) would not let
 it go on. The fit names each one in its notes, the fit document marks it (`at_bound`),
-and `washlab fit` and the report show it. A term on a lower bound of 0 is switched off
-(and noted as such); an internal coordinate at a vanishing lower end is the model's own
-limit (`LIMIT`: noted, not marked). "On a bound" is within 1e-6 of the parameter's
+and `washlab fit` and the report show it. A term whose lower bound is the physical 0 of
+a force, a stiffness or a damping and that ends there is different: the law's domain
+ends at 0 (no negative friction, no negative dashpot), so 0 is the value the data give,
+the term absent (an Iwan element fewer, no dashpot). It is listed apart (`switched_off`)
+and noted as such, not marked as on a bound: no range chosen by washlab held it back. An
+internal coordinate at a vanishing lower end is the model's own limit (`LIMIT`: noted,
+not marked). "On a bound" is within 1e-6 of the parameter's
 range (`Param.at_bound`; for a data-scaled bound the range the data scales give, before
 the bound's safety factor): the solver's own tolerance on a bounded coordinate is far
 below that, and a value a millionth of its range away from a bound is not
@@ -28,11 +32,12 @@ LIMIT = 1e-6
 
 def bound_hits(rows: list[tuple[str, str, Param]], rules: Mapping[str, Param],
                values: Mapping[str, float], vary: Mapping[str, bool],
-               final: Any) -> tuple[dict[str, str], list[str]]:
-    """({parameter: "lower" | "upper"}, notes) for the varying parameters of `rows`
-    (resolved bounds; `rules` the declared rows, for the wording) and the internal
-    coordinates of the last solver pass `final` (lmfit MinimizerResult)."""
+               final: Any) -> tuple[dict[str, str], list[str], list[str]]:
+    """({parameter: "lower" | "upper"}, [parameters switched off], notes) for the varying
+    parameters of `rows` (resolved bounds; `rules` the declared rows, for the wording) and
+    the internal coordinates of the last solver pass `final` (lmfit MinimizerResult)."""
     hits: dict[str, str] = {}
+    switched_off: list[str] = []
     notes: list[str] = []
     params = getattr(final, "params", {}) or {}
     for _, name, p in rows:
@@ -41,7 +46,10 @@ def bound_hits(rows: list[tuple[str, str, Param]], rules: Mapping[str, Param],
             continue
         rule = rules.get(name, p)
         side = p.at_bound(values[name], AT_BOUND_REL, rule.safety)
-        if side:
+        if side == "lower" and float(p.lower) == 0.0:
+            switched_off.append(name)
+            notes.append(_note(name, values[name], p.unit, side, p, rule))
+        elif side:
             hits[name] = side
             notes.append(_note(name, values[name], p.unit, side, p, rule))
     by_name = {n: (p, rules.get(n, p)) for _, n, p in rows}
@@ -69,7 +77,7 @@ def bound_hits(rows: list[tuple[str, str, Param]], rules: Mapping[str, Param],
         elif side:
             hits[name] = side
             notes.append(_note(label, float(q.value), "", side, row, row))
-    return hits, notes
+    return hits, switched_off, notes
 
 
 def _note(label: str, value: float, unit: str, side: str, row: Param, rule: Param) -> str:

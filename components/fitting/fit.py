@@ -76,6 +76,7 @@ class ModelFit:
     starts: list[dict] = field(default_factory=list)   # the best grid points and their E_M
     notes: list[str] = field(default_factory=list)
     at_bound: dict[str, str] = field(default_factory=dict)   # parameter -> "lower"/"upper"
+    switched_off: list[str] = field(default_factory=list)    # terms ending at their physical 0
     scales: dict[str, float] = field(default_factory=dict)   # the data scales of the bounds
     specimen: dict[str, Any] | None = None        # the declaration the forward model used
 
@@ -136,7 +137,7 @@ def _result(problem: Problem, values: dict[str, float], raws: list, nfev: int,
             if c is not None and np.isfinite(c):
                 correl[f"{a}|{b}"] = float(c)
     finite_ee = [x for x in ee_j if np.isfinite(x)]
-    hits, bound_notes = bound_hits(problem.rows, problem.rules, values, problem.vary, final)
+    hits, off, bound_notes = bound_hits(problem.rows, problem.rules, values, problem.vary, final)
     return ModelFit(
         component=problem.component.name, spec=problem.spec, param_rows=problem.rows,
         values=values, stderr=stderr, vary=dict(problem.vary), correlations=correl,
@@ -146,6 +147,7 @@ def _result(problem: Problem, values: dict[str, float], raws: list, nfev: int,
         loo_E_j=loo_e, loo_E_M=loo_m, nfev=int(nfev), success=bool(final.success),
         message=str(final.message), model_force={c.name: f for c, f in zip(problem.cycles, forces)},
         raw=raws, starts=starts, notes=notes + bound_notes, at_bound=hits,
+        switched_off=off,
         scales=problem.scales(),
         specimen=problem.specimen.record() if problem.specimen else None)
 

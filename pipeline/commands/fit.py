@@ -74,6 +74,9 @@ def _text(s: dict[str, Any]) -> str:
         lines.append(f"on a bound ({model}): "
                      + ", ".join(f"{n} ({side})" for n, side in hits.items())
                      + " -- not estimates; see the notes")
+    for model, names in s.get("switched_off", {}).items():
+        lines.append(f"switched off ({model}): {', '.join(names)} -- ended at 0, the data need "
+                     f"none of these terms")
     notes = s.get("notes", {})
     # a note every model carries (the specimen the cycles left undeclared) is said once
     common = [n for n in next(iter(notes.values()), [])

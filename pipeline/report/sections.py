@@ -330,7 +330,7 @@ def display(value: float | None, unit: str) -> tuple[float | None, str]:
     return (None if value is None else float(value) * factor), shown
 
 
-def _param_rows(params: Any, path: Path, name: str) -> list[tuple]:
+def _param_rows(params: Any, path: Path, name: str, off: frozenset = frozenset()) -> list[tuple]:
     if not isinstance(params, dict):
         raise PipelineInputError(f"{path}: model {name}: \"params\" is not an object")
     rows = []
@@ -343,7 +343,7 @@ def _param_rows(params: Any, path: Path, name: str) -> list[tuple]:
         relative = (100 * abs(stderr / value) if stderr is not None and value not in (None, 0)
                     else None)
         rows.append((p, value, shown, stderr, relative, spec.get("vary", True),
-                     spec.get("at_bound") or ""))
+                     spec.get("at_bound") or ("switched off (0)" if p in off else "")))
     return rows
 
 
@@ -358,12 +358,14 @@ def _param_blocks(name: str, m: Any, path: Path) -> list[str]:
               + [(c or {}).get("params") for c in (m.get("companions") or {}).values()]
               if isinstance(part, dict) for p in part}
     internal = [f"{n} ({side})" for n, side in hits.items() if n not in listed]
-    blocks = [table(cols, _param_rows(m.get("params", {}), path, name),
+    off = frozenset(m.get("switched_off") or ())
+    blocks = [table(cols, _param_rows(m.get("params", {}), path, name, off),
                     f"{name}: {m.get('model', name)} {m.get('equation', '')}, "
                     f"{m.get('nfev', '?')} evaluations, {m.get('message', '')}"
                     + (f"; on a bound: {', '.join(internal)}" if internal else ""))]
     for comp, c in (m.get("companions") or {}).items():
-        blocks.append(table(cols, _param_rows((c or {}).get("params", {}), path, f"{name}/{comp}"),
+        blocks.append(table(cols, _param_rows((c or {}).get("params", {}), path, f"{name}/{comp}",
+                                              off),
                             f"{name}: fitted jointly, {comp}"))
     if m.get("rig_params"):
         blocks.append(table(cols, _param_rows(m["rig_params"], path, f"{name}/rig"),

@@ -89,6 +89,7 @@ def run_fit(cycle_paths: Sequence[str | Path], component: str, models: str | Seq
             "params": {k: {n: f.values[n] for n, _ in _own(f)} for k, f in fits.items()},
             "notes": {k: f.notes for k, f in fits.items() if f.notes},
             "at_bound": {k: dict(f.at_bound) for k, f in fits.items() if f.at_bound},
+            "switched_off": {k: list(f.switched_off) for k, f in fits.items() if f.switched_off},
             "specimen": doc.get("specimen")}
 
 
@@ -155,7 +156,8 @@ def fit_document(component: str, family: str, inputs: list[dict], fits: dict[str
                        "loo_E_M": f.loo_E_M, "loo_E_j": f.loo_E_j},
             "correlations": f.correlations, "nfev": f.nfev, "success": f.success,
             "message": f.message, "notes": f.notes,
-            "at_bound": dict(f.at_bound), "scales": dict(f.scales),
+            "at_bound": dict(f.at_bound), "switched_off": list(f.switched_off),
+            "scales": dict(f.scales),
             "solver": _solver_record(f),
         }
         if "n_elements" in f.spec.extra:

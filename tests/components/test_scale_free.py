@@ -188,26 +188,31 @@ def test_a_20_N_and_a_50_kN_specimen_fit_alike(component, model, truth, campaign
                 (key, name)
 
 
-def test_a_truth_the_model_cannot_describe_ends_on_a_bound_that_the_fit_names():
+def test_a_truth_the_model_cannot_describe_is_named_by_its_error_and_its_elements():
     """A spring-less specimen that is a pure spring (Bouc-Wen without its rates: the
-    hysteretic variable follows z) fitted with an Iwan model: its elements must slip in
-    every experiment (the slip displacement at most the smallest half stroke), so the one
-    that carries the spring ends at that limit; the others and the dashpot switch off."""
+    hysteretic variable follows z) fitted with an Iwan model: every element must slip in
+    at least one experiment (the slip displacement at most the largest half stroke), so
+    the element that carries the spring ends where it slips in none, at the largest
+    experiment's turning point (within 0.5 % of the largest half stroke); the fit misses
+    the other experiments' force by more than half its spread, which the error says, and
+    the others and the dashpot switch off."""
     none = [{"spring": "none"}] * len(STRUT_CAMPAIGN)
     cycles = synthetic_cycles("strut", "bouc_wen", {"c": 0.0, "alpha": 1e4, "beta": 0.0,
                                                     "gamma": 0.0, "force_offset": 5.0},
                               STRUT_CAMPAIGN, seed=3, conditions=none, n_phase=N_PHASE)
     fit = fit_model("strut", "iwan", cycles, options=FAST)
-    uppers = [n for n, side in fit.at_bound.items() if side == "upper"]
-    assert uppers and all(n.startswith("slip_") for n in uppers), fit.at_bound
-    for n in uppers:
-        assert any(note.startswith(n) and "upper bound" in note for note in fit.notes), n
-    assert fit.E_M > 0.5                 # and the fit is as poor as its note says
+    assert fit.E_M > 0.5
+    slips = {k: fit.values[f"F_f{k}"] / fit.values[f"k_{k}"] for k in range(1, 6)
+             if fit.values[f"k_{k}"] > 0}
+    carrier = max(slips, key=lambda k: fit.values[f"F_f{k}"])
+    assert slips[carrier] == pytest.approx(fit.scales["amp_max"], rel=5e-3)
+    assert fit.values[f"k_{carrier}"] == pytest.approx(1e4, rel=0.05)
     # a term the data do not need goes to its lower bound 0 and is named as switched off
     coulomb = synthetic_cycles("strut", "coulomb", {"F0": 300.0, "force_offset": 5.0},
                                STRUT_CAMPAIGN, seed=3, conditions=none, n_phase=N_PHASE)
     fit = fit_model("strut", "bingham", coulomb, options=FAST)
-    assert fit.at_bound == {"C": "lower"}
+    # listed as switched off, not as on a bound: 0 ends the law's domain, no range held it
+    assert fit.at_bound == {} and fit.switched_off == ["C"]
     assert any(n.startswith("C = ") and "switched this term off" in n for n in fit.notes)
     assert fit.values["F0"] == pytest.approx(300.0, rel=0.01)
 

@@ -125,14 +125,14 @@ def test_bad_input_exits_2_naming_the_problem(strut_cycles, tmp_path):
     assert not (tmp_path / "f" / "strut.fit.json").exists()
 
 
-def test_a_spring_less_specimen_and_a_parameter_on_a_bound_are_shown(tmp_path):
+def test_a_spring_less_specimen_and_a_term_switched_off_are_shown(tmp_path):
     """A specimen declared without a spring: no companion in fit.json, the specimen line
-    in the text. Its force is a pure spring, which an Iwan model cannot describe inside
-    its range: the bound is named in the text, the notes and fit.json."""
-    none = [{"spring": "none"} for _ in STRUT_CAMPAIGN[:5]]
+    in the text. Its force is a pure spring: the Iwan model's dashpot ends at 0, which the
+    text, the notes and fit.json name as switched off (not as on a bound)."""
+    none = [{"spring": "none"} for _ in STRUT_CAMPAIGN]
     cycles = synthetic_cycles("strut", "bouc_wen", {"c": 0.0, "alpha": 1e4, "beta": 0.0,
                                                     "gamma": 0.0, "force_offset": 5.0},
-                              STRUT_CAMPAIGN[:5], seed=3, conditions=none, n_phase=250)
+                              STRUT_CAMPAIGN, seed=3, conditions=none, n_phase=250)
     paths = _save(cycles, "strut", tmp_path / "cyc")
     res = CliRunner().invoke(main, ["fit", *map(str, paths), "--component", "strut",
                                     "--models", "bingham,iwan", "--out", str(tmp_path / "f"),
@@ -143,12 +143,23 @@ def test_a_spring_less_specimen_and_a_parameter_on_a_bound_are_shown(tmp_path):
     assert doc["specimen"]["spring"] == "none"
     iwan = doc["models"]["iwan"]
     assert iwan["companions"] == {} and set(iwan["rig_params"]) == {"force_offset"}
-    slips = [n for n, side in iwan["at_bound"].items() if n.startswith("slip_") and side == "upper"]
-    assert slips, iwan["at_bound"]
-    line = next(x for x in res.output.splitlines() if x.startswith("on a bound (iwan)"))
-    assert all(f"{n} (upper)" in line for n in slips)
-    assert any(x.startswith(f"note (iwan): {slips[0]}") and "upper bound" in x
+    assert "c0" in iwan["switched_off"] and "c0" not in iwan["at_bound"]
+    assert iwan["params"]["c0"]["at_bound"] is None
+    line = next(x for x in res.output.splitlines() if x.startswith("switched off (iwan)"))
+    assert all(n in line for n in iwan["switched_off"])
+    assert any(x.startswith("note (iwan): c0 = ") and "switched this term off" in x
                for x in res.output.splitlines())
-    for name, side in iwan["at_bound"].items():
-        if name in iwan["params"]:
-            assert iwan["params"][name]["at_bound"] == side
+
+
+def test_the_text_names_each_parameter_on_a_bound():
+    from washlab.pipeline.commands.fit import _text
+    from washlab.pipeline.stages.fit import best_models
+    table = [{"model": "iwan", "law": "iwan", "kind": "damper", "equation": "Eq. (9-10)",
+              "E_M": 0.2, "E_E": 0.1, "loo_E_M": None, "n_varied": 11, "success": True}]
+    s = {"table": table, "family": "strut_damper", "n_cycles": 3, "component": "strut",
+         "fit_file": "f/strut.fit.json", "best_model": "iwan", "best": best_models(table),
+         "at_bound": {"iwan": {"slip_5": "upper", "B": "lower"}},
+         "switched_off": {"iwan": ["F_f3"]}, "notes": {}}
+    lines = _text(s).splitlines()
+    assert "on a bound (iwan): slip_5 (upper), B (lower) -- not estimates; see the notes" in lines
+    assert any(x.startswith("switched off (iwan): F_f3") for x in lines)
