@@ -81,8 +81,10 @@ def test_iwan_or_bouc_wen_best_with_half_coulombs_error_and_nothing_on_a_bound(r
 
 def test_loop_names_the_gap_within_its_range_and_lowers_the_held_out_error(real):
     _, _, _, loop = real
-    names = loop["accepted"]
-    assert names and names[0] in ("contact_backlash", "backlash"), loop["message"]
+    # the records hold a 30 ms servo lag too, a real effect of this rig: the gap need not
+    # be the first effect named, only named (the issue: "names backlash (or a dead zone)")
+    names = [n for n in loop["accepted"] if n in ("contact_backlash", "backlash")]
+    assert names, loop["message"]
     key = "contact_gap" if names[0] == "contact_backlash" else "backlash_play"
     row = loop["accepted_params"][names[0]][key]
     assert 2.0e-3 <= row["value"] <= 3.5e-3
