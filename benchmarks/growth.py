@@ -37,7 +37,9 @@ least-squares slope of log time against log x, on wall and on CPU time: 1 is lin
 `uptime` at start and end (the machine is shared: the wall clock suffers from the other
 jobs far more than the CPU time). For ingest also the peak memory at each size and whether
 it stays flat (the largest file's peak within FLAT_FACTOR of the smallest's); for the
-study the throughput in simulations per minute and its exponent against the workers.
+study the throughput in simulations per minute and its exponent against the workers, the
+cores the cluster got (its CPU time per wall second) and, from its CPU time per
+simulation, the throughput on min(workers, cores) otherwise idle cores.
 """
 from __future__ import annotations
 
@@ -189,10 +191,15 @@ def exponent(x, y) -> float:
 
 
 def curve_result(curve: str, points: list[dict], start: str, **extra) -> dict:
-    xs = [p["x"] for p in points]
+    """The curve's JSON: its points, the exponents over the whole range and between
+    neighbouring points (fixed costs flatten the first segments: the last one is the growth
+    at large sizes), the load."""
+    xs, cpu = [p["x"] for p in points], [p["cpu_s"] for p in points]
     return {"curve": curve, "points": points, "uptime_start": start, "uptime_end": uptime(),
             "exponent_wall": round(exponent(xs, [p["wall_s"] for p in points]), 3),
-            "exponent_cpu": round(exponent(xs, [p["cpu_s"] for p in points]), 3), **extra}
+            "exponent_cpu": round(exponent(xs, cpu), 3),
+            "exponent_cpu_by_segment": [round(exponent(xs[i:i + 2], cpu[i:i + 2]), 3)
+                                        for i in range(len(xs) - 1)], **extra}
 
 
 def ingest_curve(sizes) -> dict:
@@ -286,9 +293,13 @@ def study_curve(workers, n_points: int, end: float) -> dict:
                 peak = worker_peak_rss_mb([p.pid for p in cluster.workers])
             if summary["computed"] != n_points:
                 raise SystemExit(f"study on {n} workers computed {summary['computed']} of {n_points} points")
+            # cores_used: the CPU the cluster got per second of wall time; below the
+            # worker count (and the cores) when other jobs share the machine
             points.append({"x": n, "wall_s": wall, "cpu_s": cpu, "peak_rss_mb": peak,
                            "simulations": n_points, "sims_per_min": 60.0 * n_points / wall,
-                           "cpu_s_per_sim": cpu / n_points,
+                           "cpu_s_per_sim": cpu / n_points, "cores_used": cpu / wall,
+                           # the same CPU per simulation on min(workers, cores) idle cores
+                           "sims_per_min_idle_cores": 60.0 * min(n, os.cpu_count()) * n_points / cpu,
                            "point_seconds_total": summary["point_seconds_total"]})
             print(f"study {n} workers: {points[-1]}", file=sys.stderr, flush=True)
     xs = [p["x"] for p in points]

@@ -29,6 +29,7 @@ def check_curve(result: dict, curve: str, xs: list[float]) -> None:
         assert p["cpu_s"] > 0 and p["wall_s"] > 0
         assert p["peak_rss_mb"] >= p["peak_rss_before_mb"] > 0
     assert math.isfinite(result["exponent_wall"]) and math.isfinite(result["exponent_cpu"])
+    assert len(result["exponent_cpu_by_segment"]) == len(xs) - 1
     assert "load average" in result["uptime_start"] and "load average" in result["uptime_end"]
 
 
