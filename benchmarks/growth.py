@@ -13,7 +13,8 @@ curves run (docs/figures/growth.png, docs/performance.md).
 - fit: the Iwan strut damper (Section 4.2, with the Table 5 spring, as
   benchmarks/fit_speed.py) fitted to 10, 40 and 160 synthetic experiments
   (washlab.components.fitting.synthetic; strokes 3-20 mm, 2-13 Hz, the strut campaign's
-  ranges), without the leave-one-out error.
+  ranges), without the leave-one-out error; up to --loo-max experiments (40) also with it,
+  as `washlab fit` runs by default (one more polish per experiment: it grows faster).
 - simulate: the first 2.5, 5, 10 and 20 s of the Section 5.1 ramp (data/scenarios/
   ramp_1000rpm.toml) on the paper's machine with the default SolverOptions
   (benchmarks/machine_speed.py's `simulate`).
@@ -110,7 +111,7 @@ def strut_campaign(n: int) -> list[tuple[float, float, float]]:
     return [(float(a), float(f), 0.0) for a, f in zip(strokes, freqs)]
 
 
-def ingest_point(size_mb: float, work: Path) -> dict:
+def ingest_point(size_mb: float, work: Path, loo: bool) -> dict:
     from ingest_throughput import MAP
     from washlab.rigs.ingest.stage import run_ingest
 
@@ -128,7 +129,9 @@ def ingest_point(size_mb: float, work: Path) -> dict:
             "samples": summary["ingested"][0]["samples"]}
 
 
-def fit_point(n: float, work: Path) -> dict:
+def fit_point(n: float, work: Path, loo: bool) -> dict:
+    """The fit alone; with `loo` also the fit with the leave-one-experiment-out error
+    (`washlab fit`'s default: one more polish per experiment, each over the others)."""
     from washlab.components.fitting.fit import FitOptions, fit_model
     from washlab.components.fitting.synthetic import synthetic_cycles
     from washlab.components.published import published
@@ -140,13 +143,18 @@ def fit_point(n: float, work: Path) -> dict:
     t0, c0 = time.perf_counter(), time.process_time()
     fit = fit_model("strut", "iwan", cycles, options=FitOptions(loo=False))
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-    return {"wall_s": wall, "cpu_s": cpu, "peak_rss_before_mb": before,
-            "peak_rss_mb": own_peak_rss_mb(),
-            "nfev": fit.nfev, "cpu_ms_per_nfev": 1e3 * cpu / fit.nfev, "E_M": fit.E_M,
-            "success": bool(fit.success)}
+    out = {"wall_s": wall, "cpu_s": cpu, "peak_rss_before_mb": before,
+           "nfev": fit.nfev, "cpu_ms_per_nfev": 1e3 * cpu / fit.nfev, "E_M": fit.E_M,
+           "success": bool(fit.success)}
+    if loo:
+        t0, c0 = time.perf_counter(), time.process_time()
+        fit = fit_model("strut", "iwan", cycles, options=FitOptions(loo=True))
+        out.update(with_loo_wall_s=time.perf_counter() - t0, with_loo_cpu_s=time.process_time() - c0,
+                   loo_E_M=fit.loo_E_M)
+    return {**out, "peak_rss_mb": own_peak_rss_mb()}
 
 
-def simulate_point(end: float, work: Path) -> dict:
+def simulate_point(end: float, work: Path, loo: bool) -> dict:
     from machine_speed import simulate
     from washlab.machine.model.machine_file import load_machine_toml
     from washlab.machine.solve.scenarios import load_scenario
@@ -167,11 +175,11 @@ def simulate_point(end: float, work: Path) -> dict:
 POINTS = {"ingest": ingest_point, "fit": fit_point, "simulate": simulate_point}
 
 
-def in_child(curve: str, x: float, work: Path) -> dict:
+def in_child(curve: str, x: float, work: Path, flags: tuple[str, ...] = ()) -> dict:
     """One point of `curve` in a fresh Python process: its figures, and the whole child's
     CPU time from os.wait4."""
     env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-    proc = subprocess.Popen([sys.executable, __file__, "point", curve, repr(x), "--work", str(work)],
+    proc = subprocess.Popen([sys.executable, __file__, "point", curve, repr(x), "--work", str(work), *flags],
                             stdout=subprocess.PIPE, text=True, env=env)
     out = proc.stdout.read()
     proc.stdout.close()
@@ -222,13 +230,18 @@ def ingest_curve(sizes) -> dict:
                         mb_per_cpu_s=[round(p["file_mb"] / p["cpu_s"], 1) for p in points])
 
 
-def child_curve(curve: str, xs, unit: str) -> dict:
+def child_curve(curve: str, xs, unit: str, loo_max: float = 0.0) -> dict:
     start, points = uptime(), []
     with tempfile.TemporaryDirectory() as tmp:
         for x in xs:
-            points.append(in_child(curve, x, Path(tmp)))
+            points.append(in_child(curve, x, Path(tmp), ("--loo",) if x <= loo_max else ()))
             print(f"{curve} {x:g}: {points[-1]}", file=sys.stderr, flush=True)
-    return curve_result(curve, points, start, x_unit=unit)
+    extra = {}
+    loo = [p for p in points if "with_loo_cpu_s" in p]
+    if len(loo) >= 2:
+        extra["exponent_cpu_with_loo"] = round(exponent([p["x"] for p in loo],
+                                                        [p["with_loo_cpu_s"] for p in loo]), 3)
+    return curve_result(curve, points, start, x_unit=unit, **extra)
 
 
 def study_spec(path: Path, n_points: int, end: float) -> Path:
@@ -314,7 +327,9 @@ def run_curve(curve: str, xs, args) -> dict:
         return ingest_curve(xs)
     if curve == "study":
         return study_curve(xs, args.study_points, args.study_end)
-    return child_curve(curve, xs, {"fit": "experiments", "simulate": "simulated s"}[curve])
+    if curve == "fit":
+        return child_curve(curve, xs, "experiments", args.loo_max)
+    return child_curve(curve, xs, "simulated s")
 
 
 def main() -> None:
@@ -324,13 +339,16 @@ def main() -> None:
         ap.add_argument("curve", choices=list(POINTS))
         ap.add_argument("x", type=float)
         ap.add_argument("--work", type=Path, required=True)
+        ap.add_argument("--loo", action="store_true")
         args = ap.parse_args()
-        print(json.dumps(POINTS[args.curve](args.x, args.work)))
+        print(json.dumps(POINTS[args.curve](args.x, args.work, args.loo)))
         return
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("curve", nargs="?", choices=CURVES, help="one curve (default: all four)")
     ap.add_argument("--x", help="the curve's sizes, comma-separated (default: the issue's)")
     ap.add_argument("--figure", type=Path, help="draw the curves run into this PNG")
+    ap.add_argument("--loo-max", type=float, default=40,
+                    help="fit: also time the fit with the leave-one-out error up to this many experiments")
     ap.add_argument("--study-points", type=int, default=16, help="simulations per study run")
     ap.add_argument("--study-end", type=float, default=5.0, help="simulated s per study simulation")
     args = ap.parse_args()
