@@ -193,9 +193,12 @@ def in_child(curve: str, x: float, work: Path, flags: tuple[str, ...] = ()) -> d
 
 # --- the curves, in this process -------------------------------------------------------
 
-def exponent(x, y) -> float:
-    """Slope of log y against log x (least squares): 1 for linear growth."""
-    return float(np.polyfit(np.log(np.asarray(x, float)), np.log(np.asarray(y, float)), 1)[0])
+def exponent(x, y) -> float | None:
+    """Slope of log y against log x (least squares): 1 for linear growth; None for fewer
+    than two sizes."""
+    if len(set(x)) < 2:
+        return None
+    return round(float(np.polyfit(np.log(np.asarray(x, float)), np.log(np.asarray(y, float)), 1)[0]), 3)
 
 
 def curve_result(curve: str, points: list[dict], start: str, **extra) -> dict:
@@ -204,10 +207,10 @@ def curve_result(curve: str, points: list[dict], start: str, **extra) -> dict:
     at large sizes), the load."""
     xs, cpu = [p["x"] for p in points], [p["cpu_s"] for p in points]
     return {"curve": curve, "points": points, "uptime_start": start, "uptime_end": uptime(),
-            "exponent_wall": round(exponent(xs, [p["wall_s"] for p in points]), 3),
-            "exponent_cpu": round(exponent(xs, cpu), 3),
-            "exponent_cpu_by_segment": [round(exponent(xs[i:i + 2], cpu[i:i + 2]), 3)
-                                        for i in range(len(xs) - 1)], **extra}
+            "exponent_wall": exponent(xs, [p["wall_s"] for p in points]),
+            "exponent_cpu": exponent(xs, cpu),
+            "exponent_cpu_by_segment": [exponent(xs[i:i + 2], cpu[i:i + 2]) for i in range(len(xs) - 1)],
+            **extra}
 
 
 def ingest_curve(sizes) -> dict:
@@ -239,8 +242,7 @@ def child_curve(curve: str, xs, unit: str, loo_max: float = 0.0) -> dict:
     extra = {}
     loo = [p for p in points if "with_loo_cpu_s" in p]
     if len(loo) >= 2:
-        extra["exponent_cpu_with_loo"] = round(exponent([p["x"] for p in loo],
-                                                        [p["with_loo_cpu_s"] for p in loo]), 3)
+        extra["exponent_cpu_with_loo"] = exponent([p["x"] for p in loo], [p["with_loo_cpu_s"] for p in loo])
     return curve_result(curve, points, start, x_unit=unit, **extra)
 
 
@@ -319,7 +321,7 @@ def study_curve(workers, n_points: int, end: float) -> dict:
     return curve_result("study", points, start, x_unit="Dask worker processes",
                         cpus=os.cpu_count(), simulated_s_per_simulation=end,
                         sims_per_min=[round(p["sims_per_min"], 2) for p in points],
-                        exponent_throughput=round(exponent(xs, [p["sims_per_min"] for p in points]), 3))
+                        exponent_throughput=exponent(xs, [p["sims_per_min"] for p in points]))
 
 
 def run_curve(curve: str, xs, args) -> dict:

@@ -19,12 +19,15 @@ PANELS = {"ingest": ("(a) ingest", "raw file [MB]"),
           "study": ("(d) study on a Dask cluster", "worker processes")}
 
 
+def _slope(exponent: float | None) -> str:
+    return "" if exponent is None else f" (slope {exponent:.2f})"
+
+
 def _growth(ax, result: dict, title: str, xlabel: str) -> None:
     x = np.array([p["x"] for p in result["points"]], float)
     for key, style, label in (("wall_s", "o-", "wall"), ("cpu_s", "s--", "CPU")):
         y = np.array([p[key] for p in result["points"]], float)
-        exp = result[f"exponent_{key.split('_')[0]}"]
-        ax.loglog(x, y, style, label=f"{label} (slope {exp:.2f})")
+        ax.loglog(x, y, style, label=label + _slope(result[f"exponent_{key.split('_')[0]}"]))
     y0 = result["points"][0]["cpu_s"]
     ax.loglog(x, y0 * x / x[0], ":", color="grey", label="linear")
     ax.set(title=title, xlabel=xlabel, ylabel="time [s]")
@@ -54,7 +57,7 @@ def _memory(ax, result: dict) -> None:
 def _study(ax, result: dict, title: str, xlabel: str) -> None:
     x = np.array([p["x"] for p in result["points"]], float)
     y = np.array(result["sims_per_min"], float)
-    ax.plot(x, y, "o-", label=f"measured (slope {result['exponent_throughput']:.2f})")
+    ax.plot(x, y, "o-", label="measured" + _slope(result["exponent_throughput"]))
     idle = [p["sims_per_min_idle_cores"] for p in result["points"]]
     ax.plot(x, idle, "s:", color="grey", label=f"from CPU time, on min(workers, {result['cpus']}) idle cores")
     for xi, yi, p in zip(x, y, result["points"]):     # what the cluster got of the machine
