@@ -66,8 +66,8 @@ DEFAULT_X = {"ingest": (10.0, 100.0, 1000.0), "fit": (10, 40, 160),
              "simulate": (2.5, 5.0, 10.0, 20.0), "study": (1, 2, 4)}
 CURVES = tuple(DEFAULT_X)
 # "flat": the ingest's peak memory over the 100-fold size range within this factor (a
-# whole-signal copy of the largest file alone would be 1000 MB, several times the
-# process's own ~150 MB of code and libraries)
+# whole-signal copy of the largest file alone would be 1000 MB, against the ~70 MB the
+# 10 MB ingest needs in all: docs/notes/growth-curves.md)
 FLAT_FACTOR = 2.0
 SCENARIO = ROOT / "data" / "scenarios" / "ramp_1000rpm.toml"
 MACHINE = ROOT / "data" / "machines" / "paper.toml"
@@ -112,6 +112,7 @@ def strut_campaign(n: int) -> list[tuple[float, float, float]]:
 
 
 def ingest_point(size_mb: float, work: Path, loo: bool) -> dict:
+    """The ingest of work/growth.tdms (written by the parent, `size_mb` MB) into work/out."""
     from ingest_throughput import MAP
     from washlab.rigs.ingest.stage import run_ingest
 
@@ -155,6 +156,7 @@ def fit_point(n: float, work: Path, loo: bool) -> dict:
 
 
 def simulate_point(end: float, work: Path, loo: bool) -> dict:
+    """The first `end` s of the ramp on the paper's machine, default SolverOptions."""
     from machine_speed import simulate
     from washlab.machine.model.machine_file import load_machine_toml
     from washlab.machine.solve.scenarios import load_scenario
