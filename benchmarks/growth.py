@@ -39,7 +39,8 @@ least-squares slope of log time against log x, on wall and on CPU time: 1 is lin
 jobs far more than the CPU time). For ingest also the peak memory at each size and whether
 it stays flat (the largest file's peak within FLAT_FACTOR of the smallest's); for the
 study the throughput in simulations per minute and its exponent against the workers, the
-cores the cluster got (its CPU time per wall second) and, from its CPU time per
+cores the cluster got (its CPU time per wall second), the time its workers waited for a
+CPU (schedstat: the other jobs' share of the machine) and, from its CPU time per
 simulation, the throughput on min(workers, cores) otherwise idle cores.
 """
 from __future__ import annotations
@@ -281,6 +282,38 @@ def process_tree_cpu(pids) -> float:
     return total
 
 
+def thread_schedstat(pids) -> dict[tuple[int, str], tuple[int, int]] | None:
+    """(CPU ns, ns runnable but waiting for a CPU) of every thread of the descendants of
+    `pids` (/proc/PID/task/TID/schedstat); None without schedstat."""
+    import psutil
+
+    if not Path("/proc/self/schedstat").exists():
+        return None
+    out = {}
+    for pid in pids:
+        for p in psutil.Process(pid).children(recursive=True):
+            for stat in Path(f"/proc/{p.pid}/task").glob("*/schedstat"):
+                try:
+                    cpu, wait = (int(v) for v in stat.read_text().split()[:2])
+                except (OSError, ValueError):          # a thread that has just ended
+                    continue
+                out[(p.pid, stat.parent.name)] = (cpu, wait)
+    return out
+
+
+def computing_threads_wait_s(before, after) -> float | None:
+    """Seconds the computing thread of each worker process (the one whose CPU time grew
+    most between `before` and `after`) waited for a CPU, summed over the workers."""
+    if before is None or after is None:
+        return None
+    best: dict[int, tuple[int, int]] = {}
+    for (pid, tid), (cpu, wait) in after.items():
+        cpu0, wait0 = before.get((pid, tid), (0, 0))
+        if cpu - cpu0 > best.get(pid, (-1, 0))[0]:
+            best[pid] = (cpu - cpu0, wait - wait0)
+    return sum(w for _, w in best.values()) / 1e9
+
+
 def worker_peak_rss_mb(pids) -> float | None:
     """The largest peak resident memory (VmHWM) among the descendants of `pids` (the
     worker processes under their nannies), MB; None where /proc has none."""
@@ -303,11 +336,14 @@ def study_curve(workers, n_points: int, end: float) -> dict:
                 # every worker imports the study's code before the clock starts
                 cluster.client.run(importlib.import_module, "washlab.pipeline.study.responses")
                 pids = [p.pid for p in (cluster.scheduler, *cluster.workers)]
+                worker_pids = [p.pid for p in cluster.workers]
+                sched0 = thread_schedstat(worker_pids)
                 cpu0, own0, t0 = process_tree_cpu(pids), time.process_time(), time.perf_counter()
                 summary = run_study(spec, tmp / f"out_{n}", scheduler=cluster.address, progress=False)
                 wall = time.perf_counter() - t0
                 cpu = process_tree_cpu(pids) - cpu0 + time.process_time() - own0
-                peak = worker_peak_rss_mb([p.pid for p in cluster.workers])
+                wait = computing_threads_wait_s(sched0, thread_schedstat(worker_pids))
+                peak = worker_peak_rss_mb(worker_pids)
             if summary["computed"] != n_points:
                 raise SystemExit(f"study on {n} workers computed {summary['computed']} of {n_points} points")
             # cores_used: the CPU the cluster got per second of wall time; below the
@@ -315,6 +351,9 @@ def study_curve(workers, n_points: int, end: float) -> dict:
             points.append({"x": n, "wall_s": wall, "cpu_s": cpu, "peak_rss_mb": peak,
                            "simulations": n_points, "sims_per_min": 60.0 * n_points / wall,
                            "cpu_s_per_sim": cpu / n_points, "cores_used": cpu / wall,
+                           # the workers' computing threads' time runnable but without a
+                           # CPU: the other jobs' share (or, past the cores, each other's)
+                           "workers_waiting_for_cpu_s": wait,
                            # the same CPU per simulation on min(workers, cores) idle cores
                            "sims_per_min_idle_cores": 60.0 * min(n, os.cpu_count()) * n_points / cpu,
                            "point_seconds_total": summary["point_seconds_total"]})
