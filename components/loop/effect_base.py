@@ -29,6 +29,10 @@ class Effect:
     families: tuple[str, ...] = ("strut_damper", "foot", "bushing")
     notes: tuple[str, ...] = field(default_factory=tuple)
     neutral: Mapping[str, float] = field(default_factory=dict)   # values that switch it off
+    # the effect steps the base law itself (its state sample by sample behind the effect),
+    # so it cannot take a law another effect has already changed: `compose` puts it
+    # inside the other effect instead (the contact gap between the rod and the damper)
+    steps_base_law: bool = False
 
     @property
     def param_names(self) -> tuple[str, ...]:

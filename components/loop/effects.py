@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from washlab.components.errors import ModelInputError
 from washlab.components.fitting.forward import Group
 from washlab.components.loop.effect_base import Effect
 from washlab.components.loop.effects_contact import CONTACT_EFFECTS
@@ -330,11 +331,22 @@ MACHINE_CANDIDATES: dict[str, str] = {
 
 def compose(first: Effect | None, then: Effect) -> Effect:
     """`then` applied on top of the law already augmented by `first` (None: the base law):
-    how a second effect joins an accepted one."""
+    how a second effect joins an accepted one. An effect that steps the base law itself
+    (`Effect.steps_base_law`: a contact gap between the rod and the damper) cannot act on
+    a law another effect has changed; it goes inside the other instead (a servo lag then
+    delays the rod that closes the gap, a fixture mode filters the force the gap passes),
+    which is also where it sits physically: between the rig and the damper."""
     if first is None:
         return then
+    if first.steps_base_law and then.steps_base_law:
+        raise ModelInputError(f"effects {first.name} and {then.name} both step the base law: "
+                              f"they cannot be composed")
 
     def apply(damper, values, g, aux):
+        if then.steps_base_law:
+            return first.apply(lambda g2, v2=None: then.apply(
+                damper, values if v2 is None else v2, g2, aux), values, g, aux)
+
         def inner(gg, vals=None):
             v = values if vals is None else vals
             return first.apply(lambda g2, v2=None: damper(g2, v if v2 is None else v2),
@@ -345,7 +357,8 @@ def compose(first: Effect | None, then: Effect) -> Effect:
                   then.signature, first.params + then.params, apply,
                   linear=first.linear + then.linear, grid=then.grid,
                   families=tuple(f for f in then.families if f in first.families),
-                  notes=first.notes + then.notes, neutral={**first.neutral, **then.neutral})
+                  notes=first.notes + then.notes, neutral={**first.neutral, **then.neutral},
+                  steps_base_law=first.steps_base_law or then.steps_base_law)
 
 
 def get_effect(name: str) -> Effect:

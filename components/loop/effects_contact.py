@@ -357,5 +357,6 @@ CONTACT_EFFECTS = (
            grid=grid_product(contact_gap=_gaps, contact_stiffness=_contact_stiffnesses),
            families=("strut_damper",), neutral={"contact_gap": 0.0},
            notes=("the base law's end is solved each sample: exactly for Iwan, by a "
-                  "bracketed Newton iteration for the other laws",)),
+                  "bracketed Newton iteration for the other laws",),
+           steps_base_law=True),
 )

@@ -202,3 +202,37 @@ def test_shape_profile_reports_the_sum_of_squares_of_the_values_it_returns():
     held = np.array([np.sum(prob.residuals(prob.batch_of([dict(values, q_rate=t)])) ** 2)
                      for t in trials])
     assert np.all(ss <= held * (1 + 1e-12))       # the solve never makes a trial worse
+
+
+def test_a_gap_composed_with_a_servo_lag_is_closed_by_the_delayed_rod():
+    """contact_backlash steps the base law itself, so composed after actuator_lag it goes
+    inside the lag: the rod that closes the gap is the delayed one. (Composed on the
+    outside it dropped the lag: on issue 24's real damper the loop's second round then
+    fitted the gap without the accepted 32 ms lag and read held-out E_M 7.8 -> 16.1 %.)"""
+    import dataclasses
+    from washlab.components.loop.effect_base import periodic_shift
+    from washlab.components.loop.effects import compose
+    spec = get_model("strut_damper", "bingham")
+    g = make_groups(_cycles())[0]
+    values = {"F0": np.array([20.0]), "C": np.array([300.0]), "k_s": np.array([0.0]),
+              "z0": np.array([0.11]), "spring_length_mid": np.array([0.072]),
+              "actuator_delay": np.array([4e-3]), "contact_gap": np.array([1e-3]),
+              "contact_stiffness": np.array([1e5])}
+    aux = {**prepare(g, np.arange(len(g.index))), "law": spec}
+
+    def law(gg, vals=None):
+        return evaluate_law(spec, values if vals is None else vals, gg)
+
+    both = compose(get_effect("actuator_lag"), get_effect("contact_backlash"))
+    assert both.steps_base_law
+    got = both.apply(law, values, g, aux)
+    n = g.z.shape[-1]
+    frac = np.full((1, g.z.shape[0]), 4e-3) / (n * g.dt[None, :])
+    lagged = dataclasses.replace(g, z=periodic_shift(g.z, frac)[0], v=periodic_shift(g.v, frac)[0])
+    expected = get_effect("contact_backlash").apply(law, values, lagged, aux)
+    np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-9)
+    # and the lag is there: the gap alone on the recorded rod differs by far more
+    alone = get_effect("contact_backlash").apply(law, values, g, aux)
+    assert np.max(np.abs(alone - got)) > 0.05 * np.max(np.abs(got))
+    with pytest.raises(ModelInputError, match="both step the base law"):
+        compose(both, get_effect("contact_backlash"))
