@@ -214,6 +214,7 @@ class NativeForces(ForceBatch):
         self._log_head = None
         self._maxwell_law = None
         self._spin_key = self._spin_value = None
+        self._solver = None              # the running dynamic solver (_step_size)
         self.explicit = [i for i, s in enumerate(self.struts)
                          if s.damper.choice.model in nl.EXPLICIT_DAMPERS]
 
@@ -262,34 +263,56 @@ class NativeForces(ForceBatch):
         """Once per converged step at t. Returns 0, or a post-Newton error that makes
         Exudyn solve the step again: when the tub's inertia was not set for t (a step of
         another size than the last one), it is set now and nothing is committed."""
-        mbs, get = self.mbs, self.mbs.GetObjectOutput
         if self.spin_tub is not None:
             if not abs(self.spin_tub.t - t) <= 1e-10:
                 self.spin_tub.update(t)
                 return REDO
             self.spin_tub.update(t + self._step_size())
         if self._maxwell_law is not None:
-            # the branch deflection w = z - u advanced exactly over the step, with
-            # `laws.maxwell_branch` (the branch connector's own expression, made from the
-            # components/ law that MaxwellFoot.exact_update uses), in plain floats: four feet
-            D = exu.OutputVariableType.Displacement
-            t_n = self._t
-            u_new, z_new = [], []
-            for k, i in enumerate(self._maxwell_index):
-                z = self.feet[i].z_pre - get(self.foot_connectors[i], D)[2]
-                z_n, u_n = self._z[k], self._u[k]
-                k4, c1 = self._k4c1[k]
-                w = nl.maxwell_branch(nl.FLOAT, z, t, t_n, z_n - u_n, z_n, k4, c1) / k4
-                u_new.append(z - w)
-                z_new.append(z)
-                mbs.SetObjectParameter(self.maxwell[i], "stiffness", [float(t), w, z])
-            self._u, self._z, self._t = u_new, z_new, float(t)
-        self._set_explicit()
+            self._commit_maxwell(float(t))
+        if self.explicit:
+            self._set_explicit()
         return 0.0
+
+    def _commit_maxwell(self, t: float) -> None:
+        """The branch deflections w = z - u advanced exactly over the step to t (Eq. 13,
+        z linear over the step: `laws.maxwell_branch`, the branch connectors' own
+        expression, made from the components/ law that MaxwellFoot.exact_update uses), in
+        plain floats, and set as the branch connectors' committed state (t, w, z).
+
+        The feet's compressions come from the housing node's position and rotation (two
+        outputs for all feet instead of one per foot: the step-end commit's share of a
+        step, benchmarks/machine_speed.py); z = z_pre - (x_h + A R_h - R)_z, the foot
+        connector's displacement (ground marker at R, housing marker at R)."""
+        get, out = self.mbs.GetNodeOutput, exu.OutputVariableType
+        x = get(self.hou, out.Position)
+        A = get(self.hou, out.RotationMatrix)      # row-major 3 x 3, flattened
+        a0, a1, a2, x2 = float(A[6]), float(A[7]), float(A[8]), float(x[2])
+        dt = t - self._t
+        if dt != self._maxwell_dt:
+            # w_new = a w_n + b dz over a step dt (maxwell_branch_deflection's terms, per foot)
+            self._maxwell_ab = [(nl.maxwell_branch(nl.FLOAT, 0.0, dt, 0.0, 1.0, 0.0, k4, c1) / k4,
+                                 nl.maxwell_branch(nl.FLOAT, 1.0, dt, 0.0, 0.0, 0.0, k4, c1) / k4)
+                                for k4, c1 in self._k4c1]
+            self._maxwell_dt = dt
+        set_parameter = self.mbs.SetObjectParameter
+        u_new, z_new = [], []
+        for k, i in enumerate(self._maxwell_index):
+            r, rr = self._R_local[i], self._R_ref_z[i]
+            z = self._z_pre[i] - (x2 + a0 * r[0] + a1 * r[1] + a2 * r[2] - rr)
+            z_n = self._z[k]
+            a, b = self._maxwell_ab[k]
+            w = a * (z_n - self._u[k]) + b * (z - z_n)
+            u_new.append(z - w)
+            z_new.append(z)
+            set_parameter(self._maxwell_items[k], "stiffness", [t, w, z])
+        self._u, self._z, self._t = u_new, z_new, t
 
     def _step_size(self) -> float:
         """The solver's current step size (the next step's, unless it changes it)."""
-        solver = self.mbs.sys.get("dynamicSolver")
+        solver = self._solver
+        if solver is None:
+            solver = self._solver = self.mbs.sys.get("dynamicSolver")
         h = float(solver.it.currentStepSize) if solver is not None else 0.0
         return h if h > 0.0 else self.step
 
@@ -308,6 +331,11 @@ class NativeForces(ForceBatch):
         self._z = [float(h.z) for h in hist]
         self._k4c1 = [(float(h.params["k4"]), float(h.params["c1"])) for h in hist]
         self._t = hist[0].t
+        self._maxwell_dt = None
+        self._maxwell_items = [self.maxwell[i] for i in idx]
+        self._R_local = self.R.T.tolist()
+        self._R_ref_z = [float(x) for x in self.R_ref[2]]
+        self._z_pre = [float(f.z_pre) for f in self.feet]
         for k, i in enumerate(idx):
             self.mbs.SetObjectParameter(self.maxwell[i], "stiffness",
                                         [self._t, float(self._z[k] - self._u[k]), float(self._z[k])])
@@ -346,6 +374,7 @@ class NativeForces(ForceBatch):
 
     def reset(self, t: float = 0.0) -> None:
         super().reset(t)
+        self._solver = None
         if self.spin_tub is not None:
             self.spin_tub.update(t)
         self._sync_maxwell()

@@ -169,10 +169,29 @@ class FourierTerms:
         return out
 
     def __call__(self, phi: float, dphi: float, ddphi: float):
-        y = (self.C @ self._basis(phi)).tolist()
-        c = [ddphi * a + dphi * dphi * b for a, b in zip(y[9:15], y[15:21])]
-        K = [[dphi * x for x in y[21 + 3 * i:24 + 3 * i]] for i in range(6)]
+        # numpy on the (39, 2 degree + 1) product only; the rest in plain floats (a
+        # step-end cost)
+        y = (self.C @ np.array(self._basis(phi))).tolist()
+        d2 = dphi * dphi
+        c = [ddphi * y[9 + i] + d2 * y[15 + i] for i in range(6)]
+        K = [[dphi * y[21 + 3 * i], dphi * y[22 + 3 * i], dphi * y[23 + 3 * i]] for i in range(6)]
         return y[:3], y[3:9], c, K
+
+    def table(self, spins) -> np.ndarray:
+        """The terms for many (phi, phi', phi'') at once: rows of com (3), inertia6 (6),
+        c (6) and the connector's damping matrix (6 x 6, K in its first three columns),
+        flattened: 51 columns."""
+        phi, dphi, ddphi = (np.array(x, float) for x in zip(*spins))
+        basis = [np.ones_like(phi)]
+        for k in range(1, self.degree + 1):
+            basis += [np.cos(k * phi), np.sin(k * phi)]
+        y = (self.C @ np.array(basis)).T                      # (n, 39)
+        out = np.zeros((len(phi), 51))
+        out[:, :9] = y[:, :9]
+        out[:, 9:15] = ddphi[:, None] * y[:, 9:15] + (dphi * dphi)[:, None] * y[:, 15:21]
+        damping = out[:, 15:].reshape(-1, 6, 6)
+        damping[:, :, :3] = dphi[:, None, None] * y[:, 21:39].reshape(-1, 6, 3)
+        return out
 
 
 def spin_function(mbs, t, itemNumber, displacement, rotation, velocity, angularVelocity,
@@ -194,6 +213,9 @@ def add_spin_connector(mbs, m_tub, m_ground, name="spin_loads") -> int:
     return item
 
 
+BLOCK = 4096      # step ends per block of `SpinParameters`' table
+
+
 class SpinParameters:
     """Sets the tub body's centre of mass and inertia and the spin connector's c and K to
     those of time t (`update(t)`; static: drum angle 0 at rest)."""
@@ -204,6 +226,19 @@ class SpinParameters:
         self.static = False
         fourier = FourierTerms(model)
         self.terms = fourier if fourier.ok else model.terms
+        self._table = None
+
+    def tabulate(self, step: float, end: float) -> None:
+        """Prepare `update` for a solve at the fixed `step` up to `end`: the terms at the
+        step ends k step are then computed a block of `BLOCK` steps at a time
+        (`FourierTerms.table`) and looked up, at the times that lie on that grid (within
+        1e-10 s); other times are computed one by one. The drum's path is known in
+        advance, and the terms one at a time were ~20 us of a step's Python
+        (docs/notes/machine-speed.md). Nothing to prepare without `FourierTerms` (a
+        non-integer belt ratio)."""
+        self._table = None
+        if isinstance(self.terms, FourierTerms) and step > 0.0:
+            self._table = (float(step), int(math.ceil(end / step)) + 1, -1, None)
 
     def set_static(self, flag: bool) -> None:
         self.static = flag
@@ -213,11 +248,33 @@ class SpinParameters:
     def update(self, t: float) -> None:
         if t == self.t:
             return
-        phi, dphi, ddphi = (0.0, 0.0, 0.0) if self.static else self.spin(t)
-        com, inertia6, c, K = self.terms(phi, dphi, ddphi)
         mbs = self.mbs
-        mbs.SetObjectParameter(self.body, "physicsCenterOfMass", com)
-        mbs.SetObjectParameter(self.body, "physicsInertia", inertia6)
-        mbs.SetObjectParameter(self.connector, "offset", c)
-        mbs.SetObjectParameter(self.connector, "damping", [row + [0.0, 0.0, 0.0] for row in K])
+        row = self._row(t)
+        if row is not None:
+            mbs.SetObjectParameter(self.body, "physicsCenterOfMass", row[:3])
+            mbs.SetObjectParameter(self.body, "physicsInertia", row[3:9])
+            mbs.SetObjectParameter(self.connector, "offset", row[9:15])
+            mbs.SetObjectParameter(self.connector, "damping", [row[15 + 6 * i:21 + 6 * i] for i in range(6)])
+        else:
+            phi, dphi, ddphi = (0.0, 0.0, 0.0) if self.static else self.spin(t)
+            com, inertia6, c, K = self.terms(phi, dphi, ddphi)
+            mbs.SetObjectParameter(self.body, "physicsCenterOfMass", com)
+            mbs.SetObjectParameter(self.body, "physicsInertia", inertia6)
+            mbs.SetObjectParameter(self.connector, "offset", c)
+            mbs.SetObjectParameter(self.connector, "damping", [row + [0.0, 0.0, 0.0] for row in K])
         self.t = t
+
+    def _row(self, t: float):
+        """The tabulated terms at t (a list of 51), or None off the table's grid."""
+        if self._table is None or self.static:
+            return None
+        step, last, block, rows = self._table
+        k = int(round(t / step))
+        if not (0 <= k <= last and abs(t - k * step) <= 1e-10):
+            return None
+        if k // BLOCK != block:
+            block = k // BLOCK
+            first = block * BLOCK
+            rows = self.terms.table([self.spin(j * step) for j in range(first, min(first + BLOCK, last + 1))])
+            self._table = (step, last, block, rows)
+        return rows[k - block * BLOCK].tolist()

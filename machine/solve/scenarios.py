@@ -23,6 +23,7 @@ continuous and phi'' piecewise constant.
 """
 from __future__ import annotations
 
+import bisect
 import math
 import tomllib
 from dataclasses import dataclass, field
@@ -57,6 +58,10 @@ class Scenario:
         self._alpha = np.diff(self.omega) / np.diff(self.time)
         self._phi = np.concatenate([[0.0], np.cumsum(0.5 * (self.omega[1:] + self.omega[:-1])
                                                      * np.diff(self.time))])
+        # plain-float copies for `spin`, which the native path calls once per step, where
+        # numpy's per-call overhead on scalars cost ~9 us of its ~10 (the same arithmetic)
+        self._knots = self.time.tolist()
+        self._f = (self.omega.tolist(), self._alpha.tolist(), self._phi.tolist())
 
     @property
     def duration(self) -> float:
@@ -68,16 +73,17 @@ class Scenario:
 
     def spin(self, t: float) -> tuple[float, float, float]:
         """(phi, phi', phi'') at time t (rad, rad/s, rad/s^2); held after the last knot."""
-        if t <= self.time[0]:
-            return 0.0, float(self.omega[0]), 0.0
-        i = int(np.searchsorted(self.time, t, side="right")) - 1
-        if i >= len(self.time) - 1:
-            dt = t - self.time[-1]
-            return float(self._phi[-1] + self.omega[-1] * dt), float(self.omega[-1]), 0.0
-        dt = t - self.time[i]
-        a = self._alpha[i]
-        return (float(self._phi[i] + self.omega[i] * dt + 0.5 * a * dt * dt),
-                float(self.omega[i] + a * dt), float(a))
+        knots, (omega, alpha, phi) = self._knots, self._f
+        t = float(t)
+        if t <= knots[0]:
+            return 0.0, omega[0], 0.0
+        i = bisect.bisect_right(knots, t) - 1
+        if i >= len(knots) - 1:
+            dt = t - knots[-1]
+            return phi[-1] + omega[-1] * dt, omega[-1], 0.0
+        dt = t - knots[i]
+        a = alpha[i]
+        return phi[i] + omega[i] * dt + 0.5 * a * dt * dt, omega[i] + a * dt, a
 
     def angle(self, t) -> np.ndarray:
         t = np.asarray(t, float)

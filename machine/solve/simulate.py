@@ -83,6 +83,10 @@ class SolverOptions:
     # how the native path carries the spinning parts (AssemblyOptions.spin_parts; their
     # speed and accuracy: washlab.machine.native.forces, benchmarks/machine_speed.py)
     spin_parts: str = "compiled"
+    # Exudyn's timers (ODE2RHS, AERHS, reactionForces, massMatrix, factorization, python,
+    # ...): `run` reports each as microseconds per step in its stats ("timers_us"). They
+    # measure wall time: on a loaded machine compare their shares, not their sum
+    timers: bool = False
 
 
 FORCE_TREATMENTS = ("auto", "native", "implicit", "linearly_implicit")
@@ -113,11 +117,16 @@ def scenario_spin(scenario) -> Spin:
                 profile=(scenario.time, scenario.omega))
 
 
+def number_of_steps(end_time: float, step: float) -> int:
+    """The solver's number of steps: its step is end_time / this, `step` rounded to fit."""
+    return max(1, int(round(end_time / step)))
+
+
 def dynamic_settings(end_time: float, options: SolverOptions, output_period: float):
     s = exu.SimulationSettings()
     ti = s.timeIntegration
     ti.endTime = end_time
-    ti.numberOfSteps = max(1, int(round(end_time / options.step)))
+    ti.numberOfSteps = number_of_steps(end_time, options.step)
     ti.generalizedAlpha.spectralRadius = options.spectral_radius
     ti.generalizedAlpha.computeInitialAccelerations = True
     ti.newton.relativeTolerance = options.newton_relative_tolerance
@@ -130,19 +139,36 @@ def dynamic_settings(end_time: float, options: SolverOptions, output_period: flo
     s.linearSolver.solverType = exu.LinearSolverType.EigenSparse   # was linearSolverType
     s.solution.file.write = False           # was solutionSettings.writeSolutionToFile
     s.solution.sensors.writePeriod = output_period   # was solutionSettings.sensorsWritePeriod
+    s.show.computationTime = bool(options.timers)
     return s
 
 
-def solver_statistics(mbs) -> dict:
-    """Steps, Newton iterations and Jacobian updates of the last dynamic solve."""
+TIMERS = ("ODE2RHS", "AERHS", "reactionForces", "massMatrix", "totalJacobian", "factorization",
+          "newtonIncrement", "integrationFormula", "python", "writeSolution", "overhead")
+
+
+def solver_timers(solver, steps: int) -> dict:
+    """Exudyn's timers of the last solve as microseconds per step (SolverOptions.timers)."""
+    timer = solver.timer
+    out = {name: round(1e6 * float(getattr(timer, name)) / steps, 2) for name in TIMERS}
+    out["total"] = round(1e6 * float(timer.total) / steps, 2)
+    return out
+
+
+def solver_statistics(mbs, timers: bool = False) -> dict:
+    """Steps, Newton iterations and Jacobian updates of the last dynamic solve (and, with
+    `timers`, Exudyn's timers: SolverOptions.timers)."""
     solver = mbs.sys.get("dynamicSolver") if hasattr(mbs, "sys") else None
     if solver is None:
         return {}
     it = solver.it
     steps = max(1, int(it.currentStepIndex))
-    return {"steps": steps, "newton_iterations": int(it.newtonStepsCount),
-            "newton_iterations_per_step": int(it.newtonStepsCount) / steps,
-            "jacobian_updates": int(it.newtonJacobiCount)}
+    out = {"steps": steps, "newton_iterations": int(it.newtonStepsCount),
+           "newton_iterations_per_step": int(it.newtonStepsCount) / steps,
+           "jacobian_updates": int(it.newtonJacobiCount)}
+    if timers:
+        out["timers_us"] = solver_timers(solver, steps)
+    return out
 
 
 def progress_hook(progress, end: float, every: float = 0.1):
@@ -216,6 +242,9 @@ def prepare_forces(machine, options: SolverOptions, treatment: str, end: float, 
         machine.hooks.append(jacobian_renewal(machine.mbs, int(options.jacobian_interval)))
     machine.batch.reset(0.0)
     machine.batch.step = options.step
+    spin_tub = getattr(machine.batch, "spin_tub", None)
+    if spin_tub is not None:
+        spin_tub.tabulate(end / number_of_steps(end, options.step), end)
     if treatment == "linearly_implicit":
         forces = LinearlyImplicitForces(machine, options.step, options.spin_loads)
         forces.install(0.0)
@@ -296,7 +325,7 @@ def run(spec, scenario, options: SolverOptions | None = None, *, progress=None,
     t0, wall, cpu = solve(machine, settings)
     stats = {"wall_s": wall, "cpu_s": cpu, "build_s": t0 - t_build, "simulated_s": end,
              "real_time_factor": end / cpu if cpu > 0 else float("inf"),
-             "forces": treatment, **solver_statistics(machine.mbs)}
+             "forces": treatment, **solver_statistics(machine.mbs, options.timers)}
     signals = {**sensor_signals(machine.mbs, found, scenario, end),
                **foot_force_signals(foot_force_log(forces, end), machine.feet, scenario, end),
                **drive_signals(scenario, sensors, end)}

@@ -122,3 +122,51 @@ def test_same_solution_as_the_python_loads_with_fewer_newton_iterations(spec, sc
         assert np.max(np.abs(a - b)) <= 1e-4 * np.ptp(b), name
     # in Newton's matrix: fewer iterations per step
     assert stats["compiled"]["newton_iterations_per_step"] < 0.8 * stats["loads"]["newton_iterations_per_step"]
+
+
+def test_tabulated_terms_are_the_terms_computed_one_by_one(spec, scenario):
+    # SpinParameters.tabulate: the step ends' terms by blocks (FourierTerms.table) set the
+    # same parameters as FourierTerms one time at a time, on the grid and across a block's
+    # end; off the grid the terms are computed
+    from washlab.machine.native.spin import BLOCK
+
+    m = machine(spec, scenario, "compiled")
+    p = m.batch.spin_tub
+    names = ((p.body, "physicsCenterOfMass"), (p.body, "physicsInertia"),
+             (p.connector, "offset"), (p.connector, "damping"))
+
+    def parameters(t, step):
+        p.t = float("nan")
+        if step is None:
+            p._table = None
+        else:
+            p.tabulate(step, 2.0)
+        p.update(t)
+        return [np.asarray(m.mbs.GetObjectParameter(item, name), float) for item, name in names]
+
+    step = 2.0 / 2667
+    for t in (0.0, 3 * step, (BLOCK - 1) * step, BLOCK * step, 2667 * step, 2668 * step, 0.31234):
+        got, want = parameters(t, step), parameters(t, None)
+        for a, b in zip(got, want):
+            assert np.max(np.abs(a - b)) <= 1e-12 * max(1.0, np.abs(b).max()), t
+    p.tabulate(step, 2.0)
+    assert p._row(0.31234) is None and p._row(3 * step) is not None and p._row(2669 * step) is None
+
+
+def test_maxwell_commit_reads_the_feet_compressions_of_their_connectors(spec, scenario):
+    # NativeForces._commit_maxwell takes the feet's compressions from the housing node
+    # (one output for all feet), not from each foot connector: the same numbers
+    import exudyn as exu
+
+    options = SolverOptions(step=1e-3, spin_parts="compiled")
+    captured = {}
+    rec, _ = run(spec, scenario, options, end_time=0.8,
+                 on_assembled=lambda machine: captured.setdefault("m", machine))
+    b = captured["m"].batch
+    assert b._maxwell_index
+    D = exu.OutputVariableType.Displacement
+    for k, i in enumerate(b._maxwell_index):
+        z = b.feet[i].z_pre - b.mbs.GetObjectOutput(b.foot_connectors[i], D)[2]
+        assert abs(b._z[k] - z) <= 1e-12 * max(1e-3, abs(z))
+        t_n, w_n, z_n = b.mbs.GetObjectParameter(b.maxwell[i], "stiffness")
+        assert t_n == pytest.approx(0.8) and z_n == b._z[k] and w_n == pytest.approx(b._z[k] - b._u[k], abs=1e-15)
