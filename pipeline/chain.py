@@ -45,7 +45,7 @@ from washlab.pipeline.machines import load_machine
 from washlab.pipeline.stages.loop_component import TooFewExperiments, run_loop_component
 from washlab.machine.solve.scenarios import load_scenario
 from washlab.pipeline.stages.verify import run_verify
-from washlab.machine.solve.simulate import SolverOptions, simulate_to_archive
+from washlab.machine.solve.simulate import DEFAULT_STEP, SolverOptions, simulate_to_archive
 from washlab.pipeline.stages.progress import SimulatedTime
 from washlab.pipeline.stages.validate import MAX_SIMS, run_validate
 from washlab.pipeline.stages.loop_machine import MachineLoopRequest, MachineSource, run_loop_machine
@@ -261,7 +261,7 @@ def _verify_stage(machine_toml: Path, scenario: Path, out_dir: Path, settings: d
 def _simulate_stage(machine_toml: Path, scenario: Path, out_dir: Path, settings: dict,
                     progress: bool) -> StageSpec:
     target = out_dir / "simulations" / safe_name(scenario.stem, "scenario", scenario)
-    params = {"step": float(settings.get("step", 1e-3)),
+    params = {"step": float(settings.get("step", DEFAULT_STEP)),
               "formulation": settings.get("formulation", "fast")}
 
     def run():
@@ -281,7 +281,7 @@ def _validate_stage(out_dir: Path, settings: dict, progress: bool) -> StageSpec:
     """Validate the run's variant against every ingested machine-rig recording."""
     source, target = out_dir / "recordings" / "machine", out_dir / "validation"
     machine_toml, chain_json = out_dir / "db" / "machine.toml", out_dir / "db" / "chain.json"
-    params = {"step": float(settings.get("step", 1e-3)), "end": settings.get("end"),
+    params = {"step": float(settings.get("step", DEFAULT_STEP)), "end": settings.get("end"),
               "identify": bool(settings.get("identify", False)),
               "max_sims": int(settings.get("max_sims", MAX_SIMS)), "workers": int(settings.get("workers", 2))}
 

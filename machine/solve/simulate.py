@@ -32,16 +32,21 @@ from washlab.rigs.archive.write import write_recording
 from washlab.rigs.names import safe_name
 
 
+# s: the solver step of `SolverOptions` and of the stages that simulate (simulate, validate,
+# identifiability, the studies; not the machine loop's). On the 1000 rpm ramp 0.75 ms is
+# within 1 % of the converged solution by the Fig. 20 contour (0.76 %; envelope 0.74 %) and
+# so is it on the validation scenario (0.58 %); 1 ms, the default before issue 23, is 2.2 %
+# (envelope 1.4 %) off, the step's integration error (second order). 0.75 ms costs 1.1-1.5x
+# the CPU time of 1 ms per simulated second; a run that starts at speed needs 0.5 ms for
+# 1 %: benchmarks/machine_speed.py, docs/notes/machine-speed.md
+DEFAULT_STEP = 7.5e-4
+
+
 @dataclass(frozen=True)
 class SolverOptions:
     """How `run` integrates a scenario and treats the force laws."""
 
-    # s: on the 1000 rpm ramp the envelopes at 1 ms are 1.4 % (foot forces) and 0.4 %
-    # (P_TC) off the converged solution, for every force treatment (the step's integration
-    # error, second order); 0.75 ms is within 1 % (0.8 %, 0.2 %): benchmarks/machine_speed.py.
-    # The default stays 1 ms: the stages pass their own step, and runs with the default
-    # options are compared with runs at 1 ms (validation)
-    step: float = 1e-3
+    step: float = DEFAULT_STEP          # s (DEFAULT_STEP: why)
     spectral_radius: float = 0.8       # numerical damping of the highest frequencies (0.95: 1.35 %
     #                                    instead of 1.40 % at 1 ms, 0.6: 1.51 %)
     # Newton tolerances: 1e-4 relative / 0.1 N absolute move the ramp's P_TC envelopes by

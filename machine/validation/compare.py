@@ -40,7 +40,7 @@ from washlab.machine.solve.scenarios import load_scenario
 from washlab.rigs.archive.read import read_recording, read_speed
 from washlab.rigs.errors import RecordingError
 from washlab.rigs.names import safe_name
-from washlab.machine.solve.simulate import SolverOptions, run
+from washlab.machine.solve.simulate import DEFAULT_STEP, SolverOptions, run
 from washlab.rigs.signals.tacho import TachoSampling, revolution_speed
 
 SCENARIO_DIR = shipped("scenarios")
@@ -233,7 +233,7 @@ def _from_start(t_w: np.ndarray, w: np.ndarray, scenario) -> tuple[np.ndarray, n
     return w, t_w
 
 
-def simulated(spec, scenario, *, step: float = 1e-3, end: float | None = None, settings=None,
+def simulated(spec, scenario, *, step: float = DEFAULT_STEP, end: float | None = None, settings=None,
               progress=None) -> tuple[dict[str, ChannelContours], dict]:
     """Contours of the variant simulated under `scenario`, and the run's info."""
 
@@ -262,7 +262,7 @@ def simulated(spec, scenario, *, step: float = 1e-3, end: float | None = None, s
     return out, info
 
 
-def compare(spec, archive_path, *, scenario_file=None, step: float = 1e-3, end: float | None = None,
+def compare(spec, archive_path, *, scenario_file=None, step: float = DEFAULT_STEP, end: float | None = None,
             settings_path=None, progress=None) -> dict:
     """Simulate `spec` under the recording's scenario and compare: {"errors", "sim",
     "meas", "scenario", "info"}."""

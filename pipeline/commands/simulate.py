@@ -13,7 +13,7 @@ from washlab.pipeline.cli import emit, json_option, stage
 from washlab.pipeline.stages.progress import SimulatedTime
 from washlab.pipeline.commands.machine_options import load_spec, machine_options
 from washlab.machine.solve.scenarios import load_scenario
-from washlab.machine.solve.simulate import SolverOptions, simulate_to_archive
+from washlab.machine.solve.simulate import DEFAULT_STEP, SolverOptions, simulate_to_archive
 
 
 @click.command()
@@ -22,8 +22,9 @@ from washlab.machine.solve.simulate import SolverOptions, simulate_to_archive
               help="Scenario TOML (data/scenarios/*.toml).")
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False, path_type=Path),
               help="Output folder for <machine>__<scenario>.mcap.")
-@click.option("--step", default=1e-3, show_default=True, type=click.FloatRange(min=1e-5, max=0.02),
-              help="Solver time step, s (1 ms: ramp envelopes within about 1 %; 5 ms: 1.8x faster, about 20 %).")
+@click.option("--step", default=DEFAULT_STEP, show_default=True, type=click.FloatRange(min=1e-5, max=0.02),
+              help="Solver time step, s (0.75 ms: the 1000 rpm ramp's envelopes within 1 % of the converged "
+                   "solution; 1 ms: 2.2 % off, 1.1-1.5x faster).")
 @click.option("--formulation", type=click.Choice(["fast", "full"]), default="fast", show_default=True,
               help="fast: spinning parts as exact loads; full: drum and motor rotor as spinning bodies.")
 @click.option("--end", "end_time", default=None, type=click.FloatRange(min=0.0, min_open=True),

@@ -14,7 +14,7 @@ import click
 from washlab.pipeline.cli import emit, json_option, stage
 from washlab.pipeline.commands.machine_options import DEFAULT_DB
 from washlab.pipeline.errors import PipelineInputError
-from washlab.pipeline.stages.validate import MAX_SIMS, run_validate
+from washlab.pipeline.stages.validate import DEFAULT_STEP, MAX_SIMS, run_validate
 
 
 @click.command()
@@ -33,7 +33,7 @@ from washlab.pipeline.stages.validate import MAX_SIMS, run_validate
 @click.option("--scenario", "scenario_file", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Scenario TOML; default: data/scenarios/<the recording's scenario>.toml.")
 @click.option("--identify", is_flag=True, help="Identify xi (Eq. 23) by repeated simulation on Dask.")
-@click.option("--step", default=1e-3, show_default=True, type=click.FloatRange(min=1e-5, max=0.02),
+@click.option("--step", default=DEFAULT_STEP, show_default=True, type=click.FloatRange(min=1e-5, max=0.02),
               help="Solver time step, s.")
 @click.option("--end", "end_time", default=None, type=click.FloatRange(min=0.0, min_open=True),
               help="Compare only the first END seconds (simulations stop there).")

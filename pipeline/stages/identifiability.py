@@ -25,14 +25,14 @@ from washlab.machine.validation.identifiability import gauss_newton
 from washlab.machine.validation.compare import XI_NAMES, measured, xi_of
 from washlab.pipeline.machines import evaluate_point, load_machine
 from washlab.pipeline.cluster import resumable_map
-from washlab.pipeline.stages.validate import validation_archive, write_result
+from washlab.pipeline.stages.validate import DEFAULT_STEP, validation_archive, write_result
 
 GRID_DT = 2e-3      # s: spacing of the residual grid (finer than any contour's point spacing)
 
 
 def run_identifiability(*, recording: Path, machine_file: Path, xi: dict[str, float] | None, out_dir: Path,
                         h: float = math.log(1.2), workers: int = 2, windows: tuple[float, ...] = (8.0,),
-                        step: float = 1e-3, progress: bool = True) -> dict:
+                        step: float = DEFAULT_STEP, progress: bool = True) -> dict:
 
     out_dir = Path(out_dir)
     archive = validation_archive(Path(recording), out_dir)

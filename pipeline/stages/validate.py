@@ -26,6 +26,7 @@ from washlab.pipeline.figures.files import save_figure
 from washlab.data import shipped
 from washlab.machine.validation.envelope import contour_figure, load_validation_settings, save_envelope_errors, finite_or_none
 from washlab.machine.validation.compare import compare, xi_of, with_xi, XI_UNITS, STRUTS
+from washlab.machine.solve.simulate import DEFAULT_STEP
 from washlab.pipeline.machines import load_machine
 from washlab.rigs.ingest.stage import run_ingest
 from washlab.rigs.fileio import write_json_atomic, sha256_file, washlab_version
@@ -89,7 +90,7 @@ def archive_of(recording: Path, work_dir: Path, channel_map: Path | None = None)
 
 def run_validate(*, variant: str | None, recording: Path, out_dir: Path, db_path: Path | None = None,
                  machine_file: Path | None = None, scenario_file: Path | None = None,
-                 step: float = 1e-3, end: float | None = None, identify: bool = False,
+                 step: float = DEFAULT_STEP, end: float | None = None, identify: bool = False,
                  max_sims: int = MAX_SIMS, workers: int = 2, scheduler: str | None = None,
                  progress: bool = True, subfolder: str | None = None,
                  channel_map: Path | None = None) -> dict[str, Any]:

@@ -21,6 +21,7 @@ from typing import Any
 
 from washlab.machine.errors import MachineInputError
 from washlab.machine.solve.scenarios import load_scenario
+from washlab.machine.solve.simulate import DEFAULT_STEP
 from washlab.pipeline.errors import PipelineInputError
 from washlab.pipeline.study.checks import failer, known, number, relative_path
 from washlab.pipeline.study.parameters import Parameter, check_values, parse_parameter
@@ -196,7 +197,7 @@ def _responses(raw, path: Path, fail) -> Responses:
         fail("responses.outputs", "names must be distinct")
     if (objectives or outs) and scenario is None:
         fail("responses.scenario", "the objectives and outputs need a scenario to simulate")
-    step = number(raw.get("step", 1e-3), "responses.step", fail, positive=True)
+    step = number(raw.get("step", DEFAULT_STEP), "responses.step", fail, positive=True)
     end = raw.get("end")
     if end is not None:
         end = number(end, "responses.end", fail, positive=True)
