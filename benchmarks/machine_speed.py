@@ -3,8 +3,9 @@ ramp to 1000 rpm, and the accuracy that buys (issue 23, goal 1).
 
     python benchmarks/machine_speed.py [--quick] [--no-validation] [--convergence]
 
-Everything runs over the whole ramp in this one run (--quick: its first 6 s, no
-validation check, a few minutes):
+Everything runs over the whole ramp in this one run (--quick: its first 6 s, below 300 rpm,
+where even 1 ms is within 1 %: a check that the benchmark runs, not a result; no
+validation check; 40 s at load 4):
 
 - reference: forces="native" with the spin loads compiled, 0.25 ms steps, Newton
   tolerances 1e-8. Shown converged in the same run: the largest difference of its
