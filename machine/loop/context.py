@@ -51,6 +51,21 @@ class LoopMachineOptions:
     # after a second effect is accepted every accepted effect is refitted jointly by
     # simulation (washlab.machine.loop.joint), with this simulation budget
     joint_max_sims: int = 16
+    # ... together with the base parameters the effects interact with, chosen from data
+    # (washlab.machine.loop.base_params): at most this many (0: none), each correlated with
+    # the effects' columns by at least R = 0.3 (below it a wrong base parameter biases the
+    # effects little for its size) and, freed, moving them by at least two of their standard
+    # errors to first order (less lies within the effects' 2-sigma intervals already; on the
+    # housing case the foot law's parameters at their true values gave shifts up to 0.96 from
+    # model error alone)
+    joint_base_max: int = 2
+    joint_base_min_correlation: float = 0.3
+    joint_base_min_shift: float = 2.0
+    # the refit with base parameters after a single accepted effect as well (it costs one
+    # training-window simulation per free base parameter of the variant, 26 on the paper
+    # machine, plus the refit and its calibration): off by default, where one effect is the
+    # default answer and the 2-minute target of issue 18 is on that case
+    joint_one_effect: bool = False
     # machine candidates fitted by simulation per round (best screened first). 2: every
     # machine candidate that screens positive. The screening goes through surrogates, and
     # on a second housing truth (30 kN/m, 300 N s/m) the housing surrogate screened 0.523

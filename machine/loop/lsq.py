@@ -103,14 +103,22 @@ def _step(J, r, lam, x, lower, upper, max_step):
     return np.clip(x + d, lower, upper) - x
 
 
+def _counted(evaluate_many, zs, n_sims, failed) -> list:
+    n_sims[0] += len(zs)
+    outs = evaluate_many(zs)
+    failed.extend(z.tolist() for z, o in zip(zs, outs) if o is None)
+    return [None if o is None else np.asarray(o, float) for o in outs]
+
+
 def levenberg_marquardt(evaluate, x0, lower, upper, *, h: float = 0.03, xtol: float = 2e-3,
                         max_sims: int = 16, max_step: float = 1.0, lam0: float = 1e-3,
-                        fallback=None, ftol: float = 1e-2, evaluate_many=None) -> dict:
+                        fallback=None, ftol: float = 1e-2, evaluate_many=None, J0=None) -> dict:
     """Minimise |evaluate(x)|^2 (module docstring). `evaluate(x)` simulates and returns the
     residual vector, or None when the model cannot be simulated there (a step to such a
     point is rejected; a start there moves halfway to `fallback`, e.g. the parameters'
     defaults, until it simulates). `evaluate_many(points)`: the residuals at several
-    points at once (finite-difference columns). Returns x, r, J (finite-difference or
+    points at once (finite-difference columns). `J0`: the Jacobian at x0 if simulated
+    before (used when x0 simulates). Returns x, r, J (finite-difference or
     Broyden-updated at x), the history of (x, sse), the
     number of simulations, whether the step fell below xtol, and that last step (below
     xtol: the caller may take it, `polished`)."""
@@ -128,13 +136,10 @@ def levenberg_marquardt(evaluate, x0, lower, upper, *, h: float = 0.03, xtol: fl
         return None if out is None else np.asarray(out, float)
 
     def ev_many(zs):
-        n_sims[0] += len(zs)
-        outs = evaluate_many(zs)
-        failed.extend(z.tolist() for z, o in zip(zs, outs) if o is None)
-        return [None if o is None else np.asarray(o, float) for o in outs]
+        return [ev(z) for z in zs] if evaluate_many is None else _counted(evaluate_many, zs, n_sims, failed)
 
     def fd(z, rz):
-        return fd_jacobian(ev, z, rz, h, lower, upper, ev_many if evaluate_many else None)
+        return fd_jacobian(ev, z, rz, h, lower, upper, ev_many)
 
     r = ev(x)
     history = []
@@ -146,7 +151,9 @@ def levenberg_marquardt(evaluate, x0, lower, upper, *, h: float = 0.03, xtol: fl
         return {"x": x, "r": None, "J": None, "jacobian": None, "history": history, "n_sims": n_sims[0],
                 "converged": False, "last_step": None, "xtol": xtol, "failed": failed}
     history.append({"x": x.tolist(), "sse": float(r @ r), "kind": "start"})
-    J, j_kind = fd(x, r), "finite differences"
+    given = J0 is not None and not failed and np.shape(J0) == (r.size, x.size)
+    J, j_kind = (np.asarray(J0, float), "given") if given else (fd(x, r), "finite differences")
+    j_start = j_kind
     lam, rejected, converged = lam0, 0, False
     reason, last_gain = "budget", math.inf
     while True:
@@ -186,6 +193,7 @@ def levenberg_marquardt(evaluate, x0, lower, upper, *, h: float = 0.03, xtol: fl
                 j_kind, rejected = "finite differences", 0
     return {"x": x, "r": r, "J": J, "jacobian": j_kind, "history": history, "n_sims": n_sims[0],
             "converged": converged, "stopped": reason, "last_step": d.tolist(), "xtol": xtol,
+            "jacobian_start": j_start,
             "failed": failed,
             "polished": x + d if converged else x}
 

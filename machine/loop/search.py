@@ -38,7 +38,9 @@
    rank, being envelope measures that a delay hardly changes. Otherwise the status is
    "unexplained", with the signature.
 6. After an acceptance the augmented model is the new base and the steps repeat, up to
-   `max_effects` effects.
+   `max_effects` effects. After a second acceptance every accepted effect is refitted
+   together with the base parameters they interact with (washlab.machine.loop.joint,
+   washlab.machine.loop.base_params); after a single one too with `joint_one_effect`.
 
 Uncertainty of a fitted parameter: for a least-squares fit by simulation, the
 Gauss-Newton standard error from the simulations' own Jacobian (washlab.machine.loop.lsq).
@@ -165,6 +167,13 @@ def run(archive, spec, scenario, options: LoopMachineOptions | None = None, *, p
                 model, base = joint["model"], joint["signals"]
                 model.effects = list(accepted)
                 check_runs.refit(winners, ctx)
+    if len(winners) == 1 and options.joint_one_effect:
+        simulate.task = "the refit with the base parameters"
+        joint = _joint(Context(pair, model0, before_sig, options, simulate), winners, accepted, options)
+        joints.append(joint)
+        if joint.get("ok"):
+            model, base = joint["model"], joint["signals"]
+            model.effects = list(accepted)
     if status is None:
         status = "accepted" if accepted else "unexplained"
     return {"status": status, "message": _message(status, accepted, noise_ratio, options, sig0, candidates_out),
@@ -325,8 +334,12 @@ def _joint(ctx0, winners: list, accepted: list, options) -> dict:
         for name, v in prm.items():
             e["params"][name] = {"value": v, "unit": e["params"][name]["unit"], "stderr": sd[name]}
         b["params"], b["stderr"] = dict(prm), dict(sd)
+        if b["cand"].effect_info is not None:        # e.g. the resultant unbalance, at the joint values
+            e.update(b["cand"].effect_info(ctx0, prm))
         e["errors_after"] = joint["errors"]
         e["joint_refit"] = {"with": [x["label"] for x in accepted if x is not e],
+                            "base": [{k: q[k] for k in ("name", "nominal", "value", "stderr", "unit")}
+                                     for q in joint["base"]],
                             "correlation_names": joint["record"]["names"],
                             "correlation": joint["record"]["correlation"]}
     return joint

@@ -7,8 +7,11 @@ figures beside it (pipeline/stages/loop_machine.py).
   run (the loop's own measure: offsets removed, contours on the loop's grid);
 - the accepted effects with their parameters and standard errors (the paper's units), and
   how each standard error is made (statistical, convergence, held-out scatter, discretisation);
-- after a joint refit of two or more effects: the values forward selection had given, the
-  joint values and the correlations between all their parameters;
+- after a joint refit (two or more effects, or one with base parameters): the values
+  forward selection had given, the joint values, the base parameters refitted with them
+  (the variant's value, the refitted one, its standard error), the correlations between
+  all their parameters, and how each free base parameter of the variant interacts with
+  the effects (the correlation of its column with theirs, the shift freeing it implies);
 - every candidate with its screening and held-out scores and the reason it was accepted
   or rejected;
 - the residual's signature before (and after);
@@ -155,23 +158,29 @@ def _uncertainty_blocks(doc: dict) -> list[str]:
 
 
 def _joint_blocks(doc: dict) -> list[str]:
-    """The joint refit of all accepted effects: values before and after, correlations."""
+    """The joint refit of the accepted effects and the base parameters they interact with:
+    values before and after, correlations, the screening of the base parameters."""
     j = doc.get("joint_refit")
     if not isinstance(j, dict) or not j.get("names"):
         if isinstance(j, dict) and j.get("reason"):
-            return [para(f"Joint refit of the accepted effects not done: {j['reason']}", "note")]
+            return [para(f"Joint refit of the accepted effects not done: {j['reason']}", "note")] + \
+                _screening_blocks(j.get("base_screening"))
         return []
     names = list(j["names"])
     flat_before = [v for prm in j.get("before") or [] for v in prm.values()]
     flat_after = [v for prm in j.get("after") or [] for v in prm.values()]
     flat_se = [v for prm in j.get("stderr") or [] for v in prm.values()]
     rows = [(n, b, a, se) for n, b, a, se in zip(names, flat_before, flat_after, flat_se)]
+    rows += [(q.get("name"), q.get("nominal"), q.get("value"), q.get("stderr")) for q in j.get("base") or []]
+    with_base = ", ".join(q.get("name", "?") for q in j.get("base") or []) or "none"
     blocks = [heading("Joint refit of the accepted effects", 4),
-              para(f"All accepted effects ({', '.join(j.get('effects') or [])}) refitted together by "
-                   f"simulation ({j.get('simulations', '?')} simulations, stopped: {j.get('stopped', '?')}); "
-                   "SI units.", "note"),
-              table(("parameter", "forward selection", "joint refit", "std. error"), rows,
-                    "Each effect's parameters before and after the joint refit")]
+              para(f"All accepted effects ({', '.join(j.get('effects') or [])}) and the base parameters "
+                   f"they interact with ({with_base}) refitted together by simulation "
+                   f"({j.get('simulations', '?')} simulations, stopped: {j.get('stopped', '?')}); SI units. "
+                   "A base parameter's first column is the variant's value.", "note"),
+              table(("parameter", "forward selection / variant", "joint refit", "std. error"), rows,
+                    "Each effect's parameters before and after the joint refit, and the base parameters "
+                    "refitted with them")]
     for key, caption in (("correlation", "Correlations of the jointly refitted parameters (all terms of "
                                          "the standard errors: a shared discretisation or held-out shift "
                                          "correlates the parameters it moves together)"),
@@ -180,7 +189,22 @@ def _joint_blocks(doc: dict) -> list[str]:
         corr = j.get(key)
         if corr:
             blocks.append(table(("",) + tuple(names), [(n, *row) for n, row in zip(names, corr)], caption))
-    return blocks
+    return blocks + _screening_blocks(j.get("base_screening"))
+
+
+def _screening_blocks(screening) -> list[str]:
+    """How each free base parameter interacts with the accepted effects, strongest first."""
+    if not isinstance(screening, dict) or not screening.get("candidates"):
+        return []
+    cands = sorted(screening["candidates"], key=lambda c: -(c.get("shift_sigma") or 0.0))
+    rows = [(c.get("name"), c.get("correlation"), c.get("shift_sigma"), "yes" if c.get("chosen") else "",
+             c.get("reason", "")) for c in cands]
+    crit = screening.get("criteria") or {}
+    return [table(("base parameter", "correlation R", "effects' shift [std. errors]", "refitted", "reason"), rows,
+                  f"The variant's free base parameters against the accepted effects ({screening.get('simulations', '?')} "
+                  f"simulations): R of each one's sensitivity column on the effects' columns, and how far "
+                  f"freeing it would move them to first order; refitted: R >= {crit.get('min_correlation', '?')}, "
+                  f"shift >= {crit.get('min_shift_sigma', '?')}, at most {crit.get('max', '?')}")]
 
 
 def _figures(folder: Path) -> list[str]:

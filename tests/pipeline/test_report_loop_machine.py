@@ -143,3 +143,44 @@ def test_report_shows_the_parts_of_the_standard_errors_and_the_joint_refit(tmp_p
     assert "0.00486" in sec and "2.733" in sec
     assert "Joint refit of the accepted effects" in sec and "0.0899" in sec
     assert "-0.731" in sec and "-0.264" in sec              # both correlation tables
+
+
+def test_report_shows_the_base_parameters_of_the_joint_refit(tmp_path):
+    doc = _doc()
+    doc["joint_refit"] = {"names": ["housing_mode:k_c", "housing_mode:c_c", "base:foot_*.c1"],
+                          "effects": ["housing_mode"], "simulations": 41, "stopped": "step below xtol",
+                          "before": [{"k_c": 36100.0, "c_c": 251.0}], "after": [{"k_c": 37950.0, "c_c": 221.5}],
+                          "stderr": [{"k_c": 410.0, "c_c": 3.1}],
+                          "base": [{"name": "base:foot_*.c1", "nominal": 3270.0, "value": 2204.0, "stderr": 61.0,
+                                    "unit": "N s/m"}],
+                          "correlation": [[1.0, 0.2, 0.1], [0.2, 1.0, -0.613], [0.1, -0.613, 1.0]],
+                          "base_screening": {"simulations": 28, "criteria": {"min_correlation": 0.3,
+                                                                             "min_shift_sigma": 1.0, "max": 2},
+                                             "candidates": [
+                                                 {"name": "base:foot_*.c1", "correlation": 0.71, "shift_sigma": 9.4,
+                                                  "chosen": True, "reason": "refitted with the effects"},
+                                                 {"name": "base:top_spring_*.k_t", "correlation": 0.05,
+                                                  "shift_sigma": 0.02, "chosen": False,
+                                                  "reason": "correlation 0.05 < 0.3"}]}}
+    build = _build(tmp_path, doc)
+    r = CliRunner().invoke(cli, ["report", str(build)])
+    assert r.exit_code == 0, r.output
+    sec = _loop_section((build / "report.html").read_text())
+    assert "base:foot_*.c1" in sec and "2204" in sec and "3270" in sec and "-0.613" in sec
+    # the screening: every free base parameter with its correlation and shift, the chosen first
+    assert "base:top_spring_*.k_t" in sec and "0.71" in sec and "9.4" in sec
+    assert sec.index("base:foot_*.c1") < sec.index("base:top_spring_*.k_t")
+
+
+def test_report_says_why_no_base_parameter_was_refitted(tmp_path):
+    doc = _doc()
+    doc["joint_refit"] = {"ok": False, "reason": "no base parameter interacts with the accepted effect: "
+                                                 "nothing refitted",
+                          "base_screening": {"simulations": 28, "criteria": {}, "candidates": [
+                              {"name": "base:foot_*.k0", "correlation": 0.95, "shift_sigma": 0.4, "chosen": False,
+                               "reason": "freed, it would move the effects by 0.40 standard errors (< 1.0)"}]}}
+    build = _build(tmp_path, doc)
+    r = CliRunner().invoke(cli, ["report", str(build)])
+    assert r.exit_code == 0, r.output
+    sec = _loop_section((build / "report.html").read_text())
+    assert "no base parameter interacts" in sec and "base:foot_*.k0" in sec and "0.95" in sec
