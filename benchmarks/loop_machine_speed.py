@@ -10,9 +10,10 @@ The case is generated and ingested once (not timed). Then, in this one run:
   columns one after the other, the plain Gauss-Newton standard errors);
 - new: the defaults (a start read back through the surrogate, the finite-difference columns
   side by side in 2 worker processes, the accepted effect's calibrated standard errors,
-  which cost 2 more whole runs).
+  which cost 2 more whole runs and one over the training window at half the step).
 Each starts with an empty simulation cache. For each: wall time, CPU time of this process
-and its workers, simulations, status, the accepted effect and its parameters. "Same
+and its workers, simulations and where they went (`where`), status, the accepted effect
+and its parameters. "Same
 answer": the same effect accepted, and the parameters within the new standard errors of
 each other.
 
@@ -49,6 +50,25 @@ def cpu() -> float:
     return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
 
 
+def where(r: dict) -> dict:
+    """Where the simulations went: per fitted candidate the fit's training-window and whole
+    runs, and the accepted effect's calibration (whole runs, half-step runs)."""
+    out = {"base_and_check_runs": None}
+    counted = 0
+    for c in r["candidates"]:
+        hist = c.get("fit_history") or []
+        if not hist:
+            continue
+        half = [h for h in hist if h.get("solver_step_s")]
+        whole = [h for h in hist if h.get("whole_run") and not h.get("solver_step_s")]
+        out[c["label"]] = {"simulations": len(hist), "training_window": len(hist) - len(whole) - len(half),
+                           "whole_runs": len(whole), "half_step_runs": len(half),
+                           "half_step_whole_run": any(h.get("whole_run") for h in half)}
+        counted += len(hist)
+    out["base_and_check_runs"] = r["simulations"]["count"] - counted
+    return out
+
+
 def one(arch, spec, scenario, options: LoopMachineOptions) -> dict:
     cache._CACHE.clear()                 # noqa: SLF001 (a benchmark starts each run cold)
     load0 = os.getloadavg()[0]
@@ -56,7 +76,7 @@ def one(arch, spec, scenario, options: LoopMachineOptions) -> dict:
     r = run(arch, spec, scenario, options)
     wall, used = time.perf_counter() - t0, cpu() - c0
     acc = r["accepted"][0] if r["accepted"] else None
-    return {"wall_s": wall, "cpu_s": used, "load_before": load0, "load_after": os.getloadavg()[0],
+    return {"where": where(r),"wall_s": wall, "cpu_s": used, "load_before": load0, "load_after": os.getloadavg()[0],
             "simulations": r["simulations"]["count"], "status": r["status"],
             "accepted": acc["label"] if acc else None,
             "params": {k: v["value"] for k, v in acc["params"].items()} if acc else None,

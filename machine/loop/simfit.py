@@ -113,15 +113,21 @@ def _candidate_points(ctx, cand, target, options) -> Points:
 def fd_about(pts, pair, x, sig, h, upper, step_half=None) -> tuple | None:
     """(J on the training rows, J on the held-out rows, r_tr, r_ho, half-step training
     residual or None) of finite-difference whole runs about x (signals `sig` there), run
-    side by side with a whole run at half the solver step (`step_half`); None when a
-    column cannot be simulated on either side."""
+    side by side with a run at half the solver step (`step_half`) over the training window
+    only where the training samples come first (its residual is read on the training rows
+    alone: a whole run there cost twice a whole run at the loop's step, 18 of the housing
+    case's 107 s of CPU); None when a column cannot be simulated on either side."""
     r_tr0, r_ho0 = residual_vector(pair, sig, pair.train), residual_vector(pair, sig, pair.hold)
     steps = [h if x[i] + h <= upper[i] else -h for i in range(x.size)]
     points = [x + s * np.eye(x.size)[i] for i, s in enumerate(steps)]
     jobs = [(pt, None, True, None) for pt in points]
     if step_half is not None:
-        jobs.append((x, None, True, step_half))
+        # first: the longest job (half the step over 55 % of the run) starts at once
+        end = training_end(pair)
+        jobs.insert(0, (x, end, end is None, step_half))
     outs = pts.run(jobs)
+    if step_half is not None:
+        outs = outs[1:]
     cols_tr, cols_ho = [], []
     for i, (pt, r) in enumerate(zip(points, outs)):
         s = steps[i]
