@@ -26,8 +26,8 @@ The base parameters the effects interact with are refitted with them
 (washlab.machine.loop.base_params: chosen from data, at most `joint_base_max`): their
 columns are simulated at the start beside the effects' own, which the refit's first
 Jacobian re-uses, so freeing none costs only the screening's simulations. With one
-accepted effect the same refit runs when `joint_one_effect` is set (it then frees base
-parameters only; none chosen: nothing is refitted).
+accepted effect the same refit runs when `joint_one_effect` is set (the effect and the
+base parameters chosen; none chosen: nothing is refitted).
 """
 from __future__ import annotations
 
