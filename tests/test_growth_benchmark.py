@@ -37,7 +37,9 @@ def test_simulation_cost_grows_with_the_simulated_time():
     result = growth("simulate", "--x", "0.5,2")
     check_curve(result, "simulate", [0.5, 2.0])
     a, b = result["points"]
-    assert (a["steps"], b["steps"]) == (501, 2001)          # the default 1 ms step
+    from washlab.machine.solve.simulate import DEFAULT_STEP
+    # the default step (SolverOptions): the first sample at t = 0, then one per step
+    assert (a["steps"], b["steps"]) == tuple(round(t / DEFAULT_STEP) + 1 for t in (0.5, 2.0))
     assert b["cpu_s"] > a["cpu_s"] and b["solver_cpu_s"] > 2 * a["solver_cpu_s"]
 
 
