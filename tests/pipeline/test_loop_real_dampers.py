@@ -6,9 +6,10 @@ sign flipped), through ingest -> average -> fit (Iwan) -> loop. The loop must na
 effect and recover its size within the tolerance stated with each case (before the run);
 clean records accept nothing.
 
-Records: 2 periods ramping in and out around STEADY steady periods (issue 24's short
-tests have 3; the averaging of such records is helper H's part of issue 24: set STEADY to
-3 once it averages them).
+Records: 2 periods ramping in and out around STEADY = 6 steady periods. Issue 24's short
+tests have 3; averaging takes those (test_real_damper.py runs the whole chain on such
+records), but these cases were measured with 6 and not yet with 3 (docs/loop.md, "Real
+dampers").
 """
 from __future__ import annotations
 
