@@ -139,6 +139,17 @@ def run(archive, spec, scenario, options: LoopMachineOptions | None = None, *, p
     status = "noise floor" if noise_ratio <= options.noise_factor else None
     candidates_out, accepted, winners, joints = [], [], [], []
     model0 = model
+
+    def refit(task):
+        """The joint refit of the accepted effects (and the base parameters they interact
+        with) from the base model; its result if it succeeded, with the model's effects."""
+        simulate.task = task
+        joint = _joint(Context(pair, model0, before_sig, options, simulate), winners, accepted, options)
+        joints.append(joint)
+        if not joint.get("ok"):
+            return None
+        joint["model"].effects = list(accepted)
+        return joint
     for rnd in range(1, options.max_effects + 1):
         ctx = Context(pair, model, base, options, simulate)
         base_err = errors(pair, base) if rnd > 1 else before
@@ -160,20 +171,14 @@ def run(archive, spec, scenario, options: LoopMachineOptions | None = None, *, p
         model.effects.append(effect)
         base = winner["signals"]
         if len(winners) >= 2:
-            simulate.task = "the joint refit"
-            joint = _joint(Context(pair, model0, before_sig, options, simulate), winners, accepted, options)
-            joints.append(joint)
-            if joint.get("ok"):
+            joint = refit("the joint refit")
+            if joint:
                 model, base = joint["model"], joint["signals"]
-                model.effects = list(accepted)
                 check_runs.refit(winners, ctx)
     if len(winners) == 1 and options.joint_one_effect:
-        simulate.task = "the refit with the base parameters"
-        joint = _joint(Context(pair, model0, before_sig, options, simulate), winners, accepted, options)
-        joints.append(joint)
-        if joint.get("ok"):
+        joint = refit("the refit with the base parameters")
+        if joint:
             model, base = joint["model"], joint["signals"]
-            model.effects = list(accepted)
     if status is None:
         status = "accepted" if accepted else "unexplained"
     return {"status": status, "message": _message(status, accepted, noise_ratio, options, sig0, candidates_out),
