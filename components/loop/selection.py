@@ -19,7 +19,8 @@ model's held-out predictions (`evidence.evidence`). A candidate is acceptable wh
    footprint gain over the others keeps at least `min_rest_share` of the footprint gain
    over all, and another experiment supports it;
 7. its shape parameters stay within `max_shape_spread` when one experiment is left out
-   (`unstable_shape`: one mechanism, not a shape adapted to each experiment).
+   (`unstable_shape`: one mechanism, not a shape adapted to each experiment), or within
+   2 of their calibrated standard errors where the data leave them that loose.
 
 The acceptable one with the largest held-out gain is accepted; every candidate's `reason`
 says why it was or was not. No penalty per parameter: the held-out prediction already
@@ -171,14 +172,29 @@ def unstable_shape(c: Candidate, opts: LoopOptions) -> tuple[str, float] | None:
     spread. A mechanism's shape is the same in every experiment; an effect that mimics
     something else (a dead zone standing in for a progressive stiffness) needs a shape
     that follows the experiments' amplitudes. Linear (amplitude) parameters are not
-    checked: leaving out an end of a drift series legitimately moves its slope."""
+    checked: leaving out an end of a drift series legitimately moves its slope. Nor is a
+    shape parameter the data leave undetermined within its own uncertainty: one whose
+    calibrated standard error is beyond its value (a contact stiffness far above what the
+    cycles resolve: any stiffer contact closes the gap the same way) moves freely when an
+    experiment is left out, without the effect's force following the experiments; its
+    spread counts only beyond 2 standard errors (relative to its value)."""
     worst = None
     for n, x in c.loo_spread.items():
         if n in c.effect.linear or not np.isfinite(x):
             continue
-        if worst is None or x > worst[1]:
+        allowed = max(opts.max_shape_spread, _relative_interval(c, n))
+        if x > allowed and (worst is None or x > worst[1]):
             worst = (n, x)
-    return worst if worst is not None and worst[1] > opts.max_shape_spread else None
+    return worst
+
+
+def _relative_interval(c: Candidate, name: str) -> float:
+    """2 calibrated standard errors of the candidate's parameter over its value (0 where
+    either is not known)."""
+    se, v = c.stderr.get(name), c.values.get(name)
+    if se is None or v is None or not np.isfinite(se) or v == 0:
+        return 0.0
+    return 2.0 * float(se) / abs(float(v))
 
 
 def gain_without_best(loo: Mapping[str, float], ref: Mapping[str, float]

@@ -96,6 +96,18 @@ def test_a_shape_parameter_that_moves_with_the_experiment_left_out_is_unstable()
     assert unstable_shape(c, opts) == ("elastic_play", 0.4)
     c.loo_spread = {"elastic_play": 0.1}
     assert unstable_shape(c, opts) is None
+    # a shape parameter the data leave loose (standard error beyond its value) may move
+    # within 2 standard errors, not beyond (issue 24: a stiff contact's stiffness moved
+    # 94-fold on leaving one test out, its standard error 107 times its value)
+    k = Candidate(get_effect("contact_backlash"), 0.5, {})
+    k.values = {"contact_gap": 1.4e-3, "contact_stiffness": 1.1e6}
+    k.stderr = {"contact_gap": 5e-5, "contact_stiffness": 1.2e8}
+    k.loo_spread = {"contact_gap": 0.03, "contact_stiffness": 94.0}
+    assert unstable_shape(k, opts) is None
+    k.loo_spread = {"contact_gap": 0.03, "contact_stiffness": 300.0}
+    assert unstable_shape(k, opts) == ("contact_stiffness", 300.0)
+    k.loo_spread = {"contact_gap": 0.3, "contact_stiffness": 1.0}   # a determined gap may not
+    assert unstable_shape(k, opts) == ("contact_gap", 0.3)
     # an amplitude (linear) parameter may move: leaving out an end of a drift series does
     w = Candidate(get_effect("warmup"), 0.5, {})
     w.loo_spread = {"drift_per_experiment": 0.9}
