@@ -189,10 +189,13 @@ def unstable_shape(c: Candidate, opts: LoopOptions) -> tuple[str, float] | None:
 
 
 def _relative_interval(c: Candidate, name: str) -> float:
-    """2 calibrated standard errors of the candidate's parameter over its value (0 where
-    either is not known)."""
+    """2 calibrated standard errors of the candidate's parameter over its value where the
+    standard error is beyond the value (the data leave it undetermined), else 0 (also
+    where either is not known). A parameter known to better than its own size keeps the
+    plain spread rule: on a clean 20 kN damper a breakaway distance of 36 +- 22 um that
+    moved 44 % with one test left out stood for the model-form error after reversals."""
     se, v = c.stderr.get(name), c.values.get(name)
-    if se is None or v is None or not np.isfinite(se) or v == 0:
+    if se is None or v is None or not np.isfinite(se) or v == 0 or abs(se) <= abs(v):
         return 0.0
     return 2.0 * float(se) / abs(float(v))
 

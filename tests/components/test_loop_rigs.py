@@ -108,6 +108,13 @@ def test_a_shape_parameter_that_moves_with_the_experiment_left_out_is_unstable()
     assert unstable_shape(k, opts) == ("contact_stiffness", 300.0)
     k.loo_spread = {"contact_gap": 0.3, "contact_stiffness": 1.0}   # a determined gap may not
     assert unstable_shape(k, opts) == ("contact_gap", 0.3)
+    # nor one known to better than its size: a breakaway distance of 36 +- 22 um moving
+    # 44 % (a clean 20 kN damper's model-form error after reversals, issue 24)
+    b = Candidate(get_effect("breakaway"), 0.5, {})
+    b.values = {"breakaway_force": 664.0, "breakaway_distance": 3.6e-5}
+    b.stderr = {"breakaway_force": 24.0, "breakaway_distance": 2.2e-5}
+    b.loo_spread = {"breakaway_force": 0.03, "breakaway_distance": 0.44}
+    assert unstable_shape(b, opts) == ("breakaway_distance", 0.44)
     # an amplitude (linear) parameter may move: leaving out an end of a drift series does
     w = Candidate(get_effect("warmup"), 0.5, {})
     w.loo_spread = {"drift_per_experiment": 0.9}

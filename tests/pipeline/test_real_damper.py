@@ -88,6 +88,8 @@ def test_loop_names_the_gap_within_its_range_and_lowers_the_held_out_error(real)
     key = "contact_gap" if names[0] == "contact_backlash" else "backlash_play"
     row = loop["accepted_params"][names[0]][key]
     assert 2.0e-3 <= row["value"] <= 3.5e-3
-    lo, hi = row["range"]
+    # its range: the accepting round's candidate entry has it
+    won = next(c for c in loop["candidates"] if c["effect"] == names[0] and c["accepted"])
+    lo, hi = won["params"][key]["range"]
     assert lo + 0.01 * (hi - lo) < row["value"] < hi - 0.01 * (hi - lo)
     assert loop["after"]["held_out_E_M"] <= 0.96 * loop["before"]["held_out_E_M"]
