@@ -250,18 +250,14 @@ class SpinParameters:
             return
         mbs = self.mbs
         row = self._row(t)
-        if row is not None:
-            mbs.SetObjectParameter(self.body, "physicsCenterOfMass", row[:3])
-            mbs.SetObjectParameter(self.body, "physicsInertia", row[3:9])
-            mbs.SetObjectParameter(self.connector, "offset", row[9:15])
-            mbs.SetObjectParameter(self.connector, "damping", [row[15 + 6 * i:21 + 6 * i] for i in range(6)])
-        else:
+        if row is None:        # off the table's grid: the terms at t, one by one
             phi, dphi, ddphi = (0.0, 0.0, 0.0) if self.static else self.spin(t)
             com, inertia6, c, K = self.terms(phi, dphi, ddphi)
-            mbs.SetObjectParameter(self.body, "physicsCenterOfMass", com)
-            mbs.SetObjectParameter(self.body, "physicsInertia", inertia6)
-            mbs.SetObjectParameter(self.connector, "offset", c)
-            mbs.SetObjectParameter(self.connector, "damping", [row + [0.0, 0.0, 0.0] for row in K])
+            row = [*com, *inertia6, *c, *(x for k in K for x in (*k, 0.0, 0.0, 0.0))]
+        mbs.SetObjectParameter(self.body, "physicsCenterOfMass", row[:3])
+        mbs.SetObjectParameter(self.body, "physicsInertia", row[3:9])
+        mbs.SetObjectParameter(self.connector, "offset", row[9:15])
+        mbs.SetObjectParameter(self.connector, "damping", [row[15 + 6 * i:21 + 6 * i] for i in range(6)])
         self.t = t
 
     def _row(self, t: float):
