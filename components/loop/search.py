@@ -30,10 +30,11 @@ its cycles, and
    every accepted effect's parameters and the base model's are refitted together.
 6. The final model (`final_model`): an effect accepted in an earlier round whose
    parameters the last joint fit puts within `drop_sigma` calibrated standard errors of
-   their neutral values is dropped, and the remaining effects are refitted jointly with
-   the base once more, so that the final model holds exactly the accepted effects. Its
-   calibrated standard errors and correlations (`washlab.components.loop.uncertainty`)
-   are the loop's answer.
+   their neutral values is refitted out (the other effects jointly with the base once
+   more) and dropped where the model without it predicts the held-out experiments as
+   well, so that the final model holds exactly the accepted effects and each earns its
+   place held out. Its calibrated standard errors and correlations
+   (`washlab.components.loop.uncertainty`) are the loop's answer.
 """
 from __future__ import annotations
 
@@ -135,37 +136,61 @@ def _noise(cycles, noise_sd, noise_E_j):
 def final_model(component, base, accepted: list[Candidate], vary, cycles, order,
                 opts: LoopOptions, progress=None) -> tuple[Candidate | None, list[Candidate]]:
     """(the final model, the effects dropped from it). The last round's joint fit holds
-    every accepted effect; an effect of an earlier round none of whose parameters (its
-    linear ones, where it has any) lies beyond `drop_sigma` calibrated standard errors of
-    its neutral value there is dropped, and the rest are refitted jointly with the base
-    (all their parameters and the base's free), so that the model holds exactly the
-    effects the report calls accepted."""
+    every accepted effect. An effect of an earlier round that the joint fit may not need
+    (none of its parameters, its linear ones where it has any, beyond `drop_sigma`
+    calibrated standard errors of its neutral value) is put to the held-out test: the
+    other effects are refitted jointly with the base without it (all their parameters and
+    the base's free), and it is dropped only where that model predicts the held-out
+    experiments as well as the one with it or better. A marginal standard error alone
+    does not drop an effect: a linear parameter that trades with the effect's shape (a
+    bristle force with its speed and travel) can be loose while the effect's force is
+    well determined. So the model holds exactly the effects the report calls accepted,
+    and each of them still earns its place held out."""
     if not accepted:
         return None, []
-    last = accepted[-1]
-    dropped = [a for a in accepted[:-1] if not _supported(last, a, opts.drop_sigma)]
-    for a in dropped:
-        a.accepted = False
-        a.reason += (f"; dropped: its parameters are within {opts.drop_sigma:g} standard "
-                     f"errors of their neutral values in the joint fit of round {last.round}")
-    if not dropped:
-        return last, []
-    kept = [a for a in accepted if a not in dropped]
-    if progress:
-        progress("refit " + "+".join(a.effect.name for a in kept))
+    model, kept, dropped = accepted[-1], list(accepted), []
+    for a in accepted[:-1]:
+        if _supported(model, a, opts.drop_sigma):
+            continue
+        rest = [k for k in kept if k is not a]
+        if progress:
+            progress("refit " + "+".join(k.effect.name for k in rest) + f" without {a.effect.name}")
+        without = _refit(component, base, rest, model.values, set(a.effect.param_names), vary,
+                         cycles, order, opts)
+        loo_with, loo_without = _mean(model.loo_E_j), _mean(without.loo_E_j)
+        test = (f"its parameters are within {opts.drop_sigma:g} standard errors of their "
+                f"neutral values in the joint fit, and without it the held-out E_M is "
+                f"{100 * loo_without:.2f} % against {100 * loo_with:.2f} % with it")
+        if loo_without <= loo_with:
+            a.accepted = False
+            a.reason += f"; dropped: {test}"
+            dropped.append(a)
+            kept, model = rest, without
+        else:
+            a.reason += f"; kept: {test}"
+    return model, dropped
+
+
+def _refit(component, base, effects: list[Candidate], values, gone: set[str], vary, cycles,
+           order, opts: LoopOptions) -> Candidate:
+    """The joint fit (with held-out errors) of `effects`, composed in their order, with the
+    base model, from `values` less the parameters `gone`."""
     current = None
-    for a in kept[:-1]:
-        current = compose(current, a.effect)
-    gone = {n for a in dropped for n in a.effect.param_names}
-    start = {n: x for n, x in last.values.items() if n not in gone}
-    own = set(kept[-1].effect.param_names)
-    final = Candidate(kept[-1].effect, kept[-1].score, {n: start[n] for n in own},
-                      round=last.round)
+    for e in effects[:-1]:
+        current = compose(current, e.effect)
+    start = {n: x for n, x in values.items() if n not in gone}
+    last = effects[-1]
+    own = set(last.effect.param_names)
+    final = Candidate(last.effect, last.score, {n: start[n] for n in own}, round=last.round)
     fit_candidate(component, base, final, {n: x for n, x in start.items() if n not in own},
                   vary, cycles, order, opts, current)
     final.accepted = True
-    final.reason = "the final model: " + " + ".join(a.effect.name for a in kept)
-    return final, dropped
+    final.reason = "the final model: " + " + ".join(e.effect.name for e in effects)
+    return final
+
+
+def _mean(errors: Mapping[str, float]) -> float:
+    return float(np.mean(list(errors.values())))
 
 
 def _supported(c: Candidate, a: Candidate, sigmas: float) -> bool:
