@@ -6,27 +6,36 @@ sign flipped), through ingest -> average -> fit (Iwan) -> loop. The loop must na
 effect and recover its size within the tolerance stated with each case (before the run);
 clean records accept nothing.
 
-Records: 2 periods ramping in and out around STEADY = 6 steady periods. Issue 24's short
-tests have 3; averaging takes those (test_real_damper.py runs the whole chain on such
-records), but these cases were measured with 6 and not yet with 3 (docs/loop.md, "Real
-dampers").
+Records: 2 periods ramping in and out around STEADY steady periods: 6 by default, issue
+24's short tests have 3 (REAL_DAMPER_STEADY=3 in the environment; test_real_damper.py runs
+the whole chain on such records). docs/loop.md, "Real dampers", gives both runs.
 """
 from __future__ import annotations
 
+import os
+
 import pytest
 
-from real_damper_lab import accepted, campaign_text, chain, param
+from real_damper_lab import EXPERIMENTS, accepted, campaign_text, chain, param
 
 # issue 24's acceptance on generated foreign dampers: outside the default run (minutes per
 # case), python3 -m pytest -m acceptance tests/pipeline/test_loop_real_dampers.py
 pytestmark = [pytest.mark.slow, pytest.mark.acceptance]   # each case: generate, ingest, average, fit, loop
 
-STEADY = 6
+STEADY = int(os.environ.get("REAL_DAMPER_STEADY", "6"))
 SCALES = [(20.0, "inch_kip_csv"), (1000.0, "kN_um_tdms"), (20000.0, "inch_kip_csv")]
+# Two quasi-static tests (peak speeds 3.1 and 3.8 mm/s), as a lab looking for a Stribeck
+# curve records: friction that weakens with speed shows only where the damper slides near
+# its Stribeck speed. The five tests of EXPERIMENTS slide at 31-100 mm/s peak; with one of
+# them slow (31 mm/s) the effect showed in that test alone, and the loop's held-out rule
+# (at least two experiments, the evidence not resting on one) could not confirm it
+# (docs/notes/loop-component.md, "Velocity weakening with quasi-static tests").
+QUASI_STATIC = EXPERIMENTS + [(10.0, 0.05), (6.0, 0.1)]
 
 
-def _run(tmp_path_factory, effect, params, force, layout, name):
-    text = campaign_text(name, force, layout, effect, params, steady=STEADY)
+def _run(tmp_path_factory, effect, params, force, layout, name, experiments=EXPERIMENTS):
+    text = campaign_text(name, force, layout, effect, params, steady=STEADY,
+                         experiments=experiments)
     return chain(tmp_path_factory.mktemp(name), text, layout)
 
 
@@ -52,7 +61,7 @@ def test_contact_gap_named_as_backlash_and_gap_recovered(tmp_path_factory, force
 def test_velocity_weakening_named_and_its_size_recovered(tmp_path_factory, force, layout):
     summary, truth = _run(tmp_path_factory, "velocity_weakening",
                           {"ratio": 1.6, "stribeck_speed": 6e-3}, force, layout,
-                          f"stribeck_{force:g}")
+                          f"stribeck_{force:g}", QUASI_STATIC)
     names = accepted(summary)
     assert names and names[0] in ("stribeck", "lugre"), summary["message"]
     prefix = "stribeck" if names[0] == "stribeck" else "bristle"
@@ -110,7 +119,10 @@ def test_directional_friction_ranks_first_with_its_sign(tmp_path_factory):
 
 
 @pytest.mark.parametrize("force, layout", SCALES)
-def test_clean_foreign_damper_accepts_nothing(tmp_path_factory, force, layout):
-    summary, _ = _run(tmp_path_factory, None, {}, force, layout, f"clean_{force:g}")
+@pytest.mark.parametrize("campaign", ["rig tests", "with quasi-static tests"])
+def test_clean_foreign_damper_accepts_nothing(tmp_path_factory, force, layout, campaign):
+    experiments = EXPERIMENTS if campaign == "rig tests" else QUASI_STATIC
+    summary, _ = _run(tmp_path_factory, None, {}, force, layout,
+                      f"clean_{force:g}_{len(experiments)}", experiments)
     assert summary["accepted"] == [] and summary["status"] in ("unexplained", "noise floor"), \
         summary["message"]
