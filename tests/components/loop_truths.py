@@ -17,6 +17,10 @@ physical mechanism from the candidate the loop would name for it.
   candidate's power law c |v|^q.
 - `distributed_slip`: friction in many slip contacts with a spread of slip travels
   (a Masing/Iwan distribution), against the candidate's single Jenkins element.
+- `lugre_friction`: the LuGre friction of Canudas de Wit et al. (1995), integrated in
+  time: one bristle carries the whole friction (Coulomb level and Stribeck excess), with
+  bristle damping and a viscous term. The loop's `lugre` candidate keeps the base law's
+  Coulomb jump and steps an undamped bristle carrying only the excess, in space.
 
 `averaged` turns periodic forces into the averaged cycles the loop reads: noise of the
 mean of `periods` periods at each phase point, and that spread as the cycle's scatter.
@@ -118,6 +122,39 @@ def distributed_slip(z: np.ndarray, *, total: float, travels: np.ndarray) -> np.
                 if rep:
                     out[i] += k * (x - y)
     return out
+
+
+def lugre_friction(amp: float, freq: float, n: int, *, coulomb: float, static: float,
+                   stribeck_speed: float, stiffness: float, damping: float, viscous: float,
+                   sub: int = 32, periods: int = 3, phase: float = 0.0) -> np.ndarray:
+    """Force (N) at n phase points of the periodic steady state of LuGre friction
+    (Canudas de Wit, Olsson, Astrom and Lischinsky 1995), the rod moving amp sin(2 pi f t)
+    (`sine`'s phase): dzb/dt = v - stiffness abs(v) zb / g(v), g(v) = coulomb +
+    (static - coulomb) exp(-(v / stribeck_speed)^2) (N, m/s), force stiffness zb +
+    damping dzb/dt + viscous v (stiffness N/m, damping and viscous N s/m).
+
+    Integrated in time on `sub` steps per phase step, each exact for the rate held at the
+    step's midpoint; the force is taken at the phase points themselves."""
+    w = 2 * np.pi * freq
+    h = 1.0 / (n * sub * freq)
+    t0 = phase / (n * freq)
+    mid = amp * w * np.cos(w * (t0 + (np.arange(n * sub) + 0.5) * h))
+    at = amp * w * np.cos(w * (t0 + np.arange(n) * sub * h))
+
+    def g(v):
+        return coulomb + (static - coulomb) * np.exp(-(v / stribeck_speed) ** 2)
+    rate = stiffness * np.abs(mid) / g(mid)                      # 1/s
+    decay = np.exp(-rate * h)
+    # (1 - e^-ah) / a, h where a h is tiny (at rest)
+    gain = np.where(rate * h > 1e-12, -np.expm1(-rate * h) / np.maximum(rate, 1e-300), h)
+    zb, out = 0.0, np.empty(n)
+    for _ in range(periods):
+        for i in range(n):
+            out[i] = zb
+            for k in range(i * sub, (i + 1) * sub):
+                zb = zb * decay[k] + mid[k] * gain[k]
+    dzb = at - stiffness * np.abs(at) * out / g(at)
+    return stiffness * out + damping * dzb + viscous * at
 
 
 def averaged(name: str, z: np.ndarray, force: np.ndarray, freq: float, rng, *,

@@ -15,9 +15,11 @@ errors of washlab.components.loop.uncertainty) and checks the interval:
 | rate | an Eyring grease F_e asinh(v / v_e) beside Coulomb friction | rate_dependence, c abs(v)^q, on Bingham (its dashpot C v) | the rate force C v + c v^q between the campaign's slower and faster peak rates (a difference: the friction absorbs any constant), its error from the joint covariance of C, c_rate, q_rate |
 | stiffness | a gas spring pA ((L / (L - z))^gamma - 1) in a damper declared without a spring | missing_stiffness, k z | the stiffness at the rig's zero, pA gamma / L |
 | friction | 8 slip contacts with travels spread over a factor 4 (Masing) in a foot with a progressive spring | rubber_friction, one Jenkins element | the total slip force |
+| weakening | LuGre friction (Canudas de Wit et al. 1995) integrated in time: one bristle carrying the whole friction, Coulomb level 20-60 N, static/Coulomb 1.15-2, Stribeck speed 2-20 mm/s, bristle stiffness 1e5-2e6 N/m, bristle damping 10-300 N s/m, viscous 150-450 N s/m; a Stribeck campaign (peak rates 2.5-20 mm/s and two fast tests) | lugre, an undamped bristle carrying the excess alone, stepped in space, on Bouc-Wen (a base the fit stage would take; Iwan ties) | the excess Fs - Fc (bristle_force) |
 
 Every truth carries model-form error the base law cannot follow (the contact's
-compliance at each reversal, the foot's progressive spring, the grease's shape), so the
+compliance at each reversal, the foot's progressive spring, the grease's shape, the
+bristle's damping and its presliding travel that weakens with the speed), so the
 intervals must hold more than the noise. `COVERAGE_CASES` (environment) sets the cases
 per kind (default 20, the issue's minimum; the measured figures in docs/loop.md are from
 20: `python3 test_loop_coverage.py` in this folder prints them).
@@ -30,10 +32,11 @@ import numpy as np
 import pytest
 
 from loop_truths import (averaged, distributed_slip, eyring_grease, gap_damper, gas_spring,
-                         mounted_mass, sine)
+                         lugre_friction, mounted_mass, sine)
 from washlab.components.fitting.fit import FitOptions, fit_model
 from washlab.components.loop.candidate import Candidate, LoopOptions, fit_candidate
 from washlab.components.loop.effects import get_effect
+from washlab.components.loop.scoring import score_effect
 
 CASES = int(os.environ.get("COVERAGE_CASES", "20"))
 N = 128
@@ -153,8 +156,44 @@ def friction_case(seed):
     return cand.values["slip_force"], cand.stderr["slip_force"], total
 
 
+# (frequency Hz, half stroke m): a Stribeck campaign, four slow experiments whose peak
+# rates (2.5, 5, 10, 20 mm/s) double from one to the next over two strokes, and two of
+# the paper rig's fast ones (0.25, 0.57 m/s) that set the Coulomb level and the dashpot.
+# Wherever the Stribeck speed falls in the truth's range (2-20 mm/s) two or three of the
+# slow peak rates lie within 0.5-3 v_s: only there does the friction level show the
+# weakening (at 0.25 m/s the rate is below v_s within 0.3-3 phase steps of a reversal)
+STRIBECK = [(0.1, 0.004), (0.1, 0.008), (0.4, 0.004), (0.4, 0.008), (2.0, 0.02), (7.5, 0.012)]
+
+
+def weakening_case(seed):
+    rng = np.random.default_rng(seed)
+    Fc, ratio = rng.uniform(20, 60), rng.uniform(1.15, 2.0)
+    v_s, sigma0, sigma1 = np.exp(rng.uniform(np.log([2e-3, 1e5, 10.0]),
+                                             np.log([2e-2, 2e6, 300.0])))
+    C = rng.uniform(150, 450)
+    cycles = []
+    for k, (f, a) in enumerate(STRIBECK):
+        z, zd, dt = sine(a, f, N, phase=0.5)
+        F = lugre_friction(a, f, N, coulomb=Fc, static=ratio * Fc, stribeck_speed=v_s,
+                           stiffness=sigma0, damping=sigma1, viscous=C, phase=0.5) + 2900.0 * z
+        cycles.append(averaged(f"w{k:02d}", z, F, f, rng, noise=0.01 * Fc)[0])
+    # the base is a law the fit stage would take: the truth's whole friction rises over a
+    # presliding travel after each reversal, which Bouc-Wen (n = 1: Dahl's model) follows
+    # and Bingham's jump does not (E_M 0.05-0.15 against 0.21-0.42 on seeds 0-5; Iwan
+    # within 0.001 of Bouc-Wen at 2-7 times the time). On Bingham the candidate's bristle
+    # carries the whole friction instead of the excess (docs/loop.md)
+    fit = fit_model("strut", "bouc_wen", cycles, options=FitOptions(loo=False))
+    effect, order = get_effect("lugre"), list(range(len(cycles)))
+    # the first estimate as the loop takes it: the signature score's best grid point
+    score, estimate = score_effect("strut", fit.spec, effect, fit.values, fit.vary, cycles, order)
+    cand = Candidate(effect, score, estimate)
+    fit_candidate("strut", fit.spec, cand, fit.values, fit.vary, cycles, order, LoopOptions())
+    return cand.values["bristle_force"], cand.stderr["bristle_force"], (ratio - 1.0) * Fc
+
+
 KINDS = {"inertia": inertia_case, "play": play_case, "rate": rate_case,
-         "stiffness": stiffness_case, "friction": friction_case}
+         "stiffness": stiffness_case, "friction": friction_case,
+         "weakening": weakening_case}
 
 
 def coverage(kind: str, cases: int = CASES) -> tuple[float, list]:
