@@ -32,6 +32,7 @@ from typing import Any
 
 from washlab.pipeline.errors import PipelineInputError
 from washlab.pipeline.orchestrator import StageSpec
+from washlab.pipeline.stage_graph import Matching
 from washlab.rigs.fileio import write_json_atomic
 from washlab.rigs.names import safe_name
 from washlab.rigs.ingest.stage import expand_paths, run_ingest
@@ -175,8 +176,7 @@ def _fit_stage(component: str, rig: str, out_dir: Path, settings: dict, progress
     params = {"models": models, "iwan_elements": int(settings.get("iwan_elements", 5)),
               "loo": bool(settings.get("leave_one_out", True))}
 
-    def outputs():
-        return sorted(target.glob(f"{component}.*"))
+    outputs = Matching(target, f"{component}.*")
 
     def run():
         for old in outputs():
@@ -220,8 +220,7 @@ def _loop_stage(component: str, out_dir: Path, progress: bool) -> StageSpec:
     fit, target = out_dir / "fits" / f"{component}.fit.json", out_dir / "loop"
     cycles = out_dir / "cycles" / {v: k for k, v in RIG_COMPONENT.items()}[component]
 
-    def outputs():
-        return sorted(target.glob(f"*{component}*"))
+    outputs = Matching(target, f"*{component}*")
 
     def run():
         for old in outputs():

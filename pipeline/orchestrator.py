@@ -11,6 +11,11 @@ and so everything that reads it. A manifest of the wrong shape is no cache (with
 warning). The manifest records, per stage, the inputs' sha256, the parameters,
 the code hash, timings, outputs and the stage's own summary, plus the versions of Python
 and the core packages (after DVC's dvc.lock).
+
+`jobs` above 1 runs stages at once, each in a worker process (washlab.pipeline.parallel),
+a stage starting once every earlier stage that reads what it writes, writes what it reads
+or writes what it writes has finished (washlab.pipeline.stage_graph): each stage sees the
+files, and is skipped or run, exactly as in the run one after the other.
 """
 from __future__ import annotations
 
@@ -26,6 +31,7 @@ from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
+from washlab.pipeline.parallel import run_concurrently
 from washlab.rigs.fileio import sha256_file, write_json_atomic
 
 PACKAGES = ("numpy", "scipy", "pandas", "lmfit", "exudyn", "mcap", "nptdms", "click")
@@ -39,7 +45,9 @@ class StageSpec:
     run: Callable[[], dict[str, Any]]            # does the work, returns the stage summary
     inputs: list[Path] = field(default_factory=list)
     params: dict[str, Any] = field(default_factory=dict)
-    # files or folders the stage writes, or a function naming them once it has run
+    # files or folders the stage writes, or a function naming them once it has run: best a
+    # stage_graph.Matching (a folder's entries matching a glob), which says before the run
+    # what the stage may write, so that other stages can run beside it (--jobs)
     outputs: list[Path] | Callable[[], list[Path]] = field(default_factory=list)
     code: tuple[str, ...] = ("pipeline", "rigs", "components", "machine")
 
@@ -154,45 +162,44 @@ def _outputs_intact(entry: dict[str, Any], expected: dict[str, str], rewritten: 
                for p, h in recorded.items())
 
 
-def run_stages(stages: list[StageSpec], manifest_path: Path, *, force: bool = False,
-               seeds: dict[str, int] | None = None, extra: dict[str, Any] | None = None,
-               on_stage: Callable[[str, str], None] | None = None) -> list[StageResult]:
-    """Run `stages` in order, skipping unchanged ones, and write the manifest.
+class _Run:
+    """The bookkeeping of one run: which stages to skip, the manifest, each output's hash as
+    the stages so far left it. Stages are prepared and recorded in an order that keeps the
+    waits of washlab.pipeline.stage_graph (in order, or concurrently by pipeline/parallel.py)."""
 
-    The manifest is rewritten after every stage, so an interrupted run keeps what finished.
-    `on_stage(name, state)` is told "skip", "run" or "done" for progress output; `extra`
-    goes into the manifest as it is (the pipeline settings, what the run left out).
-    """
-    previous = previous_stages(manifest_path)
-    expected = _last_writers(stages, previous)    # each output as its last writer left it
-    produced: dict[str, str] = {}                 # ... and as the stages so far left it
-    rewritten: set[str] = set()                   # outputs the stages run so far wrote
-    manifest: dict[str, Any] = {
-        "washlab_run": 1,
-        "versions": versions(),
-        "seeds": dict(seeds or {}),
-        **dict(extra or {}),
-        "started": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-        "stages": dict(previous),
-    }
-    results: list[StageResult] = []
-    for spec in stages:
-        inputs = {p: produced.get(p, h) for p, h in hash_paths(spec.inputs).items()}
+    def __init__(self, stages: list[StageSpec], manifest_path: Path, force: bool,
+                 seeds: dict[str, int] | None, extra: dict[str, Any] | None):
+        self.path, self.force = manifest_path, force
+        self.previous = previous_stages(manifest_path)
+        self.expected = _last_writers(stages, self.previous)   # each output as its last writer left it
+        self.produced: dict[str, str] = {}                     # ... and as the stages so far left it
+        self.rewritten: set[str] = set()                       # outputs the stages run so far wrote
+        self.order = list(self.previous) + [s.name for s in stages if s.name not in self.previous]
+        self.manifest: dict[str, Any] = {
+            "washlab_run": 1,
+            "versions": versions(),
+            "seeds": dict(seeds or {}),
+            **dict(extra or {}),
+            "started": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+            "stages": dict(self.previous),
+        }
+
+    def prepare(self, spec: StageSpec) -> tuple[dict[str, str], str, str] | StageResult:
+        """The skipped stage's result, or what running it is recorded with (inputs, code, key)."""
+        inputs = {p: self.produced.get(p, h) for p, h in hash_paths(spec.inputs).items()}
         code = code_hash(spec.code)
         key = stage_key(inputs, spec.params, code)
-        old = previous.get(spec.name, {})
-        if not force and old.get("key") == key and _outputs_intact(old, expected, rewritten):
-            produced.update(old["outputs"])
-            if on_stage:
-                on_stage(spec.name, "skip")
-            results.append(StageResult(spec.name, True, 0.0, old.get("summary", {})))
-            continue
-        if on_stage:
-            on_stage(spec.name, "run")
-        start = time.perf_counter()
-        summary = spec.run()
-        seconds = time.perf_counter() - start
-        manifest["stages"][spec.name] = {
+        old = self.previous.get(spec.name, {})
+        if not self.force and old.get("key") == key and _outputs_intact(old, self.expected, self.rewritten):
+            self.produced.update(old["outputs"])
+            return StageResult(spec.name, True, 0.0, old.get("summary", {}))
+        return inputs, code, key
+
+    def record(self, spec: StageSpec, prepared: tuple[dict[str, str], str, str], seconds: float,
+               summary: dict[str, Any]) -> StageResult:
+        """The stage that ran, in the manifest (written at once) with its outputs' hashes."""
+        inputs, code, key = prepared
+        self.manifest["stages"][spec.name] = {
             "key": key,
             "inputs": inputs,
             "params": spec.params,
@@ -202,13 +209,54 @@ def run_stages(stages: list[StageSpec], manifest_path: Path, *, force: bool = Fa
             "outputs": hash_paths(spec.outputs() if callable(spec.outputs) else spec.outputs),
             "summary": summary,
         }
-        produced.update(manifest["stages"][spec.name]["outputs"])
-        rewritten.update(manifest["stages"][spec.name]["outputs"])
-        write_json_atomic(manifest_path, manifest)
+        self.produced.update(self.manifest["stages"][spec.name]["outputs"])
+        self.rewritten.update(self.manifest["stages"][spec.name]["outputs"])
+        self.write()
+        return StageResult(spec.name, False, seconds, summary)
+
+    def write(self) -> None:
+        # stages in the order of the previous manifest, then of the run, however they finished
+        stages = self.manifest["stages"]
+        self.manifest["stages"] = {n: stages[n] for n in self.order if n in stages}
+        write_json_atomic(self.path, self.manifest)
+
+    def finish(self) -> None:
+        self.manifest["finished"] = datetime.now(timezone.utc).isoformat(timespec="seconds")
+        self.write()
+
+
+def run_stages(stages: list[StageSpec], manifest_path: Path, *, force: bool = False,
+               seeds: dict[str, int] | None = None, extra: dict[str, Any] | None = None,
+               on_stage: Callable[[str, str], None] | None = None,
+               jobs: int = 1) -> list[StageResult]:
+    """Run `stages`, skipping unchanged ones, and write the manifest.
+
+    With `jobs` 1 the stages run in this process, in order; with more, up to `jobs` of them
+    at once, each in a process of its own, a stage starting once every earlier stage that
+    touches one of its files has finished (washlab.pipeline.parallel). The manifest is
+    rewritten after every stage, so an interrupted run keeps what finished.
+    `on_stage(name, state)` is told "skip", "run" or "done" for progress output; `extra`
+    goes into the manifest as it is (the pipeline settings, what the run left out).
+    """
+    run = _Run(stages, manifest_path, force, seeds, extra)
+    if jobs > 1:
+        results = run_concurrently(run, stages, jobs, on_stage)
+        run.finish()
+        return results
+    results: list[StageResult] = []
+    for spec in stages:
+        prepared = run.prepare(spec)
+        if isinstance(prepared, StageResult):
+            if on_stage:
+                on_stage(spec.name, "skip")
+            results.append(prepared)
+            continue
+        if on_stage:
+            on_stage(spec.name, "run")
+        start = time.perf_counter()
+        summary = spec.run()
+        results.append(run.record(spec, prepared, time.perf_counter() - start, summary))
         if on_stage:
             on_stage(spec.name, "done")
-        results.append(StageResult(spec.name, False, seconds, summary))
-    manifest["finished"] = datetime.now(timezone.utc).isoformat(timespec="seconds")
-    write_json_atomic(manifest_path, manifest)
+    run.finish()
     return results
-

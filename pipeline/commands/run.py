@@ -80,14 +80,18 @@ def _validated(v: dict[str, Any]) -> str:
               help="Data folder: raw/<rig>/, maps/<rig>.toml, pipeline.toml (default: the data shipped with washlab).")
 @click.option("--force", is_flag=True, help="Rerun every stage, changed or not.")
 @click.option("--quiet", is_flag=True, help="No progress output on stderr (--json has none either).")
+@click.option("--jobs", type=click.IntRange(min=1), default=None,
+              help="Stages at once, each in a process of its own; 1 runs them one after the other "
+                   "in this process. Default: the pipeline file's [run] jobs, else the number of "
+                   "cores, at most 2.")
 @json_option
 @stage
 def run(pipeline_file: Path | None, out_dir: Path, data_dir: Path | None, force: bool, quiet: bool,
-        as_json: bool) -> None:
+        jobs: int | None, as_json: bool) -> None:
     """Run the whole chain: ingest, average, fit, db, loop, eigen, verify, simulate, validate,
     the machine-level loop, study, report."""
     summary = run_pipeline(pipeline_file, out_dir, data_dir or shipped(), force=force,
-                           progress=not (quiet or as_json))
+                           progress=not (quiet or as_json), jobs=jobs)
     emit(summary, as_json, summary_text)
     if summary["failed_inputs"]:
         sys.exit(2)
