@@ -16,14 +16,22 @@ import functools
 import importlib
 import importlib.util
 import json
+import os
 import sys
 import traceback
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any, NamedTuple
 
-import click
-from washlab.rigs.fileio import json_default
+# One OpenBLAS thread unless the user asks for more, set before numpy loads it (the
+# import below): washlab's matrices are small, and OpenBLAS's threads waiting for work
+# took CPU from everything else on the machine without making anything faster (loop:strut
+# 94 s of CPU with its default threads, 26 s with one, the same wall time on 2 cores,
+# docs/notes/run-times.md). Dask's worker processes are started with the same setting.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import click  # noqa: E402
+from washlab.rigs.fileio import json_default  # noqa: E402
 
 
 class Stage(NamedTuple):
