@@ -167,3 +167,32 @@ def test_a_pipeline_file_naming_missing_inputs_is_refused_before_any_stage(tiny_
     assert "input file(s) missing, nothing run" in result.stderr
     assert "scenarios/ramp_1000rpm.toml" in result.stderr and "verify" in result.stderr
     assert not (out / "recordings").exists() and not (out / "manifest.json").exists()
+
+
+def _summaries(out: Path) -> dict[str, dict]:
+    stages = json.loads((out / "manifest.json").read_text())["stages"]
+    text = json.dumps({n: e["summary"] for n, e in stages.items()}).replace(str(out), "OUT")
+    return json.loads(text)
+
+
+@pytest.mark.slow
+def test_two_jobs_run_the_chain_to_the_same_manifest_and_outputs_as_one(tiny_data, tmp_path):
+    runs = {}
+    for jobs in ("1", "2"):
+        out = tmp_path / f"jobs{jobs}"
+        result = CliRunner().invoke(main, ["run", "--data", str(tiny_data), "--out", str(out), "--json",
+                                           "--jobs", jobs])
+        assert result.exit_code == 0, result.output
+        runs[jobs] = out
+    one, two = runs["1"], runs["2"]
+    m1, m2 = (json.loads((o / "manifest.json").read_text()) for o in (one, two))
+    assert list(m2["stages"]) == list(m1["stages"])
+    for name in m1["stages"]:
+        assert {Path(p).relative_to(two) for p in m2["stages"][name]["outputs"]} == \
+            {Path(p).relative_to(one) for p in m1["stages"][name]["outputs"]}, name
+    s1, s2 = _summaries(one), _summaries(two)
+    s1.pop("report"), s2.pop("report")          # the report's size: it embeds the run's own paths
+    assert s2 == s1
+    fits = [{m: {p: v["value"] for p, v in d["params"].items()} for m, d in
+             json.loads((o / "fits" / "strut.fit.json").read_text())["models"].items()} for o in (one, two)]
+    assert fits[1] == fits[0] and cycle_arrays(two) == cycle_arrays(one)
