@@ -108,14 +108,28 @@ def _receive(spec, process, conn) -> tuple:
     return message
 
 
+def critical_paths(waits: list[set[int]], weights: list[float]) -> list[float]:
+    """Each stage's weight plus the heaviest chain of stages that wait on it, down to the
+    end of the run: the stage on the longest chain starts first."""
+    longest = [0.0] * len(waits)
+    for i in reversed(range(len(waits))):
+        after = [longest[k] for k in range(i + 1, len(waits)) if i in waits[k]]
+        longest[i] = weights[i] + max(after, default=0.0)
+    return longest
+
+
 def run_concurrently(run, stages: list, jobs: int, on_stage: Callable[[str, str], None] | None) -> list:
     """Run `stages` (StageSpecs) with the bookkeeping `run` of the orchestrator, up to `jobs`
     at once; their StageResults in the order of `stages`.
 
     `run.prepare(spec)` gives what a stage that must run is recorded with (a tuple) or the
     result of one it skips; `run.record(spec, prepared, seconds, summary)` the result of one
-    that ran."""
+    that ran. Of the stages ready, the one on the longest chain of stages still to run
+    starts first: each weighs its seconds in the previous manifest, 1 where there is none
+    (a run from scratch: the longest chain in stages)."""
     waits = dependencies(stages)
+    weights = [float(run.previous.get(s.name, {}).get("seconds") or 1.0) for s in stages]
+    longest = critical_paths(waits, weights)
     context = multiprocessing.get_context("fork")
     pending, finished = list(range(len(stages))), set()
     running: dict = {}                # reading end -> (position, process, prepared)
@@ -131,7 +145,8 @@ def run_concurrently(run, stages: list, jobs: int, on_stage: Callable[[str, str]
             started = True
             while failure is None and started and len(running) < jobs:
                 started = False
-                for i in [i for i in pending if waits[i] <= finished]:
+                ready = sorted((i for i in pending if waits[i] <= finished), key=lambda i: (-longest[i], i))
+                for i in ready:
                     if len(running) >= jobs:
                         break
                     pending.remove(i)
