@@ -24,6 +24,7 @@ import threading
 import time
 import traceback
 from collections.abc import Callable
+from pathlib import Path
 
 from washlab.pipeline.stage_graph import dependencies
 
@@ -118,6 +119,15 @@ def critical_paths(waits: list[set[int]], weights: list[float]) -> list[float]:
     return longest
 
 
+def input_bytes(spec) -> int:
+    """The size of the files the stage reads (folders recursively), as they are now."""
+    total = 0
+    for path in map(Path, spec.inputs):
+        files = [path] if path.is_file() else (p for p in path.rglob("*") if p.is_file()) if path.is_dir() else []
+        total += sum(f.stat().st_size for f in files)
+    return total
+
+
 def run_concurrently(run, stages: list, jobs: int, on_stage: Callable[[str, str], None] | None) -> list:
     """Run `stages` (StageSpecs) with the bookkeeping `run` of the orchestrator, up to `jobs`
     at once; their StageResults in the order of `stages`.
@@ -126,7 +136,9 @@ def run_concurrently(run, stages: list, jobs: int, on_stage: Callable[[str, str]
     result of one it skips; `run.record(spec, prepared, seconds, summary)` the result of one
     that ran. Of the stages ready, the one on the longest chain of stages still to run
     starts first: each weighs its seconds in the previous manifest, 1 where there is none
-    (a run from scratch: the longest chain in stages)."""
+    (a run from scratch: the longest chain in stages); of chains as long, the stage that
+    reads more data (in a run from scratch the machine-rig recordings that validate and the
+    machine loop simulate against, before eigen's or a study's machine file)."""
     waits = dependencies(stages)
     weights = [float(run.previous.get(s.name, {}).get("seconds") or 1.0) for s in stages]
     longest = critical_paths(waits, weights)
@@ -145,7 +157,8 @@ def run_concurrently(run, stages: list, jobs: int, on_stage: Callable[[str, str]
             started = True
             while failure is None and started and len(running) < jobs:
                 started = False
-                ready = sorted((i for i in pending if waits[i] <= finished), key=lambda i: (-longest[i], i))
+                ready = sorted((i for i in pending if waits[i] <= finished),
+                               key=lambda i: (-longest[i], -input_bytes(stages[i]), i))
                 for i in ready:
                     if len(running) >= jobs:
                         break
