@@ -176,6 +176,7 @@ def _summaries(out: Path) -> dict[str, dict]:
 
 
 @pytest.mark.slow
+@pytest.mark.acceptance      # two runs of the chain: about 25 s, over the default run's ~20 s a test
 def test_two_jobs_run_the_chain_to_the_same_manifest_and_outputs_as_one(tiny_data, tmp_path):
     runs = {}
     for jobs in ("1", "2"):
