@@ -59,6 +59,10 @@ class StageLines:
     def flush(self) -> None:
         self.stream.flush()
 
+    def close(self) -> None:
+        """Write what is left of a last line that no newline ended."""
+        self.write("\n" if self.pending.strip() else "")
+
     def isatty(self) -> bool:
         return False
 
@@ -67,14 +71,19 @@ class StageLines:
 
 
 def _portable(exc: BaseException, name: str) -> BaseException:
-    """The exception with the stage named in its message, as it will arrive in the run."""
+    """The exception with the stage named in its message, as it will arrive in the run: its
+    own type where its message is its first argument and it pickles (washlab's input errors
+    stay input errors, exit 2), else a RuntimeError saying what it was; an interrupt as it is."""
+    if not isinstance(exc, Exception):
+        return exc
     if exc.args and isinstance(exc.args[0], str):
         exc.args = (f"stage {name}: {exc.args[0]}", *exc.args[1:])
-    try:
-        pickle.loads(pickle.dumps(exc))
-        return exc
-    except Exception:
-        return RuntimeError(f"stage {name}: {type(exc).__name__}: {exc}")
+        try:
+            pickle.loads(pickle.dumps(exc))
+            return exc
+        except Exception:
+            pass
+    return RuntimeError(f"stage {name}: {type(exc).__name__}: {exc}")
 
 
 def _work(spec, conn) -> None:
@@ -93,7 +102,7 @@ def _work(spec, conn) -> None:
         message = pickle.dumps(("error", _portable(exc, spec.name), traceback.format_exc()))
     conn.send_bytes(message)
     conn.close()
-    sys.stderr.flush()
+    sys.stderr.close()
 
 
 def _receive(spec, process, conn) -> tuple:

@@ -148,3 +148,25 @@ def test_a_bad_jobs_setting_is_refused(tmp_path, jobs):
     assert result.exit_code == 2 and "[run] jobs must be a whole number of at least 1" in result.output
     result = CliRunner().invoke(main, ["run", "--data", str(tmp_path), "--jobs", "0"])
     assert result.exit_code == 2
+
+
+def test_a_workers_output_comes_as_whole_lines_named_by_its_stage_and_bars_are_dropped():
+    import io
+    from washlab.pipeline.parallel import StageLines
+
+    out = io.StringIO()
+    lines = StageLines(out, "fit:strut")
+    lines.write("fit  10%|#  |\rfit  50%|##  |\r")       # a bar redrawn, then cleared
+    lines.write("\r          \rwarning: a model did not")
+    lines.write(" converge\nsecond")
+    assert out.getvalue() == "[fit:strut] warning: a model did not converge\n"
+    lines.close()
+    assert out.getvalue().endswith("[fit:strut] second\n")
+
+
+def test_an_error_without_a_message_argument_still_names_the_stage(tmp_path):
+    def broken():
+        raise OSError(2, "No such file or directory")
+
+    with pytest.raises(RuntimeError, match=r"stage broken: (FileNotFoundError|OSError): .*No such file"):
+        run_stages([StageSpec("broken", broken, code=("pipeline",))], tmp_path / "manifest.json", jobs=2)
