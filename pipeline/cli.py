@@ -26,8 +26,8 @@ from typing import Any, NamedTuple
 # One OpenBLAS thread unless the user asks for more, set before numpy loads it (the
 # import below): washlab's matrices are small, and OpenBLAS's threads waiting for work
 # took CPU from everything else on the machine without making anything faster (loop:strut
-# 94 s of CPU with its default threads, 26 s with one, the same wall time on 2 cores,
-# docs/notes/run-times.md). Dask's worker processes are started with the same setting.
+# at load 3-5: 94 s wall and CPU with OpenBLAS's threads, 26 s with one; on an idle machine
+# one thread is no slower; docs/notes/run-times.md). Dask's worker processes are started with the same setting.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import click  # noqa: E402

@@ -14,7 +14,8 @@ order of the list.
 Outputs named only once a stage has run are declared as `Matching(folder, pattern)`: the
 entries of `folder` whose names match the glob `pattern` (fits/strut.*). Any other
 callable names outputs that cannot be known before the stage runs: such a stage waits for
-every stage before it and every stage after it waits for it.
+every stage before it that declares a file, and every stage after it that declares one
+waits for it (a stage that declares no file touches nothing the graph can see).
 """
 from __future__ import annotations
 

@@ -91,7 +91,7 @@ def run_loop(component: str, base: ModelSpec, values: Mapping[str, float],
         progress(f"{base.name}: held-out errors, one experiment left out at a time")
     before["loo_E_j"] = held_out(base_prob, values, make_base, opts.loo_max_nfev,
                                  forces=before["loo_forces"])
-    loo_base = float(np.mean(list(before["loo_E_j"].values())))
+    loo_base = _mean(before["loo_E_j"])
     pool = ([get_effect(n) for n in opts.effects] if opts.effects is not None
             else effects_for(comp.family))
     pool = [e for e in pool if comp.family in e.families]
@@ -101,7 +101,7 @@ def run_loop(component: str, base: ModelSpec, values: Mapping[str, float],
     ref = (before["loo_E_j"], before["loo_forces"])
     for rnd in range(1, opts.max_effects + 1):
         taken = {a.effect.name for a in accepted}
-        cur_E = (np.mean(list(accepted[-1].E_j.values())) if accepted else np.mean(base_E_j))
+        cur_E = _mean(accepted[-1].E_j) if accepted else float(np.mean(base_E_j))
         floor = noise is not None and cur_E <= opts.noise_factor * noise
         best = select_round(component, base, current, cur_values, vary, cycles, order, opts,
                             [e for e in pool if e.name not in taken], rnd, ref, floor, cands,

@@ -77,11 +77,10 @@ class BaseParam:
     def value(self, u: float) -> float:
         return self.nominal + float(u) * abs(self.nominal)
 
-    def internal(self, v: float) -> float:
-        return (float(v) - self.nominal) / abs(self.nominal)
-
 
 def _group_name(slots: list[str]) -> str:
+    """The slots' name with their position (LF, front, ...) as `*` where that leaves one
+    name (foot_LF ... foot_RB: foot_*), else the slots joined by `+`."""
     if len(slots) == 1:
         return slots[0]
     masked = set()
@@ -103,8 +102,13 @@ def free_base_params(spec) -> list[BaseParam]:
     for slot, c in spec.components.items():
         key = (c.family, c.model, tuple(sorted(c.params.items())), c.source)
         groups.setdefault(key, []).append(slot)
+    names = [_group_name(slots) for slots in groups.values()]
+    # two records whose slots mask alike (the front struts on one damper, the back on
+    # another: both strut_*) are named by their slots, so that every name is one record
+    names = [n if names.count(n) == 1 else "+".join(slots)
+             for n, slots in zip(names, groups.values())]
     out = []
-    for (family, model, params, _), slots in groups.items():
+    for ((family, model, params, _), slots), group in zip(groups.items(), names):
         try:
             entry = get_model(family, model)
         except (ModelInputError, KeyError):
@@ -122,7 +126,7 @@ def free_base_params(spec) -> list[BaseParam]:
                 hi = min(hi, (z - v0) / abs(v0))
             if hi - lo <= 0.0:
                 continue
-            out.append(BaseParam(_group_name(slots), tuple(slots), p.name, float(v0), p.unit, lo, hi))
+            out.append(BaseParam(group, tuple(slots), p.name, float(v0), p.unit, lo, hi))
     return out
 
 

@@ -193,10 +193,13 @@ def _joint_blocks(doc: dict) -> list[str]:
 
 
 def _screening_blocks(screening) -> list[str]:
-    """How each free base parameter interacts with the accepted effects, strongest first."""
+    """How each free base parameter interacts with the accepted effects: the refitted ones
+    first, in the order they were chosen, then the others by their shift of the effects."""
     if not isinstance(screening, dict) or not screening.get("candidates"):
         return []
-    cands = sorted(screening["candidates"], key=lambda c: -(c.get("shift_sigma") or 0.0))
+    cands = sorted(screening["candidates"],
+                   key=lambda c: (not c.get("chosen"), c.get("chosen_round") or 0,
+                                  -(c.get("shift_sigma") or 0.0)))
     rows = [(c.get("name"), c.get("correlation"), c.get("shift_sigma"), "yes" if c.get("chosen") else "",
              c.get("reason", "")) for c in cands]
     crit = screening.get("criteria") or {}

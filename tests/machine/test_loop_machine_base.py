@@ -1,7 +1,8 @@
 """The base parameters an accepted machine-level effect interacts with (issue 18):
 which are free, how a spec takes them, how they are chosen from data (no spin run here:
-the paper machine's records and synthetic sensitivity columns). The spin-run case, a
-housing corner fitted on a variant whose foot law is off: test_loop_machine_base_refit.py."""
+the paper machine's records and synthetic sensitivity columns). The spin-run case, an
+extra unbalance fitted on a variant whose strut springs are 15 % stiff:
+test_loop_machine_base_refit.py."""
 from types import SimpleNamespace
 
 import numpy as np
@@ -37,7 +38,26 @@ def test_with_base_sets_the_value_on_every_slot_of_the_record():
         assert moved.components[slot].params["k0"] == pytest.approx(1.2 * spec.components[slot].params["k0"])
         assert moved.components[slot].params["k1"] == spec.components[slot].params["k1"]
     assert spec.components["foot_LF"].params["k0"] == k0.nominal            # the spec itself unchanged
-    assert k0.internal(k0.value(-0.3)) == pytest.approx(-0.3)
+
+
+def test_records_whose_slots_mask_alike_keep_names_of_their_own():
+    """The front struts on one spring record and the back ones on another are two groups
+    whose slots both mask to strut_*.spring: each is named by its slots, and no name is
+    shared (a shared name merged the two parameters in the refit's vector)."""
+    import dataclasses
+    spec = paper_spec()
+    # where one record holds all four, the masked name stands
+    assert "base:strut_*.spring.k_s" in [q.name for q in bp.free_base_params(spec)]
+    comps = dict(spec.components)
+    back = comps["strut_LB.spring"]
+    other = dataclasses.replace(back, params={k: 1.1 * v for k, v in back.params.items()})
+    comps["strut_LB.spring"] = comps["strut_RB.spring"] = other
+    free = bp.free_base_params(dataclasses.replace(spec, components=comps))
+    names = [q.name for q in free]
+    assert len(names) == len(set(names)), names
+    springs = {q.slots for q in free if q.param == "k_s"}
+    assert springs == {("strut_LF.spring", "strut_RF.spring"), ("strut_LB.spring", "strut_RB.spring")}
+    assert "base:strut_LF.spring+strut_RF.spring.k_s" in names
 
 
 def _columns(seed=3, n=4000):

@@ -168,5 +168,11 @@ def test_maxwell_commit_reads_the_feet_compressions_of_their_connectors(spec, sc
     for k, i in enumerate(b._maxwell_index):
         z = b.feet[i].z_pre - b.mbs.GetObjectOutput(b.foot_connectors[i], D)[2]
         assert abs(b._z[k] - z) <= 1e-12 * max(1e-3, abs(z))
-        t_n, w_n, z_n = b.mbs.GetObjectParameter(b.maxwell[i], "stiffness")
-        assert t_n == pytest.approx(0.8) and z_n == b._z[k] and w_n == pytest.approx(b._z[k] - b._u[k], abs=1e-15)
+        t_n, _, _ = b.mbs.GetObjectParameter(b.maxwell[i], "stiffness")
+        assert t_n == pytest.approx(0.8)
+    # the commit's affine update w' = a w + b dz is the exact Maxwell step of the laws
+    from washlab.components.laws.feet import maxwell_branch_deflection
+    for (a, bb), (k4, c1) in zip(b._maxwell_ab, b._k4c1):
+        for w, dz in ((0.0, 1e-5), (3e-5, -2e-6), (-1e-4, 4e-5)):
+            exact = maxwell_branch_deflection(w, dz, b._maxwell_dt, k4=k4, c1=c1)
+            assert a * w + bb * dz == pytest.approx(float(exact), rel=1e-12, abs=1e-18)

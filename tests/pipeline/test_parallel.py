@@ -29,7 +29,7 @@ def _step(folder, name, reads, writes, append_to=None):
             write_text_atomic(folder / w, (text.upper() + name) if w != append_to else
                               ((folder / w).read_text() if (folder / w).is_file() else "") + name + "\n")
         _log(folder, f"end {name}")
-        return {"stage": name, "chars": len(text), "pid": 0}
+        return {"stage": name, "chars": len(text)}
 
     return StageSpec(name, run, inputs=[folder / "in.txt", *[folder / r for r in reads]],
                      outputs=[folder / w for w in writes], code=("pipeline",))
